@@ -1,0 +1,22 @@
+"""kelvinnet: quasi-linear viscoelastic networks of modified Kelvin devices.
+
+Fading-memory (Prony) integrals are rewritten exactly as internal-variable ODEs and the
+network becomes a sparse semi-explicit index-1 DAE, integrated by SUNDIALS IDA with a
+sympy-generated sparse Jacobian.
+"""
+
+from .elastic import ElasticLaw, Energy, Fung, Quadratic
+from .loads import Cosine, Load, OnOff, Step, Triangle
+from .network import Network, chain, device, lattice
+from .scene import Scene
+from .solution import Solution, SolverError
+from .solve import METHODS, solve
+from .spectrum import Prony
+
+__all__ = [
+    "Prony", "ElasticLaw", "Quadratic", "Fung", "Energy",
+    "Network", "device", "chain", "lattice",
+    "Load", "Step", "OnOff", "Cosine", "Triangle",
+    "Scene", "solve", "METHODS", "Solution", "SolverError",
+]
+__version__ = "0.1.0"

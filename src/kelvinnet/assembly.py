@@ -1,0 +1,217 @@
+"""Global residual, CSC sparsity pattern and Jacobian scatter for a scene.
+
+Unknowns ``y = [x_free, Q]``: the free nodal displacements, then ``N`` internal
+variables per link (link-major).  Residuals
+
+    R_x = sum_k r_k - F(t)                        (algebraic)
+    R_Q = tau_n Q_n' + Q_n - gamma_n sigma_e(e)   (differential)
+
+The Jacobian ``dR/dy + cj dR/dy'`` is never built dense or as COO at run time: the
+kernel outputs of all links are stacked into one vector ``V`` (plus the two scalars
+``1`` and ``cj``), and a sparse *scatter matrix* ``P`` built once maps ``V`` to the
+CSC data array, signs, ``gamma_n`` and ``tau_n`` folded into its entries.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sps
+
+from .scene import Scene
+
+__all__ = ["Assembly"]
+
+
+class Assembly:
+    """Index maps and evaluators for one scene.  Holds no time-dependent state."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        net = scene.net
+        self.dim = dim = net.dim
+        self.n_nodes, self.n_links = net.n_nodes, net.n_links
+        self.taus, self.gammas = scene.arms
+        self.N = scene.n_arms
+        self.kernels = scene.kernels
+        a, b = net.links[:, 0], net.links[:, 1]
+        self.a, self.b = a, b
+        self.D = [np.ascontiguousarray(c) for c in (net.positions[b] - net.positions[a]).T]
+
+        n_dofs = self.n_nodes * dim
+        fixed = net.fixed.reshape(-1).copy()
+        direction = net.direction
+        axis = int(np.flatnonzero(direction)[0]) if scene.control == "displacement" else -1
+        prescribed = np.zeros(n_dofs, dtype=bool)
+        if axis >= 0:
+            prescribed[net.loaded * dim + axis] = True
+        self.prescribed_dofs = np.flatnonzero(prescribed)
+        self.prescribed_sign = float(direction[axis]) if axis >= 0 else 0.0
+        free = ~(fixed | prescribed)
+        self.free_dofs = np.flatnonzero(free)
+        self.n_free = int(self.free_dofs.size)
+        self.n_y = self.n_free + self.n_links * self.N
+        self.y_of_dof = np.full(n_dofs, -1, dtype=np.int64)
+        self.y_of_dof[self.free_dofs] = np.arange(self.n_free)
+        self.algebraic_idx = np.arange(self.n_free)
+
+        # Load vector per unit load value (force control) on free dofs.
+        fvec = np.zeros(n_dofs)
+        if scene.control == "force":
+            for c in range(dim):
+                fvec[net.loaded * dim + c] += direction[c]
+        self.force_vector = fvec[self.free_dofs]
+        # Response weights on full dofs (mean displacement or total reaction).
+        w = np.zeros(n_dofs)
+        for c in range(dim):
+            w[net.loaded * dim + c] = direction[c]
+        self.response_weights = w / (net.loaded.size if scene.control == "force" else 1.0)
+
+        # Link force r (n_links x dim, row-major) -> nodal force on every dof.
+        cols = np.arange(self.n_links * dim)
+        link_of = cols // dim
+        comp = cols % dim
+        rows = np.concatenate([b[link_of] * dim + comp, a[link_of] * dim + comp])
+        self.scatter_full = sps.csr_matrix(
+            (np.concatenate([np.ones(cols.size), -np.ones(cols.size)]),
+             (rows, np.concatenate([cols, cols]))), shape=(n_dofs, cols.size))
+        self.scatter_free = self.scatter_full[self.free_dofs]
+        self._build_jacobian_map()
+
+    # -- state -> link quantities ---------------------------------------------------
+    def displacements(self, y: np.ndarray, prescribed_value: float) -> np.ndarray:
+        """Full nodal displacement vector (``n_nodes * dim``) from ``y``."""
+        u = np.zeros(self.n_nodes * self.dim)
+        u[self.free_dofs] = y[: self.n_free]
+        if self.prescribed_dofs.size:
+            u[self.prescribed_dofs] = self.prescribed_sign * prescribed_value
+        return u
+
+    def link_args(self, u: np.ndarray, Q: np.ndarray) -> list[np.ndarray]:
+        """Kernel arguments ``(*d, *D, S)`` for all links."""
+        U = u.reshape(self.n_nodes, self.dim)
+        d = U[self.b] - U[self.a]
+        S = Q.sum(axis=-1) if self.N else np.zeros(self.n_links)
+        return [*d.T, *self.D, S]
+
+    def split(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return y[: self.n_free], y[self.n_free:].reshape(self.n_links, self.N)
+
+    # -- residual -------------------------------------------------------------------
+    def residual(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
+        """Fill ``out`` with ``R(y, y')`` at load value ``value``."""
+        _, Q = self.split(y)
+        sigma, *force = self.kernels.residual(*self.link_args(self.displacements(y, value), Q))
+        r = np.column_stack(force).reshape(-1)
+        nf = self.n_free
+        out[:nf] = self.scatter_free @ r
+        if self.scene.control == "force":
+            out[:nf] -= value * self.force_vector
+        if self.N:
+            _, Qp = self.split(yp)
+            out[nf:] = (self.taus * Qp + Q - self.gammas * sigma[:, None]).reshape(-1)
+
+    def equilibrium_residual(self, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
+        """``R_x`` for free displacements ``x`` at internal variables ``Q``."""
+        y = np.concatenate([x, Q.reshape(-1)])
+        _, *force = self.kernels.residual(*self.link_args(self.displacements(y, value), Q))
+        R = self.scatter_free @ np.column_stack(force).reshape(-1)
+        if self.scene.control == "force":
+            R -= value * self.force_vector
+        return R
+
+    # -- Jacobian -------------------------------------------------------------------
+    def _build_jacobian_map(self) -> None:
+        dim, nl, N, nf = self.dim, self.n_links, self.N, self.n_free
+        k = np.arange(nl)
+        ends = ((self.a, -1.0), (self.b, 1.0))
+        n_stiff = dim * dim
+        one_idx = (n_stiff + 2 * dim) * nl  # V = [dr/dd, dr/dS, dsigma/dd, 1, cj]
+        cj_idx = one_idx + 1
+        rows, cols, vidx, coef = [], [], [], []
+
+        def add(r, c, v, s):
+            keep = (r >= 0) & (c >= 0)
+            rows.append(r[keep]); cols.append(c[keep])
+            vidx.append(np.broadcast_to(v, r.shape)[keep])
+            coef.append(np.broadcast_to(s, r.shape)[keep])
+
+        for node_p, sp_ in ends:
+            for i in range(dim):
+                row_x = self.y_of_dof[node_p * dim + i]
+                for node_q, sq in ends:
+                    for j in range(dim):
+                        col_x = self.y_of_dof[node_q * dim + j]
+                        add(row_x, col_x, (i * dim + j) * nl + k, sp_ * sq)
+                for n in range(N):
+                    col_q = nf + k * N + n
+                    add(row_x, col_q, (n_stiff + i) * nl + k, sp_)
+                    add(col_q, row_x, (n_stiff + dim + i) * nl + k, -self.gammas[n] * sp_)
+        for n in range(N):
+            q = nf + k * N + n
+            add(q, q, np.full(nl, one_idx), 1.0)
+            add(q, q, np.full(nl, cj_idx), self.taus[n])
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        vidx, coef = np.concatenate(vidx), np.concatenate(coef)
+        key = cols * self.n_y + rows
+        uniq, inverse = np.unique(key, return_inverse=True)
+        self.nnz = int(uniq.size)
+        self.n_v = cj_idx + 1
+        self._scatter = sps.csr_matrix((coef, (inverse, vidx)), shape=(self.nnz, self.n_v))
+        self._cj_column = self._scatter[:, cj_idx].toarray().ravel()
+        pattern = sps.csc_matrix(
+            (np.ones(self.nnz), ((uniq % self.n_y), (uniq // self.n_y))),
+            shape=(self.n_y, self.n_y))
+        pattern.sort_indices()
+        pattern.indices = pattern.indices.astype(np.int32)  # int64 indices segfault IDA
+        pattern.indptr = pattern.indptr.astype(np.int32)
+        self.sparsity = pattern
+        self._csc_rows = pattern.indices
+        self._csc_indptr = pattern.indptr
+
+    def _kernel_vector(self, u: np.ndarray, Q: np.ndarray, cj: float) -> np.ndarray:
+        parts = self.kernels.jacobian(*self.link_args(u, Q))
+        return np.concatenate([np.ravel(p) for p in parts] + [np.array([1.0, cj])])
+
+    @cached_property
+    def _constant_data(self) -> np.ndarray:
+        """For constant kernels (linear strain): the Jacobian data at ``cj = 0``."""
+        u = np.zeros(self.n_nodes * self.dim)
+        return self._scatter @ self._kernel_vector(u, np.zeros((self.n_links, self.N)), 0.0)
+
+    def jacobian_data(self, y: np.ndarray, cj: float, value: float) -> np.ndarray:
+        """CSC data of ``dR/dy + cj dR/dy'`` in the order of :attr:`sparsity`."""
+        if self.kernels.constant_stiffness:
+            return self._constant_data + cj * self._cj_column
+        _, Q = self.split(y)
+        u = self.displacements(y, value)
+        return self._scatter @ self._kernel_vector(u, Q, cj)
+
+    def jacobian(self, y: np.ndarray, cj: float, value: float) -> sps.csc_matrix:
+        """The Jacobian as a scipy CSC matrix (for Newton solves and tests)."""
+        return sps.csc_matrix((self.jacobian_data(y, cj, value), self._csc_rows.copy(),
+                               self._csc_indptr.copy()), shape=(self.n_y, self.n_y))
+
+    # -- derived fields ---------------------------------------------------------------
+    def fields(self, Y: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:
+        """Displacement, strain, stress and response at each row of ``Y``."""
+        n_t = Y.shape[0]
+        U = np.empty((n_t, self.n_nodes * self.dim))
+        strain = np.empty((n_t, self.n_links))
+        stress = np.empty((n_t, self.n_links))
+        response = np.empty(n_t)
+        for i in range(n_t):
+            u = self.displacements(Y[i], values[i])
+            _, Q = self.split(Y[i])
+            args = self.link_args(u, Q)
+            (e,) = self.kernels.strain(*args)
+            sigma, *force = self.kernels.residual(*args)
+            U[i], strain[i], stress[i] = u, e, sigma - args[-1]
+            if self.scene.control == "force":
+                response[i] = self.response_weights @ u
+            else:
+                internal = self.scatter_full @ np.column_stack(force).reshape(-1)
+                response[i] = self.response_weights @ internal
+        return {"displacement": U.reshape(n_t, self.n_nodes, self.dim),
+                "strain": strain, "stress": stress, "response": response}

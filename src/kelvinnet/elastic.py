@@ -1,0 +1,103 @@
+"""Elastic laws: a stored energy ``W(e)`` per link, given as a sympy expression.
+
+The law is written in the symbols ``e`` (link strain) and ``K`` (the spectrum's
+instantaneous modulus ``K~``), so one law serves every spectrum; the elastic stress
+``sigma_e = W'(e)`` and its tangent are derived symbolically, never by hand.
+QLV requires ``W''(0) = K~`` so that the small-strain limit is the linear device.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import sympy as sp
+
+from ._checks import check_positive
+
+__all__ = ["ElasticLaw", "Quadratic", "Fung", "Energy", "elastic_law", "E", "K"]
+
+E = sp.Symbol("e", real=True)
+K = sp.Symbol("K", positive=True)
+
+
+@dataclass(frozen=True)
+class ElasticLaw:
+    """A stored energy ``W(e; K)``.
+
+    Parameters
+    ----------
+    energy : sympy.Expr
+        ``W`` in the symbols ``kelvinnet.elastic.E`` (``e``) and optionally
+        ``kelvinnet.elastic.K`` (``K``); no other free symbols.
+    name : str
+        Label used in summaries and file names.
+    """
+
+    energy: sp.Expr
+    name: str = "user"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.energy, sp.Expr):
+            raise ValueError(f"energy must be a sympy expression in e, got {self.energy!r}")
+        extra = self.energy.free_symbols - {E, K}
+        if extra:
+            raise ValueError(
+                f"energy may only use the symbols e and K, found {sorted(map(str, extra))}"
+            )
+        if E not in self.energy.free_symbols:
+            raise ValueError("energy must depend on the strain symbol e")
+
+    def stress(self) -> sp.Expr:
+        """``sigma_e(e) = dW/de``."""
+        return sp.diff(self.energy, E)
+
+    def for_modulus(self, modulus: float) -> sp.Expr:
+        """``W`` with ``K`` replaced by ``modulus``, checked against ``W''(0) = K~``."""
+        W = self.energy.subs(K, modulus)
+        stiffness0 = sp.diff(W, E, 2).subs(E, 0)
+        try:
+            stiffness0 = float(stiffness0)
+        except TypeError:
+            raise ValueError(f"energy {self.name}: W''(0) is not a number ({stiffness0})") from None
+        slope0 = float(sp.diff(W, E).subs(E, 0))
+        if abs(slope0) > 1e-12 * modulus:
+            raise ValueError(f"energy {self.name}: stress at zero strain must vanish, got {slope0}")
+        if abs(stiffness0 - modulus) > 1e-10 * modulus:
+            raise ValueError(
+                f"energy {self.name}: W''(0) = {stiffness0} must equal the spectrum's "
+                f"modulus {modulus} (quasi-linear viscoelasticity)"
+            )
+        return W
+
+
+def Quadratic() -> ElasticLaw:
+    """Linear elasticity, ``W = K e^2 / 2``."""
+    return ElasticLaw(K * E**2 / 2, name="quadratic")
+
+
+def Fung(b: float = 10.0) -> ElasticLaw:
+    """Fung's exponential stiffening, ``sigma_e = (K/b)(exp(b e) - 1)``, ``b > 0``."""
+    b = check_positive("b", b)
+    bs = sp.Float(b)
+    return ElasticLaw(K / bs**2 * (sp.exp(bs * E) - 1 - bs * E), name=f"fung(b={b:g})")
+
+
+def Energy(W: sp.Expr, name: str = "user") -> ElasticLaw:
+    """A user energy ``W(e)`` (sympy), optionally scaled by the symbol ``K``."""
+    return ElasticLaw(W, name=name)
+
+
+ENERGIES = {"quadratic": Quadratic, "fung": Fung}
+
+
+def elastic_law(energy) -> ElasticLaw:
+    """Resolve ``energy``: a registered name, an :class:`ElasticLaw`, or a sympy ``W(e)``."""
+    if isinstance(energy, ElasticLaw):
+        return energy
+    if isinstance(energy, str):
+        if energy not in ENERGIES:
+            raise ValueError(f"unknown energy {energy!r}; choose one of {sorted(ENERGIES)}")
+        return ENERGIES[energy]()
+    if isinstance(energy, sp.Expr):
+        return Energy(energy)
+    raise ValueError(f"energy must be a name, an ElasticLaw or a sympy expression, got {energy!r}")

@@ -1,0 +1,163 @@
+"""Load histories (force or prescribed displacement), smooth between declared breakpoints.
+
+Every load is right-continuous and ``0`` for ``t < 0``.  A load is described by its
+*pieces*: on ``[start, stop)`` it equals a smooth function given by a formula valid on
+the whole piece.  Solvers integrate one piece at a time and evaluate that piece's own
+formula, so the load branch is selected by phase, never by comparing ``t`` with a
+switching time (which an integrator stepping past ``t_off`` would get wrong).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ._checks import check_finite, check_positive
+
+__all__ = ["Load", "Piece", "Step", "OnOff", "Cosine", "Triangle"]
+
+
+@dataclass(frozen=True)
+class Piece:
+    """The load on ``[start, stop)``: ``value(t)`` and ``rate(t)`` (its derivative)."""
+
+    start: float
+    stop: float
+    value: Callable[[np.ndarray], np.ndarray]
+    rate: Callable[[np.ndarray], np.ndarray]
+
+
+def _constant(c: float) -> tuple[Callable, Callable]:
+    return (lambda t: np.full_like(np.asarray(t, dtype=float), c),
+            lambda t: np.zeros_like(np.asarray(t, dtype=float)))
+
+
+def _affine(t0: float, f0: float, slope: float) -> tuple[Callable, Callable]:
+    return (lambda t: f0 + slope * (np.asarray(t, dtype=float) - t0),
+            lambda t: np.full_like(np.asarray(t, dtype=float), slope))
+
+
+class Load:
+    """Base class: subclasses define :meth:`_pieces` on ``[0, inf)``."""
+
+    amplitude: float
+
+    def _pieces(self, t_end: float) -> list[tuple[float, Callable, Callable]]:
+        """``(start, value, rate)`` per piece, starts increasing from 0."""
+        raise NotImplementedError
+
+    def pieces(self, t_end: float) -> list[Piece]:
+        """The pieces that cover ``[0, t_end]``, clipped to it."""
+        raw = [p for p in self._pieces(t_end) if p[0] < t_end]
+        out = []
+        for i, (start, value, rate) in enumerate(raw):
+            stop = raw[i + 1][0] if i + 1 < len(raw) else t_end
+            out.append(Piece(float(start), float(stop), value, rate))
+        return out
+
+    def breakpoints(self, t_end: float) -> np.ndarray:
+        """Times in ``(0, t_end)`` where the load jumps or has a kink."""
+        return np.array([p.start for p in self.pieces(t_end)[1:]])
+
+    def __call__(self, t: np.ndarray | float) -> np.ndarray:
+        """Right-continuous load value at ``t`` (for plots and references)."""
+        t = np.asarray(t, dtype=float)
+        t_end = float(np.max(t)) + 1.0 if t.size else 1.0
+        out = np.zeros_like(t)
+        for p in self.pieces(t_end):
+            mask = (t >= p.start) & (t < p.stop)
+            out[mask] = p.value(t[mask])
+        return out
+
+    @property
+    def peak(self) -> float:
+        """An upper bound of ``|load|``, used to scale absolute tolerances."""
+        return abs(self.amplitude)
+
+
+@dataclass(frozen=True)
+class Step(Load):
+    """``amplitude`` for ``t >= t_on``."""
+
+    amplitude: float
+    t_on: float = 0.0
+
+    def __post_init__(self):
+        check_finite("amplitude", self.amplitude)
+        if check_finite("t_on", self.t_on) < 0:
+            raise ValueError(f"t_on must be >= 0, got {self.t_on!r}")
+
+    def _pieces(self, t_end):
+        on = (self.t_on, *_constant(self.amplitude))
+        return [on] if self.t_on == 0 else [(0.0, *_constant(0.0)), on]
+
+
+@dataclass(frozen=True)
+class OnOff(Load):
+    """``amplitude`` for ``t_on <= t < t_off``, zero otherwise (creep and recovery)."""
+
+    amplitude: float
+    t_on: float
+    t_off: float
+
+    def __post_init__(self):
+        check_finite("amplitude", self.amplitude)
+        if check_finite("t_on", self.t_on) < 0:
+            raise ValueError(f"t_on must be >= 0, got {self.t_on!r}")
+        if check_finite("t_off", self.t_off) <= self.t_on:
+            raise ValueError(f"t_off must be > t_on, got t_on={self.t_on}, t_off={self.t_off}")
+
+    def _pieces(self, t_end):
+        pieces = [] if self.t_on == 0 else [(0.0, *_constant(0.0))]
+        return pieces + [(self.t_on, *_constant(self.amplitude)), (self.t_off, *_constant(0.0))]
+
+
+@dataclass(frozen=True)
+class Cosine(Load):
+    """``amplitude * cos(omega t)`` for ``t >= 0`` (a jump to ``amplitude`` at 0)."""
+
+    amplitude: float
+    omega: float
+
+    def __post_init__(self):
+        check_finite("amplitude", self.amplitude)
+        check_positive("omega", self.omega)
+
+    def _pieces(self, t_end):
+        A, w = self.amplitude, self.omega
+        return [(0.0, lambda t: A * np.cos(w * np.asarray(t, dtype=float)),
+                 lambda t: -A * w * np.sin(w * np.asarray(t, dtype=float)))]
+
+
+@dataclass(frozen=True)
+class Triangle(Load):
+    """Zero-mean triangle wave with slopes ``+-slope``: up from 0 for a quarter period,
+    down to ``-peak``, back up to 0 at ``period``; ``peak = slope * period / 4``.
+
+    The paper's hysteresis uses ``slope = 1 / (2 pi)``.
+    """
+
+    slope: float
+    period: float
+
+    def __post_init__(self):
+        if check_finite("slope", self.slope) == 0:
+            raise ValueError("slope must be non-zero")
+        check_positive("period", self.period)
+
+    @property
+    def amplitude(self) -> float:  # the peak value
+        return self.slope * self.period / 4
+
+    def _pieces(self, t_end):
+        q, A, s = self.period / 4, self.amplitude, self.slope
+        pieces = [(0.0, *_affine(0.0, 0.0, s))]
+        k = 0
+        while (2 * k + 1) * q < t_end:
+            t0 = (2 * k + 1) * q
+            sign = -1.0 if k % 2 == 0 else 1.0
+            pieces.append((t0, *_affine(t0, -sign * A, sign * s)))
+            k += 1
+        return pieces

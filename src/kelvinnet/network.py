@@ -1,0 +1,149 @@
+"""Networks of modified Kelvin devices: nodes, links, supports and loaded nodes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._checks import check_finite_array
+
+__all__ = ["Network", "device", "chain", "lattice"]
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """An immutable network: every link is one modified Kelvin device.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n_nodes, dim)
+        Reference positions ``X`` (``dim`` is 1 or 2).
+    links : array_like of int, shape (n_links, 2)
+        Node pairs ``(a, b)``; the reference length is ``|X_b - X_a|``.
+    fixed : array_like of bool, shape (n_nodes, dim)
+        Clamped degrees of freedom (zero displacement).
+    loaded : array_like of int
+        Nodes that carry the load (the same force, or displacement, on each).
+    direction : array_like, shape (dim,)
+        Unit direction of the load.
+    name : str
+        Label for summaries.
+    """
+
+    positions: np.ndarray
+    links: np.ndarray
+    fixed: np.ndarray
+    loaded: np.ndarray
+    direction: np.ndarray
+    name: str = "network"
+
+    def __post_init__(self) -> None:
+        X = check_finite_array("positions", self.positions)
+        if X.ndim == 1:
+            X = X[:, None]
+        if X.ndim != 2 or X.shape[1] not in (1, 2):
+            raise ValueError(f"positions must have shape (n_nodes, 1 or 2), got {X.shape}")
+        n, dim = X.shape
+        links = np.asarray(self.links)
+        if links.ndim != 2 or links.shape[1] != 2 or links.shape[0] == 0:
+            raise ValueError(f"links must have shape (n_links, 2) with n_links >= 1, got {links.shape}")
+        if not np.issubdtype(links.dtype, np.integer):
+            raise ValueError("links must hold integer node indices")
+        links = links.astype(np.int64)
+        if links.min() < 0 or links.max() >= n:
+            raise ValueError(f"links refer to nodes outside 0..{n - 1}")
+        if np.any(links[:, 0] == links[:, 1]):
+            raise ValueError("links must join two different nodes")
+        lengths = np.linalg.norm(X[links[:, 1]] - X[links[:, 0]], axis=1)
+        if np.any(lengths <= 0):
+            raise ValueError("links must have positive reference length (coincident nodes)")
+        fixed = np.asarray(self.fixed, dtype=bool)
+        if fixed.shape != (n, dim):
+            raise ValueError(f"fixed must have shape {(n, dim)}, got {fixed.shape}")
+        linked = np.zeros(n, dtype=bool)
+        linked[links.ravel()] = True
+        if not linked.all():
+            raise ValueError(f"nodes with no link: {np.flatnonzero(~linked).tolist()}")
+        if not fixed.any():
+            raise ValueError("the network has no clamped node: rigid-body motion is unconstrained")
+        loaded = np.unique(np.atleast_1d(np.asarray(self.loaded, dtype=np.int64)))
+        if loaded.size == 0 or loaded.min() < 0 or loaded.max() >= n:
+            raise ValueError("loaded must list at least one node index of the network")
+        direction = check_finite_array("direction", self.direction).reshape(-1)
+        if direction.shape != (dim,) or not np.isclose(np.linalg.norm(direction), 1.0):
+            raise ValueError(f"direction must be a unit vector of length {dim}")
+        if np.any(fixed[loaded] & (direction != 0)):
+            raise ValueError("a loaded node is clamped along the load direction")
+        for field, value in (("positions", X), ("links", links), ("fixed", fixed),
+                             ("loaded", loaded), ("direction", direction)):
+            object.__setattr__(self, field, _frozen(value))
+
+    @property
+    def dim(self) -> int:
+        return int(self.positions.shape[1])
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def n_links(self) -> int:
+        return int(self.links.shape[0])
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Reference link lengths ``L_k``."""
+        return np.linalg.norm(self.positions[self.links[:, 1]] - self.positions[self.links[:, 0]], axis=1)
+
+    def __repr__(self) -> str:
+        return f"Network({self.name}: {self.n_nodes} nodes, {self.n_links} links, dim {self.dim})"
+
+
+def device() -> Network:
+    """One modified Kelvin device in 1-D: node 0 clamped, node 1 loaded, ``L = 1``."""
+    return chain(1, name="device")
+
+
+def chain(n: int, name: str | None = None) -> Network:
+    """``n`` devices in series along x, unit length each; node 0 clamped, node n loaded."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    X = np.arange(n + 1, dtype=float)[:, None]
+    links = np.column_stack([np.arange(n), np.arange(1, n + 1)])
+    fixed = np.zeros((n + 1, 1), dtype=bool)
+    fixed[0] = True
+    return Network(X, links, fixed, [n], [1.0], name=name or f"chain({n})")
+
+
+def lattice(nx: int, ny: int) -> Network:
+    """The paper's ``nx * ny`` lattice with six neighbours per node.
+
+    Node ``i = ix + nx*iy`` sits at ``(ix, iy)`` and links to ``i+1``, ``i+nx`` and
+    ``i+nx+1`` (so each cell has one diagonal of length ``sqrt(2)``).  The bottom row is
+    clamped in x and y; the top row is loaded along +y, the same force on each node.
+    """
+    for label, v in (("nx", nx), ("ny", ny)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
+            raise ValueError(f"{label} must be an integer >= 2, got {v!r}")
+    ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
+    ix, iy = ix.ravel(), iy.ravel()
+    node = ix + nx * iy
+    X = np.column_stack([ix, iy]).astype(float)
+    right = ix < nx - 1
+    up = iy < ny - 1
+    links = np.concatenate([
+        np.column_stack([node[right], node[right] + 1]),
+        np.column_stack([node[up], node[up] + nx]),
+        np.column_stack([node[right & up], node[right & up] + nx + 1]),
+    ])
+    fixed = np.zeros((nx * ny, 2), dtype=bool)
+    fixed[iy == 0] = True
+    loaded = node[iy == ny - 1]
+    return Network(X, links, fixed, loaded, [0.0, 1.0], name=f"lattice({nx}x{ny})")

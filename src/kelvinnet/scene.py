@@ -1,0 +1,103 @@
+"""A scene: network + spectrum + load + constitutive choices, validated and immutable.
+
+A scene carries only what it needs: ``dim`` follows the network (1-D scenes carry
+scalars), linear strain has no geometric stiffness (its kernels are constant and the
+Jacobian is assembled once), and a spectrum with no active arm carries no internal
+variables at all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from ._checks import check_choice, check_positive
+from .elastic import ElasticLaw, elastic_law
+from .loads import Load
+from .network import Network
+from .spectrum import Prony
+from .strain import STRAINS
+from .symbolic import LinkKernels, link_kernels
+
+__all__ = ["Scene", "CONTROLS"]
+
+CONTROLS = ("force", "displacement")
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """What to simulate.
+
+    Parameters
+    ----------
+    net : Network
+        The network (``kn.device()``, ``kn.chain(n)``, ``kn.lattice(nx, ny)``).
+    spec : Prony
+        The relaxation spectrum shared by every link.
+    load : Load
+        Force per loaded node (``control="force"``) or prescribed displacement of the
+        loaded nodes along the load direction (``control="displacement"``).
+    strain : {"linear", "green", "stretch"}
+    energy : {"quadratic", "fung"} or ElasticLaw or sympy.Expr
+        Stored energy ``W(e)``; ``W''(0)`` must equal ``spec.modulus``.
+    control : {"force", "displacement"}
+    t_end : float
+        End of the simulated interval ``[0, t_end]``.
+    """
+
+    net: Network
+    spec: Prony
+    load: Load
+    strain: str = "linear"
+    energy: str | ElasticLaw = "quadratic"
+    control: str = "force"
+    t_end: float = 80.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.net, Network):
+            raise ValueError(f"net must be a Network, got {type(self.net).__name__}")
+        if not isinstance(self.spec, Prony):
+            raise ValueError(f"spec must be a Prony spectrum, got {type(self.spec).__name__}")
+        if not isinstance(self.load, Load):
+            raise ValueError(f"load must be a Load (Step, OnOff, Cosine, Triangle), got {self.load!r}")
+        check_choice("strain", self.strain, STRAINS)
+        check_choice("control", self.control, CONTROLS)
+        object.__setattr__(self, "energy", elastic_law(self.energy))
+        object.__setattr__(self, "t_end", check_positive("t_end", self.t_end))
+        if self.control == "displacement":
+            axis = np.flatnonzero(self.net.direction)
+            if axis.size != 1:
+                raise ValueError("control='displacement' needs a load direction along one axis")
+        # Derive (and validate W''(0) = K~) now, before any solve.
+        self.kernels  # noqa: B018
+
+    # -- what the scene needs -----------------------------------------------------
+    @property
+    def dim(self) -> int:
+        return self.net.dim
+
+    @cached_property
+    def arms(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(taus, gammas)`` of the arms that carry stress (``gamma_n > 0``)."""
+        active = self.spec.gammas > 0
+        return self.spec.taus[active], self.spec.gammas[active]
+
+    @property
+    def n_arms(self) -> int:
+        """Internal variables per link (0 for a purely elastic scene)."""
+        return int(self.arms[0].size)
+
+    @property
+    def geometric(self) -> bool:
+        """Whether the tangent carries geometric stiffness (strain not linear)."""
+        return self.strain != "linear"
+
+    @cached_property
+    def kernels(self) -> LinkKernels:
+        return link_kernels(self.strain, self.energy, self.spec.modulus, self.dim)
+
+    def summary(self) -> str:
+        return (f"{self.net!r}, {self.spec.n_arms} arms, strain={self.strain}, "
+                f"energy={self.energy.name}, control={self.control}, t_end={self.t_end:g}")

@@ -1,0 +1,83 @@
+"""The result of a solve: output times, the response, nodal and link fields, counters."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Solution", "SolverError"]
+
+
+class SolverError(RuntimeError):
+    """A solver could not continue; the message names the time reached and the cause."""
+
+    def __init__(self, message: str, t: float):
+        super().__init__(message)
+        self.t = t
+
+
+@dataclass(frozen=True, eq=False)
+class Solution:
+    """Output of :func:`kelvinnet.solve`.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n_t,)
+        Output times.
+    response : ndarray, shape (n_t,)
+        Force control: mean displacement of the loaded nodes along the load direction.
+        Displacement control: total reaction force on the loaded nodes along it.
+    displacement : ndarray, shape (n_t, n_nodes, dim)
+    strain, stress : ndarray, shape (n_t, n_links)
+        Link strain ``e`` and link stress ``s = sigma_e(e) - sum_n Q_n``.
+    load : ndarray, shape (n_t,)
+        The load value at each output time (right limit at a breakpoint).
+    stats : dict
+        Counters: ``steps``, ``residual_evals``, ``jacobian_evals``, ``restarts``,
+        ``wall_time`` (s), and solver-specific ones.
+    method : str
+    """
+
+    t: np.ndarray
+    response: np.ndarray
+    displacement: np.ndarray
+    strain: np.ndarray
+    stress: np.ndarray
+    load: np.ndarray
+    stats: dict = field(default_factory=dict)
+    method: str = ""
+    scene_summary: str = ""
+
+    def save(self, path: str | Path) -> tuple[Path, Path]:
+        """Write ``<path>.npz`` (every field) and ``<path>.csv`` (t, load, response).
+
+        Both are written to temporary names first and moved into place, so a
+        half-written file never sits under the final name.
+        """
+        path = Path(path)
+        base = path.with_suffix("") if path.suffix in (".npz", ".csv") else path
+        base.parent.mkdir(parents=True, exist_ok=True)
+        npz, csv = base.with_suffix(".npz"), base.with_suffix(".csv")
+        tmp_npz = npz.with_name(npz.name + ".part.npz")
+        tmp_csv = csv.with_name(csv.name + ".part")
+        np.savez_compressed(tmp_npz, t=self.t, response=self.response, load=self.load,
+                            displacement=self.displacement, strain=self.strain,
+                            stress=self.stress, method=self.method,
+                            scene=self.scene_summary, stats=json.dumps(self.stats))
+        header = f"# kelvinnet {self.method}: {self.scene_summary}\nt,load,response"
+        np.savetxt(tmp_csv, np.column_stack([self.t, self.load, self.response]),
+                   delimiter=",", header=header, comments="", fmt="%.17g")
+        tmp_npz.replace(npz)
+        tmp_csv.replace(csv)
+        return npz, csv
+
+    @staticmethod
+    def load_npz(path: str | Path) -> dict:
+        """Read back what :meth:`save` wrote (as a dict of arrays and ``stats``)."""
+        with np.load(Path(path), allow_pickle=False) as f:
+            out = {k: f[k] for k in f.files}
+        out["stats"] = json.loads(str(out["stats"]))
+        return out

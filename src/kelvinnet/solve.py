@@ -1,0 +1,91 @@
+"""``kelvinnet.solve``: the method registry and the argument checks done before any work."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ._checks import check_finite_array, check_positive
+from .scene import Scene
+from .solution import Solution
+
+__all__ = ["solve", "METHODS", "register_method", "default_t_eval"]
+
+#: name -> callable(scene, t_eval, rtol, atol, **options) -> Solution
+METHODS: dict[str, Callable[..., Solution]] = {}
+
+
+def register_method(name: str, fn: Callable[..., Solution]) -> None:
+    METHODS[name] = fn
+
+
+def default_t_eval(scene: Scene, n: int = 401) -> np.ndarray:
+    """Uniform output times on ``[0, t_end]``."""
+    return np.linspace(0.0, scene.t_end, n)
+
+
+def check_t_eval(scene: Scene, t_eval) -> np.ndarray:
+    if t_eval is None:
+        return default_t_eval(scene)
+    t = check_finite_array("t_eval", t_eval)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError("t_eval must be a non-empty one-dimensional array")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("t_eval must be strictly increasing")
+    if t[0] < 0 or t[-1] > scene.t_end:
+        raise ValueError(f"t_eval must lie in [0, t_end={scene.t_end:g}], "
+                         f"got [{t[0]:g}, {t[-1]:g}]")
+    return t
+
+
+def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | None = None,
+          t_eval=None, **options) -> Solution:
+    """Simulate ``scene``.
+
+    Parameters
+    ----------
+    scene : Scene
+    method : str
+        ``"ida"`` (SUNDIALS IDA on the internal-variable DAE) or ``"volterra"``
+        (extended-trapezoid Volterra reference, needs ``dt=``); see ``METHODS``.
+    rtol : float
+        Relative tolerance (adaptive methods).
+    atol : float, optional
+        Absolute tolerance; ``None`` scales ``rtol`` by the scene's own magnitudes.
+    t_eval : array_like, optional
+        Strictly increasing output times in ``[0, t_end]``; default 401 uniform times.
+        An output at a load breakpoint reports the right limit (after the jump).
+    **options
+        Method-specific options (``dt`` for ``"volterra"``), checked by the method.
+
+    Returns
+    -------
+    Solution
+
+    Raises
+    ------
+    ValueError
+        Bad arguments, before any work starts.
+    SolverError
+        The integrator failed; the message names the time reached and the cause.
+    """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene must be a kelvinnet.Scene, got {type(scene).__name__}")
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
+    rtol = check_positive("rtol", rtol)
+    if atol is not None:
+        atol = check_positive("atol", atol)
+    t = check_t_eval(scene, t_eval)
+    return METHODS[method](scene, t, rtol, atol, **options)
+
+
+def _ida(scene, t_eval, rtol, atol, **options):
+    if options:
+        raise ValueError(f"method 'ida' takes no options {sorted(options)}")
+    from .solvers.ida import solve_ida
+    return solve_ida(scene, t_eval, rtol, atol)
+
+
+register_method("ida", _ida)

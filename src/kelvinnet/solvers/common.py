@@ -1,0 +1,110 @@
+"""Pieces shared by the solvers: static equilibrium by Newton, tolerance scales,
+and the split of output times over load pieces."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from ..assembly import Assembly
+from ..loads import Piece
+from ..solution import SolverError
+
+__all__ = ["equilibrium", "tolerance_scales", "outputs_per_piece", "NewtonStats"]
+
+
+@dataclass
+class NewtonStats:
+    solves: int = 0
+    iterations: int = 0
+    factorizations: int = 0
+
+
+def stiffness(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
+    """Tangent stiffness ``dR_x/dx`` (CSC) at ``(x, Q)``."""
+    y = np.concatenate([x, Q.reshape(-1)])
+    nf = asm.n_free
+    return asm.jacobian(y, 0.0, value)[:nf, :nf].tocsc()
+
+
+def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: float,
+                stats: NewtonStats | None = None, max_iter: int = 50) -> np.ndarray:
+    """Solve ``R_x(x; Q, value) = 0`` for the free displacements by damped Newton.
+
+    Converged when the Newton update is below ``1e-13`` of the displacement scale
+    (after the residual has stopped falling), i.e. at round-off for the problem size.
+    Raises :class:`SolverError` naming ``t`` and the residual norm on failure.
+    """
+    x = np.array(x0, dtype=float)
+    R = asm.equilibrium_residual(x, Q, value)
+    norm = np.linalg.norm(R, np.inf)
+    for it in range(1, max_iter + 1):
+        try:
+            lu = spla.splu(stiffness(asm, x, Q, value))
+        except RuntimeError as exc:  # exactly singular tangent
+            raise SolverError(f"Newton at t={t:.6g}: singular tangent stiffness ({exc}); "
+                              f"residual norm {norm:.3e}", t) from None
+        if stats is not None:
+            stats.iterations += 1
+            stats.factorizations += 1
+        dx = lu.solve(-R)
+        if not np.all(np.isfinite(dx)):
+            raise SolverError(f"Newton at t={t:.6g}: non-finite update; residual norm {norm:.3e}", t)
+        lam = 1.0
+        while True:  # backtracking keeps large load jumps on nonlinear laws in range
+            x_new = x + lam * dx
+            R_new = asm.equilibrium_residual(x_new, Q, value)
+            norm_new = np.linalg.norm(R_new, np.inf)
+            if np.isfinite(norm_new) and (norm_new <= (1 - 1e-4 * lam) * norm or lam < 1e-3):
+                break
+            lam *= 0.5
+        x, R, norm_prev, norm = x_new, R_new, norm, norm_new
+        scale = max(np.linalg.norm(x, np.inf), 1e-300)
+        if lam == 1.0 and np.linalg.norm(dx, np.inf) <= 1e-13 * scale:
+            break
+        if norm == 0.0:
+            break
+    else:
+        raise SolverError(f"Newton at t={t:.6g} did not converge in {max_iter} iterations; "
+                          f"residual norm {norm:.3e}", t)
+    if stats is not None:
+        stats.solves += 1
+    return x
+
+
+def linear_response(asm: Assembly, value: float) -> np.ndarray:
+    """Full displacement of the instantaneous linearised response to load ``value``."""
+    Q = np.zeros((asm.n_links, asm.N))
+    x0 = np.zeros(asm.n_free)
+    R = asm.equilibrium_residual(x0, Q, value)
+    x = spla.splu(stiffness(asm, x0, Q, value)).solve(-R) if asm.n_free else x0
+    return asm.displacements(np.concatenate([x, Q.reshape(-1)]), value)
+
+
+def tolerance_scales(asm: Assembly) -> tuple[float, np.ndarray]:
+    """Typical magnitudes ``(displacement, Q per arm)`` for absolute tolerances.
+
+    Taken from the instantaneous linear response to the load's peak, so that
+    ``atol = rtol * scale`` asks for the same relative accuracy whatever the units.
+    """
+    peak = asm.scene.load.peak
+    u = linear_response(asm, peak)
+    y = np.concatenate([u[asm.free_dofs], np.zeros(asm.n_links * asm.N)])
+    _, Q = asm.split(y)
+    (e,) = asm.kernels.strain(*asm.link_args(u, Q))
+    u_scale = float(np.max(np.abs(u))) or 1.0
+    e_scale = float(np.max(np.abs(e))) or 1.0
+    return u_scale, asm.gammas * asm.scene.spec.modulus * e_scale
+
+
+def outputs_per_piece(pieces: list[Piece], t_eval: np.ndarray) -> list[np.ndarray]:
+    """Indices of ``t_eval`` owned by each piece: ``start <= t < stop``, the last
+    piece also owning ``t_end``.  An output at a breakpoint reports the right limit."""
+    owned = []
+    for i, p in enumerate(pieces):
+        last = i == len(pieces) - 1
+        mask = (t_eval >= p.start) & ((t_eval <= p.stop) if last else (t_eval < p.stop))
+        owned.append(np.flatnonzero(mask))
+    return owned

@@ -1,0 +1,171 @@
+"""SUNDIALS IDA (scikit-sundae) on the internal-variable DAE.
+
+The DAE is integrated one load piece at a time.  IDA's error test includes the
+algebraic displacements and cannot be switched off, so stepping across a jump or a
+kink would cost a cascade of failed steps and an inaccurate state: instead every
+piece ends with ``tstop`` at its breakpoint, and the next piece restarts from a
+consistent state: ``Q`` carried over (it cannot jump), ``x(t+)`` from a Newton
+solve of the equilibrium under the new piece's load, ``Q'`` from its ODE and
+``x'`` from the differentiated equilibrium.
+
+IDA runs in one-step mode so that steps can be counted (scikit-sundae exposes only
+``nfev`` and ``njev``); output times are filled by IDA's own interpolant
+(a normal-mode call to a time inside the last step does not step).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse.linalg as spla
+import warnings
+
+import sksundae as sun
+
+from ..assembly import Assembly
+from ..loads import Piece
+from ..scene import Scene
+from ..solution import Solution, SolverError
+from .common import NewtonStats, equilibrium, outputs_per_piece, stiffness, tolerance_scales
+
+__all__ = ["solve_ida"]
+
+_TSTOP_RETURN = 1
+
+
+def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
+                      t: float) -> np.ndarray:
+    """``y'`` consistent with the equilibrium at ``(t, x, Q)``."""
+    value = float(piece.value(t))
+    y = np.concatenate([x, Q.reshape(-1)])
+    sigma, *_ = asm.kernels.residual(*asm.link_args(asm.displacements(y, value), Q))
+    Qp = (asm.gammas * sigma[:, None] - Q) / asm.taus
+    # d/dt R_x(x(t), Q(t), value(t)) = 0  =>  K x' = -(dR_x/dQ Q' + dR_x/dvalue value').
+    # The right side is the derivative along (Q', value'), taken by a central difference:
+    # it seeds IDA's predictor only and never enters the solution's accuracy.
+    rate = float(piece.rate(t))
+    h = 1e-6
+    Rp = asm.equilibrium_residual(x, Q + h * Qp, value + h * rate)
+    Rm = asm.equilibrium_residual(x, Q - h * Qp, value - h * rate)
+    xp = spla.splu(stiffness(asm, x, Q, value)).solve(-(Rp - Rm) / (2 * h))
+    return np.concatenate([xp, Qp.reshape(-1)])
+
+
+def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None) -> Solution:
+    """Integrate ``scene`` with IDA (sparse SuperLU_MT, analytic sparse Jacobian).
+
+    Parameters
+    ----------
+    scene : Scene
+    t_eval : ndarray
+        Sorted output times in ``[0, scene.t_end]``.
+    rtol : float
+        Relative tolerance.
+    atol : float or None
+        Absolute tolerance; ``None`` scales ``rtol`` by the instantaneous linear
+        response to the load's peak (displacements and each arm's ``Q`` separately).
+    """
+    wall0 = time.perf_counter()
+    asm = Assembly(scene)
+    if asm.N == 0:
+        return _solve_static(asm, t_eval, wall0)
+    pieces = scene.load.pieces(scene.t_end)
+    owned = outputs_per_piece(pieces, t_eval)
+    if atol is None:
+        u_scale, q_scale = tolerance_scales(asm)
+        atol_vec = np.concatenate([np.full(asm.n_free, rtol * u_scale),
+                                   np.tile(rtol * q_scale, asm.n_links)])
+    else:
+        atol_vec = np.full(asm.n_y, float(atol))
+
+    current: list[Piece] = [pieces[0]]
+
+    def resfn(t, y, yp, res):
+        asm.residual(y, yp, float(current[0].value(t)), res)
+
+    def jacfn(t, y, yp, res, cj, JJ):
+        JJ[:] = asm.jacobian_data(y, cj, float(current[0].value(t)))
+
+    with warnings.catch_warnings():
+        # scikit-sundae always warns that its own sparse approximation is unused
+        # when jacfn is given; that is the intent here.
+        warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
+        solver = sun.ida.IDA(
+            resfn, jacfn=jacfn, linsolver="sparse", sparsity=asm.sparsity,
+            rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
+            max_num_steps=100_000,
+        )
+    Y = np.empty((t_eval.size, asm.n_y))
+    values = np.empty(t_eval.size)
+    newton = NewtonStats()
+    steps = nfev = njev = 0
+    x = np.zeros(asm.n_free)
+    Q = np.zeros((asm.n_links, asm.N))
+    for piece, idx in zip(pieces, owned):
+        current[0] = piece
+        t0, t1 = piece.start, piece.stop
+        x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, newton)
+        y0 = np.concatenate([x, Q.reshape(-1)])
+        yp0 = _consistent_rates(asm, x, Q, piece, t0)
+        solver.init_step(t0, y0, yp0)
+        pending = list(idx)
+        while pending and t_eval[pending[0]] <= t0:  # outputs at the piece start
+            Y[pending.pop(0)] = y0
+        t_now = t0
+        while t_now < t1:
+            r = solver.step(t1, method="onestep", tstop=t1)
+            if not r.success:
+                raise SolverError(f"IDA failed at t={r.t:.9g} (piece {t0:g}..{t1:g}): "
+                                  f"{r.message}", float(r.t))
+            t_new = t1 if r.status == _TSTOP_RETURN else float(r.t)
+            # After an interpolated output IDA first hands back the step it already
+            # took (tretlast < tn); only a later time is a new step.
+            steps += t_new > t_now
+            t_now = t_new
+            last_y = r.y
+            while pending and t_eval[pending[0]] <= t_now:
+                k = pending.pop(0)
+                if t_eval[k] == t_now:
+                    Y[k] = last_y
+                else:
+                    ri = solver.step(float(t_eval[k]), method="normal")
+                    if not ri.success:
+                        raise SolverError(f"IDA interpolation failed at t={t_eval[k]:.9g}: "
+                                          f"{ri.message}", float(t_eval[k]))
+                    Y[k] = ri.y
+        nfev += r.nfev
+        njev += r.njev
+        values[idx] = piece.value(t_eval[idx])
+        x, Qflat = last_y[: asm.n_free], last_y[asm.n_free:]
+        Q = Qflat.reshape(asm.n_links, asm.N).copy()
+    fields = asm.fields(Y, values)
+    stats = {
+        "steps": steps, "residual_evals": nfev, "jacobian_evals": njev,
+        "restarts": len(pieces) - 1, "newton_iterations": newton.iterations,
+        "unknowns": asm.n_y, "jacobian_nnz": asm.nnz,
+        "wall_time": time.perf_counter() - wall0,
+    }
+    return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
+                    scene_summary=scene.summary(), **fields)
+
+
+def _solve_static(asm: Assembly, t_eval: np.ndarray, wall0: float) -> Solution:
+    """A purely elastic scene has no memory: equilibrium at each output time."""
+    scene = asm.scene
+    pieces = scene.load.pieces(scene.t_end)
+    newton = NewtonStats()
+    Y = np.empty((t_eval.size, asm.n_y))
+    values = np.empty(t_eval.size)
+    x = np.zeros(asm.n_free)
+    Q = np.zeros((asm.n_links, 0))
+    for piece, idx in zip(pieces, outputs_per_piece(pieces, t_eval)):
+        for k in idx:
+            values[k] = piece.value(t_eval[k])
+            x = equilibrium(asm, x, Q, values[k], float(t_eval[k]), newton)
+            Y[k] = x
+    stats = {"steps": 0, "residual_evals": 0, "jacobian_evals": newton.factorizations,
+             "restarts": 0, "newton_iterations": newton.iterations, "unknowns": asm.n_y,
+             "static": True, "wall_time": time.perf_counter() - wall0}
+    return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
+                    scene_summary=scene.summary(), **asm.fields(Y, values))

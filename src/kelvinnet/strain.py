@@ -1,0 +1,42 @@
+"""Link strain measures as sympy expressions of the relative displacement.
+
+For a link from node ``a`` to node ``b`` with reference vector ``D = X_b - X_a``
+(length ``L``) and relative displacement ``d = u_b - u_a``:
+
+- ``linear``  (small strain, the paper's "pre-set linear"): ``e = D.d / L^2``
+- ``green``   (the paper's "pre-set quadratic"):           ``e = (|D + d|^2 - L^2) / (2 L^2)``
+- ``stretch``:                                               ``e = |D + d| / L - 1``
+"""
+
+from __future__ import annotations
+
+import sympy as sp
+
+__all__ = ["STRAINS", "strain_expression", "link_symbols"]
+
+STRAINS = ("linear", "green", "stretch")
+
+
+def link_symbols(dim: int) -> tuple[tuple[sp.Symbol, ...], tuple[sp.Symbol, ...]]:
+    """Symbols ``(d_0.., D_0..)`` for one link in ``dim`` dimensions."""
+    d = sp.symbols(f"d0:{dim}", real=True)
+    D = sp.symbols(f"D0:{dim}", real=True)
+    return d, D
+
+
+def strain_expression(measure: str, dim: int) -> sp.Expr:
+    """The strain ``e(d; D)`` of one link; ``L^2 = D.D``."""
+    d, D = link_symbols(dim)
+    L2 = sum(Di**2 for Di in D)
+    if measure == "linear":
+        return sum(Di * di for Di, di in zip(D, d)) / L2
+    current2 = sum((Di + di) ** 2 for Di, di in zip(D, d))
+    if measure == "green":
+        return (current2 - L2) / (2 * L2)
+    if measure == "stretch":
+        return sp.sqrt(current2 / L2) - 1
+    raise ValueError(f"unknown strain {measure!r}; choose one of {list(STRAINS)}")
+
+def is_linear(measure: str) -> bool:
+    """Linear strain has no geometric stiffness: ``d^2 e / d d^2 = 0``."""
+    return measure == "linear"
