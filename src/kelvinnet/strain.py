@@ -34,7 +34,9 @@ def strain_expression(measure: str, dim: int) -> sp.Expr:
     if measure == "green":
         return (current2 - L2) / (2 * L2)
     if measure == "stretch":
-        return sp.sqrt(current2 / L2) - 1
+        # Expanded so that sympy does not rewrite sqrt(x**2) as Abs(x) in 1-D, whose
+        # derivative would carry sign() and DiracDelta terms.
+        return sp.sqrt(sp.expand(current2) / L2) - 1
     raise ValueError(f"unknown strain {measure!r}; choose one of {list(STRAINS)}")
 
 def is_linear(measure: str) -> bool:

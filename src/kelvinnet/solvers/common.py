@@ -40,6 +40,10 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
     x = np.array(x0, dtype=float)
     R = asm.equilibrium_residual(x, Q, value)
     norm = np.linalg.norm(R, np.inf)
+    # Absolute floors: the solution may be (near) zero, e.g. after a prescribed
+    # displacement is released, where a purely relative test can never be met.
+    x_ref = np.linalg.norm(x, np.inf)
+    r_ref = max(norm, abs(value) * np.linalg.norm(asm.force_vector, np.inf))
     for it in range(1, max_iter + 1):
         try:
             lu = spla.splu(stiffness(asm, x, Q, value))
@@ -60,11 +64,11 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
             if np.isfinite(norm_new) and (norm_new <= (1 - 1e-4 * lam) * norm or lam < 1e-3):
                 break
             lam *= 0.5
-        x, R, norm_prev, norm = x_new, R_new, norm, norm_new
-        scale = max(np.linalg.norm(x, np.inf), 1e-300)
+        x, R, norm = x_new, R_new, norm_new
+        scale = max(np.linalg.norm(x, np.inf), x_ref, 1e-300)
         if lam == 1.0 and np.linalg.norm(dx, np.inf) <= 1e-13 * scale:
             break
-        if norm == 0.0:
+        if norm <= 1e-15 * r_ref:
             break
     else:
         raise SolverError(f"Newton at t={t:.6g} did not converge in {max_iter} iterations; "

@@ -1,0 +1,472 @@
+"""Exact references for linear scenes, computed independently of the package.
+
+Every reference here uses numpy/scipy only: the Prony closed form, the matrix exponential
+of the linear internal-variable system (an augmented-matrix expm gives the forced
+response exactly on each constant-load segment), and a linear network system assembled
+in this file from the documented geometry. Nothing from kelvinnet (no
+Prony.creep_compliance, no solver, no assembly) is used to build a reference.
+
+Model (per link k = (a, b), D = X_b - X_a, L = |D|): e_k = D.(u_b - u_a)/L^2,
+s_k = Kt e_k - sum_n Q_kn, tau_n Q_kn' + Q_kn = gamma_n Kt e_k, Q(0) = 0, and
+sum_k s_k de_k/dx_i = F_i(t) at every free dof.
+
+Load convention assumed: OnOff/Step amplitude is the force on EACH loaded node (the same
+force per node, DESIGN.md sec. 2); the response is the MEAN loaded-node displacement
+along the direction (force control) or the TOTAL reaction force (displacement control).
+
+Error metric (DESIGN.md sec. 7): max_t |response - ref| / max_t |ref| at the output times.
+"""
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from scipy.integrate import solve_ivp
+
+import kelvinnet as kn  # deliberately unguarded: these tests must fail, not skip, without it
+
+# ---------------------------------------------------------------------------------------
+# Spectra used below (plain tuples, so the references never touch kn.Prony)
+# ---------------------------------------------------------------------------------------
+PAPER = dict(taus=3.0 ** np.arange(1, 7), gamma0=0.25, gammas=np.full(6, 0.75 / 6),
+             modulus=1.0)
+ODD = dict(taus=np.array([0.1, 2.0, 50.0]), gamma0=0.1, gammas=np.array([0.3, 0.2, 0.4]),
+           modulus=2.5)
+LATTICE_SPEC = dict(taus=np.array([0.5, 5.0, 50.0]), gamma0=0.3,
+                    gammas=np.array([0.1, 0.35, 0.25]), modulus=1.7)
+
+
+def make_prony(spec):
+    return kn.Prony(tuple(spec["taus"]), gamma0=spec["gamma0"], gammas=tuple(spec["gammas"]),
+                    modulus=spec["modulus"])
+
+
+def rel_err(resp, ref):
+    resp = np.asarray(resp, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    return float(np.max(np.abs(resp - ref)) / np.max(np.abs(ref)))
+
+
+# ---------------------------------------------------------------------------------------
+# Reference machinery (numpy / scipy only)
+# ---------------------------------------------------------------------------------------
+def prony_relaxation(t, taus, gamma0, gammas, modulus):
+    """Closed form G(t) = Kt (gamma0 + sum_n gamma_n exp(-t/tau_n))."""
+    t = np.asarray(t, dtype=float)
+    return modulus * (gamma0 + np.sum(np.asarray(gammas)[:, None]
+                                      * np.exp(-t[None, :] / np.asarray(taus)[:, None]), axis=0))
+
+
+def onoff_segments(amplitude, t_on, t_off=np.inf):
+    """Piecewise-constant, right-continuous load as [(t_start, value), ...] from t = 0."""
+    segs = [] if t_on <= 0.0 else [(0.0, 0.0)]
+    segs.append((max(t_on, 0.0), float(amplitude)))
+    if np.isfinite(t_off):
+        segs.append((float(t_off), 0.0))
+    return segs
+
+
+def lti_piecewise_constant(A, B, c, d, segments, t_eval):
+    """Exact output y = c.Q + d F of Q' = A Q + B F, Q(0) = 0, F piecewise constant.
+
+    On a segment [t_k, t_k+1) with constant F_k, [Q; F](t) = expm(M (t - t_k)) [Q_k; F_k]
+    with the augmented matrix M = [[A, B], [0, 0]].  Q is continuous across segment
+    boundaries; F (and so y) is right-continuous: at t = t_k the new value applies.
+    """
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n] = np.asarray(B, dtype=float).ravel()
+    t_eval = np.asarray(t_eval, dtype=float)
+    out = np.full(t_eval.shape, np.nan)
+    starts = [s for s, _ in segments]
+    assert starts[0] == 0.0 and np.all(np.diff(starts) > 0)
+    Qk = np.zeros(n)
+    for k, (tk, Fk) in enumerate(segments):
+        t_next = segments[k + 1][0] if k + 1 < len(segments) else np.inf
+        z0 = np.append(Qk, Fk)
+        sel = np.flatnonzero((t_eval >= tk) & (t_eval < t_next))
+        for i in sel:
+            Q = (sla.expm(M * (t_eval[i] - tk)) @ z0)[:n]
+            out[i] = c @ Q + d * Fk
+        if np.isfinite(t_next):
+            Qk = (sla.expm(M * (t_next - tk)) @ z0)[:n]
+    assert np.all(np.isfinite(out))
+    return out
+
+
+def device_force_system(taus, gamma0, gammas, modulus):
+    """Device, force control, x eliminated: u = (F + sum Q)/Kt,
+    Q_n' = (gamma_n Kt u - Q_n)/tau_n = (gamma_n (F + sum Q) - Q_n)/tau_n."""
+    taus = np.asarray(taus, float)
+    gammas = np.asarray(gammas, float)
+    N = taus.size
+    A = -np.diag(1.0 / taus) + np.outer(gammas / taus, np.ones(N))
+    B = gammas / taus
+    c = np.ones(N) / modulus
+    d = 1.0 / modulus
+    return A, B, c, d
+
+
+def device_force_reference(spec, segments, t_eval):
+    return lti_piecewise_constant(*device_force_system(**spec), segments, t_eval)
+
+
+def lattice_geometry(nx, ny):
+    """The documented lattice: node i = ix + nx*iy at (ix, iy); links (i, i+1) if
+    ix < nx-1, (i, i+nx) if iy < ny-1, (i, i+nx+1) if both; bottom row clamped in x and
+    y; top row loaded along +y."""
+    pos = np.array([(ix, iy) for iy in range(ny) for ix in range(nx)], dtype=float)
+    links = []
+    for iy in range(ny):
+        for ix in range(nx):
+            i = ix + nx * iy
+            if ix < nx - 1:
+                links.append((i, i + 1))
+            if iy < ny - 1:
+                links.append((i, i + nx))
+            if ix < nx - 1 and iy < ny - 1:
+                links.append((i, i + nx + 1))
+    fixed = np.zeros((nx * ny, 2), dtype=bool)
+    fixed[:nx, :] = True
+    loaded = np.arange(nx * (ny - 1), nx * ny)
+    return pos, np.array(links, dtype=int), fixed, loaded, np.array([0.0, 1.0])
+
+
+def strain_gradient(pos, links, dof_index, n_cols):
+    """Rows g_k = de_k/dx over the selected dofs for the linear strain
+    e_k = D.(u_b - u_a)/L^2; dof_index[node, j] = column or -1 (not a column)."""
+    Gm = np.zeros((len(links), n_cols))
+    for k, (a, b) in enumerate(links):
+        D = pos[b] - pos[a]
+        L2 = D @ D
+        for j in range(pos.shape[1]):
+            if dof_index[b, j] >= 0:
+                Gm[k, dof_index[b, j]] += D[j] / L2
+            if dof_index[a, j] >= 0:
+                Gm[k, dof_index[a, j]] -= D[j] / L2
+    return Gm
+
+
+def network_force_system(pos, links, fixed, loaded, direction, taus, gamma0, gammas, modulus):
+    """Linear-strain network under force control, assembled independently.
+
+    Free dofs x; stiffness K = Kt Gm^T Gm; the n-th internal variables of all links act on
+    the nodes through C_n = Gm^T, so x = K^-1 (F f + Gm^T S), S = sum_n Q_n.  Then
+    Q_n' = (gamma_n Kt Gm x - Q_n)/tau_n; Q = [Q_1; ...; Q_N] (each n_links long).
+    Output: mean over the loaded nodes of the displacement along `direction`.
+    """
+    taus = np.asarray(taus, float)
+    gammas = np.asarray(gammas, float)
+    n_nodes, dim = pos.shape
+    free = ~fixed
+    dof_index = -np.ones((n_nodes, dim), dtype=int)
+    dof_index[free] = np.arange(int(free.sum()))
+    nf = int(free.sum())
+    Gm = strain_gradient(pos, links, dof_index, nf)
+    nl, N = len(links), taus.size
+    K = modulus * Gm.T @ Gm
+    f = np.zeros(nf)  # unit force per loaded node along direction
+    r = np.zeros(nf)  # mean displacement of the loaded nodes along direction
+    for node in loaded:
+        for j in range(dim):
+            if dof_index[node, j] >= 0:
+                f[dof_index[node, j]] += direction[j]
+                r[dof_index[node, j]] += direction[j] / len(loaded)
+    Kinv_f = np.linalg.solve(K, f)
+    Kinv_C = np.linalg.solve(K, Gm.T)  # n_free x n_links, C_n = Gm^T for every n
+    E = np.kron(np.ones((1, N)), np.eye(nl))  # S = E Q
+    e_Q = Gm @ Kinv_C @ E  # strain per unit Q
+    e_F = Gm @ Kinv_f  # strain per unit F
+    A = -np.diag(np.repeat(1.0 / taus, nl)) + np.vstack(
+        [(g / tau) * modulus * e_Q for g, tau in zip(gammas, taus)])
+    B = np.concatenate([(g / tau) * modulus * e_F for g, tau in zip(gammas, taus)])
+    c = r @ Kinv_C @ E
+    d = r @ Kinv_f
+    return A, B, c, d
+
+
+def network_displacement_system(pos, links, fixed, loaded, direction, taus, gamma0, gammas,
+                                modulus):
+    """Linear-strain network under displacement control: the loaded nodes' displacement
+    along the (axis-aligned) direction is prescribed to the load value d(t), their other
+    components stay free.  Output: total reaction force on the loaded nodes along the
+    direction, R = sum_k s_k h_k with h = Gp 1 (strain per unit prescribed motion)."""
+    taus = np.asarray(taus, float)
+    gammas = np.asarray(gammas, float)
+    n_nodes, dim = pos.shape
+    axis = int(np.argmax(np.abs(direction)))
+    assert np.allclose(np.abs(direction), np.eye(dim)[axis]), "axis-aligned direction only"
+    sign = float(np.sign(direction[axis]))
+    prescribed = np.zeros((n_nodes, dim), dtype=bool)
+    prescribed[loaded, axis] = True
+    free = ~fixed & ~prescribed
+    dof_index = -np.ones((n_nodes, dim), dtype=int)
+    dof_index[free] = np.arange(int(free.sum()))
+    Gf = strain_gradient(pos, links, dof_index, int(free.sum()))
+    pidx = -np.ones((n_nodes, dim), dtype=int)
+    pidx[prescribed] = np.arange(int(prescribed.sum()))
+    Gp = strain_gradient(pos, links, pidx, int(prescribed.sum()))
+    h = Gp @ (sign * np.ones(Gp.shape[1]))
+    nl, N = len(links), taus.size
+    if Gf.shape[1]:
+        Pf = Gf @ np.linalg.solve(Gf.T @ Gf, Gf.T)
+    else:
+        Pf = np.zeros((nl, nl))
+    I = np.eye(nl)
+    E = np.kron(np.ones((1, N)), I)
+    # e = Pf S / Kt + (I - Pf) h d ;  s = Kt e - S ;  R = h . s
+    e_Q = Pf @ E / modulus
+    e_d = (I - Pf) @ h
+    A = -np.diag(np.repeat(1.0 / taus, nl)) + np.vstack(
+        [(g / tau) * modulus * e_Q for g, tau in zip(gammas, taus)])
+    B = np.concatenate([(g / tau) * modulus * e_d for g, tau in zip(gammas, taus)])
+    c = h @ (modulus * e_Q - E)
+    d = h @ (modulus * e_d)
+    return A, B, c, d
+
+
+DEVICE_GEOM = (np.array([[0.0], [1.0]]), np.array([[0, 1]]), np.array([[True], [False]]),
+               np.array([1]), np.array([1.0]))
+
+
+# ---------------------------------------------------------------------------------------
+# Cross-checks of the references themselves (they still need only numpy/scipy)
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("spec", [PAPER, ODD], ids=["paper", "odd"])
+def test_reference_device_creep_matches_radau(spec):
+    """expm device creep-recovery vs an independent stiff integration of the same ODE."""
+    A, B, c, d = device_force_system(**spec)
+    t_eval = np.linspace(0.0, 80.0, 161)
+    ref = device_force_reference(spec, onoff_segments(1.0, 0.0, 40.0), t_eval)
+    out, q = [], np.zeros(A.shape[0])
+    for t0, t1, F in ((0.0, 40.0, 1.0), (40.0, 80.0, 0.0)):
+        # outputs in [t0, t1) (the last segment also owns t = 80), plus the segment end
+        sel = t_eval[(t_eval >= t0) & ((t_eval < t1) | (t1 == t_eval[-1]))]
+        pts = sel if sel[-1] == t1 else np.append(sel, t1)
+        sol = solve_ivp(lambda t, y: A @ y + B * F, (t0, t1), q, method="Radau",
+                        rtol=1e-12, atol=1e-14, t_eval=pts, jac=A)
+        assert sol.success
+        out.append(c @ sol.y[:, :sel.size] + d * F)
+        q = sol.y[:, -1]
+    radau = np.concatenate(out)
+    assert rel_err(radau, ref) < 1e-9
+    # closed-form end points: J(0+) = 1/Kt, creep limit 1/(Kt gamma0) for a long step
+    Kt, g0 = spec["modulus"], spec["gamma0"]
+    assert ref[0] == pytest.approx(1.0 / Kt, rel=1e-14)
+    long = device_force_reference(spec, onoff_segments(1.0, 0.0), [1e3 * spec["taus"].max()])
+    assert long[0] == pytest.approx(1.0 / (Kt * g0), rel=1e-10)
+
+
+@pytest.mark.parametrize("spec", [PAPER, ODD], ids=["paper", "odd"])
+def test_reference_network_assembly_reduces_to_device(spec):
+    """The general network assembly applied to the device geometry gives the device
+    system (force control) and G(t) eps0 (displacement control)."""
+    t = np.linspace(0.0, 80.0, 81)
+    segs = onoff_segments(1.0, 0.0, 40.0)
+    dev = device_force_reference(spec, segs, t)
+    net = lti_piecewise_constant(*network_force_system(*DEVICE_GEOM, **spec), segs, t)
+    assert rel_err(net, dev) < 1e-13
+    relax = lti_piecewise_constant(*network_displacement_system(*DEVICE_GEOM, **spec),
+                                   onoff_segments(0.01, 0.0), t)
+    assert rel_err(relax, 0.01 * prony_relaxation(t, **spec)) < 1e-12
+
+
+def test_reference_lattice_strain_gradient():
+    """Gm x reproduces e_k = D.(u_b - u_a)/L^2 computed link by link."""
+    pos, links, fixed, loaded, direction = lattice_geometry(5, 4)
+    free = ~fixed
+    dof_index = -np.ones(fixed.shape, dtype=int)
+    dof_index[free] = np.arange(int(free.sum()))
+    Gm = strain_gradient(pos, links, dof_index, int(free.sum()))
+    rng = np.random.default_rng(1)
+    u = np.zeros(pos.shape)
+    u[free] = rng.standard_normal(int(free.sum()))
+    direct = np.array([(pos[b] - pos[a]) @ (u[b] - u[a]) / np.sum((pos[b] - pos[a]) ** 2)
+                       for a, b in links])
+    np.testing.assert_allclose(Gm @ u[free], direct, rtol=1e-14, atol=1e-15)
+    assert len(links) == 4 * 4 + 5 * 3 + 4 * 3
+
+
+@pytest.mark.parametrize("spec", [PAPER, LATTICE_SPEC], ids=["paper", "lattice"])
+def test_reference_lattice_separability(spec):
+    """All links share one spectrum, so the lattice creep response is the device creep
+    compliance times a constant: the lattice static compliance ratio r^T (Gm^T Gm)^-1 f."""
+    pos, links, fixed, loaded, direction = lattice_geometry(5, 4)
+    t = np.linspace(0.0, 40.0, 81)
+    segs = onoff_segments(1e-3, 0.0, 20.0)
+    lat = lti_piecewise_constant(*network_force_system(pos, links, fixed, loaded, direction,
+                                                       **spec), segs, t)
+    dev = device_force_reference(spec, segs, t)
+    # static ratio, computed by a direct least-squares-free route: minimise the elastic
+    # energy 1/2 |Gm x|^2 - f.x with a dense solve on the normal equations
+    free = ~fixed
+    dof_index = -np.ones(fixed.shape, dtype=int)
+    dof_index[free] = np.arange(int(free.sum()))
+    Gm = strain_gradient(pos, links, dof_index, int(free.sum()))
+    f = np.zeros(Gm.shape[1])
+    f[dof_index[loaded, 1]] = 1.0
+    x = np.linalg.solve(Gm.T @ Gm, f)
+    ratio = np.mean(x[dof_index[loaded, 1]])
+    assert ratio > 0
+    assert rel_err(lat, ratio * dev) < 1e-12
+
+
+@pytest.mark.parametrize("spec", [PAPER, LATTICE_SPEC], ids=["paper", "lattice"])
+def test_reference_lattice_displacement_separability(spec):
+    """Displacement control: the reaction is the device relaxation history
+    d * [G(t) - H(t - t_off) G(t - t_off)] times the static reaction per unit prescribed
+    motion with Kt = 1, here computed from the full stiffness matrix by static
+    condensation (K_pp - K_pf K_ff^-1 K_fp), not by the projector used in the system."""
+    pos, links, fixed, loaded, direction = lattice_geometry(5, 4)
+    t = np.linspace(0.0, 40.0, 81)
+    amp, t_off = 1e-2, 20.0
+    latD = lti_piecewise_constant(*network_displacement_system(pos, links, fixed, loaded,
+                                                              direction, **spec),
+                                  onoff_segments(amp, 0.0, t_off), t)
+    hist = amp * (prony_relaxation(t, **spec)
+                  - np.where(t >= t_off, prony_relaxation(np.maximum(t - t_off, 0.0), **spec),
+                             0.0))
+    active = ~fixed
+    dof_index = -np.ones(fixed.shape, dtype=int)
+    dof_index[active] = np.arange(int(active.sum()))
+    Gm = strain_gradient(pos, links, dof_index, int(active.sum()))
+    Kfull = Gm.T @ Gm
+    p = dof_index[loaded, 1]
+    f = np.setdiff1d(np.arange(Kfull.shape[0]), p)
+    Kc = Kfull[np.ix_(p, p)] - Kfull[np.ix_(p, f)] @ np.linalg.solve(Kfull[np.ix_(f, f)],
+                                                                     Kfull[np.ix_(f, p)])
+    k_static = np.ones(p.size) @ Kc @ np.ones(p.size)
+    assert k_static > 0
+    assert rel_err(latD, k_static * hist) < 1e-12
+
+
+# ---------------------------------------------------------------------------------------
+# 1. Device creep-recovery, paper spectrum
+# ---------------------------------------------------------------------------------------
+CREEP_T = np.linspace(0.0, 80.0, 161)
+
+
+def _device_creep(rtol):
+    scene = kn.Scene(kn.device(), kn.Prony.paper(), kn.OnOff(1.0, 0.0, 40.0),
+                     strain="linear", energy="quadratic", control="force", t_end=80.0)
+    sol = kn.solve(scene, method="ida", rtol=rtol, t_eval=CREEP_T)
+    np.testing.assert_allclose(sol.t, CREEP_T, rtol=0, atol=1e-12)
+    ref = device_force_reference(PAPER, onoff_segments(1.0, 0.0, 40.0), CREEP_T)
+    return rel_err(sol.response, ref)
+
+
+def test_device_creep_recovery_paper_spectrum_exact():
+    err = _device_creep(1e-10)
+    print(f"device creep-recovery, rtol=1e-10: rel. error {err:.3e}")
+    assert err <= 1e-8
+
+
+def test_device_creep_recovery_error_falls_with_rtol():
+    rtols = [1e-4, 1e-6, 1e-8, 1e-10]
+    errs = [_device_creep(r) for r in rtols]
+    for r, e in zip(rtols, errs):
+        print(f"rtol={r:.0e}  rel. error={e:.3e}")
+    assert all(b < a for a, b in zip(errs, errs[1:])), errs
+    assert errs[-1] <= errs[0] / 1e3, errs
+
+
+# ---------------------------------------------------------------------------------------
+# 2. Device relaxation under a displacement step: reaction = G(t) eps0
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("spec", [PAPER, ODD], ids=["paper", "odd"])
+def test_device_displacement_step_relaxation(spec):
+    eps0, t_end = 0.01, 80.0
+    t_eval = np.linspace(0.0, t_end, 161)
+    prony = kn.Prony.paper() if spec is PAPER else make_prony(spec)
+    scene = kn.Scene(kn.device(), prony, kn.Step(eps0, t_on=0.0), strain="linear",
+                     energy="quadratic", control="displacement", t_end=t_end)
+    sol = kn.solve(scene, method="ida", rtol=1e-10, t_eval=t_eval)
+    np.testing.assert_allclose(sol.t, t_eval, rtol=0, atol=1e-12)
+    ref = eps0 * prony_relaxation(t_eval, **spec)
+    err = rel_err(sol.response, ref)
+    print(f"relaxation ({'paper' if spec is PAPER else 'odd'}): rel. error {err:.3e}")
+    assert err <= 1e-9
+
+
+# ---------------------------------------------------------------------------------------
+# 3. Linear-strain 5 x 4 lattice, non-paper spectrum, independently assembled system
+# ---------------------------------------------------------------------------------------
+def test_lattice_builder_matches_documented_numbering():
+    pos, links, fixed, loaded, direction = lattice_geometry(5, 4)
+    net = kn.lattice(5, 4)
+    np.testing.assert_allclose(np.asarray(net.positions, float), pos)
+    got = {tuple(sorted(map(int, l))) for l in np.asarray(net.links)}
+    assert got == {tuple(l) for l in links} and len(net.links) == len(links)
+    np.testing.assert_array_equal(np.asarray(net.fixed, bool), fixed)
+    assert sorted(map(int, np.asarray(net.loaded))) == list(loaded)
+    np.testing.assert_allclose(np.asarray(net.direction, float), direction)
+
+
+def test_lattice_force_control_exact():
+    t_eval = np.linspace(0.0, 40.0, 161)
+    scene = kn.Scene(kn.lattice(5, 4), make_prony(LATTICE_SPEC), kn.OnOff(1e-3, 0.0, 20.0),
+                     strain="linear", energy="quadratic", control="force", t_end=40.0)
+    sol = kn.solve(scene, method="ida", rtol=1e-10, t_eval=t_eval)
+    np.testing.assert_allclose(sol.t, t_eval, rtol=0, atol=1e-12)
+    system = network_force_system(*lattice_geometry(5, 4), **LATTICE_SPEC)
+    ref = lti_piecewise_constant(*system, onoff_segments(1e-3, 0.0, 20.0), t_eval)
+    err = rel_err(sol.response, ref)
+    print(f"lattice 5x4 force control: rel. error {err:.3e}")
+    assert err <= 1e-8
+
+
+def test_lattice_displacement_control_exact():
+    t_eval = np.linspace(0.0, 40.0, 161)
+    scene = kn.Scene(kn.lattice(5, 4), make_prony(LATTICE_SPEC), kn.OnOff(1e-2, 0.0, 20.0),
+                     strain="linear", energy="quadratic", control="displacement",
+                     t_end=40.0)
+    sol = kn.solve(scene, method="ida", rtol=1e-10, t_eval=t_eval)
+    np.testing.assert_allclose(sol.t, t_eval, rtol=0, atol=1e-12)
+    system = network_displacement_system(*lattice_geometry(5, 4), **LATTICE_SPEC)
+    ref = lti_piecewise_constant(*system, onoff_segments(1e-2, 0.0, 20.0), t_eval)
+    err = rel_err(sol.response, ref)
+    print(f"lattice 5x4 displacement control: rel. error {err:.3e}")
+    assert err <= 1e-8
+
+
+# ---------------------------------------------------------------------------------------
+# 4. Load breakpoints between / at output times
+# ---------------------------------------------------------------------------------------
+T_ON, T_OFF = 0.37, 3.1415
+
+
+def _device_onoff(t_eval):
+    scene = kn.Scene(kn.device(), kn.Prony.paper(), kn.OnOff(1.0, T_ON, T_OFF),
+                     strain="linear", energy="quadratic", control="force", t_end=6.0)
+    sol = kn.solve(scene, method="ida", rtol=1e-10, t_eval=t_eval)
+    np.testing.assert_allclose(sol.t, t_eval, rtol=0, atol=1e-12)
+    ref = device_force_reference(PAPER, onoff_segments(1.0, T_ON, T_OFF), t_eval)
+    return np.asarray(sol.response, float), ref
+
+
+def test_breakpoints_between_output_times():
+    t_eval = np.linspace(0.0, 6.0, 13)
+    assert not np.any(np.isclose(t_eval, T_ON)) and not np.any(np.isclose(t_eval, T_OFF))
+    resp, ref = _device_onoff(t_eval)
+    err = rel_err(resp, ref)
+    print(f"breakpoints between outputs: rel. error {err:.3e}")
+    assert err <= 1e-8
+    assert np.all(resp[t_eval < T_ON] == 0.0)  # nothing happens before the load is on
+    first_on = np.flatnonzero(t_eval > T_ON)[0]
+    assert resp[first_on] >= 1.0  # already includes the elastic jump 1/Kt (and some creep)
+
+
+def test_breakpoints_at_output_times_report_right_limit():
+    t_eval = np.union1d(np.linspace(0.0, 6.0, 13), [T_ON, T_OFF])
+    resp, ref = _device_onoff(t_eval)
+    err = rel_err(resp, ref)
+    print(f"breakpoints at outputs: rel. error {err:.3e}")
+    assert err <= 1e-8
+    assert np.all(resp[t_eval < T_ON] == 0.0)
+    i_on = int(np.flatnonzero(t_eval == T_ON)[0])
+    i_off = int(np.flatnonzero(t_eval == T_OFF)[0])
+    # at t_on the reported value is the right limit: the elastic jump 1/Kt, Q still 0
+    assert resp[i_on] == pytest.approx(1.0, rel=1e-8)
+    # at t_off the right limit is after the recovery jump: u = sum Q(t_off)/Kt < 1
+    assert resp[i_off] == pytest.approx(ref[i_off], rel=1e-8)
+    assert resp[i_off] < resp[i_off - 1] - 0.5

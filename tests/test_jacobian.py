@@ -1,0 +1,69 @@
+"""The generated sparse Jacobian against central finite differences of the residual."""
+
+import numpy as np
+import pytest
+
+import kelvinnet as kn
+from kelvinnet.assembly import Assembly
+
+SPEC = kn.Prony([0.7, 9.0, 120.0], gamma0=0.2, gammas=[0.3, 0.25, 0.25], modulus=1.7)
+NETS = {"device": kn.device, "chain": lambda: kn.chain(3), "lattice": lambda: kn.lattice(4, 3)}
+ENERGIES = {"quadratic": "quadratic", "fung": kn.Fung(b=6.0)}
+
+
+def fd_jacobian(asm, y, yp, cj, value, h=1e-6):
+    """Dense dR/dy + cj dR/dy' by central differences, column by column."""
+    n = asm.n_y
+    J = np.empty((n, n))
+    rp, rm = np.empty(n), np.empty(n)
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        asm.residual(y + e, yp + cj * e, value, rp)
+        asm.residual(y - e, yp - cj * e, value, rm)
+        J[:, j] = (rp - rm) / (2 * h)
+    return J
+
+
+@pytest.mark.parametrize("net", sorted(NETS))
+@pytest.mark.parametrize("energy", sorted(ENERGIES))
+@pytest.mark.parametrize("strain", ["linear", "green", "stretch"])
+@pytest.mark.parametrize("control", ["force", "displacement"])
+def test_jacobian_matches_finite_differences(net, energy, strain, control):
+    scene = kn.Scene(NETS[net](), SPEC, kn.Step(0.05), strain=strain,
+                     energy=ENERGIES[energy], control=control, t_end=1.0)
+    asm = Assembly(scene)
+    rng = np.random.default_rng(abs(hash((net, energy, strain, control))) % 2**32)
+    for _ in range(2):
+        y = np.concatenate([0.05 * rng.standard_normal(asm.n_free),
+                            0.02 * rng.standard_normal(asm.n_links * asm.N)])
+        yp = rng.standard_normal(asm.n_y)
+        cj, value = 10 ** rng.uniform(-2, 3), 0.03 * rng.standard_normal()
+        J = asm.jacobian(y, cj, value).toarray()
+        J_fd = fd_jacobian(asm, y, yp, cj, value)
+        scale = np.max(np.abs(J_fd))
+        # central differences with h = 1e-6 are accurate to ~1e-9 here
+        assert np.max(np.abs(J - J_fd)) <= 1e-7 * scale
+        # and the pattern holds every non-zero the residual produces
+        assert np.all(np.abs(J_fd[asm.sparsity.toarray() == 0]) <= 1e-9 * scale)
+
+
+def test_sparsity_is_csc_int32():
+    asm = Assembly(kn.Scene(kn.lattice(3, 3), SPEC, kn.Step(0.1), strain="green"))
+    assert asm.sparsity.indices.dtype == np.int32 and asm.sparsity.indptr.dtype == np.int32
+    assert asm.sparsity.has_sorted_indices
+
+
+def test_scene_carries_only_what_it_needs():
+    elastic = kn.Prony([], gamma0=1.0)
+    asm = Assembly(kn.Scene(kn.lattice(3, 3), elastic, kn.Step(0.1)))
+    assert asm.N == 0 and asm.n_y == asm.n_free
+    one_d = Assembly(kn.Scene(kn.device(), SPEC, kn.Step(0.1)))
+    assert one_d.dim == 1 and one_d.n_y == 1 + 3
+    linear = kn.Scene(kn.lattice(3, 3), SPEC, kn.Step(0.1), strain="linear")
+    green = kn.Scene(kn.lattice(3, 3), SPEC, kn.Step(0.1), strain="green")
+    assert linear.kernels.constant_stiffness and not green.kernels.constant_stiffness
+    # no geometric stiffness for linear strain: d2e/dd2 vanishes identically
+    ex = linear.kernels.expressions
+    import sympy as sp
+    assert all(sp.diff(g, di) == 0 for g in ex.strain_dd for di in ex.d)

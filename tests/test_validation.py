@@ -1,0 +1,107 @@
+"""Bad input is refused with a ValueError naming the parameter, before any solve;
+a solver failure names the time reached and the cause."""
+
+import numpy as np
+import pytest
+import sympy as sp
+
+import kelvinnet as kn
+from kelvinnet.elastic import E, K
+
+PAPER = kn.Prony.paper()
+
+
+def scene(**kw):
+    args = dict(net=kn.device(), spec=PAPER, load=kn.OnOff(1.0, 0.0, 40.0), t_end=80.0)
+    args.update(kw)
+    return kn.Scene(**args)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(taus=[1.0, -2.0]), "taus"),
+    (dict(taus=[0.0, 2.0]), "taus"),
+    (dict(taus=[1.0, np.nan]), "taus"),
+    (dict(taus=[1.0, np.inf]), "taus"),
+    (dict(taus=[2.0, 2.0]), "taus"),
+    (dict(taus=[1.0], gamma0=1.5), "gamma0"),
+    (dict(taus=[1.0], gamma0=-0.1), "gamma0"),
+    (dict(taus=[1.0, 2.0], gammas=[-0.1, 0.85]), "gammas"),
+    (dict(taus=[1.0, 2.0], gammas=[0.3, 0.3]), "gamma0 + sum(gammas)"),
+    (dict(taus=[1.0], modulus=0.0), "modulus"),
+])
+def test_bad_spectrum(kwargs, name):
+    with pytest.raises(ValueError, match=name.replace("(", r"\(").replace(")", r"\)").replace("+", r"\+")):
+        kn.Prony(**kwargs)
+
+
+@pytest.mark.parametrize("make, name", [
+    (lambda: kn.Step(np.nan), "amplitude"),
+    (lambda: kn.Step(np.inf), "amplitude"),
+    (lambda: kn.OnOff(np.nan, 0, 1), "amplitude"),
+    (lambda: kn.Cosine(-np.inf, 1.0), "amplitude"),
+    (lambda: kn.OnOff(1.0, 2.0, 1.0), "t_off"),
+    (lambda: kn.Step(1.0, t_on=-1.0), "t_on"),
+    (lambda: kn.Cosine(1.0, 0.0), "omega"),
+    (lambda: kn.Triangle(0.0, 1.0), "slope"),
+    (lambda: kn.Triangle(1.0, -1.0), "period"),
+])
+def test_bad_load(make, name):
+    with pytest.raises(ValueError, match=name):
+        make()
+
+
+@pytest.mark.parametrize("nx, ny, name", [(1, 5, "nx"), (5, 1, "ny"), (0, 0, "nx"), (2.5, 3, "nx")])
+def test_bad_lattice(nx, ny, name):
+    with pytest.raises(ValueError, match=name):
+        kn.lattice(nx, ny)
+
+
+def test_bad_network():
+    X = np.array([[0.0], [1.0], [2.0]])
+    with pytest.raises(ValueError, match="no clamped node"):
+        kn.Network(X, [[0, 1], [1, 2]], np.zeros((3, 1), bool), [2], [1.0])
+    fixed = np.array([[True], [False], [False]])
+    with pytest.raises(ValueError, match="no link"):
+        kn.Network(X, [[0, 1]], fixed, [1], [1.0])
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(t_end=0.0), "t_end"),
+    (dict(t_end=-1.0), "t_end"),
+    (dict(t_end=np.nan), "t_end"),
+    (dict(strain="cubic"), "strain"),
+    (dict(energy="neo-hookean"), "energy"),
+    (dict(control="velocity"), "control"),
+    (dict(energy=sp.Integer(3) * E**2), "modulus"),  # W''(0) = 6 != K~ = 1
+    (dict(energy=K * E**2 / 2 + sp.Symbol("c") * E**3), "symbols"),
+])
+def test_bad_scene(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        scene(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(method="rk4"), "method"),
+    (dict(rtol=0.0), "rtol"),
+    (dict(rtol=-1e-6), "rtol"),
+    (dict(atol=-1.0), "atol"),
+    (dict(t_eval=[0.0, 2.0, 1.0]), "t_eval"),
+    (dict(t_eval=[0.0, 81.0]), "t_eval"),
+    (dict(t_eval=[-1.0, 1.0]), "t_eval"),
+    (dict(t_eval=[0.0, np.nan]), "t_eval"),
+])
+def test_bad_solve_arguments(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        kn.solve(scene(), **kwargs)
+
+
+def test_solver_failure_names_time_and_cause():
+    """A softening law ``sigma_e = K (e - e^3)`` peaks at ``e = 1/sqrt(3)``: creep under
+    constant force drives the elastic stress ``F + sum Q`` past that peak, where the
+    equilibrium ceases to exist and no integrator can continue."""
+    soft = kn.Energy(K * (E**2 / 2 - E**4 / 4), name="softening")
+    s = kn.Scene(kn.device(), PAPER, kn.Step(0.3), energy=soft, t_end=80.0)
+    with pytest.raises(kn.SolverError, match=r"IDA failed at t=") as info:
+        kn.solve(s, rtol=1e-8)
+    # the limit point is reached after the creep has started, not at t = 0
+    assert 0.0 < info.value.t < 80.0
