@@ -5,7 +5,9 @@ network becomes a sparse semi-explicit index-1 DAE, integrated by SUNDIALS IDA w
 sympy-generated sparse Jacobian.
 """
 
+from .crosscheck import CrossCheck, crosscheck
 from .elastic import ElasticLaw, Energy, Fung, Quadratic
+from .kernels import BoxSpectrum, PronyKernel, fit_prony
 from .loads import Cosine, Load, OnOff, Step, Triangle
 from .network import Network, chain, device, lattice
 from .scene import Scene
@@ -18,5 +20,6 @@ __all__ = [
     "Network", "device", "chain", "lattice",
     "Load", "Step", "OnOff", "Cosine", "Triangle",
     "Scene", "solve", "METHODS", "Solution", "SolverError",
+    "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",
 ]
 __version__ = "0.1.0"

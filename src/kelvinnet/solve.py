@@ -89,3 +89,17 @@ def _ida(scene, t_eval, rtol, atol, **options):
 
 
 register_method("ida", _ida)
+
+
+def _volterra(scene, t_eval, rtol, atol, dt=None, kernel=None, grid="uniform", ratio=None,
+              newton_tol=1e-12, max_newton=50):
+    # A fixed-step method: accuracy is set by dt, so an explicit atol is an error
+    # rather than silently ignored (rtol always arrives with its default).
+    if atol is not None:
+        raise ValueError("atol does not apply to method 'volterra': accuracy is set by dt")
+    from .solvers.volterra import solve_volterra
+    return solve_volterra(scene, t_eval, dt, kernel=kernel, grid=grid, ratio=ratio,
+                          newton_tol=newton_tol, max_newton=max_newton)
+
+
+register_method("volterra", _volterra)

@@ -1,0 +1,382 @@
+"""Reference solver: the hereditary integral by the extended trapezoidal rule.
+
+Independent of the internal-variable (ODE) form, this solver sees the memory only
+through a normalised relaxation function ``g(t) = G(t)/G(0)``.  Per link the QLV
+hereditary stress, in Stieltjes form with ``sigma_e(e(0-)) = 0``, is
+
+    s(t) = int_{0-}^t g(t - u) d sigma_e(e(u)).
+
+With ``sigma_e`` taken piecewise linear on each panel of a grid and the trapezoidal
+rule on ``g``, at grid time ``t_j``
+
+    s_j = sum_{i=1}^{j} (g(t_j - t_{i-1}) + g(t_j - t_i)) / 2 * (sigma_i - sigma_{i-1}).
+
+Every load breakpoint (and ``t = 0``) is a zero-width panel whose left and right
+values are both stored, so a jump contributes ``g(t_j - t_b) (sigma(t_b+) - sigma(t_b-))``
+exactly.  Splitting off the current panel, ``s_j = a_j sigma_e(e_j) + h_j`` with the
+scalar ``a_j = (g(t_j - t_{j-1}) + 1)/2`` and a history term ``h_j`` per link, which
+equals ``a_j (sigma_e(e_j) - S_j)`` with ``S_j = -h_j / a_j``: the package's sympy link
+kernels evaluate it unchanged and equilibrium becomes ``P r(x; S_j) = F(t_j) / a_j``.
+That nonlinear system is solved by Newton-Raphson with the analytic tangent
+``P (dr/dd) P^T`` and a sparse LU (``scipy.sparse.linalg.splu``).
+
+Cost: the history sum at step ``j`` touches every earlier panel of every link, so a
+run of ``n`` steps costs ``O(n^2 * links)`` time (one matrix-vector product per step)
+and ``O(n * links)`` memory (``sigma`` increments of every panel are kept).  This is the
+price of independence from the exponential form of the kernel.
+
+The scheme is second order in the step for kernels smooth on ``[0, t_end]`` and
+loads smooth between breakpoints (checked by the test suite, not assumed).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sps
+import scipy.sparse.linalg as spla
+
+from .._checks import check_choice, check_finite, check_positive
+from ..assembly import Assembly
+from ..kernels import PronyKernel, check_kernel
+from ..loads import Piece
+from ..scene import Scene
+from ..solution import Solution, SolverError
+from .common import outputs_per_piece, tolerance_scales
+
+__all__ = ["solve_volterra", "time_grid", "refine_geometric", "GRIDS"]
+
+GRIDS = ("uniform", "geometric")
+_MAX_HISTORY_BYTES = 4e9  # O(n * links) memory: refuse runs that cannot fit
+
+
+def _piece_times(piece: Piece, dt: float, grid: str, ratio: float) -> np.ndarray:
+    """Grid times of one piece, from its start to its stop inclusive."""
+    length = piece.stop - piece.start
+    if grid == "uniform":
+        m = max(1, int(np.ceil(length / dt - 1e-9)))
+        return np.linspace(piece.start, piece.stop, m + 1)
+    if ratio == 1.0:
+        steps = np.full(max(1, int(np.ceil(length / dt - 1e-9))), dt)
+    else:
+        # smallest m with dt (ratio^m - 1) / (ratio - 1) >= length
+        m = max(1, int(np.ceil(np.log1p(length * (ratio - 1) / dt) / np.log(ratio) - 1e-9)))
+        steps = dt * ratio ** np.arange(m)
+    t = piece.start + np.concatenate([[0.0], np.cumsum(steps)])
+    t = t[t < piece.stop - 1e-12 * max(length, 1.0)]
+    # A last step much shorter than its neighbour would waste a solve and spoil the
+    # smooth grading: merge it into the previous panel.
+    if t.size > 1 and piece.stop - t[-1] < 0.25 * (t[-1] - t[-2]):
+        t = t[:-1]
+    return np.append(t, piece.stop)
+
+
+def time_grid(pieces: list[Piece], dt: float, grid: str = "uniform",
+              ratio: float = 1.0) -> list[np.ndarray]:
+    """Grid times per load piece (each from the piece's start to its stop).
+
+    ``"uniform"``: the largest equal steps ``<= dt`` that fit each piece, so every
+    breakpoint is a grid point.  ``"geometric"``: steps ``dt, dt r, dt r^2, ...``
+    restarting at every breakpoint (fine where the load just changed, coarse in long
+    creep), the last step of a piece clipped to its end.
+    """
+    return [_piece_times(p, dt, grid, ratio) for p in pieces]
+
+
+def refine_geometric(dt: float, ratio: float) -> tuple[float, float]:
+    """The geometric grid that halves every panel of ``(dt, ratio)``: nested refinement.
+
+    Points ``dt (r^k - 1)/(r - 1)`` are every other point of the grid with first step
+    ``dt / (1 + sqrt(r))`` and ratio ``sqrt(r)``; use this (not ``dt/2``) for
+    convergence studies and Richardson extrapolation on geometric grids.
+    """
+    root = float(np.sqrt(ratio))
+    return dt / (1.0 + root), root
+
+
+@dataclass
+class _Newton:
+    iterations: int = 0
+    factorizations: int = 0
+    residual_evals: int = 0
+    max_iterations: int = 0
+
+
+class _Equilibrium:
+    """Residual and tangent of ``P r(x; S) - F / a`` for a history ``S`` per link."""
+
+    def __init__(self, asm: Assembly, tol: float, max_iter: int) -> None:
+        self.asm = asm
+        self.kern = asm.kernels
+        self.dim = asm.dim
+        self.tol, self.max_iter = tol, max_iter
+        nl, dim = asm.n_links, asm.dim
+        link = np.repeat(np.arange(nl), dim * dim)
+        ij = np.tile(np.arange(dim * dim), nl)
+        # block-diagonal dr/dd: row link*dim + i, column link*dim + j
+        self._rows = link * dim + ij // dim
+        self._cols = link * dim + ij % dim
+        self._order = ij * nl + link  # kernel output is component-major
+        self.P = asm.scatter_free.tocsr()
+        self.PT = self.P.T.tocsr()
+        self.force = asm.scene.control == "force"
+        self._lu_const = None
+        self.stats = _Newton()
+
+    def args(self, u: np.ndarray, S: np.ndarray) -> list[np.ndarray]:
+        U = u.reshape(self.asm.n_nodes, self.dim)
+        d = U[self.asm.b] - U[self.asm.a]
+        return [*d.T, *self.asm.D, S]
+
+    def residual(self, x, S, value, inv_a):
+        self.stats.residual_evals += 1
+        u = self.asm.displacements(x, value)
+        sigma, *force = self.kern.residual(*self.args(u, S))
+        R = self.P @ np.column_stack(force).reshape(-1)
+        if self.force:
+            R -= (value * inv_a) * self.asm.force_vector
+        return R
+
+    def _lu(self, x, S, value):
+        if self.kern.constant_stiffness and self._lu_const is not None:
+            return self._lu_const
+        parts = self.kern.jacobian(*self.args(self.asm.displacements(x, value), S))
+        data = np.concatenate([np.ravel(p) for p in parts[: self.dim * self.dim]])
+        nd = self.asm.n_links * self.dim
+        Kd = sps.csr_matrix((data[self._order], (self._rows, self._cols)), shape=(nd, nd))
+        lu = spla.splu((self.P @ Kd @ self.PT).tocsc())
+        self.stats.factorizations += 1
+        if self.kern.constant_stiffness:
+            self._lu_const = lu
+        return lu
+
+    def solve(self, x0, S, value, inv_a, t, scale):
+        """Newton-Raphson with backtracking; returns the free displacements."""
+        x = np.array(x0, dtype=float)
+        if x.size == 0:
+            return x
+        R = self.residual(x, S, value, inv_a)
+        norm = float(np.linalg.norm(R, np.inf))
+        prev_step = np.inf
+        for it in range(1, self.max_iter + 1):
+            if norm == 0.0:
+                it -= 1
+                break
+            try:
+                lu = self._lu(x, S, value)
+            except RuntimeError as exc:  # exactly singular tangent
+                raise SolverError(f"Volterra Newton at t={t:.9g}: singular tangent "
+                                  f"stiffness ({exc}); residual norm {norm:.3e}", t) from None
+            dx = lu.solve(-R)
+            if not np.all(np.isfinite(dx)):
+                raise SolverError(f"Volterra Newton at t={t:.9g}: non-finite update; "
+                                  f"residual norm {norm:.3e}", t)
+            step = float(np.linalg.norm(dx, np.inf))
+            size = max(scale, float(np.linalg.norm(x, np.inf)))
+            # Converged, or at the round-off floor (quadratic convergence would shrink
+            # the update far more than twofold): take the update, no line search.
+            if step <= self.tol * size or (it > 1 and step >= 0.5 * prev_step
+                                           and step <= 1e4 * self.tol * size):
+                x = x + dx
+                break
+            prev_step = step
+            lam = 1.0
+            while True:  # backtracking keeps large jumps on stiffening laws in range
+                x_new = x + lam * dx
+                R_new = self.residual(x_new, S, value, inv_a)
+                norm_new = float(np.linalg.norm(R_new, np.inf))
+                if np.isfinite(norm_new) and (norm_new <= (1 - 1e-4 * lam) * norm
+                                              or lam < 1e-3):
+                    break
+                lam *= 0.5
+            x, R, norm = x_new, R_new, norm_new
+        else:
+            self.stats.iterations += self.max_iter
+            raise SolverError(f"Volterra Newton at t={t:.9g} did not converge in "
+                              f"{self.max_iter} iterations; residual norm {norm:.3e}", t)
+        self.stats.iterations += it
+        self.stats.max_iterations = max(self.stats.max_iterations, it)
+        return x
+
+
+def check_options(scene: Scene, dt, kernel, grid: str, ratio, newton_tol, max_newton):
+    """Validate the Volterra options (before any work); returns them normalised."""
+    if dt is None:
+        raise ValueError("method 'volterra' needs a step: pass dt=<float>")
+    dt = check_positive("dt", dt)
+    if dt > scene.t_end:
+        raise ValueError(f"dt must not exceed t_end={scene.t_end:g}, got {dt:g}")
+    grid = check_choice("grid", grid, GRIDS)
+    if grid == "uniform":
+        if ratio is not None:
+            raise ValueError("ratio applies to grid='geometric' only")
+        ratio = 1.0
+    else:
+        ratio = 1.05 if ratio is None else check_finite("ratio", ratio)
+        if not 1.0 <= ratio <= 10.0:
+            raise ValueError(f"ratio must lie in [1, 10], got {ratio!r}")
+    g = check_kernel(PronyKernel(scene.spec) if kernel is None else kernel, scene.t_end)
+    newton_tol = check_positive("newton_tol", newton_tol)
+    if isinstance(max_newton, bool) or not isinstance(max_newton, (int, np.integer)) \
+            or max_newton < 1:
+        raise ValueError(f"max_newton must be an integer >= 1, got {max_newton!r}")
+    return dt, g, grid, ratio, newton_tol, int(max_newton)
+
+
+def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
+                   grid: str = "uniform", ratio: float | None = None,
+                   newton_tol: float = 1e-12, max_newton: int = 50) -> Solution:
+    """Integrate ``scene`` with the extended-trapezoid Volterra scheme.
+
+    Parameters
+    ----------
+    scene : Scene
+    t_eval : ndarray
+        Sorted output times in ``[0, t_end]``.  Times off the grid are linearly
+        interpolated within their load piece (second order, but the error then
+        depends on the position in the step; for Richardson extrapolation choose
+        output times on the coarsest grid).
+    dt : float
+        Step (``"uniform"``) or first step after each breakpoint (``"geometric"``);
+        ``0 < dt <= t_end``.
+    kernel : callable, optional
+        Normalised relaxation function ``g(t)`` of float arrays (e.g.
+        :class:`kelvinnet.BoxSpectrum`).  ``None``: the scene's Prony spectrum.
+        A kernel with ``g(0) != 1`` is divided by ``g(0)``.
+    grid : {"uniform", "geometric"}
+    ratio : float, optional
+        Step growth factor of the geometric grid (default 1.05).
+    newton_tol : float
+        Newton stops when the update is below ``newton_tol`` times the displacement
+        scale (the instantaneous linear response to the load's peak).
+    max_newton : int
+        Newton iterations allowed per step.
+
+    Returns
+    -------
+    Solution
+        ``stats`` has ``steps``, ``newton_iterations``, ``max_newton_iterations``,
+        ``factorizations``, ``residual_evals``, ``kernel_evals``, ``restarts``,
+        ``dt_min``, ``dt_max``, ``wall_time``.
+
+    Raises
+    ------
+    ValueError
+        Bad options (naming the parameter), before any work.
+    SolverError
+        Newton failed; the message names the time and the residual norm.
+
+    Notes
+    -----
+    Cost ``O(n^2 * links)`` time and ``O(n * links)`` memory for ``n`` steps.
+    """
+    dt, g, grid, ratio, newton_tol, max_newton = check_options(
+        scene, dt, kernel, grid, ratio, newton_tol, max_newton)
+    wall0 = time.perf_counter()
+    pieces = scene.load.pieces(scene.t_end)
+    grids = time_grid(pieces, dt, grid, ratio)
+    asm = Assembly(scene)
+    n_nodes = 1 + sum(tg.size for tg in grids)  # node 0 is the state at t = 0-
+    if n_nodes * asm.n_links * 8 > _MAX_HISTORY_BYTES:
+        raise ValueError(f"dt={dt:g} needs {n_nodes} steps x {asm.n_links} links of "
+                         f"history (> {_MAX_HISTORY_BYTES / 1e9:g} GB); use a larger dt "
+                         f"or grid='geometric'")
+
+    # Which grid nodes feed which output (linear interpolation inside a piece).
+    owned = outputs_per_piece(pieces, t_eval)
+    lo = np.empty(t_eval.size, dtype=np.int64)
+    theta = np.zeros(t_eval.size)
+    base = 1
+    for tg, idx in zip(grids, owned):
+        k = np.clip(np.searchsorted(tg, t_eval[idx], side="right") - 1, 0, tg.size - 2)
+        lo[idx] = base + k
+        theta[idx] = (t_eval[idx] - tg[k]) / (tg[k + 1] - tg[k])
+        base += tg.size
+    theta[np.isclose(theta, 0.0, rtol=0, atol=1e-12)] = 0.0
+    needed = set(lo.tolist()) | set((lo[theta > 0] + 1).tolist())
+    store: dict[int, tuple] = {}
+
+    eq = _Equilibrium(asm, newton_tol, max_newton)
+    u_scale, _ = tolerance_scales(asm)
+    nl = asm.n_links
+    T = np.empty(n_nodes)
+    dsig = np.zeros((n_nodes, nl))  # sigma_e increment of the panel ending at each node
+    T[0] = 0.0
+    sig_prev = np.zeros(nl)
+    x_prev = np.zeros(asm.n_free)
+    x_prev2 = None
+    kernel_evals = 0
+    j = 0
+    for piece, tg in zip(pieces, grids):
+        values = np.asarray(piece.value(tg), dtype=float)
+        for k, t in enumerate(tg):
+            j += 1
+            T[j] = t
+            gv = np.asarray(g(t - T[:j]), dtype=float)  # g at every earlier node
+            kernel_evals += j
+            if not np.all(np.isfinite(gv)):
+                raise SolverError(f"kernel returned non-finite values at t={t:.9g}", t)
+            a = 0.5 * (gv[j - 1] + 1.0)
+            if a <= 0:
+                raise SolverError(f"kernel gives a non-positive current-panel weight "
+                                  f"a={a:.3e} at t={t:.9g}", t)
+            # sum over finished panels i = 1..j-1 of (g(t - T_{i-1}) + g(t - T_i))/2 dsig_i
+            w = 0.5 * (gv[:-1] + gv[1:])
+            hist = w @ dsig[1:j] if j > 1 else np.zeros(nl)
+            S = sig_prev - hist / a
+            if k > 0 and x_prev2 is not None:  # extrapolate inside a piece
+                h_now, h_last = t - T[j - 1], T[j - 1] - T[j - 2]
+                guess = x_prev + (x_prev - x_prev2) * (h_now / h_last if h_last > 0 else 0)
+            else:
+                guess = x_prev
+            x = eq.solve(guess, S, float(values[k]), 1.0 / a, t, u_scale)
+            u = asm.displacements(x, float(values[k]))
+            args = eq.args(u, S)
+            sigma, *force = asm.kernels.residual(*args)
+            dsig[j] = sigma - sig_prev
+            if j in needed:
+                (e,) = asm.kernels.strain(*args)
+                stress = a * (sigma - S)
+                if scene.control == "force":
+                    resp = asm.response_weights @ u
+                else:
+                    resp = asm.response_weights @ (
+                        asm.scatter_full @ (a * np.column_stack(force)).reshape(-1))
+                store[j] = (u, np.array(e, dtype=float), stress, float(resp),
+                            float(values[k]))
+            sig_prev = np.asarray(sigma, dtype=float).copy()
+            x_prev2 = x_prev if k > 0 else None
+            x_prev = x
+
+    def field(i):
+        lo_f, th = store[lo[i]], theta[i]
+        if th == 0.0:
+            return lo_f
+        hi_f = store[lo[i] + 1]
+        return tuple((1 - th) * np.asarray(p) + th * np.asarray(q)
+                     for p, q in zip(lo_f, hi_f))
+
+    rows = [field(i) for i in range(t_eval.size)]
+    steps = np.diff(np.concatenate(grids)) if len(grids) else np.zeros(0)
+    steps = steps[steps > 0]
+    stats = {
+        "steps": n_nodes - 1, "newton_iterations": eq.stats.iterations,
+        "max_newton_iterations": eq.stats.max_iterations,
+        "factorizations": eq.stats.factorizations,
+        "jacobian_evals": eq.stats.factorizations,
+        "residual_evals": eq.stats.residual_evals, "kernel_evals": kernel_evals,
+        "restarts": len(pieces) - 1, "grid": grid, "dt": dt, "ratio": ratio,
+        "dt_min": float(steps.min()), "dt_max": float(steps.max()),
+        "unknowns": asm.n_free, "wall_time": time.perf_counter() - wall0,
+    }
+    return Solution(
+        t=t_eval.copy(),
+        response=np.array([r[3] for r in rows]),
+        displacement=np.array([r[0] for r in rows]).reshape(t_eval.size, asm.n_nodes, asm.dim),
+        strain=np.array([r[1] for r in rows]),
+        stress=np.array([r[2] for r in rows]),
+        load=np.array([r[4] for r in rows]),
+        stats=stats, method="volterra", scene_summary=scene.summary(),
+    )
