@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.linalg as sla
+import scipy.special
 import sympy as sp
 
 import kelvinnet as kn
@@ -378,7 +379,7 @@ def _not_array_kernel(t):
     (dict(dt=0.0), "dt"), (dict(dt=-0.1), "dt"), (dict(dt=np.nan), "dt"),
     (dict(dt=T_END * 1.01), "dt"), (dict(), "dt"), (dict(dt="0.1"), "dt"),
     (dict(dt=0.1, kernel=3.0), "kernel"),
-    (dict(dt=0.1, kernel=lambda t: 1.0 / t), "kernel"),
+    (dict(dt=0.1, kernel=scipy.special.exp1), "kernel"),  # infinite at 0
     (dict(dt=0.1, kernel=_not_array_kernel), "kernel"),
     (dict(dt=0.1, kernel=lambda t: 1.0), "kernel"),
     (dict(dt=0.1, kernel=lambda t: np.where(t > 5, np.nan, 1.0)), "kernel"),
@@ -427,7 +428,9 @@ def test_crosscheck_cli(capsys):
 
 def test_crosscheck_cli_bad_input_subprocess():
     src = Path(kn.__file__).resolve().parents[1]
-    proc = subprocess.run([sys.executable, "-m", "kelvinnet.crosscheck", "--t-end", "-1"],
+    # what the console script kelvinnet-crosscheck runs, in a fresh process
+    code = "import sys; from kelvinnet.crosscheck import main; sys.exit(main())"
+    proc = subprocess.run([sys.executable, "-c", code, "--t-end", "-1"],
                           capture_output=True, text=True, env={"PYTHONPATH": str(src)})
     assert proc.returncode == 2
     assert "t_end" in proc.stderr and "Traceback" not in proc.stderr

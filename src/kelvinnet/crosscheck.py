@@ -1,12 +1,16 @@
 """Cross-check: IDA against Richardson-extrapolated Volterra on the same scene.
 
-The two solvers share the scene, the sympy link kernels and nothing else: IDA
-integrates the internal-variable DAE with adaptive BDF, the Volterra reference the
-hereditary integral with a fixed trapezoidal grid.  Their agreement is the check.
+The two solvers share the scene, its sympy link kernels and the assembly's index maps;
+the memory representation, the time discretisation and the nonlinear solver are
+separate: IDA integrates the internal-variable DAE with adaptive BDF, the Volterra
+reference the hereditary integral on a fixed trapezoidal grid with its own Newton.
+Their agreement is the check.
 
-Usable from tests (:func:`crosscheck`) and from the command line::
+Usable from tests (:func:`crosscheck`) and from the command line (the console script
+``kelvinnet-crosscheck``, i.e. :func:`main`, which the ``kelvinnet`` CLI can also mount
+as a subcommand)::
 
-    python -m kelvinnet.crosscheck --net lattice --nx 4 --ny 4 --strain green \\
+    kelvinnet-crosscheck --net lattice --nx 4 --ny 4 --strain green \\
         --load creep --amplitude 1 --t-off 40 --t-end 80 --dts 0.8,0.4,0.2
 """
 
@@ -192,7 +196,7 @@ def _scene_from_args(args) -> Scene:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m kelvinnet.crosscheck",
+        prog="kelvinnet-crosscheck",
         description="Compare IDA with Richardson-extrapolated Volterra on one scene "
                     "(paper spectrum).")
     p.add_argument("--net", choices=["device", "chain", "lattice"], default="device")
@@ -233,7 +237,3 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(report.summary())
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

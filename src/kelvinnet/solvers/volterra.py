@@ -331,7 +331,10 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
                 guess = x_prev + (x_prev - x_prev2) * (h_now / h_last if h_last > 0 else 0)
             else:
                 guess = x_prev
-            x = eq.solve(guess, S, float(values[k]), 1.0 / a, t, u_scale)
+            # Trial Newton iterates may overflow a stiffening law; non-finite residuals
+            # are handled (backtracking, then a SolverError), so numpy need not warn.
+            with np.errstate(over="ignore", invalid="ignore"):
+                x = eq.solve(guess, S, float(values[k]), 1.0 / a, t, u_scale)
             u = asm.displacements(x, float(values[k]))
             args = eq.args(u, S)
             sigma, *force = asm.kernels.residual(*args)
