@@ -270,12 +270,14 @@ def _box_scene(prony, net):
 def test_box_spectrum_volterra_vs_ida_on_fit(net):
     """Volterra on the exact box kernel vs IDA on a 2-per-decade NNLS Prony fit.
 
-    The fit's own error in the response, first order in dg = g_fit - g: for linear
-    strain, dJ = -J * d(dg) * dJ... gives |dJ| <= J(inf)^2 K^2 ||dg|| per unit force
-    step, so for creep-recovery (two steps) the relative difference is bounded by
-    2 ||dg||_inf / g(inf).  Sharper: the difference must be the fit's effect, i.e. equal
-    Volterra(exact kernel) - Volterra(fitted kernel), which leaves IDA vs Volterra on the
-    same kernel, a discretisation-level number.
+    The fit's own error in the response, to first order in dg = g_fit - g (K = 1):
+    under a unit force step, g * dJ = 1 for both kernels, so g * d(dJ) = -dg * dJ, whose
+    right side is bounded by ||dg|| J(t); convolving back with J gives
+    |dJ| <= J(inf)^2 ||dg||.  Creep-recovery is two steps, so relative to max J = J(inf)
+    the response differs by at most 2 ||dg||_inf / g(inf) (lattice: the same, since
+    its linear response is the device shape times a static factor).  Sharper: the
+    difference must be the fit's effect, Volterra(exact kernel) - Volterra(fit),
+    leaving IDA vs Volterra on the same kernel at discretisation level.
     """
     box = kn.BoxSpectrum(**BOX)
     fit = kn.fit_prony(box, BOX["tau1"], BOX["tau2"], per_decade=2)
