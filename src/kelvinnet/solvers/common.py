@@ -58,7 +58,7 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
             raise SolverError(f"Newton at t={t:.6g}: non-finite update; residual norm {norm:.3e}", t)
         # At the round-off floor the residual cannot fall by the Armijo factor, so
         # backtracking would shrink a converged step forever: accept it first.
-        if np.linalg.norm(dx, np.inf) <= 1e-13 * max(np.linalg.norm(x, np.inf), 1e-300):
+        if np.linalg.norm(dx, np.inf) <= 1e-13 * max(np.linalg.norm(x, np.inf), x_ref, 1e-300):
             x = x + dx
             break
         lam = 1.0
@@ -70,9 +70,6 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
                 break
             lam *= 0.5
         x, R, norm = x_new, R_new, norm_new
-        scale = max(np.linalg.norm(x, np.inf), x_ref, 1e-300)
-        if lam == 1.0 and np.linalg.norm(dx, np.inf) <= 1e-13 * scale:
-            break
         if norm <= 1e-15 * r_ref:
             break
     else:
