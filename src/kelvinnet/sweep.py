@@ -9,6 +9,7 @@ runs on each item, wherever it runs.
 
 from __future__ import annotations
 
+import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Callable, Iterable, Sequence
@@ -76,7 +77,10 @@ def sweep(fn: Callable[[Any], Any], items: Iterable[Any], workers: int | None = 
                 out.append(fn(item))
                 bar.update()
             return out
-        with ProcessPoolExecutor(max_workers=min(workers, len(items))) as pool:
+        # spawn, not fork: a fork taken after a solve in this process can inherit a
+        # held lock of the threaded sparse solver and hang the child.
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=ctx) as pool:
             futures = [pool.submit(fn, item) for item in items]
             for f in _as_completed(futures):
                 bar.update()
