@@ -1,0 +1,113 @@
+"""The kelvinnet command line: the paper at reduced size, scene files, bad input."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kelvinnet.cli import main
+
+FIGURES = ["fig2_moduli.png", "fig2_creep.png", "fig3_hysteresis.png", "fig3_strainmap.png"]
+
+
+def test_paper_reduced(tmp_path, capsys):
+    out = tmp_path / "paper"
+    assert main(["paper", "--size", "5", "--quick", "--quiet", "--json", "--out", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for name in FIGURES + ["report.md", "summary.json", "moduli_device.csv", "creep.csv",
+                           "hysteresis.csv", "hysteresis_cycles.csv", "strainmap.csv"]:
+        assert (out / name).stat().st_size > 0, name
+        assert name in summary["files"]
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []
+    for fig in FIGURES:
+        assert (out / fig).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"({fig})" in (out / "report.md").read_text()
+    m = summary["numbers"]["moduli"]
+    assert m["max_rel_err_1e-4_to_1e1"] < 1e-6
+    assert m["lattice_max_rel_err_tan_delta"] < 1e-6
+    c = summary["numbers"]["creep"]
+    assert abs(c["instantaneous_deformation"] / 6e-4 - 1) < 1e-9
+    assert c["max_rel_err_vs_exact"] < 1e-5
+    cols = np.loadtxt(out / "moduli_device.csv", delimiter=",", skiprows=1)
+    assert cols.shape[1] == 10
+
+
+def test_run_builtin_and_toml(tmp_path, capsys):
+    out = tmp_path / "creep"
+    assert main(["run", "creep", "--size", "3", "--quick", "--quiet", "--out", str(out)]) == 0
+    assert {"creep.csv", "fig2_creep.png", "summary.json"} <= {p.name for p in out.iterdir()}
+    f = tmp_path / "scene.toml"
+    f.write_text('scene = "custom"\nt_end = 20.0\nn_out = 51\n'
+                 '[network]\ntype = "chain"\nn = 3\n'
+                 '[spectrum]\nreading = "3n"\n'
+                 '[load]\ntype = "onoff"\namplitude = 1.0\nt_on = 0.0\nt_off = 10.0\n')
+    capsys.readouterr()
+    assert main(["run", str(f), "--quiet", "--json", "--out", str(tmp_path / "c")]) == 0
+    s = json.loads(capsys.readouterr().out)
+    # Three unit devices in series: the instantaneous jump is 3 / K~.
+    tab = np.loadtxt(tmp_path / "c" / "response.csv", delimiter=",", skiprows=1)
+    assert tab[0, 2] == pytest.approx(3.0, rel=1e-9)
+    assert s["kind"] == "custom"
+    g = tmp_path / "h.toml"
+    g.write_text('scene = "hysteresis"\nsize = 3\nquick = true\ncycles = 1\n')
+    assert main(["run", str(g), "--quiet", "--out", str(tmp_path / "h")]) == 0
+    assert (tmp_path / "h" / "fig3_hysteresis.png").exists()
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["run", "nosuchscene"], "unknown scene 'nosuchscene'"),
+    (["run", "creep", "--size", "0"], "--size"),
+    (["run", "creep", "--reading", "4n"], "--reading"),
+])
+def test_bad_arguments(argv, needle, tmp_path, capsys):
+    assert main(argv + ["--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('scene = "creep"\nsize = [1\n', "not valid TOML"),
+    ('scene = "creep"\nsizee = 4\n', "unknown key 'sizee'"),
+    ('scene = "creep"\nsize = "big"\n', "key 'size' must be int"),
+    ('size = 4\n', "missing key 'scene'"),
+    ('scene = "custom"\n[network]\ntype = "lattice"\nnx = 3\n[spectrum]\n[load]\ntype = "step"\n'
+     'amplitude = 1.0\n', "missing key 'network.ny'"),
+    ('scene = "custom"\n[network]\ntype = "device"\n[spectrum]\ngamma0 = 2.0\ntaus = [1.0]\n'
+     '[load]\ntype = "step"\namplitude = 1.0\n', "[spectrum]"),
+    ('scene = "custom"\n[network]\ntype = "device"\n[spectrum]\n[load]\ntype = "step"\n'
+     'omega = 1.0\n', "key 'load.omega'"),
+])
+def test_malformed_toml(text, needle, tmp_path, capsys):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    assert main(["run", str(f), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert str(f) in err and needle in err and "Traceback" not in err
+
+
+def test_unwritable_output_and_no_partial_files(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["run", "creep", "--size", "3", "--out", str(blocker / "sub")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write to output directory" in err and "Traceback" not in err
+    # A failure after work started leaves nothing behind in the output directory.
+    out = tmp_path / "o"
+    assert main(["run", "hysteresis", "--size", "20", "--period", "8", "--cycles", "1",
+                 "--quick", "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "failed" in err and "t=" in err
+    assert list(out.iterdir()) == []
+
+
+def test_console_script_entry_point(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1] / "src"))
+    r = subprocess.run([sys.executable, "-c", "import sys; from kelvinnet.cli import main; "
+                        "sys.exit(main())", "run", "bogus"], capture_output=True, text=True,
+                       env=env, cwd=tmp_path)
+    assert r.returncode == 2 and "unknown scene" in r.stderr and "Traceback" not in r.stderr
