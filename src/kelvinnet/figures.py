@@ -66,7 +66,7 @@ def plot_creep(res: SceneResult, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     if "exact" in names:
         ax.plot(t, tab[:, 3], "k-", lw=0.8, label="exact (creep compliance)")
-    ax.plot(t, u, "C3.", ms=2.5, label="IDA")
+    ax.plot(t, u, "C3o", ms=3, mfc="none", markevery=max(1, t.size // 80), label="IDA")
     ax.axvspan(res.data["t_on"], res.data["t_off"], color="C0", alpha=0.07, label="force on")
     ax.set_xlabel("time t (s)")
     ax.set_ylabel("mean top-row displacement (length units)")
