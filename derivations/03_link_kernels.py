@@ -31,9 +31,36 @@ from kelvinnet.symbolic import S, link_expressions, link_kernels
 failures = 0
 
 
-def check(label, expr):
+def is_zero(expr, d, D) -> bool:
+    """Decide ``expr == 0`` exactly, as an identity in d, D.
+
+    exp() atoms (with identical arguments on both sides) become symbols; the two roots,
+    |x| = sqrt(|D + d|^2) and L = sqrt(|D|^2), become positive symbols l, m; the
+    numerator of the combined fraction is then a polynomial, and it vanishes on the
+    variety l^2 = |D + d|^2, m^2 = |D|^2 iff its remainder modulo those relations
+    (a Groebner basis: the leading terms l^2, m^2 are coprime) is zero."""
+    expr = sp.sympify(expr)
+    if expr == 0:
+        return True
+    exps = sorted(expr.atoms(sp.exp), key=str)
+    atoms = sp.symbols(f"E0:{len(exps)}")
+    expr = expr.xreplace(dict(zip(exps, atoms)))
+    l, m = sp.symbols("l m", positive=True)
+    c2 = sp.expand(sum((Di + di) ** 2 for Di, di in zip(D, d)))
+    L2 = sum(Di**2 for Di in D)
+    expr = expr.subs({sp.sqrt(c2): l, sp.sqrt(L2): m})
+    num, _ = sp.fraction(sp.together(expr))
+    num = sp.expand(num)
+    if num == 0:
+        return True
+    gens = (l, m, *d, *D, *atoms)
+    _, rem = sp.reduced(num, [l**2 - c2, m**2 - L2], *gens)
+    return sp.expand(rem) == 0
+
+
+def check(label, expr, d, D):
     global failures
-    ok = sp.simplify(expr) == 0
+    ok = is_zero(expr, d, D)
     print(f"  [{'ok' if ok else 'FAIL'}] {label}")
     failures += not ok
 
@@ -52,7 +79,7 @@ def hand_strain(measure, d, D):
     return nx / L - 1, x / (L * nx), (I - x * x.T / nx**2) / (L * nx)
 
 
-MODULUS = 1.7
+MODULUS = sp.Rational(17, 10)  # exact, so that simplification meets no float residue
 laws = {"quadratic": Quadratic(), "fung(b=4)": Fung(4.0)}
 rng = np.random.default_rng(3)
 for dim in (1, 2):
@@ -60,24 +87,25 @@ for dim in (1, 2):
     for measure in ("linear", "green", "stretch"):
         for lname, law in laws.items():
             print(f"dim={dim} strain={measure} energy={lname}")
-            W = law.for_modulus(MODULUS)
+            # exact rationals (b = 4.0 -> 4), so that the identities hold exactly
+            W = sp.nsimplify(law.for_modulus(MODULUS), rational=True)
             ex = link_expressions(measure, W, dim)
             e, g, H = hand_strain(measure, d, D)
-            check("strain", ex.strain - e)
+            check("strain", ex.strain - e, d, D)
             # With the strain proved equal, write sigma_e(e) on the generated strain so
             # both sides share one exp() argument and simplification stays cheap.
             e = ex.strain
             sig = sp.diff(W, E).subs(E, e)
             dsig = sp.diff(W, E, 2).subs(E, e)
-            check("elastic stress sigma_e(e(d))", ex.sigma - sig)
+            check("elastic stress sigma_e(e(d))", ex.sigma - sig, d, D)
             for i in range(dim):
-                check(f"de/dd_{i}", ex.strain_dd[i] - g[i])
-                check(f"r_{i} = (sigma_e - S) de/dd_{i}", ex.force[i] - (sig - S) * g[i])
-                check(f"dr_{i}/dS = -de/dd_{i}", ex.force_dS[i] + g[i])
-                check(f"dsigma_e/dd_{i} = sigma_e' de/dd_{i}", ex.sigma_dd[i] - dsig * g[i])
+                check(f"de/dd_{i}", ex.strain_dd[i] - g[i], d, D)
+                check(f"r_{i} = (sigma_e - S) de/dd_{i}", ex.force[i] - (sig - S) * g[i], d, D)
+                check(f"dr_{i}/dS = -de/dd_{i}", ex.force_dS[i] + g[i], d, D)
+                check(f"dsigma_e/dd_{i} = sigma_e' de/dd_{i}", ex.sigma_dd[i] - dsig * g[i], d, D)
                 for j in range(dim):
                     hand = dsig * g[i] * g[j] + (sig - S) * H[i, j]
-                    check(f"dr_{i}/dd_{j} (material + geometric)", ex.stiffness[i * dim + j] - hand)
+                    check(f"dr_{i}/dd_{j} (material + geometric)", ex.stiffness[i * dim + j] - hand, d, D)
             # The emitted numpy code against the exact expressions at random states.
             kern = link_kernels(measure, law, MODULUS, dim)
             n = 5
@@ -102,7 +130,7 @@ tau, gam, Q, Qp, cj = sp.symbols("tau gamma Q Qp c_j", positive=True)
 sig_sym = sp.Function("sigma_e")(sp.Symbol("e"))
 R_Q = tau * Qp + Q - gam * sig_sym
 print("Q block: dR_Q/dQ + cj dR_Q/dQ' = 1 + cj tau")
-check("dR_Q/dQ + cj dR_Q/dQ'", sp.diff(R_Q, Q) + cj * sp.diff(R_Q, Qp) - (1 + cj * tau))
+check("dR_Q/dQ + cj dR_Q/dQ'", sp.diff(R_Q, Q) + cj * sp.diff(R_Q, Qp) - (1 + cj * tau), (), ())
 
 if failures:
     print(f"{failures} check(s) FAILED")

@@ -470,3 +470,18 @@ def test_breakpoints_at_output_times_report_right_limit():
     # at t_off the right limit is after the recovery jump: u = sum Q(t_off)/Kt < 1
     assert resp[i_off] == pytest.approx(ref[i_off], rel=1e-8)
     assert resp[i_off] < resp[i_off - 1] - 0.5
+
+
+@pytest.mark.parametrize("control", ["force", "displacement"])
+@pytest.mark.parametrize("linsolver", ["schur", "sparse"])
+def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control):
+    """Both IDA linear-solver paths reproduce the independent expm lattice solution."""
+    t_eval = np.linspace(0.0, 40.0, 81)
+    amp = 1e-3 if control == "force" else 1e-2
+    scene = kn.Scene(kn.lattice(5, 4), make_prony(LATTICE_SPEC), kn.OnOff(amp, 0.0, 20.0),
+                     control=control, t_end=40.0)
+    sol = kn.solve(scene, rtol=1e-10, t_eval=t_eval, linsolver=linsolver)
+    build = network_force_system if control == "force" else network_displacement_system
+    system = build(*lattice_geometry(5, 4), **LATTICE_SPEC)
+    ref = lti_piecewise_constant(*system, onoff_segments(amp, 0.0, 20.0), t_eval)
+    assert rel_err(sol.response, ref) <= 1e-8

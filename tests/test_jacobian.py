@@ -67,3 +67,24 @@ def test_scene_carries_only_what_it_needs():
     ex = linear.kernels.expressions
     import sympy as sp
     assert all(sp.diff(g, di) == 0 for g in ex.strain_dd for di in ex.d)
+
+
+@pytest.mark.parametrize("strain", ["linear", "green", "stretch"])
+@pytest.mark.parametrize("control", ["force", "displacement"])
+def test_schur_elimination_inverts_the_newton_matrix(strain, control):
+    """The Krylov path's preconditioner solves J z = r exactly (J from the CSC path)."""
+    from kelvinnet.solvers.schur import SchurPreconditioner
+    scene = kn.Scene(kn.lattice(4, 3), SPEC, kn.Step(0.05), strain=strain,
+                     energy=kn.Fung(4.0), control=control, t_end=1.0)
+    asm = Assembly(scene)
+    rng = np.random.default_rng(7)
+    y = np.concatenate([0.05 * rng.standard_normal(asm.n_free),
+                        0.02 * rng.standard_normal(asm.n_links * asm.N)])
+    for cj in (1e-3, 1.0, 1e4):
+        pre = SchurPreconditioner(asm)
+        pre.setup(y, cj, 0.02)
+        r = rng.standard_normal(asm.n_y)
+        z = np.empty_like(r)
+        pre.solve(r, z)
+        J = asm.jacobian(y, cj, 0.02)
+        assert np.linalg.norm(J @ z - r) <= 1e-10 * np.linalg.norm(r) * np.linalg.norm(J.toarray(), 2)

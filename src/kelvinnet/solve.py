@@ -81,11 +81,13 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
     return METHODS[method](scene, t, rtol, atol, **options)
 
 
-def _ida(scene, t_eval, rtol, atol, **options):
+def _ida(scene, t_eval, rtol, atol, linsolver: str = "schur", **options):
     if options:
-        raise ValueError(f"method 'ida' takes no options {sorted(options)}")
-    from .solvers.ida import solve_ida
-    return solve_ida(scene, t_eval, rtol, atol)
+        raise ValueError(f"method 'ida' takes only the option linsolver, not {sorted(options)}")
+    from .solvers.ida import LINSOLVERS, solve_ida
+    if linsolver not in LINSOLVERS:
+        raise ValueError(f"unknown linsolver {linsolver!r}; choose one of {list(LINSOLVERS)}")
+    return solve_ida(scene, t_eval, rtol, atol, linsolver)
 
 
 register_method("ida", _ida)

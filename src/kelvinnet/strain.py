@@ -30,13 +30,18 @@ def strain_expression(measure: str, dim: int) -> sp.Expr:
     L2 = sum(Di**2 for Di in D)
     if measure == "linear":
         return sum(Di * di for Di, di in zip(D, d)) / L2
-    current2 = sum((Di + di) ** 2 for Di, di in zip(D, d))
+    # |D + d|^2 - L^2 written without the cancellation: at strains of 1e-4 the
+    # difference of squares would lose four digits of e (and of every stress).
+    excess2 = 2 * sum(Di * di for Di, di in zip(D, d)) + sum(di**2 for di in d)
     if measure == "green":
-        return (current2 - L2) / (2 * L2)
+        return excess2 / (2 * L2)
     if measure == "stretch":
-        # Expanded so that sympy does not rewrite sqrt(x**2) as Abs(x) in 1-D, whose
-        # derivative would carry sign() and DiracDelta terms.
-        return sp.sqrt(sp.expand(current2) / L2) - 1
+        # |x|/L - 1 = (|x|^2 - L^2) / (L (|x| + L)), same cancellation-free form; |x| is
+        # the root of the expanded square so that sympy does not rewrite sqrt(x**2) as
+        # Abs(x) in 1-D (whose derivatives carry sign() and DiracDelta terms).
+        current = sp.sqrt(sp.expand(sum((Di + di) ** 2 for Di, di in zip(D, d))))
+        L = sp.sqrt(L2)
+        return excess2 / (L * (current + L))
     raise ValueError(f"unknown strain {measure!r}; choose one of {list(STRAINS)}")
 
 def is_linear(measure: str) -> bool:

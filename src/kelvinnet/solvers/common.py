@@ -69,6 +69,10 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
             if np.isfinite(norm_new) and (norm_new <= (1 - 1e-4 * lam) * norm or lam < 1e-3):
                 break
             lam *= 0.5
+        if lam < 1e-3 and norm <= 1e-10 * r_ref:
+            # No descent left and the residual 1e10 below the load: the round-off floor
+            # of the link-force sums.  Converged as far as the arithmetic allows.
+            break
         x, R, norm = x_new, R_new, norm_new
         if norm <= 1e-15 * r_ref:
             break

@@ -27,6 +27,7 @@ from ..assembly import Assembly
 from ..loads import Piece
 from ..scene import Scene
 from ..solution import Solution, SolverError
+from .schur import SchurPreconditioner
 from .common import NewtonStats, equilibrium, outputs_per_piece, stiffness, tolerance_scales
 
 __all__ = ["solve_ida"]
@@ -52,7 +53,29 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     return np.concatenate([xp, Qp.reshape(-1)])
 
 
-def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None) -> Solution:
+LINSOLVERS = ("schur", "sparse")
+
+
+def _linear_solver_options(asm: Assembly, linsolver: str, current: list) -> tuple[dict, object]:
+    """IDA options for one linear-solver path, and the preconditioner (or None)."""
+    if linsolver == "sparse":
+        def jacfn(t, y, yp, res, cj, JJ):
+            JJ[:] = asm.jacobian_data(y, cj, float(current[0].value(t)))
+        return {"linsolver": "sparse", "sparsity": asm.sparsity, "jacfn": jacfn}, None
+    pre = SchurPreconditioner(asm)
+
+    def psetup(t, y, yp, res, cj):
+        pre.setup(y, cj, float(current[0].value(t)))
+
+    def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+        pre.solve(rvec, zvec)
+
+    return {"linsolver": "gmres", "krylov_dim": 10,
+            "precond": sun.ida.IDAPrecond(psetup, psolve)}, pre
+
+
+def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
+              linsolver: str = "schur") -> Solution:
     """Integrate ``scene`` with IDA (sparse SuperLU_MT, analytic sparse Jacobian).
 
     Parameters
@@ -65,6 +88,11 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None)
     atol : float or None
         Absolute tolerance; ``None`` scales ``rtol`` by the instantaneous linear
         response to the load's peak (displacements and each arm's ``Q`` separately).
+    linsolver : {"schur", "sparse"}
+        ``"schur"`` (default): GMRES preconditioned by the exact block elimination of
+        ``Q`` (:mod:`kelvinnet.solvers.schur`), factorizing only the displacement
+        system.  ``"sparse"``: SuperLU_MT on the whole system with the analytic CSC
+        Jacobian.
     """
     wall0 = time.perf_counter()
     asm = Assembly(scene)
@@ -84,17 +112,14 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None)
     def resfn(t, y, yp, res):
         asm.residual(y, yp, float(current[0].value(t)), res)
 
-    def jacfn(t, y, yp, res, cj, JJ):
-        JJ[:] = asm.jacobian_data(y, cj, float(current[0].value(t)))
-
+    options, pre = _linear_solver_options(asm, linsolver, current)
     with warnings.catch_warnings():
         # scikit-sundae always warns that its own sparse approximation is unused
         # when jacfn is given; that is the intent here.
         warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
         solver = sun.ida.IDA(
-            resfn, jacfn=jacfn, linsolver="sparse", sparsity=asm.sparsity,
-            rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
-            max_num_steps=100_000,
+            resfn, rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
+            max_num_steps=100_000, **options,
         )
     Y = np.empty((t_eval.size, asm.n_y))
     values = np.empty(t_eval.size)
@@ -143,6 +168,8 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None)
     stats = {
         "steps": steps, "residual_evals": nfev, "jacobian_evals": njev,
         "restarts": len(pieces) - 1, "newton_iterations": newton.iterations,
+        "linsolver": linsolver,
+        "factorizations": (pre.setups if pre else njev) + newton.factorizations,
         "unknowns": asm.n_y, "jacobian_nnz": asm.nnz,
         "wall_time": time.perf_counter() - wall0,
     }
