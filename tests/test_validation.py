@@ -95,13 +95,14 @@ def test_bad_solve_arguments(kwargs, name):
         kn.solve(scene(), **kwargs)
 
 
-def test_solver_failure_names_time_and_cause():
+@pytest.mark.parametrize("linsolver", ["schur", "sparse"])
+def test_solver_failure_names_time_and_cause(linsolver):
     """A softening law ``sigma_e = K (e - e^3)`` peaks at ``e = 1/sqrt(3)``: creep under
     constant force drives the elastic stress ``F + sum Q`` past that peak, where the
     equilibrium ceases to exist and no integrator can continue."""
     soft = kn.Energy(K * (E**2 / 2 - E**4 / 4), name="softening")
     s = kn.Scene(kn.device(), PAPER, kn.Step(0.3), energy=soft, t_end=80.0)
-    with pytest.raises(kn.SolverError, match=r"IDA failed at t=") as info:
-        kn.solve(s, rtol=1e-8)
+    with pytest.raises(kn.SolverError, match=r"IDA (failed|stalled) at t=") as info:
+        kn.solve(s, rtol=1e-8, linsolver=linsolver)
     # the limit point is reached after the creep has started, not at t = 0
     assert 0.0 < info.value.t < 80.0

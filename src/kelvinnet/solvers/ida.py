@@ -33,6 +33,7 @@ from .common import NewtonStats, equilibrium, outputs_per_piece, stiffness, tole
 __all__ = ["solve_ida"]
 
 _TSTOP_RETURN = 1
+_MAX_STALLED = 50  # consecutive one-step returns without progress before giving up
 
 
 def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
@@ -137,7 +138,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         pending = list(idx)
         while pending and t_eval[pending[0]] <= t0:  # outputs at the piece start
             Y[pending.pop(0)] = y0
-        t_now = t0
+        t_now, stalled = t0, 0
         while t_now < t1:
             r = solver.step(t1, method="onestep", tstop=t1)
             if not r.success:
@@ -146,7 +147,19 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
             t_new = t1 if r.status == _TSTOP_RETURN else float(r.t)
             # After an interpolated output IDA first hands back the step it already
             # took (tretlast < tn); only a later time is a new step.
-            steps += t_new > t_now
+            if t_new > t_now:
+                steps += 1
+                stalled = 0
+            else:
+                stalled += 1
+                if stalled > _MAX_STALLED:
+                    # Near a limit point the Krylov path keeps "succeeding" with steps
+                    # below the resolution of t; IDA would never report it.
+                    raise SolverError(
+                        f"IDA stalled at t={t_now:.9g} (piece {t0:g}..{t1:g}): the step "
+                        "size fell below the resolution of t; the tangent stiffness is "
+                        "probably singular there (a limit point or loss of stability)",
+                        t_now)
             t_now = t_new
             last_y = r.y
             while pending and t_eval[pending[0]] <= t_now:
