@@ -32,8 +32,52 @@ from .common import NewtonStats, equilibrium, outputs_per_piece, stiffness, tole
 
 __all__ = ["solve_ida"]
 
-_TSTOP_RETURN = 1
-_MAX_STALLED = 50  # consecutive one-step returns without progress before giving up
+_MAX_STALLED = 50  # consecutive step attempts without progress before giving up
+
+
+class _Stalled(Exception):
+    def __init__(self, t: float):
+        self.t = t
+
+
+class _StepCounter:
+    """Counts IDA's accepted steps from the times at which it evaluates the residual.
+
+    Every step attempt evaluates the residual at its new time ``t_n + h`` (the Newton
+    iterations and difference-quotient products at that same time).  A failed attempt
+    is retried from ``t_n`` with a smaller ``h``, so the next attempt time is *smaller*;
+    after an accepted step it is *larger*.  scikit-sundae exposes no step counter, and
+    this keeps IDA in normal mode (no Python per step).
+    """
+
+    def __init__(self) -> None:
+        self.accepted = 0
+        self._last = 0.0
+        self._tiny = 0
+
+    def start(self, t0: float) -> None:
+        self._last = t0
+        self._pending = False
+        self._tiny = 0
+
+    def see(self, t: float) -> None:
+        if t == self._last:
+            return
+        if self._pending and t > self._last:
+            self.accepted += 1
+        # Steps below the resolution of t: IDA can "succeed" forever near a limit point.
+        if abs(t - self._last) <= 8 * np.finfo(float).eps * max(abs(t), 1.0):
+            self._tiny += 1
+            if self._tiny > _MAX_STALLED:
+                raise _Stalled(self._last)
+        else:
+            self._tiny = 0
+        self._last, self._pending = t, True
+
+    def finish(self) -> None:
+        if self._pending:  # the piece's last attempt was accepted (the solve succeeded)
+            self.accepted += 1
+        self._pending = False
 
 
 def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
@@ -109,8 +153,10 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         atol_vec = np.full(asm.n_y, float(atol))
 
     current: list[Piece] = [pieces[0]]
+    counter = _StepCounter()
 
     def resfn(t, y, yp, res):
+        counter.see(t)
         asm.residual(y, yp, float(current[0].value(t)), res)
 
     options, pre = _linear_solver_options(asm, linsolver, current)
@@ -120,12 +166,12 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
         solver = sun.ida.IDA(
             resfn, rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
-            max_num_steps=100_000, **options,
+            max_num_steps=50_000, **options,
         )
     Y = np.empty((t_eval.size, asm.n_y))
     values = np.empty(t_eval.size)
     newton = NewtonStats()
-    steps = nfev = njev = 0
+    nfev = njev = 0
     x = np.zeros(asm.n_free)
     Q = np.zeros((asm.n_links, asm.N))
     for piece, idx in zip(pieces, owned):
@@ -134,49 +180,37 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, newton)
         y0 = np.concatenate([x, Q.reshape(-1)])
         yp0 = _consistent_rates(asm, x, Q, piece, t0)
-        solver.init_step(t0, y0, yp0)
-        pending = list(idx)
-        while pending and t_eval[pending[0]] <= t0:  # outputs at the piece start
-            Y[pending.pop(0)] = y0
-        t_now, stalled = t0, 0
-        while t_now < t1:
-            r = solver.step(t1, method="onestep", tstop=t1)
-            if not r.success:
-                raise SolverError(f"IDA failed at t={r.t:.9g} (piece {t0:g}..{t1:g}): "
-                                  f"{r.message}", float(r.t))
-            t_new = t1 if r.status == _TSTOP_RETURN else float(r.t)
-            # After an interpolated output IDA first hands back the step it already
-            # took (tretlast < tn); only a later time is a new step.
-            if t_new > t_now:
-                steps += 1
-                stalled = 0
-            else:
-                stalled += 1
-                if stalled > _MAX_STALLED:
-                    # Near a limit point the Krylov path keeps "succeeding" with steps
-                    # below the resolution of t; IDA would never report it.
-                    raise SolverError(
-                        f"IDA stalled at t={t_now:.9g} (piece {t0:g}..{t1:g}): the step "
-                        "size fell below the resolution of t; the tangent stiffness is "
-                        "probably singular there (a limit point or loss of stability)",
-                        t_now)
-            t_now = t_new
-            last_y = r.y
-            while pending and t_eval[pending[0]] <= t_now:
-                k = pending.pop(0)
-                if t_eval[k] == t_now:
-                    Y[k] = last_y
-                else:
-                    ri = solver.step(float(t_eval[k]), method="normal")
-                    if not ri.success:
-                        raise SolverError(f"IDA interpolation failed at t={t_eval[k]:.9g}: "
-                                          f"{ri.message}", float(t_eval[k]))
-                    Y[k] = ri.y
+        # Normal mode over [t0, outputs..., t1]: IDA fills the outputs from its own
+        # interpolant with no Python per step.  It may step past t1 and interpolate
+        # back; that is harmless because the residual evaluates this piece's own
+        # (smooth) formula, never the next piece's.  Three or more times keep
+        # scikit-sundae in normal mode.
+        inner = t_eval[idx][(t_eval[idx] > t0) & (t_eval[idx] < t1)]
+        if inner.size == 0:
+            inner = np.array([0.5 * (t0 + t1)])
+        tspan = np.concatenate([[t0], inner, [t1]])
+        counter.start(t0)
+        try:
+            r = solver.solve(tspan, y0, yp0)
+        except _Stalled as exc:
+            raise SolverError(
+                f"IDA stalled at t={exc.t:.9g} (piece {t0:g}..{t1:g}): the step size fell "
+                "below the resolution of t; the tangent stiffness is probably singular "
+                "there (a limit point or loss of stability)", exc.t) from None
+        if not r.success:
+            t_fail = float(r.t[-1]) if np.size(r.t) else t0
+            raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
+                              f"{r.message}", t_fail)
+        counter.finish()
+        at = {float(tt): row for tt, row in zip(r.t, r.y)}
+        for k in idx:
+            Y[k] = y0 if t_eval[k] == t0 else at[float(t_eval[k])]
         nfev += r.nfev
         njev += r.njev
         values[idx] = piece.value(t_eval[idx])
-        x, Qflat = last_y[: asm.n_free], last_y[asm.n_free:]
+        x, Qflat = r.y[-1, : asm.n_free], r.y[-1, asm.n_free:]
         Q = Qflat.reshape(asm.n_links, asm.N).copy()
+    steps = counter.accepted
     fields = asm.fields(Y, values)
     stats = {
         "steps": steps, "residual_evals": nfev, "jacobian_evals": njev,
