@@ -52,6 +52,11 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
         dx = lu.solve(-R)
         if not np.all(np.isfinite(dx)):
             raise SolverError(f"Newton at t={t:.6g}: non-finite update; residual norm {norm:.3e}", t)
+        if np.linalg.norm(dx, np.inf) <= 1e-13 * max(np.linalg.norm(x, np.inf), 1e-300):
+            # Converged to round-off: the residual can no longer fall, so a line
+            # search would only shrink the step and never accept it.
+            x = x + dx
+            break
         lam = 1.0
         while True:  # backtracking keeps large load jumps on nonlinear laws in range
             x_new = x + lam * dx
