@@ -89,3 +89,36 @@ def _ida(scene, t_eval, rtol, atol, **options):
 
 
 register_method("ida", _ida)
+
+
+def _check_option_names(method: str, options: dict, allowed: tuple[str, ...]) -> None:
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(f"method {method!r} takes options {list(allowed)}, got unknown {unknown}")
+
+
+def _recursion(scene, t_eval, rtol, atol, **options):
+    """Fixed-step Simo-Hughes/FEBio exponential recursion (``dt=`` or ``grid=``,
+    optional ``max_wall=``); ``rtol``/``atol`` do not apply to a fixed-step method."""
+    _check_option_names("recursion", options, ("dt", "grid", "max_wall"))
+    from .solvers.recursion import check_options, solve_recursion
+    dt, grid, max_wall = check_options(scene, options.get("dt"), options.get("grid"),
+                                       options.get("max_wall"))
+    return solve_recursion(scene, t_eval, dt=dt, grid=grid, max_wall=max_wall)
+
+
+def _reduced(scene, t_eval, rtol, atol, **options):
+    """scipy integrators on the reduced ODE in ``Q`` (``integrator=``, ``max_wall=``)."""
+    _check_option_names("reduced", options, ("integrator", "max_wall"))
+    from .solvers.reduced import INTEGRATORS, solve_reduced
+    integrator = options.get("integrator", "RK45")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {integrator!r}; choose one of {list(INTEGRATORS)}")
+    max_wall = options.get("max_wall")
+    if max_wall is not None:
+        max_wall = check_positive("max_wall", max_wall)
+    return solve_reduced(scene, t_eval, rtol, atol, integrator=integrator, max_wall=max_wall)
+
+
+register_method("recursion", _recursion)
+register_method("reduced", _reduced)

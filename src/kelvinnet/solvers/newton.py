@@ -1,0 +1,114 @@
+"""Modified Newton for the nodal equilibrium, shared by the benchmark peers.
+
+FE codes (FEBio, Abaqus) keep a factorized tangent across iterations and steps and
+refactor only when the iteration stops contracting: that is the per-step cost model
+of the fixed-step recursion, and it keeps the inner solve of the reduced ODE cheap.
+
+The equilibrium solved is ``R_x(x; S, value) = 0`` with a per-link internal stress
+sum ``S`` (passed as an ``(n_links, 1)`` array, since the kernels only see sums).
+When the kernels have constant stiffness the residual is affine in ``x`` and one
+solve with the (once factorized) tangent is exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from ..assembly import Assembly
+from ..solution import SolverError
+from .common import stiffness
+
+__all__ = ["ModifiedNewton", "NewtonCounters"]
+
+
+@dataclass
+class NewtonCounters:
+    residual_evals: int = 0
+    iterations: int = 0
+    factorizations: int = 0
+
+
+class ModifiedNewton:
+    """Solve ``R_x(x; S, value) = 0``, keeping the LU while Newton contracts.
+
+    Parameters
+    ----------
+    asm : Assembly
+    u_scale : float
+        Typical displacement; the iteration stops when the update is below
+        ``tol * max(|x|, u_scale)``.
+    tol : float
+        Relative update tolerance (well below any discretization error studied).
+    max_iter : int
+        Iterations per solve before giving up.
+    """
+
+    #: contraction ratio above which a kept (stale) factorization is renewed
+    RENEW_RATIO = 0.03
+
+    def __init__(self, asm: Assembly, u_scale: float, tol: float = 1e-12,
+                 max_iter: int = 40) -> None:
+        self.asm = asm
+        self.u_scale = float(u_scale) or 1.0
+        self.tol = tol
+        self.max_iter = max_iter
+        self.affine = asm.kernels.constant_stiffness
+        self.lu = None
+        self.count = NewtonCounters()
+
+    def _q_for_tangent(self, S: np.ndarray) -> np.ndarray:
+        N = self.asm.N
+        if N == 0:
+            return np.zeros((self.asm.n_links, 0))
+        return np.repeat(S[:, None] / N, N, axis=1)
+
+    def _factor(self, x: np.ndarray, S: np.ndarray, value: float, t: float) -> None:
+        try:
+            self.lu = spla.splu(stiffness(self.asm, x, self._q_for_tangent(S), value))
+        except RuntimeError as exc:
+            raise SolverError(f"Newton at t={t:.9g}: singular tangent stiffness ({exc})", t) from None
+        self.count.factorizations += 1
+
+    def residual(self, x: np.ndarray, S: np.ndarray, value: float) -> np.ndarray:
+        self.count.residual_evals += 1
+        return self.asm.equilibrium_residual(x, S[:, None], value)
+
+    def solve(self, x0: np.ndarray, S: np.ndarray, value: float, t: float) -> np.ndarray:
+        """Equilibrium displacements from the initial guess ``x0``."""
+        x = np.array(x0, dtype=float)
+        if self.asm.n_free == 0:
+            return x
+        R = self.residual(x, S, value)
+        fresh = False
+        if self.lu is None:
+            self._factor(x, S, value, t)
+            fresh = True
+        if self.affine:  # constant tangent: the Newton step is exact
+            self.count.iterations += 1
+            return x + self.lu.solve(-R)
+        prev = np.inf
+        for _ in range(self.max_iter):
+            dx = self.lu.solve(-R)
+            self.count.iterations += 1
+            if not np.all(np.isfinite(dx)):
+                raise SolverError(f"Newton at t={t:.9g}: non-finite update", t)
+            nd = float(np.linalg.norm(dx, np.inf))
+            scale = max(float(np.linalg.norm(x, np.inf)), self.u_scale)
+            if nd > self.RENEW_RATIO * prev and not fresh:
+                # The kept tangent no longer contracts fast: renew it here and retry.
+                self._factor(x, S, value, t)
+                fresh = True
+                prev = np.inf
+                continue
+            x += dx
+            if nd <= self.tol * scale:
+                return x
+            if fresh and nd >= prev and nd <= 1e-9 * scale:
+                return x  # a fresh tangent at the round-off floor
+            prev = nd
+            R = self.residual(x, S, value)
+        raise SolverError(f"Newton at t={t:.9g} did not converge in {self.max_iter} iterations "
+                          f"(last update {nd:.3e})", t)

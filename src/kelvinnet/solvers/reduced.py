@@ -1,0 +1,191 @@
+"""scipy ``solve_ivp`` integrators on the reduced ODE in the internal variables.
+
+Eliminating the displacements turns the DAE into an ODE in ``Q`` alone:
+
+    Q' = (gamma sigma_e(e(x(Q, t))) - Q) / tau,   R_x(x; Q, F(t)) = 0.
+
+With constant link stiffness (linear strain, quadratic energy) ``x`` is affine in
+``(Q, F)`` and comes from one prefactorized sparse LU solve per right-hand side;
+otherwise from a warm-started modified Newton solve.  This is what a user does who
+hands the problem to ``solve_ivp``.  The integrators are scipy's own ``OdeSolver``
+classes, stepped here so that steps can be counted and a wall-clock budget checked,
+one load piece at a time (each with its own load formula), outputs from the
+integrator's dense output, as ``solve_ivp(t_eval=...)`` does.
+
+The implicit integrators (BDF, Radau, LSODA) get the analytic Jacobian, which is
+dense: ``dQ'/dQ = -diag(1/tau) (I + dR_Q/dx dx/dQ)`` with ``dx/dQ = -K^-1 dR_x/dQ``
+couples every link to every other through ``K^-1``.  Its ``n_Q^2`` storage (times
+the copies the integrator keeps) is refused beyond :data:`DENSE_LIMIT_BYTES`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.integrate as si
+import scipy.sparse.linalg as spla
+
+from ..assembly import Assembly
+from ..scene import Scene
+from ..solution import Solution, SolverError
+from .common import outputs_per_piece, tolerance_scales
+from .newton import ModifiedNewton
+
+__all__ = ["solve_reduced", "INTEGRATORS", "DENSE_LIMIT_BYTES"]
+
+INTEGRATORS = ("RK45", "DOP853", "LSODA", "BDF", "Radau")
+_IMPLICIT = {"BDF": 3, "Radau": 5, "LSODA": 3}  # dense n_Q^2 arrays held (estimate)
+#: refuse implicit integrators whose dense Jacobian storage would exceed this
+DENSE_LIMIT_BYTES = 6e9
+
+
+class _ReducedODE:
+    """Right-hand side and dense Jacobian of the reduced ODE for one scene."""
+
+    def __init__(self, asm: Assembly) -> None:
+        self.asm = asm
+        self.nf, self.nl, self.N = asm.n_free, asm.n_links, asm.N
+        self.inv_tau = np.tile(1.0 / asm.taus, self.nl)
+        self.linear = asm.kernels.constant_stiffness
+        u_scale, _ = tolerance_scales(asm)
+        self.newton = ModifiedNewton(asm, u_scale)
+        self.x = np.zeros(self.nf)
+        self.value = None  # the current piece's load formula
+        self.t_reached = 0.0
+        self.deadline = None
+        self._jac_const = None
+
+    def displacements(self, Q: np.ndarray, value: float) -> np.ndarray:
+        # Affine case: the modified Newton takes exactly one solve with the LU
+        # factorized once at the first call (a prefactorized sparse solve).
+        self.x = self.newton.solve(self.x, Q.sum(axis=1), value, self.t_reached)
+        return self.x
+
+    def rhs(self, t: float, q: np.ndarray) -> np.ndarray:
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            raise _OutOfTime(t)
+        self.t_reached = t
+        Q = q.reshape(self.nl, self.N)
+        v = float(self.value(t))
+        x = self.displacements(Q, v)
+        u = self.asm.displacements(np.concatenate([x, q]), v)
+        sigma = self.asm.kernels.residual(*self.asm.link_args(u, Q))[0]
+        return ((self.asm.gammas * sigma[:, None] - Q) * (1.0 / self.asm.taus)).reshape(-1)
+
+    def jacobian(self, t: float, q: np.ndarray) -> np.ndarray:
+        if self.linear and self._jac_const is not None:
+            return self._jac_const
+        Q = q.reshape(self.nl, self.N)
+        v = float(self.value(t))
+        x = self.displacements(Q, v)
+        J = self.asm.jacobian(np.concatenate([x, q]), 0.0, v)
+        nf, N = self.nf, self.N
+        Bs = J[:nf, nf::N].toarray()           # dR_x/dS (one column per link)
+        Cq = J[nf:, :nf].tocsr()               # dR_Q/dx
+        dxdS = -spla.splu(J[:nf, :nf].tocsc()).solve(Bs)         # dense nf x n_links
+        out = np.repeat(np.asarray(Cq @ dxdS), N, axis=1)
+        out[np.diag_indices_from(out)] += 1.0
+        out *= -self.inv_tau[:, None]
+        if self.linear:
+            self._jac_const = out
+        return out
+
+
+class _OutOfTime(Exception):
+    def __init__(self, t: float) -> None:
+        self.t = t
+
+
+def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
+                  integrator: str = "RK45", max_wall: float | None = None) -> Solution:
+    """Integrate the reduced ODE in ``Q`` with a scipy integrator.
+
+    Parameters
+    ----------
+    scene : Scene
+    t_eval : ndarray
+        Output times (checked by :func:`kelvinnet.solve`).
+    rtol : float
+        Relative tolerance of the integrator.
+    atol : float or None
+        Absolute tolerance; ``None`` scales ``rtol`` by each arm's ``Q`` magnitude
+        under the instantaneous response to the load's peak (as for IDA).
+    integrator : {"RK45", "DOP853", "LSODA", "BDF", "Radau"}
+    max_wall : float, optional
+        Wall-clock budget (s); past it a :class:`SolverError` names the time reached.
+
+    Returns
+    -------
+    Solution
+        ``stats``: steps, residual_evals (right-hand sides, each one sparse solve or
+        Newton solve), jacobian_evals, factorizations (of the integrator's iteration
+        matrix), inner_factorizations and inner_newton_iterations (equilibrium).
+    """
+    wall0 = time.perf_counter()
+    asm = Assembly(scene)
+    if asm.N == 0:
+        raise ValueError("method 'reduced' needs a spectrum with at least one arm")
+    nq = asm.n_links * asm.N
+    if integrator in _IMPLICIT:
+        need = _IMPLICIT[integrator] * 8.0 * nq * nq
+        if need > DENSE_LIMIT_BYTES:
+            raise SolverError(
+                f"reduced/{integrator} not started (t=0): the dense Jacobian of the reduced "
+                f"ODE (n_Q={nq}) needs about {need / 1e9:.1f} GB, over the "
+                f"{DENSE_LIMIT_BYTES / 1e9:.0f} GB limit", 0.0)
+    ode = _ReducedODE(asm)
+    if max_wall is not None:
+        ode.deadline = wall0 + max_wall
+    if atol is None:
+        _, q_scale = tolerance_scales(asm)
+        atol_arg = np.tile(rtol * q_scale, asm.n_links)
+    else:
+        atol_arg = float(atol)
+    cls = getattr(si, integrator)
+    pieces = scene.load.pieces(scene.t_end)
+    Y = np.empty((t_eval.size, asm.n_y))
+    values = np.empty(t_eval.size)
+    q = np.zeros(nq)
+    steps = nfev = njev = nlu = 0
+
+    def record(k: int, t: float, qk: np.ndarray) -> None:
+        v = float(ode.value(t))
+        Y[k] = np.concatenate([ode.displacements(qk.reshape(asm.n_links, asm.N), v), qk])
+        values[k] = v
+
+    try:
+        for piece, idx in zip(pieces, outputs_per_piece(pieces, t_eval)):
+            ode.value = piece.value
+            pending = list(idx)
+            while pending and t_eval[pending[0]] <= piece.start:
+                record(pending.pop(0), piece.start, q)
+            extra = {"jac": ode.jacobian} if integrator in _IMPLICIT else {}
+            solver = cls(ode.rhs, piece.start, q, piece.stop, rtol=rtol, atol=atol_arg, **extra)
+            while solver.status == "running":
+                message = solver.step()
+                if solver.status == "failed":
+                    raise SolverError(f"reduced/{integrator} failed at t={solver.t:.9g}: "
+                                      f"{message}", float(solver.t))
+                steps += 1
+                if pending and t_eval[pending[0]] <= solver.t:
+                    dense = solver.dense_output()
+                    while pending and t_eval[pending[0]] <= solver.t:
+                        k = pending.pop(0)
+                        record(k, float(t_eval[k]),
+                               solver.y if t_eval[k] == solver.t else dense(float(t_eval[k])))
+            q = solver.y.copy()
+            nfev += int(solver.nfev)
+            njev += int(solver.njev)
+            nlu += int(solver.nlu)
+    except _OutOfTime as stop:
+        raise SolverError(f"reduced/{integrator} stopped at t={stop.t:.9g}: wall-time budget "
+                          f"max_wall={max_wall:g} s exceeded", stop.t) from None
+    fields = asm.fields(Y, values)
+    c = ode.newton.count
+    stats = {"steps": steps, "residual_evals": nfev, "jacobian_evals": njev,
+             "factorizations": nlu, "inner_factorizations": c.factorizations,
+             "inner_newton_iterations": c.iterations, "restarts": len(pieces) - 1,
+             "unknowns": nq, "wall_time": time.perf_counter() - wall0}
+    return Solution(t=t_eval.copy(), load=values, stats=stats, method=f"reduced/{integrator}",
+                    scene_summary=scene.summary(), **fields)
