@@ -59,7 +59,7 @@ class _ReducedODE:
     def displacements(self, Q: np.ndarray, value: float) -> np.ndarray:
         # Affine case: the modified Newton takes exactly one solve with the LU
         # factorized once at the first call (a prefactorized sparse solve).
-        self.x = self.newton.solve(self.x, Q.sum(axis=1), value, self.t_reached)
+        self.x = self.newton.solve(self.x, Q.sum(axis=1), value, self.t_reached)  # local clock
         return self.x
 
     def rhs(self, t: float, q: np.ndarray) -> np.ndarray:
@@ -156,31 +156,36 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
 
     try:
         for piece, idx in zip(pieces, outputs_per_piece(pieces, t_eval)):
-            ode.value = piece.value
+            # Each piece runs in its own clock s = t - start: after a late jump the fast
+            # modes need steps far below the spacing of doubles near the absolute time.
+            t0 = piece.start
+            ode.value = lambda s, f=piece.value, t0=t0: f(t0 + s)
             pending = list(idx)
-            while pending and t_eval[pending[0]] <= piece.start:
-                record(pending.pop(0), piece.start, q)
+            while pending and t_eval[pending[0]] <= t0:
+                record(pending.pop(0), 0.0, q)
             extra = {"jac": ode.jacobian} if integrator in _IMPLICIT else {}
-            solver = cls(ode.rhs, piece.start, q, piece.stop, rtol=rtol, atol=atol_arg, **extra)
+            solver = cls(ode.rhs, 0.0, q, piece.stop - t0, rtol=rtol, atol=atol_arg, **extra)
             while solver.status == "running":
                 message = solver.step()
                 if solver.status == "failed":
-                    raise SolverError(f"reduced/{integrator} failed at t={solver.t:.9g}: "
-                                      f"{message}", float(solver.t))
+                    raise SolverError(f"reduced/{integrator} failed at t={t0 + solver.t:.9g}: "
+                                      f"{message}", float(t0 + solver.t))
                 steps += 1
-                if pending and t_eval[pending[0]] <= solver.t:
+                t_now = t0 + solver.t
+                if pending and t_eval[pending[0]] <= t_now:
                     dense = solver.dense_output()
-                    while pending and t_eval[pending[0]] <= solver.t:
+                    while pending and t_eval[pending[0]] <= t_now:
                         k = pending.pop(0)
-                        record(k, float(t_eval[k]),
-                               solver.y if t_eval[k] == solver.t else dense(float(t_eval[k])))
+                        s_k = float(t_eval[k]) - t0
+                        record(k, s_k, solver.y if s_k >= solver.t else dense(s_k))
             q = solver.y.copy()
             nfev += int(solver.nfev)
             njev += int(solver.njev)
             nlu += int(solver.nlu)
     except _OutOfTime as stop:
-        raise SolverError(f"reduced/{integrator} stopped at t={stop.t:.9g}: wall-time budget "
-                          f"max_wall={max_wall:g} s exceeded", stop.t) from None
+        t_hit = t0 + stop.t
+        raise SolverError(f"reduced/{integrator} stopped at t={t_hit:.9g}: wall-time budget "
+                          f"max_wall={max_wall:g} s exceeded", t_hit) from None
     fields = asm.fields(Y, values)
     c = ode.newton.count
     stats = {"steps": steps, "residual_evals": nfev, "jacobian_evals": njev,

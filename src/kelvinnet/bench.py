@@ -1,0 +1,826 @@
+"""Work-precision benchmark of IDA against the paper's method and the peers (issue 5).
+
+``python -m kelvinnet.bench [--quick] [--out DIR] [--markdown PATH]`` runs every scene
+(M1-M4 mild, S1-S2 stiff) with every method over its accuracy knob, and writes
+
+* ``DIR/bench.csv``: one row per run (error by the DESIGN.md metric, best-of-repeats
+  wall time, steps, residual and Jacobian evaluations, factorizations, status);
+* ``DIR/wp_<scene>.png``: log-log error against wall time per scene;
+* ``DIR/scaling.csv`` and ``DIR/scaling.png``: M2 at ``rtol=1e-6`` on growing lattices;
+* ``PATH`` (``BENCHMARKS.md``): machine, tables of time to error 1e-6 and 1e-8 per
+  method and its ratio to IDA, the issue's targets met or missed.
+
+Every run happens in a worker process (one at a time, the machine is shared), so a run
+past the cap (120 s) is stopped by killing the worker and reported ``> 120 s``; the
+peers of this package also stop themselves cleanly through ``max_wall``.  Timing is the
+best of three runs in the same worker for runs under a second, one run otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as _dt
+import math
+import multiprocessing as mp
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["bench_main", "run_bench", "SCENES"]
+
+CAP = 120.0
+TARGETS = (1e-6, 1e-8)
+SCENES = ("M1", "M2", "M3", "M4", "S1", "S2")
+EXPLICIT = ("RK45", "DOP853")
+IMPLICIT = ("LSODA", "BDF", "Radau")
+# A peer capped at its loosest setting on the first scene is not rerun on these
+# (same lattice and unknowns; green strain costs an inner Newton solve on top).
+INHERIT = {"M3": "M2", "M4": "M2", "S2": "S1"}
+CSV_COLUMNS = ["scene", "method", "variant", "knob", "knob_value", "status", "error",
+               "wall_time", "repeats", "steps", "residual_evals", "jacobian_evals",
+               "factorizations", "unknowns", "note"]
+
+
+# ---------------------------------------------------------------------------------
+# Scenes and exact references (built inside the worker)
+# ---------------------------------------------------------------------------------
+def _lattice_size(quick: bool) -> int:
+    return 3 if quick else 20
+
+
+def stiff_spectrum():
+    import kelvinnet as kn
+    return kn.Prony(10.0 ** np.arange(-6, 7), gamma0=0.05)
+
+
+def elastic_lattice(net, modulus: float):
+    """Instantaneous linear-strain elastic response, assembled independently of
+    :mod:`kelvinnet.assembly`: each link adds ``K~ D D^T / L^4`` (from
+    ``W = K~ e^2/2``, ``e = D.(u_b - u_a)/L^2``).
+
+    Returns ``(response per unit load, max |link strain| per unit load)``.
+    """
+    import scipy.sparse as sps
+    import scipy.sparse.linalg as spla
+    X, links, dim = net.positions, net.links, net.dim
+    n = net.n_nodes * dim
+    rows, cols, vals = [], [], []
+    for a, b in links:
+        D = X[b] - X[a]
+        k = modulus * np.outer(D, D) / (D @ D) ** 2
+        for p, sp_ in ((a, -1), (b, 1)):
+            for q, sq in ((a, -1), (b, 1)):
+                for i in range(dim):
+                    for j in range(dim):
+                        rows.append(p * dim + i); cols.append(q * dim + j)
+                        vals.append(sp_ * sq * k[i, j])
+    K = sps.csc_matrix((vals, (rows, cols)), shape=(n, n))
+    free = np.flatnonzero(~net.fixed.reshape(-1))
+    f = np.zeros(n)
+    for c in range(dim):
+        f[net.loaded * dim + c] = net.direction[c]
+    u = np.zeros(n)
+    u[free] = spla.spsolve(K[free][:, free].tocsc(), f[free])
+    U = u.reshape(-1, dim)
+    response = float(np.mean(U[net.loaded] @ net.direction))
+    D = X[links[:, 1]] - X[links[:, 0]]
+    e = np.einsum("ij,ij->i", D, U[links[:, 1]] - U[links[:, 0]]) / np.einsum("ij,ij->i", D, D)
+    return response, float(np.max(np.abs(e)))
+
+
+def build_scene(key: str, quick: bool):
+    """``(scene, t_eval, exact_reference_or_None, note)`` for a scene key."""
+    import kelvinnet as kn
+    paper = kn.Prony.paper()
+    n = _lattice_size(quick)
+    t80 = np.linspace(0.0, 80.0, 401)
+    if key == "M1":
+        load = kn.OnOff(1.0, 0.0, 40.0)
+        sc = kn.Scene(kn.device(), paper, load, t_end=80.0)
+        return sc, t80, _creep_recovery(paper, 1.0, 1.0, 40.0, t80), "exact: Prony.creep_compliance"
+    if key == "M2":
+        net = kn.lattice(n, n)
+        sc = kn.Scene(net, paper, kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
+        c, _ = elastic_lattice(net, paper.modulus)
+        ref = _creep_recovery(paper, 0.02, c * paper.modulus, 40.0, t80)
+        return sc, t80, ref, "exact: device creep shape x independent lattice static compliance"
+    if key == "M3":
+        sc = kn.Scene(kn.lattice(n, n), paper, kn.OnOff(0.02, 0.0, 40.0), strain="green", t_end=80.0)
+        return sc, t80, None, "IDA rtol=1e-12 (cross-checked by Richardson-extrapolated recursion)"
+    if key == "M4":
+        period = 8 * np.pi
+        load = kn.Triangle(0.01 / (2 * np.pi), period)  # peak 0.01 per node
+        t_end = 3 * period
+        sc = kn.Scene(kn.lattice(n, n), paper, load, strain="green", t_end=t_end)
+        return sc, np.linspace(0.0, t_end, 401), None, "IDA rtol=1e-12"
+    if key in ("S1", "S2"):
+        spec = stiff_spectrum()
+        net = kn.lattice(n, n)
+        t_eval = np.concatenate([[0.0], np.logspace(-7, 8, 151)])
+        c, e_unit = elastic_lattice(net, spec.modulus)
+        if key == "S1":
+            amp = 0.01
+            sc = kn.Scene(net, spec, kn.OnOff(amp, 0.0, 1e7), t_end=1e8)
+            ref = _creep_recovery(spec, amp, c * spec.modulus, 1e7, t_eval)
+            return sc, t_eval, ref, "exact: device creep shape x independent lattice static compliance"
+        # Long-term strain ~ e_unit * amp / gamma0: about 10 %.
+        amp = 0.10 * spec.gamma0 / e_unit
+        sc = kn.Scene(net, spec, kn.OnOff(amp, 0.0, 1e7), strain="green", t_end=1e8)
+        return sc, t_eval, None, f"IDA rtol=1e-12 (load {amp:.4g} per node)"
+    raise ValueError(f"unknown scene {key!r}; choose one of {list(SCENES)}")
+
+
+def _creep_recovery(spec, amp: float, static: float, t_off: float, t: np.ndarray) -> np.ndarray:
+    """``amp * static * K~ [J(t) - H(t - t_off) J(t - t_off)]`` (same spectrum on every
+    link and linear strain: the network response is the device's, scaled)."""
+    J = spec.creep_compliance
+    off = np.where(t >= t_off, J(np.maximum(t - t_off, 0.0)), 0.0)
+    return amp * static * spec.modulus * (J(t) - off)
+
+
+def error_of(response: np.ndarray, ref: np.ndarray) -> float:
+    """DESIGN.md metric: ``max_t |response - ref| / max_t |ref|``."""
+    return float(np.max(np.abs(response - ref)) / np.max(np.abs(ref)))
+
+
+# ---------------------------------------------------------------------------------
+# Worker
+# ---------------------------------------------------------------------------------
+def _peak_rss() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0
+
+
+def _worker(conn, quick: bool) -> None:
+    import warnings
+    warnings.filterwarnings("ignore")
+    import kelvinnet as kn
+    cache: dict = {}
+    while True:
+        task = conn.recv()
+        if task is None:
+            return
+        kind = task["kind"]
+        try:
+            if kind == "probe":
+                conn.send({"ok": True, "value": _probe(kn)})
+                continue
+            if kind == "scaling":
+                conn.send({"ok": True, "value": _scaling_point(kn, task["n"], task["rtol"])})
+                continue
+            key = task["scene"]
+            if key not in cache:
+                cache[key] = build_scene(key, quick)
+            sc, t_eval, _, _ = cache[key]
+            opts = dict(task.get("options", {}))
+            if "grid_per_decade" in opts:
+                opts["grid"] = geometric_grid(sc, opts.pop("grid_per_decade"))
+            best, first = math.inf, None
+            for r in range(3):
+                t0 = time.perf_counter()
+                sol = kn.solve(sc, task["method"], rtol=task["rtol"], t_eval=t_eval, **opts)
+                wall = time.perf_counter() - t0
+                best = min(best, wall)
+                first = first or sol
+                if wall > 1.0 or task.get("once"):
+                    break
+            conn.send({"ok": True, "value": {"response": first.response, "stats": first.stats,
+                                             "wall": best, "repeats": r + 1}})
+        except Exception as exc:  # reported, never hidden: status + message in the CSV
+            conn.send({"ok": False, "error": f"{type(exc).__name__}: {exc}",
+                       "t": getattr(exc, "t", None)})
+
+
+def _probe(kn) -> dict:
+    """Which optional methods and IDA linear solvers this build offers."""
+    out = {"methods": sorted(kn.METHODS), "ida_linsolvers": [None]}
+    sc = kn.Scene(kn.device(), kn.Prony.paper(), kn.Step(1.0), t_end=1.0)
+    try:
+        kn.solve(sc, "ida", rtol=1e-4, t_eval=[0.0, 1.0], linsolver="sparse")
+    except ValueError:
+        return out
+    from .solvers import ida as ida_mod
+    names = getattr(ida_mod, "LINSOLVERS", ("sparse", "dense", "band", "gmres"))
+    ok = []
+    for name in names:
+        try:
+            kn.solve(sc, "ida", rtol=1e-4, t_eval=[0.0, 1.0], linsolver=name)
+            ok.append(name)
+        except Exception:
+            pass
+    out["ida_linsolvers"] = ok or [None]
+    if "volterra" in kn.METHODS:
+        try:
+            kn.solve(sc, "volterra", rtol=1e-4, t_eval=[0.0, 1.0], grid=np.linspace(0, 1, 5))
+            out["volterra_grid"] = True
+        except Exception:
+            out["volterra_grid"] = False
+    return out
+
+
+def geometric_grid(scene, per_decade: int, h0: float = 1e-8) -> np.ndarray:
+    """Step times growing geometrically from each load breakpoint: first step ``h0``
+    (below the fastest relaxation time), ``per_decade`` steps per decade."""
+    parts = []
+    for p in scene.load.pieces(scene.t_end):
+        length = p.stop - p.start
+        m = max(1, int(round(per_decade * math.log10(length / h0))))
+        parts.append(p.start + np.geomspace(h0, length, m + 1))
+        parts.append([p.start])
+    g = np.unique(np.concatenate(parts))
+    return g[(g >= 0) & (g <= scene.t_end)]
+
+
+def _scaling_point(kn, n: int, rtol: float) -> dict:
+    sc = kn.Scene(kn.lattice(n, n), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
+    sc.kernels  # noqa: B018  (sympy work is setup, not solve)
+    base = _peak_rss()
+    t0 = time.perf_counter()
+    sol = kn.solve(sc, "ida", rtol=rtol)
+    wall = time.perf_counter() - t0
+    return {"n": n, "unknowns": sol.stats["unknowns"], "wall": wall, "steps": sol.stats["steps"],
+            "peak_rss": _peak_rss(), "baseline_rss": base}
+
+
+class Worker:
+    """One worker process; killed and replaced when a run passes its time limit."""
+
+    def __init__(self, quick: bool) -> None:
+        self.quick = quick
+        self._start()
+
+    def _start(self) -> None:
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker, args=(child, self.quick), daemon=True)
+        self.proc.start()
+
+    def call(self, task: dict, timeout: float) -> dict | None:
+        """The worker's answer, or ``None`` if it took longer than ``timeout``."""
+        self.conn.send(task)
+        if self.conn.poll(timeout):
+            return self.conn.recv()
+        self.proc.kill()
+        self.proc.join()
+        self._start()
+        return None
+
+    def close(self) -> None:
+        try:
+            self.conn.send(None)
+            self.proc.join(10)
+        finally:
+            if self.proc.is_alive():
+                self.proc.kill()
+
+
+# ---------------------------------------------------------------------------------
+# Sweeps
+# ---------------------------------------------------------------------------------
+@dataclass
+class Row:
+    scene: str
+    method: str
+    variant: str
+    knob: str
+    knob_value: float
+    status: str = "ok"
+    error: float = math.nan
+    wall_time: float = math.nan
+    repeats: int = 0
+    steps: float = math.nan
+    residual_evals: float = math.nan
+    jacobian_evals: float = math.nan
+    factorizations: float = math.nan
+    unknowns: float = math.nan
+    note: str = ""
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in CSV_COLUMNS}
+
+
+@dataclass
+class Series:
+    """One method variant over its knob, loosest first."""
+
+    method: str
+    variant: str
+    knob: str
+    values: list
+    options: dict = field(default_factory=dict)
+    explicit: bool = False
+
+
+def plan(key: str, quick: bool, probe: dict) -> list[Series]:
+    stiff = key.startswith("S")
+    rtols_ida = [1e-4, 1e-8] if quick else [10.0 ** -k for k in range(4, 13)]
+    out = []
+    for ls in probe["ida_linsolvers"]:
+        opts = {} if ls is None else {"linsolver": ls}
+        out.append(Series("ida", ls or "default", "rtol", rtols_ida, opts))
+    if stiff:
+        per_dec = [5, 20] if quick else [10, 40, 160, 640, 2560]
+        out.append(Series("recursion", "geometric grid", "steps/decade", per_dec))
+    else:
+        dts = [0.2, 0.05] if quick else [0.2 / 2 ** k for k in range(7)]
+        out.append(Series("recursion", "uniform dt", "dt", dts))
+    if "volterra" in probe["methods"]:
+        if stiff:
+            if probe.get("volterra_grid"):
+                out.append(Series("volterra", "geometric grid", "steps/decade",
+                                  [5, 20] if quick else [5, 10, 20, 40, 80]))
+        else:
+            out.append(Series("volterra", "uniform dt", "dt",
+                              [0.2, 0.1] if quick else [0.2 / 2 ** k for k in range(5)]))
+    exp_tols = [1e-4, 1e-7] if quick else [1e-4, 1e-6, 1e-8, 1e-10]
+    imp_tols = [1e-4, 1e-7] if quick else [1e-4, 1e-6, 1e-8]
+    for integ in EXPLICIT:
+        out.append(Series("reduced", integ, "rtol", exp_tols, {"integrator": integ}, explicit=True))
+    # Quick runs leave the dense-Jacobian integrators out of the long stiff scenes
+    # (tens of seconds even on a 3 x 3 lattice); the full run has them.
+    for integ in () if (quick and stiff) else IMPLICIT:
+        out.append(Series("reduced", integ, "rtol", imp_tols, {"integrator": integ}))
+    return out
+
+
+def _knob_options(s: Series, value) -> tuple[float, dict]:
+    opts = dict(s.options)
+    if s.knob == "rtol":
+        return value, opts
+    if s.knob == "dt":
+        opts["dt"] = value
+    else:
+        opts["grid_per_decade"] = value
+    return 1e-6, opts
+
+
+def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: float,
+               cap: float, probe_wall: float, log) -> list[Row]:
+    rows: list[Row] = []
+    own = s.method in ("recursion", "reduced")
+    stop_note = ""
+    for value in s.values:
+        row = Row(key, s.method, s.variant, s.knob, value)
+        if stop_note:
+            row.status, row.note = "skipped", stop_note
+            rows.append(row)
+            continue
+        rtol, opts = _knob_options(s, value)
+        budget = cap
+        if own:
+            # Explicit integrators on a stiff scene are stability-bound (constant step):
+            # a short probe plus a linear projection tells whether they can finish.
+            budget = probe_wall if (s.explicit and key.startswith("S")) else cap
+            opts["max_wall"] = budget
+        task = {"kind": "run", "scene": key, "method": s.method, "rtol": rtol, "options": opts}
+        ans = worker.call(task, timeout=budget * 3 + 60 if own else cap + 60)
+        if ans is None:
+            row.status, row.note = f"> {cap:g} s", "worker killed at the cap"
+        elif not ans["ok"]:
+            msg = ans["error"]
+            if "wall-time budget" in msg:
+                t_hit = ans["t"] or 0.0
+                proj = budget * t_end / t_hit if t_hit > 0 else math.inf
+                row.status = f"> {cap:g} s"
+                row.note = (f"stopped after {budget:g} s at t={t_hit:.3g} of {t_end:g}"
+                            + (f"; linear projection {proj:.3g} s" if budget < cap else ""))
+                if budget < cap and proj < 10 * cap:
+                    # Too close to call from the probe: run it with the full cap.
+                    opts["max_wall"] = cap
+                    ans = worker.call({**task, "options": opts}, timeout=cap * 3 + 60)
+                    if ans and ans["ok"]:
+                        row.status, row.note = "ok", ""
+                    elif ans:
+                        row.note = ans["error"]
+            elif "not started" in msg:
+                row.status, row.note = "not run", msg
+            else:
+                row.status, row.note = "failed", msg
+        if ans is not None and ans["ok"]:
+            v = ans["value"]
+            st = v["stats"]
+            row.error = error_of(v["response"], ref)
+            row.wall_time, row.repeats = v["wall"], v["repeats"]
+            row.steps = st.get("steps", math.nan)
+            row.residual_evals = st.get("residual_evals", math.nan)
+            row.jacobian_evals = st.get("jacobian_evals", math.nan)
+            # IDA with a sparse direct solver factors once per Jacobian evaluation.
+            row.factorizations = st.get("factorizations", st.get("jacobian_evals", math.nan))
+            row.unknowns = st.get("unknowns", math.nan)
+        if row.status != "ok" and not stop_note:
+            stop_note = f"not run: a looser setting ended '{row.status}'"
+        log(f"  {key} {s.method}/{s.variant} {s.knob}={value:g}: {row.status} "
+            f"err={row.error:.2e} t={row.wall_time:.3g}s {row.note}")
+        rows.append(row)
+    return rows
+
+
+def reference_for(worker: Worker, key: str, quick: bool, log) -> tuple[np.ndarray, str, float]:
+    """The scene's reference response, its note and ``t_end``."""
+    sc, t_eval, exact, note = build_scene(key, quick)
+    if exact is not None:
+        return exact, note, sc.t_end
+    ans = worker.call({"kind": "run", "scene": key, "method": "ida", "rtol": 1e-12,
+                       "options": {}, "once": True}, timeout=1800)
+    if ans is None or not ans["ok"]:
+        raise RuntimeError(f"reference for {key} failed: {ans and ans['error']}")
+    log(f"  {key} reference IDA rtol=1e-12: {ans['value']['wall']:.2f} s")
+    return ans["value"]["response"], note, sc.t_end
+
+
+def richardson_check(worker: Worker, key: str, ref: np.ndarray, quick: bool) -> str:
+    """Richardson-extrapolated recursion (second order) against the IDA reference."""
+    dts = (0.05, 0.025) if quick else (0.0125, 0.00625)
+    res = []
+    for dt in dts:
+        ans = worker.call({"kind": "run", "scene": key, "method": "recursion", "rtol": 1e-6,
+                           "options": {"dt": dt}, "once": True}, timeout=600)
+        if ans is None or not ans["ok"]:
+            return f"Richardson check failed: {ans and ans['error']}"
+        res.append(ans["value"]["response"])
+    rich = (4 * res[1] - res[0]) / 3
+    return (f"recursion dt={dts[1]:g}: error {error_of(res[1], ref):.2e} vs the IDA reference; "
+            f"Richardson-extrapolated ({dts[0]:g}, {dts[1]:g}): {error_of(rich, ref):.2e}")
+
+
+# ---------------------------------------------------------------------------------
+# Summaries
+# ---------------------------------------------------------------------------------
+def time_to(rows: list[Row], eps: float) -> tuple[float, str]:
+    """Wall time for ``error <= eps`` along one series: interpolated (log-log) between
+    the bracketing runs, or measured; ``(nan, reason)`` if not reached."""
+    ok = [r for r in rows if r.status == "ok" and np.isfinite(r.error) and r.error > 0]
+    for r0, r1 in zip(ok, ok[1:]):
+        if r0.error > eps >= r1.error:
+            w = math.log(eps / r0.error) / math.log(r1.error / r0.error)
+            t = math.exp(math.log(r0.wall_time) + w * math.log(r1.wall_time / r0.wall_time))
+            return t, "interp."
+    hits = [r.wall_time for r in ok if r.error <= eps]
+    if hits:
+        return min(hits), "measured"
+    if any(r.status.startswith(">") for r in rows):
+        return math.nan, f"> {CAP:g} s"
+    if any(r.status == "not run" for r in rows):
+        return math.nan, "not run (memory)"
+    best = min((r.error for r in ok), default=math.nan)
+    return math.nan, f"not reached (best {best:.1e})"
+
+
+def machine_info() -> dict:
+    info = {"date": _dt.datetime.now().strftime("%Y-%m-%d %H:%M"), "python": platform.python_version(),
+            "platform": platform.platform()}
+    try:
+        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
+        for line in lscpu.splitlines():
+            k, _, v = line.partition(":")
+            if k.strip() in ("Model name", "CPU(s)", "Thread(s) per core", "Core(s) per socket"):
+                info[k.strip()] = v.strip()
+    except (OSError, subprocess.SubprocessError):
+        info["Model name"] = platform.processor() or "unknown"
+    import numpy, scipy
+    info["numpy"], info["scipy"] = numpy.__version__, scipy.__version__
+    try:
+        import sksundae
+        info["scikit-sundae"] = sksundae.__version__
+    except (ImportError, AttributeError):
+        pass
+    try:
+        info["commit"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                        text=True, timeout=10, cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
+
+
+def plot_scene(key: str, rows: list[Row], path: Path, note: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 5))
+    series: dict[str, list[Row]] = {}
+    for r in rows:
+        series.setdefault(f"{r.method}/{r.variant}", []).append(r)
+    markers = "os^vD<>ph*"
+    for i, (name, rs) in enumerate(series.items()):
+        ok = [r for r in rs if r.status == "ok" and r.error > 0]
+        capped = [r for r in rs if r.status.startswith(">")]
+        label = name + (" (some > cap)" if capped else "")
+        if not ok:
+            label = name + (f" : all {capped[0].status}" if capped else
+                            f" : {rs[0].status}")
+            ax.plot([], [], markers[i % len(markers)] + "-", label=label)
+            continue
+        ax.loglog([r.error for r in ok], [r.wall_time for r in ok],
+                  markers[i % len(markers)] + "-", label=label,
+                  lw=2.5 if name.startswith("ida") else 1.2)
+    for eps in TARGETS:
+        ax.axvline(eps, color="0.7", ls=":", lw=1)
+    ax.set_xlabel("error  max|r - ref| / max|ref|")
+    ax.set_ylabel("wall time (s), best of repeats")
+    ax.set_title(f"{key}: work-precision  (reference: {note.split('(')[0].strip()})", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_scaling(points: list[dict], path: Path, slope: float) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    n = np.array([p["unknowns"] for p in points], dtype=float)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    a1.loglog(n, [p["wall"] for p in points], "o-")
+    a1.set_xlabel("unknowns"); a1.set_ylabel("IDA wall time (s)")
+    a1.set_title(f"M2, rtol=1e-6: fitted exponent {slope:.2f}")
+    a2.loglog(n, [p["peak_rss"] / 1e6 for p in points], "s-", label="peak RSS")
+    a2.loglog(n, [(p["peak_rss"] - p["baseline_rss"]) / 1e6 for p in points], "^-",
+              label="peak RSS - before solve")
+    a2.set_xlabel("unknowns"); a2.set_ylabel("MB"); a2.legend()
+    for a in (a1, a2):
+        a.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fmt_t(t: float, how: str) -> str:
+    if not np.isfinite(t):
+        return how
+    return f"{t:.3g} s" + (" (interp.)" if how == "interp." else "")
+
+
+def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, probe: dict,
+                   quick: bool, cap: float) -> dict:
+    """Write BENCHMARKS.md; return the target verdicts."""
+    L = ["# kelvinnet benchmarks (issue 5: work-precision)", ""]
+    L.append(f"Generated by `python -m kelvinnet.bench{' --quick' if quick else ''}` on {info['date']}"
+             + (" — **quick run: small lattices, short sweeps; not the reported benchmark**" if quick else "") + ".")
+    L += ["", "## Machine", ""]
+    for k in ("Model name", "CPU(s)", "Core(s) per socket", "Thread(s) per core", "platform",
+              "python", "numpy", "scipy", "scikit-sundae", "commit"):
+        if k in info:
+            L.append(f"- {k}: {info[k]}")
+    L += ["", "## Protocol", "",
+          "- Error: `max_t |response - ref| / max_t |ref|` over the scene's output times.",
+          "- Wall time: best of 3 runs in one worker process for runs under 1 s, else one run; "
+          "scene construction (sympy kernels) excluded, assembly included.",
+          f"- A run past {cap:g} s is stopped and reported `> {cap:g} s`; once a setting of a series "
+          "ends so, its tighter settings are not run. Explicit integrators on S1/S2 are probed for "
+          "20 s and stopped when a linear projection of their (stability-bound) progress exceeds "
+          f"10 x {cap:g} s; the projection is in the CSV note.",
+          "- Time to an error: log-log interpolation between the two runs that bracket it "
+          "(marked *interp.*), otherwise the fastest measured run below it.",
+          "- Ratio = method time / IDA time at the same error (> 1: IDA faster).",
+          "- `reduced/*`: scipy OdeSolver classes on the ODE in Q (linear strain: one prefactorized "
+          "sparse LU solve per right-hand side; green strain: warm-started modified Newton). "
+          "The implicit ones get the exact dense Jacobian of the reduced ODE (it is dense: K^-1 couples all links); "
+          "they are refused (`not run`) when its storage would exceed 6 GB.",
+          "- `recursion`: Simo-Hughes/FEBio exponential recursion with modified Newton per step; outputs are "
+          "inserted into its step grid (FEBio must points), so the coarsest M-scene grid is the 0.2 s output spacing.",
+          f"- Methods available in this build: {', '.join(probe['methods'])}; IDA linear solvers: "
+          f"{', '.join(str(x) for x in probe['ida_linsolvers'])}"
+          + ("" if "volterra" in probe["methods"] else
+             ". **Volterra (the paper's method) is not available in this build: not benchmarked.**"),
+          ""]
+    verdict: dict = {}
+    for key, d in scenes.items():
+        L += [f"## {key}", "", d["description"], "", f"Reference: {d['note']}."]
+        if d.get("check"):
+            L.append(f"Cross-check: {d['check']}.")
+        L += ["", f"![{key}](wp_{key}.png)" if not d.get("png_rel") else f"![{key}]({d['png_rel']})", "",
+              "| method | t(err 1e-6) | ratio | t(err 1e-8) | ratio | best error | runs |",
+              "|---|---|---|---|---|---|---|"]
+        ida = {eps: min((v[eps][0] for m, v in d["times"].items() if m.startswith("ida")
+                         and np.isfinite(v[eps][0])), default=math.nan) for eps in TARGETS}
+        for m, v in d["times"].items():
+            cells = []
+            for eps in TARGETS:
+                t, how = v[eps]
+                ratio = f"{t / ida[eps]:.3g}" if np.isfinite(t) and np.isfinite(ida[eps]) else "–"
+                cells += [_fmt_t(t, how), ratio]
+            L.append(f"| {m} | {' | '.join(cells)} | {v['best']:.1e} | {v['runs']} |")
+        L.append("")
+        d["ida_times"] = ida
+    # Targets.
+    L += ["## Targets from issue 5", ""]
+
+    def peers_of(key):
+        d = scenes.get(key)
+        return {} if d is None else {m: v for m, v in d["times"].items() if not m.startswith("ida")}
+
+    def ratio_line(key, eps, factor, only=None):
+        d = scenes.get(key)
+        if d is None:
+            return None, f"{key}: not run"
+        if only and not any(m.startswith(only) for m in peers_of(key)):
+            return None, f"{key}: {only} not available in this build"
+        ida = d["ida_times"][eps]
+        if not np.isfinite(ida):
+            return False, f"{key}: IDA did not reach {eps:g}"
+        worst, parts, ok = math.inf, [], True
+        for m, v in peers_of(key).items():
+            if only and not m.startswith(only):
+                continue
+            t, how = v[eps]
+            if np.isfinite(t):
+                worst = min(worst, t / ida)
+                parts.append(f"{m} {t / ida:.3g}x")
+                ok &= t / ida >= factor
+            else:
+                parts.append(f"{m} {how}")
+        if only and not parts:
+            return None, f"{key}: {only} not available"
+        return ok, f"{key} (IDA {ida:.3g} s): " + ", ".join(parts)
+
+    def add(name, items):
+        oks = [o for o, _ in items if o is not None]
+        state = "not evaluated" if not oks else ("met" if all(oks) else "**missed**")
+        L.append(f"- {name}: {state}")
+        for _, text in items:
+            L.append(f"  - {text}")
+        verdict[name] = state
+
+    add("IDA at least as fast as every peer on M2 and M3 at error 1e-8",
+        [ratio_line("M2", 1e-8, 1.0), ratio_line("M3", 1e-8, 1.0)])
+    m3 = scenes.get("M3", {}).get("ida_times", {}).get(1e-8, math.nan)
+    add("M3 to error 1e-8 in under 0.2 s (IDA)",
+        [(m3 < 0.2 if np.isfinite(m3) else False, f"measured {m3:.3g} s")])
+    add("S1 and S2 at error 1e-6: IDA >= 100x faster than every peer that finishes",
+        [ratio_line("S1", 1e-6, 100.0), ratio_line("S2", 1e-6, 100.0)])
+    add("Mild scenes: IDA >= 100x faster than Volterra at error 1e-8",
+        [ratio_line(k, 1e-8, 100.0, only="volterra") for k in ("M1", "M2", "M3", "M4") if k in scenes])
+    if scaling:
+        pts = scaling["points"]
+        last = pts[-1]
+        items = [(scaling["slope"] <= 1.2, f"fitted exponent {scaling['slope']:.2f} "
+                  f"(all sizes; {scaling['slope_large']:.2f} over the largest three)")]
+        if last["n"] >= 100:
+            items.append((last["wall"] < 60, f"100x100: {last['wall']:.1f} s"))
+            items.append((last["peak_rss"] < 4e9, f"100x100 peak RSS {last['peak_rss'] / 1e9:.2f} GB"))
+        else:
+            items.append((False, f"largest lattice run: {last['n']}x{last['n']} "
+                          f"({last['unknowns']} unknowns, {last['wall']:.1f} s); 100x100 not run"))
+        add("Scaling: exponent <= 1.2, 100x100 < 60 s and < 4 GB", items)
+        L += ["", "## Scaling (M2, IDA rtol=1e-6)", "", "![scaling](scaling.png)", "",
+              "| lattice | unknowns | steps | wall (s) | peak RSS (MB) | RSS growth in solve (MB) |",
+              "|---|---|---|---|---|---|"]
+        for p in pts:
+            L.append(f"| {p['n']}x{p['n']} | {p['unknowns']} | {p['steps']} | {p['wall']:.3g} | "
+                     f"{p['peak_rss'] / 1e6:.0f} | {(p['peak_rss'] - p['baseline_rss']) / 1e6:.0f} |")
+        L.append(f"\nFitted wall ~ unknowns^{scaling['slope']:.2f} (least squares in log-log, all sizes).")
+    path.write_text("\n".join(L) + "\n")
+    return verdict
+
+
+DESCRIPTIONS = {
+    "M1": "Device creep-recovery, paper spectrum (tau = 3^n, n = 1..6 s, gamma0 = 0.25), force 1 on [0, 40) s, to 80 s, 401 outputs.",
+    "M2": "{n} x {n} lattice creep-recovery, linear strain, 0.02 per top node on [0, 40) s, to 80 s, 401 outputs.",
+    "M3": "M2 with green strain.",
+    "M4": "{n} x {n} lattice, green strain, triangle wave slope 0.01/(2 pi) per s, period 8 pi s (peak 0.01 per node), three cycles, 401 outputs.",
+    "S1": "{n} x {n} lattice, linear strain, 13 relaxation times 1e-6 ... 1e6 s (one per decade, equal weights, gamma0 = 0.05), force on at 0, off at 1e7 s, to 1e8 s; outputs at 0 and 151 log-spaced times 1e-7 ... 1e8 s.",
+    "S2": "S1 with green strain and a load giving a long-term link strain of about 10 %.",
+}
+
+
+def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap: float = CAP,
+              scaling_sizes=None, log=print) -> dict:
+    """Run the benchmark and write CSV, PNGs and the markdown; return a summary dict."""
+    out.mkdir(parents=True, exist_ok=True)
+    info = machine_info()
+    probe_wall = 1.0 if quick else 20.0
+    if quick:
+        cap = min(cap, 10.0)
+    worker = Worker(quick)
+    all_rows: list[Row] = []
+    summary: dict = {}
+    try:
+        probe = worker.call({"kind": "probe"}, timeout=300)["value"]
+        log(f"methods: {probe['methods']}; IDA linsolvers: {probe['ida_linsolvers']}")
+        for key in scenes:
+            log(f"scene {key}")
+            ref, note, t_end = reference_for(worker, key, quick, log)
+            check = richardson_check(worker, key, ref, quick) if key == "M3" else ""
+            rows = []
+            parent = INHERIT.get(key)
+            capped_before = summary.get(parent, {}).get("capped_first", set())
+            for s in plan(key, quick, probe):
+                name = f"{s.method}/{s.variant}"
+                if name in capped_before and not name.startswith("ida"):
+                    rows += [Row(key, s.method, s.variant, s.knob, v, status=f"> {cap:g} s",
+                                 note=f"not run: its loosest setting exceeded the cap on {parent} "
+                                      "(same lattice; green strain or a longer load is no cheaper)")
+                             for v in s.values]
+                    continue
+                rows += run_series(worker, key, s, ref, t_end, cap, probe_wall, log)
+            all_rows += rows
+            plot_scene(key, rows, out / f"wp_{key}.png", note)
+            times = {}
+            for name in dict.fromkeys(f"{r.method}/{r.variant}" for r in rows):
+                rs = [r for r in rows if f"{r.method}/{r.variant}" == name]
+                oks = [r.error for r in rs if r.status == "ok"]
+                times[name] = {eps: time_to(rs, eps) for eps in TARGETS}
+                times[name]["best"] = min(oks) if oks else math.nan
+                times[name]["runs"] = f"{len(oks)}/{len(rs)} ok"
+            n = _lattice_size(quick)
+            summary[key] = {"times": times, "note": note, "check": check,
+                            "description": DESCRIPTIONS[key].format(n=n),
+                            "capped_first": {f"{r.method}/{r.variant}" for r in rows
+                                             if r.status.startswith(">") and
+                                             r.knob_value == plan_first(rows, r)}}
+        with open(out / "bench.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+            w.writeheader()
+            for r in all_rows:
+                w.writerow(r.as_dict())
+    finally:
+        worker.close()
+    scaling = None
+    sizes = scaling_sizes if scaling_sizes is not None else ([3, 5] if quick else [10, 20, 40, 70, 100])
+    if sizes:
+        scaling = run_scaling(sizes, quick, out, cap_total=600.0, log=log)
+    for d in summary.values():
+        d.pop("capped_first", None)
+    verdict = write_markdown(markdown, info, summary, scaling, probe, quick, cap)
+    return {"scenes": summary, "scaling": scaling, "verdict": verdict, "rows": len(all_rows)}
+
+
+def plan_first(rows: list[Row], r: Row) -> float:
+    """The loosest knob value of ``r``'s series."""
+    return next(x.knob_value for x in rows if x.method == r.method and x.variant == r.variant)
+
+
+def run_scaling(sizes, quick: bool, out: Path, cap_total: float, log) -> dict:
+    """M2 at rtol=1e-6 on n x n lattices, each in a fresh worker (peak RSS per size)."""
+    points = []
+    t_start = time.perf_counter()
+    for n in sizes:
+        left = cap_total - (time.perf_counter() - t_start)
+        if left <= 0:
+            log(f"scaling: time budget spent, {n}x{n} not run")
+            break
+        w = Worker(quick)
+        try:
+            ans = w.call({"kind": "scaling", "n": n, "rtol": 1e-6}, timeout=min(CAP * 2, left) + 120)
+        finally:
+            w.close()
+        if ans is None or not ans["ok"]:
+            log(f"scaling {n}x{n}: {'timeout' if ans is None else ans['error']}")
+            break
+        p = ans["value"]
+        log(f"scaling {n}x{n}: {p['unknowns']} unknowns, {p['wall']:.2f} s, peak {p['peak_rss'] / 1e6:.0f} MB")
+        points.append(p)
+    if len(points) < 2:
+        return None
+    x = np.log([p["unknowns"] for p in points])
+    y = np.log([p["wall"] for p in points])
+    slope = float(np.polyfit(x, y, 1)[0])
+    slope_large = float(np.polyfit(x[-3:], y[-3:], 1)[0]) if len(points) >= 3 else slope
+    with open(out / "scaling.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["n", "unknowns", "steps", "wall", "peak_rss", "baseline_rss"])
+        w.writeheader()
+        for p in points:
+            w.writerow(p)
+    plot_scaling(points, out / "scaling.png", slope)
+    return {"points": points, "slope": slope, "slope_large": slope_large}
+
+
+def bench_main(argv: list[str] | None = None) -> int:
+    """Entry point for ``python -m kelvinnet.bench`` and the ``kelvinnet bench`` command."""
+    p = argparse.ArgumentParser(prog="kelvinnet bench", description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="small lattices and short sweeps (for tests)")
+    p.add_argument("--out", default="benchmarks/results", help="directory for CSV and PNG files")
+    p.add_argument("--markdown", default="BENCHMARKS.md", help="path of the generated report")
+    p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated subset of " + ",".join(SCENES))
+    p.add_argument("--no-scaling", action="store_true", help="skip the lattice-size scaling study")
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
+    bad = [s for s in scenes if s not in SCENES]
+    if bad or not scenes:
+        print(f"kelvinnet bench: error: unknown scene(s) {bad}; choose from {','.join(SCENES)}",
+              file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    res = run_bench(Path(args.out), Path(args.markdown), quick=args.quick, scenes=scenes,
+                    scaling_sizes=[] if args.no_scaling else None,
+                    log=lambda m: print(m, flush=True))
+    print(f"wrote {args.out}/bench.csv and {args.markdown} ({res['rows']} runs, "
+          f"{time.perf_counter() - t0:.0f} s)")
+    for k, v in res["verdict"].items():
+        print(f"  {v}: {k}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(bench_main())
