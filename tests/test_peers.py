@@ -87,7 +87,7 @@ def test_reduced_green_lattice_inner_newton():
 
 def test_peers_fung_and_displacement_control():
     """Every strain x energy path runs: fung energy under prescribed displacement."""
-    sc = kn.Scene(kn.device(), PAPER, kn.OnOff(0.1, 0.0, 40.0), strain="stretch",
+    sc = kn.Scene(kn.device(), PAPER, kn.OnOff(0.1, 0.0, 40.0), strain="green",
                   energy="fung", control="displacement", t_end=80.0)
     ref = kn.solve(sc, "ida", rtol=1e-12, t_eval=T).response
     assert error_of(kn.solve(sc, "recursion", dt=0.05, t_eval=T).response, ref) < 1e-6

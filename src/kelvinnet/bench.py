@@ -414,6 +414,8 @@ def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: floa
             # IDA with a sparse direct solver factors once per Jacobian evaluation.
             row.factorizations = st.get("factorizations", st.get("jacobian_evals", math.nan))
             row.unknowns = st.get("unknowns", math.nan)
+        if s.method == "ida" and rtol == 1e-12 and not s.options and key in ("M3", "M4", "S2"):
+            row.note = "this run is the reference (error 0 by construction)"
         if row.status != "ok" and not stop_note:
             stop_note = f"not run: a looser setting ended '{row.status}'"
         log(f"  {key} {s.method}/{s.variant} {s.knob}={value:g}: {row.status} "
@@ -641,9 +643,11 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
             return None, f"{key}: {only} not available"
         return ok, f"{key} (IDA {ida:.3g} s): " + ", ".join(parts)
 
-    def add(name, items):
+    def add(name, items, vacuous=False):
         oks = [o for o, _ in items if o is not None]
         state = "not evaluated" if not oks else ("met" if all(oks) else "**missed**")
+        if state == "met" and vacuous:
+            state = "met only vacuously: no peer reached the error within the cap (see below)"
         L.append(f"- {name}: {state}")
         for _, text in items:
             L.append(f"  - {text}")
@@ -655,7 +659,8 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
     add("M3 to error 1e-8 in under 0.2 s (IDA)",
         [(m3 < 0.2 if np.isfinite(m3) else False, f"measured {m3:.3g} s")])
     add("S1 and S2 at error 1e-6: IDA >= 100x faster than every peer that finishes",
-        [ratio_line("S1", 1e-6, 100.0), ratio_line("S2", 1e-6, 100.0)])
+        [ratio_line("S1", 1e-6, 100.0), ratio_line("S2", 1e-6, 100.0)],
+        vacuous=not any(np.isfinite(v[1e-6][0]) for k in ("S1", "S2") for v in peers_of(k).values()))
     add("Mild scenes: IDA >= 100x faster than Volterra at error 1e-8",
         [ratio_line(k, 1e-8, 100.0, only="volterra") for k in ("M1", "M2", "M3", "M4") if k in scenes])
     if scaling:

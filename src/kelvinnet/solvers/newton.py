@@ -82,10 +82,8 @@ class ModifiedNewton:
         if self.asm.n_free == 0:
             return x
         R = self.residual(x, S, value)
-        fresh = False
         if self.lu is None:
             self._factor(x, S, value, t)
-            fresh = True
         if self.affine:  # constant tangent: the Newton step is exact
             self.count.iterations += 1
             return x + self.lu.solve(-R)
@@ -97,17 +95,18 @@ class ModifiedNewton:
                 raise SolverError(f"Newton at t={t:.9g}: non-finite update", t)
             nd = float(np.linalg.norm(dx, np.inf))
             scale = max(float(np.linalg.norm(x, np.inf)), self.u_scale)
-            if nd > self.RENEW_RATIO * prev and not fresh:
-                # The kept tangent no longer contracts fast: renew it here and retry.
+            if nd > self.RENEW_RATIO * prev:
+                if nd >= 0.5 * prev and nd <= 1e-9 * scale:
+                    return x + dx  # stagnation at the round-off floor
+                # The tangent (kept, or from a far iterate) no longer contracts fast:
+                # renew it at the current iterate (prev = inf after a renewal, so a
+                # renewal is always followed by at least one step with it).
                 self._factor(x, S, value, t)
-                fresh = True
                 prev = np.inf
                 continue
             x += dx
             if nd <= self.tol * scale:
                 return x
-            if fresh and nd >= prev and nd <= 1e-9 * scale:
-                return x  # a fresh tangent at the round-off floor
             prev = nd
             R = self.residual(x, S, value)
         raise SolverError(f"Newton at t={t:.9g} did not converge in {self.max_iter} iterations "
