@@ -62,6 +62,7 @@ def test_run_builtin_and_toml(tmp_path, capsys):
     (["run", "nosuchscene"], "unknown scene 'nosuchscene'"),
     (["run", "creep", "--size", "0"], "--size"),
     (["run", "creep", "--reading", "4n"], "--reading"),
+    (["run", "moduli", "--strain", "green"], "linear scenes only"),
 ])
 def test_bad_arguments(argv, needle, tmp_path, capsys):
     assert main(argv + ["--out", str(tmp_path / "o")]) == 2
@@ -111,3 +112,14 @@ def test_console_script_entry_point(tmp_path):
                         "sys.exit(main())", "run", "bogus"], capture_output=True, text=True,
                        env=env, cwd=tmp_path)
     assert r.returncode == 2 and "unknown scene" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_crosscheck_subcommand(capsys):
+    """``kelvinnet crosscheck``: IDA against Richardson-extrapolated Volterra, and bad
+    input as a one-line error with status 2."""
+    assert main(["crosscheck", "--net", "device", "--dts", "0.4,0.2,0.1", "--t-end", "8",
+                 "--t-off", "4"]) == 0
+    assert "Richardson" in capsys.readouterr().out
+    assert main(["crosscheck", "--dts", "x"]) == 2
+    err = capsys.readouterr().err
+    assert "dts must be comma-separated" in err and "Traceback" not in err

@@ -101,6 +101,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("scene", metavar="SCENE")
     sub.add_parser("paper", parents=[common, opts],
                    help="reproduce the paper's Figures 2 and 3 with data and a report")
+    sub.add_parser("bench", help="work-precision benchmark (kelvinnet bench --help)",
+                   add_help=False)
+    sub.add_parser("crosscheck", help="IDA against Richardson-extrapolated Volterra "
+                   "(kelvinnet crosscheck --help)", add_help=False)
     return p
 
 
@@ -192,6 +196,11 @@ def _cmd_run(args) -> dict:
         label = Path(target).stem
     elif target in SCENES:
         kind, label = target, target
+        if kind == "moduli" and (args.strain not in (None, "linear")
+                                 or args.energy not in (None, "quadratic")):
+            # E', E'' of a QLV scene are amplitude-dependent: not the analytic moduli.
+            raise CliError("moduli are extracted from linear scenes only: "
+                           "--strain linear and --energy quadratic")
         params = _params(args)
         compute = lambda: run_scene(kind, params, args.workers, client,  # noqa: E731
                                     show_progress(args.quiet))
@@ -352,6 +361,14 @@ def _print_summary(args, summary: dict) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``kelvinnet`` console script; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # Subcommands with their own parsers (and their own error handling).
+    if argv and argv[0] == "bench":
+        from .bench import bench_main
+        return bench_main(argv[1:])
+    if argv and argv[0] == "crosscheck":
+        from .crosscheck import main as crosscheck_main
+        return crosscheck_main(argv[1:])
     try:
         args = _parser().parse_args(argv)
         summary = _cmd_run(args) if args.command == "run" else _cmd_paper(args)
