@@ -77,6 +77,8 @@ class Assembly:
             (np.concatenate([np.ones(cols.size), -np.ones(cols.size)]),
              (rows, np.concatenate([cols, cols]))), shape=(n_dofs, cols.size))
         self.scatter_free = self.scatter_full[self.free_dofs]
+        # Its transpose gathers the link relative displacements d = u_b - u_a.
+        self.gather_full = self.scatter_full.T.tocsr()
         self._build_jacobian_map()
 
     # -- state -> link quantities ---------------------------------------------------
@@ -90,8 +92,7 @@ class Assembly:
 
     def link_args(self, u: np.ndarray, Q: np.ndarray) -> list[np.ndarray]:
         """Kernel arguments ``(*d, *D, S)`` for all links."""
-        U = u.reshape(self.n_nodes, self.dim)
-        d = U[self.b] - U[self.a]
+        d = (self.gather_full @ u).reshape(self.n_links, self.dim)
         S = Q.sum(axis=-1) if self.N else np.zeros(self.n_links)
         return [*d.T, *self.D, S]
 
@@ -195,23 +196,24 @@ class Assembly:
 
     # -- derived fields ---------------------------------------------------------------
     def fields(self, Y: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:
-        """Displacement, strain, stress and response at each row of ``Y``."""
-        n_t = Y.shape[0]
-        U = np.empty((n_t, self.n_nodes * self.dim))
-        strain = np.empty((n_t, self.n_links))
-        stress = np.empty((n_t, self.n_links))
-        response = np.empty(n_t)
-        for i in range(n_t):
-            u = self.displacements(Y[i], values[i])
-            _, Q = self.split(Y[i])
-            args = self.link_args(u, Q)
-            (e,) = self.kernels.strain(*args)
-            sigma, *force = self.kernels.residual(*args)
-            U[i], strain[i], stress[i] = u, e, sigma - args[-1]
-            if self.scene.control == "force":
-                response[i] = self.response_weights @ u
-            else:
-                internal = self.scatter_full @ np.column_stack(force).reshape(-1)
-                response[i] = self.response_weights @ internal
-        return {"displacement": U.reshape(n_t, self.n_nodes, self.dim),
-                "strain": strain, "stress": stress, "response": response}
+        """Displacement, strain, stress and response at each row of ``Y`` (vectorized
+        over output times: the kernels take arrays of any common shape)."""
+        n_t, dim = Y.shape[0], self.dim
+        U = np.zeros((n_t, self.n_nodes * dim))
+        U[:, self.free_dofs] = Y[:, : self.n_free]
+        if self.prescribed_dofs.size:
+            U[:, self.prescribed_dofs] = self.prescribed_sign * np.asarray(values)[:, None]
+        Un = U.reshape(n_t, self.n_nodes, dim)
+        d = Un[:, self.b] - Un[:, self.a]                      # (n_t, n_links, dim)
+        Q = Y[:, self.n_free:].reshape(n_t, self.n_links, self.N)
+        S = Q.sum(axis=-1)
+        args = [*np.moveaxis(d, -1, 0), *(np.broadcast_to(c, S.shape) for c in self.D), S]
+        (strain,) = self.kernels.strain(*args)
+        sigma, *force = self.kernels.residual(*args)
+        if self.scene.control == "force":
+            response = U @ self.response_weights
+        else:
+            r = np.stack(force, axis=-1).reshape(n_t, -1)      # (n_t, n_links * dim)
+            response = (self.scatter_full @ r.T).T @ self.response_weights
+        return {"displacement": Un, "strain": np.array(strain), "stress": sigma - S,
+                "response": response}

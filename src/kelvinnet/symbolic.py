@@ -68,7 +68,8 @@ def _kernel(args, exprs) -> Callable:
 
     def kernel(*values):
         shape = np.broadcast(*values).shape
-        return [np.broadcast_to(v, shape) for v in f(*values)]
+        # Constant entries (e.g. 0 or D/L^2) come back as scalars or smaller arrays.
+        return [v if np.shape(v) == shape else np.broadcast_to(v, shape) for v in f(*values)]
 
     return kernel
 
