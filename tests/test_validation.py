@@ -106,3 +106,40 @@ def test_solver_failure_names_time_and_cause(linsolver):
         kn.solve(s, rtol=1e-8, linsolver=linsolver)
     # the limit point is reached after the creep has started, not at t = 0
     assert 0.0 < info.value.t < 80.0
+
+
+def test_step_counter_agrees_with_one_step_mode():
+    """``stats['steps']`` (counted from the residual's attempt times in normal mode)
+    against an independent count: IDA driven step by step in one-step mode with tstop."""
+    import warnings
+
+    import sksundae as sun
+
+    from kelvinnet.assembly import Assembly
+    from kelvinnet.solvers.ida import _consistent_rates
+    from kelvinnet.solvers.common import equilibrium
+
+    s = kn.Scene(kn.device(), PAPER, kn.Step(1.0), t_end=80.0)
+    sol = kn.solve(s, rtol=1e-8, t_eval=np.linspace(0.0, 80.0, 9), linsolver="sparse")
+    asm = Assembly(s)
+    (piece,) = s.load.pieces(s.t_end)
+    Q = np.zeros((asm.n_links, asm.N))
+    x = equilibrium(asm, np.zeros(asm.n_free), Q, 1.0, 0.0)
+    y0 = np.concatenate([x, Q.ravel()])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ida = sun.ida.IDA(lambda t, y, yp, r: asm.residual(y, yp, 1.0, r),
+                          jacfn=lambda t, y, yp, r, cj, JJ: JJ.__setitem__(slice(None), asm.jacobian_data(y, cj, 1.0)),
+                          linsolver="sparse", sparsity=asm.sparsity, rtol=1e-8,
+                          # the package's own scaling for this scene: u ~ 1, Q_n ~ gamma_n
+                          atol=1e-8 * np.r_[1.0, asm.gammas],
+                          algebraic_idx=[0], max_num_steps=100000)
+    ida.init_step(0.0, y0, _consistent_rates(asm, x, Q, piece, 0.0))
+    steps, t = 0, 0.0
+    while t < 80.0:
+        r = ida.step(80.0, method="onestep", tstop=80.0)
+        assert r.success
+        steps, t = steps + 1, float(r.t)
+    # normal mode may take one step past t_end and interpolate back
+    print(f"steps: counter {sol.stats['steps']}, one-step mode {steps}")
+    assert abs(sol.stats["steps"] - steps) <= 1, (sol.stats["steps"], steps)
