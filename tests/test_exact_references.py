@@ -485,3 +485,45 @@ def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control
     system = build(*lattice_geometry(5, 4), **LATTICE_SPEC)
     ref = lti_piecewise_constant(*system, onoff_segments(amp, 0.0, 20.0), t_eval)
     assert rel_err(sol.response, ref) <= 1e-8
+
+
+def creep_compliance_by_residues(taus, gamma0, gammas, modulus, t):
+    """J(t) by inverse Laplace transform: sE(s) J(s) = 1 with E(s) = K (1 - sum g/(1+s tau)).
+
+    E has one root between consecutive poles -1/tau_n and one in (-1/tau_max, 0)
+    (retardation times rho_m, found by brentq in log rho); the residues give
+    J(t) = 1/(K gamma0) + sum_m exp(-t/rho_m) / (s_m E'(s_m)),  s_m = -1/rho_m.
+    Independent of the matrix exponential (which loses digits at ||A t|| ~ 1e13)."""
+    from scipy.optimize import brentq
+    taus, gammas = np.sort(np.asarray(taus, float)), np.asarray(gammas, float)
+    f = lambda lr: 1.0 - np.sum(gammas / (1.0 - taus / np.exp(lr)))  # E(-1/rho)/K
+    bounds = list(taus) + [taus[-1] * 1e12]
+    J = np.full_like(np.asarray(t, float), 1.0 / (modulus * gamma0))
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        lr = brentq(f, np.log(lo) + 1e-12, np.log(hi) - 1e-12, xtol=1e-15, rtol=1e-15)
+        s_m = -np.exp(-lr)
+        dE = modulus * np.sum(gammas * taus / (1.0 + s_m * taus) ** 2)
+        J += np.exp(s_m * np.asarray(t, float)) / (s_m * dE)
+    return J
+
+
+@pytest.mark.parametrize("linsolver", ["schur", "sparse"])
+def test_stiff_long_creep_thirteen_decades(linsolver):
+    """Relaxation times 1e-6 ... 1e6 s (one per decade), force off at 1e7 s, run to 1e8 s
+    with log-spaced outputs: the restart after the breakpoint must resolve 1e-6 s
+    transients at t = 1e7 s (each piece runs on its own clock).  Exact reference by
+    retardation roots and residues."""
+    taus = 10.0 ** np.arange(-6, 7)
+    spec = dict(taus=taus, gamma0=0.05, gammas=np.full(13, 0.95 / 13), modulus=1.0)
+    t_eval = np.concatenate([[0.0], np.logspace(-7, 8, 46), [1e7 + 1e-6, 1e7 + 1e-3]])
+    t_eval = np.unique(t_eval)
+    scene = kn.Scene(kn.device(), make_prony(spec), kn.OnOff(1.0, 0.0, 1e7), t_end=1e8)
+    J = lambda t: creep_compliance_by_residues(**spec, t=t)
+    ref = J(t_eval) - np.where(t_eval >= 1e7, J(np.maximum(t_eval - 1e7, 0.0)), 0.0)
+    # the reference passes its own checks: J(0) = 1/K and J(inf) = 1/(K gamma0)
+    assert abs(J(np.array([0.0]))[0] - 1.0) < 1e-12
+    assert abs(J(np.array([1e12]))[0] - 1 / 0.05) < 1e-9
+    errs = [rel_err(kn.solve(scene, rtol=rtol, t_eval=t_eval, linsolver=linsolver).response, ref)
+            for rtol in (1e-6, 1e-12)]
+    print(f"13 decades, {linsolver}: errors {errs}")
+    assert errs[0] <= 1e-5 and errs[1] <= 1e-10

@@ -35,6 +35,16 @@ __all__ = ["solve_ida"]
 _MAX_STALLED = 50  # consecutive step attempts without progress before giving up
 
 
+class _PieceClock:
+    """The load piece being integrated; IDA's time is local, ``t - piece.start``."""
+
+    def __init__(self, piece: Piece) -> None:
+        self.piece = piece
+
+    def value(self, t_local: float) -> float:
+        return float(self.piece.value(self.piece.start + t_local))
+
+
 class _Stalled(Exception):
     def __init__(self, t: float):
         self.t = t
@@ -66,7 +76,7 @@ class _StepCounter:
         if self._pending and t > self._last:
             self.accepted += 1
         # Steps below the resolution of t: IDA can "succeed" forever near a limit point.
-        if abs(t - self._last) <= 8 * np.finfo(float).eps * max(abs(t), 1.0):
+        if abs(t - self._last) <= 8 * np.finfo(float).eps * abs(t):
             self._tiny += 1
             if self._tiny > _MAX_STALLED:
                 raise _Stalled(self._last)
@@ -105,12 +115,12 @@ def _linear_solver_options(asm: Assembly, linsolver: str, current: list) -> tupl
     """IDA options for one linear-solver path, and the preconditioner (or None)."""
     if linsolver == "sparse":
         def jacfn(t, y, yp, res, cj, JJ):
-            JJ[:] = asm.jacobian_data(y, cj, float(current[0].value(t)))
+            JJ[:] = asm.jacobian_data(y, cj, current.value(t))
         return {"linsolver": "sparse", "sparsity": asm.sparsity, "jacfn": jacfn}, None
     pre = SchurPreconditioner(asm)
 
     def psetup(t, y, yp, res, cj):
-        pre.setup(y, cj, float(current[0].value(t)))
+        pre.setup(y, cj, current.value(t))
 
     def psolve(t, y, yp, res, rvec, zvec, cj, delta):
         pre.solve(rvec, zvec)
@@ -152,12 +162,12 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     else:
         atol_vec = np.full(asm.n_y, float(atol))
 
-    current: list[Piece] = [pieces[0]]
+    current = _PieceClock(pieces[0])
     counter = _StepCounter()
 
     def resfn(t, y, yp, res):
         counter.see(t)
-        asm.residual(y, yp, float(current[0].value(t)), res)
+        asm.residual(y, yp, current.value(t), res)
 
     options, pre = _linear_solver_options(asm, linsolver, current)
     with warnings.catch_warnings():
@@ -175,7 +185,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     x = np.zeros(asm.n_free)
     Q = np.zeros((asm.n_links, asm.N))
     for piece, idx in zip(pieces, owned):
-        current[0] = piece
+        current.piece = piece
         t0, t1 = piece.start, piece.stop
         x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, newton)
         y0 = np.concatenate([x, Q.reshape(-1)])
@@ -185,26 +195,29 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         # back; that is harmless because the residual evaluates this piece's own
         # (smooth) formula, never the next piece's.  Three or more times keep
         # scikit-sundae in normal mode.
-        inner = t_eval[idx][(t_eval[idx] > t0) & (t_eval[idx] < t1)]
-        if inner.size == 0:
-            inner = np.array([0.5 * (t0 + t1)])
-        tspan = np.concatenate([[t0], inner, [t1]])
-        counter.start(t0)
+        # Each piece runs on its own clock (t - t0): after a breakpoint at 1e7 s the
+        # first steps of a 1e-6 s relaxation time are far below the resolution of t.
+        local = t_eval[idx] - t0
+        is_inner = (t_eval[idx] > t0) & (t_eval[idx] < t1)
+        inner = local[is_inner] if is_inner.any() else np.array([0.5 * (t1 - t0)])
+        tspan = np.concatenate([[0.0], inner, [t1 - t0]])
+        counter.start(0.0)
         try:
             r = solver.solve(tspan, y0, yp0)
         except _Stalled as exc:
+            t_stall = t0 + exc.t
             raise SolverError(
-                f"IDA stalled at t={exc.t:.9g} (piece {t0:g}..{t1:g}): the step size fell "
+                f"IDA stalled at t={t_stall:.9g} (piece {t0:g}..{t1:g}): the step size fell "
                 "below the resolution of t; the tangent stiffness is probably singular "
-                "there (a limit point or loss of stability)", exc.t) from None
+                "there (a limit point or loss of stability)", t_stall) from None
         if not r.success:
-            t_fail = float(r.t[-1]) if np.size(r.t) else t0
+            t_fail = t0 + (float(r.t[-1]) if np.size(r.t) else 0.0)
             raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
                               f"{r.message}", t_fail)
         counter.finish()
-        at = {float(tt): row for tt, row in zip(r.t, r.y)}
-        for k in idx:
-            Y[k] = y0 if t_eval[k] == t0 else at[float(t_eval[k])]
+        Y[idx[t_eval[idx] == t0]] = y0
+        Y[idx[is_inner]] = r.y[1:-1][: int(is_inner.sum())]
+        Y[idx[t_eval[idx] == t1]] = r.y[-1]
         nfev += r.nfev
         njev += r.njev
         values[idx] = piece.value(t_eval[idx])
