@@ -143,3 +143,14 @@ def test_step_counter_agrees_with_one_step_mode():
     # normal mode may take one step past t_end and interpolate back
     print(f"steps: counter {sol.stats['steps']}, one-step mode {steps}")
     assert abs(sol.stats["steps"] - steps) <= 1, (sol.stats["steps"], steps)
+
+
+def test_linsolver_choice_is_validated_and_recorded():
+    with pytest.raises(ValueError, match="linsolver"):
+        kn.solve(scene(), linsolver="lu")
+    with pytest.raises(ValueError, match="option"):
+        kn.solve(scene(), dt=0.1)  # dt belongs to fixed-step methods, not to IDA
+    small = kn.solve(scene(), rtol=1e-6, t_eval=[0.0, 1.0])
+    big = kn.solve(kn.Scene(kn.lattice(8, 8), PAPER, kn.Step(1e-3), t_end=1.0),
+                   rtol=1e-6, t_eval=[0.0, 1.0])
+    assert small.stats["linsolver"] == "sparse" and big.stats["linsolver"] == "schur"

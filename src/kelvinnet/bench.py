@@ -207,7 +207,9 @@ def _probe(kn) -> dict:
     except ValueError:
         return out
     from .solvers import ida as ida_mod
-    names = getattr(ida_mod, "LINSOLVERS", ("sparse", "dense", "band", "gmres"))
+    # "auto" only picks one of the others by size: benchmark the concrete paths.
+    names = [n for n in getattr(ida_mod, "LINSOLVERS", ("sparse", "dense", "band", "gmres"))
+             if n != "auto"]
     ok = []
     for name in names:
         try:
@@ -643,11 +645,13 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
             return None, f"{key}: {only} not available"
         return ok, f"{key} (IDA {ida:.3g} s): " + ", ".join(parts)
 
-    def add(name, items, vacuous=False):
+    def add(name, items, vacuous=False, unmeasured=None):
         oks = [o for o, _ in items if o is not None]
         state = "not evaluated" if not oks else ("met" if all(oks) else "**missed**")
         if state == "met" and vacuous:
             state = "met only vacuously: no peer reached the error within the cap (see below)"
+        if state == "met" and unmeasured:
+            state = f"**not shown**: {unmeasured}"
         L.append(f"- {name}: {state}")
         for _, text in items:
             L.append(f"  - {text}")
@@ -661,8 +665,14 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
     add("S1 and S2 at error 1e-6: IDA >= 100x faster than every peer that finishes",
         [ratio_line("S1", 1e-6, 100.0), ratio_line("S2", 1e-6, 100.0)],
         vacuous=not any(np.isfinite(v[1e-6][0]) for k in ("S1", "S2") for v in peers_of(k).values()))
+    mild = [k for k in ("M1", "M2", "M3", "M4") if k in scenes]
+    volterra_reached = any(np.isfinite(v[1e-8][0]) for k in mild
+                           for m, v in peers_of(k).items() if m.startswith("volterra"))
     add("Mild scenes: IDA >= 100x faster than Volterra at error 1e-8",
-        [ratio_line(k, 1e-8, 100.0, only="volterra") for k in ("M1", "M2", "M3", "M4") if k in scenes])
+        [ratio_line(k, 1e-8, 100.0, only="volterra") for k in mild],
+        unmeasured=None if volterra_reached else
+        "Volterra's dt sequence did not reach 1e-8, so no ratio at 1e-8 was measured "
+        "(compare the tables at Volterra's finest error)")
     if scaling:
         pts = scaling["points"]
         last = pts[-1]

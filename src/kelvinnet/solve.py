@@ -81,7 +81,7 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
     return METHODS[method](scene, t, rtol, atol, **options)
 
 
-def _ida(scene, t_eval, rtol, atol, linsolver: str = "schur", **options):
+def _ida(scene, t_eval, rtol, atol, linsolver: str = "auto", **options):
     if options:
         raise ValueError(f"method 'ida' takes only the option linsolver, not {sorted(options)}")
     from .solvers.ida import LINSOLVERS, solve_ida

@@ -108,7 +108,10 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     return np.concatenate([xp, Qp.reshape(-1)])
 
 
-LINSOLVERS = ("schur", "sparse")
+LINSOLVERS = ("auto", "schur", "sparse")
+# Below this many free displacements the Krylov path's Python per iteration costs more
+# than SuperLU_MT on the whole (tiny) system: measured 2.1x on the 1-D device (M1).
+_AUTO_SCHUR_MIN_FREE = 64
 
 
 def _linear_solver_options(asm: Assembly, linsolver: str, current: list) -> tuple[dict, object]:
@@ -130,7 +133,7 @@ def _linear_solver_options(asm: Assembly, linsolver: str, current: list) -> tupl
 
 
 def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
-              linsolver: str = "schur") -> Solution:
+              linsolver: str = "auto") -> Solution:
     """Integrate ``scene`` with IDA (sparse SuperLU_MT, analytic sparse Jacobian).
 
     Parameters
@@ -143,8 +146,10 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     atol : float or None
         Absolute tolerance; ``None`` scales ``rtol`` by the instantaneous linear
         response to the load's peak (displacements and each arm's ``Q`` separately).
-    linsolver : {"schur", "sparse"}
-        ``"schur"`` (default): GMRES preconditioned by the exact block elimination of
+    linsolver : {"auto", "schur", "sparse"}
+        ``"auto"`` (default): ``"schur"`` when there are at least 64 free
+        displacements, ``"sparse"`` below (``stats["linsolver"]`` says which ran).
+        ``"schur"``: GMRES preconditioned by the exact block elimination of
         ``Q`` (:mod:`kelvinnet.solvers.schur`), factorizing only the displacement
         system.  ``"sparse"``: SuperLU_MT on the whole system with the analytic CSC
         Jacobian.
@@ -169,6 +174,8 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         counter.see(t)
         asm.residual(y, yp, current.value(t), res)
 
+    if linsolver == "auto":
+        linsolver = "schur" if asm.n_free >= _AUTO_SCHUR_MIN_FREE else "sparse"
     options, pre = _linear_solver_options(asm, linsolver, current)
     with warnings.catch_warnings():
         # scikit-sundae always warns that its own sparse approximation is unused
