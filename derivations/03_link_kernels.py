@@ -24,7 +24,7 @@ import sys
 import numpy as np
 import sympy as sp
 
-from kelvinnet.elastic import E, K, Fung, Quadratic
+from kelvinnet.elastic import E, Fung, Quadratic
 from kelvinnet.strain import link_symbols
 from kelvinnet.symbolic import S, link_expressions, link_kernels
 

@@ -23,7 +23,6 @@ import csv
 import datetime as _dt
 import math
 import multiprocessing as mp
-import os
 import platform
 import resource
 import subprocess
@@ -547,7 +546,7 @@ def plot_scaling(points: list[dict], path: Path, slope: float) -> None:
     a1.set_title(f"M2, rtol=1e-6: fitted exponent {slope:.2f}")
     a2.loglog(n, [p["peak_rss"] / 1e6 for p in points], "s-", label="peak RSS")
     a2.loglog(n, [(p["peak_rss"] - p["baseline_rss"]) / 1e6 for p in points], "^-",
-              label="peak RSS - before solve")
+              label="RSS growth during the solve")
     a2.set_xlabel("unknowns"); a2.set_ylabel("MB"); a2.legend()
     for a in (a1, a2):
         a.grid(True, which="both", alpha=0.3)
