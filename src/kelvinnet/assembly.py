@@ -138,13 +138,11 @@ class Assembly:
             vidx.append(np.broadcast_to(v, r.shape)[keep])
             coef.append(np.broadcast_to(s, r.shape)[keep])
 
+        for r, c, v, sgn in self._stiffness_entries():
+            add(r, c, v, sgn)
         for node_p, sp_ in ends:
             for i in range(dim):
                 row_x = self.y_of_dof[node_p * dim + i]
-                for node_q, sq in ends:
-                    for j in range(dim):
-                        col_x = self.y_of_dof[node_q * dim + j]
-                        add(row_x, col_x, (i * dim + j) * nl + k, sp_ * sq)
                 for n in range(N):
                     col_q = nf + k * N + n
                     add(row_x, col_q, (n_stiff + i) * nl + k, sp_)
@@ -170,6 +168,58 @@ class Assembly:
         self.sparsity = pattern
         self._csc_rows = pattern.indices
         self._csc_indptr = pattern.indptr
+
+    def _stiffness_entries(self):
+        """``(row, col, kernel index, sign)`` of every link's ``dr/dd`` block on the free
+        displacements: ``+dr/dd`` on (b, b) and (a, a), ``-dr/dd`` across."""
+        dim, nl = self.dim, self.n_links
+        k = np.arange(nl)
+        ends = ((self.a, -1.0), (self.b, 1.0))
+        for node_p, sp_ in ends:
+            for i in range(dim):
+                row = self.y_of_dof[node_p * dim + i]
+                for node_q, sq in ends:
+                    for j in range(dim):
+                        yield row, self.y_of_dof[node_q * dim + j], (i * dim + j) * nl + k, sp_ * sq
+
+    @cached_property
+    def _displacement_map(self) -> tuple[sps.csr_matrix, np.ndarray, np.ndarray]:
+        """Scatter of per-link ``dim x dim`` blocks into the CSC data of the free
+        displacement system (the sparsity of ``K_xx``), built once."""
+        rows, cols, vidx, coef = [], [], [], []
+        for r, c, v, sgn in self._stiffness_entries():
+            keep = (r >= 0) & (c >= 0)
+            rows.append(r[keep]); cols.append(c[keep]); vidx.append(v[keep])
+            coef.append(np.full(int(keep.sum()), sgn))
+        nf = self.n_free
+        key = np.concatenate(cols) * nf + np.concatenate(rows)
+        uniq, inverse = np.unique(key, return_inverse=True)
+        scatter = sps.csr_matrix((np.concatenate(coef), (inverse, np.concatenate(vidx))),
+                                 shape=(uniq.size, self.dim * self.dim * self.n_links))
+        indices = (uniq % nf).astype(np.int32)
+        indptr = np.searchsorted(uniq // nf, np.arange(nf + 1)).astype(np.int32)
+        return scatter, indices, indptr
+
+    def link_jacobian(self, y: np.ndarray, value: float) -> list[np.ndarray]:
+        """Kernel outputs ``[dr/dd .., dr/dS .., dsigma/dd ..]`` of all links at ``y``."""
+        _, Q = self.split(y)
+        return self.kernels.jacobian(*self.link_args(self.displacements(y, value), Q))
+
+    def displacement_matrix(self, parts: list[np.ndarray], beta: float = 0.0) -> sps.csc_matrix:
+        """``K_xx + beta (dr/dS)(dsigma/dd)^T`` per link, on the free displacements.
+
+        ``beta = 0`` is the tangent stiffness at fixed ``Q`` (Newton); ``beta(cj)`` gives
+        the Schur complement of the ``Q`` block (:mod:`kelvinnet.solvers.schur`).
+        """
+        dim, nl = self.dim, self.n_links
+        local = np.array(parts[: dim * dim]).reshape(dim, dim, nl)
+        if beta:
+            f_dS = np.array(parts[dim * dim: dim * dim + dim])
+            sig_dd = np.array(parts[dim * dim + dim:])
+            local = local + beta * f_dS[:, None, :] * sig_dd[None, :, :]
+        scatter, indices, indptr = self._displacement_map
+        nf = self.n_free
+        return sps.csc_matrix((scatter @ local.reshape(-1), indices, indptr), shape=(nf, nf))
 
     def _kernel_vector(self, u: np.ndarray, Q: np.ndarray, cj: float) -> np.ndarray:
         parts = self.kernels.jacobian(*self.link_args(u, Q))

@@ -24,9 +24,7 @@ class NewtonStats:
 
 def stiffness(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
     """Tangent stiffness ``dR_x/dx`` (CSC) at ``(x, Q)``."""
-    y = np.concatenate([x, Q.reshape(-1)])
-    nf = asm.n_free
-    return asm.jacobian(y, 0.0, value)[:nf, :nf].tocsc()
+    return asm.displacement_matrix(asm.link_jacobian(np.concatenate([x, Q.reshape(-1)]), value))
 
 
 def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: float,

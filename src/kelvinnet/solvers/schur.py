@@ -32,26 +32,6 @@ class SchurPreconditioner:
 
     def __init__(self, asm: Assembly) -> None:
         self.asm = asm
-        dim, nl, nf = asm.dim, asm.n_links, asm.n_free
-        k = np.arange(nl)
-        rows, cols, vidx, coef = [], [], [], []
-        for node_p, sp_ in ((asm.a, -1.0), (asm.b, 1.0)):
-            for i in range(dim):
-                r = asm.y_of_dof[node_p * dim + i]
-                for node_q, sq in ((asm.a, -1.0), (asm.b, 1.0)):
-                    for j in range(dim):
-                        c = asm.y_of_dof[node_q * dim + j]
-                        keep = (r >= 0) & (c >= 0)
-                        rows.append(r[keep]); cols.append(c[keep])
-                        vidx.append(((i * dim + j) * nl + k)[keep])
-                        coef.append(np.full(keep.sum(), sp_ * sq))
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
-        key = cols * nf + rows
-        uniq, inverse = np.unique(key, return_inverse=True)
-        self._scatter = sps.csr_matrix((np.concatenate(coef), (inverse, np.concatenate(vidx))),
-                                       shape=(uniq.size, dim * dim * nl))
-        self._indices = (uniq % nf).astype(np.int32)
-        self._indptr = np.searchsorted(uniq // nf, np.arange(nf + 1)).astype(np.int32)
         # Link relative displacement from a free-dof vector: d = G z (dim blocks).
         self._gather = asm.scatter_free.T.tocsr()
         self.setups = 0
@@ -60,18 +40,12 @@ class SchurPreconditioner:
     def schur(self, y: np.ndarray, cj: float, value: float) -> sps.csc_matrix:
         """``S(cj)`` at state ``y``; also keeps what :meth:`solve` needs."""
         asm = self.asm
-        dim, nl = asm.dim, asm.n_links
-        _, Q = asm.split(y)
-        parts = asm.kernels.jacobian(*asm.link_args(asm.displacements(y, value), Q))
-        stiff = np.array(parts[: dim * dim]).reshape(dim, dim, nl)
+        dim = asm.dim
+        parts = asm.link_jacobian(y, value)
         self.f_dS = np.array(parts[dim * dim: dim * dim + dim])          # (dim, nl)
         self.sig_dd = np.array(parts[dim * dim + dim:])                  # (dim, nl)
         self.dq = 1.0 + cj * asm.taus                                    # (N,)
-        beta = float(np.sum(asm.gammas / self.dq))
-        local = stiff + beta * self.f_dS[:, None, :] * self.sig_dd[None, :, :]
-        data = self._scatter @ local.reshape(-1)
-        nf = asm.n_free
-        return sps.csc_matrix((data, self._indices, self._indptr), shape=(nf, nf))
+        return asm.displacement_matrix(parts, beta=float(np.sum(asm.gammas / self.dq)))
 
     def setup(self, y: np.ndarray, cj: float, value: float) -> None:
         self.lu = spla.splu(self.schur(y, cj, value))
