@@ -69,14 +69,19 @@ def test_scene_carries_only_what_it_needs():
     assert all(sp.diff(g, di) == 0 for g in ex.strain_dd for di in ex.d)
 
 
-@pytest.mark.parametrize("strain", ["linear", "green", "stretch"])
+@pytest.mark.parametrize("strain,energy", [("linear", "fung"), ("green", "fung"),
+                                           ("stretch", "fung"), ("linear", "quadratic")])
 @pytest.mark.parametrize("control", ["force", "displacement"])
-def test_schur_elimination_inverts_the_newton_matrix(strain, control):
-    """The Krylov path's preconditioner solves J z = r exactly (J from the CSC path)."""
+def test_schur_elimination_inverts_the_newton_matrix(strain, energy, control):
+    """The Krylov path's preconditioner solves J z = r exactly (J from the CSC path).
+    Linear strain with the quadratic energy takes the factorize-once path
+    (S(cj) a multiple of K_xx); the others refactorize at every setup."""
     from kelvinnet.solvers.schur import SchurPreconditioner
+    law = kn.Fung(4.0) if energy == "fung" else kn.Quadratic()
     scene = kn.Scene(kn.lattice(4, 3), SPEC, kn.Step(0.05), strain=strain,
-                     energy=kn.Fung(4.0), control=control, t_end=1.0)
+                     energy=law, control=control, t_end=1.0)
     asm = Assembly(scene)
+    assert (SchurPreconditioner(asm)._fixed_ratio is not None) == (energy == "quadratic")
     rng = np.random.default_rng(7)
     y = np.concatenate([0.05 * rng.standard_normal(asm.n_free),
                         0.02 * rng.standard_normal(asm.n_links * asm.N)])
@@ -88,3 +93,24 @@ def test_schur_elimination_inverts_the_newton_matrix(strain, control):
         pre.solve(r, z)
         J = asm.jacobian(y, cj, 0.02)
         assert np.linalg.norm(J @ z - r) <= 1e-10 * np.linalg.norm(r) * np.linalg.norm(J.toarray(), 2)
+
+
+@pytest.mark.parametrize("control", ["force", "displacement"])
+@pytest.mark.parametrize("net", ["device", "lattice"])
+def test_affine_residual_matches_the_kernels(control, net):
+    """Linear strain + quadratic energy: the one-product residual equals the kernel one."""
+    network = kn.device() if net == "device" else kn.lattice(4, 3)
+    scene = kn.Scene(network, SPEC, kn.Step(0.05), strain="linear", control=control, t_end=1.0)
+    asm = Assembly(scene)
+    assert asm.kernels.constant_stiffness
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        y, yp = rng.standard_normal(asm.n_y), rng.standard_normal(asm.n_y)
+        value = float(rng.standard_normal())
+        fast, slow = np.empty(asm.n_y), np.empty(asm.n_y)
+        asm.residual(y, yp, value, fast)
+        asm.kernel_residual(y, yp, value, slow)
+        assert np.max(np.abs(fast - slow)) <= 1e-13 * max(1.0, np.max(np.abs(slow)))
+    green = Assembly(kn.Scene(network, SPEC, kn.Step(0.05), strain="green", t_end=1.0))
+    with pytest.raises(ValueError, match="constant link stiffness"):
+        green.affine_form

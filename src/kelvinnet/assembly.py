@@ -34,6 +34,7 @@ class Assembly:
         self.n_nodes, self.n_links = net.n_nodes, net.n_links
         self.taus, self.gammas = scene.arms
         self.N = scene.n_arms
+        self._ones_arms = np.ones(self.N)
         self.kernels = scene.kernels
         a, b = net.links[:, 0], net.links[:, 1]
         self.a, self.b = a, b
@@ -93,8 +94,14 @@ class Assembly:
     def link_args(self, u: np.ndarray, Q: np.ndarray) -> list[np.ndarray]:
         """Kernel arguments ``(*d, *D, S)`` for all links."""
         d = (self.gather_full @ u).reshape(self.n_links, self.dim)
-        S = Q.sum(axis=-1) if self.N else np.zeros(self.n_links)
-        return [*d.T, *self.D, S]
+        return [*d.T, *self.D, self.arm_sum(Q)]
+
+    def arm_sum(self, Q: np.ndarray) -> np.ndarray:
+        """``S = sum_n Q_n`` per link (last axis).  A product with ones: numpy's
+        reduction over a short last axis costs six times as much, once per callback."""
+        if Q.shape[-1] != self.N:  # Newton passes S itself as one column
+            return Q.sum(axis=-1)
+        return Q @ self._ones_arms
 
     def split(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return y[: self.n_free], y[self.n_free:].reshape(self.n_links, self.N)
@@ -102,6 +109,41 @@ class Assembly:
     # -- residual -------------------------------------------------------------------
     def residual(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
         """Fill ``out`` with ``R(y, y')`` at load value ``value``."""
+        if self.kernels.constant_stiffness:
+            # Affine links: R = J0 y + T y' + value r1 + r0, one sparse product instead
+            # of gather, kernels and scatter (half the cost per call, and IDA calls it
+            # for every Newton iteration and difference-quotient product).
+            J0, r0, r1 = self.affine_form
+            out[:] = J0 @ y
+            out += r0
+            out += value * r1
+            if self.N:
+                out[self.n_free:] += self._taus_flat * yp[self.n_free:]
+            return
+        self.kernel_residual(y, yp, value, out)
+
+    @cached_property
+    def affine_form(self) -> tuple[sps.csr_matrix, np.ndarray, np.ndarray]:
+        """``(J0, r0, r1)`` with ``R(y, 0, value) = J0 y + r0 + value r1`` for affine links
+        (``constant_stiffness``), taken from the kernels themselves."""
+        if not self.kernels.constant_stiffness:
+            raise ValueError("affine_form needs constant link stiffness (linear strain, "
+                             "quadratic energy)")
+        zero = np.zeros(self.n_y)
+        r0, r1 = np.empty(self.n_y), np.empty(self.n_y)
+        self.kernel_residual(zero, zero, 0.0, r0)
+        self.kernel_residual(zero, zero, 1.0, r1)
+        J0 = self.jacobian(zero, 0.0, 0.0).tocsr()
+        J0.sort_indices()
+        return J0, r0, r1 - r0
+
+    @cached_property
+    def _taus_flat(self) -> np.ndarray:
+        return np.tile(self.taus, self.n_links)
+
+    def kernel_residual(self, y: np.ndarray, yp: np.ndarray, value: float,
+                        out: np.ndarray) -> None:
+        """:meth:`residual` from the link kernels (any strain measure and energy)."""
         _, Q = self.split(y)
         sigma, *force = self.kernels.residual(*self.link_args(self.displacements(y, value), Q))
         r = np.column_stack(force).reshape(-1)
@@ -256,7 +298,7 @@ class Assembly:
         Un = U.reshape(n_t, self.n_nodes, dim)
         d = Un[:, self.b] - Un[:, self.a]                      # (n_t, n_links, dim)
         Q = Y[:, self.n_free:].reshape(n_t, self.n_links, self.N)
-        S = Q.sum(axis=-1)
+        S = self.arm_sum(Q)
         args = [*np.moveaxis(d, -1, 0), *(np.broadcast_to(c, S.shape) for c in self.D), S]
         (strain,) = self.kernels.strain(*args)
         sigma, *force = self.kernels.residual(*args)

@@ -100,7 +100,7 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
         out_at = {float(t_eval[k]): k for k in idx}
         # The jump at the piece start: Q carries over, x re-equilibrates (a = 1).
         v = float(piece.value(times[0]))
-        x = newton.solve(x, Q.sum(axis=1), v, times[0])
+        x = newton.solve(x, asm.arm_sum(Q), v, times[0])
         sigma = link_sigma(x, v)
         x_prev, h_prev = x, None
         if times[0] in out_at:

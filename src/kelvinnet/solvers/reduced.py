@@ -59,7 +59,7 @@ class _ReducedODE:
     def displacements(self, Q: np.ndarray, value: float) -> np.ndarray:
         # Affine case: the modified Newton takes exactly one solve with the LU
         # factorized once at the first call (a prefactorized sparse solve).
-        self.x = self.newton.solve(self.x, Q.sum(axis=1), value, self.t_reached)  # local clock
+        self.x = self.newton.solve(self.x, self.asm.arm_sum(Q), value, self.t_reached)  # local clock
         return self.x
 
     def rhs(self, t: float, q: np.ndarray) -> np.ndarray:
