@@ -116,7 +116,7 @@ def test_step_counter_agrees_with_one_step_mode():
     import sksundae as sun
 
     from kelvinnet.assembly import Assembly
-    from kelvinnet.solvers.ida import _consistent_rates
+    from kelvinnet.solvers.ida import _consistent_rates, _first_step
     from kelvinnet.solvers.common import equilibrium
 
     s = kn.Scene(kn.device(), PAPER, kn.Step(1.0), t_end=80.0)
@@ -126,15 +126,17 @@ def test_step_counter_agrees_with_one_step_mode():
     Q = np.zeros((asm.n_links, asm.N))
     x = equilibrium(asm, np.zeros(asm.n_free), Q, 1.0, 0.0)
     y0 = np.concatenate([x, Q.ravel()])
+    yp0 = _consistent_rates(asm, x, Q, piece, 0.0)
+    # the package's own scaling for this scene: u ~ 1, Q_n ~ gamma_n
+    atol = 1e-8 * np.r_[1.0, asm.gammas]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ida = sun.ida.IDA(lambda t, y, yp, r: asm.residual(y, yp, 1.0, r),
                           jacfn=lambda t, y, yp, r, cj, JJ: JJ.__setitem__(slice(None), asm.jacobian_data(y, cj, 1.0)),
-                          linsolver="sparse", sparsity=asm.sparsity, rtol=1e-8,
-                          # the package's own scaling for this scene: u ~ 1, Q_n ~ gamma_n
-                          atol=1e-8 * np.r_[1.0, asm.gammas],
+                          linsolver="sparse", sparsity=asm.sparsity, rtol=1e-8, atol=atol,
+                          first_step=_first_step(asm, y0, yp0, piece, 1e-8, atol),
                           algebraic_idx=[0], max_num_steps=100000)
-    ida.init_step(0.0, y0, _consistent_rates(asm, x, Q, piece, 0.0))
+    ida.init_step(0.0, y0, yp0)
     steps, t = 0, 0.0
     while t < 80.0:
         r = ida.step(80.0, method="onestep", tstop=80.0)

@@ -2,15 +2,16 @@
 
 The DAE is integrated one load piece at a time.  IDA's error test includes the
 algebraic displacements and cannot be switched off, so stepping across a jump or a
-kink would cost a cascade of failed steps and an inaccurate state: instead every
-piece ends with ``tstop`` at its breakpoint, and the next piece restarts from a
-consistent state: ``Q`` carried over (it cannot jump), ``x(t+)`` from a Newton
-solve of the equilibrium under the new piece's load, ``Q'`` from its ODE and
-``x'`` from the differentiated equilibrium.
+kink would cost a cascade of failed steps and an inaccurate state: instead each piece
+is a fresh solve on its own clock (``t - piece.start``) from a consistent state:
+``Q`` carried over (it cannot jump), ``x(t+)`` from a Newton solve of the equilibrium
+under the new piece's load, ``Q'`` from its ODE, ``x'`` from the differentiated
+equilibrium, and a first step from the curvature of ``Q`` (:func:`_first_step`).
 
-IDA runs in one-step mode so that steps can be counted (scikit-sundae exposes only
-``nfev`` and ``njev``); output times are filled by IDA's own interpolant
-(a normal-mode call to a time inside the last step does not step).
+Within a piece IDA runs in normal mode and fills the outputs from its own
+interpolant, with no Python per step.  Steps are counted from the times at which
+the residual is evaluated (:class:`_StepCounter`; scikit-sundae exposes only
+``nfev`` and ``njev``), which a test checks against one-step mode.
 """
 
 from __future__ import annotations
@@ -108,6 +109,38 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     return np.concatenate([xp, Qp.reshape(-1)])
 
 
+def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
+                rtol: float, atol: np.ndarray) -> float:
+    """Initial step from the second derivative of ``Q`` at the piece start.
+
+    IDA's own estimate, ``0.5 / ||y'||``, assumes nothing about curvature; with ``Q``
+    starting at zero its weights are pure ``atol`` and it proposes steps near
+    ``1e-8 tau`` that then double a dozen times.  The first (order-1) step's local
+    error is about ``h^2/2 ||y''||``, so ``h0 = 0.5 sqrt(2 / ||Q''||)`` in IDA's
+    weighted norm (max over components, to be conservative) sits safely inside its
+    error test; IDA still controls every step, so this choice costs at most a
+    rejected first step.  ``Q'' = (gamma_n sigma_e' - Q_n') / tau_n`` with
+    ``sigma_e'`` along ``(x', value')`` by a central difference.
+    """
+    nf = asm.n_free
+    x, xp = y0[:nf], yp0[:nf]
+    Q, Qp = y0[nf:].reshape(asm.n_links, asm.N), yp0[nf:].reshape(asm.n_links, asm.N)
+    t0, h = piece.start, 1e-6
+    value, rate = float(piece.value(t0)), float(piece.rate(t0))
+
+    def sigma(s: float) -> np.ndarray:
+        u = asm.displacements(np.concatenate([x + s * xp, y0[nf:]]), value + s * rate)
+        return asm.kernels.residual(*asm.link_args(u, Q))[0]
+
+    sigma_rate = (sigma(h) - sigma(-h)) / (2 * h)
+    Qpp = (asm.gammas * sigma_rate[:, None] - Qp) / asm.taus
+    weights = 1.0 / (rtol * np.abs(Q) + atol[nf:].reshape(Q.shape))
+    curvature = float(np.max(np.abs(Qpp) * weights))
+    if not np.isfinite(curvature) or curvature == 0.0:
+        return 0.0  # IDA's own estimate
+    return min(0.5 * np.sqrt(2.0 / curvature), 0.1 * (piece.stop - piece.start))
+
+
 LINSOLVERS = ("auto", "schur", "sparse")
 # Below this many free displacements the Krylov path's Python per iteration costs more
 # than SuperLU_MT on the whole (tiny) system: measured 2.1x on the 1-D device (M1).
@@ -177,14 +210,18 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     if linsolver == "auto":
         linsolver = "schur" if asm.n_free >= _AUTO_SCHUR_MIN_FREE else "sparse"
     options, pre = _linear_solver_options(asm, linsolver, current)
-    with warnings.catch_warnings():
-        # scikit-sundae always warns that its own sparse approximation is unused
-        # when jacfn is given; that is the intent here.
-        warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
-        solver = sun.ida.IDA(
-            resfn, rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
-            max_num_steps=50_000, **options,
-        )
+
+    def make_solver(first_step: float) -> sun.ida.IDA:
+        # One solver per piece: scikit-sundae applies first_step only when a solver
+        # is set up, and each piece needs its own (construction costs about 1 ms).
+        with warnings.catch_warnings():
+            # scikit-sundae always warns that its own sparse approximation is unused
+            # when jacfn is given; that is the intent here.
+            warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
+            return sun.ida.IDA(
+                resfn, rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
+                max_num_steps=50_000, first_step=first_step, **options,
+            )
     Y = np.empty((t_eval.size, asm.n_y))
     values = np.empty(t_eval.size)
     newton = NewtonStats()
@@ -197,6 +234,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, newton)
         y0 = np.concatenate([x, Q.reshape(-1)])
         yp0 = _consistent_rates(asm, x, Q, piece, t0)
+        solver = make_solver(_first_step(asm, y0, yp0, piece, rtol, atol_vec))
         # Normal mode over [t0, outputs..., t1]: IDA fills the outputs from its own
         # interpolant with no Python per step.  It may step past t1 and interpolate
         # back; that is harmless because the residual evaluates this piece's own
