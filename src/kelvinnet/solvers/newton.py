@@ -76,6 +76,21 @@ class ModifiedNewton:
         self.count.residual_evals += 1
         return self.asm.equilibrium_residual(x, S[:, None], value)
 
+    def solve_affine_many(self, S: np.ndarray, values: np.ndarray, t: float) -> np.ndarray:
+        """Affine links only: the equilibrium displacements for many ``(S, value)`` rows
+        at once (one triangular solve with a matrix right side, as a user would
+        reconstruct the outputs of an ODE solve)."""
+        assert self.affine
+        n = values.size
+        if self.asm.n_free == 0 or n == 0:
+            return np.zeros((n, self.asm.n_free))
+        zero = np.zeros(self.asm.n_free)
+        if self.lu is None:
+            self._factor(zero, S[0], float(values[0]), t)
+        R = np.stack([self.residual(zero, S[k], float(values[k])) for k in range(n)], axis=1)
+        self.count.iterations += n
+        return self.lu.solve(-R).T
+
     def solve(self, x0: np.ndarray, S: np.ndarray, value: float, t: float) -> np.ndarray:
         """Equilibrium displacements from the initial guess ``x0``."""
         x = np.array(x0, dtype=float)

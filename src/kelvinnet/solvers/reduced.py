@@ -151,8 +151,10 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
 
     def record(k: int, t: float, qk: np.ndarray) -> None:
         v = float(ode.value(t))
-        Y[k] = np.concatenate([ode.displacements(qk.reshape(asm.n_links, asm.N), v), qk])
         values[k] = v
+        Y[k, asm.n_free:] = qk
+        if not ode.linear:  # affine links: all outputs' displacements at the end
+            Y[k, : asm.n_free] = ode.displacements(qk.reshape(asm.n_links, asm.N), v)
 
     try:
         for piece, idx in zip(pieces, outputs_per_piece(pieces, t_eval)):
@@ -186,6 +188,9 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
         t_hit = t0 + stop.t
         raise SolverError(f"reduced/{integrator} stopped at t={t_hit:.9g}: wall-time budget "
                           f"max_wall={max_wall:g} s exceeded", t_hit) from None
+    if ode.linear:
+        S = asm.arm_sum(Y[:, asm.n_free:].reshape(-1, asm.n_links, asm.N))
+        Y[:, : asm.n_free] = ode.newton.solve_affine_many(S, values, float(t_eval[-1]))
     fields = asm.fields(Y, values)
     c = ode.newton.count
     stats = {"steps": steps, "residual_evals": nfev, "jacobian_evals": njev,
