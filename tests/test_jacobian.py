@@ -114,3 +114,35 @@ def test_affine_residual_matches_the_kernels(control, net):
     green = Assembly(kn.Scene(network, SPEC, kn.Step(0.05), strain="green", t_end=1.0))
     with pytest.raises(ValueError, match="constant link stiffness"):
         green.affine_form
+
+
+@pytest.mark.parametrize("control", ["force", "displacement"])
+def test_affine_krylov_path_is_exact_at_every_cj(control):
+    """Affine links: IDA's Jacobian-vector product is J(cj) v (J from the CSC path), the
+    preconditioner solves J(cj) z = r at a cj other than its setup's, and its answer to
+    the product it has just seen is the product's input."""
+    from kelvinnet.solvers.ida import _PieceClock, _linear_solver_options
+    scene = kn.Scene(kn.lattice(4, 3), SPEC, kn.Step(0.05), strain="linear",
+                     control=control, t_end=1.0)
+    asm = Assembly(scene)
+    options, pre = _linear_solver_options(asm, "schur", _PieceClock(scene.load.pieces(1.0)[0]))
+    assert pre.exact_for_any_cj and "jactimes" in options
+    jtimes, psetup = options["jactimes"].solvefn, options["precond"].setupfn
+    psolve = options["precond"].solvefn
+    rng = np.random.default_rng(11)
+    y = rng.standard_normal(asm.n_y)
+    psetup(0.0, y, y, y, 3.0)
+    for cj in (3.0, 0.07, 250.0):
+        J = asm.jacobian(y, cj, 0.05)
+        v, r = rng.standard_normal(asm.n_y), rng.standard_normal(asm.n_y)
+        Jv, z = np.empty(asm.n_y), np.empty(asm.n_y)
+        jtimes(0.0, y, y, y, v, Jv, cj)
+        assert np.max(np.abs(Jv - J @ v)) <= 1e-13 * np.max(np.abs(J @ v))
+        psolve(0.0, y, y, y, r, z, cj, 0.0)
+        assert np.linalg.norm(J @ z - r) <= 1e-10 * np.linalg.norm(r) * np.linalg.norm(J.toarray(), 2)
+        before = pre.recognised
+        psolve(0.0, y, y, y, Jv.copy(), z, cj, 0.0)
+        assert pre.recognised == before + 1 and np.array_equal(z, v)
+        # a different right side (or cj) is solved, not recognised
+        psolve(0.0, y, y, y, 2 * Jv, z, cj, 0.0)
+        assert pre.recognised == before + 1 and np.allclose(z, 2 * v, rtol=1e-8, atol=1e-10)

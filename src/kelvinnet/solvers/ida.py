@@ -158,11 +158,48 @@ def _linear_solver_options(asm: Assembly, linsolver: str, current: list) -> tupl
     def psetup(t, y, yp, res, cj):
         pre.setup(y, cj, current.value(t))
 
+    if not pre.exact_for_any_cj:
+        def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+            pre.solve(rvec, zvec)
+
+        return {"linsolver": "gmres", "krylov_dim": 10,
+                "precond": sun.ida.IDAPrecond(psetup, psolve)}, pre
+    return _exact_krylov_options(asm, pre, psetup)
+
+
+def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner, psetup) -> tuple[dict, object]:
+    """Affine links: the preconditioner is ``J(cj)^-1`` exactly at IDA's current ``cj``.
+
+    Then left-preconditioned GMRES converges in one iteration, and of its two
+    preconditioner solves per Newton iteration the second is applied to ``J v``
+    for the ``v`` just passed to the Jacobian-vector product, so it must return
+    ``v``.  That product is analytic here (``J0 v + cj T v``, no difference
+    quotient), and the second solve is recognised by bitwise equality with the
+    product's output and answered with ``v`` (any other input is solved).
+    """
+    J0 = asm.affine_form[0]
+    nf = asm.n_free
+    taus = np.tile(asm.taus, asm.n_links)
+    last = {"cj": None, "v": np.empty(asm.n_y), "Jv": np.empty(asm.n_y)}
+    pre.recognised = 0
+
+    def jtimes(t, y, yp, res, v, Jv, cj):
+        Jv[:] = J0 @ v
+        Jv[nf:] += cj * taus * v[nf:]
+        last["cj"] = cj
+        last["v"][:] = v
+        last["Jv"][:] = Jv
+
     def psolve(t, y, yp, res, rvec, zvec, cj, delta):
-        pre.solve(rvec, zvec)
+        if cj == last["cj"] and np.array_equal(rvec, last["Jv"]):
+            zvec[:] = last["v"]
+            pre.recognised += 1
+            return
+        pre.solve(rvec, zvec, cj)
 
     return {"linsolver": "gmres", "krylov_dim": 10,
-            "precond": sun.ida.IDAPrecond(psetup, psolve)}, pre
+            "precond": sun.ida.IDAPrecond(psetup, psolve),
+            "jactimes": sun.ida.IDAJacTimes(None, jtimes)}, pre
 
 
 def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
@@ -276,6 +313,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         "linsolver": linsolver,
         "factorizations": (pre.factorizations if pre else njev) + newton.factorizations,
         "preconditioner_setups": pre.setups if pre else 0,
+        "krylov_products_recognised": getattr(pre, "recognised", 0),
         "unknowns": asm.n_y, "jacobian_nnz": asm.nnz,
         "wall_time": time.perf_counter() - wall0,
     }

@@ -82,17 +82,30 @@ class SchurPreconditioner:
         self.dq = 1.0 + cj * asm.taus                                    # (N,)
         return asm.displacement_matrix(parts, beta=float(np.sum(asm.gammas / self.dq)))
 
+    @property
+    def exact_for_any_cj(self) -> bool:
+        """True when :meth:`solve` can apply ``J(cj)^-1`` exactly at any ``cj`` with no
+        new setup (affine links: only the scale and ``D_q`` depend on ``cj``)."""
+        return self._fixed_ratio is not None
+
+    def _set_cj(self, cj: float) -> None:
+        self.cj = cj
+        self.dq = 1.0 + cj * self.asm.taus
+        self.scale = 1.0 + self._fixed_ratio * float(np.sum(self.asm.gammas / self.dq))
+
     def setup(self, y: np.ndarray, cj: float, value: float) -> None:
         self.setups += 1
         if self._fixed_ratio is not None:
-            self.dq = 1.0 + cj * self.asm.taus
-            self.scale = 1.0 + self._fixed_ratio * float(np.sum(self.asm.gammas / self.dq))
+            self._set_cj(cj)
             return
         self.lu = _factorize(self.schur(y, cj, value))
         self.factorizations += 1
 
-    def solve(self, r: np.ndarray, out: np.ndarray) -> None:
-        """``out = J^-1 r`` with ``J`` as of the last :meth:`setup`."""
+    def solve(self, r: np.ndarray, out: np.ndarray, cj: float | None = None) -> None:
+        """``out = J^-1 r`` with ``J`` as of the last :meth:`setup`; on the
+        :attr:`exact_for_any_cj` path, at ``cj`` when it is given."""
+        if cj is not None and self._fixed_ratio is not None and cj != self.cj:
+            self._set_cj(cj)
         asm = self.asm
         nf = asm.n_free
         r_x, r_q = r[:nf], r[nf:].reshape(asm.n_links, asm.N)
