@@ -6,9 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse.linalg as spla
-
-from ..assembly import Assembly
+from ..assembly import Assembly, factorize
 from ..loads import Piece
 from ..solution import SolverError
 
@@ -25,6 +23,20 @@ class NewtonStats:
 def stiffness(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
     """Tangent stiffness ``dR_x/dx`` (CSC) at ``(x, Q)``."""
     return asm.displacement_matrix(asm.link_jacobian(np.concatenate([x, Q.reshape(-1)]), value))
+
+
+def tangent_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
+               stats: NewtonStats | None = None):
+    """LU of the tangent stiffness at ``(x, Q)``; for affine links the assembly's one
+    constant factorization (counted once, when it is made)."""
+    if asm.kernels.constant_stiffness:
+        made = "constant_tangent_lu" not in asm.__dict__
+        lu = asm.constant_tangent_lu
+    else:
+        made, lu = True, factorize(stiffness(asm, x, Q, value))
+    if stats is not None and made:
+        stats.factorizations += 1
+    return lu
 
 
 def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: float,
@@ -44,13 +56,12 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
     r_ref = max(norm, abs(value) * np.linalg.norm(asm.force_vector, np.inf))
     for it in range(1, max_iter + 1):
         try:
-            lu = spla.splu(stiffness(asm, x, Q, value))
+            lu = tangent_lu(asm, x, Q, value, stats)
         except RuntimeError as exc:  # exactly singular tangent
             raise SolverError(f"Newton at t={t:.6g}: singular tangent stiffness ({exc}); "
                               f"residual norm {norm:.3e}", t) from None
         if stats is not None:
             stats.iterations += 1
-            stats.factorizations += 1
         dx = lu.solve(-R)
         if not np.all(np.isfinite(dx)):
             raise SolverError(f"Newton at t={t:.6g}: non-finite update; residual norm {norm:.3e}", t)
@@ -87,7 +98,7 @@ def linear_response(asm: Assembly, value: float) -> np.ndarray:
     Q = np.zeros((asm.n_links, asm.N))
     x0 = np.zeros(asm.n_free)
     R = asm.equilibrium_residual(x0, Q, value)
-    x = spla.splu(stiffness(asm, x0, Q, value)).solve(-R) if asm.n_free else x0
+    x = tangent_lu(asm, x0, Q, value).solve(-R) if asm.n_free else x0
     return asm.displacements(np.concatenate([x, Q.reshape(-1)]), value)
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.sparse.linalg as spla
 import warnings
 
 import sksundae as sun
@@ -29,7 +28,7 @@ from ..loads import Piece
 from ..scene import Scene
 from ..solution import Solution, SolverError
 from .schur import SchurPreconditioner
-from .common import NewtonStats, equilibrium, outputs_per_piece, stiffness, tolerance_scales
+from .common import NewtonStats, equilibrium, outputs_per_piece, tangent_lu, tolerance_scales
 
 __all__ = ["solve_ida"]
 
@@ -105,7 +104,7 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     h = 1e-6
     Rp = asm.equilibrium_residual(x, Q + h * Qp, value + h * rate)
     Rm = asm.equilibrium_residual(x, Q - h * Qp, value - h * rate)
-    xp = spla.splu(stiffness(asm, x, Q, value)).solve(-(Rp - Rm) / (2 * h))
+    xp = tangent_lu(asm, x, Q, value).solve(-(Rp - Rm) / (2 * h))
     return np.concatenate([xp, Qp.reshape(-1)])
 
 

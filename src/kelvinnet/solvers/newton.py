@@ -15,11 +15,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse.linalg as spla
 
 from ..assembly import Assembly
 from ..solution import SolverError
-from .common import stiffness
+from .common import tangent_lu
 
 __all__ = ["ModifiedNewton", "NewtonCounters"]
 
@@ -67,7 +66,7 @@ class ModifiedNewton:
 
     def _factor(self, x: np.ndarray, S: np.ndarray, value: float, t: float) -> None:
         try:
-            self.lu = spla.splu(stiffness(self.asm, x, self._q_for_tangent(S), value))
+            self.lu = tangent_lu(self.asm, x, self._q_for_tangent(S), value)
         except RuntimeError as exc:
             raise SolverError(f"Newton at t={t:.9g}: singular tangent stiffness ({exc})", t) from None
         self.count.factorizations += 1

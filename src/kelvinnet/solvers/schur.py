@@ -28,9 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sps
-import scipy.sparse.linalg as spla
 
-from ..assembly import Assembly
+from ..assembly import Assembly, factorize
 
 __all__ = ["SchurPreconditioner"]
 
@@ -56,7 +55,7 @@ class SchurPreconditioner:
             ratio = _correction_ratio(parts, asm.dim)
             if ratio is not None:
                 self._keep_link_derivatives(parts)
-                self.lu = _factorize(asm.displacement_matrix(parts))
+                self.lu = asm.constant_tangent_lu
                 self.factorizations += 1
                 self._fixed_ratio = ratio
 
@@ -98,7 +97,7 @@ class SchurPreconditioner:
         if self._fixed_ratio is not None:
             self._set_cj(cj)
             return
-        self.lu = _factorize(self.schur(y, cj, value))
+        self.lu = factorize(self.schur(y, cj, value))
         self.factorizations += 1
 
     def solve(self, r: np.ndarray, out: np.ndarray, cj: float | None = None) -> None:
@@ -132,10 +131,3 @@ def _correction_ratio(parts: list[np.ndarray], dim: int, rtol: float = 1e-13) ->
         return None
     return c
 
-
-def _factorize(S: sps.csc_matrix):
-    """SuperLU of ``S``.  Its pattern is symmetric (that of ``K_xx``), so a minimum-degree
-    ordering on ``S + S^T`` gives less fill than the default COLAMD: measured on the
-    20 x 20 lattice (760 unknowns) 18 % fewer factors, 15 % faster factorization and
-    20 % faster solves."""
-    return spla.splu(S, permc_spec="MMD_AT_PLUS_A")
