@@ -97,23 +97,62 @@ def test_schur_elimination_inverts_the_newton_matrix(strain, energy, control):
 
 @pytest.mark.parametrize("control", ["force", "displacement"])
 @pytest.mark.parametrize("net", ["device", "lattice"])
-def test_affine_residual_matches_the_kernels(control, net):
-    """Linear strain + quadratic energy: the one-product residual equals the kernel one."""
+def test_affine_form_matches_the_residual(control, net):
+    """Linear strain + quadratic energy: ``J0 y + r0 + value r1 + T y'`` (the form behind
+    the analytic Jacobian-vector product) equals the kernel residual."""
     network = kn.device() if net == "device" else kn.lattice(4, 3)
     scene = kn.Scene(network, SPEC, kn.Step(0.05), strain="linear", control=control, t_end=1.0)
     asm = Assembly(scene)
     assert asm.kernels.constant_stiffness
+    J0, r0, r1 = asm.affine_form
+    taus = np.tile(asm.taus, asm.n_links)
     rng = np.random.default_rng(3)
     for _ in range(3):
         y, yp = rng.standard_normal(asm.n_y), rng.standard_normal(asm.n_y)
         value = float(rng.standard_normal())
-        fast, slow = np.empty(asm.n_y), np.empty(asm.n_y)
-        asm.residual(y, yp, value, fast)
-        asm.kernel_residual(y, yp, value, slow)
+        fast = J0 @ y + r0 + value * r1
+        fast[asm.n_free:] += taus * yp[asm.n_free:]
+        slow = np.empty(asm.n_y)
+        asm.residual(y, yp, value, slow)
         assert np.max(np.abs(fast - slow)) <= 1e-13 * max(1.0, np.max(np.abs(slow)))
     green = Assembly(kn.Scene(network, SPEC, kn.Step(0.05), strain="green", t_end=1.0))
     with pytest.raises(ValueError, match="constant link stiffness"):
         green.affine_form
+
+
+@pytest.mark.skipif(np.finfo(np.longdouble).eps > 1e-18,
+                    reason="needs an extended-precision long double for the reference")
+def test_residual_rounding_does_not_grow_with_the_lattice():
+    """At long-term creep displacements (20x the instantaneous ones, so nodal
+    displacements are large next to link elongations) the residual stays within a few
+    eps of sigma of a long-double evaluation that takes differences first.  The
+    one-product form ``J0 y`` failed this by 30 eps sigma on this lattice, and its noise
+    made IDA's steps collapse on the stiff scene S1 at rtol 1e-12."""
+    from kelvinnet.solvers.common import linear_response
+    spec = kn.Prony([1e-6, 1.0, 1e6], gamma0=0.05, gammas=[0.3, 0.3, 0.35], modulus=1.0)
+    asm = Assembly(kn.Scene(kn.lattice(20, 20), spec, kn.Step(0.01), t_end=1.0))
+    u = linear_response(asm, 0.01) / 0.05
+    x = u[asm.free_dofs]
+    L = np.longdouble
+    U = np.zeros(asm.n_nodes * asm.dim, dtype=L)
+    U[asm.free_dofs] = x.astype(L)
+    Un = U.reshape(asm.n_nodes, asm.dim)
+    D = np.stack(asm.D, axis=1).astype(L)
+    length = np.sqrt((D * D).sum(axis=1))
+    n = D / length[:, None]
+    sigma = L(spec.modulus) * (n * (Un[asm.b] - Un[asm.a])).sum(axis=1) / length
+    Q = (sigma.astype(float)[:, None] * asm.gammas)     # arms at their long-term values
+    r = (sigma - Q.astype(L).sum(axis=1))[:, None] * n / length[:, None]
+    F = np.zeros_like(Un)
+    np.add.at(F, asm.b, r)
+    np.add.at(F, asm.a, -r)
+    ref = np.concatenate([F.reshape(-1)[asm.free_dofs] - L(0.01) * asm.force_vector.astype(L),
+                          (Q.astype(L) - asm.gammas.astype(L) * sigma[:, None]).reshape(-1)])
+    y = np.concatenate([x, Q.reshape(-1)])
+    out = np.empty(asm.n_y)
+    asm.residual(y, np.zeros(asm.n_y), 0.01, out)
+    eps_sigma = np.finfo(float).eps * float(np.max(np.abs(sigma)))
+    assert np.max(np.abs(out - ref.astype(float))) <= 4 * eps_sigma
 
 
 @pytest.mark.parametrize("control", ["force", "displacement"])

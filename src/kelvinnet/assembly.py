@@ -117,24 +117,24 @@ class Assembly:
 
     # -- residual -------------------------------------------------------------------
     def residual(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
-        """Fill ``out`` with ``R(y, y')`` at load value ``value``."""
-        if self.kernels.constant_stiffness:
-            # Affine links: R = J0 y + T y' + value r1 + r0, one sparse product instead
-            # of gather, kernels and scatter (half the cost per call, and IDA calls it
-            # for every Newton iteration and difference-quotient product).
-            J0, r0, r1 = self.affine_form
-            out[:] = J0 @ y
-            out += r0
-            out += value * r1
-            if self.N:
-                out[self.n_free:] += self._taus_flat * yp[self.n_free:]
-            return
+        """Fill ``out`` with ``R(y, y')`` at load value ``value``.
+
+        Always from the link kernels on the relative displacements ``d = u_b - u_a``,
+        never as one product with the (constant, for affine links) Jacobian: the
+        difference of two nearby nodal displacements is exact (Sterbenz), while
+        ``K x`` rounds each product of a large nodal displacement first.  On the
+        20 x 20 lattice at long-term creep displacements the product form is off by
+        30 eps sigma (75 on 40 x 40; it grows with the lattice) against 0.6 here, and
+        at rtol 1e-12 that noise made IDA's steps collapse on the stiff scene S1.
+        """
         self.kernel_residual(y, yp, value, out)
 
     @cached_property
     def affine_form(self) -> tuple[sps.csr_matrix, np.ndarray, np.ndarray]:
         """``(J0, r0, r1)`` with ``R(y, 0, value) = J0 y + r0 + value r1`` for affine links
-        (``constant_stiffness``), taken from the kernels themselves."""
+        (``constant_stiffness``), taken from the kernels themselves.  For Jacobian-vector
+        products (where rounding relative to ``|x|`` is harmless), not for the residual
+        (see :meth:`residual`)."""
         if not self.kernels.constant_stiffness:
             raise ValueError("affine_form needs constant link stiffness (linear strain, "
                              "quadratic energy)")
@@ -145,10 +145,6 @@ class Assembly:
         J0 = self.jacobian(zero, 0.0, 0.0).tocsr()
         J0.sort_indices()
         return J0, r0, r1 - r0
-
-    @cached_property
-    def _taus_flat(self) -> np.ndarray:
-        return np.tile(self.taus, self.n_links)
 
     def kernel_residual(self, y: np.ndarray, yp: np.ndarray, value: float,
                         out: np.ndarray) -> None:

@@ -425,6 +425,11 @@ def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: floa
             # IDA with a sparse direct solver factors once per Jacobian evaluation.
             row.factorizations = st.get("factorizations", st.get("jacobian_evals", math.nan))
             row.unknowns = st.get("unknowns", math.nan)
+            if row.wall_time > cap:
+                # Methods without a wall-clock budget are killed only at cap + 60 s;
+                # one that finishes in between is still past the cap.
+                row.note = f"finished in {row.wall_time:.0f} s with error {row.error:.2e}, past the cap"
+                row.status, row.error, row.wall_time = f"> {cap:g} s", math.nan, math.nan
         if s.method == "ida" and rtol == 1e-12 and not s.options and key in ("M3", "M4", "S2"):
             row.note = "this run is the reference (error 0 by construction)"
         if row.status != "ok" and not stop_note:
