@@ -127,7 +127,16 @@ class Assembly:
         30 eps sigma (75 on 40 x 40; it grows with the lattice) against 0.6 here, and
         at rtol 1e-12 that noise made IDA's steps collapse on the stiff scene S1.
         """
-        self.kernel_residual(y, yp, value, out)
+        _, Q = self.split(y)
+        sigma, *force = self.kernels.residual(*self.link_args(self.displacements(y, value), Q))
+        r = np.column_stack(force).reshape(-1)
+        nf = self.n_free
+        out[:nf] = self.scatter_free @ r
+        if self.scene.control == "force":
+            out[:nf] -= value * self.force_vector
+        if self.N:
+            _, Qp = self.split(yp)
+            out[nf:] = (self.taus * Qp + Q - self.gammas * sigma[:, None]).reshape(-1)
 
     @cached_property
     def affine_form(self) -> tuple[sps.csr_matrix, np.ndarray, np.ndarray]:
@@ -140,25 +149,11 @@ class Assembly:
                              "quadratic energy)")
         zero = np.zeros(self.n_y)
         r0, r1 = np.empty(self.n_y), np.empty(self.n_y)
-        self.kernel_residual(zero, zero, 0.0, r0)
-        self.kernel_residual(zero, zero, 1.0, r1)
+        self.residual(zero, zero, 0.0, r0)
+        self.residual(zero, zero, 1.0, r1)
         J0 = self.jacobian(zero, 0.0, 0.0).tocsr()
         J0.sort_indices()
         return J0, r0, r1 - r0
-
-    def kernel_residual(self, y: np.ndarray, yp: np.ndarray, value: float,
-                        out: np.ndarray) -> None:
-        """:meth:`residual` from the link kernels (any strain measure and energy)."""
-        _, Q = self.split(y)
-        sigma, *force = self.kernels.residual(*self.link_args(self.displacements(y, value), Q))
-        r = np.column_stack(force).reshape(-1)
-        nf = self.n_free
-        out[:nf] = self.scatter_free @ r
-        if self.scene.control == "force":
-            out[:nf] -= value * self.force_vector
-        if self.N:
-            _, Qp = self.split(yp)
-            out[nf:] = (self.taus * Qp + Q - self.gammas * sigma[:, None]).reshape(-1)
 
     def equilibrium_residual(self, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
         """``R_x`` for free displacements ``x`` at internal variables ``Q``."""
