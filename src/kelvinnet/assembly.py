@@ -247,17 +247,21 @@ class Assembly:
         _, Q = self.split(y)
         return self.kernels.jacobian(*self.link_args(self.displacements(y, value), Q))
 
+    def split_link_jacobian(self, parts: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """``(dr/dd, dr/dS, dsigma/dd)`` from :meth:`link_jacobian`'s flat list, shaped
+        ``(dim, dim, nl)``, ``(dim, nl)`` and ``(dim, nl)``."""
+        dim = self.dim
+        local = np.array(parts[: dim * dim]).reshape(dim, dim, -1)
+        return local, np.array(parts[dim * dim: dim * dim + dim]), np.array(parts[dim * dim + dim:])
+
     def displacement_matrix(self, parts: list[np.ndarray], beta: float = 0.0) -> sps.csc_matrix:
         """``K_xx + beta (dr/dS)(dsigma/dd)^T`` per link, on the free displacements.
 
         ``beta = 0`` is the tangent stiffness at fixed ``Q`` (Newton); ``beta(cj)`` gives
         the Schur complement of the ``Q`` block (:mod:`kelvinnet.solvers.schur`).
         """
-        dim, nl = self.dim, self.n_links
-        local = np.array(parts[: dim * dim]).reshape(dim, dim, nl)
+        local, f_dS, sig_dd = self.split_link_jacobian(parts)
         if beta:
-            f_dS = np.array(parts[dim * dim: dim * dim + dim])
-            sig_dd = np.array(parts[dim * dim + dim:])
             local = local + beta * f_dS[:, None, :] * sig_dd[None, :, :]
         scatter, indices, indptr = self._displacement_map
         nf = self.n_free

@@ -52,7 +52,7 @@ class SchurPreconditioner:
         self._fixed_ratio = None  # c when S(cj) = (1 + c beta(cj)) K_xx for all cj
         if asm.kernels.constant_stiffness:
             parts = asm.link_jacobian(np.zeros(asm.n_y), 0.0)
-            ratio = _correction_ratio(parts, asm.dim)
+            ratio = _correction_ratio(asm, parts)
             if ratio is not None:
                 self._keep_link_derivatives(parts)
                 self.lu = asm.constant_tangent_lu
@@ -63,9 +63,7 @@ class SchurPreconditioner:
         """The two off-diagonal blocks as sparse operators on per-link scalars:
         ``K_xq w = B (sum_n w_n)`` and ``K_qx z = -gamma_n C z`` (``C`` is the same for
         every arm), so that a solve is two sparse products around the factorized ``S``."""
-        dim = self.asm.dim
-        f_dS = np.array(parts[dim * dim: dim * dim + dim])               # (dim, nl)
-        sig_dd = np.array(parts[dim * dim + dim:])                       # (dim, nl)
+        _, f_dS, sig_dd = self.asm.split_link_jacobian(parts)            # (dim, nl) each
         self.B = (self._scatter_free @ self._per_link(f_dS)).tocsr()     # (nf, nl)
         self.C = (self._per_link(sig_dd).T @ self._gather).tocsr()       # (nl, nf)
 
@@ -117,11 +115,10 @@ class SchurPreconditioner:
         self.solves += 1
 
 
-def _correction_ratio(parts: list[np.ndarray], dim: int, rtol: float = 1e-13) -> float | None:
+def _correction_ratio(asm: Assembly, parts: list[np.ndarray],
+                      rtol: float = 1e-13) -> float | None:
     """``c`` with ``(dr/dS)(dsigma_e/dd)^T = c dr/dd`` on every link, or ``None``."""
-    local = np.array(parts[: dim * dim]).reshape(dim, dim, -1)
-    f_dS = np.array(parts[dim * dim: dim * dim + dim])
-    sig_dd = np.array(parts[dim * dim + dim:])
+    local, f_dS, sig_dd = asm.split_link_jacobian(parts)
     corr = f_dS[:, None, :] * sig_dd[None, :, :]
     scale = float(np.sum(local * local))
     if scale == 0.0:
