@@ -185,3 +185,37 @@ def test_affine_krylov_path_is_exact_at_every_cj(control):
         # a different right side (or cj) is solved, not recognised
         psolve(0.0, y, y, y, 2 * Jv, z, cj, 0.0)
         assert pre.recognised == before + 1 and np.allclose(z, 2 * v, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("strain", ["linear", "green", "stretch"])
+@pytest.mark.parametrize("control", ["force", "displacement"])
+def test_fields_match_a_pointwise_evaluation(strain, control):
+    """``Assembly.fields`` (vectorized over output times, sparse gathers, the fused
+    strain-stress kernel) against one time at a time from the residual kernel, the
+    strain kernel and the nodal reaction summed link by link."""
+    scene = kn.Scene(kn.lattice(4, 3), SPEC, kn.Step(0.05), strain=strain, control=control,
+                     energy=kn.Fung(b=6.0), t_end=1.0)
+    asm = Assembly(scene)
+    rng = np.random.default_rng(5)
+    Y = 0.02 * rng.standard_normal((4, asm.n_y))
+    values = 0.03 * rng.standard_normal(4)
+    out = asm.fields(Y, values)
+    net = scene.net
+    for k in range(Y.shape[0]):
+        u = asm.displacements(Y[k], values[k]).reshape(net.n_nodes, net.dim)
+        S = Y[k, asm.n_free:].reshape(asm.n_links, asm.N).sum(axis=1)
+        reaction = np.zeros_like(u)
+        for j, (a, b) in enumerate(net.links):
+            args = [*(u[b] - u[a]), *(net.positions[b] - net.positions[a]), S[j]]
+            sigma, *force = (float(np.asarray(v)) for v in asm.kernels.residual(*args))
+            (e,) = (float(np.asarray(v)) for v in asm.kernels.strain(*args))
+            assert out["strain"][k, j] == pytest.approx(e, rel=1e-12, abs=1e-15)
+            assert out["stress"][k, j] == pytest.approx(sigma - S[j], rel=1e-12, abs=1e-15)
+            reaction[b] += force
+            reaction[a] -= force
+        np.testing.assert_allclose(out["displacement"][k], u, rtol=0, atol=0)
+        if control == "force":
+            expect = np.mean(u[net.loaded] @ net.direction)
+        else:
+            expect = np.sum(reaction[net.loaded] @ net.direction)
+        assert out["response"][k] == pytest.approx(expect, rel=1e-12, abs=1e-15)

@@ -301,6 +301,11 @@ class Assembly:
                                self._csc_indptr.copy()), shape=(self.n_y, self.n_y))
 
     # -- derived fields ---------------------------------------------------------------
+    @cached_property
+    def _gather_components(self) -> list[sps.csr_matrix]:
+        """Component ``c`` of ``d = u_b - u_a`` for every link, from full dofs."""
+        return [self.gather_full[c::self.dim].tocsr() for c in range(self.dim)]
+
     def fields(self, Y: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:
         """Displacement, strain, stress and response at each row of ``Y`` (vectorized
         over output times: the kernels take arrays of any common shape)."""
@@ -310,15 +315,18 @@ class Assembly:
         if self.prescribed_dofs.size:
             U[:, self.prescribed_dofs] = self.prescribed_sign * np.asarray(values)[:, None]
         Un = U.reshape(n_t, self.n_nodes, dim)
-        d = Un[:, self.b] - Un[:, self.a]                      # (n_t, n_links, dim)
+        # One (n_t, n_links) array per component, as a sparse product: five times
+        # faster than fancy indexing, and the kernels run faster on these than on
+        # strided views of an (n_t, n_links, dim) array.
+        d = [np.asarray(G @ U.T).T for G in self._gather_components]
         Q = Y[:, self.n_free:].reshape(n_t, self.n_links, self.N)
         S = self.arm_sum(Q)
-        args = [*np.moveaxis(d, -1, 0), *(np.broadcast_to(c, S.shape) for c in self.D), S]
-        (strain,) = self.kernels.strain(*args)
-        sigma, *force = self.kernels.residual(*args)
+        args = [*d, *(np.broadcast_to(c, S.shape) for c in self.D), S]
+        strain, sigma = self.kernels.strain_stress(*args)
         if self.scene.control == "force":
             response = U @ self.response_weights
         else:
+            _, *force = self.kernels.residual(*args)
             r = np.stack(force, axis=-1).reshape(n_t, -1)      # (n_t, n_links * dim)
             response = (self.scatter_full @ r.T).T @ self.response_weights
         return {"displacement": Un, "strain": np.array(strain), "stress": sigma - S,

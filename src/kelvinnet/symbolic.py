@@ -79,7 +79,9 @@ class LinkKernels:
     """Vectorized kernels; every call takes ``(*d, *D, S)`` arrays of one shape.
 
     ``residual`` returns ``[sigma, r_0, ..]``; ``jacobian`` returns
-    ``[dr/dd (row-major) .., dr/dS .., dsigma/dd ..]``; ``strain`` returns ``[e]``.
+    ``[dr/dd (row-major) .., dr/dS .., dsigma/dd ..]``; ``strain`` returns ``[e]``;
+    ``stress`` returns ``[sigma]`` alone (the internal-variable rates need no nodal
+    forces) and ``strain_stress`` ``[e, sigma]`` (the output fields).
     """
 
     dim: int
@@ -87,6 +89,8 @@ class LinkKernels:
     residual: Callable
     jacobian: Callable
     strain: Callable
+    stress: Callable
+    strain_stress: Callable
     constant_stiffness: bool  # dr/dd, dr/dS and dsigma/dd do not depend on d or S
 
 
@@ -103,6 +107,8 @@ def _cached(strain: str, W: sp.Expr, dim: int) -> LinkKernels:
         residual=_kernel(args, (ex.sigma, *ex.force)),
         jacobian=_kernel(args, jac),
         strain=_kernel(args, (ex.strain,)),
+        stress=_kernel(args, (ex.sigma,)),
+        strain_stress=_kernel(args, (ex.strain, ex.sigma)),
         constant_stiffness=constant,
     )
 

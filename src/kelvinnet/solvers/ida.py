@@ -95,7 +95,7 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     """``y'`` consistent with the equilibrium at ``(t, x, Q)``."""
     value = float(piece.value(t))
     y = np.concatenate([x, Q.reshape(-1)])
-    sigma, *_ = asm.kernels.residual(*asm.link_args(asm.displacements(y, value), Q))
+    (sigma,) = asm.kernels.stress(*asm.link_args(asm.displacements(y, value), Q))
     Qp = (asm.gammas * sigma[:, None] - Q) / asm.taus
     # d/dt R_x(x(t), Q(t), value(t)) = 0  =>  K x' = -(dR_x/dQ Q' + dR_x/dvalue value').
     # The right side is the derivative along (Q', value'), taken by a central difference:
@@ -129,7 +129,7 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
 
     def sigma(s: float) -> np.ndarray:
         u = asm.displacements(np.concatenate([x + s * xp, y0[nf:]]), value + s * rate)
-        return asm.kernels.residual(*asm.link_args(u, Q))[0]
+        return asm.kernels.stress(*asm.link_args(u, Q))[0]
 
     sigma_rate = (sigma(h) - sigma(-h)) / (2 * h)
     Qpp = (asm.gammas * sigma_rate[:, None] - Qp) / asm.taus

@@ -93,7 +93,7 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
 
     def link_sigma(x_: np.ndarray, value: float) -> np.ndarray:
         u = asm.displacements(np.concatenate([x_, np.zeros(nl * N)]), value)
-        return asm.kernels.residual(*asm.link_args(u, Q))[0]
+        return asm.kernels.stress(*asm.link_args(u, Q))[0]
 
     for piece, idx in zip(pieces, owned):
         times = step_times(piece.start, piece.stop, t_eval[idx], dt, grid)

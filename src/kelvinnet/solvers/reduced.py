@@ -70,7 +70,7 @@ class _ReducedODE:
         v = float(self.value(t))
         x = self.displacements(Q, v)
         u = self.asm.displacements(np.concatenate([x, q]), v)
-        sigma = self.asm.kernels.residual(*self.asm.link_args(u, Q))[0]
+        (sigma,) = self.asm.kernels.stress(*self.asm.link_args(u, Q))
         return ((self.asm.gammas * sigma[:, None] - Q) * (1.0 / self.asm.taus)).reshape(-1)
 
     def jacobian(self, t: float, q: np.ndarray) -> np.ndarray:
