@@ -219,3 +219,34 @@ def test_fields_match_a_pointwise_evaluation(strain, control):
         else:
             expect = np.sum(reaction[net.loaded] @ net.direction)
         assert out["response"][k] == pytest.approx(expect, rel=1e-12, abs=1e-15)
+
+
+@pytest.mark.parametrize("net", sorted(NETS))
+@pytest.mark.parametrize("energy", sorted(ENERGIES))
+@pytest.mark.parametrize("strain", ["linear", "green", "stretch"])
+@pytest.mark.parametrize("control", ["force", "displacement"])
+def test_compiled_residual_matches_the_numpy_kernels(net, energy, strain, control):
+    """The compiled link loop (printed from the sympy expressions) against the
+    lambdified numpy kernels with sparse scatters, on random states; and the
+    equilibrium residual with an arbitrary number of columns of ``Q``."""
+    scene = kn.Scene(NETS[net](), SPEC, kn.Step(0.05), strain=strain, energy=ENERGIES[energy],
+                     control=control, t_end=1.0)
+    asm = Assembly(scene)
+    rng = np.random.default_rng(11)
+    fast, slow = np.empty(asm.n_y), np.empty(asm.n_y)
+    for _ in range(3):
+        y, yp = 0.05 * rng.standard_normal(asm.n_y), rng.standard_normal(asm.n_y)
+        value = float(0.05 * rng.standard_normal())
+        asm.residual(y, yp, value, fast)
+        asm.residual_numpy(y, yp, value, slow)
+        assert np.max(np.abs(fast - slow)) <= 1e-14 * max(1.0, np.max(np.abs(slow)))
+        x, Q = y[: asm.n_free], rng.standard_normal((asm.n_links, 2))
+        _, *force = asm.kernels.residual(*asm.link_args(
+            asm.displacements(np.concatenate([x, Q.reshape(-1)]), value), Q))
+        expect = asm.scatter_free @ np.column_stack(force).reshape(-1)
+        if control == "force":
+            expect -= value * asm.force_vector
+        got = asm.equilibrium_residual(x, Q, value)
+        assert got.shape == expect.shape == (asm.n_free,)
+        if asm.n_free:  # a displacement-controlled device has no free displacement
+            assert np.max(np.abs(got - expect)) <= 1e-14 * max(1.0, np.max(np.abs(expect)))

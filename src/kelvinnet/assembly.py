@@ -18,19 +18,11 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sps
-import scipy.sparse.linalg as spla
 
+from .factor import DisplacementFactorizer
 from .scene import Scene
 
-__all__ = ["Assembly", "factorize"]
-
-
-def factorize(K: sps.csc_matrix):
-    """SuperLU of a displacement-system matrix.  Its pattern is symmetric (that of
-    ``K_xx``), so a minimum-degree ordering on ``K + K^T`` gives less fill than the
-    default COLAMD: measured on the 20 x 20 lattice (760 unknowns) 18 % fewer factors,
-    15 % faster factorization and 20 % faster solves."""
-    return spla.splu(K, permc_spec="MMD_AT_PLUS_A")
+__all__ = ["Assembly"]
 
 
 class Assembly:
@@ -45,9 +37,10 @@ class Assembly:
         self.N = scene.n_arms
         self._ones_arms = np.ones(self.N)
         self.kernels = scene.kernels
-        a, b = net.links[:, 0], net.links[:, 1]
+        a, b = (np.ascontiguousarray(net.links[:, c]) for c in (0, 1))
         self.a, self.b = a, b
         self.D = [np.ascontiguousarray(c) for c in (net.positions[b] - net.positions[a]).T]
+        self._D = np.ascontiguousarray(np.array(self.D).reshape(self.dim, -1))
 
         n_dofs = self.n_nodes * dim
         fixed = net.fixed.reshape(-1).copy()
@@ -119,14 +112,29 @@ class Assembly:
     def residual(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
         """Fill ``out`` with ``R(y, y')`` at load value ``value``.
 
-        Always from the link kernels on the relative displacements ``d = u_b - u_a``,
-        never as one product with the (constant, for affine links) Jacobian: the
-        difference of two nearby nodal displacements is exact (Sterbenz), while
-        ``K x`` rounds each product of a large nodal displacement first.  On the
-        20 x 20 lattice at long-term creep displacements the product form is off by
-        30 eps sigma (75 on 40 x 40; it grows with the lattice) against 0.6 here, and
-        at rtol 1e-12 that noise made IDA's steps collapse on the stiff scene S1.
+        One compiled pass over the links (:func:`kelvinnet.compiled.residual_loop`,
+        printed from the same sympy expressions as the numpy kernels), always on the
+        relative displacements ``d = u_b - u_a``, never as one product with the
+        (constant, for affine links) Jacobian: the difference of two nearby nodal
+        displacements is exact (Sterbenz), while ``K x`` rounds each product of a
+        large nodal displacement first.  On the 20 x 20 lattice at long-term creep
+        displacements the product form is off by 30 eps sigma (75 on 40 x 40; it grows
+        with the lattice) against 0.6 here, and at rtol 1e-12 that noise made IDA's
+        steps collapse on the stiff scene S1.
         """
+        self._residual_loop(self.displacements(y, value), y, yp, self.a, self.b, self._D,
+                            self.taus, self.gammas, self.y_of_dof, self.n_free, out)
+        if self.scene.control == "force":
+            out[: self.n_free] -= value * self.force_vector
+
+    @cached_property
+    def _residual_loop(self):
+        from .compiled import residual_loop
+        return residual_loop(self.kernels.expressions, self.dim)
+
+    def residual_numpy(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
+        """:meth:`residual` from the numpy kernels and sparse scatters: the reference
+        that the compiled loop is tested against (slower, same formulas)."""
         _, Q = self.split(y)
         sigma, *force = self.kernels.residual(*self.link_args(self.displacements(y, value), Q))
         r = np.column_stack(force).reshape(-1)
@@ -156,10 +164,14 @@ class Assembly:
         return J0, r0, r1 - r0
 
     def equilibrium_residual(self, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
-        """``R_x`` for free displacements ``x`` at internal variables ``Q``."""
-        y = np.concatenate([x, Q.reshape(-1)])
-        _, *force = self.kernels.residual(*self.link_args(self.displacements(y, value), Q))
-        R = self.scatter_free @ np.column_stack(force).reshape(-1)
+        """``R_x`` for free displacements ``x`` at internal variables ``Q`` (any number
+        of columns per link: only their sum enters), by the compiled loop."""
+        y = np.concatenate([x, np.asarray(Q, dtype=float).reshape(-1)])
+        no_arms = np.zeros(Q.shape[1])  # the loop's Q rows come out as Q itself: unused
+        out = np.empty(y.size)
+        self._residual_loop(self.displacements(y, value), y, y, self.a, self.b, self._D,
+                            no_arms, no_arms, self.y_of_dof, self.n_free, out)
+        R = out[: self.n_free]
         if self.scene.control == "force":
             R -= value * self.force_vector
         return R
@@ -268,14 +280,25 @@ class Assembly:
         return sps.csc_matrix((scatter @ local.reshape(-1), indices, indptr), shape=(nf, nf))
 
     @cached_property
+    def _factorizer(self) -> DisplacementFactorizer:
+        _, indices, indptr = self._displacement_map
+        return DisplacementFactorizer(indices, indptr, self.n_free)
+
+    def factorize(self, K: sps.csc_matrix):
+        """Exact factorization of a displacement-system matrix from
+        :meth:`displacement_matrix` (banded Cholesky or SuperLU:
+        :mod:`kelvinnet.factor`); ``.solve(b)`` and ``.kind``."""
+        return self._factorizer(K)
+
+    @cached_property
     def constant_tangent_lu(self):
-        """Affine links only: SuperLU of the constant tangent ``K_xx``, factorized once
+        """Affine links only: the factorized constant tangent ``K_xx``, factorized once
         per assembly and shared by every Newton solve and the Schur preconditioner."""
         if not self.kernels.constant_stiffness:
             raise ValueError("constant_tangent_lu needs constant link stiffness (linear "
                              "strain, quadratic energy)")
         zero = np.zeros(self.n_y)
-        return factorize(self.displacement_matrix(self.link_jacobian(zero, 0.0)))
+        return self.factorize(self.displacement_matrix(self.link_jacobian(zero, 0.0)))
 
     def _kernel_vector(self, u: np.ndarray, Q: np.ndarray, cj: float) -> np.ndarray:
         parts = self.kernels.jacobian(*self.link_args(u, Q))

@@ -178,6 +178,7 @@ def _worker(conn, quick: bool) -> None:
             key = task["scene"]
             if key not in cache:
                 cache[key] = build_scene(key, quick)
+                warm_up(kn, cache[key][0])
             sc, t_eval, _, _ = cache[key]
             opts = dict(task.get("options", {}))
             if "grid_per_decade" in opts:
@@ -247,9 +248,21 @@ def geometric_grid(scene, per_decade: int, h0: float = GRID_H0) -> np.ndarray:
     return g[(g >= 0) & (g <= scene.t_end)]
 
 
+def warm_up(kn, scene) -> float:
+    """Compile the numba link loops for this scene's link law (once per process, about
+    a second) with a short, loose IDA solve, so that no timed run includes it.  The
+    peers use the same compiled loops.  Returns the time it took."""
+    t0 = time.perf_counter()
+    scene.kernels  # noqa: B018  (sympy work is setup, not solve)
+    short = kn.Scene(scene.net, scene.spec, scene.load, strain=scene.strain,
+                     energy=scene.energy, control=scene.control, t_end=scene.t_end * 1e-3)
+    kn.solve(short, "ida", rtol=1e-3, t_eval=[0.0, short.t_end])
+    return time.perf_counter() - t0
+
+
 def _scaling_point(kn, n: int, rtol: float) -> dict:
     sc = kn.Scene(kn.lattice(n, n), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
-    sc.kernels  # noqa: B018  (sympy work is setup, not solve)
+    warm_up(kn, kn.Scene(kn.lattice(3, 3), sc.spec, sc.load, t_end=sc.t_end))
     base = _peak_rss()
     t0 = time.perf_counter()
     sol = kn.solve(sc, "ida", rtol=rtol)

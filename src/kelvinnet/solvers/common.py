@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from ..assembly import Assembly, factorize
+from ..assembly import Assembly
 from ..loads import Piece
 from ..solution import SolverError
 
@@ -33,7 +33,7 @@ def tangent_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
         made = "constant_tangent_lu" not in asm.__dict__
         lu = asm.constant_tangent_lu
     else:
-        made, lu = True, factorize(stiffness(asm, x, Q, value))
+        made, lu = True, asm.factorize(stiffness(asm, x, Q, value))
     if stats is not None and made:
         stats.factorizations += 1
     return lu

@@ -172,19 +172,16 @@ def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner, psetup) -> tu
     Then left-preconditioned GMRES converges in one iteration, and of its two
     preconditioner solves per Newton iteration the second is applied to ``J v``
     for the ``v`` just passed to the Jacobian-vector product, so it must return
-    ``v``.  That product is analytic here (``J0 v + cj T v``, no difference
-    quotient), and the second solve is recognised by bitwise equality with the
-    product's output and answered with ``v`` (any other input is solved).
+    ``v``.  That product is analytic here (one compiled pass over the links with
+    their constant derivatives, no difference quotient), and the second solve is
+    recognised by bitwise equality with the product's output and answered with
+    ``v`` (any other input is solved).
     """
-    J0 = asm.affine_form[0]
-    nf = asm.n_free
-    taus = np.tile(asm.taus, asm.n_links)
     last = {"cj": None, "v": np.empty(asm.n_y), "Jv": np.empty(asm.n_y)}
     pre.recognised = 0
 
     def jtimes(t, y, yp, res, v, Jv, cj):
-        Jv[:] = J0 @ v
-        Jv[nf:] += cj * taus * v[nf:]
+        pre.affine_jv(v, cj, Jv)
         last["cj"] = cj
         last["v"][:] = v
         last["Jv"][:] = Jv

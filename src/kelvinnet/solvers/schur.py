@@ -12,7 +12,8 @@ with ``K_xq = dR_x/dQ_n = dr/dS`` (the same for every arm) and
 
 which has exactly the sparsity of ``K_xx`` (two unknowns per node in 2-D, one in 1-D):
 the consistent "algorithmic tangent" of the viscoelastic links.  Factorizing ``S``
-(SuperLU via scipy) and back-substituting solves ``J z = r`` exactly, so GMRES
+(SuperLU via scipy) and back-substituting solves ``J z = r`` exactly (the two
+elimination passes over the links are compiled: :mod:`kelvinnet.compiled`), so GMRES
 converges in one iteration while IDA's ``cj`` is unchanged and in a few after.
 
 When the links are affine (linear strain, quadratic energy) the correction term is a
@@ -29,7 +30,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sps
 
-from ..assembly import Assembly, factorize
+from ..assembly import Assembly
+from ..compiled import affine_jv, schur_expand, schur_reduce
 
 __all__ = ["SchurPreconditioner"]
 
@@ -39,12 +41,8 @@ class SchurPreconditioner:
 
     def __init__(self, asm: Assembly) -> None:
         self.asm = asm
-        # Link relative displacement from a free-dof vector: d = G z (dim blocks).
-        self._scatter_free = asm.scatter_free.tocsr()
-        self._gather = asm.scatter_free.T.tocsr()
-        nl, dim = asm.n_links, asm.dim
-        # (nl*dim x nl) block-diagonal pattern: column k holds link k's dim-vector.
-        self._block = (np.arange(nl * dim), np.repeat(np.arange(nl), dim))
+        self._w = np.empty(asm.n_links * asm.N)
+        self._rhs = np.empty(asm.n_free)
         self.setups = 0
         self.factorizations = 0
         self.solves = 0
@@ -60,16 +58,13 @@ class SchurPreconditioner:
                 self._fixed_ratio = ratio
 
     def _keep_link_derivatives(self, parts: list[np.ndarray]) -> None:
-        """The two off-diagonal blocks as sparse operators on per-link scalars:
-        ``K_xq w = B (sum_n w_n)`` and ``K_qx z = -gamma_n C z`` (``C`` is the same for
-        every arm), so that a solve is two sparse products around the factorized ``S``."""
-        _, f_dS, sig_dd = self.asm.split_link_jacobian(parts)            # (dim, nl) each
-        self.B = (self._scatter_free @ self._per_link(f_dS)).tocsr()     # (nf, nl)
-        self.C = (self._per_link(sig_dd).T @ self._gather).tocsr()       # (nl, nf)
-
-    def _per_link(self, v: np.ndarray) -> sps.csr_matrix:
-        nl, dim = self.asm.n_links, self.asm.dim
-        return sps.csr_matrix((v.T.reshape(-1), self._block), shape=(nl * dim, nl))
+        """The per-link derivatives behind the two off-diagonal blocks:
+        ``K_xq = dr/dS`` (the same for every arm) and ``K_qx = -gamma_n dsigma_e/dd``,
+        applied link by link in the two elimination passes around the factorized ``S``;
+        ``dr/dd`` too, for the affine Jacobian-vector product."""
+        local, f_dS, sig_dd = self.asm.split_link_jacobian(parts)
+        self.local, self.f_dS, self.sig_dd = (np.ascontiguousarray(v, dtype=float)
+                                              for v in (local, f_dS, sig_dd))
 
     def schur(self, y: np.ndarray, cj: float, value: float) -> sps.csc_matrix:
         """``S(cj)`` at state ``y``; also keeps what :meth:`solve` needs."""
@@ -95,7 +90,7 @@ class SchurPreconditioner:
         if self._fixed_ratio is not None:
             self._set_cj(cj)
             return
-        self.lu = factorize(self.schur(y, cj, value))
+        self.lu = self.asm.factorize(self.schur(y, cj, value))
         self.factorizations += 1
 
     def solve(self, r: np.ndarray, out: np.ndarray, cj: float | None = None) -> None:
@@ -104,15 +99,20 @@ class SchurPreconditioner:
         if cj is not None and self._fixed_ratio is not None and cj != self.cj:
             self._set_cj(cj)
         asm = self.asm
-        nf = asm.n_free
-        r_x, r_q = r[:nf], r[nf:].reshape(asm.n_links, asm.N)
-        w = r_q / self.dq                                   # D_q^-1 r_q
-        z_x = self.lu.solve(r_x - self.B @ asm.arm_sum(w))
+        schur_reduce(r, asm.n_free, asm.N, self.dq, self.f_dS, asm.a, asm.b, asm.dim,
+                     asm.y_of_dof, self._w, self._rhs)
+        z_x = self.lu.solve(self._rhs)
         if self.scale != 1.0:
             z_x /= self.scale
-        out[:nf] = z_x
-        out[nf:] = (w + (self.C @ z_x)[:, None] * (asm.gammas / self.dq)).reshape(-1)
+        schur_expand(z_x, asm.n_free, asm.N, self.dq, asm.gammas, self.sig_dd, asm.a, asm.b,
+                     asm.dim, asm.y_of_dof, self._w, out)
         self.solves += 1
+
+    def affine_jv(self, v: np.ndarray, cj: float, out: np.ndarray) -> None:
+        """``out = J(cj) v`` for affine links, from the constant per-link derivatives."""
+        asm = self.asm
+        affine_jv(v, cj, asm.n_free, asm.N, asm.taus, asm.gammas, self.local, self.f_dS,
+                  self.sig_dd, asm.a, asm.b, asm.dim, asm.y_of_dof, out)
 
 
 def _correction_ratio(asm: Assembly, parts: list[np.ndarray],

@@ -1,0 +1,185 @@
+"""Compiled (numba) loops over links for the callbacks IDA calls at every Newton iteration.
+
+IDA calls the residual, and on the Krylov path the preconditioner solve and the
+Jacobian-vector product, once or more per Newton iteration.  Written as numpy
+expressions over all links each call costs a dozen array temporaries and sparse
+products (65 us for the residual on the 20 x 20 lattice, about what SUNDIALS spends on
+a whole step); one compiled pass over the links costs a few microseconds.
+
+The link formulas are not written here: :func:`residual_loop` prints the sympy
+expressions of :mod:`kelvinnet.symbolic` (``sigma_e`` and the nodal force ``r``,
+common subexpressions eliminated) into the body of a loop and compiles it, so they
+stay the single source of truth.  The other loops are fixed linear algebra on the
+per-link derivatives that the kernels produced.  The numpy kernels remain the
+reference: the tests compare the two on every strain measure and energy.
+
+Summation order: each node receives its links' forces in link order, as the sparse
+scatter did; the relative displacements ``d = u_b - u_a`` are formed first (see
+:meth:`kelvinnet.assembly.Assembly.residual` on why that matters).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numba
+import numpy as np
+import sympy as sp
+from sympy.printing.pycode import PythonCodePrinter
+
+from .symbolic import LinkExpressions
+
+__all__ = ["residual_loop", "schur_reduce", "schur_expand", "affine_jv"]
+
+
+class _Printer(PythonCodePrinter):
+    """Plain ``math`` calls (numba compiles them) and float literals."""
+
+    def _print_Rational(self, expr):
+        return repr(float(expr))
+
+    def _print_Integer(self, expr):
+        return repr(float(expr))
+
+
+def _source(ex: LinkExpressions, dim: int) -> str:
+    names = {s: f"d{i}" for i, s in enumerate(ex.d)}
+    names.update({s: f"D{i}" for i, s in enumerate(ex.D)})
+    names[ex.S] = "S"
+    exprs = [sp.sympify(e).xreplace({k: sp.Symbol(v) for k, v in names.items()})
+             for e in (ex.sigma, *ex.force)]
+    subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("c"))
+    p = _Printer({"fully_qualified_modules": True})
+    body = [f"{s} = {p.doprint(e)}" for s, e in subs]
+    body += [f"sigma = {p.doprint(reduced[0])}"]
+    body += [f"r{i} = {p.doprint(e)}" for i, e in enumerate(reduced[1:])]
+    ind = " " * 8
+    lines = ["import math",
+             "def loop(u, y, yp, a, b, D, taus, gammas, y_of_dof, nf, out):",
+             "    N = taus.shape[0]",
+             "    out[:nf] = 0.0",
+             "    for k in range(a.shape[0]):"]
+    lines += [f"{ind}d{i} = u[b[k] * {dim} + {i}] - u[a[k] * {dim} + {i}]" for i in range(dim)]
+    lines += [f"{ind}D{i} = D[{i}, k]" for i in range(dim)]
+    lines += [f"{ind}S = 0.0",
+              f"{ind}for n in range(N):",
+              f"{ind}    S += y[nf + k * N + n]"]
+    lines += [ind + line for line in body]
+    for i in range(dim):
+        lines += [f"{ind}j = y_of_dof[b[k] * {dim} + {i}]",
+                  f"{ind}if j >= 0:",
+                  f"{ind}    out[j] += r{i}",
+                  f"{ind}j = y_of_dof[a[k] * {dim} + {i}]",
+                  f"{ind}if j >= 0:",
+                  f"{ind}    out[j] -= r{i}"]
+    lines += [f"{ind}for n in range(N):",
+              f"{ind}    j = nf + k * N + n",
+              f"{ind}    out[j] = taus[n] * yp[j] + y[j] - gammas[n] * sigma"]
+    return "\n".join(lines) + "\n"
+
+
+@lru_cache(maxsize=64)
+def _compiled(ex: LinkExpressions, dim: int):
+    namespace: dict = {}
+    exec(compile(_source(ex, dim), f"<kelvinnet residual loop dim={dim}>", "exec"), namespace)
+    return numba.njit(cache=False, fastmath=False)(namespace["loop"])
+
+
+def residual_loop(ex: LinkExpressions, dim: int):
+    """The compiled residual for one link law:
+    ``loop(u, y, yp, a, b, D, taus, gammas, y_of_dof, nf, out)`` fills ``out`` with
+    ``R(y, y')`` except the external load, from full nodal displacements ``u``
+    (prescribed values included).  Compiled once per law and dimension per process."""
+    return _compiled(ex, dim)
+
+
+@numba.njit(cache=True)
+def schur_reduce(r, nf, N, dq, f_dS, a, b, dim, y_of_dof, w, rhs):
+    """``w = D_q^-1 r_q`` and ``rhs = r_x - K_xq (sum_n w_n)`` (block elimination of Q)."""
+    rhs[:] = r[:nf]
+    for k in range(a.shape[0]):
+        t = 0.0
+        for n in range(N):
+            w[k * N + n] = r[nf + k * N + n] / dq[n]
+            t += w[k * N + n]
+        for i in range(dim):
+            j = y_of_dof[b[k] * dim + i]
+            if j >= 0:
+                rhs[j] -= f_dS[i, k] * t
+            j = y_of_dof[a[k] * dim + i]
+            if j >= 0:
+                rhs[j] += f_dS[i, k] * t
+
+
+@numba.njit(cache=True)
+def schur_expand(z_x, nf, N, dq, gammas, sig_dd, a, b, dim, y_of_dof, w, out):
+    """``out = [z_x, w - D_q^-1 K_qx z_x]`` with ``K_qx = -gamma_n dsigma_e/dx``."""
+    out[:nf] = z_x
+    for k in range(a.shape[0]):
+        c = 0.0
+        for i in range(dim):
+            j = y_of_dof[b[k] * dim + i]
+            if j >= 0:
+                c += sig_dd[i, k] * z_x[j]
+            j = y_of_dof[a[k] * dim + i]
+            if j >= 0:
+                c -= sig_dd[i, k] * z_x[j]
+        for n in range(N):
+            out[nf + k * N + n] = w[k * N + n] + c * gammas[n] / dq[n]
+
+
+@numba.njit(cache=True)
+def affine_jv(v, cj, nf, N, taus, gammas, local, f_dS, sig_dd, a, b, dim, y_of_dof, out):
+    """``out = (dR/dy + cj dR/dy') v`` for affine links (constant per-link derivatives):
+    ``[K_xx v_x + K_xq v_q, -gamma_n dsigma_e/dx v_x + (1 + cj tau_n) v_q]``."""
+    out[:nf] = 0.0
+    dv = np.empty(dim)
+    for k in range(a.shape[0]):
+        for i in range(dim):
+            jb = y_of_dof[b[k] * dim + i]
+            ja = y_of_dof[a[k] * dim + i]
+            dv[i] = (v[jb] if jb >= 0 else 0.0) - (v[ja] if ja >= 0 else 0.0)
+        s = 0.0
+        for n in range(N):
+            s += v[nf + k * N + n]
+        c = 0.0
+        for i in range(dim):
+            c += sig_dd[i, k] * dv[i]
+            f = f_dS[i, k] * s
+            for m in range(dim):
+                f += local[i, m, k] * dv[m]
+            jb = y_of_dof[b[k] * dim + i]
+            if jb >= 0:
+                out[jb] += f
+            ja = y_of_dof[a[k] * dim + i]
+            if ja >= 0:
+                out[ja] -= f
+        for n in range(N):
+            j = nf + k * N + n
+            out[j] = (1.0 + cj * taus[n]) * v[j] - gammas[n] * c
+
+
+@numba.njit(cache=True)
+def band_cholesky(B, kd):
+    """In-place Cholesky ``A = U^T U`` of a symmetric band matrix stored by rows of ``B``:
+    ``B[j, kd + i - j] = A[i, j]`` for ``j - kd <= i <= j`` (the transpose of LAPACK's
+    upper band storage, so ``B.T`` goes to ``dpbtrs`` as it is).  Returns 0, or the
+    1-based column at which ``A`` is not positive definite.
+
+    The same operations as LAPACK's ``dpbtrf`` in a different order; written here
+    because at half-bandwidths of a few dozen ``dpbtrf`` runs unblocked and took
+    twice as long (1.1 ms against 0.5 ms on the 20 x 20 lattice)."""
+    n = B.shape[0]
+    for j in range(n):
+        i0 = max(0, j - kd)
+        for i in range(i0, j + 1):
+            s = B[j, kd + i - j]
+            for p in range(max(i0, i - kd), i):
+                s -= B[i, kd + p - i] * B[j, kd + p - j]
+            if i < j:
+                B[j, kd + i - j] = s / B[i, kd]
+            elif s > 0.0:
+                B[j, kd] = np.sqrt(s)
+            else:
+                return j + 1
+    return 0

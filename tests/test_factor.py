@@ -1,0 +1,76 @@
+"""Displacement-system factorizations (kelvinnet.factor) against dense LAPACK solves."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sps
+
+import kelvinnet as kn
+from kelvinnet.assembly import Assembly
+from kelvinnet.factor import DisplacementFactorizer
+
+SPEC = kn.Prony([0.7, 9.0], gamma0=0.2, gammas=[0.4, 0.4])
+
+
+def lattice_tangent(nx, ny, strain="linear"):
+    asm = Assembly(kn.Scene(kn.lattice(nx, ny), SPEC, kn.Step(0.05), strain=strain, t_end=1.0))
+    y = np.zeros(asm.n_y)
+    y[: asm.n_free] = 0.01 * np.random.default_rng(2).standard_normal(asm.n_free)
+    return asm, asm.displacement_matrix(asm.link_jacobian(y, 0.05))
+
+
+@pytest.mark.parametrize("strain", ["linear", "green"])
+def test_banded_cholesky_solves_like_a_dense_solve(strain):
+    asm, K = lattice_tangent(8, 5, strain)
+    lu = asm.factorize(K)
+    assert lu.kind == "banded-cholesky"
+    A = K.toarray()
+    rng = np.random.default_rng(0)
+    b = rng.standard_normal(A.shape[0])
+    B = rng.standard_normal((A.shape[0], 3))
+    cond = np.linalg.cond(A)
+    for rhs in (b, B):
+        x = lu.solve(rhs)
+        assert x.shape == rhs.shape
+        exact = np.linalg.solve(A, rhs)
+        assert np.max(np.abs(x - exact)) <= 1e-14 * cond * np.max(np.abs(exact))
+
+
+def test_not_positive_definite_goes_to_superlu():
+    asm, K = lattice_tangent(6, 4)
+    shift = 2.0 * np.max(np.abs(K.data))
+    K2 = K.copy()
+    # An indefinite matrix with the same pattern: subtract a multiple of the identity.
+    diag = np.flatnonzero(np.repeat(np.arange(K.shape[0]), np.diff(K.indptr)) == K.indices)
+    K2.data[diag] -= 0.5 * shift
+    assert np.min(np.linalg.eigvalsh(K2.toarray())) < 0 < np.max(np.linalg.eigvalsh(K2.toarray()))
+    lu = asm.factorize(K2)
+    assert lu.kind == "superlu"
+    b = np.arange(K.shape[0], dtype=float)
+    np.testing.assert_allclose(K2 @ lu.solve(b), b, rtol=0, atol=1e-9 * np.max(np.abs(b)))
+
+
+def test_unsymmetric_values_go_to_superlu():
+    asm, K = lattice_tangent(6, 4)
+    K2 = K.copy()
+    off = np.flatnonzero(np.repeat(np.arange(K.shape[0]), np.diff(K.indptr)) != K.indices)
+    K2.data[off[0]] *= 1.5
+    lu = asm.factorize(K2)
+    assert lu.kind == "superlu"
+    b = np.ones(K.shape[0])
+    np.testing.assert_allclose(K2 @ lu.solve(b), b, rtol=0, atol=1e-9)
+
+
+def test_wide_band_uses_superlu():
+    """A pattern whose band after RCM is far wider than its non-zeros (a random sparse
+    symmetric matrix) is not stored as a band."""
+    rng = np.random.default_rng(4)
+    n = 300
+    R = sps.random(n, n, density=0.01, random_state=rng)
+    A = (R + R.T + 10 * sps.identity(n)).tocsc()
+    A.sort_indices()
+    f = DisplacementFactorizer(A.indices, A.indptr, n)
+    assert not f.band
+    lu = f(A)
+    assert lu.kind == "superlu"
+    b = rng.standard_normal(n)
+    np.testing.assert_allclose(A @ lu.solve(b), b, rtol=0, atol=1e-10)
