@@ -82,7 +82,6 @@ class Assembly:
         self.scatter_free = self.scatter_full[self.free_dofs]
         # Its transpose gathers the link relative displacements d = u_b - u_a.
         self.gather_full = self.scatter_full.T.tocsr()
-        self._build_jacobian_map()
 
     # -- state -> link quantities ---------------------------------------------------
     def displacements(self, y: np.ndarray, prescribed_value: float) -> np.ndarray:
@@ -177,7 +176,18 @@ class Assembly:
         return R
 
     # -- Jacobian -------------------------------------------------------------------
-    def _build_jacobian_map(self) -> None:
+    @property
+    def sparsity(self) -> sps.csc_matrix:
+        """CSC pattern of the full Jacobian (int32 indices, sorted), built on first use:
+        only the whole-system sparse path and implicit peers need it (6 ms on 20 x 20)."""
+        return self._jacobian_map["pattern"]
+
+    @property
+    def nnz(self) -> int:
+        return self._jacobian_map["nnz"]
+
+    @cached_property
+    def _jacobian_map(self) -> dict:
         dim, nl, N, nf = self.dim, self.n_links, self.N, self.n_free
         k = np.arange(nl)
         ends = ((self.a, -1.0), (self.b, 1.0))
@@ -209,19 +219,16 @@ class Assembly:
         vidx, coef = np.concatenate(vidx), np.concatenate(coef)
         key = cols * self.n_y + rows
         uniq, inverse = np.unique(key, return_inverse=True)
-        self.nnz = int(uniq.size)
-        self.n_v = cj_idx + 1
-        self._scatter = sps.csr_matrix((coef, (inverse, vidx)), shape=(self.nnz, self.n_v))
-        self._cj_column = self._scatter[:, cj_idx].toarray().ravel()
+        nnz = int(uniq.size)
+        scatter = sps.csr_matrix((coef, (inverse, vidx)), shape=(nnz, cj_idx + 1))
         pattern = sps.csc_matrix(
-            (np.ones(self.nnz), ((uniq % self.n_y), (uniq // self.n_y))),
+            (np.ones(nnz), ((uniq % self.n_y), (uniq // self.n_y))),
             shape=(self.n_y, self.n_y))
         pattern.sort_indices()
         pattern.indices = pattern.indices.astype(np.int32)  # int64 indices segfault IDA
         pattern.indptr = pattern.indptr.astype(np.int32)
-        self.sparsity = pattern
-        self._csc_rows = pattern.indices
-        self._csc_indptr = pattern.indptr
+        return {"nnz": nnz, "scatter": scatter, "pattern": pattern,
+                "cj_column": scatter[:, cj_idx].toarray().ravel()}
 
     def _stiffness_entries(self):
         """``(row, col, kernel index, sign)`` of every link's ``dr/dd`` block on the free
@@ -308,20 +315,22 @@ class Assembly:
     def _constant_data(self) -> np.ndarray:
         """For constant kernels (linear strain): the Jacobian data at ``cj = 0``."""
         u = np.zeros(self.n_nodes * self.dim)
-        return self._scatter @ self._kernel_vector(u, np.zeros((self.n_links, self.N)), 0.0)
+        return self._jacobian_map["scatter"] @ self._kernel_vector(
+            u, np.zeros((self.n_links, self.N)), 0.0)
 
     def jacobian_data(self, y: np.ndarray, cj: float, value: float) -> np.ndarray:
         """CSC data of ``dR/dy + cj dR/dy'`` in the order of :attr:`sparsity`."""
         if self.kernels.constant_stiffness:
-            return self._constant_data + cj * self._cj_column
+            return self._constant_data + cj * self._jacobian_map["cj_column"]
         _, Q = self.split(y)
         u = self.displacements(y, value)
-        return self._scatter @ self._kernel_vector(u, Q, cj)
+        return self._jacobian_map["scatter"] @ self._kernel_vector(u, Q, cj)
 
     def jacobian(self, y: np.ndarray, cj: float, value: float) -> sps.csc_matrix:
         """The Jacobian as a scipy CSC matrix (for Newton solves and tests)."""
-        return sps.csc_matrix((self.jacobian_data(y, cj, value), self._csc_rows.copy(),
-                               self._csc_indptr.copy()), shape=(self.n_y, self.n_y))
+        p = self.sparsity
+        return sps.csc_matrix((self.jacobian_data(y, cj, value), p.indices.copy(),
+                               p.indptr.copy()), shape=(self.n_y, self.n_y))
 
     # -- derived fields ---------------------------------------------------------------
     @cached_property

@@ -94,13 +94,14 @@ def residual_loop(ex: LinkExpressions, dim: int):
 
 
 @numba.njit(cache=True)
-def schur_reduce(r, nf, N, dq, f_dS, a, b, dim, y_of_dof, w, rhs):
-    """``w = D_q^-1 r_q`` and ``rhs = r_x - K_xq (sum_n w_n)`` (block elimination of Q)."""
+def schur_reduce(r, nf, N, inv_dq, f_dS, a, b, dim, y_of_dof, w, rhs):
+    """``w = D_q^-1 r_q`` and ``rhs = r_x - K_xq (sum_n w_n)`` (block elimination of Q);
+    ``inv_dq = 1 / (1 + cj tau_n)``."""
     rhs[:] = r[:nf]
     for k in range(a.shape[0]):
         t = 0.0
         for n in range(N):
-            w[k * N + n] = r[nf + k * N + n] / dq[n]
+            w[k * N + n] = r[nf + k * N + n] * inv_dq[n]
             t += w[k * N + n]
         for i in range(dim):
             j = y_of_dof[b[k] * dim + i]
@@ -112,8 +113,9 @@ def schur_reduce(r, nf, N, dq, f_dS, a, b, dim, y_of_dof, w, rhs):
 
 
 @numba.njit(cache=True)
-def schur_expand(z_x, nf, N, dq, gammas, sig_dd, a, b, dim, y_of_dof, w, out):
-    """``out = [z_x, w - D_q^-1 K_qx z_x]`` with ``K_qx = -gamma_n dsigma_e/dx``."""
+def schur_expand(z_x, nf, N, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
+    """``out = [z_x, w - D_q^-1 K_qx z_x]`` with ``K_qx = -gamma_n dsigma_e/dx``;
+    ``gamma_inv_dq = gamma_n / (1 + cj tau_n)``."""
     out[:nf] = z_x
     for k in range(a.shape[0]):
         c = 0.0
@@ -125,7 +127,7 @@ def schur_expand(z_x, nf, N, dq, gammas, sig_dd, a, b, dim, y_of_dof, w, out):
             if j >= 0:
                 c -= sig_dd[i, k] * z_x[j]
         for n in range(N):
-            out[nf + k * N + n] = w[k * N + n] + c * gammas[n] / dq[n]
+            out[nf + k * N + n] = w[k * N + n] + c * gamma_inv_dq[n]
 
 
 @numba.njit(cache=True)

@@ -310,9 +310,11 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         "factorizations": (pre.factorizations if pre else njev) + newton.factorizations,
         "preconditioner_setups": pre.setups if pre else 0,
         "krylov_products_recognised": getattr(pre, "recognised", 0),
-        "unknowns": asm.n_y, "jacobian_nnz": asm.nnz,
+        "unknowns": asm.n_y,
         "wall_time": time.perf_counter() - wall0,
     }
+    if linsolver == "sparse":  # the full pattern exists only on that path
+        stats["jacobian_nnz"] = asm.nnz
     return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
                     scene_summary=scene.summary(), **fields)
 

@@ -71,7 +71,7 @@ class SchurPreconditioner:
         asm = self.asm
         parts = asm.link_jacobian(y, value)
         self._keep_link_derivatives(parts)
-        self.dq = 1.0 + cj * asm.taus                                    # (N,)
+        self._set_dq(cj)
         return asm.displacement_matrix(parts, beta=float(np.sum(asm.gammas / self.dq)))
 
     @property
@@ -80,9 +80,15 @@ class SchurPreconditioner:
         new setup (affine links: only the scale and ``D_q`` depend on ``cj``)."""
         return self._fixed_ratio is not None
 
+    def _set_dq(self, cj: float) -> None:
+        """``D_q = 1 + cj tau_n`` and the two per-arm factors the solve multiplies by."""
+        self.dq = 1.0 + cj * self.asm.taus
+        self._inv_dq = 1.0 / self.dq
+        self._gamma_inv_dq = self.asm.gammas * self._inv_dq
+
     def _set_cj(self, cj: float) -> None:
         self.cj = cj
-        self.dq = 1.0 + cj * self.asm.taus
+        self._set_dq(cj)
         self.scale = 1.0 + self._fixed_ratio * float(np.sum(self.asm.gammas / self.dq))
 
     def setup(self, y: np.ndarray, cj: float, value: float) -> None:
@@ -99,12 +105,12 @@ class SchurPreconditioner:
         if cj is not None and self._fixed_ratio is not None and cj != self.cj:
             self._set_cj(cj)
         asm = self.asm
-        schur_reduce(r, asm.n_free, asm.N, self.dq, self.f_dS, asm.a, asm.b, asm.dim,
+        schur_reduce(r, asm.n_free, asm.N, self._inv_dq, self.f_dS, asm.a, asm.b, asm.dim,
                      asm.y_of_dof, self._w, self._rhs)
         z_x = self.lu.solve(self._rhs)
         if self.scale != 1.0:
             z_x /= self.scale
-        schur_expand(z_x, asm.n_free, asm.N, self.dq, asm.gammas, self.sig_dd, asm.a, asm.b,
+        schur_expand(z_x, asm.n_free, asm.N, self._gamma_inv_dq, self.sig_dd, asm.a, asm.b,
                      asm.dim, asm.y_of_dof, self._w, out)
         self.solves += 1
 
