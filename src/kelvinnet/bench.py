@@ -256,7 +256,10 @@ def warm_up(kn, scene) -> float:
     scene.kernels  # noqa: B018  (sympy work is setup, not solve)
     short = kn.Scene(scene.net, scene.spec, scene.load, strain=scene.strain,
                      energy=scene.energy, control=scene.control, t_end=scene.t_end * 1e-3)
-    kn.solve(short, "ida", rtol=1e-3, t_eval=[0.0, short.t_end])
+    # "schur" explicitly: on a network under 64 free displacements "auto" takes the
+    # sparse path and would leave the Schur loops uncompiled (found in the scaling study,
+    # whose first size paid for them).
+    kn.solve(short, "ida", rtol=1e-3, t_eval=[0.0, short.t_end], linsolver="schur")
     return time.perf_counter() - t0
 
 

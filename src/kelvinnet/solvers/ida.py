@@ -315,6 +315,8 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     }
     if linsolver == "sparse":  # the full pattern exists only on that path
         stats["jacobian_nnz"] = asm.nnz
+    elif getattr(pre, "lu", None) is not None:  # banded Cholesky or SuperLU (factor.py)
+        stats["schur_factorization"] = pre.lu.kind
     return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
                     scene_summary=scene.summary(), **fields)
 
