@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     print(f"{net!r}; force per top node {force:.6g} (static compliance {c:.6g})")
     for strain in ("linear", "green"):
         scene = kn.Scene(net, spec, kn.OnOff(force, 0.0, 40.0), strain=strain, t_end=80.0)
-        kn.solve(scene, rtol=1e-8, t_eval=t)  # warm-up: sympy kernels and imports
+        kn.solve(scene, rtol=1e-8, t_eval=t)  # warm-up: sympy kernels, numba compilation, imports
         best, sol = np.inf, None
         for _ in range(args.repeats):
             t0 = time.perf_counter()
