@@ -95,31 +95,6 @@ def test_schur_elimination_inverts_the_newton_matrix(strain, energy, control):
         assert np.linalg.norm(J @ z - r) <= 1e-10 * np.linalg.norm(r) * np.linalg.norm(J.toarray(), 2)
 
 
-@pytest.mark.parametrize("control", ["force", "displacement"])
-@pytest.mark.parametrize("net", ["device", "lattice"])
-def test_affine_form_matches_the_residual(control, net):
-    """Linear strain + quadratic energy: ``J0 y + r0 + value r1 + T y'`` (the form behind
-    the analytic Jacobian-vector product) equals the kernel residual."""
-    network = kn.device() if net == "device" else kn.lattice(4, 3)
-    scene = kn.Scene(network, SPEC, kn.Step(0.05), strain="linear", control=control, t_end=1.0)
-    asm = Assembly(scene)
-    assert asm.kernels.constant_stiffness
-    J0, r0, r1 = asm.affine_form
-    taus = np.tile(asm.taus, asm.n_links)
-    rng = np.random.default_rng(3)
-    for _ in range(3):
-        y, yp = rng.standard_normal(asm.n_y), rng.standard_normal(asm.n_y)
-        value = float(rng.standard_normal())
-        fast = J0 @ y + r0 + value * r1
-        fast[asm.n_free:] += taus * yp[asm.n_free:]
-        slow = np.empty(asm.n_y)
-        asm.residual(y, yp, value, slow)
-        assert np.max(np.abs(fast - slow)) <= 1e-13 * max(1.0, np.max(np.abs(slow)))
-    green = Assembly(kn.Scene(network, SPEC, kn.Step(0.05), strain="green", t_end=1.0))
-    with pytest.raises(ValueError, match="constant link stiffness"):
-        green.affine_form
-
-
 @pytest.mark.skipif(np.finfo(np.longdouble).eps > 1e-18,
                     reason="needs an extended-precision long double for the reference")
 def test_residual_rounding_does_not_grow_with_the_lattice():

@@ -145,23 +145,6 @@ class Assembly:
             _, Qp = self.split(yp)
             out[nf:] = (self.taus * Qp + Q - self.gammas * sigma[:, None]).reshape(-1)
 
-    @cached_property
-    def affine_form(self) -> tuple[sps.csr_matrix, np.ndarray, np.ndarray]:
-        """``(J0, r0, r1)`` with ``R(y, 0, value) = J0 y + r0 + value r1`` for affine links
-        (``constant_stiffness``), taken from the kernels themselves.  For Jacobian-vector
-        products (where rounding relative to ``|x|`` is harmless), not for the residual
-        (see :meth:`residual`)."""
-        if not self.kernels.constant_stiffness:
-            raise ValueError("affine_form needs constant link stiffness (linear strain, "
-                             "quadratic energy)")
-        zero = np.zeros(self.n_y)
-        r0, r1 = np.empty(self.n_y), np.empty(self.n_y)
-        self.residual(zero, zero, 0.0, r0)
-        self.residual(zero, zero, 1.0, r1)
-        J0 = self.jacobian(zero, 0.0, 0.0).tocsr()
-        J0.sort_indices()
-        return J0, r0, r1 - r0
-
     def equilibrium_residual(self, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
         """``R_x`` for free displacements ``x`` at internal variables ``Q`` (any number
         of columns per link: only their sum enters), by the compiled loop."""
