@@ -39,8 +39,10 @@ class Assembly:
         self.kernels = scene.kernels
         a, b = (np.ascontiguousarray(net.links[:, c]) for c in (0, 1))
         self.a, self.b = a, b
-        self.D = [np.ascontiguousarray(c) for c in (net.positions[b] - net.positions[a]).T]
-        self._D = np.ascontiguousarray(np.array(self.D).reshape(self.dim, -1))
+        # Reference vectors by component, (dim, n_links): the compiled loops take the
+        # array, the numpy kernels its (contiguous) rows.
+        self._D = np.ascontiguousarray((net.positions[b] - net.positions[a]).T, dtype=float)
+        self.D = list(self._D)
 
         n_dofs = self.n_nodes * dim
         fixed = net.fixed.reshape(-1).copy()

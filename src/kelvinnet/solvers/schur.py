@@ -72,7 +72,7 @@ class SchurPreconditioner:
         parts = asm.link_jacobian(y, value)
         self._keep_link_derivatives(parts)
         self._set_dq(cj)
-        return asm.displacement_matrix(parts, beta=float(np.sum(asm.gammas / self.dq)))
+        return asm.displacement_matrix(parts, beta=self.beta)
 
     @property
     def exact_for_any_cj(self) -> bool:
@@ -81,15 +81,17 @@ class SchurPreconditioner:
         return self._fixed_ratio is not None
 
     def _set_dq(self, cj: float) -> None:
-        """``D_q = 1 + cj tau_n`` and the two per-arm factors the solve multiplies by."""
+        """``D_q = 1 + cj tau_n``, ``beta(cj) = sum_n gamma_n / D_q`` and the two per-arm
+        factors the solve multiplies by."""
         self.dq = 1.0 + cj * self.asm.taus
+        self.beta = float(np.sum(self.asm.gammas / self.dq))
         self._inv_dq = 1.0 / self.dq
         self._gamma_inv_dq = self.asm.gammas * self._inv_dq
 
     def _set_cj(self, cj: float) -> None:
         self.cj = cj
         self._set_dq(cj)
-        self.scale = 1.0 + self._fixed_ratio * float(np.sum(self.asm.gammas / self.dq))
+        self.scale = 1.0 + self._fixed_ratio * self.beta
 
     def setup(self, y: np.ndarray, cj: float, value: float) -> None:
         self.setups += 1
