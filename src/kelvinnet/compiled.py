@@ -29,7 +29,7 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from .symbolic import LinkExpressions
 
-__all__ = ["residual_loop", "schur_reduce", "schur_expand", "affine_jv"]
+__all__ = ["residual_loop", "schur_reduce", "schur_expand", "band_cholesky"]
 
 
 class _Printer(PythonCodePrinter):
@@ -128,37 +128,6 @@ def schur_expand(z_x, nf, N, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
                 c -= sig_dd[i, k] * z_x[j]
         for n in range(N):
             out[nf + k * N + n] = w[k * N + n] + c * gamma_inv_dq[n]
-
-
-@numba.njit(cache=True)
-def affine_jv(v, cj, nf, N, taus, gammas, local, f_dS, sig_dd, a, b, dim, y_of_dof, out):
-    """``out = (dR/dy + cj dR/dy') v`` for affine links (constant per-link derivatives):
-    ``[K_xx v_x + K_xq v_q, -gamma_n dsigma_e/dx v_x + (1 + cj tau_n) v_q]``."""
-    out[:nf] = 0.0
-    dv = np.empty(dim)
-    for k in range(a.shape[0]):
-        for i in range(dim):
-            jb = y_of_dof[b[k] * dim + i]
-            ja = y_of_dof[a[k] * dim + i]
-            dv[i] = (v[jb] if jb >= 0 else 0.0) - (v[ja] if ja >= 0 else 0.0)
-        s = 0.0
-        for n in range(N):
-            s += v[nf + k * N + n]
-        c = 0.0
-        for i in range(dim):
-            c += sig_dd[i, k] * dv[i]
-            f = f_dS[i, k] * s
-            for m in range(dim):
-                f += local[i, m, k] * dv[m]
-            jb = y_of_dof[b[k] * dim + i]
-            if jb >= 0:
-                out[jb] += f
-            ja = y_of_dof[a[k] * dim + i]
-            if ja >= 0:
-                out[ja] -= f
-        for n in range(N):
-            j = nf + k * N + n
-            out[j] = (1.0 + cj * taus[n]) * v[j] - gammas[n] * c
 
 
 @numba.njit(cache=True)

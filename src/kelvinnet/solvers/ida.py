@@ -169,29 +169,32 @@ def _linear_solver_options(asm: Assembly, linsolver: str, current: list) -> tupl
 def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner, psetup) -> tuple[dict, object]:
     """Affine links: the preconditioner is ``J(cj)^-1`` exactly at IDA's current ``cj``.
 
-    Then left-preconditioned GMRES converges in one iteration, and of its two
-    preconditioner solves per Newton iteration the second is applied to ``J v``
-    for the ``v`` just passed to the Jacobian-vector product, so it must return
-    ``v``.  That product is analytic here (one compiled pass over the links with
-    their constant derivatives, no difference quotient), and the second solve is
-    recognised by bitwise equality with the product's output and answered with
-    ``v`` (any other input is solved).
+    IDA's GMRES is left-preconditioned, so it works on ``P^-1 J``, here the identity.
+    Its first preconditioner solve, ``z = J(cj)^-1 r``, is already the Newton
+    correction; the one Krylov iteration that confirms it applies ``J`` to a vector
+    ``v`` and at once ``P^-1`` to the product (SUNDIALS' SPGMR calls ``atimes`` and then
+    ``psolve`` on its output, and uses the product for nothing else).  That composition
+    is answered as what it is, the identity: the product callback passes ``v``
+    through, and the solve right after it, on exactly that vector, returns it.  So
+    ``J v`` is never formed.  Any other right side is solved.  What this rests on,
+    ``P = J(cj)^-1`` at every ``cj``, is checked against the CSC Jacobian in the tests.
     """
-    last = {"cj": None, "v": np.empty(asm.n_y), "Jv": np.empty(asm.n_y)}
-    pre.recognised = 0
+    passed = np.empty(asm.n_y)
+    pending = [False]
+    pre.identity_products = 0
 
     def jtimes(t, y, yp, res, v, Jv, cj):
-        pre.affine_jv(v, cj, Jv)
-        last["cj"] = cj
-        last["v"][:] = v
-        last["Jv"][:] = Jv
+        Jv[:] = v  # stands for J v; the solve that follows maps it back to v
+        passed[:] = v
+        pending[0] = True
 
     def psolve(t, y, yp, res, rvec, zvec, cj, delta):
-        if cj == last["cj"] and np.array_equal(rvec, last["Jv"]):
-            zvec[:] = last["v"]
-            pre.recognised += 1
-            return
-        pre.solve(rvec, zvec, cj)
+        if pending[0] and np.array_equal(rvec, passed):
+            zvec[:] = rvec
+            pre.identity_products += 1
+        else:
+            pre.solve(rvec, zvec, cj)
+        pending[0] = False
 
     return {"linsolver": "gmres", "krylov_dim": 10,
             "precond": sun.ida.IDAPrecond(psetup, psolve),
@@ -309,7 +312,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         "linsolver": linsolver,
         "factorizations": (pre.factorizations if pre else njev) + newton.factorizations,
         "preconditioner_setups": pre.setups if pre else 0,
-        "krylov_products_recognised": getattr(pre, "recognised", 0),
+        "krylov_identity_products": getattr(pre, "identity_products", 0),
         "unknowns": asm.n_y,
         "wall_time": time.perf_counter() - wall0,
     }

@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sps
 
 from ..assembly import Assembly
-from ..compiled import affine_jv, schur_expand, schur_reduce
+from ..compiled import schur_expand, schur_reduce
 
 __all__ = ["SchurPreconditioner"]
 
@@ -60,11 +60,9 @@ class SchurPreconditioner:
     def _keep_link_derivatives(self, parts: list[np.ndarray]) -> None:
         """The per-link derivatives behind the two off-diagonal blocks:
         ``K_xq = dr/dS`` (the same for every arm) and ``K_qx = -gamma_n dsigma_e/dd``,
-        applied link by link in the two elimination passes around the factorized ``S``;
-        ``dr/dd`` too, for the affine Jacobian-vector product."""
-        local, f_dS, sig_dd = self.asm.split_link_jacobian(parts)
-        self.local, self.f_dS, self.sig_dd = (np.ascontiguousarray(v, dtype=float)
-                                              for v in (local, f_dS, sig_dd))
+        applied link by link in the two elimination passes around the factorized ``S``."""
+        _, f_dS, sig_dd = self.asm.split_link_jacobian(parts)
+        self.f_dS, self.sig_dd = (np.ascontiguousarray(v, dtype=float) for v in (f_dS, sig_dd))
 
     def schur(self, y: np.ndarray, cj: float, value: float) -> sps.csc_matrix:
         """``S(cj)`` at state ``y``; also keeps what :meth:`solve` needs."""
@@ -115,12 +113,6 @@ class SchurPreconditioner:
         schur_expand(z_x, asm.n_free, asm.N, self._gamma_inv_dq, self.sig_dd, asm.a, asm.b,
                      asm.dim, asm.y_of_dof, self._w, out)
         self.solves += 1
-
-    def affine_jv(self, v: np.ndarray, cj: float, out: np.ndarray) -> None:
-        """``out = J(cj) v`` for affine links, from the constant per-link derivatives."""
-        asm = self.asm
-        affine_jv(v, cj, asm.n_free, asm.N, asm.taus, asm.gammas, self.local, self.f_dS,
-                  self.sig_dd, asm.a, asm.b, asm.dim, asm.y_of_dof, out)
 
 
 def _correction_ratio(asm: Assembly, parts: list[np.ndarray],
