@@ -142,11 +142,10 @@ def test_affine_krylov_path_is_exact_at_every_cj(control):
     asm = Assembly(scene)
     options, pre = _linear_solver_options(asm, "schur", _PieceClock(scene.load.pieces(1.0)[0]))
     assert pre.exact_for_any_cj and "jactimes" in options
-    jtimes, psetup = options["jactimes"].solvefn, options["precond"].setupfn
-    psolve = options["precond"].solvefn
+    assert options["precond"].setupfn is None  # the solve takes each cj as it comes
+    jtimes, psolve = options["jactimes"].solvefn, options["precond"].solvefn
     rng = np.random.default_rng(11)
     y = rng.standard_normal(asm.n_y)
-    psetup(0.0, y, y, y, 3.0)
     for cj in (3.0, 0.07, 250.0):
         J = asm.jacobian(y, cj, 0.05)
         J_norm = np.linalg.norm(J.toarray(), 2)

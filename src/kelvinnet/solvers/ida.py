@@ -153,20 +153,20 @@ def _linear_solver_options(asm: Assembly, linsolver: str, current: list) -> tupl
             JJ[:] = asm.jacobian_data(y, cj, current.value(t))
         return {"linsolver": "sparse", "sparsity": asm.sparsity, "jacfn": jacfn}, None
     pre = SchurPreconditioner(asm)
+    if pre.exact_for_any_cj:
+        return _exact_krylov_options(asm, pre)
 
     def psetup(t, y, yp, res, cj):
         pre.setup(y, cj, current.value(t))
 
-    if not pre.exact_for_any_cj:
-        def psolve(t, y, yp, res, rvec, zvec, cj, delta):
-            pre.solve(rvec, zvec)
+    def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+        pre.solve(rvec, zvec)
 
-        return {"linsolver": "gmres", "krylov_dim": 10,
-                "precond": sun.ida.IDAPrecond(psetup, psolve)}, pre
-    return _exact_krylov_options(asm, pre, psetup)
+    return {"linsolver": "gmres", "krylov_dim": 10,
+            "precond": sun.ida.IDAPrecond(psetup, psolve)}, pre
 
 
-def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner, psetup) -> tuple[dict, object]:
+def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner) -> tuple[dict, object]:
     """Affine links: the preconditioner is ``J(cj)^-1`` exactly at IDA's current ``cj``.
 
     IDA's GMRES is left-preconditioned, so it works on ``P^-1 J``, here the identity.
@@ -178,6 +178,14 @@ def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner, psetup) -> tu
     through, and the solve right after it, on exactly that vector, returns it.  So
     ``J v`` is never formed.  Any other right side is solved.  What this rests on,
     ``P = J(cj)^-1`` at every ``cj``, is checked against the CSC Jacobian in the tests.
+
+    There is no setup callback: the solve takes ``cj`` as it comes.  Without one IDA
+    has no linear-solver setup to call, and so never resets its Newton convergence-rate
+    estimate to the pessimistic 20 it assumes after each setup (whenever ``cj``
+    leaves 0.6 ... 1.67 times its value at the last one).  That reset had cost a
+    second Newton iteration on about one step in six (M2 at rtol 1e-8: 305 -> 263
+    residuals for the same 257 steps).  One iteration is exact here: the corrector
+    equation is linear and solved exactly.
     """
     passed = np.empty(asm.n_y)
     pending = [False]
@@ -197,7 +205,7 @@ def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner, psetup) -> tu
         pending[0] = False
 
     return {"linsolver": "gmres", "krylov_dim": 10,
-            "precond": sun.ida.IDAPrecond(psetup, psolve),
+            "precond": sun.ida.IDAPrecond(None, psolve),
             "jactimes": sun.ida.IDAJacTimes(None, jtimes)}, pre
 
 

@@ -47,6 +47,7 @@ class SchurPreconditioner:
         self.factorizations = 0
         self.solves = 0
         self.scale = 1.0
+        self.cj = None  # the cj that D_q and the scale were last set for
         self._fixed_ratio = None  # c when S(cj) = (1 + c beta(cj)) K_xx for all cj
         if asm.kernels.constant_stiffness:
             parts = asm.link_jacobian(np.zeros(asm.n_y), 0.0)
