@@ -326,9 +326,17 @@ class Assembly:
     def fields(self, Y: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:
         """Displacement, strain, stress and response at each row of ``Y`` (vectorized
         over output times: the kernels take arrays of any common shape)."""
-        n_t, dim = Y.shape[0], self.dim
+        Q = Y[:, self.n_free:].reshape(Y.shape[0], self.n_links, self.N)
+        return self.fields_of(Y[:, : self.n_free], self.arm_sum(Q), values)
+
+    def fields_of(self, X: np.ndarray, S: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`fields` from what they depend on: the free displacements ``X``
+        (``n_t x n_free``) and the arm sums ``S = sum_n Q_n`` (``n_t x n_links``).  A
+        solver that keeps only these at its outputs stores a fraction of the state
+        (on the 100 x 100 lattice 49k of 197k numbers per output)."""
+        n_t, dim = X.shape[0], self.dim
         U = np.zeros((n_t, self.n_nodes * dim))
-        U[:, self.free_dofs] = Y[:, : self.n_free]
+        U[:, self.free_dofs] = X
         if self.prescribed_dofs.size:
             U[:, self.prescribed_dofs] = self.prescribed_sign * np.asarray(values)[:, None]
         Un = U.reshape(n_t, self.n_nodes, dim)
@@ -336,8 +344,6 @@ class Assembly:
         # faster than fancy indexing, and the kernels run faster on these than on
         # strided views of an (n_t, n_links, dim) array.
         d = [np.asarray(G @ U.T).T for G in self._gather_components]
-        Q = Y[:, self.n_free:].reshape(n_t, self.n_links, self.N)
-        S = self.arm_sum(Q)
         args = [*d, *(np.broadcast_to(c, S.shape) for c in self.D), S]
         strain, sigma = self.kernels.strain_stress(*args)
         if self.scene.control == "force":

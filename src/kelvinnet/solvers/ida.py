@@ -8,8 +8,9 @@ is a fresh solve on its own clock (``t - piece.start``) from a consistent state:
 under the new piece's load, ``Q'`` from its ODE, ``x'`` from the differentiated
 equilibrium, and a first step from the curvature of ``Q`` (:func:`_first_step`).
 
-Within a piece IDA runs in normal mode and fills the outputs from its own
-interpolant, with no Python per step.  Steps are counted from the times at which
+Within a piece IDA runs in normal mode, one call per output time with the stop time
+at the piece's end, and fills each output from its own interpolant: no Python per
+step, and only what the fields need (free displacements and arm sums) is kept.  Steps are counted from the times at which
 the residual is evaluated (:class:`_StepCounter`; scikit-sundae exposes only
 ``nfev`` and ``njev``), which a test checks against one-step mode.
 """
@@ -140,6 +141,25 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
     return min(0.5 * np.sqrt(2.0 / curvature), 0.1 * (piece.stop - piece.start))
 
 
+def _advance(solver: sun.ida.IDA, t_local: float, piece: Piece):
+    """IDA's solution at ``t_local`` on the piece's clock, never stepping past its end;
+    a failure becomes a :class:`SolverError` naming the time reached and the cause."""
+    t0, t1 = piece.start, piece.stop
+    try:
+        r = solver.step(t_local, tstop=t1 - t0)
+    except _Stalled as exc:
+        t_stall = t0 + exc.t
+        raise SolverError(
+            f"IDA stalled at t={t_stall:.9g} (piece {t0:g}..{t1:g}): the step size fell "
+            "below the resolution of t; the tangent stiffness is probably singular "
+            "there (a limit point or loss of stability)", t_stall) from None
+    if not r.success:
+        t_fail = t0 + float(r.t)
+        raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
+                          f"{r.message}", t_fail)
+    return r
+
+
 LINSOLVERS = ("auto", "schur", "sparse")
 # Below this many free displacements the Krylov path's Python per iteration costs more
 # than SuperLU_MT on the whole (tiny) system: measured 2.1x on the 1-D device (M1).
@@ -266,7 +286,18 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
                 resfn, rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
                 max_num_steps=50_000, first_step=first_step, **options,
             )
-    Y = np.empty((t_eval.size, asm.n_y))
+    # What the fields depend on, per output: free displacements and arm sums (on the
+    # 100 x 100 lattice a quarter of the state).  scikit-sundae's solve() would return
+    # y and y' in full at every output, 2 x 401 x 197k numbers there, and writing that
+    # much fresh memory cost more than the integration in a cold process (40 x 40:
+    # 1.2 s against 0.45 s warm).
+    X = np.empty((t_eval.size, asm.n_free))
+    S = np.empty((t_eval.size, asm.n_links))
+
+    def keep(rows, y: np.ndarray) -> None:
+        X[rows] = y[: asm.n_free]
+        S[rows] = asm.arm_sum(y[asm.n_free:].reshape(asm.n_links, asm.N))
+
     values = np.empty(t_eval.size)
     newton = NewtonStats()
     nfev = njev = 0
@@ -279,41 +310,24 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         y0 = np.concatenate([x, Q.reshape(-1)])
         yp0 = _consistent_rates(asm, x, Q, piece, t0)
         solver = make_solver(_first_step(asm, y0, yp0, piece, rtol, atol_vec))
-        # Normal mode over [t0, outputs..., t1]: IDA fills the outputs from its own
-        # interpolant with no Python per step.  It may step past t1 and interpolate
-        # back; that is harmless because the residual evaluates this piece's own
-        # (smooth) formula, never the next piece's.  Three or more times keep
-        # scikit-sundae in normal mode.
         # Each piece runs on its own clock (t - t0): after a breakpoint at 1e7 s the
         # first steps of a 1e-6 s relaxation time are far below the resolution of t.
-        local = t_eval[idx] - t0
-        is_inner = (t_eval[idx] > t0) & (t_eval[idx] < t1)
-        inner = local[is_inner] if is_inner.any() else np.array([0.5 * (t1 - t0)])
-        tspan = np.concatenate([[0.0], inner, [t1 - t0]])
+        # Normal mode with the stop time at the piece's end: IDA takes its own steps
+        # and fills each output from its own interpolant.
+        keep(idx[t_eval[idx] == t0], y0)
         counter.start(0.0)
-        try:
-            r = solver.solve(tspan, y0, yp0)
-        except _Stalled as exc:
-            t_stall = t0 + exc.t
-            raise SolverError(
-                f"IDA stalled at t={t_stall:.9g} (piece {t0:g}..{t1:g}): the step size fell "
-                "below the resolution of t; the tangent stiffness is probably singular "
-                "there (a limit point or loss of stability)", t_stall) from None
-        if not r.success:
-            t_fail = t0 + (float(r.t[-1]) if np.size(r.t) else 0.0)
-            raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
-                              f"{r.message}", t_fail)
+        solver.init_step(0.0, y0, yp0)
+        for k in idx[(t_eval[idx] > t0) & (t_eval[idx] < t1)]:
+            keep(k, _advance(solver, t_eval[k] - t0, piece).y)
+        r = _advance(solver, t1 - t0, piece)
+        keep(idx[t_eval[idx] == t1], r.y)
         counter.finish()
-        Y[idx[t_eval[idx] == t0]] = y0
-        Y[idx[is_inner]] = r.y[1:-1][: int(is_inner.sum())]
-        Y[idx[t_eval[idx] == t1]] = r.y[-1]
         nfev += r.nfev
         njev += r.njev
         values[idx] = piece.value(t_eval[idx])
-        x, Qflat = r.y[-1, : asm.n_free], r.y[-1, asm.n_free:]
-        Q = Qflat.reshape(asm.n_links, asm.N).copy()
+        x, Q = r.y[: asm.n_free], r.y[asm.n_free:].reshape(asm.n_links, asm.N)
     steps = counter.accepted
-    fields = asm.fields(Y, values)
+    fields = asm.fields_of(X, S, values)
     stats = {
         "steps": steps, "residual_evals": nfev, "jacobian_evals": njev,
         "restarts": len(pieces) - 1, "newton_iterations": newton.iterations,
