@@ -318,14 +318,9 @@ class Assembly:
                                p.indptr.copy()), shape=(self.n_y, self.n_y))
 
     # -- derived fields ---------------------------------------------------------------
-    @cached_property
-    def _gather_components(self) -> list[sps.csr_matrix]:
-        """Component ``c`` of ``d = u_b - u_a`` for every link, from full dofs."""
-        return [self.gather_full[c::self.dim].tocsr() for c in range(self.dim)]
-
     def fields(self, Y: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:
-        """Displacement, strain, stress and response at each row of ``Y`` (vectorized
-        over output times: the kernels take arrays of any common shape)."""
+        """Displacement, strain, stress and response at each row of ``Y`` (one row per
+        output time)."""
         Q = Y[:, self.n_free:].reshape(Y.shape[0], self.n_links, self.N)
         return self.fields_of(Y[:, : self.n_free], self.arm_sum(Q), values)
 
@@ -333,24 +328,34 @@ class Assembly:
         """:meth:`fields` from what they depend on: the free displacements ``X``
         (``n_t x n_free``) and the arm sums ``S = sum_n Q_n`` (``n_t x n_links``).  A
         solver that keeps only these at its outputs stores a fraction of the state
-        (on the 100 x 100 lattice 49k of 197k numbers per output)."""
+        (on the 100 x 100 lattice 49k of 197k numbers per output).
+
+        Strain, stress and the reaction come from one compiled pass over times and
+        links (:func:`kelvinnet.compiled.fields_loop`, printed from the sympy
+        expressions; the numpy kernels were 80 ns per link and time, half of a
+        100 x 100 solve).  The tests check it against a link-by-link evaluation."""
         n_t, dim = X.shape[0], self.dim
         U = np.zeros((n_t, self.n_nodes * dim))
         U[:, self.free_dofs] = X
         if self.prescribed_dofs.size:
             U[:, self.prescribed_dofs] = self.prescribed_sign * np.asarray(values)[:, None]
-        Un = U.reshape(n_t, self.n_nodes, dim)
-        # One (n_t, n_links) array per component, as a sparse product: five times
-        # faster than fancy indexing, and the kernels run faster on these than on
-        # strided views of an (n_t, n_links, dim) array.
-        d = [np.asarray(G @ U.T).T for G in self._gather_components]
-        args = [*d, *(np.broadcast_to(c, S.shape) for c in self.D), S]
-        strain, sigma = self.kernels.strain_stress(*args)
-        if self.scene.control == "force":
-            response = U @ self.response_weights
-        else:
-            _, *force = self.kernels.residual(*args)
-            r = np.stack(force, axis=-1).reshape(n_t, -1)      # (n_t, n_links * dim)
-            response = (self.scatter_full @ r.T).T @ self.response_weights
-        return {"displacement": Un, "strain": np.array(strain), "stress": sigma - S,
-                "response": response}
+        strain = np.empty((n_t, self.n_links))
+        stress = np.empty((n_t, self.n_links))
+        reaction = np.empty(n_t)
+        self._fields_loop(U, np.ascontiguousarray(S, dtype=float), self.a, self.b, self._D,
+                          self._reaction_weights, strain, stress, reaction)
+        response = U @ self.response_weights if self.scene.control == "force" else reaction
+        return {"displacement": U.reshape(n_t, self.n_nodes, dim), "strain": strain,
+                "stress": stress, "response": response}
+
+    @cached_property
+    def _fields_loop(self):
+        from .compiled import fields_loop
+        return fields_loop(self.kernels.expressions, self.dim)
+
+    @cached_property
+    def _reaction_weights(self) -> np.ndarray:
+        """``w[b_k, i] - w[a_k, i]`` (``dim x n_links``): link ``k``'s force ``r`` acts
+        on node ``b`` and, reversed, on ``a``; its share of the response is ``r . this``."""
+        w = self.response_weights.reshape(self.n_nodes, self.dim)
+        return np.ascontiguousarray((w[self.b] - w[self.a]).T)

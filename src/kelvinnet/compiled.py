@@ -29,7 +29,7 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from .symbolic import LinkExpressions
 
-__all__ = ["residual_loop", "schur_reduce", "schur_expand", "band_cholesky"]
+__all__ = ["residual_loop", "fields_loop", "schur_reduce", "schur_expand", "band_cholesky"]
 
 
 class _Printer(PythonCodePrinter):
@@ -43,16 +43,6 @@ class _Printer(PythonCodePrinter):
 
 
 def _source(ex: LinkExpressions, dim: int) -> str:
-    names = {s: f"d{i}" for i, s in enumerate(ex.d)}
-    names.update({s: f"D{i}" for i, s in enumerate(ex.D)})
-    names[ex.S] = "S"
-    exprs = [sp.sympify(e).xreplace({k: sp.Symbol(v) for k, v in names.items()})
-             for e in (ex.sigma, *ex.force)]
-    subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("c"))
-    p = _Printer({"fully_qualified_modules": True})
-    body = [f"{s} = {p.doprint(e)}" for s, e in subs]
-    body += [f"sigma = {p.doprint(reduced[0])}"]
-    body += [f"r{i} = {p.doprint(e)}" for i, e in enumerate(reduced[1:])]
     ind = " " * 8
     lines = ["import math",
              "def loop(u, y, yp, a, b, D, taus, gammas, y_of_dof, nf, out):",
@@ -64,18 +54,68 @@ def _source(ex: LinkExpressions, dim: int) -> str:
     lines += [f"{ind}S = 0.0",
               f"{ind}for n in range(N):",
               f"{ind}    S += y[nf + k * N + n]"]
-    lines += [ind + line for line in body]
+    lines += [ind + line for line in _printed(ex, (ex.sigma, *ex.force))]  # v0 = sigma
     for i in range(dim):
         lines += [f"{ind}j = y_of_dof[b[k] * {dim} + {i}]",
                   f"{ind}if j >= 0:",
-                  f"{ind}    out[j] += r{i}",
+                  f"{ind}    out[j] += v{i + 1}",
                   f"{ind}j = y_of_dof[a[k] * {dim} + {i}]",
                   f"{ind}if j >= 0:",
-                  f"{ind}    out[j] -= r{i}"]
+                  f"{ind}    out[j] -= v{i + 1}"]
     lines += [f"{ind}for n in range(N):",
               f"{ind}    j = nf + k * N + n",
-              f"{ind}    out[j] = taus[n] * yp[j] + y[j] - gammas[n] * sigma"]
+              f"{ind}    out[j] = taus[n] * yp[j] + y[j] - gammas[n] * v0"]
     return "\n".join(lines) + "\n"
+
+
+def _printed(ex: LinkExpressions, exprs) -> list[str]:
+    """Assignments computing ``exprs`` (common subexpressions first) in the loop's
+    names: ``d0..``, ``D0..``, ``S``; the results are ``v0, v1, ..``."""
+    names = {s: f"d{i}" for i, s in enumerate(ex.d)}
+    names.update({s: f"D{i}" for i, s in enumerate(ex.D)})
+    names[ex.S] = "S"
+    exprs = [sp.sympify(e).xreplace({k: sp.Symbol(v) for k, v in names.items()})
+             for e in exprs]
+    subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("c"))
+    p = _Printer({"fully_qualified_modules": True})
+    return ([f"{s} = {p.doprint(e)}" for s, e in subs]
+            + [f"v{i} = {p.doprint(e)}" for i, e in enumerate(reduced)])
+
+
+def _fields_source(ex: LinkExpressions, dim: int) -> str:
+    ind = " " * 12
+    lines = ["import math",
+             "def loop(U, S_all, a, b, D, reaction_weights, strain, stress, reaction):",
+             "    for t in range(U.shape[0]):",
+             "        acc = 0.0",
+             "        for k in range(a.shape[0]):"]
+    lines += [f"{ind}d{i} = U[t, b[k] * {dim} + {i}] - U[t, a[k] * {dim} + {i}]"
+              for i in range(dim)]
+    lines += [f"{ind}D{i} = D[{i}, k]" for i in range(dim)]
+    lines += [f"{ind}S = S_all[t, k]"]
+    lines += [ind + line for line in _printed(ex, (ex.strain, ex.sigma, *ex.force))]
+    lines += [f"{ind}strain[t, k] = v0", f"{ind}stress[t, k] = v1 - S"]
+    lines += [f"{ind}acc += v{2 + i} * reaction_weights[{i}, k]" for i in range(dim)]
+    lines += ["        reaction[t] = acc"]
+    return "\n".join(lines) + "\n"
+
+
+@lru_cache(maxsize=64)
+def _compiled_fields(ex: LinkExpressions, dim: int):
+    namespace: dict = {}
+    exec(compile(_fields_source(ex, dim), f"<kelvinnet fields loop dim={dim}>", "exec"),
+         namespace)
+    return numba.njit(cache=False, fastmath=False)(namespace["loop"])
+
+
+def fields_loop(ex: LinkExpressions, dim: int):
+    """The compiled output fields for one link law:
+    ``loop(U, S, a, b, D, reaction_weights, strain, stress, reaction)`` fills
+    ``strain`` and ``stress = sigma_e - S`` (``n_t x n_links``) and
+    ``reaction[t] = sum_k r_k . reaction_weights[:, k]`` from the full nodal
+    displacements ``U`` (``n_t x n_dofs``) and arm sums ``S`` (``n_t x n_links``);
+    printed from the same sympy expressions as the residual."""
+    return _compiled_fields(ex, dim)
 
 
 @lru_cache(maxsize=64)

@@ -81,7 +81,8 @@ class LinkKernels:
     ``residual`` returns ``[sigma, r_0, ..]``; ``jacobian`` returns
     ``[dr/dd (row-major) .., dr/dS .., dsigma/dd ..]``; ``strain`` returns ``[e]``;
     ``stress`` returns ``[sigma]`` alone (the internal-variable rates need no nodal
-    forces) and ``strain_stress`` ``[e, sigma]`` (the output fields).
+    forces).  The output fields are a compiled loop printed from the same
+    expressions (:func:`kelvinnet.compiled.fields_loop`).
     """
 
     dim: int
@@ -90,7 +91,6 @@ class LinkKernels:
     jacobian: Callable
     strain: Callable
     stress: Callable
-    strain_stress: Callable
     constant_stiffness: bool  # dr/dd, dr/dS and dsigma/dd do not depend on d or S
 
 
@@ -108,7 +108,6 @@ def _cached(strain: str, W: sp.Expr, dim: int) -> LinkKernels:
         jacobian=_kernel(args, jac),
         strain=_kernel(args, (ex.strain,)),
         stress=_kernel(args, (ex.sigma,)),
-        strain_stress=_kernel(args, (ex.strain, ex.sigma)),
         constant_stiffness=constant,
     )
 
