@@ -472,6 +472,39 @@ def test_breakpoints_at_output_times_report_right_limit():
     assert resp[i_off] < resp[i_off - 1] - 0.5
 
 
+@pytest.mark.parametrize("limit", [0, 10**9], ids=["call-per-output", "all-in-one-call"])
+def test_both_output_paths_report_breakpoints_exactly(limit, monkeypatch):
+    """IDA's outputs come from one scikit-sundae call per piece on small systems and one
+    call per output on large ones (BULK_OUTPUT_LIMIT); both meet the exact reference
+    with outputs at, between and without breakpoints."""
+    import kelvinnet.solvers.ida as ida
+    monkeypatch.setattr(ida, "BULK_OUTPUT_LIMIT", limit)
+    t_eval = np.union1d(np.linspace(0.0, 6.0, 13), [T_ON, T_OFF])
+    resp, ref = _device_onoff(t_eval)
+    assert rel_err(resp, ref) <= 1e-8
+    assert resp[t_eval == T_ON][0] == pytest.approx(1.0, rel=1e-8)  # right limit
+    # only the end time: no inner outputs in any piece, the breakpoints not outputs
+    resp, ref = _device_onoff(np.array([0.0, 6.0]))
+    assert rel_err(resp, ref) <= 1e-8
+
+
+def test_output_paths_agree_on_every_field(monkeypatch):
+    """The two output paths run the same IDA steps: every field agrees to round-off."""
+    import kelvinnet.solvers.ida as ida
+    scene = kn.Scene(kn.lattice(4, 3), make_prony(LATTICE_SPEC), kn.OnOff(1e-3, 0.0, 2.0),
+                     strain="green", t_end=4.0)
+    t_eval = np.linspace(0.0, 4.0, 9)  # the breakpoint 2.0 is an output
+    sols = []
+    for limit in (0, 10**9):
+        monkeypatch.setattr(ida, "BULK_OUTPUT_LIMIT", limit)
+        sols.append(kn.solve(scene, rtol=1e-9, t_eval=t_eval))
+    a, b = sols
+    assert a.stats["steps"] == b.stats["steps"]
+    for name in ("response", "displacement", "strain", "stress"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert np.max(np.abs(x - y)) <= 1e-12 * np.max(np.abs(y)), name
+
+
 @pytest.mark.parametrize("control", ["force", "displacement"])
 @pytest.mark.parametrize("linsolver", ["schur", "sparse"])
 def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control):

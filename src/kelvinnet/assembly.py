@@ -332,8 +332,8 @@ class Assembly:
 
         Strain, stress and the reaction come from one compiled pass over times and
         links (:func:`kelvinnet.compiled.fields_loop`, printed from the sympy
-        expressions; the numpy kernels were 80 ns per link and time, half of a
-        100 x 100 solve).  The tests check it against a link-by-link evaluation."""
+        expressions; the numpy kernels, at about 80 ns per link and time, were 40 % of
+        a 100 x 100 solve).  The tests check it against a link-by-link evaluation."""
         n_t, dim = X.shape[0], self.dim
         U = np.zeros((n_t, self.n_nodes * dim))
         U[:, self.free_dofs] = X

@@ -537,7 +537,7 @@ def plot_scene(key: str, rows: list[Row], path: Path, note: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig, ax = plt.subplots(figsize=(8.6, 5))
     series: dict[str, list[Row]] = {}
     for r in rows:
         series.setdefault(f"{r.method}/{r.variant}", []).append(r)
@@ -560,7 +560,8 @@ def plot_scene(key: str, rows: list[Row], path: Path, note: str) -> None:
     ax.set_ylabel("wall time (s), best of repeats")
     ax.set_title(f"{key}: work-precision  (reference: {note.split('(')[0].strip()})", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    # Outside the axes: inside, on S2, it hid part of the IDA curve.
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

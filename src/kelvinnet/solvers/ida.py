@@ -8,11 +8,13 @@ is a fresh solve on its own clock (``t - piece.start``) from a consistent state:
 under the new piece's load, ``Q'`` from its ODE, ``x'`` from the differentiated
 equilibrium, and a first step from the curvature of ``Q`` (:func:`_first_step`).
 
-Within a piece IDA runs in normal mode, one call per output time with the stop time
-at the piece's end, and fills each output from its own interpolant: no Python per
-step, and only what the fields need (free displacements and arm sums) is kept.  Steps are counted from the times at which
-the residual is evaluated (:class:`_StepCounter`; scikit-sundae exposes only
-``nfev`` and ``njev``), which a test checks against one-step mode.
+Within a piece IDA runs in normal mode with the stop time at the piece's end and
+fills each output from its own interpolant, with no Python per step: all outputs in
+one call for small systems, one call per output beyond (:data:`BULK_OUTPUT_LIMIT`);
+only what the fields need (free displacements and arm sums) is kept.
+Steps are counted from the times at which the residual is evaluated
+(:class:`_StepCounter`; scikit-sundae exposes only ``nfev`` and ``njev``), which a
+test checks against one-step mode.
 """
 
 from __future__ import annotations
@@ -141,23 +143,52 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
     return min(0.5 * np.sqrt(2.0 / curvature), 0.1 * (piece.stop - piece.start))
 
 
-def _advance(solver: sun.ida.IDA, t_local: float, piece: Piece):
-    """IDA's solution at ``t_local`` on the piece's clock, never stepping past its end;
+#: Up to this many numbers (outputs x unknowns) in one piece, scikit-sundae's solve()
+#: fills every output in one call: 3 us per output on the device (M1) against 10 us
+#: for one call per output.  Beyond it the outputs come one call each: solve() returns
+#: y and y' in full at every output (2 x 401 x 197k numbers on the 100 x 100 lattice),
+#: and writing that much fresh memory cost more than the integration in a cold process
+#: (40 x 40: 1.2 s against 0.45 s warm).
+BULK_OUTPUT_LIMIT = 1_000_000
+
+
+def _integrate_piece(solver: sun.ida.IDA, y0: np.ndarray, yp0: np.ndarray,
+                     times: np.ndarray, piece: Piece, keep) -> tuple[np.ndarray, int, int]:
+    """Integrate one piece from its start to ``times[-1]`` (its end; the piece's clock)
+    in normal mode, stop time at the end, each output from IDA's own interpolant.
+    ``keep(i, Y)`` receives the solution at ``times[i]``: one index and one state, or
+    ``slice(None)`` and every row.  Returns the final state and IDA's ``nfev``, ``njev``;
     a failure becomes a :class:`SolverError` naming the time reached and the cause."""
     t0, t1 = piece.start, piece.stop
-    try:
-        r = solver.step(t_local, tstop=t1 - t0)
-    except _Stalled as exc:
-        t_stall = t0 + exc.t
-        raise SolverError(
-            f"IDA stalled at t={t_stall:.9g} (piece {t0:g}..{t1:g}): the step size fell "
-            "below the resolution of t; the tangent stiffness is probably singular "
-            "there (a limit point or loss of stability)", t_stall) from None
-    if not r.success:
-        t_fail = t0 + float(r.t)
-        raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
-                          f"{r.message}", t_fail)
-    return r
+
+    def guarded(call):
+        try:
+            r = call()
+        except _Stalled as exc:
+            t_stall = t0 + exc.t
+            raise SolverError(
+                f"IDA stalled at t={t_stall:.9g} (piece {t0:g}..{t1:g}): the step size "
+                "fell below the resolution of t; the tangent stiffness is probably "
+                "singular there (a limit point or loss of stability)", t_stall) from None
+        if not r.success:
+            t_fail = t0 + float(np.max(r.t, initial=0.0))
+            raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
+                              f"{r.message}", t_fail)
+        return r
+
+    if times.size * y0.size <= BULK_OUTPUT_LIMIT:
+        # solve() needs three or more times to stay in normal mode.
+        pad = times.size < 2
+        tspan = np.concatenate([[0.0], [0.5 * times[-1]] if pad else [], times])
+        r = guarded(lambda: solver.solve(tspan, y0, yp0))
+        rows = r.y[2:] if pad else r.y[1:]
+        keep(slice(None), rows)
+        return rows[-1], r.nfev, r.njev
+    solver.init_step(0.0, y0, yp0)
+    for i, t in enumerate(times):
+        r = guarded(lambda: solver.step(t, tstop=times[-1]))
+        keep(i, r.y)
+    return r.y, r.nfev, r.njev
 
 
 LINSOLVERS = ("auto", "schur", "sparse")
@@ -287,16 +318,13 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
                 max_num_steps=50_000, first_step=first_step, **options,
             )
     # What the fields depend on, per output: free displacements and arm sums (on the
-    # 100 x 100 lattice a quarter of the state).  scikit-sundae's solve() would return
-    # y and y' in full at every output, 2 x 401 x 197k numbers there, and writing that
-    # much fresh memory cost more than the integration in a cold process (40 x 40:
-    # 1.2 s against 0.45 s warm).
+    # 100 x 100 lattice a quarter of the state; see BULK_OUTPUT_LIMIT).
     X = np.empty((t_eval.size, asm.n_free))
     S = np.empty((t_eval.size, asm.n_links))
 
-    def keep(rows, y: np.ndarray) -> None:
-        X[rows] = y[: asm.n_free]
-        S[rows] = asm.arm_sum(y[asm.n_free:].reshape(asm.n_links, asm.N))
+    def keep(rows, Y: np.ndarray) -> None:
+        X[rows] = Y[..., : asm.n_free]
+        S[rows] = asm.arm_sum(Y[..., asm.n_free:].reshape(*Y.shape[:-1], asm.n_links, asm.N))
 
     values = np.empty(t_eval.size)
     newton = NewtonStats()
@@ -312,20 +340,29 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         solver = make_solver(_first_step(asm, y0, yp0, piece, rtol, atol_vec))
         # Each piece runs on its own clock (t - t0): after a breakpoint at 1e7 s the
         # first steps of a 1e-6 s relaxation time are far below the resolution of t.
-        # Normal mode with the stop time at the piece's end: IDA takes its own steps
-        # and fills each output from its own interpolant.
+        # Integrated to its end whether or not that is an output of this piece (the
+        # last piece's end is; an inner breakpoint belongs to the next piece).
         keep(idx[t_eval[idx] == t0], y0)
+        inner = idx[(t_eval[idx] > t0) & (t_eval[idx] < t1)]
+        times = np.append(t_eval[inner] - t0, t1 - t0)
+        # Row i of the piece's solution is output targets[i]; the end row has no
+        # target when the end belongs to the next piece.
+        targets = np.concatenate([inner, idx[t_eval[idx] == t1]])
+
+        def keep_piece(i, Y, targets=targets):
+            if isinstance(i, slice):  # every row at once
+                keep(targets, Y[: targets.size])
+            elif i < targets.size:
+                keep(targets[i], Y)
+
         counter.start(0.0)
-        solver.init_step(0.0, y0, yp0)
-        for k in idx[(t_eval[idx] > t0) & (t_eval[idx] < t1)]:
-            keep(k, _advance(solver, t_eval[k] - t0, piece).y)
-        r = _advance(solver, t1 - t0, piece)
-        keep(idx[t_eval[idx] == t1], r.y)
+        y_end, piece_nfev, piece_njev = _integrate_piece(solver, y0, yp0, times, piece,
+                                                         keep_piece)
         counter.finish()
-        nfev += r.nfev
-        njev += r.njev
+        nfev += piece_nfev
+        njev += piece_njev
         values[idx] = piece.value(t_eval[idx])
-        x, Q = r.y[: asm.n_free], r.y[asm.n_free:].reshape(asm.n_links, asm.N)
+        x, Q = y_end[: asm.n_free], y_end[asm.n_free:].reshape(asm.n_links, asm.N)
     steps = counter.accepted
     fields = asm.fields_of(X, S, values)
     stats = {
