@@ -1,13 +1,14 @@
 """Compiled (numba) loops over links for the callbacks IDA calls at every Newton iteration.
 
-IDA calls the residual, and on the Krylov path the preconditioner solve and the
-Jacobian-vector product, once or more per Newton iteration.  Written as numpy
+IDA calls the residual, and on the Krylov path the preconditioner solve, once or more
+per Newton iteration; the output fields are evaluated once per solve over every output
+time and link.  Written as numpy
 expressions over all links each call costs a dozen array temporaries and sparse
 products (65 us for the residual on the 20 x 20 lattice, about what SUNDIALS spends on
 a whole step); one compiled pass over the links costs a few microseconds.
 
-The link formulas are not written here: :func:`residual_loop` prints the sympy
-expressions of :mod:`kelvinnet.symbolic` (``sigma_e`` and the nodal force ``r``,
+The link formulas are not written here: :func:`residual_loop` and
+:func:`fields_loop` print the sympy expressions of :mod:`kelvinnet.symbolic` (``sigma_e`` and the nodal force ``r``,
 common subexpressions eliminated) into the body of a loop and compiles it, so they
 stay the single source of truth.  The other loops are fixed linear algebra on the
 per-link derivatives that the kernels produced.  The numpy kernels remain the
@@ -42,7 +43,7 @@ class _Printer(PythonCodePrinter):
         return repr(float(expr))
 
 
-def _source(ex: LinkExpressions, dim: int) -> str:
+def _residual_source(ex: LinkExpressions, dim: int) -> str:
     ind = " " * 8
     lines = ["import math",
              "def loop(u, y, yp, a, b, D, taus, gammas, y_of_dof, nf, out):",
@@ -100,14 +101,14 @@ def _fields_source(ex: LinkExpressions, dim: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-@lru_cache(maxsize=64)
-def _compiled_fields(ex: LinkExpressions, dim: int):
+def _jit(source: str, name: str):
+    """Compile a printed loop (the function ``loop`` in ``source``)."""
     namespace: dict = {}
-    exec(compile(_fields_source(ex, dim), f"<kelvinnet fields loop dim={dim}>", "exec"),
-         namespace)
+    exec(compile(source, name, "exec"), namespace)
     return numba.njit(cache=False, fastmath=False)(namespace["loop"])
 
 
+@lru_cache(maxsize=64)
 def fields_loop(ex: LinkExpressions, dim: int):
     """The compiled output fields for one link law:
     ``loop(U, S, a, b, D, reaction_weights, strain, stress, reaction)`` fills
@@ -115,22 +116,16 @@ def fields_loop(ex: LinkExpressions, dim: int):
     ``reaction[t] = sum_k r_k . reaction_weights[:, k]`` from the full nodal
     displacements ``U`` (``n_t x n_dofs``) and arm sums ``S`` (``n_t x n_links``);
     printed from the same sympy expressions as the residual."""
-    return _compiled_fields(ex, dim)
+    return _jit(_fields_source(ex, dim), f"<kelvinnet fields loop dim={dim}>")
 
 
 @lru_cache(maxsize=64)
-def _compiled(ex: LinkExpressions, dim: int):
-    namespace: dict = {}
-    exec(compile(_source(ex, dim), f"<kelvinnet residual loop dim={dim}>", "exec"), namespace)
-    return numba.njit(cache=False, fastmath=False)(namespace["loop"])
-
-
 def residual_loop(ex: LinkExpressions, dim: int):
     """The compiled residual for one link law:
     ``loop(u, y, yp, a, b, D, taus, gammas, y_of_dof, nf, out)`` fills ``out`` with
     ``R(y, y')`` except the external load, from full nodal displacements ``u``
     (prescribed values included).  Compiled once per law and dimension per process."""
-    return _compiled(ex, dim)
+    return _jit(_residual_source(ex, dim), f"<kelvinnet residual loop dim={dim}>")
 
 
 @numba.njit(cache=True)
