@@ -153,12 +153,15 @@ BULK_OUTPUT_LIMIT = 1_000_000
 
 
 def _integrate_piece(solver: sun.ida.IDA, y0: np.ndarray, yp0: np.ndarray,
-                     times: np.ndarray, piece: Piece, keep) -> tuple[np.ndarray, int, int]:
+                     times: np.ndarray, targets: np.ndarray, piece: Piece,
+                     keep) -> tuple[np.ndarray, int, int]:
     """Integrate one piece from its start to ``times[-1]`` (its end; the piece's clock)
     in normal mode, stop time at the end, each output from IDA's own interpolant.
-    ``keep(i, Y)`` receives the solution at ``times[i]``: one index and one state, or
-    ``slice(None)`` and every row.  Returns the final state and IDA's ``nfev``, ``njev``;
-    a failure becomes a :class:`SolverError` naming the time reached and the cause."""
+    The solution at ``times[i]`` is output ``targets[i]``, passed on as
+    ``keep(targets[i], y)`` (or all rows at once); ``targets`` may be one shorter than
+    ``times`` when the end belongs to the next piece.  Returns the final state and
+    IDA's ``nfev``, ``njev``; a failure becomes a :class:`SolverError` naming the time
+    reached and the cause."""
     t0, t1 = piece.start, piece.stop
 
     def guarded(call):
@@ -182,12 +185,13 @@ def _integrate_piece(solver: sun.ida.IDA, y0: np.ndarray, yp0: np.ndarray,
         tspan = np.concatenate([[0.0], [0.5 * times[-1]] if pad else [], times])
         r = guarded(lambda: solver.solve(tspan, y0, yp0))
         rows = r.y[2:] if pad else r.y[1:]
-        keep(slice(None), rows)
+        keep(targets, rows[: targets.size])
         return rows[-1], r.nfev, r.njev
     solver.init_step(0.0, y0, yp0)
     for i, t in enumerate(times):
         r = guarded(lambda: solver.step(t, tstop=times[-1]))
-        keep(i, r.y)
+        if i < targets.size:
+            keep(targets[i], r.y)
     return r.y, r.nfev, r.njev
 
 
@@ -345,19 +349,11 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         keep(idx[t_eval[idx] == t0], y0)
         inner = idx[(t_eval[idx] > t0) & (t_eval[idx] < t1)]
         times = np.append(t_eval[inner] - t0, t1 - t0)
-        # Row i of the piece's solution is output targets[i]; the end row has no
-        # target when the end belongs to the next piece.
         targets = np.concatenate([inner, idx[t_eval[idx] == t1]])
 
-        def keep_piece(i, Y, targets=targets):
-            if isinstance(i, slice):  # every row at once
-                keep(targets, Y[: targets.size])
-            elif i < targets.size:
-                keep(targets[i], Y)
-
         counter.start(0.0)
-        y_end, piece_nfev, piece_njev = _integrate_piece(solver, y0, yp0, times, piece,
-                                                         keep_piece)
+        y_end, piece_nfev, piece_njev = _integrate_piece(solver, y0, yp0, times, targets,
+                                                         piece, keep)
         counter.finish()
         nfev += piece_nfev
         njev += piece_njev
