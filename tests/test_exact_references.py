@@ -435,10 +435,10 @@ def test_lattice_displacement_control_exact():
 T_ON, T_OFF = 0.37, 3.1415
 
 
-def _device_onoff(t_eval):
+def _device_onoff(t_eval, linsolver="auto"):
     scene = kn.Scene(kn.device(), kn.Prony.paper(), kn.OnOff(1.0, T_ON, T_OFF),
                      strain="linear", energy="quadratic", control="force", t_end=6.0)
-    sol = kn.solve(scene, method="ida", rtol=1e-10, t_eval=t_eval)
+    sol = kn.solve(scene, method="ida", rtol=1e-10, t_eval=t_eval, linsolver=linsolver)
     np.testing.assert_allclose(sol.t, t_eval, rtol=0, atol=1e-12)
     ref = device_force_reference(PAPER, onoff_segments(1.0, T_ON, T_OFF), t_eval)
     return np.asarray(sol.response, float), ref
@@ -472,19 +472,23 @@ def test_breakpoints_at_output_times_report_right_limit():
     assert resp[i_off] < resp[i_off - 1] - 0.5
 
 
-@pytest.mark.parametrize("limit", [0, 10**9], ids=["call-per-output", "all-in-one-call"])
-def test_both_output_paths_report_breakpoints_exactly(limit, monkeypatch):
-    """IDA's outputs come from one scikit-sundae call per piece on small systems and one
-    call per output on large ones (BULK_OUTPUT_LIMIT); both meet the exact reference
-    with outputs at, between and without breakpoints."""
+@pytest.mark.parametrize("linsolver, limit", [("sparse", 0), ("sparse", 10**9),
+                                              ("embedded", None)],
+                         ids=["call-per-output", "all-in-one-call", "embedded-driver"])
+def test_every_output_path_reports_breakpoints_exactly(linsolver, limit, monkeypatch):
+    """Through scikit-sundae IDA's outputs come from one call per piece on small systems
+    and one call per output on large ones (BULK_OUTPUT_LIMIT); the embedded driver
+    makes one IDASolve call per output.  All meet the exact reference with outputs at,
+    between and without breakpoints."""
     import kelvinnet.solvers.ida as ida
-    monkeypatch.setattr(ida, "BULK_OUTPUT_LIMIT", limit)
+    if limit is not None:
+        monkeypatch.setattr(ida, "BULK_OUTPUT_LIMIT", limit)
     t_eval = np.union1d(np.linspace(0.0, 6.0, 13), [T_ON, T_OFF])
-    resp, ref = _device_onoff(t_eval)
+    resp, ref = _device_onoff(t_eval, linsolver)
     assert rel_err(resp, ref) <= 1e-8
     assert resp[t_eval == T_ON][0] == pytest.approx(1.0, rel=1e-8)  # right limit
     # only the end time: no inner outputs in any piece, the breakpoints not outputs
-    resp, ref = _device_onoff(np.array([0.0, 6.0]))
+    resp, ref = _device_onoff(np.array([0.0, 6.0]), linsolver)
     assert rel_err(resp, ref) <= 1e-8
 
 
@@ -506,14 +510,23 @@ def test_output_paths_agree_on_every_field(monkeypatch):
 
 
 @pytest.mark.parametrize("control", ["force", "displacement"])
-@pytest.mark.parametrize("linsolver", ["schur", "sparse"])
-def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control):
-    """Both IDA linear-solver paths reproduce the independent expm lattice solution."""
+@pytest.mark.parametrize("linsolver", ["embedded", "embedded-superlu", "schur", "sparse"])
+def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control, monkeypatch):
+    """Every IDA linear-solver path reproduces the independent expm lattice solution;
+    the embedded driver with either factorization of the displacement system (this
+    lattice's narrow band takes the banded Cholesky unless the band is disallowed)."""
     t_eval = np.linspace(0.0, 40.0, 81)
     amp = 1e-3 if control == "force" else 1e-2
     scene = kn.Scene(kn.lattice(5, 4), make_prony(LATTICE_SPEC), kn.OnOff(amp, 0.0, 20.0),
                      control=control, t_end=40.0)
+    factorization = "banded-cholesky"
+    if linsolver == "embedded-superlu":
+        import kelvinnet.factor
+        monkeypatch.setattr(kelvinnet.factor, "BAND_FILL_LIMIT", 0.0)
+        linsolver, factorization = "embedded", "superlu"
     sol = kn.solve(scene, rtol=1e-10, t_eval=t_eval, linsolver=linsolver)
+    if linsolver == "embedded":
+        assert sol.stats["schur_factorization"] == factorization
     build = network_force_system if control == "force" else network_displacement_system
     system = build(*lattice_geometry(5, 4), **LATTICE_SPEC)
     ref = lti_piecewise_constant(*system, onoff_segments(amp, 0.0, 20.0), t_eval)
@@ -540,7 +553,7 @@ def creep_compliance_by_residues(taus, gamma0, gammas, modulus, t):
     return J
 
 
-@pytest.mark.parametrize("linsolver", ["schur", "sparse"])
+@pytest.mark.parametrize("linsolver", ["embedded", "schur", "sparse"])
 def test_stiff_long_creep_thirteen_decades(linsolver):
     """Relaxation times 1e-6 ... 1e6 s (one per decade), force off at 1e7 s, run to 1e8 s
     with log-spaced outputs: the restart after the breakpoint must resolve 1e-6 s

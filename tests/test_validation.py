@@ -152,7 +152,33 @@ def test_linsolver_choice_is_validated_and_recorded():
         kn.solve(scene(), linsolver="lu")
     with pytest.raises(ValueError, match="option"):
         kn.solve(scene(), dt=0.1)  # dt belongs to fixed-step methods, not to IDA
-    small = kn.solve(scene(), rtol=1e-6, t_eval=[0.0, 1.0])
-    big = kn.solve(kn.Scene(kn.lattice(8, 8), PAPER, kn.Step(1e-3), t_end=1.0),
-                   rtol=1e-6, t_eval=[0.0, 1.0])
-    assert small.stats["linsolver"] == "sparse" and big.stats["linsolver"] == "schur"
+    def chosen(**kw):
+        return kn.solve(scene(**kw), rtol=1e-6, t_eval=[0.0, 1.0]).stats["linsolver"]
+
+    # affine links and affine load pieces: the embedded driver, whatever the size
+    assert chosen() == "embedded"
+    assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), t_end=1.0) == "embedded"
+    # otherwise by size, as before
+    assert chosen(strain="green") == "sparse"
+    assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), strain="green", t_end=1.0) == "schur"
+    assert chosen(net=kn.lattice(8, 8), load=kn.Cosine(1e-3, 1.0), t_end=1.0) == "schur"
+
+
+@pytest.mark.parametrize("kw, why", [
+    (dict(strain="green"), "not affine"),
+    (dict(energy="fung"), "not affine"),
+    (dict(load=kn.Cosine(1.0, 1.0)), "load piece is not affine"),
+])
+def test_embedded_driver_refuses_what_it_cannot_run(kw, why):
+    with pytest.raises(ValueError, match=f"linsolver 'embedded' cannot run this scene: .*{why}"):
+        kn.solve(scene(**kw), rtol=1e-6, t_eval=[0.0, 1.0], linsolver="embedded")
+
+
+def test_embedded_driver_failure_names_time_and_cause(monkeypatch):
+    """IDA's own failure (here its step limit, cut to 20 steps per output) becomes a
+    SolverError naming the global time reached and IDA's flag, from the second piece."""
+    import kelvinnet.solvers.ida as ida
+    monkeypatch.setattr(ida, "MAX_NUM_STEPS", 20)
+    with pytest.raises(kn.SolverError, match=r"IDA failed at t=.*IDA_TOO_MUCH_WORK") as info:
+        kn.solve(scene(), rtol=1e-10, t_eval=[0.0, 80.0], linsolver="embedded")
+    assert 0.0 < info.value.t < 40.0

@@ -28,14 +28,33 @@ class Piece:
     value: Callable[[np.ndarray], np.ndarray]
     rate: Callable[[np.ndarray], np.ndarray]
 
+    @property
+    def affine(self) -> tuple[float, float] | None:
+        """``(value(start), slope)`` when the formula is affine in ``t``, else ``None``
+        (compiled callbacks evaluate such a piece without calling Python)."""
+        if isinstance(self.value, _Affine):
+            return float(self.value(self.start)), self.value.slope
+        return None
+
+
+@dataclass(frozen=True)
+class _Affine:
+    """``f0 + slope (t - t0)``: a formula that says what it is."""
+
+    t0: float
+    f0: float
+    slope: float
+
+    def __call__(self, t):
+        return self.f0 + self.slope * (np.asarray(t, dtype=float) - self.t0)
+
 
 def _constant(c: float) -> tuple[Callable, Callable]:
-    return (lambda t: np.full_like(np.asarray(t, dtype=float), c),
-            lambda t: np.zeros_like(np.asarray(t, dtype=float)))
+    return _affine(0.0, c, 0.0)
 
 
 def _affine(t0: float, f0: float, slope: float) -> tuple[Callable, Callable]:
-    return (lambda t: f0 + slope * (np.asarray(t, dtype=float) - t0),
+    return (_Affine(float(t0), float(f0), float(slope)),
             lambda t: np.full_like(np.asarray(t, dtype=float), slope))
 
 

@@ -32,10 +32,12 @@ from ..scene import Scene
 from ..solution import Solution, SolverError
 from .schur import SchurPreconditioner
 from .common import NewtonStats, equilibrium, outputs_per_piece, tangent_lu, tolerance_scales
+from .embedded import EmbeddedIDA, IDAFailure, embedded_unavailable
 
 __all__ = ["solve_ida"]
 
 _MAX_STALLED = 50  # consecutive step attempts without progress before giving up
+MAX_NUM_STEPS = 50_000  # IDA's limit on steps between two outputs, on both drivers
 
 
 class _PieceClock:
@@ -195,19 +197,21 @@ def _integrate_piece(solver: sun.ida.IDA, y0: np.ndarray, yp0: np.ndarray,
     return r.y, r.nfev, r.njev
 
 
-LINSOLVERS = ("auto", "schur", "sparse")
+LINSOLVERS = ("auto", "embedded", "schur", "sparse")
 # Below this many free displacements the Krylov path's Python per iteration costs more
 # than SuperLU_MT on the whole (tiny) system: measured 2.1x on the 1-D device (M1).
 _AUTO_SCHUR_MIN_FREE = 64
 
 
-def _linear_solver_options(asm: Assembly, linsolver: str, current: list) -> tuple[dict, object]:
-    """IDA options for one linear-solver path, and the preconditioner (or None)."""
+def _linear_solver_options(asm: Assembly, linsolver: str, current,
+                           pre: SchurPreconditioner | None = None) -> tuple[dict, object]:
+    """IDA options for one linear-solver path, and the preconditioner (or None);
+    ``pre`` is one already built for this assembly."""
     if linsolver == "sparse":
         def jacfn(t, y, yp, res, cj, JJ):
             JJ[:] = asm.jacobian_data(y, cj, current.value(t))
         return {"linsolver": "sparse", "sparsity": asm.sparsity, "jacfn": jacfn}, None
-    pre = SchurPreconditioner(asm)
+    pre = pre or SchurPreconditioner(asm)
     if pre.exact_for_any_cj:
         return _exact_krylov_options(asm, pre)
 
@@ -306,9 +310,18 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         counter.see(t)
         asm.residual(y, yp, current.value(t), res)
 
+    if linsolver in ("auto", "embedded"):
+        pre = SchurPreconditioner(asm)
+        why_not = embedded_unavailable(asm, pre, pieces)
+        if linsolver == "embedded" and why_not is not None:
+            raise ValueError(f"linsolver 'embedded' cannot run this scene: {why_not}")
+        if why_not is None:
+            return _solve_embedded(asm, pre, pieces, owned, t_eval, rtol, atol_vec, wall0)
+    else:
+        pre = None
     if linsolver == "auto":
         linsolver = "schur" if asm.n_free >= _AUTO_SCHUR_MIN_FREE else "sparse"
-    options, pre = _linear_solver_options(asm, linsolver, current)
+    options, pre = _linear_solver_options(asm, linsolver, current, pre)
 
     def make_solver(first_step: float) -> sun.ida.IDA:
         # One solver per piece: scikit-sundae applies first_step only when a solver
@@ -319,7 +332,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
             warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
             return sun.ida.IDA(
                 resfn, rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
-                max_num_steps=50_000, first_step=first_step, **options,
+                max_num_steps=MAX_NUM_STEPS, first_step=first_step, **options,
             )
     # What the fields depend on, per output: free displacements and arm sums (on the
     # 100 x 100 lattice a quarter of the state; see BULK_OUTPUT_LIMIT).
@@ -375,6 +388,54 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         stats["jacobian_nnz"] = asm.nnz
     elif getattr(pre, "lu", None) is not None:  # banded Cholesky or SuperLU (factor.py)
         stats["schur_factorization"] = pre.lu.kind
+    return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
+                    scene_summary=scene.summary(), **fields)
+
+
+def _solve_embedded(asm: Assembly, pre: SchurPreconditioner, pieces, owned,
+                    t_eval: np.ndarray, rtol: float, atol_vec: np.ndarray,
+                    wall0: float) -> Solution:
+    """:func:`solve_ida` on the embedded driver (:mod:`kelvinnet.solvers.embedded`):
+    the same pieces, consistent states and first steps; IDA's own counters."""
+    scene = asm.scene
+    X = np.empty((t_eval.size, asm.n_free))
+    S = np.empty((t_eval.size, asm.n_links))
+    values = np.empty(t_eval.size)
+    newton = NewtonStats()
+    totals: dict[str, int] = {}
+    x = np.zeros(asm.n_free)
+    Q = np.zeros((asm.n_links, asm.N))
+    with EmbeddedIDA(asm, pre, rtol, atol_vec, max_num_steps=MAX_NUM_STEPS) as ida:
+        for piece, idx in zip(pieces, owned):
+            t0, t1 = piece.start, piece.stop
+            x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, newton)
+            y0 = np.concatenate([x, Q.reshape(-1)])
+            yp0 = _consistent_rates(asm, x, Q, piece, t0)
+            first = _first_step(asm, y0, yp0, piece, rtol, atol_vec)
+            at_start = idx[t_eval[idx] == t0]
+            X[at_start], S[at_start] = x, asm.arm_sum(Q)
+            inner = idx[(t_eval[idx] > t0) & (t_eval[idx] < t1)]
+            times = np.append(t_eval[inner] - t0, t1 - t0)
+            targets = np.concatenate([inner, idx[t_eval[idx] == t1]])
+
+            load0, slope = piece.affine
+            try:
+                counts = ida.run_piece(y0, yp0, first, times, load0, slope, X, S, targets)
+            except IDAFailure as exc:
+                t_fail = t0 + exc.t_local
+                raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
+                                  f"{exc.flag_name}", t_fail) from None
+            for k, v in counts.items():
+                totals[k] = totals.get(k, 0) + v
+            values[idx] = piece.value(t_eval[idx])
+            x = ida.y[: asm.n_free].copy()
+            Q = ida.y[asm.n_free:].reshape(asm.n_links, asm.N).copy()
+    fields = asm.fields_of(X, S, values)
+    stats = {**totals, "jacobian_evals": 0, "restarts": len(pieces) - 1,
+             "newton_iterations": totals["newton_iterations"] + newton.iterations,
+             "linsolver": "embedded", "factorizations": pre.factorizations + newton.factorizations,
+             "preconditioner_setups": 0, "unknowns": asm.n_y,
+             "schur_factorization": pre.lu.kind, "wall_time": time.perf_counter() - wall0}
     return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
                     scene_summary=scene.summary(), **fields)
 
