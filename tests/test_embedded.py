@@ -1,6 +1,6 @@
-"""The embedded IDA driver (compiled callbacks, exact Schur elimination as IDA's linear
-solver): its pieces against independent references, and the same integration as the
-scikit-sundae driver.  Its accuracy against exact solutions is in
+"""The embedded IDA driver (compiled callbacks; the Schur elimination as IDA's linear
+solver or GMRES's preconditioner): its pieces against independent references, and the
+same integration as the scikit-sundae driver.  Its accuracy against exact solutions is in
 test_exact_references.py (lattice, both factorizations, both controls; device
 breakpoints; 13-decade stiff creep)."""
 
@@ -47,15 +47,17 @@ def test_linear_solver_ops_layout_is_read_off_the_library():
     assert layout["gettype"] == 0
 
 
+@pytest.mark.parametrize("strain, energy", [("linear", "quadratic"), ("green", "quadratic"),
+                                            ("green", "fung")])
 @pytest.mark.parametrize("control", ["force", "displacement"])
-def test_embedded_driver_takes_the_scikit_sundae_drivers_steps(control):
-    """Same method, options, pieces and starting states as the Krylov path, whose
-    preconditioner is the same exact inverse: the steps agree (up to 1 %, for round-off
-    in the two linear solves flipping an error test) and every field agrees to the
-    accuracy asked for."""
+def test_embedded_driver_takes_the_scikit_sundae_drivers_steps(control, strain, energy):
+    """Same method, options, pieces and starting states as the Krylov path, with the
+    same block elimination (exact for affine links; GMRES's preconditioner otherwise):
+    the steps agree (up to 1 %, for round-off in the linear solves flipping an error
+    test) and every field agrees to the accuracy asked for."""
     amp = 0.02 if control == "force" else 0.01
     scene = kn.Scene(kn.lattice(12, 12), kn.Prony.paper(), kn.OnOff(amp, 0.0, 40.0),
-                     control=control, t_end=80.0)
+                     control=control, strain=strain, energy=energy, t_end=80.0)
     t_eval = np.linspace(0.0, 80.0, 161)
     a = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="embedded")
     b = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="schur")
@@ -65,3 +67,68 @@ def test_embedded_driver_takes_the_scikit_sundae_drivers_steps(control):
     for name in ("response", "displacement", "strain", "stress"):
         x, y = getattr(a, name), getattr(b, name)
         assert np.max(np.abs(x - y)) <= 1e-8 * np.max(np.abs(y)), name
+
+
+@pytest.mark.parametrize("strain, energy", [("linear", "fung"), ("green", "quadratic"),
+                                            ("stretch", "fung")])
+@pytest.mark.parametrize("control", ["force", "displacement"])
+def test_compiled_link_derivatives_match_the_numpy_kernels(strain, energy, control):
+    """The printed derivative loop the setup callback uses, against the lambdified
+    kernels (which test_jacobian.py checks against finite differences)."""
+    from kelvinnet.assembly import Assembly
+    from kelvinnet.compiled import jacobian_loop
+
+    scene = kn.Scene(kn.lattice(4, 3), kn.Prony.paper(), kn.Step(0.05), strain=strain,
+                     energy=energy, control=control, t_end=1.0)
+    asm = Assembly(scene)
+    rng = np.random.default_rng(5)
+    nl, dim = asm.n_links, asm.dim
+    for _ in range(3):
+        y, value = 0.05 * rng.standard_normal(asm.n_y), float(0.05 * rng.standard_normal())
+        got = np.empty((dim, dim, nl)), np.empty((dim, nl)), np.empty((dim, nl))
+        jacobian_loop(asm.kernels.expressions, dim)(asm.displacements(y, value), y, asm.a,
+                                                    asm.b, asm._D, asm.n_free, asm.N, *got)
+        for g, ref in zip(got, asm.split_link_jacobian(asm.link_jacobian(y, value))):
+            assert np.max(np.abs(g - ref)) <= 1e-14 * max(1.0, np.max(np.abs(ref)))
+
+
+@pytest.mark.parametrize("strain", ["green", "stretch"])
+@pytest.mark.parametrize("control", ["force", "displacement"])
+def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control):
+    """Non-affine links: after the setup callback at ``(y, cj)`` the solve callback
+    applies the inverse of the CSC Newton matrix ``dR/dy + cj dR/dy'`` at that state,
+    exactly (the Schur complement assembled in band storage by the callback, against
+    the sparse Jacobian assembled independently of it)."""
+    import ctypes as C
+
+    from kelvinnet.assembly import Assembly
+    from kelvinnet.solvers import embedded
+    from kelvinnet.solvers.schur import SchurPreconditioner
+
+    amp = 0.02 if control == "force" else 0.01
+    scene = kn.Scene(kn.lattice(6, 5), kn.Prony.paper(), kn.Step(amp), strain=strain,
+                     control=control, t_end=1.0)
+    asm = Assembly(scene)
+    rng = np.random.default_rng(8)
+    lib = sundials.load()
+    with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8, np.full(asm.n_y, 1e-10),
+                              100) as ida:
+        _, psetup, psolve, _ = ida._callbacks
+        rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
+        try:
+            for cj in (0.01, 3.0, 400.0):
+                x = 0.3 * amp * rng.standard_normal(asm.n_free)
+                y = np.concatenate([x, 0.01 * amp * rng.standard_normal(asm.n_links * asm.N)])
+                ida.y[:] = y
+                ida.floats[embedded._C0], ida.floats[embedded._C1] = amp, 0.0
+                ud = C.c_void_p(ida.P.ctypes.data)
+                assert psetup.ctypes(0.0, ida.yy, ida.yp, ida.yp, cj, ud) == 0
+                r = rng.standard_normal(asm.n_y)
+                ida._view(rv)[:] = r
+                assert psolve.ctypes(0.0, ida.yy, ida.yp, ida.yp, rv, zv, cj, 0.0, ud) == 0
+                z = ida._view(zv).copy()
+                J = asm.jacobian(y, cj, amp)
+                assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r)), cj
+        finally:
+            lib.core.N_VDestroy(rv)
+            lib.core.N_VDestroy(zv)

@@ -95,15 +95,19 @@ def test_bad_solve_arguments(kwargs, name):
         kn.solve(scene(), **kwargs)
 
 
-@pytest.mark.parametrize("linsolver", ["schur", "sparse"])
+@pytest.mark.parametrize("linsolver", ["auto", "embedded", "schur", "sparse"])
 def test_solver_failure_names_time_and_cause(linsolver):
     """A softening law ``sigma_e = K (e - e^3)`` peaks at ``e = 1/sqrt(3)``: creep under
     constant force drives the elastic stress ``F + sum Q`` past that peak, where the
-    equilibrium ceases to exist and no integrator can continue."""
+    equilibrium ceases to exist and no integrator can continue.  The embedded driver
+    says the displacement system stopped being positive definite there; "auto" then
+    reruns on the whole-system path, which fails at the limit point in its own way."""
     soft = kn.Energy(K * (E**2 / 2 - E**4 / 4), name="softening")
     s = kn.Scene(kn.device(), PAPER, kn.Step(0.3), energy=soft, t_end=80.0)
     with pytest.raises(kn.SolverError, match=r"IDA (failed|stalled) at t=") as info:
         kn.solve(s, rtol=1e-8, linsolver=linsolver)
+    if linsolver == "embedded":
+        assert "no longer positive definite" in str(info.value)
     # the limit point is reached after the creep has started, not at t = 0
     assert 0.0 < info.value.t < 80.0
 
@@ -155,19 +159,20 @@ def test_linsolver_choice_is_validated_and_recorded():
     def chosen(**kw):
         return kn.solve(scene(**kw), rtol=1e-6, t_eval=[0.0, 1.0]).stats["linsolver"]
 
-    # affine links and affine load pieces: the embedded driver, whatever the size
+    # affine load pieces: the embedded driver, whatever the size and link law
     assert chosen() == "embedded"
+    assert chosen(strain="green") == "embedded"
     assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), t_end=1.0) == "embedded"
+    assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), strain="green", t_end=1.0) == "embedded"
     # otherwise by size, as before
-    assert chosen(strain="green") == "sparse"
-    assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), strain="green", t_end=1.0) == "schur"
+    assert chosen(load=kn.Cosine(1.0, 1.0)) == "sparse"
     assert chosen(net=kn.lattice(8, 8), load=kn.Cosine(1e-3, 1.0), t_end=1.0) == "schur"
 
 
 @pytest.mark.parametrize("kw, why", [
-    (dict(strain="green"), "not affine"),
-    (dict(energy="fung"), "not affine"),
     (dict(load=kn.Cosine(1.0, 1.0)), "load piece is not affine"),
+    (dict(net=kn.lattice(60, 60), load=kn.Step(1e-3), strain="green", t_end=1.0),
+     "band is too wide"),
 ])
 def test_embedded_driver_refuses_what_it_cannot_run(kw, why):
     with pytest.raises(ValueError, match=f"linsolver 'embedded' cannot run this scene: .*{why}"):

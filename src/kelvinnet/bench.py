@@ -343,23 +343,11 @@ class Series:
     explicit: bool = False
 
 
-def _ida_paths(key: str, quick: bool, probe: dict) -> list:
-    """The IDA linear-solver paths to run on a scene.  The embedded driver needs affine
-    links (linear strain, quadratic energy): on the green-strain scenes it refuses
-    (ValueError), so it is left out of their plans rather than listed as refusals."""
-    paths = probe["ida_linsolvers"]
-    if "embedded" in paths:
-        sc = build_scene(key, quick)[0]
-        if not (sc.strain == "linear" and sc.energy.name == "quadratic"):
-            paths = [p for p in paths if p != "embedded"]
-    return paths
-
-
 def plan(key: str, quick: bool, probe: dict) -> list[Series]:
     stiff = key.startswith("S")
     rtols_ida = [1e-4, 1e-8] if quick else [10.0 ** -k for k in range(4, 13)]
     out = []
-    for ls in _ida_paths(key, quick, probe):
+    for ls in probe["ida_linsolvers"]:
         opts = {} if ls is None else {"linsolver": ls}
         out.append(Series("ida", ls or "default", "rtol", rtols_ida, opts))
     if stiff:

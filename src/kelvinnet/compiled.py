@@ -30,7 +30,8 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from .symbolic import LinkExpressions
 
-__all__ = ["residual_loop", "fields_loop", "schur_reduce", "schur_expand", "band_cholesky"]
+__all__ = ["residual_loop", "fields_loop", "jacobian_loop", "schur_reduce", "schur_expand",
+           "band_cholesky"]
 
 
 class _Printer(PythonCodePrinter):
@@ -99,6 +100,33 @@ def _fields_source(ex: LinkExpressions, dim: int) -> str:
     lines += [f"{ind}acc += v{2 + i} * reaction_weights[{i}, k]" for i in range(dim)]
     lines += ["        reaction[t] = acc"]
     return "\n".join(lines) + "\n"
+
+
+def _jacobian_source(ex: LinkExpressions, dim: int) -> str:
+    ind = " " * 8
+    lines = ["import math",
+             "def loop(u, y, a, b, D, nf, N, local, f_dS, sig_dd):",
+             "    for k in range(a.shape[0]):"]
+    lines += [f"{ind}d{i} = u[b[k] * {dim} + {i}] - u[a[k] * {dim} + {i}]" for i in range(dim)]
+    lines += [f"{ind}D{i} = D[{i}, k]" for i in range(dim)]
+    lines += [f"{ind}S = 0.0",
+              f"{ind}for n in range(N):",
+              f"{ind}    S += y[nf + k * N + n]"]
+    lines += [ind + line for line in _printed(ex, (*ex.stiffness, *ex.force_dS, *ex.sigma_dd))]
+    lines += [f"{ind}local[{i}, {j}, k] = v{i * dim + j}" for i in range(dim) for j in range(dim)]
+    lines += [f"{ind}f_dS[{i}, k] = v{dim * dim + i}" for i in range(dim)]
+    lines += [f"{ind}sig_dd[{i}, k] = v{dim * dim + dim + i}" for i in range(dim)]
+    return "\n".join(lines) + "\n"
+
+
+@lru_cache(maxsize=64)
+def jacobian_loop(ex: LinkExpressions, dim: int):
+    """The compiled per-link derivatives for one link law:
+    ``loop(u, y, a, b, D, nf, N, local, f_dS, sig_dd)`` fills ``local = dr/dd``
+    (``dim x dim x n_links``), ``f_dS = dr/dS`` and ``sig_dd = dsigma_e/dd``
+    (``dim x n_links``) from full nodal displacements ``u`` and the state ``y`` (for
+    the arm sums); printed from the same sympy expressions as the numpy kernels."""
+    return _jit(_jacobian_source(ex, dim), f"<kelvinnet jacobian loop dim={dim}>")
 
 
 def _jit(source: str, name: str):

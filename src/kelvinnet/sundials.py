@@ -21,11 +21,12 @@ import os
 from functools import lru_cache
 
 __all__ = ["load", "Sundials", "SundialsUnavailable", "IDA_NORMAL", "IDA_TSTOP_RETURN",
-           "MATRIX_EMBEDDED"]
+           "PREC_LEFT", "MATRIX_EMBEDDED"]
 
 IDA_NORMAL = 1
 IDA_SUCCESS = 0
 IDA_TSTOP_RETURN = 1
+PREC_LEFT = 1  # SUN_PREC_LEFT
 MATRIX_EMBEDDED = 3  # SUNLinearSolver_Type SUNLINEARSOLVER_MATRIX_EMBEDDED
 
 # The SUNLinearSolver operations, in the order of SUNDIALS' generic ops struct, each
@@ -112,6 +113,10 @@ class Sundials:
             "IDASVtolerances": (i, [vp, d, vp]),
             "IDASetUserData": (i, [vp, vp]),
             "IDASetLinearSolver": (i, [vp, vp, vp]),
+            "IDASetPreconditioner": (i, [vp, vp, vp]),
+            "IDAGetNumPrecEvals": (i, [vp, pli]),
+            "IDAGetNumLinIters": (i, [vp, pli]),
+            "IDAGetNumLinResEvals": (i, [vp, pli]),
             "IDASetId": (i, [vp, vp]),
             "IDASetInitStep": (i, [vp, d]),
             "IDASetMaxNumSteps": (i, [vp, li]),

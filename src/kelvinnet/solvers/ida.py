@@ -32,7 +32,7 @@ from ..scene import Scene
 from ..solution import Solution, SolverError
 from .schur import SchurPreconditioner
 from .common import NewtonStats, equilibrium, outputs_per_piece, tangent_lu, tolerance_scales
-from .embedded import EmbeddedIDA, IDAFailure, embedded_unavailable
+from .embedded import EmbeddedIDA, IDAFailure, NotPositiveDefinite, embedded_unavailable
 
 __all__ = ["solve_ida"]
 
@@ -305,6 +305,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
 
     current = _PieceClock(pieces[0])
     counter = _StepCounter()
+    retry = None
 
     def resfn(t, y, yp, res):
         counter.see(t)
@@ -316,7 +317,12 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         if linsolver == "embedded" and why_not is not None:
             raise ValueError(f"linsolver 'embedded' cannot run this scene: {why_not}")
         if why_not is None:
-            return _solve_embedded(asm, pre, pieces, owned, t_eval, rtol, atol_vec, wall0)
+            try:
+                return _solve_embedded(asm, pre, pieces, owned, t_eval, rtol, atol_vec, wall0)
+            except _NotPositiveDefinite as exc:
+                if linsolver == "embedded":
+                    raise
+                retry = str(exc)  # "auto": the Krylov path factorizes it by SuperLU
     else:
         pre = None
     if linsolver == "auto":
@@ -381,6 +387,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         "factorizations": (pre.factorizations if pre else njev) + newton.factorizations,
         "preconditioner_setups": pre.setups if pre else 0,
         "krylov_identity_products": getattr(pre, "identity_products", 0),
+        **({"embedded_retry": retry} if retry else {}),
         "unknowns": asm.n_y,
         "wall_time": time.perf_counter() - wall0,
     }
@@ -390,6 +397,11 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         stats["schur_factorization"] = pre.lu.kind
     return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
                     scene_summary=scene.summary(), **fields)
+
+
+class _NotPositiveDefinite(SolverError):
+    """The embedded driver met a displacement system its banded Cholesky cannot
+    factorize; "auto" reruns the scene on the Krylov path (recorded in the stats)."""
 
 
 def _solve_embedded(asm: Assembly, pre: SchurPreconditioner, pieces, owned,
@@ -425,17 +437,27 @@ def _solve_embedded(asm: Assembly, pre: SchurPreconditioner, pieces, owned,
                 t_fail = t0 + exc.t_local
                 raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
                                   f"{exc.flag_name}", t_fail) from None
+            except NotPositiveDefinite as exc:
+                t_fail = t0 + exc.t_local
+                raise _NotPositiveDefinite(
+                    f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): the displacement "
+                    "system is no longer positive definite (a limit point or loss of "
+                    "stability), which the embedded driver's banded Cholesky cannot "
+                    "factorize; linsolver='schur' factorizes it by SuperLU", t_fail) from None
             for k, v in counts.items():
                 totals[k] = totals.get(k, 0) + v
             values[idx] = piece.value(t_eval[idx])
             x = ida.y[: asm.n_free].copy()
             Q = ida.y[asm.n_free:].reshape(asm.n_links, asm.N).copy()
     fields = asm.fields_of(X, S, values)
-    stats = {**totals, "jacobian_evals": 0, "restarts": len(pieces) - 1,
+    affine = pre.exact_for_any_cj
+    setups = pre.factorizations if affine else totals["preconditioner_setups"]
+    stats = {**totals, "restarts": len(pieces) - 1, "jacobian_evals": 0,
              "newton_iterations": totals["newton_iterations"] + newton.iterations,
-             "linsolver": "embedded", "factorizations": pre.factorizations + newton.factorizations,
-             "preconditioner_setups": 0, "unknowns": asm.n_y,
-             "schur_factorization": pre.lu.kind, "wall_time": time.perf_counter() - wall0}
+             "linsolver": "embedded", "factorizations": setups + newton.factorizations,
+             "unknowns": asm.n_y,
+             "schur_factorization": pre.lu.kind if affine else "banded-cholesky",
+             "wall_time": time.perf_counter() - wall0}
     return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
                     scene_summary=scene.summary(), **fields)
 
