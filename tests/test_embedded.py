@@ -11,7 +11,7 @@ import scipy.sparse.linalg as spla
 
 import kelvinnet as kn
 from kelvinnet import sundials
-from kelvinnet.solvers.embedded import lu_solve
+from kelvinnet.solvers.callbacks import lu_solve
 
 
 def test_compiled_lu_solve_matches_superlu():
@@ -102,7 +102,7 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control):
     import ctypes as C
 
     from kelvinnet.assembly import Assembly
-    from kelvinnet.solvers import embedded
+    from kelvinnet.solvers import callbacks, embedded
     from kelvinnet.solvers.schur import SchurPreconditioner
 
     amp = 0.02 if control == "force" else 0.01
@@ -120,7 +120,7 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control):
                 x = 0.3 * amp * rng.standard_normal(asm.n_free)
                 y = np.concatenate([x, 0.01 * amp * rng.standard_normal(asm.n_links * asm.N)])
                 ida.y[:] = y
-                ida.floats[embedded._C0], ida.floats[embedded._C1] = amp, 0.0
+                ida.floats[callbacks._C0], ida.floats[callbacks._C1] = amp, 0.0
                 ud = C.c_void_p(ida.P.ctypes.data)
                 assert psetup.ctypes(0.0, ida.yy, ida.yp, ida.yp, cj, ud) == 0
                 r = rng.standard_normal(asm.n_y)

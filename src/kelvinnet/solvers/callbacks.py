@@ -1,0 +1,397 @@
+"""The C callbacks of the embedded IDA driver (:mod:`kelvinnet.solvers.embedded`).
+
+Everything here is numba code that SUNDIALS calls directly, or that calls SUNDIALS.
+It sees the model only through one *parameter block*: an int64 array of sizes and
+addresses (``P``, laid out by the ``_*`` slot constants below) with a small float64
+block (``F``) for what changes during a solve (the piece's load, the ``cj`` the
+elimination is set for).  The foreign functions it calls (N_VGetArrayPointer,
+IDAGetCurrentCj, IDASolve, LAPACK's dpbtrs) are called through addresses held in the
+block, never baked into the machine code, so that all but two callbacks are compiled
+once per machine and cached on disk (``cache=True``): about 3 s the first time, a few
+tens of milliseconds after.  The two that are not, the residual and the
+preconditioner setup, are thin wrappers (:func:`residual_callback`,
+:func:`setup_callback`) around the link loops printed from each link law's sympy
+expressions (:mod:`kelvinnet.compiled`).
+
+This module compiles (or loads) its cached callbacks when it is imported; the driver
+imports it on first use.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numba
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from ..compiled import band_cholesky, jacobian_loop, residual_loop, schur_expand, schur_reduce
+
+# -- the parameter block ---------------------------------------------------------------
+(_MEM, _FLOATS, _NF, _N, _NL, _DIM, _NDOF, _NPRE, _KD, _FORCE, _U, _FREE, _PRE, _A, _B,
+ _D, _TAUS, _GAMMAS, _YOF, _FVEC, _FDS, _SIGDD, _W, _RHS, _INVDQ, _GINVDQ, _FACTOR,
+ _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
+ _UNNZ, _AFFINE, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _FN_DATA, _FN_CJ,
+ _FN_DPBTRS, _FN_SOLVE, _NP) = range(55)
+# The float block: the piece's load as value = c0 + c1 t (local clock), the cj the
+# elimination is set for, and the time at which a refactorization failed (NaN if none).
+_C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _NFL = range(9)
+
+_BAND, _LU = 0, 1  # how the displacement system is factorized (P[_KIND])
+MATRIX_EMBEDDED = 3  # SUNLinearSolver_Type SUNLINEARSOLVER_MATRIX_EMBEDDED
+IDA_NORMAL = 1
+
+
+# -- pointers ---------------------------------------------------------------------------
+@intrinsic
+def _voidptr(typingctx, addr):
+    """An integer address as a ``void*``."""
+    if not isinstance(addr, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], cgutils.voidptr_t)
+
+    return types.voidptr(addr), codegen
+
+
+def _indirect(sig, void=False):
+    """Codegen calling the function at address ``args[0]`` with the other arguments."""
+    def codegen(context, builder, signature, args):
+        ret = ir.VoidType() if void else context.get_value_type(sig.return_type)
+        fnty = ir.FunctionType(ret, [context.get_value_type(a) for a in sig.args[1:]])
+        out = builder.call(builder.inttoptr(args[0], fnty.as_pointer()), args[1:])
+        return context.get_dummy_value() if void else out
+    return codegen
+
+
+@intrinsic
+def _call_p_p(typingctx, fn, a):
+    """``void* fn(void*)`` (N_VGetArrayPointer)."""
+    sig = types.voidptr(types.int64, types.voidptr)
+    return sig, _indirect(sig)
+
+
+@intrinsic
+def _call_i_pp(typingctx, fn, a, b):
+    """``int fn(void*, void*)`` (IDAGetCurrentCj)."""
+    sig = types.int32(types.int64, types.voidptr, types.voidptr)
+    return sig, _indirect(sig)
+
+
+@intrinsic
+def _call_v_9p(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9):
+    """``void fn(void* x 9)`` (LAPACK's dpbtrs, every argument by reference)."""
+    sig = types.none(types.int64, *([types.voidptr] * 9))
+    return sig, _indirect(sig, void=True)
+
+
+@intrinsic
+def _call_idasolve(typingctx, fn, mem, tout, tret, yy, yp, itask):
+    """``int IDASolve(void* mem, double tout, double* tret, N_Vector, N_Vector, int)``."""
+    sig = types.int32(types.int64, types.voidptr, types.float64, types.voidptr,
+                      types.voidptr, types.voidptr, types.int32)
+    return sig, _indirect(sig)
+
+
+@numba.njit(inline="always")
+def _f64(addr, n):
+    return numba.carray(_voidptr(addr), (n,), np.float64)
+
+
+@numba.njit(inline="always")
+def _i64(addr, n):
+    return numba.carray(_voidptr(addr), (n,), np.int64)
+
+
+@numba.njit(inline="always")
+def _vec(P, nvec, n):
+    """The data of a serial N_Vector of length ``n``."""
+    return numba.carray(_call_p_p(P[_FN_DATA], nvec), (n,), np.float64)
+
+
+@numba.njit(inline="always")
+def _block(ud):
+    return numba.carray(ud, (_NP,), np.int64)
+
+
+@numba.njit(inline="always")
+def _content(ls):
+    """A SUNLinearSolver's content pointer (its first field): the parameter block."""
+    return numba.carray(_voidptr(numba.carray(ls, (1,), np.int64)[0]), (_NP,), np.int64)
+
+
+# -- pieces shared by the callbacks --------------------------------------------------
+@numba.njit(cache=True)
+def lu_solve(Lp, Li, Lx, Up, Ui, Ux, perm_r, perm_c, b, work, out):
+    """``out = A^-1 b`` from SuperLU's factors ``Pr A Pc = L U`` (CSC, sorted indices,
+    ``L`` unit lower, ``U`` upper): ``L U z = Pr b``, ``out = Pc z``."""
+    n = b.shape[0]
+    for i in range(n):
+        work[perm_r[i]] = b[i]
+    for j in range(n):  # L has its unit diagonal first in each column
+        yj = work[j]
+        for p in range(Lp[j] + 1, Lp[j + 1]):
+            work[Li[p]] -= Lx[p] * yj
+    for j in range(n - 1, -1, -1):  # U has its diagonal last in each column
+        yj = work[j] / Ux[Up[j + 1] - 1]
+        work[j] = yj
+        for p in range(Up[j], Up[j + 1] - 1):
+            work[Ui[p]] -= Ux[p] * yj
+    for i in range(n):
+        out[i] = work[perm_c[i]]
+
+
+@numba.njit(cache=True)
+def keep_output(y, nf, N, x_row, s_row):
+    """What the output fields need from a state: the free displacements and the arm
+    sums."""
+    x_row[:] = y[:nf]
+    for k in range(s_row.shape[0]):
+        acc = 0.0
+        for n in range(N):
+            acc += y[nf + k * N + n]
+        s_row[k] = acc
+
+
+@numba.njit(cache=True)
+def nodal(P, F, y, value):
+    """Full nodal displacements (prescribed ones from the load) into the block's ``u``."""
+    u = _f64(P[_U], P[_NDOF])
+    free = _i64(P[_FREE], P[_NF])
+    for i in range(P[_NF]):
+        u[free[i]] = y[i]
+    pre = _i64(P[_PRE], P[_NPRE])
+    for i in range(P[_NPRE]):
+        u[pre[i]] = F[_SIGN] * value
+    return u
+
+
+@numba.njit(cache=True)
+def set_cj(P, F, cj, ratio):
+    """``D_q^-1 = 1 / (1 + cj tau_n)``, ``gamma_n D_q^-1`` and the scale
+    ``1 + ratio beta(cj)`` of the displacement system (affine links; 1 otherwise)."""
+    N = P[_N]
+    taus, gammas = _f64(P[_TAUS], N), _f64(P[_GAMMAS], N)
+    inv_dq, g_inv_dq = _f64(P[_INVDQ], N), _f64(P[_GINVDQ], N)
+    beta = 0.0
+    for n in range(N):
+        inv_dq[n] = 1.0 / (1.0 + cj * taus[n])
+        g_inv_dq[n] = gammas[n] * inv_dq[n]
+        beta += g_inv_dq[n]
+    F[_CJ] = cj
+    F[_SCALE] = 1.0 + ratio * beta
+    return beta
+
+
+@numba.njit(cache=True)
+def apply_inverse(P, F, bv, xv):
+    """``xv = J^-1 bv`` by block elimination, with ``D_q`` and the factorization as
+    last set (:func:`set_cj`; the constant ``K_xx`` or the last setup)."""
+    nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
+    inv_dq, g_inv_dq = _f64(P[_INVDQ], N), _f64(P[_GINVDQ], N)
+    a, b = _i64(P[_A], nl), _i64(P[_B], nl)
+    yof = _i64(P[_YOF], P[_NDOF])
+    f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
+    sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
+    w, rhs = _f64(P[_W], nl * N), _f64(P[_RHS], nf)
+    schur_reduce(bv, nf, N, inv_dq, f_dS, a, b, dim, yof, w, rhs)
+    tmp = _f64(P[_TMP], nf)
+    inv_scale = 1.0 / F[_SCALE]
+    if P[_KIND] == _BAND:
+        perm = _i64(P[_PERM], nf)
+        for i in range(nf):
+            tmp[i] = rhs[perm[i]]
+        lap = P[_LAPI]  # int32 n, kd, nrhs, ldab, ldb, info
+        _call_v_9p(P[_FN_DPBTRS], _voidptr(P[_UPLO]), _voidptr(lap), _voidptr(lap + 4),
+                   _voidptr(lap + 8), _voidptr(P[_FACTOR]), _voidptr(lap + 12),
+                   _voidptr(P[_TMP]), _voidptr(lap + 16), _voidptr(lap + 20))
+        if numba.carray(_voidptr(lap + 20), (1,), np.int32)[0] != 0:
+            return -1
+        for i in range(nf):
+            rhs[perm[i]] = tmp[i] * inv_scale
+    else:
+        lnz, unz = P[_LNNZ], P[_UNNZ]
+        lu_solve(_i64(P[_LP], nf + 1), _i64(P[_LI], lnz), _f64(P[_LX], lnz),
+                 _i64(P[_UP], nf + 1), _i64(P[_UI], unz), _f64(P[_UX], unz),
+                 _i64(P[_PERMR], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
+        for i in range(nf):
+            rhs[i] *= inv_scale
+    schur_expand(rhs, nf, N, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
+    return 0
+
+
+@numba.njit(cache=True)
+def factorize_schur(P, F, t, cj):
+    """Non-affine links, after the per-link derivatives are in the block: the Schur
+    complement ``S(y, cj) = K_xx + beta(cj) (dr/dS)(dsigma_e/dd)^T`` assembled into band
+    storage (each upper entry a fixed combination of per-link entries) and factorized
+    in place.  Returns -1, and records ``t``, where it is not positive definite."""
+    nf, nl, dim, kd = P[_NF], P[_NL], P[_DIM], P[_KD]
+    local = numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64)
+    f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
+    sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
+    beta = set_cj(P, F, cj, 0.0)
+    for i in range(dim):
+        for j in range(dim):
+            for k in range(nl):
+                local[i, j, k] += beta * f_dS[i, k] * sig_dd[j, k]
+    band = _f64(P[_FACTOR], nf * (kd + 1))
+    band[:] = 0.0
+    flat, sp = _i64(P[_UFLAT], P[_NUP]), _i64(P[_SCP], P[_NUP] + 1)
+    si, sx = _i64(P[_SCI], P[_SCNNZ]), _f64(P[_SCX], P[_SCNNZ])
+    kflat = _f64(P[_LOCAL], dim * dim * nl)
+    for e in range(P[_NUP]):
+        acc = 0.0
+        for q in range(sp[e], sp[e + 1]):
+            acc += sx[q] * kflat[si[q]]
+        band[flat[e]] = acc
+    if band_cholesky(numba.carray(_voidptr(P[_FACTOR]), (nf, kd + 1), np.float64), kd) != 0:
+        F[_NOTPD] = t
+        return -1
+    return 0
+
+
+@numba.njit(cache=True)
+def output_loop(P, mem, times, yy, yp, y, X, S, targets, tret):
+    """One IDASolve call per output in normal mode (IDA interpolates), keeping the
+    rows ``targets[i]`` of ``X`` and ``S``; returns IDA's flag on failure, else 0."""
+    nf, N = P[_NF], P[_N]
+    for i in range(times.shape[0]):
+        flag = _call_idasolve(P[_FN_SOLVE], _voidptr(mem), times[i],
+                              _voidptr(tret.ctypes.data), _voidptr(yy), _voidptr(yp),
+                              IDA_NORMAL)
+        if flag < 0:
+            return flag
+        if i < targets.shape[0]:
+            keep_output(y, nf, N, X[targets[i]], S[targets[i]])
+    return 0
+
+
+# -- the callbacks SUNDIALS calls --------------------------------------------------------
+_IDAResFn = types.int32(types.float64, types.voidptr, types.voidptr, types.voidptr,
+                        types.voidptr)
+_SolveFn = types.int32(types.voidptr, types.voidptr, types.voidptr, types.voidptr,
+                       types.float64)
+_PrecSetupFn = types.int32(types.float64, types.voidptr, types.voidptr, types.voidptr,
+                           types.float64, types.voidptr)
+_PrecSolveFn = types.int32(types.float64, types.voidptr, types.voidptr, types.voidptr,
+                           types.voidptr, types.voidptr, types.float64, types.float64,
+                           types.voidptr)
+
+
+@numba.cfunc(_SolveFn, nopython=True, cache=True)
+def solve(ls, A, x, b, tol):
+    """Affine links: the linear solver's solve, exact at IDA's current ``cj``."""
+    P = _content(ls)
+    F = _f64(P[_FLOATS], _NFL)
+    ny = P[_NF] + P[_NL] * P[_N]
+    if _call_i_pp(P[_FN_CJ], _voidptr(P[_MEM]), _voidptr(P[_FLOATS] + 8 * _CJOUT)) != 0:
+        return -1
+    if F[_CJOUT] != F[_CJ]:
+        set_cj(P, F, F[_CJOUT], F[_RATIO])
+    return apply_inverse(P, F, _vec(P, b, ny), _vec(P, x, ny))
+
+
+@numba.cfunc(_PrecSolveFn, nopython=True, cache=True)
+def psolve(t, yy, yp, rr, rvec, zvec, cj, delta, ud):
+    """Non-affine links: GMRES's preconditioner, exact at the last setup."""
+    P = _block(ud)
+    ny = P[_NF] + P[_NL] * P[_N]
+    return apply_inverse(P, _f64(P[_FLOATS], _NFL), _vec(P, rvec, ny), _vec(P, zvec, ny))
+
+
+@numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
+def gettype(ls):
+    return MATRIX_EMBEDDED
+
+
+@numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
+def _zero(ls):
+    return 0
+
+
+@numba.cfunc(types.int32(types.voidptr, types.voidptr), nopython=True, cache=True)
+def _zero2(ls, m):
+    return 0
+
+
+@numba.cfunc(types.int32(types.voidptr, types.voidptr, types.voidptr), nopython=True,
+             cache=True)
+def _zero3(ls, s1, s2):
+    return 0
+
+
+@numba.cfunc(types.int32(types.voidptr, types.int32), nopython=True, cache=True)
+def _zero_flag(ls, onoff):
+    return 0
+
+
+@numba.cfunc(types.float64(types.voidptr), nopython=True, cache=True)
+def _zero_norm(ls):
+    return 0.0
+
+
+#: The affine mode's SUNLinearSolver operations (the rest stay NULL): a solve, and
+#: no-ops where IDA would otherwise do vector work (a scaling-vector setter is present,
+#: so IDA does not compute a weight norm for the tolerance at every solve).
+LINEAR_SOLVER_OPS = {"gettype": gettype, "solve": solve, "initialize": _zero,
+                     "setup": _zero2, "setscalingvectors": _zero3, "setzeroguess": _zero_flag,
+                     "numiters": _zero, "resnorm": _zero_norm, "lastflag": _zero}
+
+
+@lru_cache(maxsize=64)
+def residual_callback(expressions, dim: int):
+    """The residual callback for one link law: a wrapper around the loop printed from
+    its sympy expressions (compiled once per process; printed code has no file for
+    numba's disk cache)."""
+    loop = residual_loop(expressions, dim)
+
+    @numba.cfunc(_IDAResFn, nopython=True)
+    def residual(t, yy, yp, rr, ud):
+        P = _block(ud)
+        F = _f64(P[_FLOATS], _NFL)
+        nf, N, nl = P[_NF], P[_N], P[_NL]
+        ny = nf + nl * N
+        y, ydot, out = _vec(P, yy, ny), _vec(P, yp, ny), _vec(P, rr, ny)
+        value = F[_C0] + F[_C1] * t
+        u = nodal(P, F, y, value)
+        D = numba.carray(_voidptr(P[_D]), (P[_DIM], nl), np.float64)
+        loop(u, y, ydot, _i64(P[_A], nl), _i64(P[_B], nl), D, _f64(P[_TAUS], N),
+             _f64(P[_GAMMAS], N), _i64(P[_YOF], P[_NDOF]), nf, out)
+        if P[_FORCE]:
+            fvec = _f64(P[_FVEC], nf)
+            for i in range(nf):
+                out[i] -= value * fvec[i]
+        return 0
+
+    return residual
+
+
+@lru_cache(maxsize=64)
+def setup_callback(expressions, dim: int):
+    """The preconditioner-setup callback for one non-affine link law (compiled once
+    per process, like :func:`residual_callback`)."""
+    derivatives = jacobian_loop(expressions, dim)
+
+    @numba.cfunc(_PrecSetupFn, nopython=True)
+    def psetup(t, yy, yp, rr, cj, ud):
+        """The per-link derivatives at ``y``, then the Schur complement at ``cj``
+        factorized (:func:`factorize_schur`); the solves use it until IDA asks for the
+        next setup."""
+        P = _block(ud)
+        F = _f64(P[_FLOATS], _NFL)
+        nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
+        y = _vec(P, yy, nf + nl * N)
+        u = nodal(P, F, y, F[_C0] + F[_C1] * t)
+        derivatives(u, y, _i64(P[_A], nl), _i64(P[_B], nl),
+                    numba.carray(_voidptr(P[_D]), (dim, nl), np.float64), nf, N,
+                    numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),
+                    numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64),
+                    numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64))
+        return factorize_schur(P, F, t, cj)
+
+    return psetup
