@@ -44,6 +44,15 @@ class _Printer(PythonCodePrinter):
         return repr(float(expr))
 
 
+def _link_state(dim: int, ind: str) -> list[str]:
+    """Loop-body lines naming link ``k``'s state as the printed expressions expect:
+    ``d_i = u_b - u_a`` from full nodal displacements ``u``, ``D_i``, and the arm sum
+    ``S`` from the state ``y`` (internal variables after the ``nf`` displacements)."""
+    return ([f"{ind}d{i} = u[b[k] * {dim} + {i}] - u[a[k] * {dim} + {i}]" for i in range(dim)]
+            + [f"{ind}D{i} = D[{i}, k]" for i in range(dim)]
+            + [f"{ind}S = 0.0", f"{ind}for n in range(N):", f"{ind}    S += y[nf + k * N + n]"])
+
+
 def _residual_source(ex: LinkExpressions, dim: int) -> str:
     ind = " " * 8
     lines = ["import math",
@@ -51,11 +60,7 @@ def _residual_source(ex: LinkExpressions, dim: int) -> str:
              "    N = taus.shape[0]",
              "    out[:nf] = 0.0",
              "    for k in range(a.shape[0]):"]
-    lines += [f"{ind}d{i} = u[b[k] * {dim} + {i}] - u[a[k] * {dim} + {i}]" for i in range(dim)]
-    lines += [f"{ind}D{i} = D[{i}, k]" for i in range(dim)]
-    lines += [f"{ind}S = 0.0",
-              f"{ind}for n in range(N):",
-              f"{ind}    S += y[nf + k * N + n]"]
+    lines += _link_state(dim, ind)
     lines += [ind + line for line in _printed(ex, (ex.sigma, *ex.force))]  # v0 = sigma
     for i in range(dim):
         lines += [f"{ind}j = y_of_dof[b[k] * {dim} + {i}]",
@@ -107,11 +112,7 @@ def _jacobian_source(ex: LinkExpressions, dim: int) -> str:
     lines = ["import math",
              "def loop(u, y, a, b, D, nf, N, local, f_dS, sig_dd):",
              "    for k in range(a.shape[0]):"]
-    lines += [f"{ind}d{i} = u[b[k] * {dim} + {i}] - u[a[k] * {dim} + {i}]" for i in range(dim)]
-    lines += [f"{ind}D{i} = D[{i}, k]" for i in range(dim)]
-    lines += [f"{ind}S = 0.0",
-              f"{ind}for n in range(N):",
-              f"{ind}    S += y[nf + k * N + n]"]
+    lines += _link_state(dim, ind)
     lines += [ind + line for line in _printed(ex, (*ex.stiffness, *ex.force_dS, *ex.sigma_dd))]
     lines += [f"{ind}local[{i}, {j}, k] = v{i * dim + j}" for i in range(dim) for j in range(dim)]
     lines += [f"{ind}f_dS[{i}, k] = v{dim * dim + i}" for i in range(dim)]
