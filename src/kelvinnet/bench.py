@@ -258,8 +258,15 @@ def warm_up(kn, scene) -> float:
                      energy=scene.energy, control=scene.control, t_end=scene.t_end * 1e-3)
     # "schur" explicitly: on a network under 64 free displacements "auto" takes the
     # sparse path and would leave the Schur loops uncompiled (found in the scaling study,
-    # whose first size paid for them).
+    # whose first size paid for them).  Then the embedded driver, whose callbacks for
+    # this link law compile (and whose law-independent ones load from numba's disk
+    # cache) on first use: about 1 s that a single timed run, as in the scaling
+    # study, would otherwise include.
     kn.solve(short, "ida", rtol=1e-3, t_eval=[0.0, short.t_end], linsolver="schur")
+    try:
+        kn.solve(short, "ida", rtol=1e-3, t_eval=[0.0, short.t_end], linsolver="embedded")
+    except ValueError:
+        pass  # the embedded driver does not apply to this scene; "auto" will not pick it
     return time.perf_counter() - t0
 
 
