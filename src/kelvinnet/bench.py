@@ -274,9 +274,16 @@ def _scaling_point(kn, n: int, rtol: float) -> dict:
     sc = kn.Scene(kn.lattice(n, n), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
     warm_up(kn, kn.Scene(kn.lattice(3, 3), sc.spec, sc.load, t_end=sc.t_end))
     base = _peak_rss()
-    t0 = time.perf_counter()
-    sol = kn.solve(sc, "ida", rtol=rtol)
-    wall = time.perf_counter() - t0
+    # Best of three, as for every other figure: on this host one cold run of the same
+    # 40 x 40 solve took 0.23 ... 1.09 s (the Python setup around IDA, mostly fresh
+    # memory, varied; IDA's own part did not).  Peak RSS is the maximum over the runs.
+    wall = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        sol = kn.solve(sc, "ida", rtol=rtol)
+        wall = min(wall, time.perf_counter() - t0)
+        if wall > 20.0:
+            break
     return {"n": n, "unknowns": sol.stats["unknowns"], "wall": wall, "steps": sol.stats["steps"],
             "peak_rss": _peak_rss(), "baseline_rss": base}
 
@@ -730,7 +737,7 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
                           f"({last['unknowns']} unknowns, {last['wall']:.1f} s); 100x100 not run"))
         add("Scaling: exponent <= 1.2, 100x100 < 60 s and < 4 GB", items)
         L += ["", "## Scaling (M2, IDA rtol=1e-6)", "", f"![scaling]({scaling.get('png_rel', 'scaling.png')})", "",
-              "| lattice | unknowns | steps | wall (s) | peak RSS (MB) | RSS growth in solve (MB) |",
+              "| lattice | unknowns | steps | wall (s, best of 3) | peak RSS (MB) | RSS growth in solve (MB) |",
               "|---|---|---|---|---|---|"]
         for p in pts:
             L.append(f"| {p['n']}x{p['n']} | {p['unknowns']} | {p['steps']} | {p['wall']:.3g} | "
