@@ -34,8 +34,8 @@ from ..compiled import band_cholesky, jacobian_loop, residual_loop, schur_expand
 (_MEM, _FLOATS, _NF, _N, _NL, _DIM, _NDOF, _NPRE, _KD, _FORCE, _U, _FREE, _PRE, _A, _B,
  _D, _TAUS, _GAMMAS, _YOF, _FVEC, _FDS, _SIGDD, _W, _RHS, _INVDQ, _GINVDQ, _FACTOR,
  _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
- _UNNZ, _AFFINE, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _FN_DATA, _FN_CJ,
- _FN_DPBTRS, _FN_SOLVE, _NP) = range(55)
+ _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _FN_DATA, _FN_CJ,
+ _FN_DPBTRS, _FN_SOLVE, _NP) = range(54)
 # The float block: the piece's load as value = c0 + c1 t (local clock), the cj the
 # elimination is set for, and the time at which a refactorization failed (NaN if none).
 _C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _NFL = range(9)

@@ -135,7 +135,6 @@ class EmbeddedIDA:
         P[cb._NDOF] = asm.n_nodes * dim
         P[cb._NPRE] = asm.prescribed_dofs.size
         P[cb._FORCE] = asm.scene.control == "force"
-        P[cb._AFFINE] = self.affine
         P[cb._U] = arr(np.zeros(P[cb._NDOF]))
         P[cb._FREE] = arr(asm.free_dofs, np.int64)
         P[cb._PRE] = arr(asm.prescribed_dofs, np.int64)
@@ -156,7 +155,26 @@ class EmbeddedIDA:
         self.P = P
         self._callbacks = (residual, psetup, psolve, ops)  # alive while IDA may call them
 
-        self.ctx = C.c_void_p()
+        # SUNDIALS objects, freed by close() (also when the rest of this set-up fails).
+        self.ctx, self.mem, self.ls = C.c_void_p(), C.c_void_p(), None
+        self.yy = self.yp = self.atol = self.ids = None
+        try:
+            self._create_sundials_objects(lib, P, atol, ops)
+        except BaseException:
+            self.close()
+            raise
+        self._initialized = False
+        self.rtol, self.max_num_steps = float(rtol), int(max_num_steps)
+        self._residual_address = residual.address
+        self._precond = None if psetup is None else (psetup.address, psolve.address)
+        self._tret = np.zeros(1)
+        self._cb = cb
+
+    def _create_sundials_objects(self, lib, P: np.ndarray, atol: np.ndarray, ops) -> None:
+        """Context, vectors (fused operations on), linear solver and IDA memory."""
+        from . import callbacks as cb
+
+        asm = self.asm
         self._check(lib.core.SUNContext_Create(0, C.byref(self.ctx)), "SUNContext_Create")
         # SUNDIALS would print its errors to stderr; the driver reports them itself.
         lib.core.SUNContext_ClearErrHandlers(self.ctx)
@@ -184,12 +202,6 @@ class EmbeddedIDA:
 
         self.mem = C.c_void_p(lib.ida.IDACreate(self.ctx))
         P[cb._MEM] = self.mem.value
-        self._initialized = False
-        self.rtol, self.max_num_steps = float(rtol), int(max_num_steps)
-        self._residual_address = residual.address
-        self._precond = None if psetup is None else (psetup.address, psolve.address)
-        self._tret = np.zeros(1)
-        self._cb = cb
 
     @staticmethod
     def _constant_factor(P: np.ndarray, lu, arr) -> None:
@@ -322,7 +334,8 @@ class EmbeddedIDA:
                 lib.spgmr.SUNLinSolFree_SPGMR(self.ls)
             self.ls = None
         for v in (self.yy, self.yp, self.atol, self.ids):
-            lib.core.N_VDestroy(v)
+            if v:
+                lib.core.N_VDestroy(v)
         self.yy = self.yp = self.atol = self.ids = None
         if self.ctx:
             lib.core.SUNContext_Free(C.byref(self.ctx))
