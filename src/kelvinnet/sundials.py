@@ -20,12 +20,10 @@ import importlib.util
 import os
 from functools import lru_cache
 
-__all__ = ["load", "Sundials", "SundialsUnavailable", "IDA_NORMAL", "IDA_TSTOP_RETURN",
-           "PREC_LEFT", "MATRIX_EMBEDDED"]
+__all__ = ["load", "Sundials", "SundialsUnavailable", "IDA_NORMAL", "PREC_LEFT",
+           "MATRIX_EMBEDDED"]
 
-IDA_NORMAL = 1
-IDA_SUCCESS = 0
-IDA_TSTOP_RETURN = 1
+IDA_NORMAL = 1  # IDASolve's itask: return at tout, interpolating
 PREC_LEFT = 1  # SUN_PREC_LEFT
 MATRIX_EMBEDDED = 3  # SUNLinearSolver_Type SUNLINEARSOLVER_MATRIX_EMBEDDED
 

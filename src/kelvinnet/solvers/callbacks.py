@@ -29,6 +29,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ..compiled import band_cholesky, jacobian_loop, residual_loop, schur_expand, schur_reduce
+from ..sundials import IDA_NORMAL, MATRIX_EMBEDDED
 
 # -- the parameter block ---------------------------------------------------------------
 (_MEM, _FLOATS, _NF, _N, _NL, _DIM, _NDOF, _NPRE, _KD, _FORCE, _U, _FREE, _PRE, _A, _B,
@@ -41,8 +42,6 @@ from ..compiled import band_cholesky, jacobian_loop, residual_loop, schur_expand
 _C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _NFL = range(9)
 
 _BAND, _LU = 0, 1  # how the displacement system is factorized (P[_KIND])
-MATRIX_EMBEDDED = 3  # SUNLinearSolver_Type SUNLINEARSOLVER_MATRIX_EMBEDDED
-IDA_NORMAL = 1
 
 
 # -- pointers ---------------------------------------------------------------------------
