@@ -20,6 +20,7 @@ import numpy as np
 import scipy.sparse as sps
 
 from .factor import DisplacementFactorizer
+from .memory import output_array
 from .scene import Scene
 
 __all__ = ["Assembly"]
@@ -335,12 +336,12 @@ class Assembly:
         expressions; the numpy kernels, at about 80 ns per link and time, were 40 % of
         a 100 x 100 solve).  The tests check it against a link-by-link evaluation."""
         n_t, dim = X.shape[0], self.dim
-        U = np.zeros((n_t, self.n_nodes * dim))
+        U = output_array((n_t, self.n_nodes * dim))
         U[:, self.free_dofs] = X
         if self.prescribed_dofs.size:
             U[:, self.prescribed_dofs] = self.prescribed_sign * np.asarray(values)[:, None]
-        strain = np.empty((n_t, self.n_links))
-        stress = np.empty((n_t, self.n_links))
+        strain = output_array((n_t, self.n_links))
+        stress = output_array((n_t, self.n_links))
         reaction = np.empty(n_t)
         self._fields_loop(U, np.ascontiguousarray(S, dtype=float), self.a, self.b, self._D,
                           self._reaction_weights, strain, stress, reaction)

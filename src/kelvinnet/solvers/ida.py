@@ -29,6 +29,7 @@ import sksundae as sun
 from ..assembly import Assembly
 from ..loads import Piece
 from ..scene import Scene
+from ..memory import output_array
 from ..solution import Solution, SolverError
 from .schur import SchurPreconditioner
 from .common import NewtonStats, equilibrium, outputs_per_piece, tangent_lu, tolerance_scales
@@ -342,8 +343,8 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
             )
     # What the fields depend on, per output: free displacements and arm sums (on the
     # 100 x 100 lattice a quarter of the state; see BULK_OUTPUT_LIMIT).
-    X = np.empty((t_eval.size, asm.n_free))
-    S = np.empty((t_eval.size, asm.n_links))
+    X = output_array((t_eval.size, asm.n_free))
+    S = output_array((t_eval.size, asm.n_links))
 
     def keep(rows, Y: np.ndarray) -> None:
         X[rows] = Y[..., : asm.n_free]
@@ -410,8 +411,8 @@ def _solve_embedded(asm: Assembly, pre: SchurPreconditioner, pieces, owned,
     """:func:`solve_ida` on the embedded driver (:mod:`kelvinnet.solvers.embedded`):
     the same pieces, consistent states and first steps; IDA's own counters."""
     scene = asm.scene
-    X = np.empty((t_eval.size, asm.n_free))
-    S = np.empty((t_eval.size, asm.n_links))
+    X = output_array((t_eval.size, asm.n_free))
+    S = output_array((t_eval.size, asm.n_links))
     values = np.empty(t_eval.size)
     newton = NewtonStats()
     totals: dict[str, int] = {}
@@ -467,7 +468,7 @@ def _solve_static(asm: Assembly, t_eval: np.ndarray, wall0: float) -> Solution:
     scene = asm.scene
     pieces = scene.load.pieces(scene.t_end)
     newton = NewtonStats()
-    Y = np.empty((t_eval.size, asm.n_y))
+    Y = output_array((t_eval.size, asm.n_y))
     values = np.empty(t_eval.size)
     x = np.zeros(asm.n_free)
     Q = np.zeros((asm.n_links, 0))

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..assembly import Assembly
 from ..scene import Scene
+from ..memory import output_array
 from ..solution import Solution, SolverError
 from .common import outputs_per_piece, tolerance_scales
 from .newton import ModifiedNewton
@@ -85,7 +86,7 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
     force = scene.control == "force"
     nl, N = asm.n_links, asm.N
 
-    Y = np.empty((t_eval.size, asm.n_y))
+    Y = output_array((t_eval.size, asm.n_y))
     values = np.empty(t_eval.size)
     x = np.zeros(asm.n_free)
     Q = np.zeros((nl, N))

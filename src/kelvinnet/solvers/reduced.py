@@ -28,6 +28,7 @@ import scipy.sparse.linalg as spla
 
 from ..assembly import Assembly
 from ..scene import Scene
+from ..memory import output_array
 from ..solution import Solution, SolverError
 from .common import outputs_per_piece, tolerance_scales
 from .newton import ModifiedNewton
@@ -144,7 +145,7 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
         atol_arg = float(atol)
     cls = getattr(si, integrator)
     pieces = scene.load.pieces(scene.t_end)
-    Y = np.empty((t_eval.size, asm.n_y))
+    Y = output_array((t_eval.size, asm.n_y))
     values = np.empty(t_eval.size)
     q = np.zeros(nq)
     steps = nfev = njev = nlu = 0
