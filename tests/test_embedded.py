@@ -11,7 +11,8 @@ import scipy.sparse.linalg as spla
 
 import kelvinnet as kn
 from kelvinnet import sundials
-from kelvinnet.solvers.callbacks import lu_solve
+from kelvinnet.factor import sparse_ldlt
+from kelvinnet.solvers.callbacks import ldl_solve, lu_solve
 
 
 def test_compiled_lu_solve_matches_superlu():
@@ -33,6 +34,24 @@ def test_compiled_lu_solve_matches_superlu():
     ref = lu.solve(b)
     assert np.max(np.abs(out - ref)) <= 1e-12 * np.max(np.abs(ref))
     assert np.max(np.abs(A @ out - b)) <= 1e-10
+
+
+def test_compiled_ldl_solve_matches_a_dense_solve():
+    """The two passes over L of the sparse LDL^T against a dense solve, on a symmetric
+    positive definite matrix whose ordering is not the identity."""
+    rng = np.random.default_rng(5)
+    n = 300
+    R = sps.random(n, n, density=0.02, random_state=6)
+    A = (R + R.T + 12 * sps.identity(n)).tocsc()
+    A.sort_indices()
+    fac = sparse_ldlt(A)
+    assert fac is not None and not np.array_equal(fac.perm, np.arange(n))
+    b = rng.standard_normal(n)
+    out = np.empty(n)
+    ldl_solve(fac.L.indptr, fac.L.indices, fac.L.data, fac.d,
+              np.asarray(fac.perm, dtype=np.int64), b, np.empty(n), out)
+    ref = np.linalg.solve(A.toarray(), b)
+    assert np.max(np.abs(out - ref)) <= 1e-12 * np.max(np.abs(ref))
 
 
 def test_linear_solver_ops_layout_is_read_off_the_library():

@@ -76,6 +76,38 @@ def test_wide_band_uses_superlu():
     np.testing.assert_allclose(A @ lu.solve(b), b, rtol=0, atol=1e-10)
 
 
+def test_wide_band_spd_takes_the_sparse_ldlt_when_asked():
+    """The random symmetric matrix above, made positive definite: with ``ldlt=True``
+    SuperLU's symmetric factorization is kept as L D L^T (unit L with its diagonal
+    first, positive pivots, P^T A P = L D L^T to round-off), and solves like a dense
+    solve; without it, and for an indefinite matrix, the pivoting LU."""
+    rng = np.random.default_rng(4)
+    n = 300
+    R = sps.random(n, n, density=0.01, random_state=rng)
+    A = (R + R.T + 10 * sps.identity(n)).tocsc()
+    A.sort_indices()
+    assert np.min(np.linalg.eigvalsh(A.toarray())) > 0
+    f = DisplacementFactorizer(A.indices, A.indptr, n)
+    assert f(A).kind == "superlu"
+    fac = f(A, ldlt=True)
+    assert fac.kind == "sparse-ldlt"
+    L, d, p = fac.L, fac.d, fac.perm
+    assert np.all(d > 0)
+    assert np.array_equal(L.indices[L.indptr[:-1]], np.arange(n))
+    assert np.all(L.data[L.indptr[:-1]] == 1.0)
+    Ld = L.toarray()
+    assert np.allclose(np.triu(Ld, 1), 0.0)
+    Pt_A_P = np.empty((n, n))
+    Pt_A_P[np.ix_(p, p)] = A.toarray()  # row and column i of A go to p[i]
+    assert np.max(np.abs(Ld @ np.diag(d) @ Ld.T - Pt_A_P)) <= 1e-13 * np.max(np.abs(A.data))
+    b = rng.standard_normal(n)
+    np.testing.assert_allclose(fac.solve(b), np.linalg.solve(A.toarray(), b), rtol=0, atol=1e-12)
+    indefinite = (A - 12.0 * sps.identity(n)).tocsc()
+    indefinite.sort_indices()
+    assert np.min(np.linalg.eigvalsh(indefinite.toarray())) < 0
+    assert f(indefinite, ldlt=True).kind == "superlu"
+
+
 @pytest.mark.parametrize("strain", ["linear", "green"])
 def test_ida_reports_the_schur_factorization(strain):
     scene = kn.Scene(kn.lattice(9, 9), SPEC, kn.OnOff(0.02, 0.0, 1.0), strain=strain, t_end=2.0)

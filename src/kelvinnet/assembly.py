@@ -277,11 +277,11 @@ class Assembly:
         _, indices, indptr = self._displacement_map
         return DisplacementFactorizer(indices, indptr, self.n_free)
 
-    def factorize(self, K: sps.csc_matrix):
+    def factorize(self, K: sps.csc_matrix, ldlt: bool = False):
         """Exact factorization of a displacement-system matrix from
-        :meth:`displacement_matrix` (banded Cholesky or SuperLU:
-        :mod:`kelvinnet.factor`); ``.solve(b)`` and ``.kind``."""
-        return self._factorizer(K)
+        :meth:`displacement_matrix` (banded Cholesky, sparse LDL^T if ``ldlt``, or
+        SuperLU: :mod:`kelvinnet.factor`); ``.solve(b)`` and ``.kind``."""
+        return self._factorizer(K, ldlt)
 
     @cached_property
     def constant_tangent_lu(self):
@@ -291,7 +291,7 @@ class Assembly:
             raise ValueError("constant_tangent_lu needs constant link stiffness (linear "
                              "strain, quadratic energy)")
         zero = np.zeros(self.n_y)
-        return self.factorize(self.displacement_matrix(self.link_jacobian(zero, 0.0)))
+        return self.factorize(self.displacement_matrix(self.link_jacobian(zero, 0.0)), ldlt=True)
 
     def _kernel_vector(self, u: np.ndarray, Q: np.ndarray, cj: float) -> np.ndarray:
         parts = self.kernels.jacobian(*self.link_args(u, Q))

@@ -13,6 +13,15 @@ picks the band only when its storage is within :data:`BAND_FILL_LIMIT` times the
 matrix's non-zeros, and SuperLU (minimum-degree ordering) otherwise.  A matrix
 that is not positive definite (compression past a limit point) or not symmetric
 to round-off goes to SuperLU too; ``kind`` on the result says which ran.
+
+The constant tangent of affine links, factorized once per solve and applied at every
+Newton iteration, may ask for more (``ldlt=True``): where the band does not apply,
+SuperLU in its symmetric mode without pivoting, kept as ``P^T K P = L D L^T`` when every
+pivot is positive (which proves ``K`` positive definite).  A solve then reads ``L``
+alone, twice, instead of ``L`` and ``U``: on the 100 x 100 lattice (19,800 unknowns,
+987k non-zeros in ``L``) the compiled solve takes 2.5 ms against 5.5 ms on both
+factors.  Checking the pivots means extracting SuperLU's factors (about 40 ms there),
+which the Schur complements refactorized at every setup do not pay.
 """
 
 from __future__ import annotations
@@ -25,7 +34,8 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from .compiled import band_cholesky
 
-__all__ = ["DisplacementFactorizer", "BandedCholesky", "superlu", "BAND_FILL_LIMIT"]
+__all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
+           "BAND_FILL_LIMIT"]
 
 #: band storage ``n (kd + 1)`` allowed, as a multiple of the matrix's non-zeros
 BAND_FILL_LIMIT = 4.0
@@ -37,6 +47,40 @@ def superlu(K: sps.csc_matrix):
     default COLAMD: measured on the 20 x 20 lattice (760 unknowns) 18 % fewer factors,
     15 % faster factorization and 20 % faster solves."""
     return _SuperLU(spla.splu(K, permc_spec="MMD_AT_PLUS_A"))
+
+
+def sparse_ldlt(K: sps.csc_matrix) -> "SparseLDLT | None":
+    """``P^T K P = L D L^T`` by SuperLU in symmetric mode with diagonal pivots (same
+    ordering as :func:`superlu`), or ``None`` if a pivot is not positive (``K`` is not
+    positive definite) or SuperLU pivoted off the diagonal after all."""
+    lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None
+    U = lu.U
+    U.sort_indices()
+    d = U.data[U.indptr[1:] - 1]  # the diagonal closes each column of U
+    if not (np.array_equal(U.indices[U.indptr[1:] - 1], np.arange(K.shape[0]))
+            and np.all(d > 0.0)):
+        return None
+    L = lu.L
+    L.sort_indices()
+    if not np.array_equal(L.indices[L.indptr[:-1]], np.arange(K.shape[0])):
+        return None  # no stored unit diagonal to skip: not the layout the solves assume
+    return SparseLDLT(lu, L, d)
+
+
+class SparseLDLT:
+    """``P^T K P = L D L^T`` (``L`` unit lower, CSC with sorted indices and its diagonal
+    first in each column; ``d`` the pivots; ``perm`` SuperLU's ``perm_c``), from a
+    factorization without pivoting of a positive definite ``K``.  :meth:`solve` is
+    SuperLU's own; the embedded IDA driver applies ``L`` and ``d`` itself."""
+
+    kind = "sparse-ldlt"
+
+    def __init__(self, lu, L: sps.csc_matrix, d: np.ndarray) -> None:
+        self.lu, self.L, self.d, self.perm = lu, L, d, lu.perm_c
+        self.solve = lu.solve
 
 
 class _SuperLU:
@@ -80,7 +124,7 @@ class DisplacementFactorizer:
         nnz = int(indptr[-1])
         cols = np.repeat(np.arange(n), np.diff(indptr))
         rows = np.asarray(indices, dtype=np.int64)
-        self.band = False
+        self.band = self.symmetric_pattern = False
         if n == 0 or nnz == 0:
             return
         # Data index of each entry's transpose, for the symmetry check.
@@ -90,6 +134,7 @@ class DisplacementFactorizer:
         self._transpose = by_key[pos]
         if not np.array_equal(key[self._transpose], cols * n + rows):
             return  # not a symmetric pattern
+        self.symmetric_pattern = True
         pattern = sps.csr_matrix((np.ones(nnz), (rows, cols)), shape=(n, n))
         perm = reverse_cuthill_mckee(pattern, symmetric_mode=True).astype(np.int64)
         inv = np.empty(n, dtype=np.int64)
@@ -103,15 +148,22 @@ class DisplacementFactorizer:
         self._upper = np.flatnonzero(pr <= pc)
         self._flat = pc[self._upper] * (self.kd + 1) + self.kd + pr[self._upper] - pc[self._upper]
 
-    def __call__(self, K: sps.csc_matrix):
-        """An exact factorization of ``K`` (same pattern), with ``.solve`` and ``.kind``."""
-        if self.band and self._same_pattern(K) and self._symmetric(K.data):
+    def __call__(self, K: sps.csc_matrix, ldlt: bool = False):
+        """An exact factorization of ``K`` (same pattern), with ``.solve`` and ``.kind``;
+        ``ldlt``: try :func:`sparse_ldlt` where the band does not apply."""
+        symmetric = ((self.band or ldlt) and self.symmetric_pattern and self._same_pattern(K)
+                     and self._symmetric(K.data))
+        if symmetric and self.band:
             B = np.zeros(self.n * (self.kd + 1))
             B[self._flat] = K.data[self._upper]
             B = B.reshape(self.n, self.kd + 1)
             if band_cholesky(B, self.kd) == 0:
                 return BandedCholesky(B, self._perm)
             # info > 0: not positive definite; SuperLU factors it (or reports singular).
+        elif symmetric and ldlt:
+            out = sparse_ldlt(K)
+            if out is not None:
+                return out
         return superlu(K)
 
     def _same_pattern(self, K) -> bool:

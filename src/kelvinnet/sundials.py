@@ -20,10 +20,13 @@ import importlib.util
 import os
 from functools import lru_cache
 
-__all__ = ["load", "Sundials", "SundialsUnavailable", "IDA_NORMAL", "PREC_LEFT",
-           "MATRIX_EMBEDDED"]
+__all__ = ["load", "Sundials", "SundialsUnavailable", "IDA_ONE_STEP", "IDA_TSTOP_RETURN",
+           "IDA_TOO_MUCH_WORK",
+           "PREC_LEFT", "MATRIX_EMBEDDED"]
 
-IDA_NORMAL = 1  # IDASolve's itask: return at tout, interpolating
+IDA_ONE_STEP = 2  # IDASolve's itask: return after one internal step
+IDA_TSTOP_RETURN = 1  # IDASolve's flag: the stop time was reached
+IDA_TOO_MUCH_WORK = -1  # IDASolve's flag: too many steps without reaching tout
 PREC_LEFT = 1  # SUN_PREC_LEFT
 MATRIX_EMBEDDED = 3  # SUNLinearSolver_Type SUNLINEARSOLVER_MATRIX_EMBEDDED
 

@@ -29,19 +29,19 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ..compiled import band_cholesky, jacobian_loop, residual_loop, schur_expand, schur_reduce
-from ..sundials import IDA_NORMAL, MATRIX_EMBEDDED
+from ..sundials import IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
 
 # -- the parameter block ---------------------------------------------------------------
 (_MEM, _FLOATS, _NF, _N, _NL, _DIM, _NDOF, _NPRE, _KD, _FORCE, _U, _FREE, _PRE, _A, _B,
  _D, _TAUS, _GAMMAS, _YOF, _FVEC, _FDS, _SIGDD, _W, _RHS, _INVDQ, _GINVDQ, _FACTOR,
  _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
- _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _FN_DATA, _FN_CJ,
- _FN_DPBTRS, _FN_SOLVE, _NP) = range(54)
+ _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _PIV, _FN_DATA, _FN_CJ,
+ _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _NP) = range(57)
 # The float block: the piece's load as value = c0 + c1 t (local clock), the cj the
 # elimination is set for, and the time at which a refactorization failed (NaN if none).
 _C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _NFL = range(9)
 
-_BAND, _LU = 0, 1  # how the displacement system is factorized (P[_KIND])
+_BAND, _LU, _LDL = 0, 1, 2  # how the displacement system is factorized (P[_KIND])
 
 
 # -- pointers ---------------------------------------------------------------------------
@@ -96,6 +96,13 @@ def _call_idasolve(typingctx, fn, mem, tout, tret, yy, yp, itask):
     return sig, _indirect(sig)
 
 
+@intrinsic
+def _call_getdky(typingctx, fn, mem, t, k, dky):
+    """``int IDAGetDky(void* mem, double t, int k, N_Vector dky)``."""
+    sig = types.int32(types.int64, types.voidptr, types.float64, types.int32, types.voidptr)
+    return sig, _indirect(sig)
+
+
 @numba.njit(inline="always")
 def _f64(addr, n):
     return numba.carray(_voidptr(addr), (n,), np.float64)
@@ -104,6 +111,11 @@ def _f64(addr, n):
 @numba.njit(inline="always")
 def _i64(addr, n):
     return numba.carray(_voidptr(addr), (n,), np.int64)
+
+
+@numba.njit(inline="always")
+def _i32(addr, n):
+    return numba.carray(_voidptr(addr), (n,), np.int32)
 
 
 @numba.njit(inline="always")
@@ -142,6 +154,27 @@ def lu_solve(Lp, Li, Lx, Up, Ui, Ux, perm_r, perm_c, b, work, out):
             work[Ui[p]] -= Ux[p] * yj
     for i in range(n):
         out[i] = work[perm_c[i]]
+
+
+@numba.njit(cache=True)
+def ldl_solve(Lp, Li, Lx, d, perm, b, work, out):
+    """``out = K^-1 b`` from ``P^T K P = L D L^T`` (``L`` CSC, sorted indices, unit
+    diagonal first in each column; ``perm`` as SuperLU's ``perm_c``): ``L`` is read
+    twice, by columns forward and as ``L^T`` by dot products backward."""
+    n = b.shape[0]
+    for i in range(n):
+        work[perm[i]] = b[i]
+    for j in range(n):
+        yj = work[j]
+        for p in range(Lp[j] + 1, Lp[j + 1]):
+            work[Li[p]] -= Lx[p] * yj
+    for j in range(n - 1, -1, -1):
+        s = work[j] / d[j]
+        for p in range(Lp[j] + 1, Lp[j + 1]):
+            s -= Lx[p] * work[Li[p]]
+        work[j] = s
+    for i in range(n):
+        out[i] = work[perm[i]]
 
 
 @numba.njit(cache=True)
@@ -212,6 +245,12 @@ def apply_inverse(P, F, bv, xv):
             return -1
         for i in range(nf):
             rhs[perm[i]] = tmp[i] * inv_scale
+    elif P[_KIND] == _LDL:
+        lnz = P[_LNNZ]
+        ldl_solve(_i32(P[_LP], nf + 1), _i32(P[_LI], lnz), _f64(P[_LX], lnz),
+                  _f64(P[_PIV], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
+        for i in range(nf):
+            rhs[i] *= inv_scale
     else:
         lnz, unz = P[_LNNZ], P[_UNNZ]
         lu_solve(_i64(P[_LP], nf + 1), _i64(P[_LI], lnz), _f64(P[_LX], lnz),
@@ -255,19 +294,39 @@ def factorize_schur(P, F, t, cj):
 
 
 @numba.njit(cache=True)
-def output_loop(P, mem, times, yy, yp, y, X, S, targets, tret):
-    """One IDASolve call per output in normal mode (IDA interpolates), keeping the
-    rows ``targets[i]`` of ``X`` and ``S``; returns IDA's flag on failure, else 0."""
+def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret):
+    """IDA in one-step mode up to the stop time ``times[-1]``; after each step, the
+    states at the outputs ``times[i]`` it passed (``i < targets.size``) are interpolated
+    into ``yout`` and kept in rows ``targets[i]`` of ``X`` and ``S``.  (Normal mode,
+    one IDASolve per output, also interpolates ``y'``: on the 100 x 100 lattice, with
+    401 outputs against 135 steps, half of SUNDIALS' vector work.)  Returns IDA's flag
+    on failure, else 0; like normal mode, ``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]``
+    steps without reaching the next output."""
     nf, N = P[_NF], P[_N]
-    for i in range(times.shape[0]):
-        flag = _call_idasolve(P[_FN_SOLVE], _voidptr(mem), times[i],
+    ny = nf + P[_NL] * N
+    tstop = times[-1]
+    i = 0
+    since_output = 0
+    while True:
+        if since_output >= P[_MAXSTEPS]:
+            return IDA_TOO_MUCH_WORK
+        since_output += 1
+        flag = _call_idasolve(P[_FN_SOLVE], _voidptr(mem), tstop,
                               _voidptr(tret.ctypes.data), _voidptr(yy), _voidptr(yp),
-                              IDA_NORMAL)
+                              IDA_ONE_STEP)
         if flag < 0:
             return flag
-        if i < targets.shape[0]:
-            keep_output(y, nf, N, X[targets[i]], S[targets[i]])
-    return 0
+        t = tret[0]
+        while i < targets.shape[0] and (times[i] <= t or flag == IDA_TSTOP_RETURN):
+            # At the stop time IDA's t is tstop itself; an output there is taken at t.
+            got = _call_getdky(P[_FN_DKY], _voidptr(mem), min(times[i], t), 0, _voidptr(yout))
+            if got < 0:
+                return got
+            keep_output(_vec(P, yout, ny), nf, N, X[targets[i]], S[targets[i]])
+            i += 1
+            since_output = 0
+        if flag == IDA_TSTOP_RETURN:
+            return 0
 
 
 # -- the callbacks SUNDIALS calls --------------------------------------------------------

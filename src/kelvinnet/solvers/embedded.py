@@ -63,7 +63,7 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
     if any(p.affine is None for p in pieces):
         return "a load piece is not affine in t (a compiled callback evaluates the load)"
     if pre.exact_for_any_cj:
-        if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "superlu"):
+        if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "sparse-ldlt", "superlu"):
             return "the displacement system has no factorization the callbacks can apply"
     elif not asm._factorizer.band:
         return ("the links are not affine and the displacement system's band is too wide "
@@ -90,7 +90,8 @@ class EmbeddedIDA:
     addresses) and frees the SUNDIALS objects in :meth:`close`.
 
     Affine links: a matrix-embedded linear solver, exact at IDA's current ``cj`` with
-    the one factorization of ``K_xx`` (banded Cholesky or SuperLU's factors).  Otherwise
+    the one factorization of ``K_xx`` (banded Cholesky, sparse L D L^T, or SuperLU's LU
+    where neither applies).  Otherwise
     SUNDIALS' own GMRES, as on the Krylov path (left-preconditioned, Krylov dimension
     10, IDA's difference-quotient products, which call the compiled residual), with the
     block elimination as its preconditioner: ``psetup`` assembles and factorizes the
@@ -98,6 +99,9 @@ class EmbeddedIDA:
     direct solver with the same factorization, IDA's modified Newton, took 1.8 times
     the steps on M3 at the same rtol, like the whole-system SuperLU path: the stale
     matrix's Newton error enters IDA's error estimate.)
+
+    IDA runs in one-step mode inside a compiled loop that interpolates ``y`` (not
+    ``y'``) at each output a step passed (:func:`kelvinnet.solvers.callbacks.output_loop`).
     """
 
     def __init__(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
@@ -130,6 +134,7 @@ class EmbeddedIDA:
         P[cb._FN_DATA] = lib.address(lib.core, "N_VGetArrayPointer")
         P[cb._FN_CJ] = lib.address(lib.ida, "IDAGetCurrentCj")
         P[cb._FN_SOLVE] = lib.address(lib.ida, "IDASolve")
+        P[cb._FN_DKY] = lib.address(lib.ida, "IDAGetDky")
         P[cb._FN_DPBTRS] = _lapack_address("dpbtrs")
         P[cb._NF], P[cb._N], P[cb._NL], P[cb._DIM] = nf, N, nl, dim
         P[cb._NDOF] = asm.n_nodes * dim
@@ -157,14 +162,15 @@ class EmbeddedIDA:
 
         # SUNDIALS objects, freed by close() (also when the rest of this set-up fails).
         self.ctx, self.mem, self.ls = C.c_void_p(), C.c_void_p(), None
-        self.yy = self.yp = self.atol = self.ids = None
+        self.yy = self.yp = self.yout = self.atol = self.ids = None
         try:
             self._create_sundials_objects(lib, P, atol, ops)
         except BaseException:
             self.close()
             raise
         self._initialized = False
-        self.rtol, self.max_num_steps = float(rtol), int(max_num_steps)
+        self.rtol = float(rtol)
+        P[cb._MAXSTEPS] = int(max_num_steps)  # per output, as IDA's normal mode counts
         self._residual_address = residual.address
         self._precond = None if psetup is None else (psetup.address, psolve.address)
         self._tret = np.zeros(1)
@@ -179,9 +185,9 @@ class EmbeddedIDA:
         # SUNDIALS would print its errors to stderr; the driver reports them itself.
         lib.core.SUNContext_ClearErrHandlers(self.ctx)
         ny = asm.n_y
-        self.yy, self.yp, self.atol, self.ids = (lib.nvec.N_VNew_Serial(ny, self.ctx)
-                                                 for _ in range(4))
-        for v in (self.yy, self.yp, self.atol, self.ids):
+        self.yy, self.yp, self.yout, self.atol, self.ids = (
+            lib.nvec.N_VNew_Serial(ny, self.ctx) for _ in range(5))
+        for v in (self.yy, self.yp, self.yout, self.atol, self.ids):
             lib.nvec.N_VEnableFusedOps_Serial(v, 1)
         self.y = self._view(self.yy)
         self.ydot = self._view(self.yp)
@@ -217,6 +223,13 @@ class EmbeddedIDA:
             P[cb._FACTOR] = arr(factor, order="F")
             P[cb._PERM] = arr(lu._perm, np.int64)
             P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)  # n kd nrhs ldab ldb info
+            return
+        if lu.kind == "sparse-ldlt":  # L and the pivots, read by one compiled solve
+            P[cb._KIND] = cb._LDL
+            L = lu.L
+            P[cb._LP], P[cb._LI], P[cb._LX] = arr(L.indptr, np.int32), arr(L.indices, np.int32), arr(L.data)
+            P[cb._LNNZ] = L.nnz
+            P[cb._PIV], P[cb._PERMC] = arr(lu.d), arr(lu.perm, np.int64)
             return
         # SuperLU: its factors, applied by two compiled triangular solves
         P[cb._KIND] = cb._LU
@@ -297,14 +310,13 @@ class EmbeddedIDA:
                 self._check(ida.IDASetPreconditioner(self.mem, *self._precond),
                             "IDASetPreconditioner")
             self._check(ida.IDASetId(self.mem, self.ids), "IDASetId")
-            self._check(ida.IDASetMaxNumSteps(self.mem, self.max_num_steps),
-                        "IDASetMaxNumSteps")
+            # No IDASetMaxNumSteps: in one-step mode the output loop counts the steps.
             self._initialized = True
         else:
             self._check(ida.IDAReInit(self.mem, 0.0, self.yy, self.yp), "IDAReInit")
         self._check(ida.IDASetInitStep(self.mem, float(first_step)), "IDASetInitStep")
         self._check(ida.IDASetStopTime(self.mem, float(times[-1])), "IDASetStopTime")
-        flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp, self.y,
+        flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp, self.yout,
                               X, S, targets, self._tret)
         if flag < 0:
             if not np.isnan(self.floats[cb._NOTPD]):
@@ -333,10 +345,10 @@ class EmbeddedIDA:
             else:
                 lib.spgmr.SUNLinSolFree_SPGMR(self.ls)
             self.ls = None
-        for v in (self.yy, self.yp, self.atol, self.ids):
+        for v in (self.yy, self.yp, self.yout, self.atol, self.ids):
             if v:
                 lib.core.N_VDestroy(v)
-        self.yy = self.yp = self.atol = self.ids = None
+        self.yy = self.yp = self.yout = self.atol = self.ids = None
         if self.ctx:
             lib.core.SUNContext_Free(C.byref(self.ctx))
             self.ctx = C.c_void_p()
