@@ -120,7 +120,6 @@ class Sundials:
             "IDAGetNumLinResEvals": (i, [vp, pli]),
             "IDASetId": (i, [vp, vp]),
             "IDASetInitStep": (i, [vp, d]),
-            "IDASetMaxNumSteps": (i, [vp, li]),
             "IDASetStopTime": (i, [vp, d]),
             "IDASolve": (i, [vp, d, pd, vp, vp, i]),
             "IDAGetCurrentTime": (i, [vp, pd]),
