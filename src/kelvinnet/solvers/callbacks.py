@@ -245,17 +245,16 @@ def apply_inverse(P, F, bv, xv):
             return -1
         for i in range(nf):
             rhs[perm[i]] = tmp[i] * inv_scale
-    elif P[_KIND] == _LDL:
-        lnz = P[_LNNZ]
-        ldl_solve(_i32(P[_LP], nf + 1), _i32(P[_LI], lnz), _f64(P[_LX], lnz),
-                  _f64(P[_PIV], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
-        for i in range(nf):
-            rhs[i] *= inv_scale
     else:
-        lnz, unz = P[_LNNZ], P[_UNNZ]
-        lu_solve(_i64(P[_LP], nf + 1), _i64(P[_LI], lnz), _f64(P[_LX], lnz),
-                 _i64(P[_UP], nf + 1), _i64(P[_UI], unz), _f64(P[_UX], unz),
-                 _i64(P[_PERMR], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
+        lnz = P[_LNNZ]
+        if P[_KIND] == _LDL:
+            ldl_solve(_i32(P[_LP], nf + 1), _i32(P[_LI], lnz), _f64(P[_LX], lnz),
+                      _f64(P[_PIV], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
+        else:
+            unz = P[_UNNZ]
+            lu_solve(_i64(P[_LP], nf + 1), _i64(P[_LI], lnz), _f64(P[_LX], lnz),
+                     _i64(P[_UP], nf + 1), _i64(P[_UI], unz), _f64(P[_UX], unz),
+                     _i64(P[_PERMR], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
         for i in range(nf):
             rhs[i] *= inv_scale
     schur_expand(rhs, nf, N, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)

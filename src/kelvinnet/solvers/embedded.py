@@ -91,8 +91,7 @@ class EmbeddedIDA:
 
     Affine links: a matrix-embedded linear solver, exact at IDA's current ``cj`` with
     the one factorization of ``K_xx`` (banded Cholesky, sparse L D L^T, or SuperLU's LU
-    where neither applies).  Otherwise
-    SUNDIALS' own GMRES, as on the Krylov path (left-preconditioned, Krylov dimension
+    where neither applies).  Otherwise SUNDIALS' own GMRES, as on the Krylov path (left-preconditioned, Krylov dimension
     10, IDA's difference-quotient products, which call the compiled residual), with the
     block elimination as its preconditioner: ``psetup`` assembles and factorizes the
     Schur complement at ``(y, cj)`` whenever IDA asks, ``psolve`` applies it.  (A
