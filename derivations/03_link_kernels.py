@@ -24,9 +24,9 @@ import sys
 import numpy as np
 import sympy as sp
 
-from kelvinnet.elastic import E, Fung, Quadratic
-from kelvinnet.strain import link_symbols
-from kelvinnet.symbolic import S, link_expressions, link_kernels
+from kelvinnet.model.elastic import E, Fung, Quadratic
+from kelvinnet.model.strain import link_symbols
+from kelvinnet.symbolic.expressions import S, link_expressions, link_kernels
 
 failures = 0
 

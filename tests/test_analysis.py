@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import kelvinnet as kn
-from kelvinnet.analysis import (complex_modulus, cycle_energy, harmonic_fit, last_cycle,
+from kelvinnet.analysis.moduli import (complex_modulus, cycle_energy, harmonic_fit, last_cycle,
                                 loop_area, measure_modulus)
 
 SPEC = kn.Prony.paper()

@@ -2,7 +2,7 @@
 
 import csv
 
-from kelvinnet.bench import CSV_COLUMNS, SCENES, bench_main
+from benchmarks.harness import CSV_COLUMNS, SCENES, bench_main
 
 
 def test_quick_bench_writes_csv_png_and_markdown(tmp_path):

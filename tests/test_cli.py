@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kelvinnet.cli import main
+from kelvinnet.app.cli import main
 
 FIGURES = ["fig2_moduli.png", "fig2_creep.png", "fig3_hysteresis.png", "fig3_strainmap.png"]
 
@@ -108,7 +108,7 @@ def test_unwritable_output_and_no_partial_files(tmp_path, capsys):
 
 def test_console_script_entry_point(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1] / "src"))
-    r = subprocess.run([sys.executable, "-c", "import sys; from kelvinnet.cli import main; "
+    r = subprocess.run([sys.executable, "-c", "import sys; from kelvinnet.app.cli import main; "
                         "sys.exit(main())", "run", "bogus"], capture_output=True, text=True,
                        env=env, cwd=tmp_path)
     assert r.returncode == 2 and "unknown scene" in r.stderr and "Traceback" not in r.stderr

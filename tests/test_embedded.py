@@ -10,9 +10,9 @@ import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
 import kelvinnet as kn
-from kelvinnet import sundials
-from kelvinnet.factor import sparse_ldlt
-from kelvinnet.solvers.callbacks import ldl_solve, lu_solve
+from kelvinnet.solvers.sundials import binding as sundials
+from kelvinnet.assembly.factor import sparse_ldlt
+from kelvinnet.solvers.sundials.callbacks import ldl_solve, lu_solve
 
 
 def test_compiled_lu_solve_matches_superlu():
@@ -95,7 +95,7 @@ def test_compiled_link_derivatives_match_the_numpy_kernels(strain, energy, contr
     """The printed derivative loop the setup callback uses, against the lambdified
     kernels (which test_jacobian.py checks against finite differences)."""
     from kelvinnet.assembly import Assembly
-    from kelvinnet.compiled import jacobian_loop
+    from kelvinnet.symbolic.loops import jacobian_loop
 
     scene = kn.Scene(kn.lattice(4, 3), kn.Prony.paper(), kn.Step(0.05), strain=strain,
                      energy=energy, control=control, t_end=1.0)
@@ -121,7 +121,7 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control):
     import ctypes as C
 
     from kelvinnet.assembly import Assembly
-    from kelvinnet.solvers import callbacks, embedded
+    from kelvinnet.solvers.sundials import callbacks, embedded
     from kelvinnet.solvers.schur import SchurPreconditioner
 
     amp = 0.02 if control == "force" else 0.01

@@ -523,11 +523,11 @@ def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control
                      control=control, t_end=40.0)
     factorization = "banded-cholesky"
     if linsolver in ("embedded-ldlt", "embedded-superlu"):
-        import kelvinnet.factor
-        monkeypatch.setattr(kelvinnet.factor, "BAND_FILL_LIMIT", 0.0)
+        import kelvinnet.assembly.factor
+        monkeypatch.setattr(kelvinnet.assembly.factor, "BAND_FILL_LIMIT", 0.0)
         factorization = "sparse-ldlt"
         if linsolver == "embedded-superlu":
-            monkeypatch.setattr(kelvinnet.factor, "sparse_ldlt", lambda K: None)
+            monkeypatch.setattr(kelvinnet.assembly.factor, "sparse_ldlt", lambda K: None)
             factorization = "superlu"
         linsolver = "embedded"
     sol = kn.solve(scene, rtol=1e-10, t_eval=t_eval, linsolver=linsolver)

@@ -1,4 +1,4 @@
-"""Displacement-system factorizations (kelvinnet.factor) against dense LAPACK solves."""
+"""Displacement-system factorizations (kelvinnet.assembly.factor) against dense LAPACK solves."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import scipy.sparse as sps
 
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
-from kelvinnet.factor import DisplacementFactorizer
+from kelvinnet.assembly.factor import DisplacementFactorizer
 
 SPEC = kn.Prony([0.7, 9.0], gamma0=0.2, gammas=[0.4, 0.4])
 

@@ -62,9 +62,10 @@ def test_scene_carries_only_what_it_needs():
     assert one_d.dim == 1 and one_d.n_y == 1 + 3
     linear = kn.Scene(kn.lattice(3, 3), SPEC, kn.Step(0.1), strain="linear")
     green = kn.Scene(kn.lattice(3, 3), SPEC, kn.Step(0.1), strain="green")
-    assert linear.kernels.constant_stiffness and not green.kernels.constant_stiffness
+    linear, green = Assembly(linear).kernels, Assembly(green).kernels
+    assert linear.constant_stiffness and not green.constant_stiffness
     # no geometric stiffness for linear strain: d2e/dd2 vanishes identically
-    ex = linear.kernels.expressions
+    ex = linear.expressions
     import sympy as sp
     assert all(sp.diff(g, di) == 0 for g in ex.strain_dd for di in ex.d)
 

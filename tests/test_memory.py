@@ -6,7 +6,7 @@ import pickle
 import numpy as np
 import pytest
 
-from kelvinnet import memory
+from kelvinnet.assembly import memory
 
 
 @pytest.mark.parametrize("threshold", [0, 1 << 40], ids=["mapped", "ordinary"])

@@ -3,14 +3,14 @@
 References are independent of the code under test: the device creep compliance from
 ``Prony.creep_compliance`` (an eigen-decomposition of the internal-variable system) and,
 for a lattice, the device shape times the static compliance of an independently
-assembled elastic lattice (``kelvinnet.bench.elastic_lattice``).
+assembled elastic lattice (``benchmarks.harness.elastic_lattice``).
 """
 
 import numpy as np
 import pytest
 
 import kelvinnet as kn
-from kelvinnet.bench import _creep_recovery, elastic_lattice, error_of
+from benchmarks.harness import _creep_recovery, elastic_lattice, error_of
 
 T = np.linspace(0.0, 80.0, 81)
 PAPER = kn.Prony.paper()

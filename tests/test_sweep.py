@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from kelvinnet.scenes import ModulusTask, paper_spectrum, run_modulus_task
-from kelvinnet.sweep import sweep
+from kelvinnet.app.scenes import ModulusTask, paper_spectrum, run_modulus_task
+from kelvinnet.app.sweep import sweep
 
 TASKS = [ModulusTask(w, ("device",), paper_spectrum(), rtol=1e-9, periods=3.0,
                      samples_per_period=40) for w in (1e-3, 1e-1, 1.0)]

@@ -6,7 +6,7 @@ import pytest
 import sympy as sp
 
 import kelvinnet as kn
-from kelvinnet.elastic import E, K
+from kelvinnet.model.elastic import E, K
 
 PAPER = kn.Prony.paper()
 

@@ -31,9 +31,9 @@ import scipy.special
 import sympy as sp
 
 import kelvinnet as kn
-from kelvinnet.crosscheck import main as crosscheck_main
-from kelvinnet.crosscheck import observed_order, richardson
-from kelvinnet.elastic import E, K
+from kelvinnet.analysis.crosscheck import main as crosscheck_main
+from kelvinnet.analysis.crosscheck import observed_order, richardson
+from kelvinnet.model.elastic import E, K
 from kelvinnet.solvers.volterra import refine_geometric
 
 TAUS, GAMMA0, GAMMAS, MOD = (1.0, 5.0, 50.0), 0.3, (0.2, 0.3, 0.2), 1.7
@@ -431,7 +431,7 @@ def test_crosscheck_cli(capsys):
 def test_crosscheck_cli_bad_input_subprocess():
     src = Path(kn.__file__).resolve().parents[1]
     # what the console script kelvinnet-crosscheck runs, in a fresh process
-    code = "import sys; from kelvinnet.crosscheck import main; sys.exit(main())"
+    code = "import sys; from kelvinnet.analysis.crosscheck import main; sys.exit(main())"
     proc = subprocess.run([sys.executable, "-c", code, "--t-end", "-1"],
                           capture_output=True, text=True, env={"PYTHONPATH": str(src)})
     assert proc.returncode == 2

@@ -5,15 +5,15 @@ network becomes a sparse semi-explicit index-1 DAE, integrated by SUNDIALS IDA w
 sympy-generated sparse Jacobian.
 """
 
-from .crosscheck import CrossCheck, crosscheck
-from .elastic import ElasticLaw, Energy, Fung, Quadratic
-from .kernels import BoxSpectrum, PronyKernel, fit_prony
-from .loads import Cosine, Load, OnOff, Step, Triangle
-from .network import Network, chain, device, lattice
-from .scene import Scene
+from .analysis.crosscheck import CrossCheck, crosscheck
+from .model.elastic import ElasticLaw, Energy, Fung, Quadratic
+from .model.kernels import BoxSpectrum, PronyKernel, fit_prony
+from .model.loads import Cosine, Load, OnOff, Step, Triangle
+from .model.network import Network, chain, device, lattice
+from .model.scene import Scene
 from .solution import Solution, SolverError
 from .solve import METHODS, solve
-from .spectrum import Prony
+from .model.spectrum import Prony
 
 __all__ = [
     "Prony", "ElasticLaw", "Quadratic", "Fung", "Energy",

@@ -6,8 +6,8 @@ from typing import Callable
 
 import numpy as np
 
-from ._checks import check_finite_array, check_positive
-from .scene import Scene
+from .model.checks import check_finite_array, check_positive
+from .model.scene import Scene
 from .solution import Solution
 
 __all__ = ["solve", "METHODS", "register_method", "default_t_eval"]

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from ..assembly import Assembly
-from ..loads import Piece
+from ..model.loads import Piece
 from ..solution import SolverError
 
 __all__ = ["equilibrium", "tolerance_scales", "outputs_per_piece", "NewtonStats"]

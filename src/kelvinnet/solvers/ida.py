@@ -27,13 +27,13 @@ import warnings
 import sksundae as sun
 
 from ..assembly import Assembly
-from ..loads import Piece
-from ..scene import Scene
-from ..memory import output_array
+from ..model.loads import Piece
+from ..model.scene import Scene
+from ..assembly.memory import output_array
 from ..solution import Solution, SolverError
 from .schur import SchurPreconditioner
 from .common import NewtonStats, equilibrium, outputs_per_piece, tangent_lu, tolerance_scales
-from .embedded import EmbeddedIDA, IDAFailure, NotPositiveDefinite, embedded_unavailable
+from .sundials.embedded import EmbeddedIDA, IDAFailure, NotPositiveDefinite, embedded_unavailable
 
 __all__ = ["solve_ida"]
 

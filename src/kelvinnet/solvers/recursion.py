@@ -28,8 +28,8 @@ import time
 import numpy as np
 
 from ..assembly import Assembly
-from ..scene import Scene
-from ..memory import output_array
+from ..model.scene import Scene
+from ..assembly.memory import output_array
 from ..solution import Solution, SolverError
 from .common import outputs_per_piece, tolerance_scales
 from .newton import ModifiedNewton
@@ -142,7 +142,7 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
 
 def check_options(scene: Scene, dt, grid, max_wall) -> tuple:
     """Validate the recursion options (``ValueError`` naming the parameter)."""
-    from .._checks import check_finite_array, check_positive
+    from ..model.checks import check_finite_array, check_positive
     if (dt is None) == (grid is None):
         raise ValueError("method 'recursion' needs exactly one of dt= or grid=")
     if dt is not None:

@@ -27,8 +27,8 @@ import scipy.integrate as si
 import scipy.sparse.linalg as spla
 
 from ..assembly import Assembly
-from ..scene import Scene
-from ..memory import output_array
+from ..model.scene import Scene
+from ..assembly.memory import output_array
 from ..solution import Solution, SolverError
 from .common import outputs_per_piece, tolerance_scales
 from .newton import ModifiedNewton

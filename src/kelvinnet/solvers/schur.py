@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sps
 
 from ..assembly import Assembly
-from ..compiled import schur_expand, schur_reduce
+from ..assembly.compiled import schur_expand, schur_reduce
 
 __all__ = ["SchurPreconditioner"]
 

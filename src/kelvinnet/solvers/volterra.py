@@ -38,11 +38,11 @@ import numpy as np
 import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
-from .._checks import check_choice, check_finite, check_positive
+from ..model.checks import check_choice, check_finite, check_positive
 from ..assembly import Assembly
-from ..kernels import PronyKernel, check_kernel
-from ..loads import Piece
-from ..scene import Scene
+from ..model.kernels import PronyKernel, check_kernel
+from ..model.loads import Piece
+from ..model.scene import Scene
 from ..solution import Solution, SolverError
 from .common import outputs_per_piece, tolerance_scales
 

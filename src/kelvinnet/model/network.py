@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import check_finite_array
+from .checks import check_finite_array
 
 __all__ = ["Network", "device", "chain", "lattice"]
 

@@ -13,13 +13,12 @@ from functools import cached_property
 
 import numpy as np
 
-from ._checks import check_choice, check_positive
+from .checks import check_choice, check_positive
 from .elastic import ElasticLaw, elastic_law
 from .loads import Load
 from .network import Network
 from .spectrum import Prony
 from .strain import STRAINS
-from .symbolic import LinkKernels, link_kernels
 
 __all__ = ["Scene", "CONTROLS"]
 
@@ -70,8 +69,8 @@ class Scene:
             axis = np.flatnonzero(self.net.direction)
             if axis.size != 1:
                 raise ValueError("control='displacement' needs a load direction along one axis")
-        # Derive (and validate W''(0) = K~) now, before any solve.
-        self.kernels  # noqa: B018
+        # Validate W''(0) = K~ now, before any solve (the kernels are derived by the assembly).
+        self.energy.for_modulus(self.spec.modulus)
 
     # -- what the scene needs -----------------------------------------------------
     @property
@@ -93,10 +92,6 @@ class Scene:
     def geometric(self) -> bool:
         """Whether the tangent carries geometric stiffness (strain not linear)."""
         return self.strain != "linear"
-
-    @cached_property
-    def kernels(self) -> LinkKernels:
-        return link_kernels(self.strain, self.energy, self.spec.modulus, self.dim)
 
     def summary(self) -> str:
         return (f"{self.net!r}, {self.spec.n_arms} arms, strain={self.strain}, "

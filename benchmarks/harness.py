@@ -211,7 +211,7 @@ def _probe(kn) -> dict:
         kn.solve(sc, "ida", rtol=1e-4, t_eval=[0.0, 1.0], linsolver="sparse")
     except ValueError:
         return out
-    from .solvers import ida as ida_mod
+    from kelvinnet.solvers import ida as ida_mod
     # "auto" only picks one of the others by size: benchmark the concrete paths.
     names = [n for n in getattr(ida_mod, "LINSOLVERS", ("sparse", "dense", "band", "gmres"))
              if n != "auto"]
@@ -253,7 +253,8 @@ def warm_up(kn, scene) -> float:
     a second) with a short, loose IDA solve, so that no timed run includes it.  The
     peers use the same compiled loops.  Returns the time it took."""
     t0 = time.perf_counter()
-    scene.kernels  # noqa: B018  (sympy work is setup, not solve)
+    from kelvinnet.assembly import Assembly
+    Assembly(scene)  # sympy work is setup, not solve
     short = kn.Scene(scene.net, scene.spec, scene.load, strain=scene.strain,
                      energy=scene.energy, control=scene.control, t_end=scene.t_end * 1e-3)
     # "schur" explicitly: on a network under 64 free displacements "auto" takes the

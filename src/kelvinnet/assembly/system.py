@@ -21,7 +21,8 @@ import scipy.sparse as sps
 
 from .factor import DisplacementFactorizer
 from .memory import output_array
-from .scene import Scene
+from ..model.scene import Scene
+from ..symbolic.expressions import link_kernels
 
 __all__ = ["Assembly"]
 
@@ -37,7 +38,7 @@ class Assembly:
         self.taus, self.gammas = scene.arms
         self.N = scene.n_arms
         self._ones_arms = np.ones(self.N)
-        self.kernels = scene.kernels
+        self.kernels = link_kernels(scene.strain, scene.energy, scene.spec.modulus, scene.dim)
         a, b = (np.ascontiguousarray(net.links[:, c]) for c in (0, 1))
         self.a, self.b = a, b
         # Reference vectors by component, (dim, n_links): the compiled loops take the
@@ -131,7 +132,7 @@ class Assembly:
 
     @cached_property
     def _residual_loop(self):
-        from .compiled import residual_loop
+        from ..symbolic.loops import residual_loop
         return residual_loop(self.kernels.expressions, self.dim)
 
     def residual_numpy(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
@@ -351,7 +352,7 @@ class Assembly:
 
     @cached_property
     def _fields_loop(self):
-        from .compiled import fields_loop
+        from ..symbolic.loops import fields_loop
         return fields_loop(self.kernels.expressions, self.dim)
 
     @cached_property

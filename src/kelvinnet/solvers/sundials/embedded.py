@@ -36,9 +36,9 @@ import ctypes as C
 
 import numpy as np
 
-from .. import sundials
-from ..assembly import Assembly
-from .schur import SchurPreconditioner
+from . import binding as sundials
+from ...assembly import Assembly
+from ..schur import SchurPreconditioner
 
 __all__ = ["embedded_unavailable", "EmbeddedIDA", "IDAFailure", "NotPositiveDefinite"]
 

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .loads import Cosine, Load
-from .scene import Scene
-from .solve import solve
+from ..model.loads import Cosine, Load
+from ..model.scene import Scene
+from ..solve import solve
 
 __all__ = ["transient_rates", "harmonic_fit", "complex_modulus", "ModulusResult",
            "measure_modulus", "cycle_energy", "loop_area", "last_cycle"]

@@ -28,8 +28,9 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from ..compiled import band_cholesky, jacobian_loop, residual_loop, schur_expand, schur_reduce
-from ..sundials import IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
+from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
+from ...symbolic.loops import jacobian_loop, residual_loop
+from .binding import IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
 
 # -- the parameter block ---------------------------------------------------------------
 (_MEM, _FLOATS, _NF, _N, _NL, _DIM, _NDOF, _NPRE, _KD, _FORCE, _U, _FREE, _PRE, _A, _B,

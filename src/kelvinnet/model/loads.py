@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from ._checks import check_finite, check_positive
+from .checks import check_finite, check_positive
 
 __all__ = ["Load", "Piece", "Step", "OnOff", "Cosine", "Triangle"]
 

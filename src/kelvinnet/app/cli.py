@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from .scenes import SCENES, Params, SceneResult, read_scene_file, run_custom, run_scene
-from .solution import SolverError
+from ..solution import SolverError
 from .sweep import show_progress
 
 __all__ = ["main"]
@@ -364,10 +364,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # Subcommands with their own parsers (and their own error handling).
     if argv and argv[0] == "bench":
-        from .bench import bench_main
+        from benchmarks.harness import bench_main
         return bench_main(argv[1:])
     if argv and argv[0] == "crosscheck":
-        from .crosscheck import main as crosscheck_main
+        from ..analysis.crosscheck import main as crosscheck_main
         return crosscheck_main(argv[1:])
     try:
         args = _parser().parse_args(argv)

@@ -10,8 +10,8 @@ a whole step); one compiled pass over the links costs a few microseconds.
 The link formulas are not written here: :func:`residual_loop` and
 :func:`fields_loop` print the sympy expressions of :mod:`kelvinnet.symbolic` (``sigma_e`` and the nodal force ``r``,
 common subexpressions eliminated) into the body of a loop and compiles it, so they
-stay the single source of truth.  The other loops are fixed linear algebra on the
-per-link derivatives that the kernels produced.  The numpy kernels remain the
+stay the single source of truth.  The fixed linear algebra on the per-link
+derivatives (Schur elimination, band Cholesky) is in :mod:`kelvinnet.assembly.compiled`.  The numpy kernels remain the
 reference: the tests compare the two on every strain measure and energy.
 
 Summation order: each node receives its links' forces in link order, as the sparse
@@ -28,10 +28,9 @@ import numpy as np
 import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
-from .symbolic import LinkExpressions
+from .expressions import LinkExpressions
 
-__all__ = ["residual_loop", "fields_loop", "jacobian_loop", "schur_reduce", "schur_expand",
-           "band_cholesky"]
+__all__ = ["residual_loop", "fields_loop", "jacobian_loop"]
 
 
 class _Printer(PythonCodePrinter):
@@ -155,66 +154,3 @@ def residual_loop(ex: LinkExpressions, dim: int):
     ``R(y, y')`` except the external load, from full nodal displacements ``u``
     (prescribed values included).  Compiled once per law and dimension per process."""
     return _jit(_residual_source(ex, dim), f"<kelvinnet residual loop dim={dim}>")
-
-
-@numba.njit(cache=True)
-def schur_reduce(r, nf, N, inv_dq, f_dS, a, b, dim, y_of_dof, w, rhs):
-    """``w = D_q^-1 r_q`` and ``rhs = r_x - K_xq (sum_n w_n)`` (block elimination of Q);
-    ``inv_dq = 1 / (1 + cj tau_n)``."""
-    rhs[:] = r[:nf]
-    for k in range(a.shape[0]):
-        t = 0.0
-        for n in range(N):
-            w[k * N + n] = r[nf + k * N + n] * inv_dq[n]
-            t += w[k * N + n]
-        for i in range(dim):
-            j = y_of_dof[b[k] * dim + i]
-            if j >= 0:
-                rhs[j] -= f_dS[i, k] * t
-            j = y_of_dof[a[k] * dim + i]
-            if j >= 0:
-                rhs[j] += f_dS[i, k] * t
-
-
-@numba.njit(cache=True)
-def schur_expand(z_x, nf, N, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
-    """``out = [z_x, w - D_q^-1 K_qx z_x]`` with ``K_qx = -gamma_n dsigma_e/dx``;
-    ``gamma_inv_dq = gamma_n / (1 + cj tau_n)``."""
-    out[:nf] = z_x
-    for k in range(a.shape[0]):
-        c = 0.0
-        for i in range(dim):
-            j = y_of_dof[b[k] * dim + i]
-            if j >= 0:
-                c += sig_dd[i, k] * z_x[j]
-            j = y_of_dof[a[k] * dim + i]
-            if j >= 0:
-                c -= sig_dd[i, k] * z_x[j]
-        for n in range(N):
-            out[nf + k * N + n] = w[k * N + n] + c * gamma_inv_dq[n]
-
-
-@numba.njit(cache=True)
-def band_cholesky(B, kd):
-    """In-place Cholesky ``A = U^T U`` of a symmetric band matrix stored by rows of ``B``:
-    ``B[j, kd + i - j] = A[i, j]`` for ``j - kd <= i <= j`` (the transpose of LAPACK's
-    upper band storage, so ``B.T`` goes to ``dpbtrs`` as it is).  Returns 0, or the
-    1-based column at which ``A`` is not positive definite.
-
-    The same operations as LAPACK's ``dpbtrf`` in a different order; written here
-    because at half-bandwidths of a few dozen ``dpbtrf`` runs unblocked and took
-    twice as long (1.1 ms against 0.5 ms on the 20 x 20 lattice)."""
-    n = B.shape[0]
-    for j in range(n):
-        i0 = max(0, j - kd)
-        for i in range(i0, j + 1):
-            s = B[j, kd + i - j]
-            for p in range(max(i0, i - kd), i):
-                s -= B[i, kd + p - i] * B[j, kd + p - j]
-            if i < j:
-                B[j, kd + i - j] = s / B[i, kd]
-            elif s > 0.0:
-                B[j, kd] = np.sqrt(s)
-            else:
-                return j + 1
-    return 0

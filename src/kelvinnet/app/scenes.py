@@ -16,12 +16,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import analysis
-from .loads import Cosine, OnOff, Step, Triangle
-from .network import Network, chain, device, lattice
-from .scene import Scene
-from .solve import solve
-from .spectrum import Prony
+from ..analysis import moduli as analysis
+from ..model.loads import Cosine, OnOff, Step, Triangle
+from ..model.network import Network, chain, device, lattice
+from ..model.scene import Scene
+from ..solve import solve
+from ..model.spectrum import Prony
 from .sweep import sweep
 
 __all__ = ["SCENES", "Params", "SceneResult", "SceneFileError", "ModulusTask",

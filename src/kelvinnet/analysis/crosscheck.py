@@ -23,10 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import check_finite_array, check_positive
-from .scene import Scene
-from .solution import SolverError
-from .solve import check_t_eval, solve
+from ..model.checks import check_finite_array, check_positive
+from ..model.scene import Scene
+from ..solution import SolverError
+from ..solve import check_t_eval, solve
 
 __all__ = ["CrossCheck", "crosscheck", "richardson", "observed_order", "main"]
 
@@ -108,7 +108,7 @@ class CrossCheck:
 
 def _default_t_eval(scene: Scene, dt: float, n_max: int = 101) -> np.ndarray:
     """Nodes of the coarsest uniform grid (shared by every halving), thinned."""
-    from .solvers.volterra import time_grid
+    from ..solvers.volterra import time_grid
     pieces = scene.load.pieces(scene.t_end)
     nodes = np.unique(np.concatenate(time_grid(pieces, dt)))
     stride = max(1, int(np.ceil(nodes.size / n_max)))
@@ -174,8 +174,8 @@ def crosscheck(scene: Scene, dts=(0.4, 0.2, 0.1), rtol: float = 1e-12, t_eval=No
 
 # -- command line ---------------------------------------------------------------------
 def _scene_from_args(args) -> Scene:
-    from . import loads, network
-    from .spectrum import Prony
+    from ..model import loads, network
+    from ..model.spectrum import Prony
     if args.net == "device":
         net = network.device()
     elif args.net == "chain":

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from ._checks import check_positive
+from .checks import check_positive
 
 __all__ = ["ElasticLaw", "Quadratic", "Fung", "Energy", "elastic_law", "E", "K"]
 

@@ -24,8 +24,8 @@ from typing import Callable
 import numpy as np
 import sympy as sp
 
-from .elastic import E, ElasticLaw
-from .strain import link_symbols, strain_expression
+from ..model.elastic import E, ElasticLaw
+from ..model.strain import link_symbols, strain_expression
 
 __all__ = ["LinkExpressions", "LinkKernels", "link_expressions", "link_kernels"]
 

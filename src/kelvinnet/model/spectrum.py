@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import check_finite_array, check_positive
+from .checks import check_finite_array, check_positive
 
 __all__ = ["Prony"]
 

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.optimize as so
 import scipy.special as ssp
 
-from ._checks import check_positive
+from .checks import check_positive
 from .spectrum import Prony
 
 __all__ = ["PronyKernel", "BoxSpectrum", "fit_prony", "check_kernel", "kernel_error"]

@@ -1,0 +1,5 @@
+import sys
+
+from .harness import bench_main
+
+sys.exit(bench_main())

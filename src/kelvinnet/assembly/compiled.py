@@ -1,0 +1,76 @@
+"""Compiled (numba) linear algebra on the per-link derivatives: the block elimination of
+the internal variables (Schur reduce/expand) and an in-place band Cholesky.
+
+Nothing here depends on the link law; the law-specific loops are printed from sympy in
+:mod:`kelvinnet.symbolic.loops`.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["schur_reduce", "schur_expand", "band_cholesky"]
+
+
+@numba.njit(cache=True)
+def schur_reduce(r, nf, N, inv_dq, f_dS, a, b, dim, y_of_dof, w, rhs):
+    """``w = D_q^-1 r_q`` and ``rhs = r_x - K_xq (sum_n w_n)`` (block elimination of Q);
+    ``inv_dq = 1 / (1 + cj tau_n)``."""
+    rhs[:] = r[:nf]
+    for k in range(a.shape[0]):
+        t = 0.0
+        for n in range(N):
+            w[k * N + n] = r[nf + k * N + n] * inv_dq[n]
+            t += w[k * N + n]
+        for i in range(dim):
+            j = y_of_dof[b[k] * dim + i]
+            if j >= 0:
+                rhs[j] -= f_dS[i, k] * t
+            j = y_of_dof[a[k] * dim + i]
+            if j >= 0:
+                rhs[j] += f_dS[i, k] * t
+
+
+@numba.njit(cache=True)
+def schur_expand(z_x, nf, N, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
+    """``out = [z_x, w - D_q^-1 K_qx z_x]`` with ``K_qx = -gamma_n dsigma_e/dx``;
+    ``gamma_inv_dq = gamma_n / (1 + cj tau_n)``."""
+    out[:nf] = z_x
+    for k in range(a.shape[0]):
+        c = 0.0
+        for i in range(dim):
+            j = y_of_dof[b[k] * dim + i]
+            if j >= 0:
+                c += sig_dd[i, k] * z_x[j]
+            j = y_of_dof[a[k] * dim + i]
+            if j >= 0:
+                c -= sig_dd[i, k] * z_x[j]
+        for n in range(N):
+            out[nf + k * N + n] = w[k * N + n] + c * gamma_inv_dq[n]
+
+
+@numba.njit(cache=True)
+def band_cholesky(B, kd):
+    """In-place Cholesky ``A = U^T U`` of a symmetric band matrix stored by rows of ``B``:
+    ``B[j, kd + i - j] = A[i, j]`` for ``j - kd <= i <= j`` (the transpose of LAPACK's
+    upper band storage, so ``B.T`` goes to ``dpbtrs`` as it is).  Returns 0, or the
+    1-based column at which ``A`` is not positive definite.
+
+    The same operations as LAPACK's ``dpbtrf`` in a different order; written here
+    because at half-bandwidths of a few dozen ``dpbtrf`` runs unblocked and took
+    twice as long (1.1 ms against 0.5 ms on the 20 x 20 lattice)."""
+    n = B.shape[0]
+    for j in range(n):
+        i0 = max(0, j - kd)
+        for i in range(i0, j + 1):
+            s = B[j, kd + i - j]
+            for p in range(max(i0, i - kd), i):
+                s -= B[i, kd + p - i] * B[j, kd + p - j]
+            if i < j:
+                B[j, kd + i - j] = s / B[i, kd]
+            elif s > 0.0:
+                B[j, kd] = np.sqrt(s)
+            else:
+                return j + 1
+    return 0
