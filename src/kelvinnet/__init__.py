@@ -11,7 +11,8 @@ from .model.kernels import BoxSpectrum, PronyKernel, fit_prony
 from .model.loads import Cosine, Load, OnOff, Step, Triangle
 from .model.network import Network, chain, device, lattice
 from .model.scene import Scene
-from .solution import Solution, SolverError
+from .errors import FailureReason, SolverError
+from .solution import Solution, SolveStats
 from .solve import METHODS, solve
 from .model.spectrum import Prony
 
@@ -19,7 +20,7 @@ __all__ = [
     "Prony", "ElasticLaw", "Quadratic", "Fung", "Energy",
     "Network", "device", "chain", "lattice",
     "Load", "Step", "OnOff", "Cosine", "Triangle",
-    "Scene", "solve", "METHODS", "Solution", "SolverError",
+    "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",
     "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",
 ]
 __version__ = "0.1.0"

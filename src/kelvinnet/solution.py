@@ -8,15 +8,55 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Solution", "SolverError"]
+from .errors import SolverError  # noqa: F401  (re-exported: it used to live here)
+
+__all__ = ["Solution", "SolveStats", "SolverError"]
 
 
-class SolverError(RuntimeError):
-    """A solver could not continue; the message names the time reached and the cause."""
+@dataclass(frozen=True)
+class SolveStats:
+    """Counters of one solve, with one meaning on every method.
 
-    def __init__(self, message: str, t: float):
-        super().__init__(message)
-        self.t = t
+    Attributes
+    ----------
+    method : str
+        The method and path that ran (``"ida/embedded"``, ``"volterra"``, ...).
+    unknowns : int
+        Size of the system the method integrates (the DAE on IDA, the free
+        displacements on Volterra, the internal variables on the reduced ODE).
+    steps : int
+        Time steps taken (accepted).
+    residual_evals : int
+        Evaluations of the residual (or right-hand side).
+    jacobian_evals : int
+        Evaluations of a Jacobian or tangent.
+    factorizations : int
+        Factorizations of a Newton or displacement matrix.
+    restarts : int
+        Restarts at load breakpoints.
+    wall_time : float
+        Seconds of wall time for the whole solve.
+    extra : dict
+        Per-method counters and choices (linear-solver path, fallbacks and why).
+    """
+
+    method: str
+    unknowns: int
+    steps: int = 0
+    residual_evals: int = 0
+    jacobian_evals: int = 0
+    factorizations: int = 0
+    restarts: int = 0
+    wall_time: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        """Every counter in one flat dict (``extra`` under its own keys), for JSON."""
+        out = {k: getattr(self, k) for k in ("method", "unknowns", "steps", "residual_evals",
+                                              "jacobian_evals", "factorizations", "restarts",
+                                              "wall_time")}
+        out["extra"] = dict(self.extra)
+        return out
 
 
 @dataclass(frozen=True, eq=False)
