@@ -285,7 +285,7 @@ def _scaling_point(kn, n: int, rtol: float) -> dict:
         wall = min(wall, time.perf_counter() - t0)
         if wall > 20.0:
             break
-    return {"n": n, "unknowns": sol.stats["unknowns"], "wall": wall, "steps": sol.stats["steps"],
+    return {"n": n, "unknowns": sol.stats.unknowns, "wall": wall, "steps": sol.stats.steps,
             "peak_rss": _peak_rss(), "baseline_rss": base}
 
 

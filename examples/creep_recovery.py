@@ -55,8 +55,8 @@ def main(argv=None) -> int:
         err = np.max(np.abs(sol.response - ref)) / np.max(np.abs(ref))
         what = "exact" if strain == "linear" else "IDA rtol=1e-12"
         print(f"{strain:7s} rtol=1e-8: wall {best:.3f} s (best of {args.repeats}), "
-              f"{sol.stats['steps']} steps, {sol.stats['residual_evals']} residuals, "
-              f"{sol.stats['factorizations']} factorizations, error vs {what} {err:.2e}; "
+              f"{sol.stats.steps} steps, {sol.stats.residual_evals} residuals, "
+              f"{sol.stats.factorizations} factorizations, error vs {what} {err:.2e}; "
               f"u(0+) = {sol.response[0]:.4e}, u(39.75) = {sol.response[159]:.4e}, "
               f"u(40+) = {sol.response[160]:.4e}")
         npz, csv = sol.save(args.out / f"creep_{strain}")

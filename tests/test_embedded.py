@@ -80,9 +80,9 @@ def test_embedded_driver_takes_the_scikit_sundae_drivers_steps(control, strain, 
     t_eval = np.linspace(0.0, 80.0, 161)
     a = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="embedded")
     b = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="schur")
-    assert a.stats["linsolver"] == "embedded" and b.stats["linsolver"] == "schur"
-    print("steps", a.stats["steps"], b.stats["steps"])
-    assert abs(a.stats["steps"] - b.stats["steps"]) <= 0.01 * b.stats["steps"]
+    assert a.stats.extra["linsolver"] == "embedded" and b.stats.extra["linsolver"] == "schur"
+    print("steps", a.stats.steps, b.stats.steps)
+    assert abs(a.stats.steps - b.stats.steps) <= 0.01 * b.stats.steps
     for name in ("response", "displacement", "strain", "stress"):
         x, y = getattr(a, name), getattr(b, name)
         assert np.max(np.abs(x - y)) <= 1e-8 * np.max(np.abs(y)), name

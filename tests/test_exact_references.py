@@ -493,17 +493,27 @@ def test_every_output_path_reports_breakpoints_exactly(linsolver, limit, monkeyp
 
 
 def test_output_paths_agree_on_every_field(monkeypatch):
-    """The two output paths run the same IDA steps: every field agrees to round-off."""
+    """The scikit-sundae driver's two output paths, all of a piece's outputs from one
+    solve() call and one step() call per output, run the same IDA steps: every field
+    agrees to round-off.  Each run is checked to have taken the path it is meant to."""
     import kelvinnet.solvers.ida as ida
     scene = kn.Scene(kn.lattice(4, 3), make_prony(LATTICE_SPEC), kn.OnOff(1e-3, 0.0, 2.0),
                      strain="green", t_end=4.0)
     t_eval = np.linspace(0.0, 4.0, 9)  # the breakpoint 2.0 is an output
+    choose = ida._bulk_outputs
     sols = []
     for limit in (0, 10**9):
         monkeypatch.setattr(ida, "BULK_OUTPUT_LIMIT", limit)
-        sols.append(kn.solve(scene, rtol=1e-9, t_eval=t_eval))
+        taken = []
+        monkeypatch.setattr(ida, "_bulk_outputs", lambda n, m: taken.append(choose(n, m))
+                            or taken[-1])
+        # "schur": the scikit-sundae driver (the embedded one has one output path)
+        sol = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="schur")
+        assert sol.stats.extra["linsolver"] == "schur"
+        assert taken == [limit > 0] * 2  # both pieces, on the path asked for
+        sols.append(sol)
     a, b = sols
-    assert a.stats["steps"] == b.stats["steps"]
+    assert a.stats.steps == b.stats.steps
     for name in ("response", "displacement", "strain", "stress"):
         x, y = getattr(a, name), getattr(b, name)
         assert np.max(np.abs(x - y)) <= 1e-12 * np.max(np.abs(y)), name
@@ -532,7 +542,7 @@ def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control
         linsolver = "embedded"
     sol = kn.solve(scene, rtol=1e-10, t_eval=t_eval, linsolver=linsolver)
     if linsolver == "embedded":
-        assert sol.stats["schur_factorization"] == factorization
+        assert sol.stats.extra["schur_factorization"] == factorization
     build = network_force_system if control == "force" else network_displacement_system
     system = build(*lattice_geometry(5, 4), **LATTICE_SPEC)
     ref = lti_piecewise_constant(*system, onoff_segments(amp, 0.0, 20.0), t_eval)

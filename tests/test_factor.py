@@ -112,5 +112,5 @@ def test_wide_band_spd_takes_the_sparse_ldlt_when_asked():
 def test_ida_reports_the_schur_factorization(strain):
     scene = kn.Scene(kn.lattice(9, 9), SPEC, kn.OnOff(0.02, 0.0, 1.0), strain=strain, t_end=2.0)
     sol = kn.solve(scene, "ida", rtol=1e-6, t_eval=[0.0, 1.0, 2.0])
-    assert sol.stats["linsolver"] == "embedded"
-    assert sol.stats["schur_factorization"] == "banded-cholesky"
+    assert sol.stats.extra["linsolver"] == "embedded"
+    assert sol.stats.extra["schur_factorization"] == "banded-cholesky"

@@ -113,7 +113,7 @@ def test_solver_failure_names_time_and_cause(linsolver):
 
 
 def test_step_counter_agrees_with_one_step_mode():
-    """``stats['steps']`` (counted from the residual's attempt times in normal mode)
+    """``stats.steps`` (counted from the residual's attempt times in normal mode)
     against an independent count: IDA driven step by step in one-step mode with tstop."""
     import warnings
 
@@ -121,7 +121,7 @@ def test_step_counter_agrees_with_one_step_mode():
 
     from kelvinnet.assembly import Assembly
     from kelvinnet.solvers.ida import _consistent_rates, _first_step
-    from kelvinnet.solvers.common import equilibrium
+    from kelvinnet.solvers.newton import equilibrium
 
     s = kn.Scene(kn.device(), PAPER, kn.Step(1.0), t_end=80.0)
     sol = kn.solve(s, rtol=1e-8, t_eval=np.linspace(0.0, 80.0, 9), linsolver="sparse")
@@ -147,8 +147,8 @@ def test_step_counter_agrees_with_one_step_mode():
         assert r.success
         steps, t = steps + 1, float(r.t)
     # normal mode may take one step past t_end and interpolate back
-    print(f"steps: counter {sol.stats['steps']}, one-step mode {steps}")
-    assert abs(sol.stats["steps"] - steps) <= 1, (sol.stats["steps"], steps)
+    print(f"steps: counter {sol.stats.steps}, one-step mode {steps}")
+    assert abs(sol.stats.steps - steps) <= 1, (sol.stats.steps, steps)
 
 
 def test_linsolver_choice_is_validated_and_recorded():
@@ -157,7 +157,7 @@ def test_linsolver_choice_is_validated_and_recorded():
     with pytest.raises(ValueError, match="option"):
         kn.solve(scene(), dt=0.1)  # dt belongs to fixed-step methods, not to IDA
     def chosen(**kw):
-        return kn.solve(scene(**kw), rtol=1e-6, t_eval=[0.0, 1.0]).stats["linsolver"]
+        return kn.solve(scene(**kw), rtol=1e-6, t_eval=[0.0, 1.0]).stats.extra["linsolver"]
 
     # affine load pieces: the embedded driver, whatever the size and link law
     assert chosen() == "embedded"

@@ -222,7 +222,7 @@ def test_geometric_grid_long_creep():
         s = kn.solve(sc, method="volterra", dt=dt, grid="geometric", ratio=r, t_eval=t)
         dts.append(dt)
         errs.append(rel_err(s.response, ref))
-        steps.append(s.stats["steps"])
+        steps.append(s.stats.steps)
         dt, r = refine_geometric(dt, r)
     p = slope(dts, errs)
     print(f"geometric: errors {np.array(errs)}, steps {steps}, order {p:.3f}")
@@ -335,9 +335,13 @@ def test_solution_fields_and_stats():
         a, b = getattr(s, field), getattr(ida, field)
         assert np.max(np.abs(a - b)) < 1e-3 * np.max(np.abs(b))
     st = s.stats
-    assert st["steps"] == 21 + 21  # per piece: its start (right limit) and 20 steps
-    assert st["newton_iterations"] >= st["steps"] - 1
-    assert st["restarts"] == 1 and st["factorizations"] > 0
+    assert isinstance(st, kn.SolveStats) and st.method == "volterra"
+    assert st.steps == 20 + 20  # per piece 20 panels; its start (the jump) is a restart
+    from kelvinnet.assembly import Assembly
+    assert st.unknowns == Assembly(sc).n_free  # the history integral leaves only x
+    assert st.extra["newton_iterations"] >= st.steps + 1  # a solve per node, jumps too
+    assert st.restarts == 1 and st.factorizations > 0
+    assert st.extra["dt"] == 0.4 and st.extra["grid"] == "uniform"
 
 
 def test_scaled_kernel_is_normalised():

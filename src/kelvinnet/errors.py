@@ -25,6 +25,7 @@ class FailureReason(str, Enum):
     SINGULAR = "singular"                    #: a singular tangent (mechanism, floating part)
     TOO_MUCH_ACCURACY = "too_much_accuracy"  #: the tolerances ask for more than doubles hold
     NON_FINITE = "non_finite"                #: a non-finite value appeared
+    MEMORY_LIMIT = "memory_limit"            #: refused before it started: too much memory
     INTERRUPTED = "interrupted"              #: stopped by the user (not raised as SolverError)
     OTHER = "integrator"                     #: any other integrator failure
 

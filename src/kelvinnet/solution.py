@@ -51,7 +51,7 @@ class SolveStats:
     extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
-        """Every counter in one flat dict (``extra`` under its own keys), for JSON."""
+        """Every counter in one dict (``extra`` as a dict under ``"extra"``), for JSON."""
         out = {k: getattr(self, k) for k in ("method", "unknowns", "steps", "residual_evals",
                                               "jacobian_evals", "factorizations", "restarts",
                                               "wall_time")}
@@ -75,9 +75,8 @@ class Solution:
         Link strain ``e`` and link stress ``s = sigma_e(e) - sum_n Q_n``.
     load : ndarray, shape (n_t,)
         The load value at each output time (right limit at a breakpoint).
-    stats : dict
-        Counters: ``steps``, ``residual_evals``, ``jacobian_evals``, ``restarts``,
-        ``wall_time`` (s), and solver-specific ones.
+    stats : SolveStats
+        Counters with one meaning on every method, per-method ones in ``stats.extra``.
     method : str
     """
 
@@ -87,7 +86,7 @@ class Solution:
     strain: np.ndarray
     stress: np.ndarray
     load: np.ndarray
-    stats: dict = field(default_factory=dict)
+    stats: SolveStats | None = None
     method: str = ""
     scene_summary: str = ""
 
@@ -106,7 +105,7 @@ class Solution:
         np.savez_compressed(tmp_npz, t=self.t, response=self.response, load=self.load,
                             displacement=self.displacement, strain=self.strain,
                             stress=self.stress, method=self.method,
-                            scene=self.scene_summary, stats=json.dumps(self.stats))
+                            scene=self.scene_summary, stats=json.dumps(self.stats.as_dict() if self.stats else {}))
         header = f"# kelvinnet {self.method}: {self.scene_summary}\nt,load,response"
         np.savetxt(tmp_csv, np.column_stack([self.t, self.load, self.response]),
                    delimiter=",", header=header, comments="", fmt="%.17g")
@@ -116,7 +115,8 @@ class Solution:
 
     @staticmethod
     def load_npz(path: str | Path) -> dict:
-        """Read back what :meth:`save` wrote (as a dict of arrays and ``stats``)."""
+        """Read back what :meth:`save` wrote (as a dict of arrays, ``stats`` as the dict of
+        :meth:`SolveStats.as_dict`)."""
         with np.load(Path(path), allow_pickle=False) as f:
             out = {k: f[k] for k in f.files}
         out["stats"] = json.loads(str(out["stats"]))

@@ -14,10 +14,38 @@ __all__ = ["solve", "METHODS", "register_method", "default_t_eval"]
 
 #: name -> callable(scene, t_eval, rtol, atol, **options) -> Solution
 METHODS: dict[str, Callable[..., Solution]] = {}
+#: name -> (the option names the method takes, whether rtol/atol apply to it)
+_OPTIONS: dict[str, tuple[tuple[str, ...], bool]] = {}
 
 
-def register_method(name: str, fn: Callable[..., Solution]) -> None:
+def register_method(name: str, fn: Callable[..., Solution], options: tuple[str, ...] = (),
+                    tolerances: bool = True) -> None:
+    """Make ``fn`` available as ``solve(..., method=name)``.
+
+    Parameters
+    ----------
+    name : str
+    fn : callable
+        ``fn(scene, t_eval, rtol, atol, **options) -> Solution``.
+    options : tuple of str
+        The option names it takes; :func:`solve` refuses any other.
+    tolerances : bool
+        ``False`` for a fixed-step method, which refuses an explicit ``atol``.
+    """
     METHODS[name] = fn
+    _OPTIONS[name] = (tuple(options), tolerances)
+
+
+def check_options(method: str, options: dict, atol: float | None) -> None:
+    """A ``ValueError`` naming an unknown or inapplicable option of ``method``."""
+    allowed, tolerances = _OPTIONS.get(method, ((), True))
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        takes = f"takes options {list(allowed)}" if allowed else "takes no options"
+        raise ValueError(f"method {method!r} {takes}, got unknown option(s) {unknown}")
+    if atol is not None and not tolerances:
+        raise ValueError(f"atol does not apply to method {method!r}: a fixed-step method, "
+                         "its accuracy is set by its step")
 
 
 def default_t_eval(scene: Scene, n: int = 401) -> np.ndarray:
@@ -57,7 +85,8 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
         Strictly increasing output times in ``[0, t_end]``; default 401 uniform times.
         An output at a load breakpoint reports the right limit (after the jump).
     **options
-        Method-specific options (``dt`` for ``"volterra"``), checked by the method.
+        Method-specific options (``dt`` for ``"volterra"``); an unknown or
+        inapplicable one is a ``ValueError`` naming it, on every method.
 
     Returns
     -------
@@ -78,63 +107,44 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
     if atol is not None:
         atol = check_positive("atol", atol)
     t = check_t_eval(scene, t_eval)
+    check_options(method, options, atol)
     return METHODS[method](scene, t, rtol, atol, **options)
 
 
-def _ida(scene, t_eval, rtol, atol, linsolver: str = "auto", **options):
-    if options:
-        raise ValueError(f"method 'ida' takes only the option linsolver, not {sorted(options)}")
+def _ida(scene, t_eval, rtol, atol, linsolver: str = "auto"):
     from .solvers.ida import LINSOLVERS, solve_ida
     if linsolver not in LINSOLVERS:
         raise ValueError(f"unknown linsolver {linsolver!r}; choose one of {list(LINSOLVERS)}")
     return solve_ida(scene, t_eval, rtol, atol, linsolver)
 
 
-register_method("ida", _ida)
-
-
 def _volterra(scene, t_eval, rtol, atol, dt=None, kernel=None, grid="uniform", ratio=None,
               newton_tol=1e-12, max_newton=50):
-    # A fixed-step method: accuracy is set by dt, so an explicit atol is an error
-    # rather than silently ignored (rtol always arrives with its default).
-    if atol is not None:
-        raise ValueError("atol does not apply to method 'volterra': accuracy is set by dt")
     from .solvers.volterra import solve_volterra
     return solve_volterra(scene, t_eval, dt, kernel=kernel, grid=grid, ratio=ratio,
                           newton_tol=newton_tol, max_newton=max_newton)
 
 
-register_method("volterra", _volterra)
-
-
-def _check_option_names(method: str, options: dict, allowed: tuple[str, ...]) -> None:
-    unknown = sorted(set(options) - set(allowed))
-    if unknown:
-        raise ValueError(f"method {method!r} takes options {list(allowed)}, got unknown {unknown}")
-
-
-def _recursion(scene, t_eval, rtol, atol, **options):
+def _recursion(scene, t_eval, rtol, atol, dt=None, grid=None, max_wall=None):
     """Fixed-step Simo-Hughes/FEBio exponential recursion (``dt=`` or ``grid=``,
-    optional ``max_wall=``); ``rtol``/``atol`` do not apply to a fixed-step method."""
-    _check_option_names("recursion", options, ("dt", "grid", "max_wall"))
-    from .solvers.recursion import check_options, solve_recursion
-    dt, grid, max_wall = check_options(scene, options.get("dt"), options.get("grid"),
-                                       options.get("max_wall"))
+    optional ``max_wall=``)."""
+    from .solvers.recursion import check_options as check, solve_recursion
+    dt, grid, max_wall = check(scene, dt, grid, max_wall)
     return solve_recursion(scene, t_eval, dt=dt, grid=grid, max_wall=max_wall)
 
 
-def _reduced(scene, t_eval, rtol, atol, **options):
+def _reduced(scene, t_eval, rtol, atol, integrator="RK45", max_wall=None):
     """scipy integrators on the reduced ODE in ``Q`` (``integrator=``, ``max_wall=``)."""
-    _check_option_names("reduced", options, ("integrator", "max_wall"))
     from .solvers.reduced import INTEGRATORS, solve_reduced
-    integrator = options.get("integrator", "RK45")
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choose one of {list(INTEGRATORS)}")
-    max_wall = options.get("max_wall")
     if max_wall is not None:
         max_wall = check_positive("max_wall", max_wall)
     return solve_reduced(scene, t_eval, rtol, atol, integrator=integrator, max_wall=max_wall)
 
 
-register_method("recursion", _recursion)
-register_method("reduced", _reduced)
+register_method("ida", _ida, ("linsolver",))
+register_method("volterra", _volterra,
+                ("dt", "kernel", "grid", "ratio", "newton_tol", "max_newton"), tolerances=False)
+register_method("recursion", _recursion, ("dt", "grid", "max_wall"), tolerances=False)
+register_method("reduced", _reduced, ("integrator", "max_wall"))

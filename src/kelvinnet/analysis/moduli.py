@@ -175,7 +175,7 @@ def measure_modulus(scene: Scene, method: str = "ida", rtol: float = 1e-10,
     sol = solve(scene, method=method, rtol=rtol, t_eval=t)
     E, residual = complex_modulus(scene, sol.t, sol.response)
     return ModulusResult(float(scene.load.omega), E.real, E.imag, residual,
-                         int(sol.stats.get("steps", 0)), float(sol.stats.get("wall_time", 0.0)))
+                         sol.stats.steps, sol.stats.wall_time)
 
 
 def last_cycle(t: np.ndarray, period: float, cycle: int | None = None) -> np.ndarray:

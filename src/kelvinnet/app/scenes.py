@@ -304,8 +304,8 @@ def run_creep(p: Params, t_on: float = 0.0, t_off: float = 40.0, t_end: float = 
         "static_compliance": c, "instantaneous_deformation": float(sol.response[0]),
         "deformation_before_unload": float(sol.response[i_off - 1]),
         "deformation_after_unload": float(sol.response[i_off]),
-        "final_deformation": float(sol.response[-1]), "steps": sol.stats.get("steps"),
-        "wall_time_s": sol.stats.get("wall_time"),
+        "final_deformation": float(sol.response[-1]), "steps": sol.stats.steps,
+        "wall_time_s": sol.stats.wall_time,
     })
     res.data.update(t_on=t_on, t_off=t_off)
     if p.amplitude is None:
@@ -360,7 +360,7 @@ def _hysteresis_numbers(res: SceneResult, scene: Scene, sol, p: Params) -> None:
         "period_s": period, "peak_force_per_node": scene.load.amplitude, "cycles": p.cycles,
         "energy_per_cycle": energy.tolist(), "loop_area": area.tolist(),
         "max_rel_diff_energy_vs_area": float(np.max(np.abs(area / energy - 1))),
-        "steps": sol.stats.get("steps"), "wall_time_s": sol.stats.get("wall_time"),
+        "steps": sol.stats.steps, "wall_time_s": sol.stats.wall_time,
     })
     res.notes.append(
         f"Triangle period {period:g} s (peak {scene.load.amplitude:.4g} per node; the paper "
@@ -598,8 +598,8 @@ def run_custom(cs: CustomScene) -> SceneResult:
                         "response_min": float(sol.response.min()),
                         "response_max": float(sol.response.max()),
                         "response_final": float(sol.response[-1]),
-                        "steps": sol.stats.get("steps"),
-                        "wall_time_s": sol.stats.get("wall_time")})
+                        "steps": sol.stats.steps,
+                        "wall_time_s": sol.stats.wall_time})
     res.data["control"] = cs.scene.control
     return res
 

@@ -1,96 +1,14 @@
-"""Pieces shared by the solvers: static equilibrium by Newton, tolerance scales,
-and the split of output times over load pieces."""
+"""Scales shared by the solvers: the instantaneous linear response to the load's peak,
+and the tolerance scales taken from it."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+
 from ..assembly import Assembly
-from ..model.loads import Piece
-from ..solution import SolverError
+from .newton import tangent_lu
 
-__all__ = ["equilibrium", "tolerance_scales", "outputs_per_piece", "NewtonStats"]
-
-
-@dataclass
-class NewtonStats:
-    solves: int = 0
-    iterations: int = 0
-    factorizations: int = 0
-
-
-def stiffness(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
-    """Tangent stiffness ``dR_x/dx`` (CSC) at ``(x, Q)``."""
-    return asm.displacement_matrix(asm.link_jacobian(np.concatenate([x, Q.reshape(-1)]), value))
-
-
-def tangent_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
-               stats: NewtonStats | None = None):
-    """LU of the tangent stiffness at ``(x, Q)``; for affine links the assembly's one
-    constant factorization (counted once, when it is made)."""
-    if asm.kernels.constant_stiffness:
-        made = "constant_tangent_lu" not in asm.__dict__
-        lu = asm.constant_tangent_lu
-    else:
-        made, lu = True, asm.factorize(stiffness(asm, x, Q, value))
-    if stats is not None and made:
-        stats.factorizations += 1
-    return lu
-
-
-def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: float,
-                stats: NewtonStats | None = None, max_iter: int = 50) -> np.ndarray:
-    """Solve ``R_x(x; Q, value) = 0`` for the free displacements by damped Newton.
-
-    Converged when the Newton update is below ``1e-13`` of the displacement scale
-    (after the residual has stopped falling), i.e. at round-off for the problem size.
-    Raises :class:`SolverError` naming ``t`` and the residual norm on failure.
-    """
-    x = np.array(x0, dtype=float)
-    R = asm.equilibrium_residual(x, Q, value)
-    norm = np.linalg.norm(R, np.inf)
-    # Absolute floors: the solution may be (near) zero, e.g. after a prescribed
-    # displacement is released, where a purely relative test can never be met.
-    x_ref = np.linalg.norm(x, np.inf)
-    r_ref = max(norm, abs(value) * np.linalg.norm(asm.force_vector, np.inf))
-    for it in range(1, max_iter + 1):
-        try:
-            lu = tangent_lu(asm, x, Q, value, stats)
-        except RuntimeError as exc:  # exactly singular tangent
-            raise SolverError(f"Newton at t={t:.6g}: singular tangent stiffness ({exc}); "
-                              f"residual norm {norm:.3e}", t) from None
-        if stats is not None:
-            stats.iterations += 1
-        dx = lu.solve(-R)
-        if not np.all(np.isfinite(dx)):
-            raise SolverError(f"Newton at t={t:.6g}: non-finite update; residual norm {norm:.3e}", t)
-        # At the round-off floor the residual cannot fall by the Armijo factor, so
-        # backtracking would shrink a converged step forever: accept it first.
-        if np.linalg.norm(dx, np.inf) <= 1e-13 * max(np.linalg.norm(x, np.inf), x_ref, 1e-300):
-            x = x + dx
-            break
-        lam = 1.0
-        while True:  # backtracking keeps large load jumps on nonlinear laws in range
-            x_new = x + lam * dx
-            R_new = asm.equilibrium_residual(x_new, Q, value)
-            norm_new = np.linalg.norm(R_new, np.inf)
-            if np.isfinite(norm_new) and (norm_new <= (1 - 1e-4 * lam) * norm or lam < 1e-3):
-                break
-            lam *= 0.5
-        if lam < 1e-3 and norm <= 1e-10 * r_ref:
-            # No descent left and the residual 1e10 below the load: the round-off floor
-            # of the link-force sums.  Converged as far as the arithmetic allows.
-            break
-        x, R, norm = x_new, R_new, norm_new
-        if norm <= 1e-15 * r_ref:
-            break
-    else:
-        raise SolverError(f"Newton at t={t:.6g} did not converge in {max_iter} iterations; "
-                          f"residual norm {norm:.3e}", t)
-    if stats is not None:
-        stats.solves += 1
-    return x
+__all__ = ["tolerance_scales", "linear_response"]
 
 
 def linear_response(asm: Assembly, value: float) -> np.ndarray:
@@ -116,14 +34,3 @@ def tolerance_scales(asm: Assembly) -> tuple[float, np.ndarray]:
     u_scale = float(np.max(np.abs(u))) or 1.0
     e_scale = float(np.max(np.abs(e))) or 1.0
     return u_scale, asm.gammas * asm.scene.spec.modulus * e_scale
-
-
-def outputs_per_piece(pieces: list[Piece], t_eval: np.ndarray) -> list[np.ndarray]:
-    """Indices of ``t_eval`` owned by each piece: ``start <= t < stop``, the last
-    piece also owning ``t_end``.  An output at a breakpoint reports the right limit."""
-    owned = []
-    for i, p in enumerate(pieces):
-        last = i == len(pieces) - 1
-        mask = (t_eval >= p.start) & ((t_eval <= p.stop) if last else (t_eval < p.stop))
-        owned.append(np.flatnonzero(mask))
-    return owned

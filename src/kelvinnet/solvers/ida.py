@@ -27,12 +27,14 @@ import warnings
 import sksundae as sun
 
 from ..assembly import Assembly
+from ..errors import FailureReason, SolverError
 from ..model.loads import Piece
 from ..model.scene import Scene
-from ..assembly.memory import output_array
-from ..solution import Solution, SolverError
+from ..solution import Solution
+from .common import tolerance_scales
+from .driver import Driver, Method, Span
+from .newton import NewtonCounts, equilibrium, tangent_lu
 from .schur import SchurPreconditioner
-from .common import NewtonStats, equilibrium, outputs_per_piece, tangent_lu, tolerance_scales
 from .sundials.embedded import EmbeddedIDA, IDAFailure, NotPositiveDefinite, embedded_unavailable
 
 __all__ = ["solve_ida"]
@@ -44,7 +46,7 @@ MAX_NUM_STEPS = 50_000  # IDA's limit on steps between two outputs, on both driv
 class _PieceClock:
     """The load piece being integrated; IDA's time is local, ``t - piece.start``."""
 
-    def __init__(self, piece: Piece) -> None:
+    def __init__(self, piece: Piece | None = None) -> None:
         self.piece = piece
 
     def value(self, t_local: float) -> float:
@@ -155,6 +157,28 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
 BULK_OUTPUT_LIMIT = 1_000_000
 
 
+def _bulk_outputs(n_times: int, n_y: int) -> bool:
+    """All of a piece's outputs from one ``solve()`` call (else one ``step()`` each)."""
+    return n_times * n_y <= BULK_OUTPUT_LIMIT
+
+#: IDA's return flags (SUNDIALS' ida.h) by value, and the reason each one means.
+_FLAG_NAMES = {-1: "IDA_TOO_MUCH_WORK", -2: "IDA_TOO_MUCH_ACC", -3: "IDA_ERR_FAIL",
+               -4: "IDA_CONV_FAIL", -5: "IDA_LINIT_FAIL", -6: "IDA_LSETUP_FAIL",
+               -7: "IDA_LSOLVE_FAIL", -8: "IDA_RES_FAIL", -9: "IDA_REP_RES_ERR",
+               -12: "IDA_FIRST_RES_FAIL", -13: "IDA_LINESEARCH_FAIL", -14: "IDA_NO_RECOVERY",
+               -17: "IDA_NLS_FAIL"}
+_REASONS = {"IDA_TOO_MUCH_WORK": FailureReason.STEP_LIMIT,
+            "IDA_TOO_MUCH_ACC": FailureReason.TOO_MUCH_ACCURACY,
+            "IDA_ERR_FAIL": FailureReason.ERROR_TEST,
+            "IDA_CONV_FAIL": FailureReason.NEWTON, "IDA_NLS_FAIL": FailureReason.NEWTON,
+            "IDA_RES_FAIL": FailureReason.NON_FINITE, "IDA_REP_RES_ERR": FailureReason.NON_FINITE}
+
+
+def failure_reason(flag_name: str) -> FailureReason:
+    """The :class:`FailureReason` of an IDA return flag (by its SUNDIALS name)."""
+    return _REASONS.get(flag_name, FailureReason.OTHER)
+
+
 def _integrate_piece(solver: sun.ida.IDA, y0: np.ndarray, yp0: np.ndarray,
                      times: np.ndarray, targets: np.ndarray, piece: Piece,
                      keep) -> tuple[np.ndarray, int, int]:
@@ -175,14 +199,15 @@ def _integrate_piece(solver: sun.ida.IDA, y0: np.ndarray, yp0: np.ndarray,
             raise SolverError(
                 f"IDA stalled at t={t_stall:.9g} (piece {t0:g}..{t1:g}): the step size "
                 "fell below the resolution of t; the tangent stiffness is probably "
-                "singular there (a limit point or loss of stability)", t_stall) from None
+                "singular there (a limit point or loss of stability)", t_stall,
+                FailureReason.STALL) from None
         if not r.success:
             t_fail = t0 + float(np.max(r.t, initial=0.0))
             raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
-                              f"{r.message}", t_fail)
+                              f"{r.message}", t_fail, failure_reason(_FLAG_NAMES.get(r.status, "")))
         return r
 
-    if times.size * y0.size <= BULK_OUTPUT_LIMIT:
+    if _bulk_outputs(times.size, y0.size):
         # solve() needs three or more times to stay in normal mode.
         pad = times.size < 2
         tspan = np.concatenate([[0.0], [0.5 * times[-1]] if pad else [], times])
@@ -269,9 +294,50 @@ def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner) -> tuple[dict
             "jactimes": sun.ida.IDAJacTimes(None, jtimes)}, pre
 
 
+
+def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
+    """IDA's absolute tolerance per unknown: ``atol``, or ``rtol`` times the scene's
+    own magnitudes (displacements and each arm's ``Q`` separately)."""
+    if atol is not None:
+        return np.full(asm.n_y, float(atol))
+    u_scale, q_scale = tolerance_scales(asm)
+    return np.concatenate([np.full(asm.n_free, rtol * u_scale),
+                           np.tile(rtol * q_scale, asm.n_links)])
+
+
+def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: float,
+             atol: np.ndarray, counts: NewtonCounts):
+    """The consistent state at a piece's start: ``Q`` carried over, ``x(t+)`` by Newton,
+    ``y'`` from the equations, and the first step; returns ``(x, y0, yp0, h0)``."""
+    t0 = piece.start
+    x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, counts)
+    y0 = np.concatenate([x, Q.reshape(-1)])
+    yp0 = _consistent_rates(asm, x, Q, piece, t0)
+    return x, y0, yp0, _first_step(asm, y0, yp0, piece, rtol, atol)
+
+
+def _choose_path(asm: Assembly, linsolver: str, pieces) -> tuple[str, SchurPreconditioner | None,
+                                                                    str | None]:
+    """The linear-solver path to try first, its preconditioner (built once), and under
+    ``"auto"`` why the embedded driver cannot run (``None`` when it can)."""
+    if linsolver not in ("auto", "embedded"):
+        return linsolver, None, None
+    pre = SchurPreconditioner(asm)
+    why_not = embedded_unavailable(asm, pre, pieces)
+    if why_not is None:
+        return "embedded", pre, None
+    if linsolver == "embedded":
+        raise ValueError(f"linsolver 'embedded' cannot run this scene: {why_not}")
+    return _auto_fallback(asm), pre, why_not
+
+
+def _auto_fallback(asm: Assembly) -> str:
+    return "schur" if asm.n_free >= _AUTO_SCHUR_MIN_FREE else "sparse"
+
+
 def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
               linsolver: str = "auto") -> Solution:
-    """Integrate ``scene`` with IDA (sparse SuperLU_MT, analytic sparse Jacobian).
+    """Integrate ``scene`` with IDA, one load piece at a time (:class:`~.driver.Driver`).
 
     Parameters
     ----------
@@ -283,54 +349,65 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     atol : float or None
         Absolute tolerance; ``None`` scales ``rtol`` by the instantaneous linear
         response to the load's peak (displacements and each arm's ``Q`` separately).
-    linsolver : {"auto", "schur", "sparse"}
-        ``"auto"`` (default): ``"schur"`` when there are at least 64 free
-        displacements, ``"sparse"`` below (``stats["linsolver"]`` says which ran).
-        ``"schur"``: GMRES preconditioned by the exact block elimination of
-        ``Q`` (:mod:`kelvinnet.solvers.schur`), factorizing only the displacement
-        system.  ``"sparse"``: SuperLU_MT on the whole system with the analytic CSC
-        Jacobian.
+    linsolver : {"auto", "embedded", "schur", "sparse"}
+        ``"embedded"``: the compiled-callback driver (:mod:`.sundials.embedded`).
+        ``"schur"``: GMRES preconditioned by the exact block elimination of ``Q``
+        (:mod:`kelvinnet.solvers.schur`), factorizing only the displacement system.
+        ``"sparse"``: SuperLU_MT on the whole system with the analytic CSC Jacobian.
+        ``"auto"`` (default): the embedded driver where it can run, else ``"schur"``
+        from 64 free displacements and ``"sparse"`` below; ``stats.extra["linsolver"]``
+        says which ran and ``stats.extra["embedded_unavailable"]`` or
+        ``stats.extra["embedded_retry"]`` why not the embedded one.
     """
     wall0 = time.perf_counter()
     asm = Assembly(scene)
+    drv = Driver(asm, t_eval, wall0)
     if asm.N == 0:
-        return _solve_static(asm, t_eval, wall0)
-    pieces = scene.load.pieces(scene.t_end)
-    owned = outputs_per_piece(pieces, t_eval)
-    if atol is None:
-        u_scale, q_scale = tolerance_scales(asm)
-        atol_vec = np.concatenate([np.full(asm.n_free, rtol * u_scale),
-                                   np.tile(rtol * q_scale, asm.n_links)])
-    else:
-        atol_vec = np.full(asm.n_y, float(atol))
+        return drv.run(_Static())
+    atol_vec = _atol_vector(asm, rtol, atol)
+    path, pre, why_not = _choose_path(asm, linsolver, drv.pieces)
+    extra = {} if why_not is None else {"embedded_unavailable": why_not}
+    if path == "embedded":
+        try:
+            return drv.run(_Embedded(pre, rtol, atol_vec))
+        except _NotPositiveDefinite as exc:
+            if linsolver == "embedded":
+                raise
+            # "auto": the Krylov path factorizes it by SuperLU; a fresh run, recorded
+            extra["embedded_retry"] = str(exc)
+            path, drv = _auto_fallback(asm), Driver(asm, t_eval, wall0)
+    return drv.run(_ScikitIDA(asm, path, pre, rtol, atol_vec, extra))
 
-    current = _PieceClock(pieces[0])
-    counter = _StepCounter()
-    retry = None
 
-    def resfn(t, y, yp, res):
-        counter.see(t)
-        asm.residual(y, yp, current.value(t), res)
+class _ScikitIDA(Method):
+    """IDA through scikit-sundae: one solver per piece, outputs from its interpolant."""
 
-    if linsolver in ("auto", "embedded"):
-        pre = SchurPreconditioner(asm)
-        why_not = embedded_unavailable(asm, pre, pieces)
-        if linsolver == "embedded" and why_not is not None:
-            raise ValueError(f"linsolver 'embedded' cannot run this scene: {why_not}")
-        if why_not is None:
-            try:
-                return _solve_embedded(asm, pre, pieces, owned, t_eval, rtol, atol_vec, wall0)
-            except _NotPositiveDefinite as exc:
-                if linsolver == "embedded":
-                    raise
-                retry = str(exc)  # "auto": the Krylov path factorizes it by SuperLU
-    else:
-        pre = None
-    if linsolver == "auto":
-        linsolver = "schur" if asm.n_free >= _AUTO_SCHUR_MIN_FREE else "sparse"
-    options, pre = _linear_solver_options(asm, linsolver, current, pre)
+    name = "ida"
 
-    def make_solver(first_step: float) -> sun.ida.IDA:
+    def __init__(self, asm: Assembly, linsolver: str, pre: SchurPreconditioner | None,
+                 rtol: float, atol: np.ndarray, extra: dict) -> None:
+        self.linsolver, self.rtol, self.atol = linsolver, rtol, atol
+        self.label = f"ida/{linsolver}"
+        self.extra = extra
+        self.current = _PieceClock()
+        self.counter = _StepCounter()
+        self.options, self.pre = _linear_solver_options(asm, linsolver, self.current, pre)
+        self.newton = NewtonCounts()
+        self.nfev = self.njev = 0
+
+    def begin(self, drv: Driver) -> None:
+        asm = drv.asm
+        counter, current_value = self.counter, self.current.value
+
+        def resfn(t, y, yp, res):
+            counter.see(t)
+            asm.residual(y, yp, current_value(t), res)
+
+        self.resfn = resfn
+        self.x = np.zeros(asm.n_free)
+        self.Q = np.zeros((asm.n_links, asm.N))
+
+    def _make_solver(self, drv: Driver, first_step: float) -> sun.ida.IDA:
         # One solver per piece: scikit-sundae applies first_step only when a solver
         # is set up, and each piece needs its own (construction costs about 1 ms).
         with warnings.catch_warnings():
@@ -338,66 +415,45 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
             # when jacfn is given; that is the intent here.
             warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
             return sun.ida.IDA(
-                resfn, rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
-                max_num_steps=MAX_NUM_STEPS, first_step=first_step, **options,
+                self.resfn, rtol=self.rtol, atol=self.atol,
+                algebraic_idx=drv.asm.algebraic_idx.tolist(), max_num_steps=MAX_NUM_STEPS,
+                first_step=first_step, **self.options,
             )
-    # What the fields depend on, per output: free displacements and arm sums (on the
-    # 100 x 100 lattice a quarter of the state; see BULK_OUTPUT_LIMIT).
-    X = output_array((t_eval.size, asm.n_free))
-    S = output_array((t_eval.size, asm.n_links))
 
-    def keep(rows, Y: np.ndarray) -> None:
-        X[rows] = Y[..., : asm.n_free]
-        S[rows] = asm.arm_sum(Y[..., asm.n_free:].reshape(*Y.shape[:-1], asm.n_links, asm.N))
-
-    values = np.empty(t_eval.size)
-    newton = NewtonStats()
-    nfev = njev = 0
-    x = np.zeros(asm.n_free)
-    Q = np.zeros((asm.n_links, asm.N))
-    for piece, idx in zip(pieces, owned):
-        current.piece = piece
-        t0, t1 = piece.start, piece.stop
-        x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, newton)
-        y0 = np.concatenate([x, Q.reshape(-1)])
-        yp0 = _consistent_rates(asm, x, Q, piece, t0)
-        solver = make_solver(_first_step(asm, y0, yp0, piece, rtol, atol_vec))
+    def advance(self, drv: Driver, span: Span) -> None:
+        asm = drv.asm
+        self.current.piece = span.piece
+        self.x, y0, yp0, h0 = _restart(asm, self.x, self.Q, span.piece, self.rtol, self.atol,
+                                       self.newton)
+        solver = self._make_solver(drv, h0)
         # Each piece runs on its own clock (t - t0): after a breakpoint at 1e7 s the
         # first steps of a 1e-6 s relaxation time are far below the resolution of t.
-        # Integrated to its end whether or not that is an output of this piece (the
-        # last piece's end is; an inner breakpoint belongs to the next piece).
-        keep(idx[t_eval[idx] == t0], y0)
-        inner = idx[(t_eval[idx] > t0) & (t_eval[idx] < t1)]
-        times = np.append(t_eval[inner] - t0, t1 - t0)
-        targets = np.concatenate([inner, idx[t_eval[idx] == t1]])
+        drv.keep_state(span.at_start, y0)
+        times, targets = span.local_times(drv.t_eval)
+        self.counter.start(0.0)
+        y_end, nfev, njev = _integrate_piece(solver, y0, yp0, times, targets, span.piece,
+                                             drv.keep_state)
+        self.counter.finish()
+        self.nfev += nfev
+        self.njev += njev
+        self.x, self.Q = y_end[: asm.n_free], y_end[asm.n_free:].reshape(asm.n_links, asm.N)
 
-        counter.start(0.0)
-        y_end, piece_nfev, piece_njev = _integrate_piece(solver, y0, yp0, times, targets,
-                                                         piece, keep)
-        counter.finish()
-        nfev += piece_nfev
-        njev += piece_njev
-        values[idx] = piece.value(t_eval[idx])
-        x, Q = y_end[: asm.n_free], y_end[asm.n_free:].reshape(asm.n_links, asm.N)
-    steps = counter.accepted
-    fields = asm.fields_of(X, S, values)
-    stats = {
-        "steps": steps, "residual_evals": nfev, "jacobian_evals": njev,
-        "restarts": len(pieces) - 1, "newton_iterations": newton.iterations,
-        "linsolver": linsolver,
-        "factorizations": (pre.factorizations if pre else njev) + newton.factorizations,
-        "preconditioner_setups": pre.setups if pre else 0,
-        "krylov_identity_products": getattr(pre, "identity_products", 0),
-        **({"embedded_retry": retry} if retry else {}),
-        "unknowns": asm.n_y,
-        "wall_time": time.perf_counter() - wall0,
-    }
-    if linsolver == "sparse":  # the full pattern exists only on that path
-        stats["jacobian_nnz"] = asm.nnz
-    elif getattr(pre, "lu", None) is not None:  # banded Cholesky or SuperLU (factor.py)
-        stats["schur_factorization"] = pre.lu.kind
-    return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
-                    scene_summary=scene.summary(), **fields)
+    def finish(self, drv: Driver) -> None:
+        pre, newton, c = self.pre, self.newton, drv.tally
+        c.steps = self.counter.accepted
+        c.residual_evals = self.nfev
+        # Each non-affine preconditioner setup evaluates the link Jacobian.
+        evaluating = pre.setups if pre is not None and not pre.exact_for_any_cj else 0
+        c.jacobian_evals = self.njev + evaluating + newton.factorizations
+        c.factorizations = (pre.factorizations if pre else self.njev) + newton.factorizations
+        c.extra.update(self.extra, linsolver=self.linsolver,
+                       restart_newton_iterations=newton.iterations,
+                       preconditioner_setups=pre.setups if pre else 0,
+                       krylov_identity_products=getattr(pre, "identity_products", 0))
+        if self.linsolver == "sparse":  # the full pattern exists only on that path
+            c.extra["jacobian_nnz"] = drv.asm.nnz
+        elif getattr(pre, "lu", None) is not None:  # banded Cholesky or SuperLU (factor.py)
+            c.extra["schur_factorization"] = pre.lu.kind
 
 
 class _NotPositiveDefinite(SolverError):
@@ -405,80 +461,89 @@ class _NotPositiveDefinite(SolverError):
     factorize; "auto" reruns the scene on the Krylov path (recorded in the stats)."""
 
 
-def _solve_embedded(asm: Assembly, pre: SchurPreconditioner, pieces, owned,
-                    t_eval: np.ndarray, rtol: float, atol_vec: np.ndarray,
-                    wall0: float) -> Solution:
-    """:func:`solve_ida` on the embedded driver (:mod:`kelvinnet.solvers.embedded`):
-    the same pieces, consistent states and first steps; IDA's own counters."""
-    scene = asm.scene
-    X = output_array((t_eval.size, asm.n_free))
-    S = output_array((t_eval.size, asm.n_links))
-    values = np.empty(t_eval.size)
-    newton = NewtonStats()
-    totals: dict[str, int] = {}
-    x = np.zeros(asm.n_free)
-    Q = np.zeros((asm.n_links, asm.N))
-    with EmbeddedIDA(asm, pre, rtol, atol_vec, max_num_steps=MAX_NUM_STEPS) as ida:
-        for piece, idx in zip(pieces, owned):
-            t0, t1 = piece.start, piece.stop
-            x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, newton)
-            y0 = np.concatenate([x, Q.reshape(-1)])
-            yp0 = _consistent_rates(asm, x, Q, piece, t0)
-            first = _first_step(asm, y0, yp0, piece, rtol, atol_vec)
-            at_start = idx[t_eval[idx] == t0]
-            X[at_start], S[at_start] = x, asm.arm_sum(Q)
-            inner = idx[(t_eval[idx] > t0) & (t_eval[idx] < t1)]
-            times = np.append(t_eval[inner] - t0, t1 - t0)
-            targets = np.concatenate([inner, idx[t_eval[idx] == t1]])
+class _Embedded(Method):
+    """IDA on the embedded driver (:mod:`kelvinnet.solvers.sundials.embedded`): the same
+    pieces, consistent states and first steps as :class:`_ScikitIDA`; IDA's own
+    counters.  Python runs once per piece."""
 
-            load0, slope = piece.affine
-            try:
-                counts = ida.run_piece(y0, yp0, first, times, load0, slope, X, S, targets)
-            except IDAFailure as exc:
-                t_fail = t0 + exc.t_local
-                raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
-                                  f"{exc.flag_name}", t_fail) from None
-            except NotPositiveDefinite as exc:
-                t_fail = t0 + exc.t_local
-                raise _NotPositiveDefinite(
-                    f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): the displacement "
-                    "system is no longer positive definite (a limit point or loss of "
-                    "stability), which the embedded driver's banded Cholesky cannot "
-                    "factorize; linsolver='schur' factorizes it by SuperLU", t_fail) from None
-            for k, v in counts.items():
-                totals[k] = totals.get(k, 0) + v
-            values[idx] = piece.value(t_eval[idx])
-            x = ida.y[: asm.n_free].copy()
-            Q = ida.y[asm.n_free:].reshape(asm.n_links, asm.N).copy()
-    fields = asm.fields_of(X, S, values)
-    affine = pre.exact_for_any_cj
-    setups = pre.factorizations if affine else totals["preconditioner_setups"]
-    stats = {**totals, "restarts": len(pieces) - 1, "jacobian_evals": 0,
-             "newton_iterations": totals["newton_iterations"] + newton.iterations,
-             "linsolver": "embedded", "factorizations": setups + newton.factorizations,
-             "unknowns": asm.n_y,
-             "schur_factorization": pre.lu.kind if affine else "banded-cholesky",
-             "wall_time": time.perf_counter() - wall0}
-    return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
-                    scene_summary=scene.summary(), **fields)
+    name, label = "ida", "ida/embedded"
+
+    def __init__(self, pre: SchurPreconditioner, rtol: float, atol: np.ndarray) -> None:
+        self.pre, self.rtol, self.atol = pre, rtol, atol
+        self.newton = NewtonCounts()
+        self.totals: dict[str, int] = {}
+        self.ida = None
+
+    def begin(self, drv: Driver) -> None:
+        asm = drv.asm
+        self.ida = EmbeddedIDA(asm, self.pre, self.rtol, self.atol, max_num_steps=MAX_NUM_STEPS)
+        self.x = np.zeros(asm.n_free)
+        self.Q = np.zeros((asm.n_links, asm.N))
+
+    def advance(self, drv: Driver, span: Span) -> None:
+        asm, ida = drv.asm, self.ida
+        t0, t1 = span.start, span.stop
+        self.x, y0, yp0, h0 = _restart(asm, self.x, self.Q, span.piece, self.rtol, self.atol,
+                                       self.newton)
+        drv.keep(span.at_start, self.x, asm.arm_sum(self.Q))
+        times, targets = span.local_times(drv.t_eval)
+        load0, slope = span.piece.affine
+        try:
+            counts = ida.run_piece(y0, yp0, h0, times, load0, slope, drv.X, drv.S, targets)
+        except IDAFailure as exc:
+            t_fail = t0 + exc.t_local
+            raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
+                              f"{exc.flag_name}", t_fail, failure_reason(exc.flag_name)) from None
+        except NotPositiveDefinite as exc:
+            t_fail = t0 + exc.t_local
+            raise _NotPositiveDefinite(
+                f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): the displacement "
+                "system is no longer positive definite (a limit point or loss of "
+                "stability), which the embedded driver's banded Cholesky cannot "
+                "factorize; linsolver='schur' factorizes it by SuperLU", t_fail,
+                FailureReason.NOT_POSITIVE_DEFINITE) from None
+        for k, v in counts.items():
+            self.totals[k] = self.totals.get(k, 0) + v
+        self.x = ida.y[: asm.n_free].copy()
+        self.Q = ida.y[asm.n_free:].reshape(asm.n_links, asm.N).copy()
+
+    def close(self) -> None:
+        if self.ida is not None:
+            self.ida.close()
+            self.ida = None
+
+    def finish(self, drv: Driver) -> None:
+        pre, newton, c, totals = self.pre, self.newton, drv.tally, dict(self.totals)
+        affine = pre.exact_for_any_cj
+        setups = totals.pop("preconditioner_setups", 0)
+        c.steps = totals.pop("steps", 0)
+        c.residual_evals = totals.pop("residual_evals", 0)
+        # Non-affine links: each preconditioner setup evaluates the link Jacobian.
+        c.jacobian_evals = (0 if affine else setups) + newton.factorizations
+        c.factorizations = (pre.factorizations if affine else setups) + newton.factorizations
+        c.extra.update(totals, linsolver="embedded", preconditioner_setups=setups,
+                       restart_newton_iterations=newton.iterations,
+                       schur_factorization=pre.lu.kind if affine else "banded-cholesky")
 
 
-def _solve_static(asm: Assembly, t_eval: np.ndarray, wall0: float) -> Solution:
+class _Static(Method):
     """A purely elastic scene has no memory: equilibrium at each output time."""
-    scene = asm.scene
-    pieces = scene.load.pieces(scene.t_end)
-    newton = NewtonStats()
-    Y = output_array((t_eval.size, asm.n_y))
-    values = np.empty(t_eval.size)
-    x = np.zeros(asm.n_free)
-    Q = np.zeros((asm.n_links, 0))
-    for piece, idx in zip(pieces, outputs_per_piece(pieces, t_eval)):
-        for k in idx:
-            values[k] = piece.value(t_eval[k])
-            x = equilibrium(asm, x, Q, values[k], float(t_eval[k]), newton)
-            Y[k] = x
-    stats = {"steps": 0, "residual_evals": 0, "jacobian_evals": newton.factorizations,
-             "restarts": 0, "newton_iterations": newton.iterations, "unknowns": asm.n_y,
-             "static": True, "wall_time": time.perf_counter() - wall0}
-    return Solution(t=t_eval.copy(), load=values, stats=stats, method="ida",
-                    scene_summary=scene.summary(), **asm.fields(Y, values))
+
+    name, label = "ida", "ida/static"
+
+    def begin(self, drv: Driver) -> None:
+        self.newton = NewtonCounts()
+        self.x = np.zeros(drv.asm.n_free)
+
+    def advance(self, drv: Driver, span: Span) -> None:
+        asm, Q = drv.asm, np.zeros((drv.asm.n_links, 0))
+        for k in span.index:
+            t = float(drv.t_eval[k])
+            self.x = equilibrium(asm, self.x, Q, float(span.piece.value(t)), t, self.newton)
+            drv.keep(k, self.x, 0.0)
+
+    def finish(self, drv: Driver) -> None:
+        c, newton = drv.tally, self.newton
+        c.residual_evals = newton.residual_evals
+        c.jacobian_evals = c.factorizations = newton.factorizations
+        c.extra.update(newton_iterations=newton.iterations, static=True)

@@ -1,37 +1,168 @@
-"""Modified Newton for the nodal equilibrium, shared by the benchmark peers.
+"""Newton solvers for the nodal equilibrium ``R_x(x; Q, value) = 0``.
 
-FE codes (FEBio, Abaqus) keep a factorized tangent across iterations and steps and
-refactor only when the iteration stops contracting: that is the per-step cost model
-of the fixed-step recursion, and it keeps the inner solve of the reduced ODE cheap.
+One damped Newton (:func:`damped_newton`: a full Newton step from a fresh tangent,
+then Armijo backtracking, which keeps large load jumps on stiffening laws in range)
+serves the consistent restart of IDA at every breakpoint (:func:`equilibrium`) and
+each step of the Volterra reference; its counters are one :class:`NewtonCounts`.
 
-The equilibrium solved is ``R_x(x; S, value) = 0`` with a per-link internal stress
-sum ``S`` (passed as an ``(n_links, 1)`` array, since the kernels only see sums).
-When the kernels have constant stiffness the residual is affine in ``x`` and one
-solve with the (once factorized) tangent is exact.
+The peers use :class:`ModifiedNewton` instead: FE codes (FEBio, Abaqus) keep a
+factorized tangent across iterations and steps and refactor only when the iteration
+stops contracting, which is the per-step cost model of the fixed-step recursion and
+keeps the inner solve of the reduced ODE cheap.  When the kernels have constant
+stiffness the residual is affine in ``x`` and one solve with the once-factorized
+tangent is exact.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from ..assembly import Assembly
-from ..solution import SolverError
-from .common import tangent_lu
+from ..errors import FailureReason, SolverError
 
-__all__ = ["ModifiedNewton", "NewtonCounters"]
+__all__ = ["NewtonCounts", "damped_newton", "equilibrium", "tangent_lu", "ModifiedNewton"]
 
 
 @dataclass
-class NewtonCounters:
-    residual_evals: int = 0
+class NewtonCounts:
+    """What the Newton solves of one run did."""
+
+    solves: int = 0
     iterations: int = 0
+    max_iterations: int = 0  #: most iterations one solve took
     factorizations: int = 0
+    residual_evals: int = 0
+
+
+def stiffness(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
+    """Tangent stiffness ``dR_x/dx`` (CSC) at ``(x, Q)``."""
+    return asm.displacement_matrix(asm.link_jacobian(np.concatenate([x, Q.reshape(-1)]), value))
+
+
+def tangent_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
+               counts: NewtonCounts | None = None):
+    """LU of the tangent stiffness at ``(x, Q)``; for affine links the assembly's one
+    constant factorization (counted once, when it is made)."""
+    if asm.kernels.constant_stiffness:
+        made = "constant_tangent_lu" not in asm.__dict__
+        lu = asm.constant_tangent_lu
+    else:
+        made, lu = True, asm.factorize(stiffness(asm, x, Q, value))
+    if counts is not None and made:
+        counts.factorizations += 1
+    return lu
+
+
+def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable, x0: np.ndarray,
+                  t: float, *, tol: float, scale: float, r_ref: float, counts: NewtonCounts,
+                  max_iter: int, who: str = "Newton") -> np.ndarray:
+    """Solve ``residual(x) = 0`` by Newton with backtracking.
+
+    Parameters
+    ----------
+    residual : callable
+        ``x -> R(x)``.
+    factor : callable
+        ``x -> lu`` with ``lu.solve(b)``: the tangent at ``x``; a ``RuntimeError`` means
+        it is exactly singular.
+    x0 : ndarray
+        Initial guess.
+    t : float
+        Model time, for the error message.
+    tol : float
+        Converged when the update is below ``tol * max(|x|, scale)``.
+    scale : float
+        Displacement floor of that test: the solution may be (near) zero, e.g. after
+        a prescribed displacement is released, where a purely relative test fails.
+    r_ref : float
+        Residual scale (the load's): the residual ``1e-15`` below ``max(|R(x0)|,
+        r_ref)`` is converged, and so is one ``1e-10`` below it with no descent left
+        (the round-off floor of the link-force sums).
+    counts : NewtonCounts
+    max_iter : int
+    who : str
+        Names the solver in error messages.
+
+    Raises
+    ------
+    SolverError
+        Singular tangent, non-finite update, or no convergence (``reason`` says which).
+    """
+    x = np.array(x0, dtype=float)
+    if x.size == 0:
+        return x
+    R = residual(x)
+    norm = float(np.linalg.norm(R, np.inf))
+    r_ref = max(norm, r_ref)
+    prev_step = np.inf
+    for it in range(1, max_iter + 1):
+        if norm == 0.0:
+            it -= 1
+            break
+        try:
+            lu = factor(x)
+        except RuntimeError as exc:  # exactly singular tangent
+            raise SolverError(f"{who} at t={t:.9g}: singular tangent stiffness ({exc}); "
+                              f"residual norm {norm:.3e}", t, FailureReason.SINGULAR) from None
+        dx = lu.solve(-R)
+        if not np.all(np.isfinite(dx)):
+            raise SolverError(f"{who} at t={t:.9g}: non-finite update; residual norm "
+                              f"{norm:.3e}", t, FailureReason.NON_FINITE)
+        step = float(np.linalg.norm(dx, np.inf))
+        size = max(scale, float(np.linalg.norm(x, np.inf)))
+        # Converged, or at the round-off floor (quadratic convergence would shrink the
+        # update far more than twofold), where the residual cannot fall by the Armijo
+        # factor and backtracking would shrink a converged step forever: take it.
+        if step <= tol * size or (it > 1 and step >= 0.5 * prev_step
+                                  and step <= 1e4 * tol * size):
+            x = x + dx
+            break
+        prev_step = step
+        lam = 1.0
+        while True:  # backtracking keeps large jumps on stiffening laws in range
+            x_new = x + lam * dx
+            R_new = residual(x_new)
+            norm_new = float(np.linalg.norm(R_new, np.inf))
+            if np.isfinite(norm_new) and (norm_new <= (1 - 1e-4 * lam) * norm or lam < 1e-3):
+                break
+            lam *= 0.5
+        if lam < 1e-3 and norm <= 1e-10 * r_ref:
+            break  # no descent left, the residual 1e10 below the load: round-off
+        x, R, norm = x_new, R_new, norm_new
+        if norm <= 1e-15 * r_ref:
+            break
+    else:
+        counts.iterations += max_iter
+        raise SolverError(f"{who} at t={t:.9g} did not converge in {max_iter} iterations; "
+                          f"residual norm {norm:.3e}", t, FailureReason.NEWTON)
+    counts.iterations += it
+    counts.max_iterations = max(counts.max_iterations, it)
+    counts.solves += 1
+    return x
+
+
+def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: float,
+                counts: NewtonCounts | None = None, max_iter: int = 50) -> np.ndarray:
+    """The free displacements in equilibrium with ``(Q, value)``, by :func:`damped_newton`
+    from ``x0`` to round-off (update below ``1e-13`` of the displacement scale)."""
+    counts = NewtonCounts() if counts is None else counts
+
+    def residual(x):
+        counts.residual_evals += 1
+        return asm.equilibrium_residual(x, Q, value)
+
+    r_ref = abs(value) * float(np.linalg.norm(asm.force_vector, np.inf))
+    return damped_newton(residual, lambda x: tangent_lu(asm, x, Q, value, counts), x0, t,
+                         tol=1e-13, scale=max(float(np.linalg.norm(x0, np.inf)), 1e-300),
+                         r_ref=r_ref, counts=counts, max_iter=max_iter)
 
 
 class ModifiedNewton:
-    """Solve ``R_x(x; S, value) = 0``, keeping the LU while Newton contracts.
+    """Solve ``R_x(x; S, value) = 0`` with a per-link stress sum ``S``, keeping the LU
+    while Newton contracts.
 
     Parameters
     ----------
@@ -56,7 +187,7 @@ class ModifiedNewton:
         self.max_iter = max_iter
         self.affine = asm.kernels.constant_stiffness
         self.lu = None
-        self.count = NewtonCounters()
+        self.count = NewtonCounts()
 
     def _q_for_tangent(self, S: np.ndarray) -> np.ndarray:
         N = self.asm.N
@@ -68,7 +199,8 @@ class ModifiedNewton:
         try:
             self.lu = tangent_lu(self.asm, x, self._q_for_tangent(S), value)
         except RuntimeError as exc:
-            raise SolverError(f"Newton at t={t:.9g}: singular tangent stiffness ({exc})", t) from None
+            raise SolverError(f"Newton at t={t:.9g}: singular tangent stiffness ({exc})", t,
+                              FailureReason.SINGULAR) from None
         self.count.factorizations += 1
 
     def residual(self, x: np.ndarray, S: np.ndarray, value: float) -> np.ndarray:
@@ -106,7 +238,8 @@ class ModifiedNewton:
             dx = self.lu.solve(-R)
             self.count.iterations += 1
             if not np.all(np.isfinite(dx)):
-                raise SolverError(f"Newton at t={t:.9g}: non-finite update", t)
+                raise SolverError(f"Newton at t={t:.9g}: non-finite update", t,
+                                  FailureReason.NON_FINITE)
             nd = float(np.linalg.norm(dx, np.inf))
             scale = max(float(np.linalg.norm(x, np.inf)), self.u_scale)
             if nd > self.RENEW_RATIO * prev:
@@ -124,4 +257,4 @@ class ModifiedNewton:
             prev = nd
             R = self.residual(x, S, value)
         raise SolverError(f"Newton at t={t:.9g} did not converge in {self.max_iter} iterations "
-                          f"(last update {nd:.3e})", t)
+                          f"(last update {nd:.3e})", t, FailureReason.NEWTON)

@@ -29,12 +29,12 @@ import numpy as np
 
 from ..assembly import Assembly
 from ..model.scene import Scene
-from ..assembly.memory import output_array
-from ..solution import Solution, SolverError
-from .common import outputs_per_piece, tolerance_scales
+from ..solution import Solution
+from .common import tolerance_scales
+from .driver import Driver, Method, Span
 from .newton import ModifiedNewton
 
-__all__ = ["solve_recursion", "step_times"]
+__all__ = ["solve_recursion", "step_times", "check_options"]
 
 
 def step_times(t0: float, t1: float, outputs: np.ndarray, dt: float | None,
@@ -68,45 +68,53 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
         Explicit step times instead of ``dt`` (e.g. geometric for long spectra).
     max_wall : float, optional
         Wall-clock budget in seconds; past it the run stops with a
-        :class:`SolverError` naming the time reached.
+        :class:`SolverError` (``reason`` ``WALL_TIME``) naming the time reached.
 
     Returns
     -------
     Solution
-        ``stats``: steps, residual_evals, jacobian_evals (= factorizations of the
-        tangent), factorizations, newton_iterations.
+        ``stats``: residual and Jacobian evaluations and factorizations are those of
+        the modified Newton (a Jacobian evaluation is a tangent, factorized at once);
+        ``stats.extra["newton_iterations"]``.
     """
     wall0 = time.perf_counter()
     asm = Assembly(scene)
-    taus, gammas = asm.taus, asm.gammas
-    pieces = scene.load.pieces(scene.t_end)
-    owned = outputs_per_piece(pieces, t_eval)
-    u_scale, _ = tolerance_scales(asm)
-    newton = ModifiedNewton(asm, u_scale)
-    force = scene.control == "force"
-    nl, N = asm.n_links, asm.N
+    return Driver(asm, t_eval, wall0, max_wall).run(_Recursion(asm, dt, grid))
 
-    Y = output_array((t_eval.size, asm.n_y))
-    values = np.empty(t_eval.size)
-    x = np.zeros(asm.n_free)
-    Q = np.zeros((nl, N))
-    steps = 0
 
-    def link_sigma(x_: np.ndarray, value: float) -> np.ndarray:
-        u = asm.displacements(np.concatenate([x_, np.zeros(nl * N)]), value)
+class _Recursion(Method):
+    """The exponential recursion over one piece's step grid."""
+
+    name = label = "recursion"
+
+    def __init__(self, asm: Assembly, dt: float | None, grid: np.ndarray | None) -> None:
+        self.dt, self.grid = dt, grid
+        u_scale, _ = tolerance_scales(asm)
+        self.newton = ModifiedNewton(asm, u_scale)
+        self.force = asm.scene.control == "force"
+        self.x = np.zeros(asm.n_free)
+        self.Q = np.zeros((asm.n_links, asm.N))
+        self.steps = 0
+
+    @staticmethod
+    def _link_sigma(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
+        u = asm.displacements(np.concatenate([x, np.zeros(asm.n_links * asm.N)]), value)
         return asm.kernels.stress(*asm.link_args(u, Q))[0]
 
-    for piece, idx in zip(pieces, owned):
-        times = step_times(piece.start, piece.stop, t_eval[idx], dt, grid)
+    def advance(self, drv: Driver, span: Span) -> None:
+        asm, newton, t_eval = drv.asm, self.newton, drv.t_eval
+        taus, gammas = asm.taus, asm.gammas
+        piece, idx = span.piece, span.index
+        times = step_times(piece.start, piece.stop, t_eval[idx], self.dt, self.grid)
         out_at = {float(t_eval[k]): k for k in idx}
+        x, Q = self.x, self.Q
         # The jump at the piece start: Q carries over, x re-equilibrates (a = 1).
         v = float(piece.value(times[0]))
         x = newton.solve(x, asm.arm_sum(Q), v, times[0])
-        sigma = link_sigma(x, v)
+        sigma = self._link_sigma(asm, x, Q, v)
         x_prev, h_prev = x, None
         if times[0] in out_at:
-            k = out_at[times[0]]
-            Y[k], values[k] = np.concatenate([x, Q.reshape(-1)]), v
+            drv.keep(out_at[times[0]], x, asm.arm_sum(Q))
         for j in range(1, times.size):
             t = float(times[j])
             h = t - float(times[j - 1])
@@ -119,25 +127,22 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
             # or two iterations on smooth stretches).
             guess = x if h_prev is None else x + (x - x_prev) * (h / h_prev)
             x_prev, h_prev = x, h
-            x = newton.solve(guess, c / a, v / a if force else v, t)
-            sigma_new = link_sigma(x, v)
+            x = newton.solve(guess, c / a, v / a if self.force else v, t)
+            sigma_new = self._link_sigma(asm, x, Q, v)
             Q = E * Q + np.outer(sigma_new, gammas * (1.0 - E2)) + np.outer(sigma, gammas * (E2 - E))
             sigma = sigma_new
-            steps += 1
+            self.steps += 1
             if t in out_at:
-                k = out_at[t]
-                Y[k], values[k] = np.concatenate([x, Q.reshape(-1)]), v
-            if max_wall is not None and time.perf_counter() - wall0 > max_wall:
-                raise SolverError(f"recursion stopped at t={t:.9g}: wall-time budget "
-                                  f"max_wall={max_wall:g} s exceeded", t)
-    fields = asm.fields(Y, values)
-    c = newton.count
-    stats = {"steps": steps, "residual_evals": c.residual_evals,
-             "jacobian_evals": c.factorizations, "factorizations": c.factorizations,
-             "newton_iterations": c.iterations, "restarts": len(pieces) - 1,
-             "unknowns": asm.n_y, "wall_time": time.perf_counter() - wall0}
-    return Solution(t=t_eval.copy(), load=values, stats=stats, method="recursion",
-                    scene_summary=scene.summary(), **fields)
+                drv.keep(out_at[t], x, asm.arm_sum(Q))
+            drv.check_wall(t, "recursion")
+        self.x, self.Q = x, Q
+
+    def finish(self, drv: Driver) -> None:
+        c, n = drv.tally, self.newton.count
+        c.steps = self.steps
+        c.residual_evals = n.residual_evals
+        c.jacobian_evals = c.factorizations = n.factorizations
+        c.extra["newton_iterations"] = n.iterations
 
 
 def check_options(scene: Scene, dt, grid, max_wall) -> tuple:

@@ -27,10 +27,11 @@ import scipy.integrate as si
 import scipy.sparse.linalg as spla
 
 from ..assembly import Assembly
+from ..errors import FailureReason, SolverError
 from ..model.scene import Scene
-from ..assembly.memory import output_array
-from ..solution import Solution, SolverError
-from .common import outputs_per_piece, tolerance_scales
+from ..solution import Solution
+from .common import tolerance_scales
+from .driver import Driver, Method, Span
 from .newton import ModifiedNewton
 
 __all__ = ["solve_reduced", "INTEGRATORS", "DENSE_LIMIT_BYTES"]
@@ -54,7 +55,7 @@ class _ReducedODE:
         self.x = np.zeros(self.nf)
         self.value = None  # the current piece's load formula
         self.t_reached = 0.0
-        self.deadline = None
+        self.check_wall = None  # the driver's budget check, on the piece's clock
         self._jac_const = None
 
     def displacements(self, Q: np.ndarray, value: float) -> np.ndarray:
@@ -64,8 +65,7 @@ class _ReducedODE:
         return self.x
 
     def rhs(self, t: float, q: np.ndarray) -> np.ndarray:
-        if self.deadline is not None and time.perf_counter() > self.deadline:
-            raise _OutOfTime(t)
+        self.check_wall(t)
         self.t_reached = t
         Q = q.reshape(self.nl, self.N)
         v = float(self.value(t))
@@ -93,11 +93,6 @@ class _ReducedODE:
         return out
 
 
-class _OutOfTime(Exception):
-    def __init__(self, t: float) -> None:
-        self.t = t
-
-
 def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
                   integrator: str = "RK45", max_wall: float | None = None) -> Solution:
     """Integrate the reduced ODE in ``Q`` with a scipy integrator.
@@ -119,9 +114,10 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
     Returns
     -------
     Solution
-        ``stats``: steps, residual_evals (right-hand sides, each one sparse solve or
-        Newton solve), jacobian_evals, factorizations (of the integrator's iteration
-        matrix), inner_factorizations and inner_newton_iterations (equilibrium).
+        ``stats``: residual_evals are right-hand sides (each one sparse solve or
+        Newton solve), factorizations those of the integrator's iteration matrix,
+        ``unknowns`` the number of ``Q``; ``stats.extra`` has inner_factorizations and
+        inner_newton_iterations (the equilibrium inside the right-hand side).
     """
     wall0 = time.perf_counter()
     asm = Assembly(scene)
@@ -134,69 +130,87 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
             raise SolverError(
                 f"reduced/{integrator} not started (t=0): the dense Jacobian of the reduced "
                 f"ODE (n_Q={nq}) needs about {need / 1e9:.1f} GB, over the "
-                f"{DENSE_LIMIT_BYTES / 1e9:.0f} GB limit", 0.0)
-    ode = _ReducedODE(asm)
-    if max_wall is not None:
-        ode.deadline = wall0 + max_wall
+                f"{DENSE_LIMIT_BYTES / 1e9:.0f} GB limit", 0.0, FailureReason.MEMORY_LIMIT)
     if atol is None:
         _, q_scale = tolerance_scales(asm)
         atol_arg = np.tile(rtol * q_scale, asm.n_links)
     else:
         atol_arg = float(atol)
-    cls = getattr(si, integrator)
-    pieces = scene.load.pieces(scene.t_end)
-    Y = output_array((t_eval.size, asm.n_y))
-    values = np.empty(t_eval.size)
-    q = np.zeros(nq)
-    steps = nfev = njev = nlu = 0
+    method = _Reduced(_ReducedODE(asm), integrator, rtol, atol_arg)
+    return Driver(asm, t_eval, wall0, max_wall).run(method)
 
-    def record(k: int, t: float, qk: np.ndarray) -> None:
-        v = float(ode.value(t))
-        values[k] = v
-        Y[k, asm.n_free:] = qk
-        if not ode.linear:  # affine links: all outputs' displacements at the end
-            Y[k, : asm.n_free] = ode.displacements(qk.reshape(asm.n_links, asm.N), v)
 
-    try:
-        for piece, idx in zip(pieces, outputs_per_piece(pieces, t_eval)):
-            # Each piece runs in its own clock s = t - start: after a late jump the fast
-            # modes need steps far below the spacing of doubles near the absolute time.
-            t0 = piece.start
-            ode.value = lambda s, f=piece.value, t0=t0: f(t0 + s)
-            pending = list(idx)
-            while pending and t_eval[pending[0]] <= t0:
-                record(pending.pop(0), 0.0, q)
-            extra = {"jac": ode.jacobian} if integrator in _IMPLICIT else {}
-            solver = cls(ode.rhs, 0.0, q, piece.stop - t0, rtol=rtol, atol=atol_arg, **extra)
-            while solver.status == "running":
-                message = solver.step()
-                if solver.status == "failed":
-                    raise SolverError(f"reduced/{integrator} failed at t={t0 + solver.t:.9g}: "
-                                      f"{message}", float(t0 + solver.t))
-                steps += 1
-                t_now = t0 + solver.t
-                if pending and t_eval[pending[0]] <= t_now:
-                    dense = solver.dense_output()
-                    while pending and t_eval[pending[0]] <= t_now:
-                        k = pending.pop(0)
-                        s_k = float(t_eval[k]) - t0
-                        record(k, s_k, solver.y if s_k >= solver.t else dense(s_k))
-            q = solver.y.copy()
-            nfev += int(solver.nfev)
-            njev += int(solver.njev)
-            nlu += int(solver.nlu)
-    except _OutOfTime as stop:
-        t_hit = t0 + stop.t
-        raise SolverError(f"reduced/{integrator} stopped at t={t_hit:.9g}: wall-time budget "
-                          f"max_wall={max_wall:g} s exceeded", t_hit) from None
-    if ode.linear:
-        S = asm.arm_sum(Y[:, asm.n_free:].reshape(-1, asm.n_links, asm.N))
-        Y[:, : asm.n_free] = ode.newton.solve_affine_many(S, values, float(t_eval[-1]))
-    fields = asm.fields(Y, values)
-    c = ode.newton.count
-    stats = {"steps": steps, "residual_evals": nfev, "jacobian_evals": njev,
-             "factorizations": nlu, "inner_factorizations": c.factorizations,
-             "inner_newton_iterations": c.iterations, "restarts": len(pieces) - 1,
-             "unknowns": nq, "wall_time": time.perf_counter() - wall0}
-    return Solution(t=t_eval.copy(), load=values, stats=stats, method=f"reduced/{integrator}",
-                    scene_summary=scene.summary(), **fields)
+def _reason(message: str | None) -> FailureReason:
+    """The reason behind a scipy ``OdeSolver`` failure (they report text only)."""
+    text = (message or "").lower()
+    if "spacing between numbers" in text:
+        return FailureReason.STALL
+    if "excess work" in text:
+        return FailureReason.STEP_LIMIT
+    return FailureReason.OTHER
+
+
+class _Reduced(Method):
+    """One scipy ``OdeSolver`` per load piece, stepped here, outputs from its dense
+    output."""
+
+    name = "reduced"
+
+    def __init__(self, ode: _ReducedODE, integrator: str, rtol: float, atol) -> None:
+        self.ode, self.integrator = ode, integrator
+        self.name = self.label = f"reduced/{integrator}"
+        self.cls = getattr(si, integrator)
+        self.rtol, self.atol = rtol, atol
+        self.q = np.zeros(ode.nl * ode.N)
+        self.steps = self.nfev = self.njev = self.nlu = 0
+
+    def unknowns(self, drv: Driver) -> int:
+        return self.q.size  # the internal variables: the displacements are eliminated
+
+    def _record(self, drv: Driver, k: int, t: float, qk: np.ndarray) -> None:
+        ode, asm = self.ode, drv.asm
+        Q = qk.reshape(asm.n_links, asm.N)
+        # affine links: every output's displacements at once, at the end (finish)
+        x = 0.0 if ode.linear else ode.displacements(Q, float(ode.value(t)))
+        drv.keep(k, x, asm.arm_sum(Q))
+
+    def advance(self, drv: Driver, span: Span) -> None:
+        ode, t_eval, who = self.ode, drv.t_eval, f"reduced/{self.integrator}"
+        # Each piece runs in its own clock s = t - start: after a late jump the fast
+        # modes need steps far below the spacing of doubles near the absolute time.
+        t0 = span.start
+        ode.value = lambda s, f=span.piece.value, t0=t0: f(t0 + s)
+        ode.check_wall = lambda s: drv.check_wall(t0 + s, who)
+        pending = list(span.index)
+        while pending and t_eval[pending[0]] <= t0:
+            self._record(drv, pending.pop(0), 0.0, self.q)
+        extra = {"jac": ode.jacobian} if self.integrator in _IMPLICIT else {}
+        solver = self.cls(ode.rhs, 0.0, self.q, span.stop - t0, rtol=self.rtol, atol=self.atol,
+                          **extra)
+        while solver.status == "running":
+            message = solver.step()
+            if solver.status == "failed":
+                raise SolverError(f"{who} failed at t={t0 + solver.t:.9g}: {message}",
+                                  float(t0 + solver.t), _reason(message))
+            self.steps += 1
+            t_now = t0 + solver.t
+            if pending and t_eval[pending[0]] <= t_now:
+                dense = solver.dense_output()
+                while pending and t_eval[pending[0]] <= t_now:
+                    k = pending.pop(0)
+                    s_k = float(t_eval[k]) - t0
+                    self._record(drv, k, s_k, solver.y if s_k >= solver.t else dense(s_k))
+        self.q = solver.y.copy()
+        self.nfev += int(solver.nfev)
+        self.njev += int(solver.njev)
+        self.nlu += int(solver.nlu)
+
+    def finish(self, drv: Driver) -> None:
+        newton, c = self.ode.newton, drv.tally
+        if self.ode.linear:
+            drv.X[:] = newton.solve_affine_many(drv.S, drv.values, float(drv.t_eval[-1]))
+        n = newton.count
+        c.steps, c.residual_evals = self.steps, self.nfev
+        c.jacobian_evals, c.factorizations = self.njev, self.nlu
+        c.extra.update(inner_factorizations=n.factorizations,
+                       inner_newton_iterations=n.iterations)

@@ -32,19 +32,21 @@ loads smooth between breakpoints (checked by the test suite, not assumed).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
-from ..model.checks import check_choice, check_finite, check_positive
 from ..assembly import Assembly
+from ..errors import FailureReason, SolverError
+from ..model.checks import check_choice, check_finite, check_positive
 from ..model.kernels import PronyKernel, check_kernel
 from ..model.loads import Piece
 from ..model.scene import Scene
-from ..solution import Solution, SolverError
-from .common import outputs_per_piece, tolerance_scales
+from ..solution import Solution
+from .common import tolerance_scales
+from .driver import Driver, Method, Span
+from .newton import NewtonCounts, damped_newton
 
 __all__ = ["solve_volterra", "time_grid", "refine_geometric", "GRIDS"]
 
@@ -96,14 +98,6 @@ def refine_geometric(dt: float, ratio: float) -> tuple[float, float]:
     return dt / (1.0 + root), root
 
 
-@dataclass
-class _Newton:
-    iterations: int = 0
-    factorizations: int = 0
-    residual_evals: int = 0
-    max_iterations: int = 0
-
-
 class _Equilibrium:
     """Residual and tangent of ``P r(x; S) - F / a`` for a history ``S`` per link."""
 
@@ -123,7 +117,7 @@ class _Equilibrium:
         self.PT = self.P.T.tocsr()
         self.force = asm.scene.control == "force"
         self._lu_const = None
-        self.stats = _Newton()
+        self.stats = NewtonCounts()
 
     def args(self, u: np.ndarray, S: np.ndarray) -> list[np.ndarray]:
         U = u.reshape(self.asm.n_nodes, self.dim)
@@ -153,52 +147,13 @@ class _Equilibrium:
         return lu
 
     def solve(self, x0, S, value, inv_a, t, scale):
-        """Newton-Raphson with backtracking; returns the free displacements."""
-        x = np.array(x0, dtype=float)
-        if x.size == 0:
-            return x
-        R = self.residual(x, S, value, inv_a)
-        norm = float(np.linalg.norm(R, np.inf))
-        prev_step = np.inf
-        for it in range(1, self.max_iter + 1):
-            if norm == 0.0:
-                it -= 1
-                break
-            try:
-                lu = self._lu(x, S, value)
-            except RuntimeError as exc:  # exactly singular tangent
-                raise SolverError(f"Volterra Newton at t={t:.9g}: singular tangent "
-                                  f"stiffness ({exc}); residual norm {norm:.3e}", t) from None
-            dx = lu.solve(-R)
-            if not np.all(np.isfinite(dx)):
-                raise SolverError(f"Volterra Newton at t={t:.9g}: non-finite update; "
-                                  f"residual norm {norm:.3e}", t)
-            step = float(np.linalg.norm(dx, np.inf))
-            size = max(scale, float(np.linalg.norm(x, np.inf)))
-            # Converged, or at the round-off floor (quadratic convergence would shrink
-            # the update far more than twofold): take the update, no line search.
-            if step <= self.tol * size or (it > 1 and step >= 0.5 * prev_step
-                                           and step <= 1e4 * self.tol * size):
-                x = x + dx
-                break
-            prev_step = step
-            lam = 1.0
-            while True:  # backtracking keeps large jumps on stiffening laws in range
-                x_new = x + lam * dx
-                R_new = self.residual(x_new, S, value, inv_a)
-                norm_new = float(np.linalg.norm(R_new, np.inf))
-                if np.isfinite(norm_new) and (norm_new <= (1 - 1e-4 * lam) * norm
-                                              or lam < 1e-3):
-                    break
-                lam *= 0.5
-            x, R, norm = x_new, R_new, norm_new
-        else:
-            self.stats.iterations += self.max_iter
-            raise SolverError(f"Volterra Newton at t={t:.9g} did not converge in "
-                              f"{self.max_iter} iterations; residual norm {norm:.3e}", t)
-        self.stats.iterations += it
-        self.stats.max_iterations = max(self.stats.max_iterations, it)
-        return x
+        """:func:`~.newton.damped_newton`; returns the free displacements."""
+        r_ref = abs(value * inv_a) * float(np.linalg.norm(self.asm.force_vector, np.inf)) \
+            if self.force else 0.0
+        return damped_newton(lambda x: self.residual(x, S, value, inv_a),
+                             lambda x: self._lu(x, S, value), x0, t, tol=self.tol, scale=scale,
+                             r_ref=r_ref, counts=self.stats, max_iter=self.max_iter,
+                             who="Volterra Newton")
 
 
 def check_options(scene: Scene, dt, kernel, grid: str, ratio, newton_tol, max_newton):
@@ -257,16 +212,18 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
     Returns
     -------
     Solution
-        ``stats`` has ``steps``, ``newton_iterations``, ``max_newton_iterations``,
-        ``factorizations``, ``residual_evals``, ``kernel_evals``, ``restarts``,
-        ``dt_min``, ``dt_max``, ``wall_time``.
+        ``stats.steps`` counts panels of positive width, ``stats.unknowns`` the free
+        displacements; ``stats.extra`` has ``newton_iterations``,
+        ``max_newton_iterations``, ``kernel_evals``, ``grid``, ``dt``, ``ratio``,
+        ``dt_min`` and ``dt_max``.
 
     Raises
     ------
     ValueError
         Bad options (naming the parameter), before any work.
     SolverError
-        Newton failed; the message names the time and the residual norm.
+        Newton failed; the message names the time and the residual norm, ``reason``
+        the cause.
 
     Notes
     -----
@@ -283,45 +240,70 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
         raise ValueError(f"dt={dt:g} needs {n_nodes} steps x {asm.n_links} links of "
                          f"history (> {_MAX_HISTORY_BYTES / 1e9:g} GB); use a larger dt "
                          f"or grid='geometric'")
+    method = _Volterra(asm, g, grids, _Equilibrium(asm, newton_tol, max_newton),
+                       dict(grid=grid, dt=dt, ratio=ratio))
+    return Driver(asm, t_eval, wall0).run(method)
 
-    # Which grid nodes feed which output (linear interpolation inside a piece).
-    owned = outputs_per_piece(pieces, t_eval)
-    lo = np.empty(t_eval.size, dtype=np.int64)
-    theta = np.zeros(t_eval.size)
-    base = 1
-    for tg, idx in zip(grids, owned):
-        k = np.clip(np.searchsorted(tg, t_eval[idx], side="right") - 1, 0, tg.size - 2)
-        lo[idx] = base + k
-        theta[idx] = (t_eval[idx] - tg[k]) / (tg[k + 1] - tg[k])
-        base += tg.size
-    theta[np.isclose(theta, 0.0, rtol=0, atol=1e-12)] = 0.0
-    needed = set(lo.tolist()) | set((lo[theta > 0] + 1).tolist())
-    store: dict[int, tuple] = {}
 
-    eq = _Equilibrium(asm, newton_tol, max_newton)
-    u_scale, _ = tolerance_scales(asm)
-    nl = asm.n_links
-    T = np.empty(n_nodes)
-    dsig = np.zeros((n_nodes, nl))  # sigma_e increment of the panel ending at each node
-    T[0] = 0.0
-    sig_prev = np.zeros(nl)
-    x_prev = np.zeros(asm.n_free)
-    x_prev2 = None
-    kernel_evals = 0
-    j = 0
-    for piece, tg in zip(pieces, grids):
-        values = np.asarray(piece.value(tg), dtype=float)
+class _Volterra(Method):
+    """The extended-trapezoid scheme, one piece's grid at a time; the history of every
+    panel since ``t = 0`` is kept across pieces."""
+
+    name = label = "volterra"
+
+    def __init__(self, asm: Assembly, g, grids: list[np.ndarray], eq: _Equilibrium,
+                 options: dict) -> None:
+        self.g, self.grids, self.eq, self.options = g, grids, eq, options
+        self.u_scale, _ = tolerance_scales(asm)
+        n_nodes = 1 + sum(tg.size for tg in grids)  # node 0 is the state at t = 0-
+        self.T = np.empty(n_nodes)
+        self.T[0] = 0.0
+        self.dsig = np.zeros((n_nodes, asm.n_links))  # sigma_e increment of each panel
+        self.sig_prev = np.zeros(asm.n_links)
+        self.x_prev = np.zeros(asm.n_free)
+        self.x_prev2 = None
+        self.kernel_evals = 0
+        self.j = 0  # the last grid node solved
+        self.piece_no = 0
+        self.store: dict[int, tuple] = {}
+
+    def unknowns(self, drv: Driver) -> int:
+        return drv.asm.n_free  # the history integral leaves only the displacements
+
+    def begin(self, drv: Driver) -> None:
+        # Which grid nodes feed which output (linear interpolation inside a piece).
+        t_eval = drv.t_eval
+        self.lo = lo = np.empty(t_eval.size, dtype=np.int64)
+        self.theta = theta = np.zeros(t_eval.size)
+        base = 1
+        for tg, span in zip(self.grids, drv.spans):
+            idx = span.index
+            k = np.clip(np.searchsorted(tg, t_eval[idx], side="right") - 1, 0, tg.size - 2)
+            lo[idx] = base + k
+            theta[idx] = (t_eval[idx] - tg[k]) / (tg[k + 1] - tg[k])
+            base += tg.size
+        theta[np.isclose(theta, 0.0, rtol=0, atol=1e-12)] = 0.0
+        self.needed = set(lo.tolist()) | set((lo[theta > 0] + 1).tolist())
+
+    def advance(self, drv: Driver, span: Span) -> None:
+        asm, eq, g, T, dsig = drv.asm, self.eq, self.g, self.T, self.dsig
+        nl = asm.n_links
+        tg = self.grids[self.piece_no]
+        self.piece_no += 1
+        j, sig_prev, x_prev, x_prev2 = self.j, self.sig_prev, self.x_prev, self.x_prev2
+        values = np.asarray(span.piece.value(tg), dtype=float)
         for k, t in enumerate(tg):
             j += 1
             T[j] = t
             gv = np.asarray(g(t - T[:j]), dtype=float)  # g at every earlier node
-            kernel_evals += j
+            self.kernel_evals += j
             if not np.all(np.isfinite(gv)):
-                raise SolverError(f"kernel returned non-finite values at t={t:.9g}", t)
+                raise SolverError(f"kernel returned non-finite values at t={t:.9g}", t,
+                                  FailureReason.NON_FINITE)
             a = 0.5 * (gv[j - 1] + 1.0)
             if a <= 0:
                 raise SolverError(f"kernel gives a non-positive current-panel weight "
-                                  f"a={a:.3e} at t={t:.9g}", t)
+                                  f"a={a:.3e} at t={t:.9g}", t, FailureReason.OTHER)
             # sum over finished panels i = 1..j-1 of (g(t - T_{i-1}) + g(t - T_i))/2 dsig_i
             w = 0.5 * (gv[:-1] + gv[1:])
             hist = w @ dsig[1:j] if j > 1 else np.zeros(nl)
@@ -334,52 +316,57 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
             # Trial Newton iterates may overflow a stiffening law; non-finite residuals
             # are handled (backtracking, then a SolverError), so numpy need not warn.
             with np.errstate(over="ignore", invalid="ignore"):
-                x = eq.solve(guess, S, float(values[k]), 1.0 / a, t, u_scale)
+                x = eq.solve(guess, S, float(values[k]), 1.0 / a, t, self.u_scale)
             u = asm.displacements(x, float(values[k]))
             args = eq.args(u, S)
             sigma, *force = asm.kernels.residual(*args)
             dsig[j] = sigma - sig_prev
-            if j in needed:
+            if j in self.needed:
                 (e,) = asm.kernels.strain(*args)
                 stress = a * (sigma - S)
-                if scene.control == "force":
+                if drv.scene.control == "force":
                     resp = asm.response_weights @ u
                 else:
                     resp = asm.response_weights @ (
                         asm.scatter_full @ (a * np.column_stack(force)).reshape(-1))
-                store[j] = (u, np.array(e, dtype=float), stress, float(resp),
-                            float(values[k]))
+                self.store[j] = (u, np.array(e, dtype=float), stress, float(resp),
+                                 float(values[k]))
             sig_prev = np.asarray(sigma, dtype=float).copy()
             x_prev2 = x_prev if k > 0 else None
             x_prev = x
+        self.j, self.sig_prev, self.x_prev, self.x_prev2 = j, sig_prev, x_prev, x_prev2
 
-    def field(i):
-        lo_f, th = store[lo[i]], theta[i]
-        if th == 0.0:
-            return lo_f
-        hi_f = store[lo[i] + 1]
-        return tuple((1 - th) * np.asarray(p) + th * np.asarray(q)
-                     for p, q in zip(lo_f, hi_f))
+    def finish(self, drv: Driver) -> None:
+        c, n = drv.tally, self.eq.stats
+        # A step is a panel of positive width; the zero-width panel at each piece's
+        # start (the jump) is a restart.
+        c.steps = sum(tg.size - 1 for tg in self.grids)
+        c.residual_evals = n.residual_evals
+        c.jacobian_evals = c.factorizations = n.factorizations
+        widths = np.diff(np.concatenate(self.grids)) if self.grids else np.zeros(0)
+        widths = widths[widths > 0]
+        c.extra.update(self.options, newton_iterations=n.iterations,
+                       max_newton_iterations=n.max_iterations, kernel_evals=self.kernel_evals,
+                       dt_min=float(widths.min()), dt_max=float(widths.max()))
 
-    rows = [field(i) for i in range(t_eval.size)]
-    steps = np.diff(np.concatenate(grids)) if len(grids) else np.zeros(0)
-    steps = steps[steps > 0]
-    stats = {
-        "steps": n_nodes - 1, "newton_iterations": eq.stats.iterations,
-        "max_newton_iterations": eq.stats.max_iterations,
-        "factorizations": eq.stats.factorizations,
-        "jacobian_evals": eq.stats.factorizations,
-        "residual_evals": eq.stats.residual_evals, "kernel_evals": kernel_evals,
-        "restarts": len(pieces) - 1, "grid": grid, "dt": dt, "ratio": ratio,
-        "dt_min": float(steps.min()), "dt_max": float(steps.max()),
-        "unknowns": asm.n_free, "wall_time": time.perf_counter() - wall0,
-    }
-    return Solution(
-        t=t_eval.copy(),
-        response=np.array([r[3] for r in rows]),
-        displacement=np.array([r[0] for r in rows]).reshape(t_eval.size, asm.n_nodes, asm.dim),
-        strain=np.array([r[1] for r in rows]),
-        stress=np.array([r[2] for r in rows]),
-        load=np.array([r[4] for r in rows]),
-        stats=stats, method="volterra", scene_summary=scene.summary(),
-    )
+    def fields(self, drv: Driver) -> dict:
+        """The fields at each output, linearly interpolated between the grid nodes that
+        bracket it (the scheme's own values, not recomputed from a state)."""
+        store, lo, theta, asm, n = self.store, self.lo, self.theta, drv.asm, drv.t_eval.size
+
+        def field(i):
+            lo_f, th = store[lo[i]], theta[i]
+            if th == 0.0:
+                return lo_f
+            hi_f = store[lo[i] + 1]
+            return tuple((1 - th) * np.asarray(p) + th * np.asarray(q)
+                         for p, q in zip(lo_f, hi_f))
+
+        rows = [field(i) for i in range(n)]
+        return dict(
+            response=np.array([r[3] for r in rows]),
+            displacement=np.array([r[0] for r in rows]).reshape(n, asm.n_nodes, asm.dim),
+            strain=np.array([r[1] for r in rows]),
+            stress=np.array([r[2] for r in rows]),
+            load=np.array([r[4] for r in rows]),
+        )
