@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kelvinnet.errors import FailureReason
+
 __all__ = ["bench_main", "run_bench", "SCENES"]
 
 CAP = 120.0
@@ -199,8 +201,10 @@ def _worker(conn, quick: bool) -> None:
             conn.send({"ok": True, "value": {"response": first.response, "stats": first.stats,
                                              "wall": best, "repeats": r + 1}})
         except Exception as exc:  # reported, never hidden: status + message in the CSV
+            reason = getattr(exc, "reason", None)  # a SolverError's FailureReason
             conn.send({"ok": False, "error": f"{type(exc).__name__}: {exc}",
-                       "t": getattr(exc, "t", None)})
+                       "t": getattr(exc, "t", None),
+                       "reason": None if reason is None else reason.value})
 
 
 def _probe(kn) -> dict:
@@ -427,7 +431,8 @@ def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: floa
             row.status, row.note = f"> {cap:g} s", "worker killed at the cap"
         elif not ans["ok"]:
             msg = ans["error"]
-            if "wall-time budget" in msg:
+            reason = ans.get("reason")
+            if reason == FailureReason.WALL_TIME.value:
                 t_hit = ans["t"] or 0.0
                 proj = budget * t_end / t_hit if t_hit > 0 else math.inf
                 row.status = f"> {cap:g} s"
@@ -441,7 +446,7 @@ def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: floa
                         row.status, row.note = "ok", ""
                     elif ans:
                         row.note = ans["error"]
-            elif "not started" in msg:
+            elif reason == FailureReason.MEMORY_LIMIT.value:  # refused before it started
                 row.status, row.note = "not run", msg
             else:
                 row.status, row.note = "failed", msg
@@ -450,12 +455,11 @@ def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: floa
             st = v["stats"]
             row.error = error_of(v["response"], ref)
             row.wall_time, row.repeats = v["wall"], v["repeats"]
-            row.steps = st.get("steps", math.nan)
-            row.residual_evals = st.get("residual_evals", math.nan)
-            row.jacobian_evals = st.get("jacobian_evals", math.nan)
-            # IDA with a sparse direct solver factors once per Jacobian evaluation.
-            row.factorizations = st.get("factorizations", st.get("jacobian_evals", math.nan))
-            row.unknowns = st.get("unknowns", math.nan)
+            row.steps = st.steps
+            row.residual_evals = st.residual_evals
+            row.jacobian_evals = st.jacobian_evals
+            row.factorizations = st.factorizations
+            row.unknowns = st.unknowns
             if row.wall_time > cap:
                 # Methods without a wall-clock budget are killed only at cap + 60 s;
                 # one that finishes in between is still past the cap.

@@ -115,3 +115,4 @@ def test_max_wall_stops_cleanly_with_time_reached():
     with pytest.raises(kn.SolverError, match="wall-time budget") as info:
         kn.solve(sc, "reduced", integrator="RK45", rtol=1e-6, max_wall=0.2)
     assert 0.0 <= info.value.t < 1e3
+    assert info.value.reason is kn.FailureReason.WALL_TIME

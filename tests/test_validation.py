@@ -108,6 +108,10 @@ def test_solver_failure_names_time_and_cause(linsolver):
         kn.solve(s, rtol=1e-8, linsolver=linsolver)
     if linsolver == "embedded":
         assert "no longer positive definite" in str(info.value)
+        assert info.value.reason is kn.FailureReason.NOT_POSITIVE_DEFINITE
+    else:  # the limit point: step size underflow, or IDA's own failure codes
+        assert info.value.reason in (kn.FailureReason.STALL, kn.FailureReason.ERROR_TEST,
+                                     kn.FailureReason.NEWTON)
     # the limit point is reached after the creep has started, not at t = 0
     assert 0.0 < info.value.t < 80.0
 
@@ -187,3 +191,4 @@ def test_embedded_driver_failure_names_time_and_cause(monkeypatch):
     with pytest.raises(kn.SolverError, match=r"IDA failed at t=.*IDA_TOO_MUCH_WORK") as info:
         kn.solve(scene(), rtol=1e-10, t_eval=[0.0, 80.0], linsolver="embedded")
     assert 0.0 < info.value.t < 40.0
+    assert info.value.reason is kn.FailureReason.STEP_LIMIT

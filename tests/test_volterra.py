@@ -368,6 +368,7 @@ def test_newton_failure_names_time_and_residual():
     with pytest.raises(kn.SolverError, match=r"t=2\b.*residual norm") as info:
         kn.solve(sc, method="volterra", dt=0.5)
     assert info.value.t == 2.0
+    assert info.value.reason in (kn.FailureReason.NEWTON, kn.FailureReason.SINGULAR)
 
 
 def test_newton_iteration_limit_names_time_and_residual():

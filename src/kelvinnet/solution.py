@@ -20,24 +20,35 @@ class SolveStats:
     Attributes
     ----------
     method : str
-        The method and path that ran (``"ida/embedded"``, ``"volterra"``, ...).
+        The method and path that ran (``"ida/embedded"``, ``"ida/schur"``,
+        ``"ida/sparse"``, ``"ida/static"``, ``"volterra"``, ``"recursion"``,
+        ``"reduced/RK45"``, ...).
     unknowns : int
-        Size of the system the method integrates (the DAE on IDA, the free
-        displacements on Volterra, the internal variables on the reduced ODE).
+        Size of the system the method integrates: the DAE ``[x, Q]`` on IDA and the
+        recursion, the free displacements on Volterra (the history integral replaces
+        ``Q``), the internal variables ``Q`` on the reduced ODE.
     steps : int
-        Time steps taken (accepted).
+        Accepted time steps (for the fixed-step methods, panels of positive width; the
+        re-equilibration at a load jump is a restart, not a step).
     residual_evals : int
-        Evaluations of the residual (or right-hand side).
+        Evaluations of the integrated system's residual or right-hand side by the
+        integrator (IDA: not those inside difference-quotient Jacobian products, which
+        ``extra["product_residual_evals"]`` counts where they occur).
     jacobian_evals : int
-        Evaluations of a Jacobian or tangent.
+        Evaluations of a Jacobian or tangent stiffness, including the per-link
+        derivatives a preconditioner setup evaluates and the restart Newton's tangents.
     factorizations : int
-        Factorizations of a Newton or displacement matrix.
+        Every factorization of a Newton, iteration or displacement matrix in the solve,
+        the restarts' included.
     restarts : int
-        Restarts at load breakpoints.
+        Load breakpoints crossed (each a restart from a consistent state).
     wall_time : float
-        Seconds of wall time for the whole solve.
+        Seconds of wall time for the whole solve, assembly included.
     extra : dict
-        Per-method counters and choices (linear-solver path, fallbacks and why).
+        Per-method counters and choices: the IDA linear-solver path and why the
+        embedded driver did not run (``embedded_unavailable``, ``embedded_retry``),
+        Volterra's grid and steps (``grid``, ``dt``, ``ratio``, ``dt_min``, ``dt_max``),
+        Newton iterations, and so on.
     """
 
     method: str

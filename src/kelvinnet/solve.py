@@ -10,7 +10,8 @@ from .model.checks import check_finite_array, check_positive
 from .model.scene import Scene
 from .solution import Solution
 
-__all__ = ["solve", "METHODS", "register_method", "default_t_eval"]
+__all__ = ["solve", "METHODS", "register_method", "method_options", "check_options",
+           "default_t_eval"]
 
 #: name -> callable(scene, t_eval, rtol, atol, **options) -> Solution
 METHODS: dict[str, Callable[..., Solution]] = {}
@@ -34,6 +35,11 @@ def register_method(name: str, fn: Callable[..., Solution], options: tuple[str, 
     """
     METHODS[name] = fn
     _OPTIONS[name] = (tuple(options), tolerances)
+
+
+def method_options(method: str) -> tuple[tuple[str, ...], bool]:
+    """The option names ``method`` takes, and whether ``rtol``/``atol`` apply to it."""
+    return _OPTIONS[method]
 
 
 def check_options(method: str, options: dict, atol: float | None) -> None:

@@ -115,9 +115,9 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
     -------
     Solution
         ``stats``: residual_evals are right-hand sides (each one sparse solve or
-        Newton solve), factorizations those of the integrator's iteration matrix,
-        ``unknowns`` the number of ``Q``; ``stats.extra`` has inner_factorizations and
-        inner_newton_iterations (the equilibrium inside the right-hand side).
+        Newton solve), factorizations those of the integrator's iteration matrix and
+        of the equilibrium inside the right-hand side (``stats.extra`` has both apart,
+        and inner_newton_iterations), ``unknowns`` the number of ``Q``.
     """
     wall0 = time.perf_counter()
     asm = Assembly(scene)
@@ -210,7 +210,8 @@ class _Reduced(Method):
         if self.ode.linear:
             drv.X[:] = newton.solve_affine_many(drv.S, drv.values, float(drv.t_eval[-1]))
         n = newton.count
-        c.steps, c.residual_evals = self.steps, self.nfev
-        c.jacobian_evals, c.factorizations = self.njev, self.nlu
-        c.extra.update(inner_factorizations=n.factorizations,
+        c.steps, c.residual_evals, c.jacobian_evals = self.steps, self.nfev, self.njev
+        # every factorization: the integrator's iteration matrix and the equilibrium's
+        c.factorizations = self.nlu + n.factorizations
+        c.extra.update(integrator_factorizations=self.nlu, inner_factorizations=n.factorizations,
                        inner_newton_iterations=n.iterations)
