@@ -30,7 +30,6 @@ __all__ = ["NewtonCounts", "damped_newton", "equilibrium", "tangent_lu", "Modifi
 class NewtonCounts:
     """What the Newton solves of one run did."""
 
-    solves: int = 0
     iterations: int = 0
     max_iterations: int = 0  #: most iterations one solve took
     factorizations: int = 0
@@ -140,7 +139,6 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
                           f"residual norm {norm:.3e}", t, FailureReason.NEWTON)
     counts.iterations += it
     counts.max_iterations = max(counts.max_iterations, it)
-    counts.solves += 1
     return x
 
 

@@ -45,7 +45,6 @@ class SchurPreconditioner:
         self._rhs = np.empty(asm.n_free)
         self.setups = 0
         self.factorizations = 0
-        self.solves = 0
         self.scale = 1.0
         self.cj = None  # the cj that D_q and the scale were last set for
         self._fixed_ratio = None  # c when S(cj) = (1 + c beta(cj)) K_xx for all cj
@@ -113,7 +112,6 @@ class SchurPreconditioner:
             z_x /= self.scale
         schur_expand(z_x, asm.n_free, asm.N, self._gamma_inv_dq, self.sig_dd, asm.a, asm.b,
                      asm.dim, asm.y_of_dof, self._w, out)
-        self.solves += 1
 
 
 def _correction_ratio(asm: Assembly, parts: list[np.ndarray],
