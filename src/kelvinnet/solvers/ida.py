@@ -1,6 +1,8 @@
-"""SUNDIALS IDA (scikit-sundae) on the internal-variable DAE.
+"""SUNDIALS IDA (scikit-sundae, or the embedded driver) on the internal-variable DAE.
 
-The DAE is integrated one load piece at a time.  IDA's error test includes the
+The DAE is integrated one load piece at a time (:class:`~.driver.Driver` owns the
+loop, the outputs and the counters; this module supplies each path's integration over
+one piece).  IDA's error test includes the
 algebraic displacements and cannot be switched off, so stepping across a jump or a
 kink would cost a cascade of failed steps and an inaccurate state: instead each piece
 is a fresh solve on its own clock (``t - piece.start``) from a consistent state:
