@@ -1,7 +1,8 @@
 """Moduli from time-domain runs and cycle energies against closed forms.
 
 References are independent of the code under test: E', E'' from the Prony formulas;
-the lattice's static compliance from a dense stiffness matrix assembled here.
+the lattice's static compliance from a stiffness matrix assembled independently
+(tests/references.py).
 """
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 import kelvinnet as kn
 from kelvinnet.analysis.moduli import (complex_modulus, cycle_energy, harmonic_fit, last_cycle,
                                 loop_area, measure_modulus)
+from references import lattice_geometry, static_response
 
 SPEC = kn.Prony.paper()
 OMEGAS = np.logspace(-4, 1, 6)
@@ -17,22 +19,7 @@ OMEGAS = np.logspace(-4, 1, 6)
 
 def _dense_compliance(nx, ny):
     """Mean top displacement per unit force per top node, linear strain, K~ = 1."""
-    net = kn.lattice(nx, ny)
-    X, links = net.positions, net.links
-    n = X.shape[0]
-    K = np.zeros((2 * n, 2 * n))
-    for a, b in links:
-        D = X[b] - X[a]
-        L2 = D @ D
-        g = np.concatenate([-D, D]) / L2  # de/d(u_a, u_b)
-        dofs = [2 * a, 2 * a + 1, 2 * b, 2 * b + 1]
-        K[np.ix_(dofs, dofs)] += np.outer(g, g)
-    free = np.flatnonzero(~net.fixed.reshape(-1))
-    f = np.zeros(2 * n)
-    f[2 * net.loaded + 1] = 1.0
-    u = np.zeros(2 * n)
-    u[free] = np.linalg.solve(K[np.ix_(free, free)], f[free])
-    return u[2 * net.loaded + 1].mean()
+    return static_response(*lattice_geometry(nx, ny), 1.0)
 
 
 @pytest.mark.parametrize("control", ["displacement", "force"])

@@ -1,16 +1,15 @@
 """The benchmark peers against exact references, with measured orders of convergence.
 
-References are independent of the code under test: the device creep compliance from
-``Prony.creep_compliance`` (an eigen-decomposition of the internal-variable system) and,
-for a lattice, the device shape times the static compliance of an independently
-assembled elastic lattice (``benchmarks.harness.elastic_lattice``).
+References are independent of the code under test (tests/references.py): the device
+creep compliance by retardation roots and residues and, for a lattice, the device shape
+times the static compliance of an independently assembled elastic lattice.
 """
 
 import numpy as np
 import pytest
 
 import kelvinnet as kn
-from benchmarks.harness import _creep_recovery, elastic_lattice, error_of
+from references import creep_recovery, rel_err as error_of, static_response
 
 T = np.linspace(0.0, 80.0, 81)
 PAPER = kn.Prony.paper()
@@ -18,6 +17,15 @@ PAPER = kn.Prony.paper()
 
 def _device(load, strain="linear"):
     return kn.Scene(kn.device(), PAPER, load, strain=strain, t_end=80.0)
+
+
+def _creep_recovery(spec, amp, static, t_off, t):
+    return creep_recovery(spec.taus, spec.gamma0, spec.gammas, spec.modulus, amp, static, t_off, t)
+
+
+def _static_compliance(net, modulus):
+    """Per unit load per loaded node, from the network's geometry and an assembly of our own."""
+    return static_response(net.positions, net.links, net.fixed, net.loaded, net.direction, modulus)
 
 
 def _slope(h, err):
@@ -45,7 +53,7 @@ def test_recursion_second_order_on_smooth_cosine_load_against_ida():
 
 def test_recursion_lattice_linear_matches_exact_and_green_converges():
     net = kn.lattice(4, 4)
-    c, _ = elastic_lattice(net, PAPER.modulus)
+    c = _static_compliance(net, PAPER.modulus)
     ref = _creep_recovery(PAPER, 0.02, c * PAPER.modulus, 40.0, T)
     sc = kn.Scene(net, PAPER, kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
     assert error_of(kn.solve(sc, "recursion", dt=0.125, t_eval=T).response, ref) < 1e-6
@@ -59,7 +67,7 @@ def test_recursion_lattice_linear_matches_exact_and_green_converges():
 def test_exact_lattice_reference_agrees_with_tight_ida():
     """The M2/S1 reference (device shape x static compliance) against IDA at 1e-11."""
     net = kn.lattice(5, 5)
-    c, _ = elastic_lattice(net, PAPER.modulus)
+    c = _static_compliance(net, PAPER.modulus)
     ref = _creep_recovery(PAPER, 0.02, c * PAPER.modulus, 40.0, T)
     sc = kn.Scene(net, PAPER, kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
     assert error_of(kn.solve(sc, "ida", rtol=1e-11, t_eval=T).response, ref) < 1e-9

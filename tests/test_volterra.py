@@ -1,9 +1,9 @@
 """The Volterra reference solver: order of convergence, agreement with IDA, the box
 spectrum, failures and bad input.
 
-Exact references are built here with numpy/scipy only (matrix exponentials of the
-linear internal-variable system, a lattice stiffness assembled in this file from the
-documented geometry); nothing from kelvinnet's spectrum, assembly or solvers is used to
+Exact references are built with numpy/scipy only (tests/references.py: matrix
+exponentials of the linear internal-variable system, a lattice stiffness assembled from
+the documented geometry); nothing from kelvinnet's spectrum, assembly or solvers is used to
 build them.  Where no exact solution exists (green and stretch strain, Fung energy),
 the reference is IDA at rtol=1e-12: an independent method (adaptive BDF on the ODE form)
 whose error is orders of magnitude below the Volterra errors measured.
@@ -13,7 +13,7 @@ device's time shape times the lattice's static response.  Proof: let u_s be the 
 solution for a unit load; then x(t) = u_s c(t) gives link stresses
 s_k = K e_k(u_s) (g * dc)(t), which balances F(t) exactly when (g * dc) = F/F_unit, i.e.
 c = K J * dF (force control), and is self-equilibrated with reaction R_s (g * du)(t) in
-displacement control.  The static part is assembled below independently.
+displacement control.  The static part is assembled independently.
 
 Error metric (DESIGN.md): max_t |response - ref| / max_t |ref|.
 """
@@ -35,6 +35,8 @@ from kelvinnet.analysis.crosscheck import main as crosscheck_main
 from kelvinnet.analysis.crosscheck import observed_order, richardson
 from kelvinnet.model.elastic import E, K
 from kelvinnet.solvers.volterra import refine_geometric
+from references import (device_force_reference, lattice_geometry, onoff_segments, rel_err,
+                        static_response)
 
 TAUS, GAMMA0, GAMMAS, MOD = (1.0, 5.0, 50.0), 0.3, (0.2, 0.3, 0.2), 1.7
 T_END, T_OFF = 16.0, 8.0
@@ -45,10 +47,6 @@ SLOPE, PERIOD = 0.05, 8.0                  # triangle displacement: peak 0.1
 
 def spec():
     return kn.Prony(TAUS, gamma0=GAMMA0, gammas=GAMMAS, modulus=MOD)
-
-
-def rel_err(resp, ref):
-    return float(np.max(np.abs(np.asarray(resp) - ref)) / np.max(np.abs(ref)))
 
 
 def slope(dts, errs):
@@ -64,20 +62,8 @@ def _arrays():
 def device_creep_exact(t, amplitude=1.0, t_off=T_OFF):
     """Device, linear strain, force F(t) = amplitude on [0, t_off): x = (F + sum Q)/K,
     Q' = diag(1/tau)(gamma (F + 1^T Q) - Q), by the augmented matrix exponential."""
-    tau, gam = _arrays()
-    n = tau.size
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = (np.outer(gam, np.ones(n)) - np.eye(n)) / tau[:, None]
-    M[:n, n] = gam / tau
-    out = np.empty_like(t)
-    z_off = sla.expm(M * t_off) @ np.r_[np.zeros(n), amplitude]
-    for i, ti in enumerate(t):
-        if ti < t_off:
-            z = sla.expm(M * ti) @ np.r_[np.zeros(n), amplitude]
-        else:
-            z = sla.expm(M * (ti - t_off)) @ np.r_[z_off[:n], 0.0]
-        out[i] = (z[n] + z[:n].sum()) / MOD
-    return out
+    return device_force_reference(dict(taus=TAUS, gamma0=GAMMA0, gammas=GAMMAS, modulus=MOD),
+                                  onoff_segments(amplitude, 0.0, t_off), t)
 
 
 def triangle(t):
@@ -115,42 +101,10 @@ def device_relaxation_exact(t):
 
 
 def lattice_static(nx, ny, control):
-    """Linear-strain lattice (unit link modulus K=MOD), assembled from the geometry:
-    per link k = K D D^T / L^4.  Returns the mean top-row y displacement under a unit
-    force per top node, or the total top-row y reaction for a unit prescribed y
-    displacement of the top row."""
-    X = np.array([(i % nx, i // nx) for i in range(nx * ny)], dtype=float)
-    links = []
-    for i in range(nx * ny):
-        ix, iy = i % nx, i // nx
-        if ix < nx - 1:
-            links.append((i, i + 1))
-        if iy < ny - 1:
-            links.append((i, i + nx))
-        if ix < nx - 1 and iy < ny - 1:
-            links.append((i, i + nx + 1))
-    Kg = np.zeros((2 * nx * ny, 2 * nx * ny))
-    for a, b in links:
-        D = X[b] - X[a]
-        k = MOD * np.outer(D, D) / (D @ D) ** 2
-        for p, sp_ in ((a, -1), (b, 1)):
-            for q_, sq in ((a, -1), (b, 1)):
-                Kg[2 * p:2 * p + 2, 2 * q_:2 * q_ + 2] += sp_ * sq * k
-    top = [i for i in range(nx * ny) if i // nx == ny - 1]
-    fixed = [d for i in range(nx) for d in (2 * i, 2 * i + 1)]
-    if control == "force":
-        free = np.setdiff1d(np.arange(2 * nx * ny), fixed)
-        f = np.zeros(2 * nx * ny)
-        f[[2 * i + 1 for i in top]] = 1.0
-        u = np.zeros(2 * nx * ny)
-        u[free] = np.linalg.solve(Kg[np.ix_(free, free)], f[free])
-        return float(np.mean(u[[2 * i + 1 for i in top]]))
-    pres = [2 * i + 1 for i in top]
-    free = np.setdiff1d(np.arange(2 * nx * ny), fixed + pres)
-    u = np.zeros(2 * nx * ny)
-    u[pres] = 1.0
-    u[free] = np.linalg.solve(Kg[np.ix_(free, free)], -Kg[np.ix_(free, pres)] @ u[pres])
-    return float(np.sum((Kg @ u)[pres]))
+    """Linear-strain lattice (unit link modulus K=MOD), assembled from the documented
+    geometry: the mean top-row y displacement under a unit force per top node, or the
+    total top-row y reaction for a unit prescribed y displacement of the top row."""
+    return static_response(*lattice_geometry(nx, ny), MOD, control)
 
 
 def scene(net, strain="linear", control="force", energy="quadratic", amplitude=None):
