@@ -1,14 +1,20 @@
-"""Work-precision benchmark of IDA against the paper's method and the peers (issue 5).
+"""Work-precision benchmark of IDA against the paper's method and the peers.
 
-``python -m kelvinnet.bench [--quick] [--out DIR] [--markdown PATH]`` runs every scene
-(M1-M4 mild, S1-S2 stiff) with every method over its accuracy knob, and writes
+``python -m benchmarks [--quick] [--out DIR] [--markdown PATH]`` (or
+``python benchmarks/harness.py``, from a source checkout) runs every scene (M1-M4 mild,
+S1-S2 stiff) with every method over its accuracy knob, and writes
 
 * ``DIR/bench.csv``: one row per run (error by the DESIGN.md metric, best-of-repeats
   wall time, steps, residual and Jacobian evaluations, factorizations, status);
 * ``DIR/wp_<scene>.png``: log-log error against wall time per scene;
 * ``DIR/scaling.csv`` and ``DIR/scaling.png``: M2 at ``rtol=1e-6`` on growing lattices;
-* ``PATH`` (``BENCHMARKS.md``): machine, tables of time to error 1e-6 and 1e-8 per
-  method and its ratio to IDA, the issue's targets met or missed.
+* ``DIR/BENCHMARKS.md`` (or ``PATH``): machine, references, tables of time to error 1e-6
+  and 1e-8 per method and its ratio to IDA, the targets met or missed.
+
+Nothing is written outside ``DIR`` unless ``--markdown`` names another path.  Every
+scene's reference is independent of the method measured against it: exact where a
+closed form exists (:mod:`benchmarks.references`), otherwise IDA on a different
+linear-solver path at a tighter tolerance (:func:`reference_for`).
 
 Every run happens in a worker process (one at a time, the machine is shared), so a run
 past the cap (120 s) is stopped by killing the worker and reported ``> 120 s``; the
@@ -34,7 +40,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["bench_main", "run_bench", "SCENES"]
+if __package__ in (None, ""):  # run as a script: make the checkout's ``benchmarks`` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks.references import creep_recovery, elastic_lattice, error_of
+from kelvinnet.errors import FailureReason
+
+__all__ = ["bench_main", "run_bench", "SCENES", "Reference", "reference_for",
+           "check_independent"]
 
 CAP = 120.0
 TARGETS = (1e-6, 1e-8)
@@ -61,43 +74,13 @@ def stiff_spectrum():
     return kn.Prony(10.0 ** np.arange(-6, 7), gamma0=0.05)
 
 
-def elastic_lattice(net, modulus: float):
-    """Instantaneous linear-strain elastic response, assembled independently of
-    :mod:`kelvinnet.assembly`: each link adds ``K~ D D^T / L^4`` (from
-    ``W = K~ e^2/2``, ``e = D.(u_b - u_a)/L^2``).
-
-    Returns ``(response per unit load, max |link strain| per unit load)``.
-    """
-    import scipy.sparse as sps
-    import scipy.sparse.linalg as spla
-    X, links, dim = net.positions, net.links, net.dim
-    n = net.n_nodes * dim
-    rows, cols, vals = [], [], []
-    for a, b in links:
-        D = X[b] - X[a]
-        k = modulus * np.outer(D, D) / (D @ D) ** 2
-        for p, sp_ in ((a, -1), (b, 1)):
-            for q, sq in ((a, -1), (b, 1)):
-                for i in range(dim):
-                    for j in range(dim):
-                        rows.append(p * dim + i); cols.append(q * dim + j)
-                        vals.append(sp_ * sq * k[i, j])
-    K = sps.csc_matrix((vals, (rows, cols)), shape=(n, n))
-    free = np.flatnonzero(~net.fixed.reshape(-1))
-    f = np.zeros(n)
-    for c in range(dim):
-        f[net.loaded * dim + c] = net.direction[c]
-    u = np.zeros(n)
-    u[free] = spla.spsolve(K[free][:, free].tocsc(), f[free])
-    U = u.reshape(-1, dim)
-    response = float(np.mean(U[net.loaded] @ net.direction))
-    D = X[links[:, 1]] - X[links[:, 0]]
-    e = np.einsum("ij,ij->i", D, U[links[:, 1]] - U[links[:, 0]]) / np.einsum("ij,ij->i", D, D)
-    return response, float(np.max(np.abs(e)))
+EXACT_LATTICE = ("exact: the device's creep-recovery (closed form) x the lattice's static "
+                 "compliance, assembled independently (benchmarks.references)")
 
 
 def build_scene(key: str, quick: bool):
-    """``(scene, t_eval, exact_reference_or_None, note)`` for a scene key."""
+    """``(scene, t_eval, exact_reference_or_None, note)`` for a scene key; the note
+    describes the exact reference, or the scene when it has none."""
     import kelvinnet as kn
     paper = kn.Prony.paper()
     n = _lattice_size(quick)
@@ -105,22 +88,23 @@ def build_scene(key: str, quick: bool):
     if key == "M1":
         load = kn.OnOff(1.0, 0.0, 40.0)
         sc = kn.Scene(kn.device(), paper, load, t_end=80.0)
-        return sc, t80, _creep_recovery(paper, 1.0, 1.0, 40.0, t80), "exact: Prony.creep_compliance"
+        return (sc, t80, creep_recovery(paper, 1.0, 1.0, 40.0, t80),
+                "exact: the Prony creep compliance (closed form)")
     if key == "M2":
         net = kn.lattice(n, n)
         sc = kn.Scene(net, paper, kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
         c, _ = elastic_lattice(net, paper.modulus)
-        ref = _creep_recovery(paper, 0.02, c * paper.modulus, 40.0, t80)
-        return sc, t80, ref, "exact: device creep shape x independent lattice static compliance"
+        ref = creep_recovery(paper, 0.02, c, 40.0, t80)
+        return sc, t80, ref, EXACT_LATTICE
     if key == "M3":
         sc = kn.Scene(kn.lattice(n, n), paper, kn.OnOff(0.02, 0.0, 40.0), strain="green", t_end=80.0)
-        return sc, t80, None, "IDA rtol=1e-12 (cross-checked by Richardson-extrapolated recursion)"
+        return sc, t80, None, ""
     if key == "M4":
         period = 8 * np.pi
         load = kn.Triangle(0.01 / (2 * np.pi), period)  # peak 0.01 per node
         t_end = 3 * period
         sc = kn.Scene(kn.lattice(n, n), paper, load, strain="green", t_end=t_end)
-        return sc, np.linspace(0.0, t_end, 401), None, "IDA rtol=1e-12"
+        return sc, np.linspace(0.0, t_end, 401), None, ""
     if key in ("S1", "S2"):
         spec = stiff_spectrum()
         net = kn.lattice(n, n)
@@ -129,26 +113,13 @@ def build_scene(key: str, quick: bool):
         if key == "S1":
             amp = 0.01
             sc = kn.Scene(net, spec, kn.OnOff(amp, 0.0, 1e7), t_end=1e8)
-            ref = _creep_recovery(spec, amp, c * spec.modulus, 1e7, t_eval)
-            return sc, t_eval, ref, "exact: device creep shape x independent lattice static compliance"
+            ref = creep_recovery(spec, amp, c, 1e7, t_eval)
+            return sc, t_eval, ref, EXACT_LATTICE
         # Long-term strain ~ e_unit * amp / gamma0: about 10 %.
         amp = 0.10 * spec.gamma0 / e_unit
         sc = kn.Scene(net, spec, kn.OnOff(amp, 0.0, 1e7), strain="green", t_end=1e8)
-        return sc, t_eval, None, f"IDA rtol=1e-12 (load {amp:.4g} per node)"
+        return sc, t_eval, None, f"load {amp:.4g} per node"
     raise ValueError(f"unknown scene {key!r}; choose one of {list(SCENES)}")
-
-
-def _creep_recovery(spec, amp: float, static: float, t_off: float, t: np.ndarray) -> np.ndarray:
-    """``amp * static * K~ [J(t) - H(t - t_off) J(t - t_off)]`` (same spectrum on every
-    link and linear strain: the network response is the device's, scaled)."""
-    J = spec.creep_compliance
-    off = np.where(t >= t_off, J(np.maximum(t - t_off, 0.0)), 0.0)
-    return amp * static * spec.modulus * (J(t) - off)
-
-
-def error_of(response: np.ndarray, ref: np.ndarray) -> float:
-    """DESIGN.md metric: ``max_t |response - ref| / max_t |ref|``."""
-    return float(np.max(np.abs(response - ref)) / np.max(np.abs(ref)))
 
 
 # ---------------------------------------------------------------------------------
@@ -199,8 +170,9 @@ def _worker(conn, quick: bool) -> None:
             conn.send({"ok": True, "value": {"response": first.response, "stats": first.stats,
                                              "wall": best, "repeats": r + 1}})
         except Exception as exc:  # reported, never hidden: status + message in the CSV
+            reason = exc.reason.value if isinstance(exc, kn.SolverError) else None
             conn.send({"ok": False, "error": f"{type(exc).__name__}: {exc}",
-                       "t": getattr(exc, "t", None)})
+                       "t": getattr(exc, "t", None), "reason": reason})
 
 
 def _probe(kn) -> dict:
@@ -403,8 +375,9 @@ def _knob_options(s: Series, value) -> tuple[float, dict]:
     return 1e-6, opts
 
 
-def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: float,
+def run_series(worker: Worker, key: str, s: Series, ref: Reference, t_end: float,
                cap: float, probe_wall: float, log) -> list[Row]:
+    check_independent(ref, f"{s.method}/{s.variant}")
     rows: list[Row] = []
     own = s.method in ("recursion", "reduced")
     stop_note = ""
@@ -427,7 +400,7 @@ def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: floa
             row.status, row.note = f"> {cap:g} s", "worker killed at the cap"
         elif not ans["ok"]:
             msg = ans["error"]
-            if "wall-time budget" in msg:
+            if ans["reason"] == FailureReason.WALL_TIME.value:
                 t_hit = ans["t"] or 0.0
                 proj = budget * t_end / t_hit if t_hit > 0 else math.inf
                 row.status = f"> {cap:g} s"
@@ -441,14 +414,12 @@ def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: floa
                         row.status, row.note = "ok", ""
                     elif ans:
                         row.note = ans["error"]
-            elif "not started" in msg:
-                row.status, row.note = "not run", msg
             else:
-                row.status, row.note = "failed", msg
+                row.status, row.note = "failed", f"[{ans['reason'] or 'exception'}] {msg}"
         if ans is not None and ans["ok"]:
             v = ans["value"]
             st = v["stats"]
-            row.error = error_of(v["response"], ref)
+            row.error = error_of(v["response"], ref.response)
             row.wall_time, row.repeats = v["wall"], v["repeats"]
             row.steps = st.get("steps", math.nan)
             row.residual_evals = st.get("residual_evals", math.nan)
@@ -461,8 +432,6 @@ def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: floa
                 # one that finishes in between is still past the cap.
                 row.note = f"finished in {row.wall_time:.0f} s with error {row.error:.2e}, past the cap"
                 row.status, row.error, row.wall_time = f"> {cap:g} s", math.nan, math.nan
-        if s.method == "ida" and rtol == 1e-12 and not s.options and key in ("M3", "M4", "S2"):
-            row.note = "this run is the reference (error 0 by construction)"
         if row.status != "ok" and not stop_note:
             stop_note = f"not run: a looser setting ended '{row.status}'"
         log(f"  {key} {s.method}/{s.variant} {s.knob}={value:g}: {row.status} "
@@ -471,20 +440,70 @@ def run_series(worker: Worker, key: str, s: Series, ref: np.ndarray, t_end: floa
     return rows
 
 
-def reference_for(worker: Worker, key: str, quick: bool, log) -> tuple[np.ndarray, str, float]:
-    """The scene's reference response, its note and ``t_end``."""
+REF_RTOL = 1e-13  # below the tightest measured rtol (1e-12)
+# Paths for IDA references, in order of preference: the whole-system direct solver first
+# (it shares only the residual with the Schur-complement paths "schur" and "embedded"),
+# then "schur", the reference for the "sparse" series itself.
+REFERENCE_PATHS = ("sparse", "schur", "dense", "band", "gmres", "embedded")
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A scene's reference response and what produced it.
+
+    ``source`` is ``"exact"`` or the name of the series (``"ida/sparse"``) whose method
+    and linear-solver path computed it: :func:`check_independent` refuses it for that
+    series.
+    """
+
+    response: np.ndarray
+    source: str
+    description: str
+
+
+def check_independent(ref: Reference, series: str) -> None:
+    """Refuse a reference that the measured series itself produced."""
+    if ref.source == series:
+        raise RuntimeError(f"reference {ref.description!r} was computed by {series}, the series "
+                           "it would measure: a method is never its own reference")
+
+
+def reference_for(refs: list[Reference], series: str) -> Reference | None:
+    """The first of a scene's references not produced by ``series`` (``None`` if every
+    one was)."""
+    return next((r for r in refs if r.source != series), None)
+
+
+def scene_references(worker: Worker, key: str, quick: bool, probe: dict,
+                     log) -> tuple[list[Reference], str, float]:
+    """The scene's references (one exact one, or IDA on two different linear-solver
+    paths), the report's sentence on them, and ``t_end``."""
     sc, t_eval, exact, note = build_scene(key, quick)
     if exact is not None:
-        return exact, note, sc.t_end
-    ans = worker.call({"kind": "run", "scene": key, "method": "ida", "rtol": 1e-12,
-                       "options": {}, "once": True}, timeout=1800)
-    if ans is None or not ans["ok"]:
-        raise RuntimeError(f"reference for {key} failed: {ans and ans['error']}")
-    log(f"  {key} reference IDA rtol=1e-12: {ans['value']['wall']:.2f} s")
-    return ans["value"]["response"], note, sc.t_end
+        return [Reference(exact, "exact", note)], note, sc.t_end
+    available = probe["ida_linsolvers"]
+    paths = [p for p in REFERENCE_PATHS if p in available][:2] or [None]
+    refs = []
+    for path in paths:
+        opts = {} if path is None else {"linsolver": path}
+        ans = worker.call({"kind": "run", "scene": key, "method": "ida", "rtol": REF_RTOL,
+                           "options": opts, "once": True}, timeout=1800)
+        if ans is None or not ans["ok"]:
+            raise RuntimeError(f"reference for {key} (IDA {opts}) failed: {ans and ans['error']}")
+        name = f"ida/{path or 'default'}"
+        log(f"  {key} reference {name} rtol={REF_RTOL:g}: {ans['value']['wall']:.2f} s")
+        refs.append(Reference(ans["value"]["response"], name,
+                              f"IDA linsolver={path or 'default'} at rtol={REF_RTOL:g}"))
+    text = f"{refs[0].description} for every series but {refs[0].source}"
+    if len(refs) > 1:
+        text += (f", which is measured against {refs[1].description}; the two references "
+                 f"differ by {error_of(refs[1].response, refs[0].response):.1e} (error metric)")
+    else:
+        text += ", which is not measured (no second linear-solver path in this build)"
+    return refs, text + (f"; {note}" if note else ""), sc.t_end
 
 
-def richardson_check(worker: Worker, key: str, ref: np.ndarray, quick: bool) -> str:
+def richardson_check(worker: Worker, key: str, ref: Reference, quick: bool) -> str:
     """Richardson-extrapolated recursion (second order) against the IDA reference."""
     dts = (0.05, 0.025) if quick else (0.0125, 0.00625)
     res = []
@@ -495,8 +514,9 @@ def richardson_check(worker: Worker, key: str, ref: np.ndarray, quick: bool) -> 
             return f"Richardson check failed: {ans and ans['error']}"
         res.append(ans["value"]["response"])
     rich = (4 * res[1] - res[0]) / 3
-    return (f"recursion dt={dts[1]:g}: error {error_of(res[1], ref):.2e} vs the IDA reference; "
-            f"Richardson-extrapolated ({dts[0]:g}, {dts[1]:g}): {error_of(rich, ref):.2e}")
+    return (f"recursion dt={dts[1]:g}: error {error_of(res[1], ref.response):.2e} against "
+            f"{ref.description}; Richardson-extrapolated ({dts[0]:g}, {dts[1]:g}): "
+            f"{error_of(rich, ref.response):.2e}")
 
 
 # ---------------------------------------------------------------------------------
@@ -516,8 +536,10 @@ def time_to(rows: list[Row], eps: float) -> tuple[float, str]:
         return min(hits), "measured"
     if any(r.status.startswith(">") for r in rows):
         return math.nan, f"> {CAP:g} s"
+    if any(r.status == "failed" for r in rows):
+        return math.nan, "failed (reason in the CSV)"
     if any(r.status == "not run" for r in rows):
-        return math.nan, "not run (memory)"
+        return math.nan, "not run"
     best = min((r.error for r in ok), default=math.nan)
     return math.nan, f"not reached (best {best:.1e})"
 
@@ -540,9 +562,13 @@ def machine_info() -> dict:
         info["scikit-sundae"] = sksundae.__version__
     except (ImportError, AttributeError):
         pass
+    import kelvinnet
+    info["kelvinnet"] = str(Path(kelvinnet.__file__).resolve().parent)
     try:
-        info["commit"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                                        text=True, timeout=10, cwd=Path(__file__).parent).stdout.strip()
+        git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True, timeout=10,
+                                        cwd=Path(__file__).parent).stdout.strip()
+        info["commit"] = git("rev-parse", "--short", "HEAD") + (
+            " (with uncommitted changes)" if git("status", "--porcelain", "--untracked-files=no") else "")
     except (OSError, subprocess.SubprocessError):
         pass
     return info
@@ -573,7 +599,7 @@ def plot_scene(key: str, rows: list[Row], path: Path, note: str) -> None:
         ax.axvline(eps, color="0.7", ls=":", lw=1)
     ax.set_xlabel("error  max|r - ref| / max|ref|")
     ax.set_ylabel("wall time (s), best of repeats")
-    ax.set_title(f"{key}: work-precision  (reference: {note.split('(')[0].strip()})", fontsize=9)
+    ax.set_title(f"{key}: work-precision  (reference: {note})", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     # Outside the axes: inside, on S2, it hid part of the IDA curve.
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
@@ -609,21 +635,27 @@ def _fmt_t(t: float, how: str) -> str:
 
 
 def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, probe: dict,
-                   quick: bool, cap: float, analysis: Path | None = None) -> dict:
-    """Write BENCHMARKS.md; return the target verdicts."""
-    L = ["# kelvinnet benchmarks (issue 5: work-precision)", ""]
-    L.append(f"Generated by `python -m kelvinnet.bench{' --quick' if quick else ''}` on {info['date']}"
+                   quick: bool, cap: float, analysis: Path | None = None,
+                   appendices: tuple[Path, ...] = ()) -> dict:
+    """Write the report; return the target verdicts.  ``appendices`` are markdown files
+    (an A/B comparison from ``benchmarks.compare``) appended as they are."""
+    L = ["# kelvinnet benchmarks: work-precision", ""]
+    L.append(f"Generated by `python -m benchmarks{' --quick' if quick else ''}` on {info['date']}"
              + (" — **quick run: small lattices, short sweeps; not the reported benchmark**" if quick else "") + ".")
     if analysis is not None and analysis.exists():
         # Hand-written reading of the numbers (dated, with the run it refers to).
         L += ["", analysis.read_text().rstrip()]
     L += ["", "## Machine", ""]
     for k in ("Model name", "CPU(s)", "Core(s) per socket", "Thread(s) per core", "platform",
-              "python", "numpy", "scipy", "scikit-sundae", "commit"):
+              "python", "numpy", "scipy", "scikit-sundae", "kelvinnet", "commit"):
         if k in info:
             L.append(f"- {k}: {info[k]}")
     L += ["", "## Protocol", "",
           "- Error: `max_t |response - ref| / max_t |ref|` over the scene's output times.",
+          "- Reference: exact where the scene has a closed form (M1, M2, S1); otherwise IDA at "
+          f"rtol={REF_RTOL:g} on a linear-solver path other than the measured one (each scene "
+          "names its references and how far apart they are). No series is ever measured against "
+          "a reference it produced: the harness refuses one.",
           "- Wall time: best of 3 runs in one worker process for runs under 1 s, else one run; "
           "scene construction (sympy kernels) excluded, assembly included.",
           f"- A run past {cap:g} s is stopped and reported `> {cap:g} s`; once a setting of a series "
@@ -636,7 +668,7 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
           "- `reduced/*`: scipy OdeSolver classes on the ODE in Q (linear strain: one prefactorized "
           "sparse LU solve per right-hand side; green strain: warm-started modified Newton). "
           "The implicit ones get the exact dense Jacobian of the reduced ODE (it is dense: K^-1 couples all links); "
-          "they are refused (`not run`) when its storage would exceed 6 GB.",
+          "they refuse to start (`failed`, the reason in the CSV note) when its storage would exceed 6 GB.",
           "- `volterra`: the extended-trapezoid hereditary integral (the paper's method), uniform dt on the "
           "mild scenes; on S1/S2 its own geometric grid restarted at each breakpoint (first step "
           f"{GRID_H0:g} s, ratio 10^(1/k) for k steps per decade).",
@@ -667,7 +699,11 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
         L.append("")
         d["ida_times"] = ida
     # Targets.
-    L += ["## Targets from issue 5", ""]
+    L += ["## Targets", "",
+          "IDA at least as fast as every peer on the 20 x 20 lattice (M2, M3) at error 1e-8, "
+          "M3 to 1e-8 in under 0.2 s, at least 100x faster than every peer on the stiff scenes "
+          "and than the paper's Volterra method on the mild ones, and wall time growing at most "
+          "as unknowns^1.2 up to a 100 x 100 lattice solved in under 60 s and 4 GB.", ""]
 
     def peers_of(key):
         d = scenes.get(key)
@@ -744,6 +780,8 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
             L.append(f"| {p['n']}x{p['n']} | {p['unknowns']} | {p['steps']} | {p['wall']:.3g} | "
                      f"{p['peak_rss'] / 1e6:.0f} | {(p['peak_rss'] - p['baseline_rss']) / 1e6:.0f} |")
         L.append(f"\nFitted wall ~ unknowns^{scaling['slope']:.2f} (least squares in log-log, all sizes).")
+    for extra in appendices:
+        L += ["", extra.read_text().rstrip()]
     path.write_text("\n".join(L) + "\n")
     return verdict
 
@@ -759,7 +797,8 @@ DESCRIPTIONS = {
 
 
 def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap: float = CAP,
-              scaling_sizes=None, log=print, analysis: Path | None = None) -> dict:
+              scaling_sizes=None, log=print, analysis: Path | None = None,
+              appendices: tuple[Path, ...] = ()) -> dict:
     """Run the benchmark and write CSV, PNGs and the markdown; return a summary dict."""
     out.mkdir(parents=True, exist_ok=True)
     info = machine_info()
@@ -774,8 +813,8 @@ def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap
         log(f"methods: {probe['methods']}; IDA linsolvers: {probe['ida_linsolvers']}")
         for key in scenes:
             log(f"scene {key}")
-            ref, note, t_end = reference_for(worker, key, quick, log)
-            check = richardson_check(worker, key, ref, quick) if key == "M3" else ""
+            refs, note, t_end = scene_references(worker, key, quick, probe, log)
+            check = richardson_check(worker, key, refs[0], quick) if key == "M3" else ""
             rows = []
             parent = INHERIT.get(key)
             capped_before = summary.get(parent, {}).get("capped_first", set())
@@ -787,9 +826,16 @@ def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap
                                       "(same lattice; green strain or a longer load is no cheaper)")
                              for v in s.values]
                     continue
+                ref = reference_for(refs, name)
+                if ref is None:
+                    rows += [Row(key, s.method, s.variant, s.knob, v, status="not run",
+                                 note="no reference independent of this series")
+                             for v in s.values]
+                    continue
                 rows += run_series(worker, key, s, ref, t_end, cap, probe_wall, log)
             all_rows += rows
-            plot_scene(key, rows, out / f"wp_{key}.png", note)
+            plot_scene(key, rows, out / f"wp_{key}.png", "exact" if refs[0].source == "exact"
+                       else f"IDA on another linear-solver path, rtol={REF_RTOL:g}")
             times = {}
             for name in dict.fromkeys(f"{r.method}/{r.variant}" for r in rows):
                 rs = [r for r in rows if f"{r.method}/{r.variant}" == name]
@@ -819,7 +865,8 @@ def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap
         d.pop("capped_first", None)
     if scaling:
         scaling["png_rel"] = os.path.relpath(out / "scaling.png", markdown.parent)
-    verdict = write_markdown(markdown, info, summary, scaling, probe, quick, cap, analysis)
+    verdict = write_markdown(markdown, info, summary, scaling, probe, quick, cap, analysis,
+                             appendices)
     return {"scenes": summary, "scaling": scaling, "verdict": verdict, "rows": len(all_rows)}
 
 
@@ -864,31 +911,48 @@ def run_scaling(sizes, quick: bool, out: Path, cap_total: float, log) -> dict:
 
 
 def bench_main(argv: list[str] | None = None) -> int:
-    """Entry point for ``python -m kelvinnet.bench`` and the ``kelvinnet bench`` command."""
+    """Entry point for ``python -m benchmarks`` and the ``kelvinnet bench`` command."""
     p = argparse.ArgumentParser(prog="kelvinnet bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="small lattices and short sweeps (for tests)")
-    p.add_argument("--out", default="benchmarks/results", help="directory for CSV and PNG files")
-    p.add_argument("--markdown", default="BENCHMARKS.md", help="path of the generated report")
+    p.add_argument("--out", default="benchmarks/results",
+                   help="directory for every output: CSV, PNG and the report")
+    p.add_argument("--markdown", default=None,
+                   help="path of the report (default: OUT/BENCHMARKS.md); the run of record "
+                        "writes the checkout's BENCHMARKS.md with --markdown BENCHMARKS.md")
     p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated subset of " + ",".join(SCENES))
     p.add_argument("--no-scaling", action="store_true", help="skip the lattice-size scaling study")
-    p.add_argument("--analysis", default="benchmarks/analysis.md",
+    p.add_argument("--append", action="append", default=[], metavar="FILE",
+                   help="markdown appended to the report, e.g. compare.md from "
+                        "python -m benchmarks.compare (repeatable)")
+    p.add_argument("--analysis", default=None,
                    help="hand-written reading of the numbers, copied to the top of the report "
-                        "if the file exists")
+                        "(default: benchmarks/analysis.md for a full run, none for --quick)")
     try:
         args = p.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
     scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
     bad = [s for s in scenes if s not in SCENES]
+    missing = [a for a in args.append if not Path(a).is_file()]
+    if missing:
+        print(f"kelvinnet bench: error: --append: no such file {missing[0]}", file=sys.stderr)
+        return 2
     if bad or not scenes:
         print(f"kelvinnet bench: error: unknown scene(s) {bad}; choose from {','.join(SCENES)}",
               file=sys.stderr)
         return 2
+    out = Path(args.out)
+    markdown = Path(args.markdown) if args.markdown else out / "BENCHMARKS.md"
+    if args.analysis:
+        analysis = Path(args.analysis)
+    else:  # the reading of the run of record does not belong atop a quick run's report
+        analysis = None if args.quick else Path(__file__).resolve().parent / "analysis.md"
     t0 = time.perf_counter()
-    res = run_bench(Path(args.out), Path(args.markdown), quick=args.quick, scenes=scenes,
+    res = run_bench(out, markdown, quick=args.quick, scenes=scenes,
                     scaling_sizes=[] if args.no_scaling else None,
-                    log=lambda m: print(m, flush=True), analysis=Path(args.analysis))
-    print(f"wrote {args.out}/bench.csv and {args.markdown} ({res['rows']} runs, "
+                    log=lambda m: print(m, flush=True), analysis=analysis,
+                    appendices=tuple(Path(a) for a in args.append))
+    print(f"wrote {out / 'bench.csv'} and {markdown} ({res['rows']} runs, "
           f"{time.perf_counter() - t0:.0f} s)")
     for k, v in res["verdict"].items():
         print(f"  {v}: {k}")
@@ -896,4 +960,7 @@ def bench_main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(bench_main())
+    # As a script, run the importable module's entry point, so that the worker processes
+    # find their target as benchmarks.harness._worker.
+    from benchmarks.harness import bench_main as _main
+    sys.exit(_main())

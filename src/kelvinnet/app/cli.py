@@ -359,13 +359,37 @@ def _print_summary(args, summary: dict) -> None:
             print(f"  {key}: {_fmt(value)}")
 
 
+def _source_checkout() -> Path | None:
+    """The source checkout holding ``benchmarks/``: the one this package was imported
+    from (an editable install), else the current directory or one of its parents."""
+    here = Path(__file__).resolve().parents[3]  # src/kelvinnet/app/cli.py -> checkout
+    cwd = Path.cwd().resolve()
+    for root in (here, cwd, *cwd.parents):
+        if (root / "benchmarks" / "harness.py").is_file() and (root / "pyproject.toml").is_file():
+            return root
+    return None
+
+
+def _bench(argv: list[str]) -> int:
+    """``kelvinnet bench``: the work-precision benchmark lives in the source checkout
+    (``benchmarks/``, ``python -m benchmarks``), not in the installed package."""
+    root = _source_checkout()
+    if root is None:
+        print("kelvinnet bench: the benchmark lives in the source checkout (benchmarks/, run "
+              "`python -m benchmarks` there); none found here or above", file=sys.stderr)
+        return _EXIT_USAGE
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    from benchmarks.harness import bench_main
+    return bench_main(argv)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``kelvinnet`` console script; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     # Subcommands with their own parsers (and their own error handling).
     if argv and argv[0] == "bench":
-        from benchmarks.harness import bench_main
-        return bench_main(argv[1:])
+        return _bench(argv[1:])
     if argv and argv[0] == "crosscheck":
         from ..analysis.crosscheck import main as crosscheck_main
         return crosscheck_main(argv[1:])
