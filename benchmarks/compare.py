@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["compare", "main", "SCENES"]
+__all__ = ["compare", "main", "markdown", "scene_for", "SCENES"]
 
 SCENES = ("M2", "M3")
 RTOLS = tuple(10.0 ** -k for k in range(4, 13))
@@ -47,7 +47,7 @@ REF_RTOL = 1e-13
 # ---------------------------------------------------------------------------------
 # Child process: imports kelvinnet from one tree only
 # ---------------------------------------------------------------------------------
-def _scene(kn, key: str, n: int):
+def scene_for(kn, key: str, n: int):
     """The harness's M2 / M3 (benchmarks.harness.build_scene), in the public API only."""
     strain = {"M2": "linear", "M3": "green"}[key]
     sc = kn.Scene(kn.lattice(n, n), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
@@ -72,7 +72,7 @@ def _child(task: dict) -> dict:
     opts = {} if task["linsolver"] is None else {"linsolver": task["linsolver"]}
     out = {"kelvinnet": str(where.parent), "scenes": {}}
     for key in task["scenes"]:
-        sc, t_eval = _scene(kn, key, task["size"])
+        sc, t_eval = scene_for(kn, key, task["size"])
         kn.solve(sc, "ida", rtol=1e-4, t_eval=t_eval, **opts)  # warm-up: compilation, untimed
         runs = []
         for rtol in task["rtols"]:
@@ -123,7 +123,7 @@ def _references(scenes, size: int, linsolver: str | None, ref_tree: Path, timeou
     refs = {}
     for key in scenes:
         if key == "M2":
-            sc, t = _scene(kn, key, size)
+            sc, t = scene_for(kn, key, size)
             c, _ = elastic_lattice(sc.net, sc.spec.modulus)
             refs[key] = (creep_recovery(sc.spec, 0.02, c, 40.0, t),
                          "exact (device creep-recovery x independent lattice static compliance)")

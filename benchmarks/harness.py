@@ -46,7 +46,7 @@ if __package__ in (None, ""):  # run as a script: make the checkout's ``benchmar
 from benchmarks.references import creep_recovery, elastic_lattice, error_of
 from kelvinnet.errors import FailureReason
 
-__all__ = ["bench_main", "run_bench", "SCENES", "Reference", "reference_for",
+__all__ = ["bench_main", "run_bench", "build_scene", "SCENES", "Reference", "reference_for",
            "check_independent"]
 
 CAP = 120.0

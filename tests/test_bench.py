@@ -117,10 +117,10 @@ def test_kelvinnet_bench_outside_a_checkout_says_where_the_benchmark_is(tmp_path
 
 
 def test_compare_scenes_are_the_harness_scenes():
-    from benchmarks.compare import _scene
+    from benchmarks.compare import scene_for
     from benchmarks.harness import build_scene
     for key in ("M2", "M3"):
-        ours, t = _scene(kn, key, 3)
+        ours, t = scene_for(kn, key, 3)
         theirs, t_h, _, _ = build_scene(key, quick=True)
         assert np.array_equal(t, t_h)
         assert (repr(ours.load), ours.strain, ours.t_end, repr(ours.spec)) == \
