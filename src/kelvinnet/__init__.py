@@ -11,6 +11,7 @@ from .model.kernels import BoxSpectrum, PronyKernel, fit_prony
 from .model.loads import Cosine, Load, OnOff, Step, Triangle
 from .model.network import Network, chain, device, lattice
 from .model.scene import Scene
+from .model import select
 from .errors import FailureReason, SolverError
 from .solution import Solution, SolveStats
 from .solve import METHODS, solve
@@ -18,7 +19,7 @@ from .model.spectrum import Prony
 
 __all__ = [
     "Prony", "ElasticLaw", "Quadratic", "Fung", "Energy",
-    "Network", "device", "chain", "lattice",
+    "Network", "device", "chain", "lattice", "select",
     "Load", "Step", "OnOff", "Cosine", "Triangle",
     "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",
     "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",

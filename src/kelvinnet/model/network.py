@@ -24,7 +24,7 @@ class Network:
     Parameters
     ----------
     positions : array_like, shape (n_nodes, dim)
-        Reference positions ``X`` (``dim`` is 1 or 2).
+        Reference positions ``X`` (``dim`` is 1, 2 or 3).
     links : array_like of int, shape (n_links, 2)
         Node pairs ``(a, b)``; the reference length is ``|X_b - X_a|``.
     fixed : array_like of bool, shape (n_nodes, dim)
@@ -48,8 +48,8 @@ class Network:
         X = check_finite_array("positions", self.positions)
         if X.ndim == 1:
             X = X[:, None]
-        if X.ndim != 2 or X.shape[1] not in (1, 2):
-            raise ValueError(f"positions must have shape (n_nodes, 1 or 2), got {X.shape}")
+        if X.ndim != 2 or X.shape[1] not in (1, 2, 3):
+            raise ValueError(f"positions must have shape (n_nodes, 1, 2 or 3), got {X.shape}")
         n, dim = X.shape
         links = np.asarray(self.links)
         if links.ndim != 2 or links.shape[1] != 2 or links.shape[0] == 0:
@@ -104,6 +104,125 @@ class Network:
 
     def __repr__(self) -> str:
         return f"Network({self.name}: {self.n_nodes} nodes, {self.n_links} links, dim {self.dim})"
+
+    # -- from the user's own data (docs/data.md) ------------------------------------
+    @classmethod
+    def from_mesh(cls, mesh, fixed, loaded, direction=None, *, fixed_axes=None,
+                  dim: int | None = None, name: str | None = None) -> "Network":
+        """A network whose links are the unique edges of a mesh's cells (needs meshio).
+
+        Parameters
+        ----------
+        mesh : str, Path or meshio.Mesh
+            Any file meshio reads (``.msh``, ``.vtu``, ``.inp``, ``.med``, ...), or a mesh.
+            Triangles, quads, tetrahedra, hexahedra, wedges and pyramids give their
+            edges; ``line`` cells are links as they are.  Points on no cell are dropped.
+        fixed, loaded : selector
+            Clamped nodes and loaded nodes (:mod:`kelvinnet.model.select`): mesh point
+            indices, a boolean mask over the points, a callable of the positions
+            (``kn.select.box``, ``kn.select.plane``), or the name of a point set, a cell
+            set or a gmsh physical group.
+        direction : array_like, shape (dim,), optional
+            Load direction (scaled to unit length); default ``+e_dim`` (+y in 2-D, +z in 3-D).
+        fixed_axes : sequence of int, optional
+            The axes clamped at the fixed nodes; default all of them.
+        dim : {1, 2, 3}, optional
+            Default: 3 with volume cells, else the coordinates that vary over the points.
+        name : str, optional
+
+        Raises
+        ------
+        ValueError
+            Naming the file: it is missing, empty or unreadable, has no edges or cell
+            types without edges kelvinnet knows, or a selector picks no node.
+        ImportError
+            meshio is not installed (``pip install 'kelvinnet[mesh]'``).
+
+        Notes
+        -----
+        Quad and hexahedral meshes give the cells' sides only, which is not a rigid
+        network (each cell can shear); triangulate them for a rigid one.
+        """
+        from .mesh import network_from_mesh
+        return network_from_mesh(mesh, fixed, loaded, direction, fixed_axes=fixed_axes,
+                                 dim=dim, name=name)
+
+    @classmethod
+    def from_table(cls, nodes, links, fixed, loaded, direction=None, *, fixed_axes=None,
+                   name: str | None = None) -> "Network":
+        """A network from a node table and a link table (CSV or JSON files, or mappings).
+
+        Parameters
+        ----------
+        nodes : str, Path or mapping
+            Columns ``x`` [, ``y`` [, ``z``]] (the coordinates present set ``dim``), an
+            optional integer ``id`` column, and any other columns (a column of 0/1 or
+            true/false is a tag a selector can name).  A ``.json`` file holds a list of
+            records or an object of columns.  A mapping (``dict``, pandas DataFrame)
+            maps column names to values.
+        links : str, Path or mapping
+            Columns ``a`` and ``b``: node ids (the ``id`` column) or, without one,
+            0-based row numbers of the node table.
+        fixed, loaded : selector
+            As in :meth:`from_mesh`; node identifiers are the ``id`` column (or row
+            numbers), tags are boolean columns of the node table.
+        direction, fixed_axes, name
+            As in :meth:`from_mesh`.
+        """
+        from .table import network_from_table
+        return network_from_table(nodes, links, fixed, loaded, direction,
+                                  fixed_axes=fixed_axes, name=name)
+
+    @classmethod
+    def from_networkx(cls, graph, fixed, loaded, direction=None, *, pos="pos",
+                      fixed_axes=None, name: str | None = None) -> "Network":
+        """A network from a networkx graph whose nodes have positions (needs networkx).
+
+        Parameters
+        ----------
+        graph : networkx.Graph
+            Every edge is a link; every node needs a position.
+        fixed, loaded : selector
+            Node labels of the graph, a mask over ``graph.nodes`` (in their order), a
+            callable of the positions, or the name of a boolean node attribute.
+        pos : str or mapping, default "pos"
+            The node attribute holding each position, or a mapping node -> position
+            (what ``networkx`` layouts return).
+        direction, fixed_axes, name
+            As in :meth:`from_mesh`.
+        """
+        from .table import network_from_networkx
+        return network_from_networkx(graph, fixed, loaded, direction, pos=pos,
+                                     fixed_axes=fixed_axes, name=name)
+
+
+def assemble_network(X: np.ndarray, links: np.ndarray, fixed_nodes: np.ndarray,
+                     loaded_nodes: np.ndarray, direction, *, fixed_axes=None, name: str,
+                     source: str) -> Network:
+    """A :class:`Network` from resolved node indices; errors name ``source``."""
+    dim = X.shape[1]
+    if direction is None:
+        direction = np.eye(dim)[dim - 1]
+    try:
+        d = check_finite_array("direction", direction).reshape(-1)
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}") from None
+    if d.shape != (dim,) or not np.linalg.norm(d) > 0:
+        raise ValueError(f"{source}: direction must be a non-zero vector of length {dim}, "
+                         f"got {direction!r}")
+    axes = range(dim) if fixed_axes is None else fixed_axes
+    try:
+        axes = np.unique(np.asarray(list(axes), dtype=np.int64))
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}: fixed_axes must be axis indices, got {fixed_axes!r}") from None
+    if axes.size == 0 or axes.min() < 0 or axes.max() >= dim:
+        raise ValueError(f"{source}: fixed_axes must be axes in 0..{dim - 1}, got {fixed_axes!r}")
+    fixed = np.zeros((X.shape[0], dim), dtype=bool)
+    fixed[np.ix_(fixed_nodes, axes)] = True
+    try:
+        return Network(X, links, fixed, loaded_nodes, d / np.linalg.norm(d), name=name)
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}") from None
 
 
 def device() -> Network:
