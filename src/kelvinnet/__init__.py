@@ -16,9 +16,10 @@ from .errors import FailureReason, SolverError
 from .solution import Solution, SolveStats
 from .solve import METHODS, solve
 from .model.spectrum import Prony
+from .model.measured import MasterCurve, example_path
 
 __all__ = [
-    "Prony", "ElasticLaw", "Quadratic", "Fung", "Energy",
+    "Prony", "MasterCurve", "example_path", "ElasticLaw", "Quadratic", "Fung", "Energy",
     "Network", "device", "chain", "lattice", "select",
     "Load", "Step", "OnOff", "Cosine", "Triangle",
     "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",

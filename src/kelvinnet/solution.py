@@ -79,6 +79,13 @@ class Solution:
         Counters: ``steps``, ``residual_evals``, ``jacobian_evals``, ``restarts``,
         ``wall_time`` (s), and solver-specific ones.
     method : str
+    scene_summary : str
+    network : Network or None
+        The scene's network (positions, links, supports, loaded nodes): what
+        :meth:`save`, :meth:`save_vtk` and :meth:`to_xarray` write as geometry.
+        :func:`kelvinnet.solve` fills it in.
+    control : str
+        ``"force"`` or ``"displacement"`` (what ``response`` and ``load`` mean).
     """
 
     t: np.ndarray
@@ -90,34 +97,67 @@ class Solution:
     stats: dict = field(default_factory=dict)
     method: str = ""
     scene_summary: str = ""
+    network: object = None
+    control: str = ""
 
-    def save(self, path: str | Path) -> tuple[Path, Path]:
-        """Write ``<path>.npz`` (every field) and ``<path>.csv`` (t, load, response).
+    def save(self, path: str | Path, fields: bool = False,
+             units: dict[str, str] | None = None) -> tuple[Path, Path]:
+        """Write ``<path>.npz`` (every field and the geometry) and ``<path>.csv``.
 
-        Both are written to temporary names first and moved into place, so a
-        half-written file never sits under the final name.
+        Parameters
+        ----------
+        path : str or Path
+            Base name; a ``.npz`` or ``.csv`` suffix is dropped.
+        fields : bool, default False
+            Also write ``<path>.nodes.csv`` (one row per output time and node: ``t, node,
+            x, y[, z], u_x, u_y[, u_z]``) and ``<path>.links.csv`` (``t, link, a, b,
+            strain, stress``).
+        units : dict, optional
+            Spell out the units in the column table, e.g. ``{"time": "s", "length": "mm",
+            "modulus": "N mm"}``; default the model's own ``[time]``, ``[length]``,
+            ``[modulus]``.
+
+        Returns
+        -------
+        (npz, csv) : tuple of Path
+
+        Notes
+        -----
+        ``<path>.csv`` has the columns ``t, load, response`` and one header row (so
+        ``pandas.read_csv`` reads it as it is); ``<path>.columns.csv`` lists every column
+        written, its meaning and unit (docs/data.md).  The ``.npz`` holds ``t, load,
+        response, displacement, strain, stress, method, scene, control, stats`` and, from
+        the network, ``positions, links, fixed, loaded, direction, dim``.  Nothing is
+        moved into place until every file is complete; a write error removes the
+        temporaries and raises ``OSError`` naming the file.
         """
-        path = Path(path)
-        base = path.with_suffix("") if path.suffix in (".npz", ".csv") else path
-        base.parent.mkdir(parents=True, exist_ok=True)
-        npz, csv = base.with_suffix(".npz"), base.with_suffix(".csv")
-        tmp_npz = npz.with_name(npz.name + ".part.npz")
-        tmp_csv = csv.with_name(csv.name + ".part")
-        np.savez_compressed(tmp_npz, t=self.t, response=self.response, load=self.load,
-                            displacement=self.displacement, strain=self.strain,
-                            stress=self.stress, method=self.method,
-                            scene=self.scene_summary, stats=json.dumps(self.stats))
-        header = f"# kelvinnet {self.method}: {self.scene_summary}\nt,load,response"
-        np.savetxt(tmp_csv, np.column_stack([self.t, self.load, self.response]),
-                   delimiter=",", header=header, comments="", fmt="%.17g")
-        tmp_npz.replace(npz)
-        tmp_csv.replace(csv)
-        return npz, csv
+        from .export import save
+        return save(self, path, fields=fields, units=units)
+
+    def save_vtk(self, directory: str | Path, name: str = "solution") -> Path:
+        """Write a ParaView time series: ``<name>_0000.vtu``... per output time and a
+        ``<name>.pvd`` index with the times; returns the ``.pvd`` path.
+
+        Each ``.vtu`` holds the network as line cells at the reference positions, the
+        point fields ``displacement`` (3 components, zero-padded in 1-D and 2-D; use
+        ParaView's Warp By Vector), ``fixed`` (clamped axes per node), ``loaded`` (0/1)
+        and, where the scene has mass, ``velocity``; and the cell fields ``strain`` and
+        ``stress``.  Written directly (VTK XML, base64 binary, exact float64).
+        """
+        from .export import save_vtk
+        return save_vtk(self, directory, name)
+
+    def to_xarray(self, units: dict[str, str] | None = None):
+        """The solution as an ``xarray.Dataset`` (needs xarray: ``kelvinnet[xarray]``).
+
+        Dimensions ``time, node, link, axis`` (and ``end`` for the link table); every
+        variable has ``long_name`` and ``units`` attributes (``units`` as in :meth:`save`).
+        """
+        from .export import to_xarray
+        return to_xarray(self, units)
 
     @staticmethod
     def load_npz(path: str | Path) -> dict:
         """Read back what :meth:`save` wrote (as a dict of arrays and ``stats``)."""
-        with np.load(Path(path), allow_pickle=False) as f:
-            out = {k: f[k] for k in f.files}
-        out["stats"] = json.loads(str(out["stats"]))
-        return out
+        from .export import load_npz
+        return load_npz(path)

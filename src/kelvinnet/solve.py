@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable
 
 import numpy as np
@@ -78,7 +79,10 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
     if atol is not None:
         atol = check_positive("atol", atol)
     t = check_t_eval(scene, t_eval)
-    return METHODS[method](scene, t, rtol, atol, **options)
+    sol = METHODS[method](scene, t, rtol, atol, **options)
+    if sol.network is None:  # the geometry that save/save_vtk/to_xarray write
+        sol = dataclasses.replace(sol, network=scene.net, control=scene.control)
+    return sol
 
 
 def _ida(scene, t_eval, rtol, atol, linsolver: str = "auto", **options):

@@ -98,6 +98,92 @@ class Prony:
             raise ValueError(f"reading must be '3^n' or '3n', got {reading!r}")
         return cls(taus, gamma0=0.25)
 
+    @classmethod
+    def fit(cls, *, t=None, relaxation=None, omega=None, storage=None, loss=None,
+            taus=None, n_terms: int | None = None, per_decade: float | None = None,
+            tolerance: float | None = None, relative_to: str = "complex",
+            source: str | None = None) -> "Prony":
+        """Fit a spectrum to measured data: ``G(t)``, or ``E'(w)`` and ``E''(w)``.
+
+        The relaxation times are log-spaced over the data's range (``1/w_max ... 1/w_min``
+        or ``t_min ... t_max``); the long-time modulus and arm moduli are the
+        non-negative least-squares solution (NNLS) of the relative residuals
+        ``(E'_fit - E'_data)/|E*_data|``, ``(E''_fit - E''_data)/|E*_data|`` (or
+        ``(G_fit - G_data)/G_data``).  Arms whose weight comes out below 1e-12 (round-off of NNLS) are dropped.
+
+        Parameters
+        ----------
+        t, relaxation : array_like, optional
+            Times (``>= 0``) and the relaxation modulus (``> 0``) at them.
+        omega, storage, loss : array_like, optional
+            Angular frequencies (rad/s, ``> 0``; ``2 pi f`` for ``f`` in Hz) and the
+            storage and loss moduli (``> 0``) at them.
+        taus : array_like, optional
+            The relaxation times to use instead of the grid.
+        n_terms : int, optional
+            Number of log-spaced relaxation times over the data's range.
+        per_decade : float, optional
+            Relaxation times per decade of the data's range (default 2).
+        tolerance : float, optional
+            Raise ``ValueError`` unless every data point is fitted to this relative
+            error (``|E*_fit - E*_data|/|E*_data|`` or ``|G_fit - G_data|/G_data``); use
+            :meth:`fit_error` to see the errors without raising.
+        relative_to : {"complex", "each"}
+            Frequency data: residuals relative to ``|E*|`` (default; a small ``E''``
+            weighs little) or each modulus relative to itself (``E''`` fitted as
+            closely as ``E'``).
+        source : str, optional
+            Where the data came from (a file name), for messages.
+
+        Returns
+        -------
+        Prony
+            ``modulus`` is the fitted instantaneous modulus ``E_inf + sum E_i``,
+            ``gamma0 = E_inf / modulus``.
+        """
+        from .prony_fit import fit_spectrum
+        return fit_spectrum(cls, t=t, relaxation=relaxation, omega=omega, storage=storage,
+                            loss=loss, taus=taus, n_terms=n_terms, per_decade=per_decade,
+                            tolerance=tolerance, relative_to=relative_to, source=source)
+
+    def fit_error(self, *, t=None, relaxation=None, omega=None, storage=None, loss=None,
+                  source: str | None = None):
+        """Relative error of this spectrum against measured data, point by point.
+
+        Returns a :class:`~kelvinnet.model.prony_fit.FitError` (``relative``, ``max``,
+        ``rms``, ``at``); the data as in :meth:`fit`.
+        """
+        from .prony_fit import fit_error
+        return fit_error(self, t, relaxation, omega, storage, loss, source)
+
+    @classmethod
+    def read_csv(cls, path, modulus: float | None = None) -> "Prony":
+        """Read a Prony table: kelvinnet's own (``tau_i, weight_i, modulus_i``, the
+        long-time term as the row ``tau_i = inf``) or pyvisco's Prony output as it is
+        (``i, tau_i, alpha_i, E_0, E_i``, units row included).  See docs/data.md.
+
+        Parameters
+        ----------
+        path : str or Path
+        modulus : float, optional
+            The instantaneous modulus, needed when the table has relative weights only.
+
+        Raises
+        ------
+        ValueError
+            Naming the file (and line): missing columns, a negative weight, weights
+            summing above 1, a non-positive relaxation time.
+        """
+        from .prony_table import read_prony_csv
+        return read_prony_csv(cls, path, modulus)
+
+    def to_csv(self, path) -> "Path":
+        """Write the spectrum as a Prony table (``tau_i, weight_i, modulus_i``; first
+        row ``inf, gamma0, K~ gamma0``); returns the path.  ``weight_i`` is pyvisco's
+        ``alpha_i`` and Abaqus' ``g_i``."""
+        from .prony_table import write_prony_csv
+        return write_prony_csv(self, path)
+
     # -- properties ----------------------------------------------------------------
     @property
     def n_arms(self) -> int:

@@ -1,0 +1,320 @@
+"""Results out: ``.npz`` and CSV with the geometry, ParaView time series, xarray.
+
+A plain-record layer like :mod:`kelvinnet.solution` (numpy only, imports no other layer):
+it reads a :class:`~kelvinnet.solution.Solution` and its network by their attributes.
+
+Every file is written under a temporary name in the target directory and moved into
+place only when all files of the call are complete; on any write error (a full disk, a
+file size limit, permissions) the temporaries are removed and an ``OSError`` names the
+file that failed.  Column names follow one scheme everywhere (``COLUMNS``); units are
+the model's own (kelvinnet is unit-agnostic): ``[time]`` is the unit of the relaxation
+times, ``[length]`` that of the positions, ``[modulus]`` that of ``K~ = W''(0)`` (the
+link energy per unit strain squared), ``[force] = [modulus]/[length]``.  Pass
+``units={"time": "s", "length": "mm", "modulus": "N mm"}`` to have them spelled out.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+__all__ = ["COLUMNS", "atomic_write", "save", "save_vtk", "to_xarray", "unit"]
+
+AXES = ("x", "y", "z")
+
+#: name -> (meaning, unit) of every column and field kelvinnet writes.  ``{ctrl}``
+#: entries depend on the control (force or displacement) and are resolved by unit().
+COLUMNS: dict[str, tuple[str, str]] = {
+    "t": ("output time", "[time]"),
+    "load": ("load value at t: force per loaded node along the load direction (force "
+             "control) or prescribed displacement of the loaded nodes along it "
+             "(displacement control); the right limit at a breakpoint", "{load}"),
+    "response": ("mean displacement of the loaded nodes along the load direction (force "
+                 "control) or total reaction force on them along it (displacement control)",
+                 "{response}"),
+    "node": ("node index (0-based)", "1"),
+    "link": ("link index (0-based)", "1"),
+    "a": ("first node of the link", "1"),
+    "b": ("second node of the link", "1"),
+    **{c: (f"reference position, {c} component", "[length]") for c in AXES},
+    **{f"u_{c}": (f"nodal displacement, {c} component", "[length]") for c in AXES},
+    **{f"v_{c}": (f"nodal velocity, {c} component", "[length]/[time]") for c in AXES},
+    "strain": ("link strain e (the scene's strain measure)", "1"),
+    "stress": ("link stress s = sigma_e(e) - sum_n Q_n", "[modulus]"),
+    "fixed": ("number of clamped axes of the node", "1"),
+    "loaded": ("1 if the node is loaded, else 0", "1"),
+}
+_BY_CONTROL = {"force": {"load": "[force]", "response": "[length]"},
+               "displacement": {"load": "[length]", "response": "[force]"}}
+
+
+def unit(name: str, control: str = "", units: dict[str, str] | None = None) -> str:
+    """The unit of column ``name``: ``[time]``-style, or spelled out by ``units``."""
+    u = COLUMNS[name][1]
+    if u.startswith("{"):
+        u = _BY_CONTROL.get(control, {}).get(u[1:-1], "[force] or [length] (by control)")
+    u = u.replace("[force]", "[modulus]/[length]")
+    for base, text in (units or {}).items():
+        if base not in ("time", "length", "modulus"):
+            raise ValueError(f"units keys must be 'time', 'length', 'modulus', got {base!r}")
+        u = u.replace(f"[{base}]", str(text))
+    return u
+
+
+# -- all-or-nothing writes -----------------------------------------------------------
+def atomic_write(items: list[tuple[Path, Callable[[Path], None]]]) -> list[Path]:
+    """Run ``writer(tmp)`` for each ``(path, writer)``, then move every ``tmp`` to its
+    ``path``.  Any failure removes every temporary and raises ``OSError`` naming the file."""
+    done: list[tuple[Path, Path]] = []
+    try:
+        for path, writer in items:
+            path = Path(path)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
+                                           dir=path.parent)
+                os.close(fd)
+                done.append((Path(tmp), path))
+                writer(Path(tmp))
+            except OSError as exc:
+                raise OSError(exc.errno, f"cannot write {str(path)!r}: "
+                              f"{exc.strerror or exc}") from None
+        for tmp, path in done:
+            try:
+                os.replace(tmp, path)
+            except OSError as exc:
+                raise OSError(exc.errno, f"cannot write {str(path)!r}: "
+                              f"{exc.strerror or exc}") from None
+    except BaseException:
+        for tmp, _ in done:
+            tmp.unlink(missing_ok=True)
+        raise
+    return [path for _, path in done]
+
+
+def _write_csv(header: list[str], columns: list[np.ndarray]) -> Callable[[Path], None]:
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="") as fh:
+            fh.write(",".join(header) + "\n")
+            if columns and len(columns[0]):
+                block = np.column_stack(columns)
+                ints = [np.issubdtype(c.dtype, np.integer) for c in columns]
+                fmt = ["%d" if i else "%.17g" for i in ints]
+                np.savetxt(fh, block, delimiter=",", fmt=fmt)
+    return write
+
+
+def _write_column_table(rows: list[tuple[str, str, str, str]]) -> Callable[[Path], None]:
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["file", "column", "meaning", "unit"])
+            w.writerows(rows)
+    return write
+
+
+# -- geometry --------------------------------------------------------------------------
+def _geometry(sol) -> dict[str, np.ndarray] | None:
+    net = getattr(sol, "network", None)
+    if net is None:
+        return None
+    return {"positions": np.asarray(net.positions), "links": np.asarray(net.links),
+            "fixed": np.asarray(net.fixed), "loaded": np.asarray(net.loaded),
+            "direction": np.asarray(net.direction), "dim": np.int64(net.dim)}
+
+
+def _require_geometry(sol, what: str) -> dict[str, np.ndarray]:
+    geo = _geometry(sol)
+    if geo is None:
+        raise ValueError(f"{what} needs the network: this Solution carries none (solutions "
+                         "from kelvinnet.solve do)")
+    return geo
+
+
+# -- npz + CSV ---------------------------------------------------------------------------
+def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -> tuple[Path, Path]:
+    """See :meth:`kelvinnet.Solution.save`."""
+    path = Path(path)
+    base = path.with_suffix("") if path.suffix in (".npz", ".csv") else path
+    npz, series = base.with_suffix(".npz"), base.with_suffix(".csv")
+    control = getattr(sol, "control", "")
+    geo = _geometry(sol)
+    arrays = dict(t=sol.t, response=sol.response, load=sol.load,
+                  displacement=sol.displacement, strain=sol.strain, stress=sol.stress,
+                  method=np.str_(sol.method), scene=np.str_(sol.scene_summary),
+                  control=np.str_(control), stats=np.str_(json.dumps(sol.stats, default=str)))
+    velocity = getattr(sol, "velocity", None)
+    if velocity is not None:
+        arrays["velocity"] = velocity
+    if geo is not None:
+        arrays.update(geo)
+
+    def write_npz(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:  # a file object: numpy must not append ".npz"
+            np.savez_compressed(fh, **arrays)
+
+    items = [(npz, write_npz),
+             (series, _write_csv(["t", "load", "response"], [sol.t, sol.load, sol.response]))]
+    rows = [(series.name, c, COLUMNS[c][0], unit(c, control, units))
+            for c in ("t", "load", "response")]
+    if fields:
+        geo = _require_geometry(sol, "save(fields=True)")
+        n_t, n, dim = sol.displacement.shape
+        X = geo["positions"]
+        t_rep = np.repeat(sol.t, n)
+        node_cols = ["t", "node", *AXES[:dim], *(f"u_{c}" for c in AXES[:dim])]
+        node_data = [t_rep, np.tile(np.arange(n), n_t), *np.tile(X, (n_t, 1)).T,
+                     *sol.displacement.reshape(-1, dim).T]
+        if velocity is not None:
+            node_cols += [f"v_{c}" for c in AXES[:dim]]
+            node_data += list(np.asarray(velocity).reshape(-1, dim).T)
+        m = sol.strain.shape[1]
+        link_cols = ["t", "link", "a", "b", "strain", "stress"]
+        link_data = [np.repeat(sol.t, m), np.tile(np.arange(m), n_t),
+                     np.tile(geo["links"][:, 0], n_t), np.tile(geo["links"][:, 1], n_t),
+                     sol.strain.reshape(-1), sol.stress.reshape(-1)]
+        nodes_csv, links_csv = base.with_suffix(".nodes.csv"), base.with_suffix(".links.csv")
+        items += [(nodes_csv, _write_csv(node_cols, node_data)),
+                  (links_csv, _write_csv(link_cols, link_data))]
+        rows += [(nodes_csv.name, c, COLUMNS[c][0], unit(c, control, units)) for c in node_cols]
+        rows += [(links_csv.name, c, COLUMNS[c][0], unit(c, control, units)) for c in link_cols]
+    items.append((base.with_suffix(".columns.csv"), _write_column_table(rows)))
+    atomic_write(items)
+    return npz, series
+
+
+def load_npz(path) -> dict:
+    """Read back what :func:`save` wrote (a dict of arrays, ``stats`` as a dict)."""
+    with np.load(Path(path), allow_pickle=False) as f:
+        out = {k: f[k] for k in f.files}
+    out["stats"] = json.loads(str(out["stats"]))
+    return out
+
+
+# -- ParaView: one .vtu per output time, a .pvd index ------------------------------------
+def _b64(a: np.ndarray) -> str:
+    raw = np.ascontiguousarray(a).tobytes()
+    return base64.b64encode(np.array([len(raw)], dtype="<u8").tobytes() + raw).decode()
+
+
+_VTK_TYPE = {np.dtype("<f8"): "Float64", np.dtype("<i8"): "Int64", np.dtype("uint8"): "UInt8",
+             np.dtype("<i4"): "Int32"}
+
+
+def _array(name: str | None, a: np.ndarray, components: int = 1) -> str:
+    a = np.asarray(a)
+    a = a.astype(a.dtype.newbyteorder("<")) if a.dtype.byteorder == ">" else a
+    named = f" Name={quoteattr(name)}" if name else ""
+    return (f'<DataArray type="{_VTK_TYPE[a.dtype]}"{named} NumberOfComponents="{components}" '
+            f'format="binary">{_b64(a)}</DataArray>\n')
+
+
+def _pad3(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype="<f8")
+    return np.concatenate([a, np.zeros(a.shape[:-1] + (3 - a.shape[-1],))], axis=-1)
+
+
+def save_vtk(sol, directory, name: str = "solution") -> Path:
+    """See :meth:`kelvinnet.Solution.save_vtk`."""
+    geo = _require_geometry(sol, "save_vtk")
+    if not isinstance(name, str) or not name or Path(name).name != name:
+        raise ValueError(f"name must be a plain file name stem, got {name!r}")
+    directory = Path(directory)
+    X = _pad3(geo["positions"])
+    links = np.asarray(geo["links"], dtype="<i8")
+    m = links.shape[0]
+    cells = (_array("connectivity", links.reshape(-1))
+             + _array("offsets", 2 * np.arange(1, m + 1, dtype="<i8"))
+             + _array("types", np.full(m, 3, dtype=np.uint8)))  # VTK_LINE
+    fixed = np.asarray(geo["fixed"]).sum(axis=1).astype("<i4")
+    loaded = np.zeros(X.shape[0], dtype="<i4")
+    loaded[geo["loaded"]] = 1
+    static = (f'<Points>\n{_array(None, X, 3)}</Points>\n<Cells>\n{cells}</Cells>\n')
+    velocity = getattr(sol, "velocity", None)
+    width = max(4, len(str(sol.t.size - 1)))
+    files = [f"{name}_{k:0{width}d}.vtu" for k in range(sol.t.size)]
+
+    def piece(k: int) -> Callable[[Path], None]:
+        def write(tmp: Path) -> None:
+            point = _array("displacement", _pad3(sol.displacement[k]), 3)
+            if velocity is not None:
+                point += _array("velocity", _pad3(velocity[k]), 3)
+            point += _array("fixed", fixed) + _array("loaded", loaded)
+            cell = (_array("strain", np.asarray(sol.strain[k], dtype="<f8"))
+                    + _array("stress", np.asarray(sol.stress[k], dtype="<f8")))
+            with open(tmp, "w") as fh:
+                fh.write('<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" '
+                         'version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'
+                         f'<UnstructuredGrid>\n<Piece NumberOfPoints="{X.shape[0]}" '
+                         f'NumberOfCells="{m}">\n{static}<PointData Vectors="displacement">\n'
+                         f'{point}</PointData>\n<CellData Scalars="strain">\n{cell}'
+                         '</CellData>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>\n')
+        return write
+
+    def index(tmp: Path) -> None:
+        with open(tmp, "w") as fh:
+            fh.write('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" '
+                     'byte_order="LittleEndian">\n<Collection>\n')
+            for t, f in zip(sol.t, files):
+                fh.write(f'<DataSet timestep="{float(t)!r}" group="" part="0" '
+                         f'file={quoteattr(f)}/>\n')
+            fh.write("</Collection>\n</VTKFile>\n")
+
+    pvd = directory / f"{name}.pvd"
+    atomic_write([(directory / f, piece(k)) for k, f in enumerate(files)] + [(pvd, index)])
+    return pvd
+
+
+# -- xarray ------------------------------------------------------------------------------
+def to_xarray(sol, units: dict[str, str] | None = None):
+    """See :meth:`kelvinnet.Solution.to_xarray`."""
+    try:
+        import xarray as xr
+    except ImportError:
+        raise ImportError("Solution.to_xarray needs xarray: pip install 'kelvinnet[xarray]'") \
+            from None
+    control = getattr(sol, "control", "")
+    n_t, n, dim = sol.displacement.shape
+
+    def attrs(col: str, long_name: str | None = None) -> dict:
+        return {"long_name": long_name or COLUMNS[col][0], "units": unit(col, control, units)}
+
+    axis = list(AXES[:dim])
+    ds = xr.Dataset(
+        {"load": (("time",), sol.load, attrs("load")),
+         "response": (("time",), sol.response, attrs("response")),
+         "displacement": (("time", "node", "axis"), sol.displacement,
+                          attrs("u_x", "nodal displacement")),
+         "strain": (("time", "link"), sol.strain, attrs("strain")),
+         "stress": (("time", "link"), sol.stress, attrs("stress"))},
+        coords={"time": ("time", sol.t, attrs("t")),
+                "node": ("node", np.arange(n), attrs("node")),
+                "link": ("link", np.arange(sol.strain.shape[1]), attrs("link")),
+                "axis": ("axis", axis, {"long_name": "coordinate axis"})},
+        attrs={"method": sol.method, "scene": sol.scene_summary, "control": control,
+               "stats": json.dumps(sol.stats, default=str)})
+    velocity = getattr(sol, "velocity", None)
+    if velocity is not None:
+        ds["velocity"] = (("time", "node", "axis"), velocity, attrs("v_x", "nodal velocity"))
+    geo = _geometry(sol)
+    if geo is not None:
+        ds["position"] = (("node", "axis"), geo["positions"], attrs("x", "reference position"))
+        ds["link_nodes"] = (("link", "end"), geo["links"],
+                            {"long_name": "the two nodes of each link", "units": "1"})
+        ds = ds.assign_coords(end=("end", ["a", "b"]))
+        ds["fixed"] = (("node", "axis"), geo["fixed"],
+                       {"long_name": "clamped degree of freedom", "units": "1"})
+        loaded = np.zeros(n, dtype=bool)
+        loaded[geo["loaded"]] = True
+        ds["loaded"] = (("node",), loaded, {"long_name": "loaded node", "units": "1"})
+        ds["direction"] = (("axis",), geo["direction"],
+                           {"long_name": "unit load direction", "units": "1"})
+    return ds
