@@ -101,14 +101,14 @@ def atomic_write(items: list[tuple[Path, Callable[[Path], None]]]) -> list[Path]
 
 
 def _write_csv(header: list[str], columns: list[np.ndarray]) -> Callable[[Path], None]:
+    """One header row, then the columns; floats as Python's shortest round-trip repr
+    (always with a '.' or an exponent, so a float column never reads back as int)."""
     def write(tmp: Path) -> None:
+        texts = [list(map(repr, np.asarray(c).tolist())) for c in columns]
         with open(tmp, "w", newline="") as fh:
             fh.write(",".join(header) + "\n")
-            if columns and len(columns[0]):
-                block = np.column_stack(columns)
-                ints = [np.issubdtype(c.dtype, np.integer) for c in columns]
-                fmt = ["%d" if i else "%.17g" for i in ints]
-                np.savetxt(fh, block, delimiter=",", fmt=fmt)
+            for row in zip(*texts):
+                fh.write(",".join(row) + "\n")
     return write
 
 
@@ -213,7 +213,9 @@ def _array(name: str | None, a: np.ndarray, components: int = 1) -> str:
     a = np.asarray(a)
     a = a.astype(a.dtype.newbyteorder("<")) if a.dtype.byteorder == ">" else a
     named = f" Name={quoteattr(name)}" if name else ""
-    return (f'<DataArray type="{_VTK_TYPE[a.dtype]}"{named} NumberOfComponents="{components}" '
+    # scalars without NumberOfComponents: readers then return them one-dimensional
+    comps = f' NumberOfComponents="{components}"' if components > 1 else ""
+    return (f'<DataArray type="{_VTK_TYPE[a.dtype]}"{named}{comps} '
             f'format="binary">{_b64(a)}</DataArray>\n')
 
 
