@@ -7,6 +7,8 @@ spectrum is that elastic solution times ``K~ J(t)`` (J: the exact creep complian
 """
 
 import itertools
+import re
+import sys
 import json
 
 import numpy as np
@@ -301,3 +303,33 @@ def test_networkx_graph_with_positions():
     _check_linear_solutions(net, 1e-10)
     with pytest.raises(ValueError, match="no 'xy' attribute"):
         kn.Network.from_networkx(G, fixed=[(0, 0)], loaded=[(2, 2)], pos="xy")
+
+
+@pytest.mark.parametrize("kind", ["quad", "hexahedron"])
+def test_quad_and_hex_edges_are_the_unit_distance_pairs(kind):
+    """On a grid of unit cells the cells' edges are exactly the point pairs at distance 1
+    (a geometric reference, independent of the local edge tables)."""
+    dim = 2 if kind == "quad" else 3
+    n = 3
+    g = np.stack(np.meshgrid(*[np.arange(n)] * dim, indexing="ij"), -1).reshape(-1, dim)
+    index = {tuple(p): i for i, p in enumerate(g.tolist())}
+    corners = ([(0, 0), (1, 0), (1, 1), (0, 1)] if dim == 2 else
+               [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
+                (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
+    cells = np.array([[index[tuple(np.add(base, c))] for c in corners]
+                      for base in itertools.product(range(n - 1), repeat=dim)])
+    P = np.column_stack([g, np.zeros((len(g), 3 - dim))]).astype(float)
+    net = kn.Network.from_mesh(meshio.Mesh(P, [(kind, cells)]), fixed=[0], loaded=[len(g) - 1])
+    dist = np.linalg.norm(g[:, None] - g[None], axis=-1)
+    ref = {frozenset(p) for p in zip(*np.nonzero(np.triu(dist == 1)))}
+    assert {frozenset(l) for l in net.links.tolist()} == ref and net.dim == dim
+
+
+@pytest.mark.parametrize("module,call,extra", [
+    ("meshio", lambda: kn.Network.from_mesh("x.msh", [0], [1]), "kelvinnet[mesh]"),
+    ("networkx", lambda: kn.Network.from_networkx(object(), [0], [1]), "kelvinnet[graph]"),
+])
+def test_a_missing_extra_is_named(monkeypatch, module, call, extra):
+    monkeypatch.setitem(sys.modules, module, None)
+    with pytest.raises(ImportError, match=re.escape(extra)):
+        call()

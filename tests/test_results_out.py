@@ -152,3 +152,9 @@ def test_a_write_error_leaves_nothing_behind_and_names_the_file(tmp_path):
     assert "vtk" in lines[1] and (".vtu" in lines[1] or ".pvd" in lines[1])
     left = [p.name for p in tmp_path.rglob("*") if p.is_file()]
     assert left == [], left
+
+
+def test_to_xarray_without_xarray_names_the_extra(sol, monkeypatch):
+    monkeypatch.setitem(sys.modules, "xarray", None)
+    with pytest.raises(ImportError, match=r"kelvinnet\[xarray\]"):
+        sol.to_xarray()
