@@ -158,3 +158,9 @@ def test_to_xarray_without_xarray_names_the_extra(sol, monkeypatch):
     monkeypatch.setitem(sys.modules, "xarray", None)
     with pytest.raises(ImportError, match=r"kelvinnet\[xarray\]"):
         sol.to_xarray()
+
+
+def test_a_dotted_base_name_keeps_its_dots(sol, tmp_path):
+    npz, csv = sol.save(tmp_path / "run.v2")
+    assert (npz.name, csv.name) == ("run.v2.npz", "run.v2.csv")
+    assert (tmp_path / "run.v2.columns.csv").is_file()

@@ -144,7 +144,9 @@ def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -
     """See :meth:`kelvinnet.Solution.save`."""
     path = Path(path)
     base = path.with_suffix("") if path.suffix in (".npz", ".csv") else path
-    npz, series = base.with_suffix(".npz"), base.with_suffix(".csv")
+    # base + suffix, not with_suffix: "run.v2" must give "run.v2.npz", not "run.npz"
+    named = lambda suffix: base.with_name(base.name + suffix)  # noqa: E731
+    npz, series = named(".npz"), named(".csv")
     control = getattr(sol, "control", "")
     geo = _geometry(sol)
     arrays = dict(t=sol.t, response=sol.response, load=sol.load,
@@ -181,12 +183,12 @@ def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -
         link_data = [np.repeat(sol.t, m), np.tile(np.arange(m), n_t),
                      np.tile(geo["links"][:, 0], n_t), np.tile(geo["links"][:, 1], n_t),
                      sol.strain.reshape(-1), sol.stress.reshape(-1)]
-        nodes_csv, links_csv = base.with_suffix(".nodes.csv"), base.with_suffix(".links.csv")
+        nodes_csv, links_csv = named(".nodes.csv"), named(".links.csv")
         items += [(nodes_csv, _write_csv(node_cols, node_data)),
                   (links_csv, _write_csv(link_cols, link_data))]
         rows += [(nodes_csv.name, c, COLUMNS[c][0], unit(c, control, units)) for c in node_cols]
         rows += [(links_csv.name, c, COLUMNS[c][0], unit(c, control, units)) for c in link_cols]
-    items.append((base.with_suffix(".columns.csv"), _write_column_table(rows)))
+    items.append((named(".columns.csv"), _write_column_table(rows)))
     atomic_write(items)
     return npz, series
 

@@ -146,6 +146,8 @@ def read_prony_csv(cls, path, modulus: float | None = None):
     total = gammas.sum()
     if total > 1 + 1e-9:
         raise ValueError(f"Prony table {label}: the arm weights sum to {total!r} > 1")
+    if total > 1.0:  # at most 1e-9 over: the table's rounding, not a second spring
+        gammas, total = gammas / total, 1.0
     gamma0 = 1.0 - total
     if long.any():
         stated = (data[weight][long][0] if weight else data[mod][long][0] / K)

@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from .checks import check_finite, check_finite_array
+from .checks import check_finite
 
 __all__ = ["box", "plane", "Box", "Plane", "resolve"]
 
@@ -184,8 +184,3 @@ def _key(w):
         return tuple(w.tolist())
     return w
 
-
-def positions_of(name: str, value) -> np.ndarray:
-    """Reference positions as a finite ``(n_nodes, dim)`` float array."""
-    X = check_finite_array(name, value)
-    return X[:, None] if X.ndim == 1 else X

@@ -9,6 +9,7 @@ A modified Kelvin device is one spring ``K0`` in parallel with ``N`` Maxwell arm
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -177,7 +178,7 @@ class Prony:
         from .prony_table import read_prony_csv
         return read_prony_csv(cls, path, modulus)
 
-    def to_csv(self, path) -> "Path":
+    def to_csv(self, path) -> Path:
         """Write the spectrum as a Prony table (``tau_i, weight_i, modulus_i``; first
         row ``inf, gamma0, K~ gamma0``); returns the path.  ``weight_i`` is pyvisco's
         ``alpha_i`` and Abaqus' ``g_i``."""
