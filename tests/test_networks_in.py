@@ -333,3 +333,21 @@ def test_a_missing_extra_is_named(monkeypatch, module, call, extra):
     monkeypatch.setitem(sys.modules, module, None)
     with pytest.raises(ImportError, match=re.escape(extra)):
         call()
+
+
+@pytest.mark.parametrize("method,options", [("ida", {"linsolver": "embedded"}),
+                                            ("ida", {"linsolver": "schur"}),
+                                            ("ida", {"linsolver": "sparse"}),
+                                            ("reduced", {"integrator": "Radau"})],
+                         ids=["embedded", "schur", "sparse", "reduced"])
+def test_3d_creep_on_every_path(tet_file, method, options):
+    """Each IDA linear-solver path (and the reduced-ODE peer) in 3-D: the creep of a
+    tetrahedral network equals K~ J(t) times the dense elastic solution."""
+    path, _, _ = tet_file
+    net = kn.Network.from_mesh(path, fixed=kn.select.plane(2, 0.0), loaded=kn.select.plane(2, 2.0))
+    spec = kn.Prony([0.5, 4.0, 30.0], gamma0=0.3, gammas=[0.2, 0.3, 0.2], modulus=2.5)
+    t = np.linspace(0.0, 40.0, 9)
+    sol = kn.solve(kn.Scene(net, spec, kn.Step(0.01), t_end=40.0), method=method, rtol=1e-10,
+                   t_eval=t, **options)
+    exact = 2.5 * spec.creep_compliance(t)[:, None, None] * elastic_solution(net, 2.5, 0.01)
+    assert np.max(np.abs(sol.displacement - exact)) <= 1e-7 * np.max(np.abs(exact))
