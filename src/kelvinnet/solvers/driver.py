@@ -192,4 +192,5 @@ class Driver:
                            restarts=len(self.pieces) - 1,
                            wall_time=time.perf_counter() - self.wall0, extra=dict(c.extra))
         return Solution(t=self.t_eval.copy(), stats=stats, method=method.name,
-                        scene_summary=self.scene.summary(), **fields)
+                        scene_summary=self.scene.summary(), network=self.scene.net,
+                        control=self.scene.control, **fields)
