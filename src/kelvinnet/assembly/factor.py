@@ -6,7 +6,7 @@ sigma_e' (de/dd)(de/dd)^T`` and the Schur correction ``-beta sigma_e' (de/dd)(de
 On narrow-banded networks (lattices up to a few hundred free displacements across)
 a banded Cholesky in a reverse Cuthill-McKee order is the fastest exact solver: on
 the 20 x 20 lattice (760 unknowns, half-bandwidth 39) the factorization
-(:func:`kelvinnet.compiled.band_cholesky`) takes 0.5 ms against SuperLU's 1.2-2 ms,
+(:func:`kelvinnet.assembly.compiled.band_cholesky`) takes 0.5 ms against SuperLU's 1.2-2 ms,
 and LAPACK's ``dpbtrs`` solve 17 us against SuperLU's 57-90 us.
 On wide ones the band fills far beyond SuperLU's fill, so :class:`DisplacementFactorizer`
 picks the band only when its storage is within :data:`BAND_FILL_LIMIT` times the

@@ -115,7 +115,7 @@ class Assembly:
     def residual(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
         """Fill ``out`` with ``R(y, y')`` at load value ``value``.
 
-        One compiled pass over the links (:func:`kelvinnet.compiled.residual_loop`,
+        One compiled pass over the links (:func:`kelvinnet.symbolic.loops.residual_loop`,
         printed from the same sympy expressions as the numpy kernels), always on the
         relative displacements ``d = u_b - u_a``, never as one product with the
         (constant, for affine links) Jacobian: the difference of two nearby nodal
@@ -281,7 +281,7 @@ class Assembly:
     def factorize(self, K: sps.csc_matrix, ldlt: bool = False):
         """Exact factorization of a displacement-system matrix from
         :meth:`displacement_matrix` (banded Cholesky, sparse LDL^T if ``ldlt``, or
-        SuperLU: :mod:`kelvinnet.factor`); ``.solve(b)`` and ``.kind``."""
+        SuperLU: :mod:`kelvinnet.assembly.factor`); ``.solve(b)`` and ``.kind``."""
         return self._factorizer(K, ldlt)
 
     @cached_property
@@ -333,7 +333,7 @@ class Assembly:
         (on the 100 x 100 lattice 49k of 197k numbers per output).
 
         Strain, stress and the reaction come from one compiled pass over times and
-        links (:func:`kelvinnet.compiled.fields_loop`, printed from the sympy
+        links (:func:`kelvinnet.symbolic.loops.fields_loop`, printed from the sympy
         expressions; the numpy kernels, at about 80 ns per link and time, were 40 % of
         a 100 x 100 solve).  The tests check it against a link-by-link evaluation."""
         n_t, dim = X.shape[0], self.dim

@@ -27,8 +27,8 @@ class ElasticLaw:
     Parameters
     ----------
     energy : sympy.Expr
-        ``W`` in the symbols ``kelvinnet.elastic.E`` (``e``) and optionally
-        ``kelvinnet.elastic.K`` (``K``); no other free symbols.
+        ``W`` in the symbols ``kelvinnet.model.elastic.E`` (``e``) and optionally
+        ``kelvinnet.model.elastic.K`` (``K``); no other free symbols.
     name : str
         Label used in summaries and file names.
     """

@@ -82,7 +82,7 @@ class LinkKernels:
     ``[dr/dd (row-major) .., dr/dS .., dsigma/dd ..]``; ``strain`` returns ``[e]``;
     ``stress`` returns ``[sigma]`` alone (the internal-variable rates need no nodal
     forces).  The output fields are a compiled loop printed from the same
-    expressions (:func:`kelvinnet.compiled.fields_loop`).
+    expressions (:func:`kelvinnet.symbolic.loops.fields_loop`).
     """
 
     dim: int
