@@ -134,7 +134,6 @@ def _env() -> dict:
     # The installed command and interpreter of this test run come first on PATH.
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
     env["MPLBACKEND"] = "Agg"
-    env["PYTHONHASHSEED"] = "0"
     return env
 
 
