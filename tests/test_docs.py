@@ -180,6 +180,16 @@ def test_readme_is_short():
     assert size < README_LIMIT, f"README.md is {size} bytes; keep it under {README_LIMIT}"
 
 
+def test_readme_test_command_is_what_ci_runs():
+    """.ci/run installs the project and runs the tests as the README says, word for word."""
+    shown = [line.strip() for b in blocks(ROOT / "README.md") if b.info == "console"
+             for line in b.text.splitlines() if "pytest" in line]
+    assert shown, "the README shows no test command"
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    for line in shown:
+        assert line in [c.strip() for c in ci], f"{line!r} is not what .ci/run runs"
+
+
 @pytest.mark.parametrize("page", PAGES, ids=_rel)
 def test_python_blocks_run(page, tmp_path):
     bs = blocks(page)
