@@ -283,9 +283,14 @@ def _anchors(page: Path) -> set[str]:
 
 
 def _links(page: Path) -> list[str]:
-    text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)  # not inside code
-    text = re.sub(r"`[^`\n]*`", "", text)
-    return re.findall(r"\]\(([^)\s]+)\)", text)
+    """The link targets of a page's prose (not inside code blocks or code spans)."""
+    prose, in_code = [], False
+    for line in page.read_text().splitlines():
+        if line.lstrip().startswith("```"):
+            in_code = not in_code
+        elif not in_code:
+            prose.append(re.sub(r"`[^`]*`", "", line))
+    return re.findall(r"\]\(([^)\s]+)\)", "\n".join(prose))
 
 
 @pytest.mark.parametrize("page", PAGES, ids=_rel)
