@@ -9,15 +9,39 @@ QLV requires ``W''(0) = K~`` so that the small-strain limit is the linear device
 from __future__ import annotations
 
 from dataclasses import dataclass
-
-import sympy as sp
+from typing import TYPE_CHECKING
 
 from .checks import check_positive
 
+if TYPE_CHECKING:
+    import sympy as sp
+
 __all__ = ["ElasticLaw", "Quadratic", "Fung", "Energy", "elastic_law", "E", "K"]
 
-E = sp.Symbol("e", real=True)
-K = sp.Symbol("K", positive=True)
+_SYMBOLS: dict = {}
+
+
+def _sympy():
+    """sympy, imported on first use: ``import kelvinnet`` does not pay for it."""
+    import sympy
+
+    return sympy
+
+
+def symbols():
+    """``(E, K)``: the package's strain symbol ``e`` (real) and modulus symbol ``K``."""
+    if not _SYMBOLS:
+        sp = _sympy()
+        _SYMBOLS["E"] = sp.Symbol("e", real=True)
+        _SYMBOLS["K"] = sp.Symbol("K", positive=True)
+    return _SYMBOLS["E"], _SYMBOLS["K"]
+
+
+def __getattr__(name: str):
+    # ``elastic.E`` and ``elastic.K`` are built on first access (module __getattr__).
+    if name in ("E", "K"):
+        return dict(zip(("E", "K"), symbols()))[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -37,22 +61,34 @@ class ElasticLaw:
     name: str = "user"
 
     def __post_init__(self) -> None:
+        sp = _sympy()
+        E, K = symbols()
         if not isinstance(self.energy, sp.Expr):
             raise ValueError(f"energy must be a sympy expression in e, got {self.energy!r}")
-        extra = self.energy.free_symbols - {E, K}
+        # Symbols are matched by name, whatever their assumptions: a user's
+        # ``sympy.Symbol("e")`` is the package's (real) ``e``.
+        ours = {"e": E, "K": K}
+        free = self.energy.free_symbols
+        extra = sorted(str(s) for s in free if not (isinstance(s, sp.Symbol) and s.name in ours))
         if extra:
             raise ValueError(
-                f"energy may only use the symbols e and K, found {sorted(map(str, extra))}"
+                f"energy may only use symbols named e (the link strain) and K (the "
+                f"modulus), found {extra}"
             )
-        if E not in self.energy.free_symbols:
+        energy = self.energy.xreplace({s: ours[s.name] for s in free if s.name in ours})
+        if E not in energy.free_symbols:
             raise ValueError("energy must depend on the strain symbol e")
+        object.__setattr__(self, "energy", energy)
 
     def stress(self) -> sp.Expr:
         """``sigma_e(e) = dW/de``."""
-        return sp.diff(self.energy, E)
+        sp = _sympy()
+        return sp.diff(self.energy, symbols()[0])
 
     def for_modulus(self, modulus: float) -> sp.Expr:
         """``W`` with ``K`` replaced by ``modulus``, checked against ``W''(0) = K~``."""
+        sp = _sympy()
+        E, K = symbols()
         W = self.energy.subs(K, modulus)
         stiffness0 = sp.diff(W, E, 2).subs(E, 0)
         try:
@@ -72,12 +108,15 @@ class ElasticLaw:
 
 def Quadratic() -> ElasticLaw:
     """Linear elasticity, ``W = K e^2 / 2``."""
+    E, K = symbols()
     return ElasticLaw(K * E**2 / 2, name="quadratic")
 
 
 def Fung(b: float = 10.0) -> ElasticLaw:
     """Fung's exponential stiffening, ``sigma_e = (K/b)(exp(b e) - 1)``, ``b > 0``."""
     b = check_positive("b", b)
+    sp = _sympy()
+    E, K = symbols()
     bs = sp.Float(b)
     return ElasticLaw(K / bs**2 * (sp.exp(bs * E) - 1 - bs * E), name=f"fung(b={b:g})")
 
@@ -98,6 +137,6 @@ def elastic_law(energy) -> ElasticLaw:
         if energy not in ENERGIES:
             raise ValueError(f"unknown energy {energy!r}; choose one of {sorted(ENERGIES)}")
         return ENERGIES[energy]()
-    if isinstance(energy, sp.Expr):
+    if isinstance(energy, _sympy().Expr):
         return Energy(energy)
     raise ValueError(f"energy must be a name, an ElasticLaw or a sympy expression, got {energy!r}")

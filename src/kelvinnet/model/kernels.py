@@ -18,8 +18,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-import scipy.optimize as so
-import scipy.special as ssp
 
 from .checks import check_positive
 from .spectrum import Prony
@@ -88,6 +86,8 @@ class BoxSpectrum:
         # eps * |ln t| absolutely, far below any discretisation error.
         out[zero] = np.log(self.tau2 / self.tau1)
         tp = t[~zero]
+        import scipy.special as ssp  # on first use: a fifth of a second at import
+
         out[~zero] = ssp.exp1(tp / self.tau2) - ssp.exp1(tp / self.tau1)
         return (1.0 + self.C * out) * self.equilibrium
 
@@ -177,6 +177,8 @@ def fit_prony(kernel: Kernel, t_min: float, t_max: float, per_decade: int = 2,
     b = np.asarray(g(t), dtype=float)
     w = np.ones_like(t)
     w[0] = 1e3  # g(0) = 1: the instantaneous modulus must be kept
+    import scipy.optimize as so  # here, not at import: it costs a quarter second
+
     coef, _ = so.nnls(A * w[:, None], b * w)
     coef = coef / coef.sum()
     keep = coef[1:] > 0

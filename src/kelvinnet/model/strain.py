@@ -10,7 +10,10 @@ For a link from node ``a`` to node ``b`` with reference vector ``D = X_b - X_a``
 
 from __future__ import annotations
 
-import sympy as sp
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # sympy is imported where an expression is built, not with the package
+    import sympy as sp
 
 __all__ = ["STRAINS", "strain_expression", "link_symbols"]
 
@@ -19,6 +22,7 @@ STRAINS = ("linear", "green", "stretch")
 
 def link_symbols(dim: int) -> tuple[tuple[sp.Symbol, ...], tuple[sp.Symbol, ...]]:
     """Symbols ``(d_0.., D_0..)`` for one link in ``dim`` dimensions."""
+    import sympy as sp
     d = sp.symbols(f"d0:{dim}", real=True)
     D = sp.symbols(f"D0:{dim}", real=True)
     return d, D
@@ -26,6 +30,7 @@ def link_symbols(dim: int) -> tuple[tuple[sp.Symbol, ...], tuple[sp.Symbol, ...]
 
 def strain_expression(measure: str, dim: int) -> sp.Expr:
     """The strain ``e(d; D)`` of one link; ``L^2 = D.D``."""
+    import sympy as sp
     d, D = link_symbols(dim)
     L2 = sum(Di**2 for Di in D)
     if measure == "linear":
