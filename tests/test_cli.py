@@ -97,10 +97,14 @@ def test_unwritable_output_and_no_partial_files(tmp_path, capsys):
     assert main(["run", "creep", "--size", "3", "--out", str(blocker / "sub")]) == 2
     err = capsys.readouterr().err
     assert "cannot write to output directory" in err and "Traceback" not in err
-    # A failure after work started leaves nothing behind in the output directory.
+    # A failure after work started leaves nothing behind in the output directory: a
+    # zero-mean triangle compresses a tall green-strain lattice until it buckles.
     out = tmp_path / "o"
-    assert main(["run", "hysteresis", "--size", "20", "--period", "8", "--cycles", "1",
-                 "--quick", "--quiet", "--out", str(out)]) == 2
+    f = tmp_path / "buckle.toml"
+    f.write_text('scene = "custom"\nstrain = "green"\nt_end = 8.0\n'
+                 '[network]\ntype = "lattice"\nnx = 20\nny = 20\n[spectrum]\n'
+                 '[load]\ntype = "triangle"\nslope = 0.15915494309189535\nperiod = 8.0\n')
+    assert main(["run", str(f), "--quiet", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "failed" in err and "t=" in err
     assert list(out.iterdir()) == []

@@ -3,35 +3,46 @@
     kelvinnet run creep|moduli|hysteresis|strainmap [options]
     kelvinnet run FILE.toml [options]
     kelvinnet paper [--size 20] [--quick] [--out DIR]
+    kelvinnet --version
 
-Outputs (CSV tables, PNG figures, ``summary.json``, and for ``paper`` a Markdown
-report) are written into a temporary directory inside the output directory and moved
-into place only once all of them exist, so an interrupted or failed run never leaves
-files that look complete.  Any input or solver error is one line on stderr and exit
-status 2.
+An option that does not apply to the chosen scene is refused by name; an option given
+on the command line overrides the scene file's value, and the summary says where every
+value came from.  Outputs (CSV tables, PNG figures, the solution's fields,
+``summary.json``, and for ``paper`` a Markdown report) are written into a hidden
+temporary directory inside the output directory and moved into place only once all of
+them exist, so an interrupted or failed run never leaves files that look complete; a
+temporary directory left by a killed run is removed by the next run into the same
+directory.  Any input or solver error is one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import shutil
+import socket
 import sys
 import tempfile
+from dataclasses import fields, replace
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
-from .scenes import SCENES, Params, SceneResult, read_scene_file, run_custom, run_scene
-from ..solution import SolverError
+from .. import __version__
+from ..errors import SolverError
+from .scenes import (METHOD_OPTIONS, SCENES, Params, SceneResult, read_scene_file, run_custom,
+                     run_scene)
 from .sweep import show_progress
 
 __all__ = ["main"]
 
 _EXIT_USAGE = 2
+_PARTIAL = ".kelvinnet-partial-"
+_OWNER = "kelvinnet-owner.json"
 
 
 class CliError(ValueError):
@@ -58,18 +69,60 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _out_dir(text: str) -> Path:
+    if not text.strip():
+        # Path("") is ".": an empty --out (an unset shell variable) would write here.
+        raise argparse.ArgumentTypeError("is empty; give a directory (use '.' for the "
+                                         "working directory)")
+    return Path(text)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # argparse's own exit, made a clean exit status 2
         raise CliError(f"{self.prog}: {message}")
 
 
+#: Command-line flag of every scene option (dest -> flag).
+_FLAGS = {"size": "--size", "reading": "--reading", "strain": "--strain",
+          "energy": "--energy", "control": "--control", "method": "--method",
+          "rtol": "--rtol", "dt": "--dt", "grid": "--grid", "amplitude": "--amplitude",
+          "period": "--period", "cycles": "--cycles", "omegas": "--omega",
+          "quick": "--quick", "workers": "--workers", "scheduler": "--scheduler"}
+_SOLVER = {"method", "rtol", "dt", "grid"}
+_SWEEP = {"workers", "scheduler"}
+#: The options each scene uses; any other given option is refused by name.
+APPLIES: dict[str, set[str]] = {
+    "creep": {"size", "reading", "strain", "energy", "amplitude", "quick"} | _SOLVER,
+    "moduli": {"size", "reading", "strain", "energy", "control", "omegas", "quick"}
+    | _SOLVER | _SWEEP,
+    "hysteresis": {"size", "reading", "strain", "energy", "period", "cycles", "quick"}
+    | _SOLVER,
+    "strainmap": {"size", "reading", "strain", "energy", "period", "cycles", "quick"}
+    | _SOLVER,
+    "custom": set(_SOLVER),
+}
+APPLIES["paper"] = set().union(*(APPLIES[k] for k in SCENES))
+_WHY = {
+    "control": "only the moduli scene's device has a choice of drive (creep, hysteresis "
+               "and the strain map are force-controlled; a displacement-controlled scene "
+               "is a scene file with control = \"displacement\")",
+    "omegas": "only the moduli scene has frequencies",
+    "period": "only the hysteresis and strain-map scenes have a period",
+    "cycles": "only the hysteresis and strain-map scenes have cycles",
+    "amplitude": "only the creep scene's force is free (the moduli are linear, the "
+                 "hysteresis force has the paper's slope: set --period)",
+    "workers": "only the moduli sweep runs in parallel",
+    "scheduler": "only the moduli sweep runs in parallel",
+}
+
+
 def _parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--out", type=Path, default=None,
+    common.add_argument("--out", type=_out_dir, default=None,
                         help="output directory (default ./kelvinnet-<scene>)")
     common.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     common.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
-    common.add_argument("--workers", type=int, default=2,
+    common.add_argument("--workers", type=int, default=None,
                         help="local worker processes for sweeps (1: serial; default 2)")
     common.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="run sweeps on the Dask scheduler at ADDRESS (tcp://host:port)")
@@ -81,23 +134,34 @@ def _parser() -> argparse.ArgumentParser:
     opts.add_argument("--strain", choices=["linear", "green", "stretch"], default=None)
     opts.add_argument("--energy", default=None, help="elastic law: quadratic or fung")
     opts.add_argument("--control", choices=["force", "displacement"], default=None,
-                      help="moduli: drive of the device")
-    opts.add_argument("--method", default=None, help="solver (default ida)")
-    opts.add_argument("--rtol", type=_positive_float, default=None, help="solver tolerance")
-    opts.add_argument("--amplitude", type=float, default=None, help="force per loaded node")
+                      help="moduli: drive of the device (default displacement)")
+    opts.add_argument("--method", default=None,
+                      help="solver: ida (default), volterra (needs --dt), recursion, reduced")
+    opts.add_argument("--rtol", type=_positive_float, default=None,
+                      help="tolerance of the adaptive methods (ida, reduced)")
+    opts.add_argument("--dt", type=_positive_float, default=None,
+                      help="step of the fixed-step methods (volterra, recursion)")
+    opts.add_argument("--grid", choices=["uniform", "geometric"], default=None,
+                      help="volterra: uniform steps, or growing from each breakpoint")
+    opts.add_argument("--amplitude", type=float, default=None,
+                      help="creep: force per loaded node")
     opts.add_argument("--period", type=_positive_float, default=None,
-                      help="hysteresis triangle period (s)")
-    opts.add_argument("--cycles", type=_positive_int, default=None, help="hysteresis cycles")
-    opts.add_argument("--omega", type=_positive_float, action="append", default=None,
-                      help="moduli angular frequency (rad/s); repeatable")
-    opts.add_argument("--quick", action="store_true", help="fewer frequencies and samples")
+                      help="hysteresis / strain map: triangle period (s)")
+    opts.add_argument("--cycles", type=_positive_int, default=None,
+                      help="hysteresis / strain map: cycles")
+    opts.add_argument("--omega", dest="omegas", type=_positive_float, action="append",
+                      default=None, help="moduli: angular frequency (rad/s); repeatable")
+    opts.add_argument("--quick", action="store_true", default=None,
+                      help="fewer frequencies and samples")
 
     p = _Parser(prog="kelvinnet", description="Quasi-linear viscoelastic networks of "
                 "modified Kelvin devices: scenes, sweeps and the paper's figures.")
+    p.add_argument("--version", action="version", version=f"kelvinnet {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     run = sub.add_parser("run", parents=[common, opts],
                          help="run a built-in scene or a scene file",
-                         description=f"SCENE is one of {', '.join(SCENES)} or a .toml file.")
+                         description=f"SCENE is one of {', '.join(SCENES)} or a .toml file "
+                         "(see docs/cli.md).")
     run.add_argument("scene", metavar="SCENE")
     sub.add_parser("paper", parents=[common, opts],
                    help="reproduce the paper's Figures 2 and 3 with data and a report")
@@ -108,17 +172,68 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _params(args: argparse.Namespace, base: Params | None = None) -> Params:
-    base = base or Params()
-    given = {k: getattr(args, k) for k in ("size", "reading", "strain", "energy", "control",
-                                           "method", "rtol", "amplitude", "period", "cycles")}
-    given = {k: v for k, v in given.items() if v is not None}
-    if args.omega:
-        given["omegas"] = tuple(args.omega)
-    if args.quick:
-        given["quick"] = True
-    from dataclasses import replace
-    return replace(base, **given)
+def _given(args: argparse.Namespace) -> dict[str, Any]:
+    """The scene options given on the command line (argparse defaults are None)."""
+    out = {k: getattr(args, k) for k in _FLAGS if getattr(args, k, None) is not None}
+    if "omegas" in out:
+        out["omegas"] = tuple(out["omegas"])
+    return out
+
+
+def _refuse_inapplicable(given: dict[str, Any], kind: str, label: str) -> None:
+    for name in given:
+        if name not in APPLIES[kind]:
+            why = _WHY.get(name)
+            if kind == "custom":
+                why = ("a scene file gives its own network, material and load; the command "
+                       "line may override only --method, --rtol, --dt, --grid")
+            raise CliError(f"{_FLAGS[name]} does not apply to {label}" + (f": {why}" if why
+                                                                          else ""))
+
+
+#: What an option left at ``None`` means, per scene (for the summary).
+_NONE_MEANS = {
+    "strain": {"creep": "linear", "hysteresis": "green", "strainmap": "green",
+               "paper": "linear (creep), green (hysteresis, strain map)"},
+    "rtol": {"moduli": 1e-10, "paper": "1e-10 (moduli), 1e-8 (creep, hysteresis)",
+             "creep": 1e-8, "hysteresis": 1e-8, "strainmap": 1e-8},
+    "amplitude": "6e-4 / static compliance (the paper's instantaneous deformation)",
+    "omegas": "log sweep 1e-4 ... 1e1 rad/s and the paper's 0.5-6 Hz",
+    "grid": "uniform",
+}
+
+
+def _sources(final: dict[str, Any], cli: set[str], file: set[str],
+             kind: str = "custom") -> dict[str, dict]:
+    out = {}
+    for k, v in final.items():
+        if v is None and k in _NONE_MEANS:
+            means = _NONE_MEANS[k]
+            v = means.get(kind, None) if isinstance(means, dict) else means
+        out[k] = {"value": v, "from": "command line" if k in cli else
+                  "scene file" if k in file else "default"}
+    return out
+
+
+def _builtin_params(kind: str, given: dict[str, Any], base: Params | None,
+                    file_keys: frozenset = frozenset()) -> tuple[Params, dict]:
+    scene_given = {k: v for k, v in given.items() if k not in _SWEEP}
+    try:
+        params = replace(base or Params(), **scene_given)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    used = APPLIES[kind] - _SWEEP
+    final = {f.name: getattr(params, f.name) for f in fields(params) if f.name in used}
+    if final.get("dt") is None:
+        final.pop("dt", None)
+        final.pop("grid", None)
+    if "rtol" not in METHOD_OPTIONS[params.method]:
+        final.pop("rtol", None)
+    return params, _sources(final, set(scene_given), set(file_keys), kind)
+
+
+def _workers(args) -> int:
+    return 2 if args.workers is None else args.workers
 
 
 def _client(args):
@@ -135,18 +250,54 @@ def _client(args):
         raise CliError(f"cannot reach the Dask scheduler at {args.scheduler}: {exc}") from None
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def clean_stale_partials(outdir: Path) -> list[Path]:
+    """Remove temporary directories of killed runs from ``outdir``.
+
+    Only directories this command made (the ``.kelvinnet-partial-`` prefix and an owner
+    file naming this host and a process id) and only when that process no longer
+    exists; anything else is left alone.  Returns the removed directories.
+    """
+    removed = []
+    for d in sorted(outdir.glob(_PARTIAL + "*")):
+        try:
+            owner = json.loads((d / _OWNER).read_text())
+            pid, host = int(owner["pid"]), str(owner["host"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # not ours, or still being set up
+        if d.is_symlink() or not d.is_dir() or host != socket.gethostname() \
+                or _pid_alive(pid):
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        removed.append(d)
+    return removed
+
+
 class _Staging:
     """A temporary directory inside ``outdir`` whose files are moved in on success."""
 
     def __init__(self, outdir: Path):
         self.outdir = outdir
+        self.cleaned: list[Path] = []
 
     def __enter__(self) -> Path:
         if self.outdir.exists() and not self.outdir.is_dir():
             raise CliError(f"output directory {self.outdir} exists and is not a directory")
         try:
             self.outdir.mkdir(parents=True, exist_ok=True)
-            self.tmp = Path(tempfile.mkdtemp(prefix=".kelvinnet-partial-", dir=self.outdir))
+            self.cleaned = clean_stale_partials(self.outdir)
+            self.tmp = Path(tempfile.mkdtemp(prefix=_PARTIAL, dir=self.outdir))
+            (self.tmp / _OWNER).write_text(json.dumps({"pid": os.getpid(),
+                                                       "host": socket.gethostname()}))
         except OSError as exc:
             raise CliError(f"cannot write to output directory {self.outdir}: "
                            f"{exc.strerror or exc}") from None
@@ -155,18 +306,54 @@ class _Staging:
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
             if exc_type is None:
+                (self.tmp / _OWNER).unlink()
                 for f in sorted(self.tmp.iterdir()):
                     os.replace(f, self.outdir / f.name)
         finally:
             shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-def _write_tables(res: SceneResult, d: Path) -> list[str]:
+@contextlib.contextmanager
+def _writing(outdir: Path, name: str):
+    """An ``OSError`` while writing ``name`` (a full disk, a quota) names the file."""
+    try:
+        yield
+    except OSError as exc:
+        raise CliError(f"cannot write {outdir / name}: {exc.strerror or exc}") from None
+
+
+def _write_tables(res: SceneResult, d: Path, outdir: Path) -> list[str]:
     names = []
     for name, (cols, data) in res.tables.items():
-        np.savetxt(d / f"{name}.csv", data, delimiter=",", header=",".join(cols),
-                   comments="", fmt="%.17g")
+        with _writing(outdir, f"{name}.csv"):
+            np.savetxt(d / f"{name}.csv", data, delimiter=",", header=",".join(cols),
+                       comments="", fmt="%.17g")
         names.append(f"{name}.csv")
+    return names
+
+
+def _write_solution(res: SceneResult, d: Path, outdir: Path) -> list[str]:
+    """Per-node and per-link fields of the scene's solution (``Solution.save``)."""
+    sol = res.data.get("solution")
+    if sol is None:
+        return []
+    with _writing(outdir, "solution.npz"):
+        written = sol.save(d / "solution")
+    return [Path(w).name for w in written]
+
+
+def _figures(res_list: list[SceneResult], d: Path, outdir: Path, args,
+             extra=None) -> list[str]:
+    try:
+        from . import figures
+    except ImportError as exc:
+        _status(args, f"kelvinnet: no figures: {exc} (pip install 'kelvinnet[plot]')")
+        return []
+    names = []
+    for res in res_list:
+        for name, fn in figures.SCENE_FIGURES[res.name]:
+            with _writing(outdir, f"{name}.png"):
+                names.append(fn(res, d / f"{name}.png").name)
     return names
 
 
@@ -183,55 +370,81 @@ def _status(args, msg: str) -> None:
         print(msg, file=sys.stderr)
 
 
+def _write_summary(tmp: Path, outdir: Path, summary: dict) -> None:
+    with _writing(outdir, "summary.json"):
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
+
+
 def _cmd_run(args) -> dict:
     target = args.scene
+    given = _given(args)
+    client = None
     if target.endswith(".toml"):
-        kind, what = read_scene_file(target)
-        if kind == "custom":
-            compute = lambda: run_custom(what)  # noqa: E731
+        sf = read_scene_file(target)
+        label = f"scene file {target} (scene {sf.kind!r})"
+        _refuse_inapplicable(given, sf.kind, label)
+        if sf.kind == "custom":
+            cs = sf.custom
+            solver = replace(cs.solver, **given)
+            try:
+                solver.check()
+            except ValueError as exc:
+                raise CliError(f"{target} with the command line's "
+                               f"{', '.join(_FLAGS[k] for k in given) or 'options'}: "
+                               f"{exc}") from None
+            cs = replace(cs, solver=solver)
+            final = {"method": solver.method, **solver.given()}
+            options = _sources(final, set(given), set(sf.keys))
+            compute = lambda: run_custom(cs)  # noqa: E731
         else:
-            params = _params(args, what)
-            compute = lambda: run_scene(kind, params, args.workers, client,  # noqa: E731
-                                        show_progress(args.quiet))
-        label = Path(target).stem
+            params, options = _builtin_params(sf.kind, given, sf.params, sf.keys)
+            compute = lambda: run_scene(sf.kind, params, _workers(args),  # noqa: E731
+                                        client, show_progress(args.quiet))
+        name = Path(target).stem
     elif target in SCENES:
-        kind, label = target, target
+        kind, name = target, target
+        _refuse_inapplicable(given, kind, f"scene {kind!r}")
         if kind == "moduli" and (args.strain not in (None, "linear")
                                  or args.energy not in (None, "quadratic")):
             # E', E'' of a QLV scene are amplitude-dependent: not the analytic moduli.
             raise CliError("moduli are extracted from linear scenes only: "
                            "--strain linear and --energy quadratic")
-        params = _params(args)
-        compute = lambda: run_scene(kind, params, args.workers, client,  # noqa: E731
+        params, options = _builtin_params(kind, given, None)
+        compute = lambda: run_scene(kind, params, _workers(args), client,  # noqa: E731
                                     show_progress(args.quiet))
     else:
         raise CliError(f"unknown scene {target!r}; choose one of {', '.join(SCENES)} "
                        "or give a .toml file")
-    outdir = args.out or Path(f"kelvinnet-{label}")
-    from .figures import plot_scene
-    client = None
+    outdir = args.out or Path(f"kelvinnet-{name}")
     with _Staging(outdir) as tmp:
         client = _client(args)
         try:
-            _status(args, f"kelvinnet: running {label} ...")
+            _status(args, f"kelvinnet: running {name} ...")
             res = compute()
         finally:
             if client is not None:
                 client.close()
-        files = _write_tables(res, tmp)
-        files += [p.name for p in plot_scene(res, tmp)]
-        summary = {"scene": label, "kind": res.name, "outdir": str(outdir),
-                   "files": files + ["summary.json"], "numbers": res.numbers,
-                   "notes": res.notes}
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
+        files = _write_tables(res, tmp, outdir)
+        files += _write_solution(res, tmp, outdir)
+        files += _figures([res], tmp, outdir, args)
+        summary = {"scene": name, "kind": res.name, "outdir": str(outdir),
+                   "files": files + ["summary.json"], "options": options,
+                   "numbers": res.numbers, "notes": res.notes}
+        _write_summary(tmp, outdir, summary)
     return summary
 
 
 def _cmd_paper(args) -> dict:
+    try:
+        from . import figures  # noqa: F401  (the paper is its figures: refuse up front)
+    except ImportError as exc:
+        raise CliError(f"kelvinnet paper draws figures and needs matplotlib ({exc}): "
+                       "pip install 'kelvinnet[plot]'") from None
     from tqdm import tqdm
 
-    from .figures import plot_scene
-    params = _params(args)
+    given = _given(args)
+    _refuse_inapplicable(given, "paper", "kelvinnet paper")
+    params, options = _builtin_params("paper", given, None)
     outdir = args.out or Path("kelvinnet-paper")
     results: list[SceneResult] = []
     with _Staging(outdir) as tmp:
@@ -242,7 +455,7 @@ def _cmd_paper(args) -> dict:
                        file=sys.stderr, leave=False)
             for name in bar:
                 bar.set_postfix_str(name)
-                results.append(run_scene(name, params, args.workers, client,
+                results.append(run_scene(name, params, _workers(args), client,
                                          show_progress(args.quiet)))
         finally:
             if client is not None:
@@ -250,19 +463,17 @@ def _cmd_paper(args) -> dict:
         moduli, creep, smap = results
         files = []
         for res in results:
-            files += _write_tables(res, tmp)
-        figs = plot_scene(moduli, tmp) + plot_scene(creep, tmp)
-        from .figures import plot_hysteresis
-        figs.append(plot_hysteresis(smap, tmp / "fig3_hysteresis.png"))
-        figs += plot_scene(smap, tmp)
-        files += [p.name for p in figs]
+            files += _write_tables(res, tmp, outdir)
+        files += _figures(results, tmp, outdir, args)
         numbers = {r.name if r.name != "strainmap" else "hysteresis_strainmap": r.numbers
                    for r in results}
-        (tmp / "report.md").write_text(_report(params, moduli, creep, smap))
+        with _writing(outdir, "report.md"):
+            (tmp / "report.md").write_text(_report(params, moduli, creep, smap))
         files.append("report.md")
         summary = {"scene": "paper", "outdir": str(outdir), "files": files + ["summary.json"],
-                   "numbers": numbers, "notes": [n for r in results for n in r.notes]}
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
+                   "options": options, "numbers": numbers,
+                   "notes": [n for r in results for n in r.notes]}
+        _write_summary(tmp, outdir, summary)
     return summary
 
 
@@ -285,6 +496,16 @@ def _report(p: Params, moduli: SceneResult, creep: SceneResult, smap: SceneResul
         "",
         "![moduli](fig2_moduli.png)",
         "",
+        f"What to see: the time-domain moduli of the device (circles, squares) lie on the exact "
+        f"curves over {m['omega_min']:.3g} ... {m['omega_max']:.3g} rad/s, and the lattice's "
+        f"(crosses, scaled by its static compliance) on the same curves; E'' is flat between "
+        f"the spectrum's outer rates, {m['loss_band_rad_s'][0]:.3g} ... "
+        f"{m['loss_band_rad_s'][1]:.3g} rad/s, where it stays within "
+        f"{m['loss_band_min']:.3g} ... {m['loss_band_max']:.3g} (+-"
+        f"{100 * m['loss_band_half_spread']:.1f} % about its middle), and falls off outside. "
+        "The paper's 0.5-6 Hz (green band) lies above 1/tau_1: there E' is near K~ and "
+        "E'' small. The right panel is the relative error of every run.",
+        "",
         f"- device under {m['device_control']} control, {m['runs']} time-domain runs "
         f"(rtol {m['rtol']:g}), omega {m['omega_min']:.3g} ... {m['omega_max']:.3g} rad/s",
         f"- max relative error against the exact E', E'' over 1e-4 ... 1e1 rad/s: "
@@ -301,6 +522,12 @@ def _report(p: Params, moduli: SceneResult, creep: SceneResult, smap: SceneResul
         "",
         "![creep](fig2_creep.png)",
         "",
+        f"What to see: at rest before the load, a jump from zero to "
+        f"{c['instantaneous_deformation']:.3g} when the force comes on at t = 0, delayed creep "
+        f"to {c['deformation_before_unload']:.3g} at 40 s, a jump down by the same elastic "
+        f"amount when it is removed, and delayed recovery towards zero; the run's markers lie "
+        f"on the exact curve.",
+        "",
         f"- force per top node {c['force_per_node']:.6g} for 0 <= t < 40 s, then 0 to 80 s "
         f"({c['strain']} strain)",
         f"- instantaneous deformation {c['instantaneous_deformation']:.4g} (the paper: about "
@@ -310,6 +537,7 @@ def _report(p: Params, moduli: SceneResult, creep: SceneResult, smap: SceneResul
     if "max_rel_err_vs_exact" in c:
         lines.append(f"- max relative error against the exact creep response "
                      f"u = F c K~ [J(t) - J(t - 40) H(t - 40)]: **{c['max_rel_err_vs_exact']:.2e}**")
+    e_last, a_last = h["energy_per_cycle"][-1], h["loop_area"][-1]
     lines += [
         "",
         "Data: `creep.csv`.",
@@ -318,14 +546,25 @@ def _report(p: Params, moduli: SceneResult, creep: SceneResult, smap: SceneResul
         "",
         "![hysteresis](fig3_hysteresis.png)",
         "",
-        f"- triangle force, slope +-1/(2 pi), period {h['period_s']:g} s, peak "
+        f"What to see: left, the force (grey) rising and falling as a tension-only triangle "
+        f"and the deformation following it with a lag and creeping upwards from cycle to "
+        f"cycle; right, the loops the same data draw in the (u, F) plane: open, run "
+        f"clockwise (the body dissipates), drifting to larger u as the lattice creeps under "
+        f"the mean force. At period {h['period_s']:g} s the spectrum's loss tangent is "
+        f"{h['tan_delta_at_2pi_over_period']:.3f}. The area of the last loop times the "
+        f"{h['n_top']} top nodes is {a_last:.6g}; the work of the top forces over that cycle "
+        f"is {e_last:.6g}.",
+        "",
+        f"- tension-only triangle force, slope 1/(2 pi), period {h['period_s']:g} s, peak "
         f"{h['peak_force_per_node']:.4g} per node, {h['cycles']} cycles, {h['strain']} strain",
         "",
-        "| cycle | energy per cycle | loop area | relative difference |",
-        "|---|---|---|---|",
+        "| cycle | work per cycle (n_top int F du) | loop area x n_top | relative difference "
+        "| drift of u over the cycle |",
+        "|---|---|---|---|---|",
     ]
-    for k, (e, a) in enumerate(zip(h["energy_per_cycle"], h["loop_area"]), start=1):
-        lines.append(f"| {k} | {e:.6g} | {a:.6g} | {abs(a / e - 1):.2e} |")
+    for k, (e, a, d) in enumerate(zip(h["energy_per_cycle"], h["loop_area"],
+                                      h["drift_per_cycle"]), start=1):
+        lines.append(f"| {k} | {e:.6g} | {a:.6g} | {abs(a / e - 1):.2e} | {d:.4g} |")
     lines += [
         "",
         "Data: `hysteresis.csv`, `hysteresis_cycles.csv`.",
@@ -334,8 +573,12 @@ def _report(p: Params, moduli: SceneResult, creep: SceneResult, smap: SceneResul
         "",
         "![strain map](fig3_strainmap.png)",
         "",
-        f"- link strain at t = {h['t_s']:g} s (force {h['force_per_node']:.4g} per node): "
-        f"{h['strain_min']:.3g} ... {h['strain_max']:.3g}",
+        f"What to see: every link of the deformed lattice coloured by its strain at "
+        f"t = {h['t_s']:g} s (peak force {h['force_per_node']:.4g} per top node) on a "
+        f"sequential scale over the data's range {h['strain_min']:.3g} ... "
+        f"{h['strain_max']:.3g}: the vertical links carry the load, the diagonals less, "
+        f"the horizontal ones least, and the clamped bottom row constrains the links next to "
+        f"it.",
         "",
         "Data: `strainmap.csv`.",
         "",
@@ -351,6 +594,10 @@ def _print_summary(args, summary: dict) -> None:
         print(json.dumps(summary, indent=2, default=_jsonable))
         return
     print(f"kelvinnet: wrote {len(summary['files'])} files to {summary['outdir']}")
+    for key, o in summary.get("options", {}).items():
+        value = ",".join(f"{v:g}" for v in o["value"]) if isinstance(o["value"], tuple) \
+            else o["value"]
+        print(f"  option {key} = {value} ({o['from']})")
     numbers = summary["numbers"]
     flat = numbers if summary["scene"] != "paper" else {
         f"{k}.{kk}": vv for k, v in numbers.items() for kk, vv in v.items()}

@@ -17,7 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..analysis import moduli as analysis
-from ..model.loads import Cosine, OnOff, Step, Triangle
+from ..model.loads import Cosine, Load, OnOff, Step, Triangle, _affine
 from ..model.network import Network, chain, device, lattice
 from ..model.scene import Scene
 from ..solve import solve
@@ -25,9 +25,9 @@ from ..model.spectrum import Prony
 from .sweep import sweep
 
 __all__ = ["SCENES", "Params", "SceneResult", "SceneFileError", "ModulusTask",
-           "build_network", "paper_spectrum", "static_compliance", "run_scene",
-           "read_scene_file", "run_creep", "run_moduli", "run_hysteresis", "run_strainmap",
-           "run_custom"]
+           "SolverOptions", "PulseTriangle", "build_network", "paper_spectrum",
+           "static_compliance", "run_scene", "read_scene_file", "run_creep", "run_moduli",
+           "run_hysteresis", "run_strainmap", "run_custom", "output_times"]
 
 SCENES = ("creep", "moduli", "hysteresis", "strainmap")
 
@@ -39,6 +39,104 @@ PAPER_SLOPE = 1.0 / (2.0 * math.pi)
 
 class SceneFileError(ValueError):
     """A scene file that cannot be read; the message names the file and the key."""
+
+
+#: The options each method takes (besides ``method``); any other is refused by name.
+METHOD_OPTIONS: dict[str, tuple[str, ...]] = {
+    "ida": ("rtol", "atol", "linsolver"),
+    "volterra": ("dt", "grid", "ratio"),
+    "recursion": ("dt",),
+    "reduced": ("rtol", "atol", "integrator"),
+}
+#: Options a fixed-step method cannot run without.
+METHOD_REQUIRES: dict[str, tuple[str, ...]] = {"volterra": ("dt",), "recursion": ("dt",)}
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """A method and the options it takes, checked against each other before any work.
+
+    ``None`` means "not given" (the method's default).  ``rtol`` and ``atol`` belong to
+    the adaptive methods (``ida``, ``reduced``); ``dt``, ``grid`` (``"uniform"`` or
+    ``"geometric"``) and ``ratio`` to the fixed-step ones.
+    """
+
+    method: str = "ida"
+    rtol: float | None = None
+    atol: float | None = None
+    dt: float | None = None
+    grid: str | None = None
+    ratio: float | None = None
+    linsolver: str | None = None
+    integrator: str | None = None
+
+    def given(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if f.name != "method" and getattr(self, f.name) is not None}
+
+    def check(self, where: str = "") -> None:
+        """``ValueError`` naming an option the method does not take or needs."""
+        if self.method not in METHOD_OPTIONS:
+            raise ValueError(f"{where}unknown method {self.method!r}; choose one of "
+                             f"{', '.join(METHOD_OPTIONS)}")
+        takes = METHOD_OPTIONS[self.method]
+        for name in self.given():
+            if name not in takes:
+                raise ValueError(f"{where}option '{name}' does not apply to method "
+                                 f"{self.method!r} (it takes {', '.join(takes)})")
+        for name in METHOD_REQUIRES.get(self.method, ()):
+            if getattr(self, name) is None:
+                raise ValueError(f"{where}method {self.method!r} needs option '{name}'")
+        for name in ("rtol", "atol", "dt", "ratio"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                      and math.isfinite(v) and v > 0):
+                raise ValueError(f"{where}option '{name}' must be a positive number, got {v!r}")
+        if self.grid is not None and self.grid not in ("uniform", "geometric"):
+            raise ValueError(f"{where}option 'grid' must be 'uniform' or 'geometric', "
+                             f"got {self.grid!r}")
+
+    def solve_kwargs(self, default_rtol: float) -> dict[str, Any]:
+        """Keyword arguments of :func:`kelvinnet.solve`."""
+        kw: dict[str, Any] = {"method": self.method, **self.given()}
+        if "rtol" in METHOD_OPTIONS[self.method]:
+            kw.setdefault("rtol", default_rtol)
+        return kw
+
+
+@dataclass(frozen=True)
+class PulseTriangle(Load):
+    """Tension-only triangle wave: from 0 up to ``peak = slope * period / 2`` at half a
+    period, back down to 0 at ``period``, repeated.
+
+    A zero-mean triangle puts a green-strain lattice in compression, where a tall
+    lattice buckles at forces of a few hundredths per node; pulled only, it can be run
+    at periods long enough to dissipate.
+    """
+
+    slope: float
+    period: float
+
+    def __post_init__(self):
+        for name in ("slope", "period"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+
+    @property
+    def amplitude(self) -> float:  # the peak value
+        return self.slope * self.period / 2
+
+    def _pieces(self, t_end):
+        half, out, k = self.period / 2, [], 0
+        while k * half < t_end:
+            t0 = k * half
+            up = k % 2 == 0
+            out.append((t0, *_affine(t0, 0.0 if up else self.amplitude,
+                                     self.slope if up else -self.slope)))
+            k += 1
+        return out
 
 
 @dataclass(frozen=True)
@@ -61,12 +159,15 @@ class Params:
     method : str
         Solver name for :func:`kelvinnet.solve`.
     rtol : float, optional
-        Solver tolerance; default 1e-10 for moduli, 1e-8 otherwise.
+        Solver tolerance (adaptive methods); default 1e-10 for moduli, 1e-8 otherwise.
+    dt, grid : optional
+        Step and grid of the fixed-step methods (``volterra`` needs ``dt``).
     amplitude : float, optional
-        Force per loaded node: creep default gives the paper's 6e-4 instantaneous
-        deformation; moduli default 1.
+        Creep only: force per loaded node; the default gives the paper's 6e-4
+        instantaneous deformation.
     period : float
-        Hysteresis triangle period (s); its peak is ``slope * period / 4``.
+        Hysteresis period (s) of the tension-only triangle (:class:`PulseTriangle`,
+        slope 1/(2 pi)); its peak is ``slope * period / 2``.
     cycles : int
         Hysteresis cycles.
     omegas : tuple of float, optional
@@ -85,8 +186,10 @@ class Params:
     control: str = "displacement"
     method: str = "ida"
     rtol: float | None = None
+    dt: float | None = None
+    grid: str | None = None
     amplitude: float | None = None
-    period: float = 1.0
+    period: float = 20.0
     cycles: int = 3
     omegas: tuple[float, ...] | None = None
     lattice_points: int = 6
@@ -99,8 +202,7 @@ class Params:
             raise ValueError(f"cycles must be an integer >= 1, got {self.cycles!r}")
         if not (isinstance(self.period, (int, float)) and self.period > 0):
             raise ValueError(f"period must be positive, got {self.period!r}")
-        if self.rtol is not None and not (isinstance(self.rtol, (int, float)) and self.rtol > 0):
-            raise ValueError(f"rtol must be positive, got {self.rtol!r}")
+        self.solver().check()
         if self.omegas is not None:
             om = np.asarray(self.omegas, dtype=float)
             if om.ndim != 1 or om.size == 0 or np.any(~np.isfinite(om)) or np.any(om <= 0):
@@ -111,6 +213,9 @@ class Params:
 
     def spectrum(self) -> Prony:
         return paper_spectrum(self.reading)
+
+    def solver(self) -> SolverOptions:
+        return SolverOptions(self.method, rtol=self.rtol, dt=self.dt, grid=self.grid)
 
 
 @dataclass
@@ -203,6 +308,9 @@ def run_moduli(p: Params, workers: int | None = 2, client=None, progress: bool =
     """
     spec = p.spectrum()
     rtol = p.rtol or 1e-10
+    if "rtol" not in METHOD_OPTIONS[p.method]:
+        raise ValueError(f"moduli runs need an adaptive method (ida or reduced), not "
+                         f"{p.method!r}: the harmonic fit is tied to rtol")
     if p.omegas is not None:
         log_w, hz_w = np.sort(np.asarray(p.omegas, dtype=float)), np.zeros(0)
     else:
@@ -252,6 +360,15 @@ def run_moduli(p: Params, workers: int | None = 2, client=None, progress: bool =
         "lattice_max_rel_err_scaled_modulus": float(scaled_err.max()),
         "runs": len(tasks),
     })
+    # How flat E'' is between the spectrum's outer rates (exact formula, dense grid).
+    band = np.geomspace(1 / spec.taus.max(), 1 / spec.taus.min(), 2001)
+    loss_band = spec.loss(band)
+    res.numbers.update({
+        "loss_band_rad_s": [float(band[0]), float(band[-1])],
+        "loss_band_min": float(loss_band.min()), "loss_band_max": float(loss_band.max()),
+        "loss_band_half_spread": float((loss_band.max() - loss_band.min())
+                                       / (loss_band.max() + loss_band.min())),
+    })
     res.data["spectrum"] = spec
     res.notes.append(
         "Moduli are extracted from time-domain runs of 4 periods from rest by a least-squares "
@@ -282,7 +399,7 @@ def run_creep(p: Params, t_on: float = 0.0, t_off: float = 40.0, t_end: float = 
                   t_end=t_end)
     n = n_out or (161 if p.quick else 801)
     t = np.linspace(0.0, t_end, n)
-    sol = solve(scene, method=p.method, rtol=p.rtol or 1e-8, t_eval=t)
+    sol = solve(scene, t_eval=t, **p.solver().solve_kwargs(1e-8))
     res = SceneResult("creep")
     cols = [t, sol.load, sol.response]
     names = ["t_s", "force_per_node", "mean_top_displacement"]
@@ -304,10 +421,11 @@ def run_creep(p: Params, t_on: float = 0.0, t_off: float = 40.0, t_end: float = 
         "static_compliance": c, "instantaneous_deformation": float(sol.response[0]),
         "deformation_before_unload": float(sol.response[i_off - 1]),
         "deformation_after_unload": float(sol.response[i_off]),
-        "final_deformation": float(sol.response[-1]), "steps": sol.stats.get("steps"),
+        "final_deformation": float(sol.response[-1]), "method": sol.method,
+        "steps": sol.stats.get("steps"),
         "wall_time_s": sol.stats.get("wall_time"),
     })
-    res.data.update(t_on=t_on, t_off=t_off)
+    res.data.update(t_on=t_on, t_off=t_off, solution=sol, network=net)
     if p.amplitude is None:
         res.notes.append(
             f"Force per top node F = 6e-4 / c = {amp:.6g}, with c = {c:.6g} the static "
@@ -321,19 +439,20 @@ def _hysteresis_solution(p: Params):
     spec = p.spectrum()
     strain = p.strain or "green"
     net = lattice(p.size, p.size)
-    load = Triangle(PAPER_SLOPE, float(p.period))
+    load = PulseTriangle(PAPER_SLOPE, float(p.period))
     t_end = p.cycles * float(p.period)
-    per_cycle = 160 if p.quick else 400  # a multiple of 4: every kink is an output time
+    per_cycle = 160 if p.quick else 400  # even: every kink (half periods) is an output time
     t = np.linspace(0.0, t_end, p.cycles * per_cycle + 1)
     scene = Scene(net, spec, load, strain=strain, energy=p.energy, t_end=t_end)
-    return scene, solve(scene, method=p.method, rtol=p.rtol or 1e-8, t_eval=t)
+    return scene, solve(scene, t_eval=t, **p.solver().solve_kwargs(1e-8))
 
 
 def run_hysteresis(p: Params) -> SceneResult:
-    """Triangle-wave force (slope +-1/(2 pi), zero mean) on the lattice, ``cycles`` cycles.
+    """Tension-only triangle force (slope 1/(2 pi)) on the lattice, ``cycles`` cycles.
 
-    Per cycle: the work of the top forces ``n_top * int F d(mean u)`` (energy
-    dissipated, the loop being nearly closed) and the enclosed loop area.
+    Per cycle: the work of the top forces ``n_top * int F d(mean u)`` and the area of the
+    sampled loop; the force is 0 at both ends of a cycle, so the two agree even while
+    the loop drifts (the closing chord carries no force).
     """
     scene, sol = _hysteresis_solution(p)
     res = SceneResult("hysteresis")
@@ -344,39 +463,51 @@ def run_hysteresis(p: Params) -> SceneResult:
 def _hysteresis_numbers(res: SceneResult, scene: Scene, sol, p: Params) -> None:
     n_top = scene.net.loaded.size
     period = float(p.period)
-    energy, area = [], []
+    energy, area, drift = [], [], []
     for k in range(p.cycles):
         idx = analysis.last_cycle(sol.t, period, cycle=k)
         energy.append(n_top * analysis.cycle_energy(sol.t[idx], sol.response[idx], scene.load))
         area.append(n_top * analysis.loop_area(sol.response[idx], sol.load[idx]))
+        drift.append(float(sol.response[idx[-1]] - sol.response[idx[0]]))
     energy, area = np.array(energy), np.array(area)
+    spec = scene.spec
+    omega = 2 * math.pi / period
     res.tables["hysteresis"] = (["t_s", "force_per_node", "mean_top_displacement"],
                                 np.column_stack([sol.t, sol.load, sol.response]))
-    res.tables["hysteresis_cycles"] = (["cycle", "energy_per_cycle", "loop_area", "rel_diff"],
-                                       np.column_stack([np.arange(1, p.cycles + 1), energy, area,
-                                                        np.abs(area / energy - 1)]))
+    res.tables["hysteresis_cycles"] = (
+        ["cycle", "work_per_cycle", "loop_area", "rel_diff", "drift_of_mean_top_displacement"],
+        np.column_stack([np.arange(1, p.cycles + 1), energy, area, np.abs(area / energy - 1),
+                         drift]))
     res.numbers.update({
         "lattice": f"{p.size}x{p.size}", "strain": scene.strain, "slope": PAPER_SLOPE,
         "period_s": period, "peak_force_per_node": scene.load.amplitude, "cycles": p.cycles,
-        "energy_per_cycle": energy.tolist(), "loop_area": area.tolist(),
+        "n_top": int(n_top), "energy_per_cycle": energy.tolist(), "loop_area": area.tolist(),
+        "drift_per_cycle": drift,
         "max_rel_diff_energy_vs_area": float(np.max(np.abs(area / energy - 1))),
+        "tan_delta_at_2pi_over_period": float(spec.loss(omega) / spec.storage(omega)),
         "steps": sol.stats.get("steps"), "wall_time_s": sol.stats.get("wall_time"),
     })
+    res.data.update(solution=sol, network=scene.net)
     res.notes.append(
-        f"Triangle period {period:g} s (peak {scene.load.amplitude:.4g} per node; the paper "
-        "gives only the slope). Under green strain the compressive half-cycle of a tall "
-        "lattice loses stability near 0.05-0.08 per node (20x20), which bounds the period.")
+        f"Hysteresis load: a tension-only triangle (0 up to {scene.load.amplitude:.4g} per top "
+        f"node at half the period, back to 0), slope 1/(2 pi) as in the paper, period "
+        f"{period:g} s (the paper gives only the slope). A zero-mean triangle compresses a "
+        "green-strain 20x20 lattice, which buckles at about 0.05-0.08 per node, so it could "
+        "only run at periods near 1 s, where the spectrum's loss tangent is about 0.01 and "
+        "the loop is a line.")
     res.notes.append(
-        "Energy per cycle = n_top * int F d(mean u) from [F u] - int u F' dt with the exact "
-        "load rate (Simpson per linear piece); loop area = shoelace area of the sampled "
-        "(u, F) polygon. They differ by the loop's drift (not yet periodic) and O(h^2).")
+        "Energy per cycle = n_top * int F d(mean u) over the cycle, from [F u] - int u F' dt "
+        "with the exact load rate (Simpson per linear piece); loop area = shoelace area of "
+        "the sampled (u, F) polygon. F = 0 at both ends of every cycle, so they agree to "
+        "O(h^2) even though the loop drifts (creep under the mean force); the work equals "
+        "the energy dissipated only once the loop has stopped drifting.")
 
 
 def run_strainmap(p: Params) -> SceneResult:
     """Link strain over the lattice at the last peak of the hysteresis run."""
     scene, sol = _hysteresis_solution(p)
     res = SceneResult("strainmap")
-    t_peak = (p.cycles - 1) * float(p.period) + float(p.period) / 4
+    t_peak = (p.cycles - 1) * float(p.period) + float(p.period) / 2
     k = int(np.argmin(np.abs(sol.t - t_peak)))
     net = scene.net
     X = net.positions
@@ -419,19 +550,33 @@ def run_scene(name: str, p: Params, workers: int | None = 2, client=None,
 # -- TOML --------------------------------------------------------------------------------
 _PARAM_TYPES: dict[str, tuple[type, ...]] = {
     "size": (int,), "reading": (str,), "strain": (str,), "energy": (str,),
-    "control": (str,), "method": (str,), "rtol": (int, float), "amplitude": (int, float),
-    "period": (int, float), "cycles": (int,), "omegas": (list,), "lattice_points": (int,),
-    "quick": (bool,),
+    "control": (str,), "method": (str,), "rtol": (int, float), "dt": (int, float),
+    "grid": (str,), "amplitude": (int, float), "period": (int, float), "cycles": (int,),
+    "omegas": (list,), "lattice_points": (int,), "quick": (bool,),
 }
 
-_CUSTOM_TABLES = {
-    "network": {"type": (str,), "n": (int,), "nx": (int,), "ny": (int,)},
-    "spectrum": {"reading": (str,), "taus": (list,), "gamma0": (int, float),
-                 "gammas": (list,), "modulus": (int, float)},
-    "load": {"type": (str,), "amplitude": (int, float), "t_on": (int, float),
-             "t_off": (int, float), "omega": (int, float), "slope": (int, float),
-             "period": (int, float)},
+_SELECTOR = (list, str, dict)
+_NETWORK_KEYS: dict[str, dict[str, tuple[type, ...]]] = {
+    "device": {}, "chain": {"n": (int,)}, "lattice": {"nx": (int,), "ny": (int,)},
+    "mesh": {"path": (str,), "fixed": _SELECTOR, "loaded": _SELECTOR, "direction": (list,),
+             "fixed_axes": (list,), "dim": (int,)},
+    "table": {"nodes": (str,), "links": (str,), "fixed": _SELECTOR, "loaded": _SELECTOR,
+              "direction": (list,), "fixed_axes": (list,)},
 }
+_NETWORK_REQUIRED = {"chain": ("n",), "lattice": ("nx", "ny"),
+                     "mesh": ("path", "fixed", "loaded"),
+                     "table": ("nodes", "links", "fixed", "loaded")}
+_SPECTRUM_KEYS = {"reading": (str,), "taus": (list,), "gamma0": (int, float),
+                  "gammas": (list,), "modulus": (int, float), "prony_csv": (str,),
+                  "fit": (dict,)}
+_LOAD_KEYS = {"type": (str,), "amplitude": (int, float), "t_on": (int, float),
+              "t_off": (int, float), "omega": (int, float), "slope": (int, float),
+              "period": (int, float)}
+_SOLVER_KEYS = {"method": (str,), "rtol": (int, float), "atol": (int, float),
+                "dt": (int, float), "grid": (str,), "ratio": (int, float),
+                "linsolver": (str,), "integrator": (str,)}
+_OUTPUT_KEYS = {"spacing": (str,), "n": (int,), "t_first": (int, float), "times": (list,)}
+_CUSTOM_TABLES = ("network", "spectrum", "load", "solver", "output")
 _CUSTOM_KEYS = {"scene": (str,), "strain": (str,), "energy": (str,), "control": (str,),
                 "t_end": (int, float), "method": (str,), "rtol": (int, float),
                 "n_out": (int,)}
@@ -439,13 +584,43 @@ _CUSTOM_KEYS = {"scene": (str,), "strain": (str,), "energy": (str,), "control": 
 
 @dataclass(frozen=True)
 class CustomScene:
-    """A scene fully described in a TOML file (``scene = "custom"``)."""
+    """A scene fully described in a TOML file (``scene = "custom"``).
+
+    Attributes
+    ----------
+    scene : Scene
+    solver : SolverOptions
+    t_eval : ndarray
+        Output times.
+    output : str
+        How the output times were given (for the summary).
+    source : str
+        The file.
+    solver_keys : frozenset of str
+        The solver options the file gave (``method`` included).
+    """
 
     scene: Scene
-    method: str
-    rtol: float
-    n_out: int
+    solver: SolverOptions
+    t_eval: np.ndarray
+    output: str
     source: str
+    solver_keys: frozenset = frozenset()
+
+
+@dataclass(frozen=True)
+class SceneFile:
+    """What a scene file holds: a built-in scene's :class:`Params` or a custom scene.
+
+    ``keys`` are the options the file itself gives (so a summary can say where every
+    value came from).
+    """
+
+    kind: str
+    params: Params | None
+    custom: CustomScene | None
+    keys: frozenset
+    path: Path
 
 
 def _check_type(path: Path, key: str, value, types: tuple[type, ...]) -> None:
@@ -455,66 +630,72 @@ def _check_type(path: Path, key: str, value, types: tuple[type, ...]) -> None:
         raise SceneFileError(f"{path}: key '{key}' must be {names}, got {value!r}")
 
 
-def read_scene_file(path: str | Path) -> tuple[str, Params | CustomScene]:
-    """Read a scene file.
+def _check_keys(path: Path, table: dict, prefix: str, known: dict, what: str = "") -> None:
+    for key, value in table.items():
+        if key not in known:
+            raise SceneFileError(f"{path}: unknown key '{prefix}{key}'{what}; known: "
+                                 f"{', '.join(sorted(known)) or 'none'}")
+        _check_type(path, prefix + key, value, known[key])
+
+
+def _load_toml(path: Path) -> dict:
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneFileError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise SceneFileError(f"{path}: not a text file (not UTF-8): not a TOML scene "
+                             "file") from None
+    except OSError as exc:
+        raise SceneFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+
+
+def read_scene_file(path: str | Path) -> SceneFile:
+    """Read a scene file (the keys are documented in ``docs/cli.md``).
 
     ``scene = "<creep|moduli|hysteresis|strainmap>"`` with any :class:`Params` field as a
-    top-level key runs a built-in scene; ``scene = "custom"`` with tables ``[network]``
-    (``type`` = device | chain | lattice, ``n`` / ``nx``, ``ny``), ``[spectrum]``
-    (``reading`` or ``taus``, ``gamma0``, ``gammas``, ``modulus``), ``[load]``
-    (``type`` = step | onoff | cosine | triangle and its parameters) and the keys
-    ``strain``, ``energy``, ``control``, ``t_end``, ``method``, ``rtol``, ``n_out``
-    describes any scene.
+    top-level key runs a built-in scene; ``scene = "custom"`` with tables ``[network]``,
+    ``[spectrum]``, ``[load]`` and optionally ``[solver]`` and ``[output]`` describes
+    any scene.  Paths inside the file are relative to the file's folder.
 
     Raises
     ------
     SceneFileError
-        Unreadable or malformed file, unknown or mistyped key; the message names the
-        file and the key.
+        Unreadable or malformed file, unknown, mistyped or inapplicable key; the
+        message names the file and the key.
     """
     path = Path(path)
-    try:
-        with path.open("rb") as f:
-            doc = tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneFileError(f"{path}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise SceneFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    doc = _load_toml(path)
     if "scene" not in doc:
         raise SceneFileError(f"{path}: missing key 'scene' (one of {', '.join(SCENES)}, custom)")
     name = doc["scene"]
     _check_type(path, "scene", name, (str,))
     if name == "custom":
-        return name, _read_custom(path, doc)
+        custom = _read_custom(path, doc)
+        return SceneFile(name, None, custom, custom.solver_keys, path)
     if name not in SCENES:
         raise SceneFileError(f"{path}: key 'scene': unknown scene {name!r}; choose one of "
                              f"{', '.join(SCENES)}, custom")
-    kwargs = {}
-    for key, value in doc.items():
-        if key == "scene":
-            continue
-        if key not in _PARAM_TYPES:
-            raise SceneFileError(f"{path}: unknown key '{key}' for scene {name!r}; known: "
-                                 f"{', '.join(sorted(_PARAM_TYPES))}")
-        _check_type(path, key, value, _PARAM_TYPES[key])
-        kwargs[key] = tuple(value) if key == "omegas" else value
+    kwargs = {k: v for k, v in doc.items() if k != "scene"}
+    _check_keys(path, kwargs, "", _PARAM_TYPES, f" for scene {name!r}")
+    if "omegas" in kwargs:
+        kwargs["omegas"] = tuple(kwargs["omegas"])
     try:
-        return name, Params(**kwargs)
+        params = Params(**kwargs)
     except ValueError as exc:
         raise SceneFileError(f"{path}: {exc}") from None
+    return SceneFile(name, params, None, frozenset(kwargs), path)
 
 
-def _table(path: Path, doc: dict, name: str) -> dict:
+def _table(path: Path, doc: dict, name: str, required: bool = True) -> dict:
     if name not in doc:
-        raise SceneFileError(f"{path}: missing table [{name}]")
+        if required:
+            raise SceneFileError(f"{path}: missing table [{name}]")
+        return {}
     table = doc[name]
     if not isinstance(table, dict):
         raise SceneFileError(f"{path}: key '{name}' must be a table")
-    for key, value in table.items():
-        if key not in _CUSTOM_TABLES[name]:
-            raise SceneFileError(f"{path}: unknown key '{name}.{key}'; known: "
-                                 f"{', '.join(sorted(_CUSTOM_TABLES[name]))}")
-        _check_type(path, f"{name}.{key}", value, _CUSTOM_TABLES[name][key])
     return table
 
 
@@ -522,6 +703,212 @@ def _require(path: Path, table: dict, prefix: str, key: str):
     if key not in table:
         raise SceneFileError(f"{path}: missing key '{prefix}.{key}'")
     return table[key]
+
+
+def _file(path: Path, rel: str, key: str) -> Path:
+    """A path given in the scene file, relative to the file's folder; it must exist."""
+    p = Path(rel)
+    if not p.is_absolute():
+        p = path.parent / p
+    if not p.is_file():
+        raise SceneFileError(f"{path}: key '{key}': no such file {p}")
+    return p
+
+
+def _selector(path: Path, key: str, value):
+    """A node selector of a mesh network: indices, a tag name, a box or a plane."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, list):
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            raise SceneFileError(f"{path}: key '{key}' as a list must hold node indices "
+                                 f"(integers), got {value!r}")
+        return np.asarray(value, dtype=np.int64)
+    keys = set(value)
+    if keys <= {"box_min", "box_max"} and keys:
+        lo = np.asarray(value.get("box_min", []), dtype=float)
+        hi = np.asarray(value.get("box_max", []), dtype=float)
+        if "box_min" not in value or "box_max" not in value or lo.shape != hi.shape \
+                or lo.ndim != 1 or np.any(lo > hi):
+            raise SceneFileError(f"{path}: key '{key}': a box needs box_min and box_max of "
+                                 f"equal length with box_min <= box_max, got {value!r}")
+        return lambda X, lo=lo, hi=hi: np.all((X >= lo) & (X <= hi), axis=1)
+    if keys <= {"axis", "value", "tol"} and {"axis", "value"} <= keys:
+        axis, at, tol = value["axis"], value["value"], value.get("tol", 1e-9)
+        axes = {"x": 0, "y": 1, "z": 2}
+        if axis not in axes or not isinstance(at, (int, float)) or isinstance(at, bool) \
+                or not isinstance(tol, (int, float)) or tol < 0:
+            raise SceneFileError(f"{path}: key '{key}': a plane is axis = \"x\"|\"y\"|\"z\", "
+                                 f"value = number, optional tol >= 0; got {value!r}")
+        i = axes[axis]
+        return lambda X, i=i, at=float(at), tol=float(tol): np.abs(X[:, i] - at) <= tol
+    raise SceneFileError(f"{path}: key '{key}': a selector is a list of node indices, a "
+                         "mesh tag name, {box_min = [...], box_max = [...]} or {axis = "
+                         f"\"y\", value = 0.0}}; got {value!r}")
+
+
+def _network(path: Path, net_t: dict) -> Network:
+    kind = _require(path, net_t, "network", "type")
+    _check_type(path, "network.type", kind, (str,))
+    if kind not in _NETWORK_KEYS:
+        raise SceneFileError(f"{path}: key 'network.type': unknown network {kind!r}; "
+                             f"choose {', '.join(_NETWORK_KEYS)}")
+    rest = {k: v for k, v in net_t.items() if k != "type"}
+    _check_keys(path, rest, "network.", _NETWORK_KEYS[kind], f" for a {kind} network")
+    for key in _NETWORK_REQUIRED.get(kind, ()):
+        _require(path, net_t, "network", key)
+    if kind == "device":
+        return device()
+    if kind == "chain":
+        return chain(net_t["n"])
+    if kind == "lattice":
+        return lattice(net_t["nx"], net_t["ny"])
+    kwargs = {k: _selector(path, f"network.{k}", net_t[k]) for k in ("fixed", "loaded")}
+    if "direction" in net_t:
+        kwargs["direction"] = np.asarray(net_t["direction"], dtype=float)
+    for key in ("fixed_axes", "dim"):
+        if key in net_t:
+            kwargs[key] = net_t[key]
+    if kind == "table":
+        return Network.from_table(_file(path, net_t["nodes"], "network.nodes"),
+                                  _file(path, net_t["links"], "network.links"), **kwargs)
+    return Network.from_mesh(_file(path, net_t["path"], "network.path"), **kwargs)
+
+
+def _measured(path: Path, data: Path) -> dict[str, np.ndarray]:
+    """Columns of a measured-data CSV: ``omega`` (rad/s) or ``f_hz``, ``storage``,
+    ``loss``; or ``t``, ``relaxation``."""
+    try:
+        tab = np.genfromtxt(data, delimiter=",", names=True, comments="#", dtype=float,
+                            encoding="utf-8")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise SceneFileError(f"{path}: key 'spectrum.fit.data': cannot read {data}: "
+                             f"{exc}") from None
+    cols = set(tab.dtype.names or ())
+    if {"storage", "loss"} <= cols and cols & {"omega", "f_hz"}:
+        omega = tab["omega"] if "omega" in cols else 2 * math.pi * tab["f_hz"]
+        return {"omega": np.atleast_1d(omega), "storage": np.atleast_1d(tab["storage"]),
+                "loss": np.atleast_1d(tab["loss"])}
+    if {"t", "relaxation"} <= cols:
+        return {"t": np.atleast_1d(tab["t"]), "relaxation": np.atleast_1d(tab["relaxation"])}
+    raise SceneFileError(f"{path}: key 'spectrum.fit.data': {data} needs the columns "
+                         f"omega (or f_hz), storage, loss; or t, relaxation; found "
+                         f"{sorted(cols)}")
+
+
+def _spectrum(path: Path, spec_t: dict) -> Prony:
+    _check_keys(path, spec_t, "spectrum.", _SPECTRUM_KEYS)
+    sources = [k for k in ("reading", "taus", "prony_csv", "fit") if k in spec_t]
+    if len(sources) > 1:
+        raise SceneFileError(f"{path}: [spectrum] gives {' and '.join(sources)}: give one "
+                             "of reading, taus, prony_csv, fit")
+    source = sources[0] if sources else "reading"
+    for key in ("gamma0", "gammas", "modulus"):
+        if key in spec_t and source != "taus":
+            raise SceneFileError(f"{path}: key 'spectrum.{key}' applies only with "
+                                 "spectrum.taus")
+    if source == "taus":
+        return Prony(spec_t["taus"], gamma0=spec_t.get("gamma0", 0.25),
+                     gammas=spec_t.get("gammas"), modulus=spec_t.get("modulus", 1.0))
+    if source == "prony_csv":
+        return Prony.read_csv(_file(path, spec_t["prony_csv"], "spectrum.prony_csv"))
+    if source == "fit":
+        fit = dict(spec_t["fit"])
+        datafile = _file(path, _require(path, fit, "spectrum.fit", "data"), "spectrum.fit.data")
+        data = _measured(path, datafile)
+        del fit["data"]
+        fit.setdefault("source", str(datafile))
+        clash = sorted(set(fit) & set(data))
+        if clash:
+            raise SceneFileError(f"{path}: keys {['spectrum.fit.' + c for c in clash]} are "
+                                 "columns of the data file, not options")
+        try:
+            return Prony.fit(**data, **fit)
+        except TypeError as exc:
+            raise SceneFileError(f"{path}: [spectrum.fit]: {exc}") from None
+    return paper_spectrum(spec_t.get("reading", "3^n"))
+
+
+def _load(path: Path, load_t: dict) -> Load:
+    _check_keys(path, load_t, "load.", _LOAD_KEYS)
+    ltype = _require(path, load_t, "load", "type")
+    args = {k: v for k, v in load_t.items() if k != "type"}
+    makers = {"step": Step, "onoff": OnOff, "cosine": Cosine, "triangle": Triangle,
+              "pulse_triangle": PulseTriangle}
+    if ltype not in makers:
+        raise SceneFileError(f"{path}: key 'load.type': unknown load {ltype!r}; choose "
+                             f"{', '.join(makers)}")
+    allowed = {f.name for f in fields(makers[ltype])}
+    for k in args:
+        if k not in allowed:
+            raise SceneFileError(f"{path}: key 'load.{k}' does not apply to a {ltype} load "
+                                 f"(takes {', '.join(sorted(allowed))})")
+    return makers[ltype](**args)
+
+
+def _solver(path: Path, doc: dict, solver_t: dict) -> tuple[SolverOptions, frozenset]:
+    _check_keys(path, solver_t, "solver.", _SOLVER_KEYS)
+    given = dict(solver_t)
+    for key in ("method", "rtol"):
+        if key in doc:
+            if key in given:
+                raise SceneFileError(f"{path}: '{key}' is given both at the top and in "
+                                     "[solver]; give it once")
+            given[key] = doc[key]
+    opts = SolverOptions(**given)
+    try:
+        opts.check()
+    except ValueError as exc:
+        raise SceneFileError(f"{path}: [solver]: {exc}") from None
+    return opts, frozenset(given)
+
+
+def output_times(t_end: float, spacing: str = "uniform", n: int = 401,
+                 t_first: float | None = None, times=None) -> np.ndarray:
+    """Output times over ``[0, t_end]``: ``n`` uniform ones, ``n`` log-spaced ones
+    (``0`` then ``t_first ... t_end`` geometrically), or the listed ``times``."""
+    if times is not None:
+        t = np.asarray(times, dtype=float)
+        if t.ndim != 1 or t.size == 0 or np.any(~np.isfinite(t)) or np.any(np.diff(t) <= 0) \
+                or t[0] < 0 or t[-1] > t_end:
+            raise ValueError(f"times must be increasing numbers in [0, t_end={t_end:g}]")
+        return t
+    if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+        raise ValueError(f"n must be an integer >= 2, got {n!r}")
+    if spacing == "uniform":
+        if t_first is not None:
+            raise ValueError("t_first applies only to spacing = 'log'")
+        return np.linspace(0.0, t_end, n)
+    if spacing == "log":
+        if t_first is None:
+            raise ValueError("spacing = 'log' needs t_first (the first positive output time)")
+        if not (isinstance(t_first, (int, float)) and 0 < t_first < t_end):
+            raise ValueError(f"t_first must lie in (0, t_end={t_end:g}), got {t_first!r}")
+        return np.concatenate([[0.0], np.geomspace(float(t_first), t_end, n - 1)])
+    raise ValueError(f"spacing must be 'uniform' or 'log', got {spacing!r}")
+
+
+def _output(path: Path, doc: dict, out_t: dict, t_end: float) -> tuple[np.ndarray, str]:
+    _check_keys(path, out_t, "output.", _OUTPUT_KEYS)
+    given = dict(out_t)
+    if "n_out" in doc:
+        if "n" in given:
+            raise SceneFileError(f"{path}: 'n_out' and 'output.n' both given; give one")
+        given["n"] = doc["n_out"]
+    if "times" in given and set(given) - {"times"}:
+        raise SceneFileError(f"{path}: 'output.times' lists the times: it takes no "
+                             f"{', '.join(sorted(set(given) - {'times'}))}")
+    try:
+        t = output_times(t_end, **given)
+    except (ValueError, TypeError) as exc:
+        raise SceneFileError(f"{path}: [output]: {exc}") from None
+    if "times" in given:
+        label = f"{t.size} listed times"
+    elif given.get("spacing") == "log":
+        label = f"{t.size} times: 0 and log-spaced {given['t_first']:g} ... {t_end:g} s"
+    else:
+        label = f"{t.size} uniform times over 0 ... {t_end:g} s"
+    return t, label
 
 
 def _read_custom(path: Path, doc: dict) -> CustomScene:
@@ -532,39 +919,16 @@ def _read_custom(path: Path, doc: dict) -> CustomScene:
             raise SceneFileError(f"{path}: unknown key '{key}' for a custom scene; known: "
                                  f"{', '.join(sorted([*_CUSTOM_KEYS, *_CUSTOM_TABLES]))}")
         _check_type(path, key, value, _CUSTOM_KEYS[key])
-    net_t, spec_t, load_t = (_table(path, doc, k) for k in ("network", "spectrum", "load"))
+    tables = {k: _table(path, doc, k, required=k in ("network", "spectrum", "load"))
+              for k in _CUSTOM_TABLES}
+    solver, solver_keys = _solver(path, doc, tables["solver"])
     current = "network"
     try:
-        kind = _require(path, net_t, "network", "type")
-        if kind == "device":
-            net = device()
-        elif kind == "chain":
-            net = chain(_require(path, net_t, "network", "n"))
-        elif kind == "lattice":
-            net = lattice(_require(path, net_t, "network", "nx"),
-                          _require(path, net_t, "network", "ny"))
-        else:
-            raise SceneFileError(f"{path}: key 'network.type': unknown network {kind!r}; "
-                                 "choose device, chain or lattice")
+        net = _network(path, tables["network"])
         current = "spectrum"
-        if "taus" in spec_t:
-            spec = Prony(spec_t["taus"], gamma0=spec_t.get("gamma0", 0.25),
-                         gammas=spec_t.get("gammas"), modulus=spec_t.get("modulus", 1.0))
-        else:
-            spec = paper_spectrum(spec_t.get("reading", "3^n"))
+        spec = _spectrum(path, tables["spectrum"])
         current = "load"
-        ltype = _require(path, load_t, "load", "type")
-        args = {k: v for k, v in load_t.items() if k != "type"}
-        makers = {"step": Step, "onoff": OnOff, "cosine": Cosine, "triangle": Triangle}
-        if ltype not in makers:
-            raise SceneFileError(f"{path}: key 'load.type': unknown load {ltype!r}; choose "
-                                 f"{', '.join(makers)}")
-        allowed = {f.name for f in fields(makers[ltype])}
-        for k in args:
-            if k not in allowed:
-                raise SceneFileError(f"{path}: key 'load.{k}' does not apply to a {ltype} load "
-                                     f"(takes {', '.join(sorted(allowed))})")
-        load = makers[ltype](**args)
+        load = _load(path, tables["load"])
         current = "scene"
         scene = Scene(net, spec, load, strain=doc.get("strain", "linear"),
                       energy=doc.get("energy", "quadratic"),
@@ -573,37 +937,26 @@ def _read_custom(path: Path, doc: dict) -> CustomScene:
         raise
     except TypeError as exc:
         raise SceneFileError(f"{path}: [{current}]: {exc}") from None
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
         where = f"[{current}]" if current != "scene" else "scene"
         raise SceneFileError(f"{path}: {where}: {exc}") from None
-    n_out = doc.get("n_out", 401)
-    if n_out < 2:
-        raise SceneFileError(f"{path}: key 'n_out' must be >= 2, got {n_out}")
-    rtol = doc.get("rtol", 1e-8)
-    if rtol <= 0:
-        raise SceneFileError(f"{path}: key 'rtol' must be positive, got {rtol}")
-    return CustomScene(scene, doc.get("method", "ida"), float(rtol), int(n_out), str(path))
+    t, label = _output(path, doc, tables["output"], scene.t_end)
+    return CustomScene(scene, solver, t, label, str(path), solver_keys)
 
 
 def run_custom(cs: CustomScene) -> SceneResult:
     """Solve a scene read from a file; tabulate the response and the load."""
-    t = np.linspace(0.0, cs.scene.t_end, cs.n_out)
-    sol = solve(cs.scene, method=cs.method, rtol=cs.rtol, t_eval=t)
+    sol = solve(cs.scene, t_eval=cs.t_eval, **cs.solver.solve_kwargs(1e-8))
     res = SceneResult("custom")
     label = "mean_loaded_displacement" if cs.scene.control == "force" else "total_reaction"
     res.tables["response"] = (["t_s", "load", label], np.column_stack([sol.t, sol.load,
                                                                        sol.response]))
     res.numbers.update({"scene": cs.scene.summary(), "source": cs.source,
-                        "method": sol.method, "rtol": cs.rtol,
+                        "method": sol.method, "output_times": cs.output,
                         "response_min": float(sol.response.min()),
                         "response_max": float(sol.response.max()),
                         "response_final": float(sol.response[-1]),
                         "steps": sol.stats.get("steps"),
                         "wall_time_s": sol.stats.get("wall_time")})
-    res.data["control"] = cs.scene.control
+    res.data.update(control=cs.scene.control, solution=sol, network=cs.scene.net)
     return res
-
-
-def with_overrides(p: Params, **overrides) -> Params:
-    """``p`` with the non-``None`` overrides applied."""
-    return replace(p, **{k: v for k, v in overrides.items() if v is not None})
