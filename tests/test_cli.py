@@ -34,6 +34,16 @@ def test_paper_reduced(tmp_path, capsys):
     assert c["max_rel_err_vs_exact"] < 1e-5
     cols = np.loadtxt(out / "moduli_device.csv", delimiter=",", skiprows=1)
     assert cols.shape[1] == 10
+    # The report's energy of the last cycle is the area of the last plotted loop.
+    h = summary["numbers"]["hysteresis_strainmap"]
+    t, F, u = np.loadtxt(out / "hysteresis.csv", delimiter=",", skiprows=1).T
+    last = t >= (h["cycles"] - 1) * h["period_s"] * (1 - 1e-12)
+    area = 5 * 0.5 * np.sum(F[last] * np.roll(u[last], -1) - np.roll(F[last], -1) * u[last])
+    report = (out / "report.md").read_text()
+    assert f"the work of the top forces over that cycle is {h['energy_per_cycle'][-1]:.6g}" \
+        in report
+    assert area == pytest.approx(h["energy_per_cycle"][-1], rel=1e-3)
+    assert report.count("What to see:") == 4
 
 
 def test_run_builtin_and_toml(tmp_path, capsys):

@@ -481,6 +481,20 @@ def _fmt(x) -> str:
     return f"{x:.4g}" if isinstance(x, float) else str(x)
 
 
+def _link_classes(smap: SceneResult) -> str:
+    """Median strain of the vertical, diagonal and horizontal links, and the extremes."""
+    X, links, e = smap.data["positions"], smap.data["links"], smap.data["strain"]
+    D = X[links[:, 1]] - X[links[:, 0]]
+    classes = {"vertical": (D[:, 0] == 0), "diagonal": (D[:, 0] != 0) & (D[:, 1] != 0),
+               "horizontal": (D[:, 1] == 0)}
+    parts = [f"{name} links median {np.median(e[m]):.3g} (range {e[m].min():.3g} ... "
+             f"{e[m].max():.3g})" for name, m in classes.items() if m.any()]
+    i = int(np.argmax(e))
+    a, b = X[links[i, 0]], X[links[i, 1]]
+    return (", ".join(parts) + f"; the largest strain is on the link from ({a[0]:g}, "
+            f"{a[1]:g}) to ({b[0]:g}, {b[1]:g}) (reference positions)")
+
+
 def _report(p: Params, moduli: SceneResult, creep: SceneResult, smap: SceneResult) -> str:
     m, c, h = moduli.numbers, creep.numbers, smap.numbers
     spec = p.spectrum()
@@ -576,9 +590,8 @@ def _report(p: Params, moduli: SceneResult, creep: SceneResult, smap: SceneResul
         f"What to see: every link of the deformed lattice coloured by its strain at "
         f"t = {h['t_s']:g} s (peak force {h['force_per_node']:.4g} per top node) on a "
         f"sequential scale over the data's range {h['strain_min']:.3g} ... "
-        f"{h['strain_max']:.3g}: the vertical links carry the load, the diagonals less, "
-        f"the horizontal ones least, and the clamped bottom row constrains the links next to "
-        f"it.",
+        f"{h['strain_max']:.3g}: {_link_classes(smap)}. The lattice is drawn at true scale "
+        "in its deformed state: at this force it is stretched far beyond small strain.",
         "",
         "Data: `strainmap.csv`.",
         "",

@@ -770,9 +770,11 @@ def _network(path: Path, net_t: dict) -> Network:
         if key in net_t:
             kwargs[key] = net_t[key]
     if kind == "table":
-        return Network.from_table(_file(path, net_t["nodes"], "network.nodes"),
-                                  _file(path, net_t["links"], "network.links"), **kwargs)
-    return Network.from_mesh(_file(path, net_t["path"], "network.path"), **kwargs)
+        nodes = _file(path, net_t["nodes"], "network.nodes")
+        links = _file(path, net_t["links"], "network.links")
+        return Network.from_table(nodes, links, **kwargs)
+    mesh = _file(path, net_t["path"], "network.path")
+    return Network.from_mesh(mesh, **kwargs)
 
 
 def _measured(path: Path, data: Path) -> dict[str, np.ndarray]:
