@@ -8,7 +8,6 @@ that generated the data.  The readers themselves (``Network.from_mesh``,
 tests check the scene-file keys that reach them.
 """
 
-import json
 import subprocess
 import sys
 from pathlib import Path

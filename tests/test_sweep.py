@@ -44,3 +44,14 @@ def test_bad_arguments():
         sweep(abs, [1], workers=-1)
     with pytest.raises(ValueError, match="client or scheduler"):
         sweep(abs, [1], client=object(), scheduler="tcp://127.0.0.1:1")
+
+
+def _die(x):
+    import os
+    os._exit(3)  # a worker that ends abruptly, as a crash or a kill does
+
+
+def test_a_dead_worker_is_a_clear_error():
+    from kelvinnet.app.sweep import WorkerDied
+    with pytest.raises(WorkerDied, match="worker process of the demo sweep died"):
+        sweep(_die, [1, 2], workers=2, desc="demo")

@@ -36,7 +36,7 @@ from .. import __version__
 from ..errors import SolverError
 from .scenes import (METHOD_OPTIONS, SCENES, Params, SceneResult, read_scene_file, run_custom,
                      run_scene)
-from .sweep import show_progress
+from .sweep import WorkerDied, show_progress
 
 __all__ = ["main"]
 
@@ -193,7 +193,8 @@ def _refuse_inapplicable(given: dict[str, Any], kind: str, label: str) -> None:
 
 #: What an option left at ``None`` means, per scene (for the summary).
 _NONE_MEANS = {
-    "strain": {"creep": "linear", "hysteresis": "green", "strainmap": "green",
+    "strain": {"creep": "linear", "moduli": "linear", "hysteresis": "green",
+               "strainmap": "green",
                "paper": "linear (creep), green (hysteresis, strain map)"},
     "rtol": {"moduli": 1e-10, "paper": "1e-10 (moduli), 1e-8 (creep, hysteresis)",
              "creep": 1e-8, "hysteresis": 1e-8, "strainmap": 1e-8},
@@ -637,7 +638,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("kelvinnet: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, SolverError, OSError) as exc:
+    except (ValueError, SolverError, OSError, WorkerDied) as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         if not msg.startswith("kelvinnet"):
             msg = f"kelvinnet: error: {msg}"

@@ -12,9 +12,14 @@ from __future__ import annotations
 import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterable, Sequence
 
-__all__ = ["sweep", "show_progress"]
+__all__ = ["sweep", "show_progress", "WorkerDied"]
+
+
+class WorkerDied(RuntimeError):
+    """A worker process of a local sweep ended abruptly (a crash, a kill, out of memory)."""
 
 
 def show_progress(quiet: bool = False) -> bool:
@@ -80,11 +85,17 @@ def sweep(fn: Callable[[Any], Any], items: Iterable[Any], workers: int | None = 
         # spawn, not fork: a fork taken after a solve in this process can inherit a
         # held lock of the threaded sparse solver and hang the child.
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=ctx) as pool:
-            futures = [pool.submit(fn, item) for item in items]
-            for f in _as_completed(futures):
-                bar.update()
-            return [f.result() for f in futures]
+        try:
+            with ProcessPoolExecutor(max_workers=min(workers, len(items)),
+                                     mp_context=ctx) as pool:
+                futures = [pool.submit(fn, item) for item in items]
+                for f in _as_completed(futures):
+                    bar.update()
+                return [f.result() for f in futures]
+        except BrokenProcessPool:
+            raise WorkerDied(f"a worker process of the {desc} sweep died abruptly (a crash, "
+                             "a kill or out of memory); rerun with --workers 1 to see "
+                             "where") from None
 
 
 def _as_completed(futures):
