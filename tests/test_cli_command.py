@@ -42,7 +42,7 @@ def test_version(tmp_path):
     (["creep", "--omega", "1"], "--omega"),
     (["creep", "--period", "5"], "--period"),
     (["creep", "--cycles", "2"], "--cycles"),
-    (["creep", "--control", "displacement"], "--control"),
+    (["hysteresis", "--control", "displacement"], "--control"),
     (["creep", "--workers", "3"], "--workers"),
     (["moduli", "--period", "5"], "--period"),
     (["moduli", "--amplitude", "2"], "--amplitude"),
@@ -79,6 +79,25 @@ def test_volterra_from_the_command_line(tmp_path):
     assert "rtol" not in s["options"]
     # Second order in dt against the exact creep response (the scene's reference).
     assert 1e-7 < s["numbers"]["max_rel_err_vs_exact"] < 1e-3
+
+
+def test_creep_under_displacement_control_is_a_relaxation_test(tmp_path):
+    r = run("run", "creep", "--control", "displacement", "--size", "3", "--quick", "--json",
+            "--quiet", "--out", tmp_path / "o", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["options"]["control"] == {"value": "displacement", "from": "command line"}
+    names = (tmp_path / "o" / "creep.csv").read_text().splitlines()[0].split(",")
+    assert names[:3] == ["t_s", "prescribed_displacement", "total_reaction"]
+    t, u, R = np.loadtxt(tmp_path / "o" / "creep.csv", delimiter=",", skiprows=1,
+                         usecols=(0, 1, 2)).T
+    # A linear network with one spectrum relaxes as g = G / K~: R(t) / R(0) is
+    # g(t) while held and g(t) - g(t - 40) after release, whatever its stiffness.
+    spec = kn.Prony.paper()
+    g = spec.relaxation(t) / spec.modulus
+    g40 = np.where(t >= 40.0, spec.relaxation(np.maximum(t - 40.0, 0.0)) / spec.modulus, 0.0)
+    np.testing.assert_allclose(R / R[0], g - g40, rtol=0, atol=1e-7)
+    assert np.all(u[t < 40.0] == 6e-4) and np.all(u[t >= 40.0] == 0.0)
 
 
 def test_command_line_overrides_a_builtin_scene_file(tmp_path):

@@ -92,7 +92,8 @@ _SOLVER = {"method", "rtol", "dt", "grid"}
 _SWEEP = {"workers", "scheduler"}
 #: The options each scene uses; any other given option is refused by name.
 APPLIES: dict[str, set[str]] = {
-    "creep": {"size", "reading", "strain", "energy", "amplitude", "quick"} | _SOLVER,
+    "creep": {"size", "reading", "strain", "energy", "control", "amplitude", "quick"}
+    | _SOLVER,
     "moduli": {"size", "reading", "strain", "energy", "control", "omegas", "quick"}
     | _SOLVER | _SWEEP,
     "hysteresis": {"size", "reading", "strain", "energy", "period", "cycles", "quick"}
@@ -103,13 +104,13 @@ APPLIES: dict[str, set[str]] = {
 }
 APPLIES["paper"] = set().union(*(APPLIES[k] for k in SCENES))
 _WHY = {
-    "control": "only the moduli scene's device has a choice of drive (creep, hysteresis "
-               "and the strain map are force-controlled; a displacement-controlled scene "
-               "is a scene file with control = \"displacement\")",
+    "control": "only the moduli and creep scenes have a choice of drive (hysteresis and "
+               "the strain map are force-controlled; any other displacement-controlled "
+               "scene is a scene file with control = \"displacement\")",
     "omegas": "only the moduli scene has frequencies",
     "period": "only the hysteresis and strain-map scenes have a period",
     "cycles": "only the hysteresis and strain-map scenes have cycles",
-    "amplitude": "only the creep scene's force is free (the moduli are linear, the "
+    "amplitude": "only the creep scene's load is free (the moduli are linear, the "
                  "hysteresis force has the paper's slope: set --period)",
     "workers": "only the moduli sweep runs in parallel",
     "scheduler": "only the moduli sweep runs in parallel",
@@ -198,7 +199,9 @@ _NONE_MEANS = {
                "paper": "linear (creep), green (hysteresis, strain map)"},
     "rtol": {"moduli": 1e-10, "paper": "1e-10 (moduli), 1e-8 (creep, hysteresis)",
              "creep": 1e-8, "hysteresis": 1e-8, "strainmap": 1e-8},
-    "amplitude": "6e-4 / static compliance (the paper's instantaneous deformation)",
+    "amplitude": "6e-4 / static compliance (force control), 6e-4 (displacement control)",
+    "control": {"creep": "force", "moduli": "displacement",
+                "paper": "displacement (the moduli device; creep is force-controlled)"},
     "omegas": "log sweep 1e-4 ... 1e1 rad/s and the paper's 0.5-6 Hz",
     "grid": "uniform",
 }
@@ -456,7 +459,9 @@ def _cmd_paper(args) -> dict:
                        file=sys.stderr, leave=False)
             for name in bar:
                 bar.set_postfix_str(name)
-                results.append(run_scene(name, params, _workers(args), client,
+                # --control drives the moduli device; the paper's creep is under force.
+                stage = replace(params, control=None) if name == "creep" else params
+                results.append(run_scene(name, stage, _workers(args), client,
                                          show_progress(args.quiet)))
         finally:
             if client is not None:

@@ -246,26 +246,34 @@ def plot_moduli(res: SceneResult, path: Path) -> Path:
 
 
 def plot_creep(res: SceneResult, path: Path) -> Path:
-    """Mean top displacement against time, from before the load so the jump shows."""
+    """The response against time, from before the load so the jump from zero shows."""
     names, tab = res.tables["creep"]
     t, F, u = tab[:, 0], tab[:, 1], tab[:, 2]
+    force = res.numbers.get("control", "force") == "force"
     lead = 0.05 * (t[-1] - t[0])
     pre = np.array([t[0] - lead, t[0]])
     fig, ax = plt.subplots(figsize=(7.0, 4.4))
     ax.axvspan(res.data["t_on"], res.data["t_off"], color="C0", alpha=0.07,
-               label="force on")
+               label="load on")
     if "exact" in names:
         # The exact curve with its jumps: at rest before t_on, then the tabulated values.
+        formula = (r"$u = F c \tilde K [J(t) - J(t-40) H(t-40)]$" if force
+                   else r"$R = u k [g(t) - g(t-40) H(t-40)]$")
         ax.plot(np.r_[pre, t], np.r_[0.0, 0.0, tab[:, 3]], "k-", lw=0.9,
-                label="exact: $u = F c \\tilde K [J(t) - J(t-40) H(t-40)]$")
+                label=f"exact: {formula}")
     ax.plot(pre, [0.0, 0.0], "C3-", lw=1.0)
     ax.plot(t, u, "C3o", ms=3, mfc="none", markevery=max(1, t.size // 80),
             label=f"kelvinnet ({res.numbers.get('method', 'ida')})")
     ax.set_xlim(pre[0], t[-1])
     ax.set_xlabel("time t (s)")
-    ax.set_ylabel(f"mean top-row displacement u ({LENGTH})")
-    ax.set_title(f"creep and recovery, {res.numbers['lattice']} lattice, "
-                 f"{res.numbers['strain']} strain, force {F.max():.4g} per top node")
+    if force:
+        ax.set_ylabel(f"mean top-row displacement u ({LENGTH})")
+        title = f"creep and recovery, force {F.max():.4g} per top node"
+    else:
+        ax.set_ylabel(f"total reaction on the top row R ({FORCE})")
+        title = f"relaxation and recovery, top row held at {F.max():.4g}"
+    ax.set_title(f"{title}, {res.numbers['lattice']} lattice, {res.numbers['strain']} strain",
+                 fontsize=10)
     ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 3))
     ax.legend(fontsize=8, loc="center right")
     return _save(fig, path)

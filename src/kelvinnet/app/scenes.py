@@ -154,8 +154,10 @@ class Params:
         hysteresis and the strain map, as in the paper).
     energy : str
         Elastic law name.
-    control : {"force", "displacement"}
-        Moduli only: drive of the *device*; the lattice is always also run under force.
+    control : {"force", "displacement"}, optional
+        Moduli: drive of the *device* (default displacement; the lattice is always also
+        run under force).  Creep: force (default, creep and recovery) or displacement
+        (the top row held at a prescribed displacement: relaxation and its recovery).
     method : str
         Solver name for :func:`kelvinnet.solve`.
     rtol : float, optional
@@ -183,7 +185,7 @@ class Params:
     reading: str = "3^n"
     strain: str | None = None
     energy: str = "quadratic"
-    control: str = "displacement"
+    control: str | None = None
     method: str = "ida"
     rtol: float | None = None
     dt: float | None = None
@@ -207,7 +209,7 @@ class Params:
             om = np.asarray(self.omegas, dtype=float)
             if om.ndim != 1 or om.size == 0 or np.any(~np.isfinite(om)) or np.any(om <= 0):
                 raise ValueError(f"omegas must be positive numbers, got {self.omegas!r}")
-        if self.control not in ("force", "displacement"):
+        if self.control not in (None, "force", "displacement"):
             raise ValueError(f"unknown control {self.control!r}; choose 'force' or 'displacement'")
         paper_spectrum(self.reading)  # validates the reading
 
@@ -319,7 +321,8 @@ def run_moduli(p: Params, workers: int | None = 2, client=None, progress: bool =
     n_lat = min(p.lattice_points if not p.quick else 3, log_w.size)
     lat_w = log_w[np.unique(np.linspace(0, log_w.size - 1, n_lat).round().astype(int))]
     net = ("lattice", p.size, p.size)
-    tasks = [ModulusTask(float(w), ("device",), spec, p.control, p.method, rtol) for w in omegas]
+    control = p.control or "displacement"
+    tasks = [ModulusTask(float(w), ("device",), spec, control, p.method, rtol) for w in omegas]
     tasks += [ModulusTask(float(w), net, spec, "force", p.method, rtol) for w in lat_w]
     results = sweep(run_modulus_task, tasks, workers=workers, client=client,
                     progress=progress, desc="moduli")
@@ -350,7 +353,7 @@ def run_moduli(p: Params, workers: int | None = 2, client=None, progress: bool =
                          [r.steps for r in lat]]))
     in_range = (omegas >= 1e-4 * (1 - 1e-12)) & (omegas <= 1e1 * (1 + 1e-12))
     res.numbers.update({
-        "device_control": p.control, "rtol": rtol, "lattice": f"{p.size}x{p.size}",
+        "device_control": control, "rtol": rtol, "lattice": f"{p.size}x{p.size}",
         "omega_min": float(omegas.min()), "omega_max": float(omegas.max()),
         "max_rel_err_storage": float(err_p.max()), "max_rel_err_loss": float(err_pp.max()),
         "max_rel_err_1e-4_to_1e1": float(max(err_p[in_range].max(initial=0.0),
@@ -385,11 +388,17 @@ def run_moduli(p: Params, workers: int | None = 2, client=None, progress: bool =
 # -- creep ----------------------------------------------------------------------------
 def run_creep(p: Params, t_on: float = 0.0, t_off: float = 40.0, t_end: float = 80.0,
               n_out: int | None = None) -> SceneResult:
-    """Creep and recovery of the ``size x size`` lattice: force on for ``[t_on, t_off)``.
+    """Creep and recovery of the ``size x size`` lattice: load on for ``[t_on, t_off)``.
 
-    The force per top node defaults to the one whose instantaneous (elastic) mean
-    top displacement is the paper's 6e-4, from the lattice's static compliance.
+    Under force control (the default) the force per top node defaults to the one whose
+    instantaneous (elastic) mean top displacement is the paper's 6e-4, from the
+    lattice's static compliance.  Under displacement control the top row is held at a
+    prescribed displacement (default 6e-4) and the response is the total reaction: a
+    relaxation test, with its exact reference ``R = u k g(t)`` (``k`` the static
+    stiffness, ``g = G / K~``).
     """
+    if p.control == "displacement":
+        return _run_relaxation(p, t_on, t_off, t_end, n_out)
     spec = p.spectrum()
     strain = p.strain or "linear"
     net = lattice(p.size, p.size)
@@ -417,6 +426,7 @@ def run_creep(p: Params, t_on: float = 0.0, t_off: float = 40.0, t_end: float = 
     i_off = int(np.searchsorted(t, t_off))
     res.tables["creep"] = (names, np.column_stack(cols))
     res.numbers.update({
+        "control": "force",
         "lattice": f"{p.size}x{p.size}", "strain": strain, "force_per_node": amp,
         "static_compliance": c, "instantaneous_deformation": float(sol.response[0]),
         "deformation_before_unload": float(sol.response[i_off - 1]),
@@ -431,6 +441,58 @@ def run_creep(p: Params, t_on: float = 0.0, t_off: float = 40.0, t_end: float = 
             f"Force per top node F = 6e-4 / c = {amp:.6g}, with c = {c:.6g} the static "
             f"compliance of the {p.size}x{p.size} lattice (mean top displacement per unit "
             f"force per node), so the instantaneous deformation is the paper's 6e-4.")
+    return res
+
+
+def static_stiffness(net: Network, modulus: float = 1.0) -> float:
+    """Total reaction on the loaded nodes per unit prescribed displacement of them all,
+    of the purely elastic (instantaneous, linear-strain) network."""
+    elastic = Prony(np.zeros(0), gamma0=1.0, modulus=modulus)
+    scene = Scene(net, elastic, Step(1.0), strain="linear", control="displacement",
+                  t_end=1.0)
+    return float(solve(scene, t_eval=[0.0]).response[0])
+
+
+def _run_relaxation(p: Params, t_on: float, t_off: float, t_end: float,
+                    n_out: int | None) -> SceneResult:
+    spec = p.spectrum()
+    strain = p.strain or "linear"
+    net = lattice(p.size, p.size)
+    k = static_stiffness(net, spec.modulus)
+    amp = p.amplitude if p.amplitude is not None else PAPER_CREEP_JUMP
+    scene = Scene(net, spec, OnOff(amp, t_on, t_off), strain=strain, energy=p.energy,
+                  control="displacement", t_end=t_end)
+    t = np.linspace(0.0, t_end, n_out or (161 if p.quick else 801))
+    sol = solve(scene, t_eval=t, **p.solver().solve_kwargs(1e-8))
+    res = SceneResult("creep")
+    cols = [t, sol.load, sol.response]
+    names = ["t_s", "prescribed_displacement", "total_reaction"]
+    if strain == "linear" and scene.energy.name == "quadratic":
+        # Linear network, one shared spectrum: R = u k [g(t - t_on) - g(t - t_off)].
+        g = lambda s: spec.relaxation(s) / spec.modulus  # noqa: E731
+        exact = amp * k * ((t >= t_on) * g(np.maximum(t - t_on, 0.0))
+                           - (t >= t_off) * g(np.maximum(t - t_off, 0.0)))
+        cols.append(exact)
+        names.append("exact")
+        res.numbers["max_rel_err_vs_exact"] = float(np.max(np.abs(sol.response - exact))
+                                                    / np.max(np.abs(exact)))
+    i_off = int(np.searchsorted(t, t_off))
+    res.tables["creep"] = (names, np.column_stack(cols))
+    res.numbers.update({
+        "control": "displacement", "lattice": f"{p.size}x{p.size}", "strain": strain,
+        "displacement": amp, "static_stiffness": k,
+        "instantaneous_reaction": float(sol.response[0]),
+        "reaction_before_unload": float(sol.response[i_off - 1]),
+        "reaction_after_unload": float(sol.response[i_off]),
+        "final_reaction": float(sol.response[-1]), "method": sol.method,
+        "steps": sol.stats.get("steps"),
+        "wall_time_s": sol.stats.get("wall_time"),
+    })
+    res.data.update(t_on=t_on, t_off=t_off, solution=sol, network=net)
+    res.notes.append(
+        f"Displacement control: every top node held at {amp:.6g} along +y for "
+        f"{t_on:g} <= t < {t_off:g} s, then at 0 (a relaxation test and its recovery); the "
+        f"response is the total reaction on the top row, k = {k:.6g} its static stiffness.")
     return res
 
 
