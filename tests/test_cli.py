@@ -84,6 +84,8 @@ def test_bad_arguments(argv, needle, tmp_path, capsys):
 @pytest.mark.parametrize("text, needle", [
     ('scene = "creep"\nsize = [1\n', "not valid TOML"),
     ('scene = "creep"\nsizee = 4\n', "unknown key 'sizee'"),
+    ('scene = "creep"\nperiod = 5.0\n', "key 'period' does not apply to scene 'creep'"),
+    ('scene = "hysteresis"\nomegas = [1.0]\n', "key 'omegas' does not apply"),
     ('scene = "creep"\nsize = "big"\n', "key 'size' must be int"),
     ('size = 4\n', "missing key 'scene'"),
     ('scene = "custom"\n[network]\ntype = "lattice"\nnx = 3\n[spectrum]\n[load]\ntype = "step"\n'

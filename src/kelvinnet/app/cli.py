@@ -32,9 +32,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .. import __version__
 from ..errors import SolverError
-from .scenes import (METHOD_OPTIONS, SCENES, Params, SceneResult, read_scene_file, run_custom,
+from .scenes import (METHOD_OPTIONS, SCENE_OPTIONS, SCENES, Params, SceneResult, read_scene_file, run_custom,
                      run_scene)
 from .sweep import WorkerDied, show_progress
 
@@ -77,6 +76,15 @@ def _out_dir(text: str) -> Path:
     return Path(text)
 
 
+def _version() -> str:
+    # The installed distribution's version (the package root is above this layer).
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("kelvinnet")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # argparse's own exit, made a clean exit status 2
         raise CliError(f"{self.prog}: {message}")
@@ -91,17 +99,9 @@ _FLAGS = {"size": "--size", "reading": "--reading", "strain": "--strain",
 _SOLVER = {"method", "rtol", "dt", "grid"}
 _SWEEP = {"workers", "scheduler"}
 #: The options each scene uses; any other given option is refused by name.
-APPLIES: dict[str, set[str]] = {
-    "creep": {"size", "reading", "strain", "energy", "control", "amplitude", "quick"}
-    | _SOLVER,
-    "moduli": {"size", "reading", "strain", "energy", "control", "omegas", "quick"}
-    | _SOLVER | _SWEEP,
-    "hysteresis": {"size", "reading", "strain", "energy", "period", "cycles", "quick"}
-    | _SOLVER,
-    "strainmap": {"size", "reading", "strain", "energy", "period", "cycles", "quick"}
-    | _SOLVER,
-    "custom": set(_SOLVER),
-}
+APPLIES: dict[str, set[str]] = {k: set(v) & set(_FLAGS) for k, v in SCENE_OPTIONS.items()}
+APPLIES["moduli"] |= _SWEEP
+APPLIES["custom"] = set(_SOLVER)
 APPLIES["paper"] = set().union(*(APPLIES[k] for k in SCENES))
 _WHY = {
     "control": "only the moduli and creep scenes have a choice of drive (hysteresis and "
@@ -157,7 +157,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = _Parser(prog="kelvinnet", description="Quasi-linear viscoelastic networks of "
                 "modified Kelvin devices: scenes, sweeps and the paper's figures.")
-    p.add_argument("--version", action="version", version=f"kelvinnet {__version__}")
+    p.add_argument("--version", action="version", version=f"kelvinnet {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     run = sub.add_parser("run", parents=[common, opts],
                          help="run a built-in scene or a scene file",

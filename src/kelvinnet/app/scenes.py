@@ -24,12 +24,25 @@ from ..solve import solve
 from ..model.spectrum import Prony
 from .sweep import sweep
 
-__all__ = ["SCENES", "Params", "SceneResult", "SceneFileError", "ModulusTask",
+__all__ = ["SCENES", "SCENE_OPTIONS", "Params", "SceneResult", "SceneFileError", "ModulusTask",
            "SolverOptions", "PulseTriangle", "build_network", "paper_spectrum",
            "static_compliance", "run_scene", "read_scene_file", "run_creep", "run_moduli",
            "run_hysteresis", "run_strainmap", "run_custom", "output_times"]
 
 SCENES = ("creep", "moduli", "hysteresis", "strainmap")
+
+_SOLVER_FIELDS = frozenset({"method", "rtol", "dt", "grid"})
+#: The :class:`Params` fields each built-in scene uses; a scene file or command line
+#: that sets any other is refused.
+SCENE_OPTIONS: dict[str, frozenset] = {
+    "creep": frozenset({"size", "reading", "strain", "energy", "control", "amplitude",
+                        "quick"}) | _SOLVER_FIELDS,
+    "moduli": frozenset({"size", "reading", "strain", "energy", "control", "omegas",
+                         "lattice_points", "quick"}) | _SOLVER_FIELDS,
+    "hysteresis": frozenset({"size", "reading", "strain", "energy", "period", "cycles",
+                             "quick"}) | _SOLVER_FIELDS,
+}
+SCENE_OPTIONS["strainmap"] = SCENE_OPTIONS["hysteresis"]
 
 #: The paper's instantaneous elastic deformation in the creep test ("about 6e-4 units").
 PAPER_CREEP_JUMP = 6e-4
@@ -741,6 +754,10 @@ def read_scene_file(path: str | Path) -> SceneFile:
                              f"{', '.join(SCENES)}, custom")
     kwargs = {k: v for k, v in doc.items() if k != "scene"}
     _check_keys(path, kwargs, "", _PARAM_TYPES, f" for scene {name!r}")
+    for key in kwargs:
+        if key not in SCENE_OPTIONS[name]:
+            raise SceneFileError(f"{path}: key '{key}' does not apply to scene {name!r} "
+                                 f"(it takes {', '.join(sorted(SCENE_OPTIONS[name]))})")
     if "omegas" in kwargs:
         kwargs["omegas"] = tuple(kwargs["omegas"])
     try:
