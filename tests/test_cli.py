@@ -34,6 +34,16 @@ def test_paper_reduced(tmp_path, capsys):
     assert c["max_rel_err_vs_exact"] < 1e-5
     cols = np.loadtxt(out / "moduli_device.csv", delimiter=",", skiprows=1)
     assert cols.shape[1] == 10
+    # The report's energy of the last cycle is the area of the last plotted loop.
+    h = summary["numbers"]["hysteresis_strainmap"]
+    t, F, u = np.loadtxt(out / "hysteresis.csv", delimiter=",", skiprows=1).T
+    last = t >= (h["cycles"] - 1) * h["period_s"] * (1 - 1e-12)
+    area = 5 * 0.5 * np.sum(F[last] * np.roll(u[last], -1) - np.roll(F[last], -1) * u[last])
+    report = (out / "report.md").read_text()
+    assert f"the work of the top forces over that cycle is {h['energy_per_cycle'][-1]:.6g}" \
+        in report
+    assert area == pytest.approx(h["energy_per_cycle"][-1], rel=1e-3)
+    assert report.count("What to see:") == 4
 
 
 def test_run_builtin_and_toml(tmp_path, capsys):
@@ -74,6 +84,8 @@ def test_bad_arguments(argv, needle, tmp_path, capsys):
 @pytest.mark.parametrize("text, needle", [
     ('scene = "creep"\nsize = [1\n', "not valid TOML"),
     ('scene = "creep"\nsizee = 4\n', "unknown key 'sizee'"),
+    ('scene = "creep"\nperiod = 5.0\n', "key 'period' does not apply to scene 'creep'"),
+    ('scene = "hysteresis"\nomegas = [1.0]\n', "key 'omegas' does not apply"),
     ('scene = "creep"\nsize = "big"\n', "key 'size' must be int"),
     ('size = 4\n', "missing key 'scene'"),
     ('scene = "custom"\n[network]\ntype = "lattice"\nnx = 3\n[spectrum]\n[load]\ntype = "step"\n'
@@ -97,10 +109,14 @@ def test_unwritable_output_and_no_partial_files(tmp_path, capsys):
     assert main(["run", "creep", "--size", "3", "--out", str(blocker / "sub")]) == 2
     err = capsys.readouterr().err
     assert "cannot write to output directory" in err and "Traceback" not in err
-    # A failure after work started leaves nothing behind in the output directory.
+    # A failure after work started leaves nothing behind in the output directory: a
+    # zero-mean triangle compresses a tall green-strain lattice until it buckles.
     out = tmp_path / "o"
-    assert main(["run", "hysteresis", "--size", "20", "--period", "8", "--cycles", "1",
-                 "--quick", "--quiet", "--out", str(out)]) == 2
+    f = tmp_path / "buckle.toml"
+    f.write_text('scene = "custom"\nstrain = "green"\nt_end = 8.0\n'
+                 '[network]\ntype = "lattice"\nnx = 20\nny = 20\n[spectrum]\n'
+                 '[load]\ntype = "triangle"\nslope = 0.15915494309189535\nperiod = 8.0\n')
+    assert main(["run", str(f), "--quiet", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "failed" in err and "t=" in err
     assert list(out.iterdir()) == []
