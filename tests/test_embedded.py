@@ -54,16 +54,51 @@ def test_compiled_ldl_solve_matches_a_dense_solve():
     assert np.max(np.abs(out - ref)) <= 1e-12 * np.max(np.abs(ref))
 
 
-def test_linear_solver_ops_layout_is_read_off_the_library():
-    """Each SUNLinearSolver operation has its own slot, in the order of SUNDIALS'
-    generic ops struct (the slots themselves depend on the release)."""
-    layout = sundials.load().linear_solver_ops_layout()
-    order = ["gettype", "getid", "setatimes", "setpreconditioner", "setscalingvectors",
-             "setzeroguess", "initialize", "setup", "solve", "numiters", "resnorm",
-             "lastflag", "resid", "free"]
-    slots = [layout[k] for k in order]
-    assert slots == sorted(slots) and len(set(slots)) == len(slots)
-    assert layout["gettype"] == 0
+def test_binding_reads_exactly_the_declared_linear_solver_struct():
+    """The declared SUNLinearSolver structs are SUNDIALS 7.9.0's (16 operations; content,
+    python, ops, sunctx) and a real SPGMR solver's operations sit where they declare
+    them; the library's release and index size are the ones scikit-sundae reports."""
+    import ctypes as C
+    from sksundae import _cy_common
+
+    lib = sundials.load()
+    assert C.sizeof(sundials.SUNLinearSolverOps) == 16 * C.sizeof(C.c_void_p)
+    assert C.sizeof(sundials.SUNLinearSolverStruct) == 4 * C.sizeof(C.c_void_p)
+    assert ".".join(map(str, lib.version)) == _cy_common.SUNDIALS_VERSION
+    assert lib.index_t is {"int": C.c_int32, "long int": C.c_int64}[_cy_common.SUNDIALS_INT_TYPE]
+    ctx = C.c_void_p()
+    assert lib.core.SUNContext_Create(0, C.byref(ctx)) == 0
+    v = lib.nvec.N_VNew_Serial(3, ctx)
+    ls = lib.spgmr.SUNLinSol_SPGMR(v, 0, 5, ctx)
+    try:
+        s = lib.linear_solver(ls)
+        assert s.sunctx == ctx.value and s.python is None
+        assert s.ops.contents.solve == lib.address(lib.spgmr, "SUNLinSolSolve_SPGMR")
+        assert s.ops.contents.free == lib.address(lib.spgmr, "SUNLinSolFree_SPGMR")
+        assert s.ops.contents.setoptions is not None  # 7.5.0's addition, present
+    finally:
+        lib.spgmr.SUNLinSolFree_SPGMR(ls)
+        lib.core.N_VDestroy(v)
+        lib.core.SUNContext_Free(C.byref(ctx))
+
+
+def test_binding_refuses_a_release_it_does_not_declare(monkeypatch):
+    """A SUNDIALS release other than the declared one (or one scikit-sundae does not
+    report) makes the binding unavailable, with the reason, before any struct is read."""
+    sundials.load.cache_clear()
+    monkeypatch.setattr(sundials, "SUPPORTED_VERSION", (7, 5, 0))
+    try:
+        with pytest.raises(sundials.SundialsUnavailable, match="7.9.0.*7.5.0 only"):
+            sundials.load()
+    finally:
+        sundials.load.cache_clear()
+    monkeypatch.undo()
+    monkeypatch.setattr(sundials, "_scikit_sundae_config", lambda: ("7.9.0", "long int"))
+    try:
+        with pytest.raises(sundials.SundialsUnavailable, match="32-bit but scikit-sundae"):
+            sundials.load()
+    finally:
+        sundials.load.cache_clear()
 
 
 @pytest.mark.parametrize("strain, energy", [("linear", "quadratic"), ("green", "quadratic"),

@@ -2,27 +2,32 @@
 
 scikit-sundae calls Python for every residual, preconditioner solve and Jacobian
 product, and keeps SUNDIALS' fused vector operations off.  The embedded driver
-(:mod:`kelvinnet.solvers.embedded`) instead hands IDA compiled C callbacks and a
-linear solver of its own, so nothing between two outputs runs Python.  It needs the
-same shared libraries scikit-sundae uses (``scikit_sundae.libs`` next to the
-package), and no compiler or headers: the few struct fields touched are found at run
-time (:func:`linear_solver_ops_layout`) rather than assumed from a header version.
+(:mod:`kelvinnet.solvers.sundials.embedded`) instead hands IDA compiled C callbacks
+and a linear solver of its own, so nothing between two outputs runs Python.  It needs
+the same shared libraries scikit-sundae uses (``scikit_sundae.libs`` next to the
+package), and no compiler or headers.
 
-Everything here is a thin declaration; :func:`load` says why, when the libraries are
-not usable, instead of failing on first use.
+The one struct written through is the generic ``SUNLinearSolver`` (its content
+pointer and its operations table), declared below exactly as the release scikit-sundae
+1.2 ships, SUNDIALS 7.9.0, lays it out.  Before anything is used, :func:`load` checks
+that release and the index size (``sunindextype``) against both what scikit-sundae
+reports and what the library itself reports, and that the declared operations table
+holds a real SPGMR solver's functions where the declaration puts them; on any
+mismatch it raises :class:`SundialsUnavailable` saying which.
 """
 
 from __future__ import annotations
 
 import ctypes as C
 import glob
+import importlib
 import importlib.util
 import os
 from functools import lru_cache
 
-__all__ = ["load", "Sundials", "SundialsUnavailable", "IDA_ONE_STEP", "IDA_TSTOP_RETURN",
-           "IDA_TOO_MUCH_WORK",
-           "PREC_LEFT", "MATRIX_EMBEDDED"]
+__all__ = ["load", "Sundials", "SundialsUnavailable", "SUNLinearSolverOps",
+           "SUNLinearSolverStruct", "SUPPORTED_VERSION", "IDA_ONE_STEP",
+           "IDA_TSTOP_RETURN", "IDA_TOO_MUCH_WORK", "PREC_LEFT", "MATRIX_EMBEDDED"]
 
 IDA_ONE_STEP = 2  # IDASolve's itask: return after one internal step
 IDA_TSTOP_RETURN = 1  # IDASolve's flag: the stop time was reached
@@ -30,24 +35,46 @@ IDA_TOO_MUCH_WORK = -1  # IDASolve's flag: too many steps without reaching tout
 PREC_LEFT = 1  # SUN_PREC_LEFT
 MATRIX_EMBEDDED = 3  # SUNLinearSolver_Type SUNLINEARSOLVER_MATRIX_EMBEDDED
 
-# The SUNLinearSolver operations, in the order of SUNDIALS' generic ops struct, each
-# with the symbol that implements it in the SPGMR module: the layout is read off a
-# real SPGMR object by matching these addresses (see linear_solver_ops_layout).
-_SPGMR_OPS = {
-    "gettype": "SUNLinSolGetType_SPGMR",
-    "getid": "SUNLinSolGetID_SPGMR",
+#: The one SUNDIALS release whose struct layout is declared here (scikit-sundae 1.2's).
+SUPPORTED_VERSION = (7, 9, 0)
+
+#: ``struct _generic_SUNLinearSolver_Ops`` (include/sundials/sundials_linearsolver.h),
+#: in declaration order: sixteen function pointers since 7.5.0 added ``setoptions``.
+_LINEAR_SOLVER_OPS = ("gettype", "getid", "setatimes", "setpreconditioner",
+                      "setscalingvectors", "setoptions", "setzeroguess", "initialize",
+                      "setup", "solve", "numiters", "resnorm", "lastflag", "space",
+                      "resid", "free")
+
+
+class SUNLinearSolverOps(C.Structure):
+    """``struct _generic_SUNLinearSolver_Ops`` of SUNDIALS 7.9.0 (every field a function
+    pointer, so ``c_void_p`` each)."""
+
+    _fields_ = [(name, C.c_void_p) for name in _LINEAR_SOLVER_OPS]
+
+
+class SUNLinearSolverStruct(C.Structure):
+    """``struct _generic_SUNLinearSolver`` of SUNDIALS 7.9.0: ``content``, then the
+    ``python`` pointer that the Python-interface work added after 7.5.0 (NULL outside
+    sundials4py, and freed by ``SUNLinSolFreeEmpty``: left alone here), ``ops``,
+    ``sunctx``."""
+
+    _fields_ = [("content", C.c_void_p), ("python", C.c_void_p),
+                ("ops", C.POINTER(SUNLinearSolverOps)), ("sunctx", C.c_void_p)]
+
+
+# The SPGMR module's implementation of each operation it provides: where the declared
+# table holds these addresses on a real SPGMR solver, the declaration matches.
+_SPGMR_SYMBOLS = {
+    "gettype": "SUNLinSolGetType_SPGMR", "getid": "SUNLinSolGetID_SPGMR",
     "setatimes": "SUNLinSolSetATimes_SPGMR",
     "setpreconditioner": "SUNLinSolSetPreconditioner_SPGMR",
     "setscalingvectors": "SUNLinSolSetScalingVectors_SPGMR",
     "setzeroguess": "SUNLinSolSetZeroGuess_SPGMR",
-    "initialize": "SUNLinSolInitialize_SPGMR",
-    "setup": "SUNLinSolSetup_SPGMR",
-    "solve": "SUNLinSolSolve_SPGMR",
-    "numiters": "SUNLinSolNumIters_SPGMR",
-    "resnorm": "SUNLinSolResNorm_SPGMR",
-    "lastflag": "SUNLinSolLastFlag_SPGMR",
-    "resid": "SUNLinSolResid_SPGMR",
-    "free": "SUNLinSolFree_SPGMR",
+    "initialize": "SUNLinSolInitialize_SPGMR", "setup": "SUNLinSolSetup_SPGMR",
+    "solve": "SUNLinSolSolve_SPGMR", "numiters": "SUNLinSolNumIters_SPGMR",
+    "resnorm": "SUNLinSolResNorm_SPGMR", "lastflag": "SUNLinSolLastFlag_SPGMR",
+    "resid": "SUNLinSolResid_SPGMR", "free": "SUNLinSolFree_SPGMR",
 }
 
 
@@ -76,12 +103,28 @@ def _find(libdir: str, stem: str) -> str:
     return hits[0]
 
 
+def _scikit_sundae_config() -> tuple[str, str]:
+    """The SUNDIALS release and ``sunindextype`` scikit-sundae was built against (it
+    parsed them from that build's sundials_config.h)."""
+    common = importlib.import_module("sksundae._cy_common")
+    return str(common.SUNDIALS_VERSION), str(common.SUNDIALS_INT_TYPE)
+
+
+_INDEX_TYPES = {"int": C.c_int32, "int32_t": C.c_int32, "long int": C.c_int64,
+                "int64_t": C.c_int64}
+
+
 class Sundials:
-    """The loaded libraries and the declared functions (``sunindextype`` is the
-    wheel's, a C ``int``; ``sunrealtype`` is ``double``)."""
+    """The loaded libraries and the declared functions, after the release and index
+    size checks (``sunrealtype`` is ``double``; ``sunindextype`` is :attr:`index_t`)."""
 
     def __init__(self, libdir: str) -> None:
         importlib.import_module("sksundae")  # loads the same libraries first, with their deps
+        version, int_type = _scikit_sundae_config()
+        if int_type not in _INDEX_TYPES:
+            raise SundialsUnavailable(f"scikit-sundae reports sunindextype {int_type!r}, "
+                                      "which this binding does not know")
+        self.index_t = idx = _INDEX_TYPES[int_type]
 
         mode = getattr(os, "RTLD_GLOBAL", 0)
         self.core = C.CDLL(_find(libdir, "sundials_core"), mode=mode)
@@ -89,8 +132,10 @@ class Sundials:
         self.ida = C.CDLL(_find(libdir, "sundials_ida"), mode=mode)
         self.spgmr = C.CDLL(_find(libdir, "sundials_sunlinsolspgmr"), mode=mode)
         vp, i, d, li = C.c_void_p, C.c_int, C.c_double, C.c_long
-        pvp, pd, pli = C.POINTER(C.c_void_p), C.POINTER(C.c_double), C.POINTER(C.c_long)
+        pvp, pd, pli, pi = (C.POINTER(C.c_void_p), C.POINTER(C.c_double),
+                            C.POINTER(C.c_long), C.POINTER(C.c_int))
         self._declare(self.core, {
+            "SUNDIALSGetVersionNumber": (i, [pi, pi, pi, C.c_char_p, i]),
             "SUNContext_Create": (i, [i, pvp]),
             "SUNContext_Free": (i, [pvp]),
             "SUNContext_ClearErrHandlers": (i, [vp]),
@@ -99,8 +144,11 @@ class Sundials:
             "N_VDestroy": (None, [vp]),
             "N_VGetArrayPointer": (vp, [vp]),
         })
+        self._check_version(version)
         self._declare(self.nvec, {
-            "N_VNew_Serial": (vp, [i, vp]),
+            "N_VNew_Serial": (vp, [idx, vp]),
+            "N_VMake_Serial": (vp, [idx, vp, vp]),
+            "N_VGetLength_Serial": (idx, [vp]),
             "N_VEnableFusedOps_Serial": (i, [vp, i]),
         })
         self._declare(self.spgmr, {
@@ -132,6 +180,14 @@ class Sundials:
             "IDAGetReturnFlagName": (C.c_char_p, [li]),
             "IDAFree": (None, [pvp]),
         })
+        ctx = C.c_void_p()
+        if self.core.SUNContext_Create(0, C.byref(ctx)) != 0:
+            raise SundialsUnavailable("SUNContext_Create failed")
+        try:
+            self._check_index_size(ctx)
+            self._check_linear_solver_layout(ctx)
+        finally:
+            self.core.SUNContext_Free(C.byref(ctx))
 
     @staticmethod
     def _declare(lib, table) -> None:
@@ -142,55 +198,78 @@ class Sundials:
     def address(self, lib, name: str) -> int:
         return C.cast(getattr(lib, name), C.c_void_p).value
 
-    @lru_cache(maxsize=1)
-    def linear_solver_ops_layout(self) -> dict[str, int]:
-        """Slot of each operation in the generic SUNLinearSolver ops struct, and the
-        slot of the ops pointer in the solver struct (``"ops_slot"``).
+    def _check_version(self, reported: str) -> None:
+        """The library's own release, against scikit-sundae's and the declared one."""
+        major, minor, patch = C.c_int(), C.c_int(), C.c_int()
+        label = C.create_string_buffer(64)
+        if self.core.SUNDIALSGetVersionNumber(C.byref(major), C.byref(minor),
+                                              C.byref(patch), label, 64) != 0:
+            raise SundialsUnavailable("SUNDIALSGetVersionNumber failed")
+        self.version = (major.value, minor.value, patch.value)
+        found = ".".join(map(str, self.version))
+        if found != reported:
+            raise SundialsUnavailable(f"the bundled SUNDIALS library is {found} but "
+                                      f"scikit-sundae reports {reported}")
+        if self.version != SUPPORTED_VERSION:
+            want = ".".join(map(str, SUPPORTED_VERSION))
+            raise SundialsUnavailable(f"SUNDIALS {found}: the binding declares the structs "
+                                      f"of {want} only")
 
-        Read off a real SPGMR solver: its ops table holds the addresses of the
-        ``*_SPGMR`` symbols, so each operation's slot is where its symbol's address
-        sits.  The struct gained fields between SUNDIALS releases (``setzeroguess``,
-        ``setoptions``); matching addresses keeps this independent of the version."""
-        ctx = C.c_void_p()
-        if self.core.SUNContext_Create(0, C.byref(ctx)) != 0:
-            raise SundialsUnavailable("SUNContext_Create failed")
+    def _check_index_size(self, ctx: C.c_void_p) -> None:
+        """``sunindextype`` as the library uses it: a vector made over a borrowed
+        buffer (nothing is allocated or read) with a length that needs 33 bits, passed
+        and read back as 64-bit integers, keeps that length only if the library's
+        index is 64-bit (a 32-bit one sees the low word, 3)."""
+        probe = (1 << 32) + 3
+        make = C.CFUNCTYPE(C.c_void_p, C.c_int64, C.c_void_p, C.c_void_p)(
+            self.address(self.nvec, "N_VMake_Serial"))
+        length = C.CFUNCTYPE(C.c_int64, C.c_void_p)(
+            self.address(self.nvec, "N_VGetLength_Serial"))
+        buf = (C.c_double * 4)()
+        v = make(probe, C.addressof(buf), ctx)
+        if not v:
+            raise SundialsUnavailable("N_VMake_Serial failed")
+        wide = length(v) == probe
+        self.core.N_VDestroy(v)
+        if wide != (self.index_t is C.c_int64):
+            lib_bits, sk_bits = (64, 32) if wide else (32, 64)
+            raise SundialsUnavailable(f"the library's sunindextype is {lib_bits}-bit but "
+                                      f"scikit-sundae reports a {sk_bits}-bit one")
+
+    def _check_linear_solver_layout(self, ctx: C.c_void_p) -> None:
+        """A real SPGMR solver, read through the declared structs: its context pointer
+        where ``sunctx`` is declared, and each of its operations where the declared
+        table puts it (reading nothing beyond either struct)."""
+        v = self.nvec.N_VNew_Serial(4, ctx)
+        ls = self.spgmr.SUNLinSol_SPGMR(v, 0, 5, ctx)
         try:
-            v = self.nvec.N_VNew_Serial(4, ctx)
-            ls = self.spgmr.SUNLinSol_SPGMR(v, 0, 5, ctx)
-            try:
-                # The struct is {content, ops, sunctx} in most releases; 7.9 has one
-                # more pointer before ops.  Its ops are the table that starts with gettype.
-                fields = C.cast(ls, C.POINTER(C.c_void_p))
-                gettype = self.address(self.spgmr, _SPGMR_OPS["gettype"])
-                layout = {}
-                for slot in range(4):
-                    if fields[slot] and C.cast(fields[slot], C.POINTER(C.c_void_p))[0] == gettype:
-                        layout["ops_slot"] = slot
-                        break
-                else:
-                    raise SundialsUnavailable("cannot find the SUNLinearSolver ops pointer")
-                table = C.cast(fields[layout["ops_slot"]], C.POINTER(C.c_void_p))
-                slots = [table[k] for k in range(len(_SPGMR_OPS) + 4)]
-                for op, symbol in _SPGMR_OPS.items():
-                    addr = self.address(self.spgmr, symbol)
-                    if slots.count(addr) != 1:
-                        raise SundialsUnavailable(
-                            f"cannot place SUNLinearSolver op {op!r} in this SUNDIALS build")
-                    layout[op] = slots.index(addr)
-                return layout
-            finally:
-                self.spgmr.SUNLinSolFree_SPGMR(ls)
-                self.core.N_VDestroy(v)
+            if not ls:
+                raise SundialsUnavailable("SUNLinSol_SPGMR failed")
+            s = self.linear_solver(ls)
+            if s.sunctx != ctx.value or not s.ops:
+                raise SundialsUnavailable("the SUNLinearSolver struct is not laid out as "
+                                          "declared for SUNDIALS 7.9.0")
+            ops = s.ops.contents
+            for op, symbol in _SPGMR_SYMBOLS.items():
+                if getattr(ops, op) != self.address(self.spgmr, symbol):
+                    raise SundialsUnavailable(f"SUNLinearSolver op {op!r} is not where "
+                                              "SUNDIALS 7.9.0 declares it")
         finally:
-            self.core.SUNContext_Free(C.byref(ctx))
+            if ls:
+                self.spgmr.SUNLinSolFree_SPGMR(ls)
+            self.core.N_VDestroy(v)
+
+    @staticmethod
+    def linear_solver(ls: int) -> SUNLinearSolverStruct:
+        """The generic struct of the solver at address ``ls``, to read or write."""
+        return C.cast(ls, C.POINTER(SUNLinearSolverStruct)).contents
 
 
 @lru_cache(maxsize=1)
 def load() -> Sundials:
-    """The bundled SUNDIALS, loaded once; :class:`SundialsUnavailable` says why not."""
+    """The bundled SUNDIALS, loaded and checked once; :class:`SundialsUnavailable`
+    says why not."""
     try:
-        lib = Sundials(_library_dir())
-        lib.linear_solver_ops_layout()
-        return lib
-    except (OSError, AttributeError) as exc:
+        return Sundials(_library_dir())
+    except (OSError, AttributeError, ImportError) as exc:
         raise SundialsUnavailable(f"bundled SUNDIALS not usable: {exc}") from None

@@ -196,12 +196,13 @@ class EmbeddedIDA:
         ids[asm.algebraic_idx] = 0.0  # the displacements: algebraic
         if self.affine:
             self.ls = lib.core.SUNLinSolNewEmpty(self.ctx)
-            layout = lib.linear_solver_ops_layout()
-            fields = C.cast(self.ls, C.POINTER(C.c_void_p))
-            fields[0] = P.ctypes.data  # the solver's content: the parameter block
-            table = C.cast(fields[layout["ops_slot"]], C.POINTER(C.c_void_p))
+            if not self.ls:
+                raise RuntimeError("SUNLinSolNewEmpty failed")
+            generic = lib.linear_solver(self.ls)  # the declared 7.9.0 struct (binding.py)
+            generic.content = P.ctypes.data  # the parameter block
+            table = generic.ops.contents
             for name, fn in ops.items():
-                table[layout[name]] = fn.address
+                setattr(table, name, fn.address)
         else:
             self.ls = lib.spgmr.SUNLinSol_SPGMR(self.yy, sundials.PREC_LEFT, 10, self.ctx)
 
