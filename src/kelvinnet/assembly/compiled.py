@@ -10,6 +10,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ..cache import install
+
+install()  # numba caches these under the user's cache directory (kelvinnet.cache)
+
 __all__ = ["schur_reduce", "schur_expand", "band_cholesky"]
 
 

@@ -33,7 +33,8 @@ from ..assembly.memory import output_array
 from ..solution import Solution, SolverError
 from .schur import SchurPreconditioner
 from .common import NewtonStats, equilibrium, outputs_per_piece, tangent_lu, tolerance_scales
-from .sundials.embedded import EmbeddedIDA, IDAFailure, NotPositiveDefinite, embedded_unavailable
+from .sundials.embedded import (EmbeddedIDA, EmbeddedUnavailable, IDAFailure, NotPositiveDefinite,
+                                embedded_unavailable)
 
 __all__ = ["solve_ida"]
 
@@ -312,18 +313,21 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         counter.see(t)
         asm.residual(y, yp, current.value(t), res)
 
+    why_not = None  # why "auto" did not run the embedded driver (in the stats)
     if linsolver in ("auto", "embedded"):
         pre = SchurPreconditioner(asm)
         why_not = embedded_unavailable(asm, pre, pieces)
-        if linsolver == "embedded" and why_not is not None:
-            raise ValueError(f"linsolver 'embedded' cannot run this scene: {why_not}")
         if why_not is None:
             try:
                 return _solve_embedded(asm, pre, pieces, owned, t_eval, rtol, atol_vec, wall0)
+            except EmbeddedUnavailable as exc:  # failed before integrating anything
+                why_not = str(exc)
             except _NotPositiveDefinite as exc:
                 if linsolver == "embedded":
                     raise
                 retry = str(exc)  # "auto": the Krylov path factorizes it by SuperLU
+        if linsolver == "embedded" and why_not is not None:
+            raise ValueError(f"linsolver 'embedded' cannot run this scene: {why_not}")
     else:
         pre = None
     if linsolver == "auto":
@@ -389,6 +393,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         "preconditioner_setups": pre.setups if pre else 0,
         "krylov_identity_products": getattr(pre, "identity_products", 0),
         **({"embedded_retry": retry} if retry else {}),
+        **({"embedded_fallback": why_not} if why_not else {}),
         "unknowns": asm.n_y,
         "wall_time": time.perf_counter() - wall0,
     }

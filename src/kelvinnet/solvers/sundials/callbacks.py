@@ -7,8 +7,8 @@ block (``F``) for what changes during a solve (the piece's load, the ``cj`` the
 elimination is set for).  The foreign functions it calls (N_VGetArrayPointer,
 IDAGetCurrentCj, IDASolve, LAPACK's dpbtrs) are called through addresses held in the
 block, never baked into the machine code, so that all but two callbacks are compiled
-once per machine and cached on disk (``cache=True``): about 3 s the first time, a few
-tens of milliseconds after.  The two that are not, the residual and the
+once per machine and cached on disk (``cache=True``, in the user's cache directory:
+:mod:`kelvinnet.cache`): about 3 s the first time, a few tens of milliseconds after.  The two that are not, the residual and the
 preconditioner setup, are thin wrappers (:func:`residual_callback`,
 :func:`setup_callback`) around the link loops printed from each link law's sympy
 expressions (:mod:`kelvinnet.compiled`).
@@ -28,9 +28,12 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from ...cache import install
 from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
 from ...symbolic.loops import jacobian_loop, residual_loop
 from .binding import IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
+
+install()  # before the first cache=True decorator: the cache lives in the user's cache dir
 
 # -- the parameter block ---------------------------------------------------------------
 (_MEM, _FLOATS, _NF, _N, _NL, _DIM, _NDOF, _NPRE, _KD, _FORCE, _U, _FREE, _PRE, _A, _B,
@@ -327,6 +330,14 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret):
             since_output = 0
         if flag == IDA_TSTOP_RETURN:
             return 0
+
+
+def compile_output_loop() -> None:
+    """Compile (or load) :func:`output_loop` for the argument types the driver passes,
+    before a solve rather than at its first piece."""
+    P, f1, i1 = types.int64[::1], types.float64[::1], types.int64[::1]
+    output_loop.compile((P, types.int64, f1, types.int64, types.int64, types.int64,
+                         types.float64[:, ::1], types.float64[:, ::1], i1, f1))
 
 
 # -- the callbacks SUNDIALS calls --------------------------------------------------------

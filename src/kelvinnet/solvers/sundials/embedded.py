@@ -40,7 +40,8 @@ from . import binding as sundials
 from ...assembly import Assembly
 from ..schur import SchurPreconditioner
 
-__all__ = ["embedded_unavailable", "EmbeddedIDA", "IDAFailure", "NotPositiveDefinite"]
+__all__ = ["embedded_unavailable", "EmbeddedIDA", "EmbeddedUnavailable", "IDAFailure",
+           "NotPositiveDefinite"]
 
 
 def _lapack_address(name: str) -> int:
@@ -72,7 +73,27 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
         sundials.load()
     except sundials.SundialsUnavailable as exc:
         return str(exc)
+    try:
+        _compile_callbacks(asm, pre)
+    except Exception as exc:  # numba, llvmlite or ctypes: any failure to build them
+        return f"the embedded callbacks failed to compile: {type(exc).__name__}: {exc}"
     return None
+
+
+def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
+    """Compile (or load from the disk cache) every callback this scene's driver will
+    call, so that no compilation is left for the middle of a solve."""
+    from . import callbacks as cb
+
+    cb.residual_callback(asm.kernels.expressions, asm.dim)
+    if not pre.exact_for_any_cj:
+        cb.setup_callback(asm.kernels.expressions, asm.dim)
+    cb.compile_output_loop()
+
+
+class EmbeddedUnavailable(RuntimeError):
+    """Setting up the embedded driver failed (the message says how); nothing was
+    integrated, so another path can run the scene."""
 
 
 class NotPositiveDefinite(Exception):
@@ -105,6 +126,17 @@ class EmbeddedIDA:
 
     def __init__(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
                  atol: np.ndarray, max_num_steps: int) -> None:
+        self.ctx, self.mem, self.ls = C.c_void_p(), C.c_void_p(), None
+        self.yy = self.yp = self.yout = self.atol = self.ids = None
+        try:
+            self._setup(asm, pre, rtol, atol, max_num_steps)
+        except Exception as exc:  # ctypes, numba or SUNDIALS: nothing has run yet
+            self.close()
+            raise EmbeddedUnavailable(f"setting up the embedded driver failed: "
+                                      f"{type(exc).__name__}: {exc}") from exc
+
+    def _setup(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
+               atol: np.ndarray, max_num_steps: int) -> None:
         from . import callbacks as cb  # compiles or loads the cached callbacks
 
         self.lib = lib = sundials.load()
@@ -160,13 +192,7 @@ class EmbeddedIDA:
         self._callbacks = (residual, psetup, psolve, ops)  # alive while IDA may call them
 
         # SUNDIALS objects, freed by close() (also when the rest of this set-up fails).
-        self.ctx, self.mem, self.ls = C.c_void_p(), C.c_void_p(), None
-        self.yy = self.yp = self.yout = self.atol = self.ids = None
-        try:
-            self._create_sundials_objects(lib, P, atol, ops)
-        except BaseException:
-            self.close()
-            raise
+        self._create_sundials_objects(lib, P, atol, ops)
         self._initialized = False
         self.rtol = float(rtol)
         P[cb._MAXSTEPS] = int(max_num_steps)  # per output, as IDA's normal mode counts
@@ -335,7 +361,9 @@ class EmbeddedIDA:
                 "error_test_failures": self._counter(ida.IDAGetNumErrTestFails)}
 
     def close(self) -> None:
-        lib = self.lib
+        lib = getattr(self, "lib", None)
+        if lib is None:
+            return
         if self.mem:
             lib.ida.IDAFree(C.byref(self.mem))
             self.mem = C.c_void_p()

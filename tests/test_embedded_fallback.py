@@ -1,0 +1,58 @@
+"""The embedded driver's set-up failing (the callbacks do not compile, a ctypes call
+fails): "auto" runs the next path and says why in the stats; an explicit
+``linsolver="embedded"`` is a ValueError naming the cause.  Never a numba or ctypes
+exception."""
+
+import ctypes
+
+import numpy as np
+import pytest
+from numba.core.errors import TypingError
+
+import kelvinnet as kn
+from kelvinnet.solvers.sundials import callbacks, embedded
+
+
+def _scene():
+    return kn.Scene(kn.lattice(8, 8), kn.Prony.paper(), kn.OnOff(0.01, 0.0, 20.0), t_end=40.0)
+
+
+def _broken_compile(*args, **kwargs):
+    raise TypingError("Failed in nopython mode pipeline (step: nopython frontend)")
+
+
+def _broken_ctypes(self, *args, **kwargs):
+    raise ctypes.ArgumentError("argument 1: TypeError: wrong type")
+
+
+@pytest.mark.parametrize("where, patch", [
+    ("residual_callback", _broken_compile), ("compile_output_loop", _broken_compile)])
+def test_a_compile_failure_falls_back_under_auto(monkeypatch, where, patch):
+    scene = _scene()
+    ref = kn.solve(scene, rtol=1e-7, linsolver="schur")
+    assert kn.solve(scene, rtol=1e-7).stats["linsolver"] == "embedded"  # unpatched
+    monkeypatch.setattr(callbacks, where, patch)
+    sol = kn.solve(scene, rtol=1e-7)
+    assert sol.stats["linsolver"] == "schur"
+    assert "TypingError" in sol.stats["embedded_fallback"]
+    assert "compile" in sol.stats["embedded_fallback"]
+    np.testing.assert_array_equal(sol.response, ref.response)  # the same path as asked
+    with pytest.raises(ValueError, match="linsolver 'embedded'.*TypingError"):
+        kn.solve(scene, rtol=1e-7, linsolver="embedded")
+
+
+def test_a_ctypes_failure_in_the_set_up_falls_back_under_auto(monkeypatch):
+    scene = _scene()
+    monkeypatch.setattr(embedded.EmbeddedIDA, "_create_sundials_objects", _broken_ctypes)
+    sol = kn.solve(scene, rtol=1e-7)
+    assert sol.stats["linsolver"] == "schur"
+    assert "ArgumentError" in sol.stats["embedded_fallback"]
+    with pytest.raises(ValueError, match="setting up the embedded driver failed"):
+        kn.solve(scene, rtol=1e-7, linsolver="embedded")
+
+
+def test_auto_says_why_it_did_not_run_the_embedded_driver():
+    scene = kn.Scene(kn.lattice(8, 8), kn.Prony.paper(), kn.Cosine(0.01, 0.2), t_end=10.0)
+    sol = kn.solve(scene, rtol=1e-6)
+    assert sol.stats["linsolver"] != "embedded"
+    assert "affine" in sol.stats["embedded_fallback"]
