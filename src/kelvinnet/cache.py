@@ -125,6 +125,7 @@ def printed_module(source: str, kind: str, depends_on: tuple[str, ...] = ()) -> 
     numba keys a cached function by its file's content and not by what it calls, so
     the hash also covers the source files of ``depends_on`` (module names whose
     functions the generated code compiles in)."""
+    install()
     digest = hashlib.sha256(source.encode())
     for name in depends_on:
         spec = importlib.util.find_spec(name)

@@ -23,14 +23,19 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-import numba
 import numpy as np
 import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
+from ..cache import printed_module
 from .expressions import LinkExpressions
 
-__all__ = ["residual_loop", "fields_loop", "jacobian_loop"]
+__all__ = ["residual_loop", "fields_loop", "jacobian_loop", "residual_source",
+           "jacobian_source", "JIT_LOOP"]
+
+#: Appended to a printed loop's source: ``loop`` compiled, cached on disk by numba in
+#: the file :func:`kelvinnet.cache.printed_module` names by the source's hash.
+JIT_LOOP = "\nimport numba\nloop = numba.njit(cache=True, fastmath=False)(loop)\n"
 
 
 class _Printer(PythonCodePrinter):
@@ -52,7 +57,8 @@ def _link_state(dim: int, ind: str) -> list[str]:
             + [f"{ind}S = 0.0", f"{ind}for n in range(N):", f"{ind}    S += y[nf + k * N + n]"])
 
 
-def _residual_source(ex: LinkExpressions, dim: int) -> str:
+def residual_source(ex: LinkExpressions, dim: int) -> str:
+    """The printed source of :func:`residual_loop` (a function ``loop``)."""
     ind = " " * 8
     lines = ["import math",
              "def loop(u, y, yp, a, b, D, taus, gammas, y_of_dof, nf, out):",
@@ -106,7 +112,8 @@ def _fields_source(ex: LinkExpressions, dim: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _jacobian_source(ex: LinkExpressions, dim: int) -> str:
+def jacobian_source(ex: LinkExpressions, dim: int) -> str:
+    """The printed source of :func:`jacobian_loop` (a function ``loop``)."""
     ind = " " * 8
     lines = ["import math",
              "def loop(u, y, a, b, D, nf, N, local, f_dS, sig_dd):",
@@ -126,14 +133,13 @@ def jacobian_loop(ex: LinkExpressions, dim: int):
     (``dim x dim x n_links``), ``f_dS = dr/dS`` and ``sig_dd = dsigma_e/dd``
     (``dim x n_links``) from full nodal displacements ``u`` and the state ``y`` (for
     the arm sums); printed from the same sympy expressions as the numpy kernels."""
-    return _jit(_jacobian_source(ex, dim), f"<kelvinnet jacobian loop dim={dim}>")
+    return _jit(jacobian_source(ex, dim), "jacobian_loop")
 
 
-def _jit(source: str, name: str):
-    """Compile a printed loop (the function ``loop`` in ``source``)."""
-    namespace: dict = {}
-    exec(compile(source, name, "exec"), namespace)
-    return numba.njit(cache=False, fastmath=False)(namespace["loop"])
+def _jit(source: str, kind: str):
+    """Compile a printed loop (the function ``loop`` in ``source``), or load it from
+    the disk cache where the same source was compiled before."""
+    return printed_module(source + JIT_LOOP, kind).loop
 
 
 @lru_cache(maxsize=64)
@@ -144,7 +150,7 @@ def fields_loop(ex: LinkExpressions, dim: int):
     ``reaction[t] = sum_k r_k . reaction_weights[:, k]`` from the full nodal
     displacements ``U`` (``n_t x n_dofs``) and arm sums ``S`` (``n_t x n_links``);
     printed from the same sympy expressions as the residual."""
-    return _jit(_fields_source(ex, dim), f"<kelvinnet fields loop dim={dim}>")
+    return _jit(_fields_source(ex, dim), "fields_loop")
 
 
 @lru_cache(maxsize=64)
@@ -152,5 +158,6 @@ def residual_loop(ex: LinkExpressions, dim: int):
     """The compiled residual for one link law:
     ``loop(u, y, yp, a, b, D, taus, gammas, y_of_dof, nf, out)`` fills ``out`` with
     ``R(y, y')`` except the external load, from full nodal displacements ``u``
-    (prescribed values included).  Compiled once per law and dimension per process."""
-    return _jit(_residual_source(ex, dim), f"<kelvinnet residual loop dim={dim}>")
+    (prescribed values included).  Compiled once per law and dimension, and cached on
+    disk keyed by the printed source."""
+    return _jit(residual_source(ex, dim), "residual_loop")

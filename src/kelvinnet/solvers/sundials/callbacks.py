@@ -6,12 +6,12 @@ addresses (``P``, laid out by the ``_*`` slot constants below) with a small floa
 block (``F``) for what changes during a solve (the piece's load, the ``cj`` the
 elimination is set for).  The foreign functions it calls (N_VGetArrayPointer,
 IDAGetCurrentCj, IDASolve, LAPACK's dpbtrs) are called through addresses held in the
-block, never baked into the machine code, so that all but two callbacks are compiled
-once per machine and cached on disk (``cache=True``, in the user's cache directory:
-:mod:`kelvinnet.cache`): about 3 s the first time, a few tens of milliseconds after.  The two that are not, the residual and the
-preconditioner setup, are thin wrappers (:func:`residual_callback`,
-:func:`setup_callback`) around the link loops printed from each link law's sympy
-expressions (:mod:`kelvinnet.compiled`).
+block, never baked into the machine code, so that they are compiled once per machine
+and cached on disk (``cache=True``, in the user's cache directory:
+:mod:`kelvinnet.cache`).  The two that depend on the link law, the residual and the
+preconditioner setup (:func:`residual_callback`, :func:`setup_callback`), are printed
+around the link loops of :mod:`kelvinnet.symbolic.loops` into a source file named by
+its hash, and cached the same way.
 
 This module compiles (or loads) its cached callbacks when it is imported; the driver
 imports it on first use.
@@ -28,9 +28,9 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from ...cache import install
 from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
-from ...symbolic.loops import jacobian_loop, residual_loop
+from ...cache import install, printed_module
+from ...symbolic.loops import JIT_LOOP, jacobian_source, residual_source
 from .binding import IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
 
 install()  # before the first cache=True decorator: the cache lives in the user's cache dir
@@ -412,55 +412,70 @@ LINEAR_SOLVER_OPS = {"gettype": gettype, "solve": solve, "initialize": _zero,
                      "numiters": _zero, "resnorm": _zero_norm, "lastflag": _zero}
 
 
+# The two per-law callbacks, printed with the loop they wrap into one module that
+# kelvinnet.cache names by a hash of its text (and of this file and the compiled
+# linear algebra, which numba compiles into them), so numba caches them on disk.
+_WRAPPER_IMPORTS = """
+from kelvinnet.solvers.sundials.callbacks import (
+    _IDAResFn, _PrecSetupFn, _block, _f64, _i64, _vec, _voidptr, nodal, factorize_schur,
+    _FLOATS, _NFL, _NF, _N, _NL, _DIM, _NDOF, _C0, _C1, _D, _A, _B, _TAUS, _GAMMAS, _YOF,
+    _FORCE, _FVEC, _LOCAL, _FDS, _SIGDD)
+import numpy as np
+"""
+
+_RESIDUAL = """
+@numba.cfunc(_IDAResFn, nopython=True, cache=True)
+def residual(t, yy, yp, rr, ud):
+    P = _block(ud)
+    F = _f64(P[_FLOATS], _NFL)
+    nf, N, nl = P[_NF], P[_N], P[_NL]
+    ny = nf + nl * N
+    y, ydot, out = _vec(P, yy, ny), _vec(P, yp, ny), _vec(P, rr, ny)
+    value = F[_C0] + F[_C1] * t
+    u = nodal(P, F, y, value)
+    D = numba.carray(_voidptr(P[_D]), (P[_DIM], nl), np.float64)
+    loop(u, y, ydot, _i64(P[_A], nl), _i64(P[_B], nl), D, _f64(P[_TAUS], N),
+         _f64(P[_GAMMAS], N), _i64(P[_YOF], P[_NDOF]), nf, out)
+    if P[_FORCE]:
+        fvec = _f64(P[_FVEC], nf)
+        for i in range(nf):
+            out[i] -= value * fvec[i]
+    return 0
+"""
+
+_PSETUP = """
+@numba.cfunc(_PrecSetupFn, nopython=True, cache=True)
+def psetup(t, yy, yp, rr, cj, ud):
+    P = _block(ud)
+    F = _f64(P[_FLOATS], _NFL)
+    nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
+    y = _vec(P, yy, nf + nl * N)
+    u = nodal(P, F, y, F[_C0] + F[_C1] * t)
+    loop(u, y, _i64(P[_A], nl), _i64(P[_B], nl),
+         numba.carray(_voidptr(P[_D]), (dim, nl), np.float64), nf, N,
+         numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),
+         numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64),
+         numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64))
+    return factorize_schur(P, F, t, cj)
+"""
+
+_DEPENDS = ("kelvinnet.solvers.sundials.callbacks", "kelvinnet.assembly.compiled")
+
+
 @lru_cache(maxsize=64)
 def residual_callback(expressions, dim: int):
-    """The residual callback for one link law: a wrapper around the loop printed from
-    its sympy expressions (compiled once per process; printed code has no file for
-    numba's disk cache)."""
-    loop = residual_loop(expressions, dim)
-
-    @numba.cfunc(_IDAResFn, nopython=True)
-    def residual(t, yy, yp, rr, ud):
-        P = _block(ud)
-        F = _f64(P[_FLOATS], _NFL)
-        nf, N, nl = P[_NF], P[_N], P[_NL]
-        ny = nf + nl * N
-        y, ydot, out = _vec(P, yy, ny), _vec(P, yp, ny), _vec(P, rr, ny)
-        value = F[_C0] + F[_C1] * t
-        u = nodal(P, F, y, value)
-        D = numba.carray(_voidptr(P[_D]), (P[_DIM], nl), np.float64)
-        loop(u, y, ydot, _i64(P[_A], nl), _i64(P[_B], nl), D, _f64(P[_TAUS], N),
-             _f64(P[_GAMMAS], N), _i64(P[_YOF], P[_NDOF]), nf, out)
-        if P[_FORCE]:
-            fvec = _f64(P[_FVEC], nf)
-            for i in range(nf):
-                out[i] -= value * fvec[i]
-        return 0
-
-    return residual
+    """The residual callback for one link law: IDA's residual, the loop printed from
+    the law's sympy expressions (:func:`kelvinnet.symbolic.loops.residual_source`)
+    plus the load; compiled once per law and cached on disk."""
+    source = residual_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + _RESIDUAL
+    return printed_module(source, "residual_callback", _DEPENDS).residual
 
 
 @lru_cache(maxsize=64)
 def setup_callback(expressions, dim: int):
-    """The preconditioner-setup callback for one non-affine link law (compiled once
-    per process, like :func:`residual_callback`)."""
-    derivatives = jacobian_loop(expressions, dim)
-
-    @numba.cfunc(_PrecSetupFn, nopython=True)
-    def psetup(t, yy, yp, rr, cj, ud):
-        """The per-link derivatives at ``y``, then the Schur complement at ``cj``
-        factorized (:func:`factorize_schur`); the solves use it until IDA asks for the
-        next setup."""
-        P = _block(ud)
-        F = _f64(P[_FLOATS], _NFL)
-        nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
-        y = _vec(P, yy, nf + nl * N)
-        u = nodal(P, F, y, F[_C0] + F[_C1] * t)
-        derivatives(u, y, _i64(P[_A], nl), _i64(P[_B], nl),
-                    numba.carray(_voidptr(P[_D]), (dim, nl), np.float64), nf, N,
-                    numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),
-                    numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64),
-                    numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64))
-        return factorize_schur(P, F, t, cj)
-
-    return psetup
+    """The preconditioner-setup callback for one non-affine link law: the per-link
+    derivatives at ``y`` (:func:`kelvinnet.symbolic.loops.jacobian_source`), then the
+    Schur complement at ``cj`` factorized (:func:`factorize_schur`), which the solves
+    use until IDA asks for the next setup.  Compiled once per law, cached on disk."""
+    source = jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + _PSETUP
+    return printed_module(source, "setup_callback", _DEPENDS).psetup
