@@ -33,6 +33,7 @@ from ..assembly.memory import output_array
 from ..solution import Solution, SolverError
 from .schur import SchurPreconditioner
 from .common import NewtonStats, equilibrium, outputs_per_piece, tangent_lu, tolerance_scales
+from .sundials.sksundae import SafeIDA, check_rtol
 from .sundials.embedded import (EmbeddedIDA, EmbeddedUnavailable, IDAFailure, NotPositiveDefinite,
                                 embedded_unavailable)
 
@@ -156,7 +157,7 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
 BULK_OUTPUT_LIMIT = 1_000_000
 
 
-def _integrate_piece(solver: sun.ida.IDA, y0: np.ndarray, yp0: np.ndarray,
+def _integrate_piece(solver: SafeIDA, y0: np.ndarray, yp0: np.ndarray,
                      times: np.ndarray, targets: np.ndarray, piece: Piece,
                      keep) -> tuple[np.ndarray, int, int]:
     """Integrate one piece from its start to ``times[-1]`` (its end; the piece's clock)
@@ -293,6 +294,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         Jacobian.
     """
     wall0 = time.perf_counter()
+    check_rtol(rtol)
     asm = Assembly(scene)
     if asm.N == 0:
         return _solve_static(asm, t_eval, wall0)
@@ -334,14 +336,14 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         linsolver = "schur" if asm.n_free >= _AUTO_SCHUR_MIN_FREE else "sparse"
     options, pre = _linear_solver_options(asm, linsolver, current, pre)
 
-    def make_solver(first_step: float) -> sun.ida.IDA:
+    def make_solver(first_step: float) -> SafeIDA:
         # One solver per piece: scikit-sundae applies first_step only when a solver
         # is set up, and each piece needs its own (construction costs about 1 ms).
         with warnings.catch_warnings():
             # scikit-sundae always warns that its own sparse approximation is unused
             # when jacfn is given; that is the intent here.
             warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
-            return sun.ida.IDA(
+            return SafeIDA(  # sksundae.ida.IDA, safe to free and quiet on stdout
                 resfn, rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
                 max_num_steps=MAX_NUM_STEPS, first_step=first_step, **options,
             )
