@@ -40,12 +40,18 @@ install()  # before the first cache=True decorator: the cache lives in the user'
  _D, _TAUS, _GAMMAS, _YOF, _FVEC, _FDS, _SIGDD, _W, _RHS, _INVDQ, _GINVDQ, _FACTOR,
  _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
  _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _PIV, _FN_DATA, _FN_CJ,
- _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _NP) = range(57)
+ _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _FN_CLOCK, _TIMESPEC, _SLICE_NS,
+ _NP) = range(60)
 # The float block: the piece's load as value = c0 + c1 t (local clock), the cj the
 # elimination is set for, and the time at which a refactorization failed (NaN if none).
 _C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _NFL = range(9)
 
 _BAND, _LU, _LDL = 0, 1, 2  # how the displacement system is factorized (P[_KIND])
+
+#: :func:`output_loop`'s return when its time slice (``P[_SLICE_NS]``) ran out before
+#: the stop time: not an IDA flag (those are <= 99).
+PAUSED = 1000
+CLOCK_MONOTONIC = 1  # Linux's clockid_t for clock_gettime
 
 
 # -- pointers ---------------------------------------------------------------------------
@@ -105,6 +111,21 @@ def _call_getdky(typingctx, fn, mem, t, k, dky):
     """``int IDAGetDky(void* mem, double t, int k, N_Vector dky)``."""
     sig = types.int32(types.int64, types.voidptr, types.float64, types.int32, types.voidptr)
     return sig, _indirect(sig)
+
+
+@intrinsic
+def _call_i_ip(typingctx, fn, a, b):
+    """``int fn(int, void*)`` (clock_gettime)."""
+    sig = types.int32(types.int64, types.int32, types.voidptr)
+    return sig, _indirect(sig)
+
+
+@numba.njit(inline="always")
+def _now_ns(P):
+    """A monotonic clock, in nanoseconds (clock_gettime into the block's timespec)."""
+    _call_i_ip(P[_FN_CLOCK], np.int32(CLOCK_MONOTONIC), _voidptr(P[_TIMESPEC]))
+    ts = numba.carray(_voidptr(P[_TIMESPEC]), (2,), np.int64)
+    return ts[0] * 1_000_000_000 + ts[1]
 
 
 @numba.njit(inline="always")
@@ -297,19 +318,22 @@ def factorize_schur(P, F, t, cj):
 
 
 @numba.njit(cache=True)
-def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret):
+def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret, state):
     """IDA in one-step mode up to the stop time ``times[-1]``; after each step, the
     states at the outputs ``times[i]`` it passed (``i < targets.size``) are interpolated
     into ``yout`` and kept in rows ``targets[i]`` of ``X`` and ``S``.  (Normal mode,
     one IDASolve per output, also interpolates ``y'``: on the 100 x 100 lattice, with
-    401 outputs against 135 steps, half of SUNDIALS' vector work.)  Returns IDA's flag
-    on failure, else 0; like normal mode, ``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]``
-    steps without reaching the next output."""
+    401 outputs against 135 steps, half of SUNDIALS' vector work.)  Returns 0 at the
+    stop time, IDA's flag on failure (like normal mode, ``IDA_TOO_MUCH_WORK`` after
+    ``P[_MAXSTEPS]`` steps without reaching the next output), or :data:`PAUSED` once
+    ``P[_SLICE_NS]`` nanoseconds have passed: ``state`` (next output, steps since the
+    last one) lets the next call carry on exactly where this one stopped, and the
+    return lets Python handle a signal (Ctrl-C) in between."""
     nf, N = P[_NF], P[_N]
     ny = nf + P[_NL] * N
     tstop = times[-1]
-    i = 0
-    since_output = 0
+    i, since_output = state[0], state[1]
+    deadline = _now_ns(P) + P[_SLICE_NS]
     while True:
         if since_output >= P[_MAXSTEPS]:
             return IDA_TOO_MUCH_WORK
@@ -330,6 +354,9 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret):
             since_output = 0
         if flag == IDA_TSTOP_RETURN:
             return 0
+        if _now_ns(P) >= deadline:
+            state[0], state[1] = i, since_output
+            return PAUSED
 
 
 def compile_output_loop() -> None:
@@ -337,7 +364,7 @@ def compile_output_loop() -> None:
     before a solve rather than at its first piece."""
     P, f1, i1 = types.int64[::1], types.float64[::1], types.int64[::1]
     output_loop.compile((P, types.int64, f1, types.int64, types.int64, types.int64,
-                         types.float64[:, ::1], types.float64[:, ::1], i1, f1))
+                         types.float64[:, ::1], types.float64[:, ::1], i1, f1, i1))
 
 
 # -- the callbacks SUNDIALS calls --------------------------------------------------------

@@ -96,6 +96,12 @@ class EmbeddedUnavailable(RuntimeError):
     integrated, so another path can run the scene."""
 
 
+#: How long the compiled output loop runs before it returns to Python, which then
+#: calls it again to carry on (the integration is the same either way): the longest a
+#: Ctrl-C waits.  A return and a call cost a few microseconds.
+SLICE_SECONDS = 0.02
+
+
 class NotPositiveDefinite(Exception):
     """The Schur complement lost positive definiteness at local time ``t_local`` (a limit
     point or loss of stability; the Krylov path factorizes it by SuperLU instead)."""
@@ -167,6 +173,9 @@ class EmbeddedIDA:
         P[cb._FN_SOLVE] = lib.address(lib.ida, "IDASolve")
         P[cb._FN_DKY] = lib.address(lib.ida, "IDAGetDky")
         P[cb._FN_DPBTRS] = _lapack_address("dpbtrs")
+        P[cb._FN_CLOCK] = C.cast(C.CDLL(None).clock_gettime, C.c_void_p).value
+        P[cb._TIMESPEC] = arr(np.zeros(2, dtype=np.int64), np.int64)
+        P[cb._SLICE_NS] = int(SLICE_SECONDS * 1e9)
         P[cb._NF], P[cb._N], P[cb._NL], P[cb._DIM] = nf, N, nl, dim
         P[cb._NDOF] = asm.n_nodes * dim
         P[cb._NPRE] = asm.prescribed_dofs.size
@@ -342,8 +351,11 @@ class EmbeddedIDA:
             self._check(ida.IDAReInit(self.mem, 0.0, self.yy, self.yp), "IDAReInit")
         self._check(ida.IDASetInitStep(self.mem, float(first_step)), "IDASetInitStep")
         self._check(ida.IDASetStopTime(self.mem, float(times[-1])), "IDASetStopTime")
-        flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp, self.yout,
-                              X, S, targets, self._tret)
+        state = np.zeros(2, dtype=np.int64)  # carried between the slices of the loop
+        flag = cb.PAUSED
+        while flag == cb.PAUSED:  # a KeyboardInterrupt raised here leaves via close()
+            flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp,
+                                  self.yout, X, S, targets, self._tret, state)
         if flag < 0:
             if not np.isnan(self.floats[cb._NOTPD]):
                 raise NotPositiveDefinite(float(self.floats[cb._NOTPD]))
