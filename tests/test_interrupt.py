@@ -5,9 +5,11 @@ and the next solve in the same process is bit-identical to one in a fresh proces
 Run in subprocesses (a signal is the thing tested)."""
 
 import json
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 SMALL = """
 import hashlib
@@ -26,40 +28,29 @@ def small_digest():
 """
 
 INTERRUPTED = SMALL + """
-import json, os, signal, threading, time, traceback
+import json, sys, time, traceback
 from kelvinnet.solvers.sundials import embedded
 
 small_digest()  # compiles (or loads) everything first
-started = threading.Event()
 run_piece = embedded.EmbeddedIDA.run_piece
 
 def marked(self, *args, **kwargs):
-    started.set()
+    print("integrating", flush=True)  # the parent sends SIGINT one second after this
     return run_piece(self, *args, **kwargs)
 
 embedded.EmbeddedIDA.run_piece = marked
-sent = []
-
-def interrupt():
-    started.wait()
-    time.sleep(1.0)  # one second into the integration
-    sent.append(time.perf_counter())
-    os.kill(os.getpid(), signal.SIGINT)
-
-threading.Thread(target=interrupt, daemon=True).start()
-# About 12 s uninterrupted on an idle machine (one load piece: the loop never
-# returned to Python before the piece's end).
+# One load piece, about 12 s uninterrupted on an idle machine (80 s on a loaded one).
 big = kn.Scene(kn.lattice(100, 100), kn.Prony.paper(), kn.Step(0.01), t_end=100.0)
 try:
     kn.solve(big, rtol=1e-11)
     out = {"interrupted": False}
 except KeyboardInterrupt:
-    caught = time.perf_counter()
+    caught = time.monotonic()
     frames = [f.name for f in traceback.extract_tb(sys.exc_info()[2])]
-    out = {"interrupted": True, "delay": caught - sent[0], "in_loop": "run_piece" in frames}
+    out = {"interrupted": True, "caught": caught, "in_loop": "run_piece" in frames}
 embedded.EmbeddedIDA.run_piece = run_piece
 out["after"] = small_digest()
-print(json.dumps(out))
+print(json.dumps(out), flush=True)
 """
 
 FRESH = SMALL + """
@@ -76,7 +67,20 @@ def _child(code: str) -> dict:
 
 
 def test_ctrl_c_stops_the_embedded_driver_within_half_a_second():
-    out = _child(INTERRUPTED)
+    """The signal comes from outside, as a terminal's would (a thread of the child
+    could not even run while compiled code held the GIL)."""
+    child = subprocess.Popen([sys.executable, "-c", textwrap.dedent("import sys\n" + INTERRUPTED)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "integrating"
+        time.sleep(1.0)
+        sent = time.monotonic()  # CLOCK_MONOTONIC: one clock for both processes
+        child.send_signal(signal.SIGINT)
+        stdout, stderr = child.communicate(timeout=900)
+    finally:
+        child.kill()
+    assert child.returncode == 0, stderr[-3000:]
+    out = json.loads(stdout.strip().splitlines()[-1])
     assert out["interrupted"] and out["in_loop"]
-    assert out["delay"] < 0.5, out
+    assert out["caught"] - sent < 0.5, out["caught"] - sent
     assert out["after"] == _child(FRESH)["fresh"]
