@@ -4,7 +4,7 @@ called by SUNDIALS directly, with no Python between two outputs.
 Through scikit-sundae every residual, preconditioner solve and setup is a Python call,
 and SUNDIALS' fused vector operations stay off.  Here the residual, the elimination
 and the setup are numba C callbacks handed to IDA through the SUNDIALS C API of the
-libraries in scikit-sundae's wheel (:mod:`kelvinnet.sundials`), fused operations on,
+libraries in scikit-sundae's wheel (:mod:`.binding`), fused operations on,
 and the loop over a piece's outputs is compiled too.  Two modes:
 
 - **Affine links** (linear strain, quadratic energy): ``J(cj)^-1`` is exact at any
@@ -26,8 +26,12 @@ the SUNDIALS objects and the memory the callbacks read.  The integration is the 
 piece's own clock from the same consistent states and first steps, with the same
 options, so it takes the same steps (a test checks).  :func:`embedded_unavailable`
 says when it cannot run: load pieces that are not affine in ``t`` (the residual
-callback evaluates the load), a band too wide for non-affine links, or no usable
-SUNDIALS libraries.
+callback evaluates the load), a band too wide for non-affine links, no usable
+SUNDIALS libraries (:mod:`.binding` checks the release and index size), or callbacks
+that fail to compile; a failure while setting the driver up is an
+:class:`EmbeddedUnavailable`.  Either way nothing has been integrated, and ``"auto"``
+runs the next path with the reason in the stats.  The compiled loop returns to Python
+every :data:`SLICE_SECONDS`, so a Ctrl-C is handled within one slice.
 """
 
 from __future__ import annotations

@@ -58,10 +58,13 @@ class _ThreadRouter(io.TextIOBase):
 
     def write(self, s: str) -> int:
         buf = self.buffers.get(threading.get_ident())
-        return buf.write(s) if buf is not None else self.real.write(s)
+        if buf is not None:
+            return buf.write(s)
+        return self.real.write(s) if self.real is not None else len(s)
 
     def flush(self) -> None:
-        self.real.flush()
+        if self.real is not None:
+            self.real.flush()
 
     def __getattr__(self, name):
         return getattr(self.real, name)
