@@ -105,3 +105,16 @@ def test_read_only_install_solves_and_reuses_its_compiled_callbacks(tmp_path):
     assert second["compiled"] == 0 and second["hits"] > 0
     assert _snapshot(cache) == files  # nothing recompiled, nothing rewritten
     assert second["response"] == first["response"]
+
+
+def test_cache_directory_follows_the_environment(monkeypatch, tmp_path):
+    from kelvinnet.cache import cache_dir
+
+    monkeypatch.delenv("KELVINNET_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "kelvinnet"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_dir() == tmp_path / "home" / ".cache" / "kelvinnet"
+    monkeypatch.setenv("KELVINNET_CACHE_DIR", str(tmp_path / "mine"))
+    assert cache_dir() == tmp_path / "mine"

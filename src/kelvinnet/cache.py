@@ -81,6 +81,21 @@ def _ours(py_file: str) -> bool:
 
 
 @lru_cache(maxsize=1)
+def _compiled_sources_stamp() -> str:
+    """A hash of every kelvinnet source file that uses numba.  numba keys a cached
+    function by its own file only, so a cached caller would keep a stale copy of an
+    edited callee in another file (the callbacks compile in the linear algebra of
+    :mod:`kelvinnet.assembly.compiled`); with this in every stamp, editing any of
+    them recompiles all."""
+    digest = hashlib.sha256()
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        text = path.read_bytes()
+        if b"numba" in text:
+            digest.update(path.relative_to(_PACKAGE).as_posix().encode() + b"\0" + text)
+    return digest.hexdigest()
+
+
+@lru_cache(maxsize=1)
 def install() -> bool:
     """Put the kelvinnet locator first in numba's list (once per process); ``False``
     when this numba has no such list (then numba's own places are used)."""
@@ -102,6 +117,9 @@ def install() -> bool:
 
         def get_cache_path(self):
             return self._cache_path
+
+        def get_source_stamp(self):
+            return (super().get_source_stamp(), _compiled_sources_stamp())
 
         @classmethod
         def from_function(cls, py_func, py_file):
