@@ -37,7 +37,9 @@ from .common import tolerance_scales
 from .driver import Driver, Method, Span
 from .newton import NewtonCounts, equilibrium, tangent_lu
 from .schur import SchurPreconditioner
-from .sundials.embedded import EmbeddedIDA, IDAFailure, NotPositiveDefinite, embedded_unavailable
+from .sundials.embedded import (EmbeddedIDA, EmbeddedUnavailable, IDAFailure, NotPositiveDefinite,
+                                embedded_unavailable)
+from .sundials.sksundae import SafeIDA, check_rtol
 
 __all__ = ["solve_ida"]
 
@@ -181,7 +183,7 @@ def failure_reason(flag_name: str) -> FailureReason:
     return _REASONS.get(flag_name, FailureReason.OTHER)
 
 
-def _integrate_piece(solver: sun.ida.IDA, y0: np.ndarray, yp0: np.ndarray,
+def _integrate_piece(solver: SafeIDA, y0: np.ndarray, yp0: np.ndarray,
                      times: np.ndarray, targets: np.ndarray, piece: Piece,
                      keep) -> tuple[np.ndarray, int, int]:
     """Integrate one piece from its start to ``times[-1]`` (its end; the piece's clock)
@@ -362,6 +364,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         ``stats.extra["embedded_retry"]`` why not the embedded one.
     """
     wall0 = time.perf_counter()
+    check_rtol(rtol)
     asm = Assembly(scene)
     drv = Driver(asm, t_eval, wall0)
     if asm.N == 0:
@@ -372,6 +375,11 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     if path == "embedded":
         try:
             return drv.run(_Embedded(pre, rtol, atol_vec))
+        except EmbeddedUnavailable as exc:  # failed in its set-up, before integrating
+            if linsolver == "embedded":
+                raise ValueError(f"linsolver 'embedded' cannot run this scene: {exc}") from None
+            extra["embedded_unavailable"] = str(exc)
+            path, drv = _auto_fallback(asm), Driver(asm, t_eval, wall0)
         except _NotPositiveDefinite as exc:
             if linsolver == "embedded":
                 raise
@@ -409,14 +417,14 @@ class _ScikitIDA(Method):
         self.x = np.zeros(asm.n_free)
         self.Q = np.zeros((asm.n_links, asm.N))
 
-    def _make_solver(self, drv: Driver, first_step: float) -> sun.ida.IDA:
+    def _make_solver(self, drv: Driver, first_step: float) -> SafeIDA:
         # One solver per piece: scikit-sundae applies first_step only when a solver
         # is set up, and each piece needs its own (construction costs about 1 ms).
         with warnings.catch_warnings():
             # scikit-sundae always warns that its own sparse approximation is unused
             # when jacfn is given; that is the intent here.
             warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
-            return sun.ida.IDA(
+            return SafeIDA(  # sksundae.ida.IDA, safe to free and quiet on stdout
                 self.resfn, rtol=self.rtol, atol=self.atol,
                 algebraic_idx=drv.asm.algebraic_idx.tolist(), max_num_steps=MAX_NUM_STEPS,
                 first_step=first_step, **self.options,

@@ -6,12 +6,12 @@ addresses (``P``, laid out by the ``_*`` slot constants below) with a small floa
 block (``F``) for what changes during a solve (the piece's load, the ``cj`` the
 elimination is set for).  The foreign functions it calls (N_VGetArrayPointer,
 IDAGetCurrentCj, IDASolve, LAPACK's dpbtrs) are called through addresses held in the
-block, never baked into the machine code, so that all but two callbacks are compiled
-once per machine and cached on disk (``cache=True``): about 3 s the first time, a few
-tens of milliseconds after.  The two that are not, the residual and the
-preconditioner setup, are thin wrappers (:func:`residual_callback`,
-:func:`setup_callback`) around the link loops printed from each link law's sympy
-expressions (:mod:`kelvinnet.compiled`).
+block, never baked into the machine code, so that they are compiled once per machine
+and cached on disk (``cache=True``, in the user's cache directory:
+:mod:`kelvinnet.cache`).  The two that depend on the link law, the residual and the
+preconditioner setup (:func:`residual_callback`, :func:`setup_callback`), are printed
+around the link loops of :mod:`kelvinnet.symbolic.loops` into a source file named by
+its hash, and cached the same way.
 
 This module compiles (or loads) its cached callbacks when it is imported; the driver
 imports it on first use.
@@ -29,20 +29,29 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
-from ...symbolic.loops import jacobian_loop, residual_loop
+from ...cache import install, printed_module
+from ...symbolic.loops import JIT_LOOP, jacobian_source, residual_source
 from .binding import IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
+
+install()  # before the first cache=True decorator: the cache lives in the user's cache dir
 
 # -- the parameter block ---------------------------------------------------------------
 (_MEM, _FLOATS, _NF, _N, _NL, _DIM, _NDOF, _NPRE, _KD, _FORCE, _U, _FREE, _PRE, _A, _B,
  _D, _TAUS, _GAMMAS, _YOF, _FVEC, _FDS, _SIGDD, _W, _RHS, _INVDQ, _GINVDQ, _FACTOR,
  _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
  _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _PIV, _FN_DATA, _FN_CJ,
- _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _NP) = range(57)
+ _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _FN_CLOCK, _TIMESPEC, _SLICE_NS,
+ _NP) = range(60)
 # The float block: the piece's load as value = c0 + c1 t (local clock), the cj the
 # elimination is set for, and the time at which a refactorization failed (NaN if none).
 _C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _NFL = range(9)
 
 _BAND, _LU, _LDL = 0, 1, 2  # how the displacement system is factorized (P[_KIND])
+
+#: :func:`output_loop`'s return when its time slice (``P[_SLICE_NS]``) ran out before
+#: the stop time: not an IDA flag (those are <= 99).
+PAUSED = 1000
+CLOCK_MONOTONIC = 1  # Linux's clockid_t for clock_gettime
 
 
 # -- pointers ---------------------------------------------------------------------------
@@ -102,6 +111,21 @@ def _call_getdky(typingctx, fn, mem, t, k, dky):
     """``int IDAGetDky(void* mem, double t, int k, N_Vector dky)``."""
     sig = types.int32(types.int64, types.voidptr, types.float64, types.int32, types.voidptr)
     return sig, _indirect(sig)
+
+
+@intrinsic
+def _call_i_ip(typingctx, fn, a, b):
+    """``int fn(int, void*)`` (clock_gettime)."""
+    sig = types.int32(types.int64, types.int32, types.voidptr)
+    return sig, _indirect(sig)
+
+
+@numba.njit(inline="always")
+def _now_ns(P):
+    """A monotonic clock, in nanoseconds (clock_gettime into the block's timespec)."""
+    _call_i_ip(P[_FN_CLOCK], np.int32(CLOCK_MONOTONIC), _voidptr(P[_TIMESPEC]))
+    ts = numba.carray(_voidptr(P[_TIMESPEC]), (2,), np.int64)
+    return ts[0] * 1_000_000_000 + ts[1]
 
 
 @numba.njit(inline="always")
@@ -294,19 +318,22 @@ def factorize_schur(P, F, t, cj):
 
 
 @numba.njit(cache=True)
-def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret):
+def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret, state):
     """IDA in one-step mode up to the stop time ``times[-1]``; after each step, the
     states at the outputs ``times[i]`` it passed (``i < targets.size``) are interpolated
     into ``yout`` and kept in rows ``targets[i]`` of ``X`` and ``S``.  (Normal mode,
     one IDASolve per output, also interpolates ``y'``: on the 100 x 100 lattice, with
-    401 outputs against 135 steps, half of SUNDIALS' vector work.)  Returns IDA's flag
-    on failure, else 0; like normal mode, ``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]``
-    steps without reaching the next output."""
+    401 outputs against 135 steps, half of SUNDIALS' vector work.)  Returns 0 at the
+    stop time, IDA's flag on failure (like normal mode, ``IDA_TOO_MUCH_WORK`` after
+    ``P[_MAXSTEPS]`` steps without reaching the next output), or :data:`PAUSED` once
+    ``P[_SLICE_NS]`` nanoseconds have passed: ``state`` (next output, steps since the
+    last one) lets the next call carry on exactly where this one stopped, and the
+    return lets Python handle a signal (Ctrl-C) in between."""
     nf, N = P[_NF], P[_N]
     ny = nf + P[_NL] * N
     tstop = times[-1]
-    i = 0
-    since_output = 0
+    i, since_output = state[0], state[1]
+    deadline = _now_ns(P) + P[_SLICE_NS]
     while True:
         if since_output >= P[_MAXSTEPS]:
             return IDA_TOO_MUCH_WORK
@@ -327,6 +354,17 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret):
             since_output = 0
         if flag == IDA_TSTOP_RETURN:
             return 0
+        if _now_ns(P) >= deadline:
+            state[0], state[1] = i, since_output
+            return PAUSED
+
+
+def compile_output_loop() -> None:
+    """Compile (or load) :func:`output_loop` for the argument types the driver passes,
+    before a solve rather than at its first piece."""
+    P, f1, i1 = types.int64[::1], types.float64[::1], types.int64[::1]
+    output_loop.compile((P, types.int64, f1, types.int64, types.int64, types.int64,
+                         types.float64[:, ::1], types.float64[:, ::1], i1, f1, i1))
 
 
 # -- the callbacks SUNDIALS calls --------------------------------------------------------
@@ -401,55 +439,70 @@ LINEAR_SOLVER_OPS = {"gettype": gettype, "solve": solve, "initialize": _zero,
                      "numiters": _zero, "resnorm": _zero_norm, "lastflag": _zero}
 
 
+# The two per-law callbacks, printed with the loop they wrap into one module that
+# kelvinnet.cache names by a hash of its text (and of this file and the compiled
+# linear algebra, which numba compiles into them), so numba caches them on disk.
+_WRAPPER_IMPORTS = """
+from kelvinnet.solvers.sundials.callbacks import (
+    _IDAResFn, _PrecSetupFn, _block, _f64, _i64, _vec, _voidptr, nodal, factorize_schur,
+    _FLOATS, _NFL, _NF, _N, _NL, _DIM, _NDOF, _C0, _C1, _D, _A, _B, _TAUS, _GAMMAS, _YOF,
+    _FORCE, _FVEC, _LOCAL, _FDS, _SIGDD)
+import numpy as np
+"""
+
+_RESIDUAL = """
+@numba.cfunc(_IDAResFn, nopython=True, cache=True)
+def residual(t, yy, yp, rr, ud):
+    P = _block(ud)
+    F = _f64(P[_FLOATS], _NFL)
+    nf, N, nl = P[_NF], P[_N], P[_NL]
+    ny = nf + nl * N
+    y, ydot, out = _vec(P, yy, ny), _vec(P, yp, ny), _vec(P, rr, ny)
+    value = F[_C0] + F[_C1] * t
+    u = nodal(P, F, y, value)
+    D = numba.carray(_voidptr(P[_D]), (P[_DIM], nl), np.float64)
+    loop(u, y, ydot, _i64(P[_A], nl), _i64(P[_B], nl), D, _f64(P[_TAUS], N),
+         _f64(P[_GAMMAS], N), _i64(P[_YOF], P[_NDOF]), nf, out)
+    if P[_FORCE]:
+        fvec = _f64(P[_FVEC], nf)
+        for i in range(nf):
+            out[i] -= value * fvec[i]
+    return 0
+"""
+
+_PSETUP = """
+@numba.cfunc(_PrecSetupFn, nopython=True, cache=True)
+def psetup(t, yy, yp, rr, cj, ud):
+    P = _block(ud)
+    F = _f64(P[_FLOATS], _NFL)
+    nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
+    y = _vec(P, yy, nf + nl * N)
+    u = nodal(P, F, y, F[_C0] + F[_C1] * t)
+    loop(u, y, _i64(P[_A], nl), _i64(P[_B], nl),
+         numba.carray(_voidptr(P[_D]), (dim, nl), np.float64), nf, N,
+         numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),
+         numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64),
+         numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64))
+    return factorize_schur(P, F, t, cj)
+"""
+
+_DEPENDS = ("kelvinnet.solvers.sundials.callbacks", "kelvinnet.assembly.compiled")
+
+
 @lru_cache(maxsize=64)
 def residual_callback(expressions, dim: int):
-    """The residual callback for one link law: a wrapper around the loop printed from
-    its sympy expressions (compiled once per process; printed code has no file for
-    numba's disk cache)."""
-    loop = residual_loop(expressions, dim)
-
-    @numba.cfunc(_IDAResFn, nopython=True)
-    def residual(t, yy, yp, rr, ud):
-        P = _block(ud)
-        F = _f64(P[_FLOATS], _NFL)
-        nf, N, nl = P[_NF], P[_N], P[_NL]
-        ny = nf + nl * N
-        y, ydot, out = _vec(P, yy, ny), _vec(P, yp, ny), _vec(P, rr, ny)
-        value = F[_C0] + F[_C1] * t
-        u = nodal(P, F, y, value)
-        D = numba.carray(_voidptr(P[_D]), (P[_DIM], nl), np.float64)
-        loop(u, y, ydot, _i64(P[_A], nl), _i64(P[_B], nl), D, _f64(P[_TAUS], N),
-             _f64(P[_GAMMAS], N), _i64(P[_YOF], P[_NDOF]), nf, out)
-        if P[_FORCE]:
-            fvec = _f64(P[_FVEC], nf)
-            for i in range(nf):
-                out[i] -= value * fvec[i]
-        return 0
-
-    return residual
+    """The residual callback for one link law: IDA's residual, the loop printed from
+    the law's sympy expressions (:func:`kelvinnet.symbolic.loops.residual_source`)
+    plus the load; compiled once per law and cached on disk."""
+    source = residual_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + _RESIDUAL
+    return printed_module(source, "residual_callback", _DEPENDS).residual
 
 
 @lru_cache(maxsize=64)
 def setup_callback(expressions, dim: int):
-    """The preconditioner-setup callback for one non-affine link law (compiled once
-    per process, like :func:`residual_callback`)."""
-    derivatives = jacobian_loop(expressions, dim)
-
-    @numba.cfunc(_PrecSetupFn, nopython=True)
-    def psetup(t, yy, yp, rr, cj, ud):
-        """The per-link derivatives at ``y``, then the Schur complement at ``cj``
-        factorized (:func:`factorize_schur`); the solves use it until IDA asks for the
-        next setup."""
-        P = _block(ud)
-        F = _f64(P[_FLOATS], _NFL)
-        nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
-        y = _vec(P, yy, nf + nl * N)
-        u = nodal(P, F, y, F[_C0] + F[_C1] * t)
-        derivatives(u, y, _i64(P[_A], nl), _i64(P[_B], nl),
-                    numba.carray(_voidptr(P[_D]), (dim, nl), np.float64), nf, N,
-                    numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),
-                    numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64),
-                    numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64))
-        return factorize_schur(P, F, t, cj)
-
-    return psetup
+    """The preconditioner-setup callback for one non-affine link law: the per-link
+    derivatives at ``y`` (:func:`kelvinnet.symbolic.loops.jacobian_source`), then the
+    Schur complement at ``cj`` factorized (:func:`factorize_schur`), which the solves
+    use until IDA asks for the next setup.  Compiled once per law, cached on disk."""
+    source = jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + _PSETUP
+    return printed_module(source, "setup_callback", _DEPENDS).psetup

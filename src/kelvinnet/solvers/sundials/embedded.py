@@ -4,7 +4,7 @@ called by SUNDIALS directly, with no Python between two outputs.
 Through scikit-sundae every residual, preconditioner solve and setup is a Python call,
 and SUNDIALS' fused vector operations stay off.  Here the residual, the elimination
 and the setup are numba C callbacks handed to IDA through the SUNDIALS C API of the
-libraries in scikit-sundae's wheel (:mod:`kelvinnet.sundials`), fused operations on,
+libraries in scikit-sundae's wheel (:mod:`.binding`), fused operations on,
 and the loop over a piece's outputs is compiled too.  Two modes:
 
 - **Affine links** (linear strain, quadratic energy): ``J(cj)^-1`` is exact at any
@@ -26,8 +26,12 @@ the SUNDIALS objects and the memory the callbacks read.  The integration is the 
 piece's own clock from the same consistent states and first steps, with the same
 options, so it takes the same steps (a test checks).  :func:`embedded_unavailable`
 says when it cannot run: load pieces that are not affine in ``t`` (the residual
-callback evaluates the load), a band too wide for non-affine links, or no usable
-SUNDIALS libraries.
+callback evaluates the load), a band too wide for non-affine links, no usable
+SUNDIALS libraries (:mod:`.binding` checks the release and index size), or callbacks
+that fail to compile; a failure while setting the driver up is an
+:class:`EmbeddedUnavailable`.  Either way nothing has been integrated, and ``"auto"``
+runs the next path with the reason in the stats.  The compiled loop returns to Python
+every :data:`SLICE_SECONDS`, so a Ctrl-C is handled within one slice.
 """
 
 from __future__ import annotations
@@ -40,7 +44,8 @@ from . import binding as sundials
 from ...assembly import Assembly
 from ..schur import SchurPreconditioner
 
-__all__ = ["embedded_unavailable", "EmbeddedIDA", "IDAFailure", "NotPositiveDefinite"]
+__all__ = ["embedded_unavailable", "EmbeddedIDA", "EmbeddedUnavailable", "IDAFailure",
+           "NotPositiveDefinite"]
 
 
 def _lapack_address(name: str) -> int:
@@ -72,7 +77,33 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
         sundials.load()
     except sundials.SundialsUnavailable as exc:
         return str(exc)
+    try:
+        _compile_callbacks(asm, pre)
+    except Exception as exc:  # numba, llvmlite or ctypes: any failure to build them
+        return f"the embedded callbacks failed to compile: {type(exc).__name__}: {exc}"
     return None
+
+
+def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
+    """Compile (or load from the disk cache) every callback this scene's driver will
+    call, so that no compilation is left for the middle of a solve."""
+    from . import callbacks as cb
+
+    cb.residual_callback(asm.kernels.expressions, asm.dim)
+    if not pre.exact_for_any_cj:
+        cb.setup_callback(asm.kernels.expressions, asm.dim)
+    cb.compile_output_loop()
+
+
+class EmbeddedUnavailable(RuntimeError):
+    """Setting up the embedded driver failed (the message says how); nothing was
+    integrated, so another path can run the scene."""
+
+
+#: How long the compiled output loop runs before it returns to Python, which then
+#: calls it again to carry on (the integration is the same either way): the longest a
+#: Ctrl-C waits.  A return and a call cost a few microseconds.
+SLICE_SECONDS = 0.02
 
 
 class NotPositiveDefinite(Exception):
@@ -105,6 +136,17 @@ class EmbeddedIDA:
 
     def __init__(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
                  atol: np.ndarray, max_num_steps: int) -> None:
+        self.ctx, self.mem, self.ls = C.c_void_p(), C.c_void_p(), None
+        self.yy = self.yp = self.yout = self.atol = self.ids = None
+        try:
+            self._setup(asm, pre, rtol, atol, max_num_steps)
+        except Exception as exc:  # ctypes, numba or SUNDIALS: nothing has run yet
+            self.close()
+            raise EmbeddedUnavailable(f"setting up the embedded driver failed: "
+                                      f"{type(exc).__name__}: {exc}") from exc
+
+    def _setup(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
+               atol: np.ndarray, max_num_steps: int) -> None:
         from . import callbacks as cb  # compiles or loads the cached callbacks
 
         self.lib = lib = sundials.load()
@@ -135,6 +177,9 @@ class EmbeddedIDA:
         P[cb._FN_SOLVE] = lib.address(lib.ida, "IDASolve")
         P[cb._FN_DKY] = lib.address(lib.ida, "IDAGetDky")
         P[cb._FN_DPBTRS] = _lapack_address("dpbtrs")
+        P[cb._FN_CLOCK] = C.cast(C.CDLL(None).clock_gettime, C.c_void_p).value
+        P[cb._TIMESPEC] = arr(np.zeros(2, dtype=np.int64), np.int64)
+        P[cb._SLICE_NS] = int(SLICE_SECONDS * 1e9)
         P[cb._NF], P[cb._N], P[cb._NL], P[cb._DIM] = nf, N, nl, dim
         P[cb._NDOF] = asm.n_nodes * dim
         P[cb._NPRE] = asm.prescribed_dofs.size
@@ -160,13 +205,7 @@ class EmbeddedIDA:
         self._callbacks = (residual, psetup, psolve, ops)  # alive while IDA may call them
 
         # SUNDIALS objects, freed by close() (also when the rest of this set-up fails).
-        self.ctx, self.mem, self.ls = C.c_void_p(), C.c_void_p(), None
-        self.yy = self.yp = self.yout = self.atol = self.ids = None
-        try:
-            self._create_sundials_objects(lib, P, atol, ops)
-        except BaseException:
-            self.close()
-            raise
+        self._create_sundials_objects(lib, P, atol, ops)
         self._initialized = False
         self.rtol = float(rtol)
         P[cb._MAXSTEPS] = int(max_num_steps)  # per output, as IDA's normal mode counts
@@ -196,12 +235,13 @@ class EmbeddedIDA:
         ids[asm.algebraic_idx] = 0.0  # the displacements: algebraic
         if self.affine:
             self.ls = lib.core.SUNLinSolNewEmpty(self.ctx)
-            layout = lib.linear_solver_ops_layout()
-            fields = C.cast(self.ls, C.POINTER(C.c_void_p))
-            fields[0] = P.ctypes.data  # the solver's content: the parameter block
-            table = C.cast(fields[layout["ops_slot"]], C.POINTER(C.c_void_p))
+            if not self.ls:
+                raise RuntimeError("SUNLinSolNewEmpty failed")
+            generic = lib.linear_solver(self.ls)  # the declared 7.9.0 struct (binding.py)
+            generic.content = P.ctypes.data  # the parameter block
+            table = generic.ops.contents
             for name, fn in ops.items():
-                table[layout[name]] = fn.address
+                setattr(table, name, fn.address)
         else:
             self.ls = lib.spgmr.SUNLinSol_SPGMR(self.yy, sundials.PREC_LEFT, 10, self.ctx)
 
@@ -315,8 +355,11 @@ class EmbeddedIDA:
             self._check(ida.IDAReInit(self.mem, 0.0, self.yy, self.yp), "IDAReInit")
         self._check(ida.IDASetInitStep(self.mem, float(first_step)), "IDASetInitStep")
         self._check(ida.IDASetStopTime(self.mem, float(times[-1])), "IDASetStopTime")
-        flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp, self.yout,
-                              X, S, targets, self._tret)
+        state = np.zeros(2, dtype=np.int64)  # carried between the slices of the loop
+        flag = cb.PAUSED
+        while flag == cb.PAUSED:  # a KeyboardInterrupt raised here leaves via close()
+            flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp,
+                                  self.yout, X, S, targets, self._tret, state)
         if flag < 0:
             if not np.isnan(self.floats[cb._NOTPD]):
                 raise NotPositiveDefinite(float(self.floats[cb._NOTPD]))
@@ -334,7 +377,9 @@ class EmbeddedIDA:
                 "error_test_failures": self._counter(ida.IDAGetNumErrTestFails)}
 
     def close(self) -> None:
-        lib = self.lib
+        lib = getattr(self, "lib", None)
+        if lib is None:
+            return
         if self.mem:
             lib.ida.IDAFree(C.byref(self.mem))
             self.mem = C.c_void_p()
