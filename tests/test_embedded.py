@@ -130,8 +130,8 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control):
     asm = Assembly(scene)
     rng = np.random.default_rng(8)
     lib = sundials.load()
-    with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8, np.full(asm.n_y, 1e-10),
-                              100) as ida:
+    with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8,
+                              np.full(asm.n_y, 1e-10)) as ida:
         _, psetup, psolve, _ = ida._callbacks
         rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
         try:

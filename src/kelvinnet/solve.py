@@ -6,7 +6,7 @@ from typing import Callable
 
 import numpy as np
 
-from .model.checks import check_finite_array, check_positive
+from .model.checks import check_finite_array, check_positive, check_rtol
 from .model.scene import Scene
 from .solution import Solution
 
@@ -50,7 +50,8 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
         ``"ida"`` (SUNDIALS IDA on the internal-variable DAE) or ``"volterra"``
         (extended-trapezoid Volterra reference, needs ``dt=``); see ``METHODS``.
     rtol : float
-        Relative tolerance (adaptive methods).
+        Relative tolerance (adaptive methods), in ``[1e-15, 1)``: below, a double
+        cannot hold the digits asked for (:data:`kelvinnet.model.checks.MIN_RTOL`).
     atol : float, optional
         Absolute tolerance; ``None`` scales ``rtol`` by the scene's own magnitudes.
     t_eval : array_like, optional
@@ -74,7 +75,7 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
         raise ValueError(f"scene must be a kelvinnet.Scene, got {type(scene).__name__}")
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
-    rtol = check_positive("rtol", rtol)
+    rtol = check_rtol(rtol)
     if atol is not None:
         atol = check_positive("atol", atol)
     t = check_t_eval(scene, t_eval)

@@ -1,4 +1,9 @@
-"""Argument checks shared by the model classes: every message names the parameter."""
+"""Argument checks shared by the model classes: every message names the parameter.
+
+A number is a real number: ``bool`` (an ``int`` to Python) and strings (which numpy
+would convert) are refused, so that ``gamma0=True`` or ``Prony(["1", "2"])`` fail at
+construction instead of being read as ``1.0`` or parsed.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +11,25 @@ import numbers
 
 import numpy as np
 
+#: Smallest positive time a model parameter may take (seconds, or the scene's unit).
+#: The integrators square times (IDA's step-size selection and error norms) and the
+#: square of a time below about 1e-154 underflows a double: IDA then refuses the run
+#: with IDA_ILL_INPUT (measured: t_end, t_on or a tau of 1e-200 fail, 1e-160 runs).
+MIN_TIME = 1e-150
+
+#: Tolerances: a relative tolerance must be below 1 (``rtol >= 1`` asks for no digit)
+#: and at least :data:`MIN_RTOL`: a double holds about 16 digits (unit round-off
+#: 1.1e-16), and IDA's test ``uround * |y|_wrms <= 1`` fails below a few ulps.
+MIN_RTOL = 1e-15
+
+
+def _is_number(value) -> bool:
+    return (isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)))
+
 
 def check_finite(name: str, value) -> float:
     """Return ``value`` as a float, or raise ``ValueError`` naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+    if not _is_number(value):
         raise ValueError(f"{name} must be a real number, got {value!r}")
     value = float(value)
     if not np.isfinite(value):
@@ -24,7 +44,38 @@ def check_positive(name: str, value) -> float:
     return value
 
 
+def check_time(name: str, value, allow_zero: bool = False) -> float:
+    """A time parameter: finite, ``>= 0`` (or ``> 0``), and zero or at least
+    :data:`MIN_TIME`."""
+    value = check_finite(name, value)
+    if value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "positive"
+        raise ValueError(f"{name} must be {bound}, got {value!r}")
+    if 0 < value < MIN_TIME:
+        raise ValueError(f"{name}={value!r} is below the smallest resolvable time "
+                         f"{MIN_TIME:g} (its square underflows a double); rescale the "
+                         "time unit")
+    return value
+
+
+def check_rtol(value) -> float:
+    """A relative tolerance in ``[MIN_RTOL, 1)``."""
+    value = check_positive("rtol", value)
+    if value >= 1.0:
+        raise ValueError(f"rtol must be below 1 (a relative tolerance of {value!r} asks "
+                         "for no correct digit)")
+    if value < MIN_RTOL:
+        raise ValueError(f"rtol={value!r} is below {MIN_RTOL:g}: a double holds about 16 "
+                         "significant digits, so no integrator can meet it")
+    return value
+
+
 def check_finite_array(name: str, value) -> np.ndarray:
+    raw = np.asarray(value, dtype=object) if not isinstance(value, np.ndarray) else value
+    if raw.dtype.kind in "bUSO" and raw.size:
+        flat = raw.ravel().tolist() if raw.dtype.kind == "O" else None
+        if flat is None or not all(_is_number(v) for v in flat):
+            raise ValueError(f"{name} must be an array of real numbers, got {value!r}")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -35,6 +86,6 @@ def check_finite_array(name: str, value) -> np.ndarray:
 
 
 def check_choice(name: str, value, choices) -> str:
-    if value not in choices:
+    if not isinstance(value, str) or value not in choices:
         raise ValueError(f"unknown {name} {value!r}; choose one of {sorted(choices)}")
     return value

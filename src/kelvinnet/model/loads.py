@@ -9,24 +9,31 @@ switching time (which an integrator stepping past ``t_off`` would get wrong).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from .checks import check_finite, check_positive
+from .checks import MIN_TIME, check_finite, check_positive, check_time
 
 __all__ = ["Load", "Piece", "Step", "OnOff", "Cosine", "Triangle"]
 
 
 @dataclass(frozen=True)
 class Piece:
-    """The load on ``[start, stop)``: ``value(t)`` and ``rate(t)`` (its derivative)."""
+    """The load on ``[start, stop)``: ``value(t)`` and ``rate(t)`` (its derivative).
+
+    ``time_scale`` is the time over which the formula's derivatives change by a factor
+    of order one (``1/omega`` for a cosine; ``inf`` for an affine formula): solvers size
+    first steps and step budgets by it, since the formula alone does not say.
+    """
 
     start: float
     stop: float
     value: Callable[[np.ndarray], np.ndarray]
     rate: Callable[[np.ndarray], np.ndarray]
+    time_scale: float = math.inf
 
     @property
     def affine(self) -> tuple[float, float] | None:
@@ -63,6 +70,12 @@ class Load:
 
     amplitude: float
 
+    @property
+    def time_scale(self) -> float:
+        """Time over which the formula of a piece changes its derivatives by a factor
+        of order one (``inf``: every piece is affine in ``t``)."""
+        return math.inf
+
     def _pieces(self, t_end: float) -> list[tuple[float, Callable, Callable]]:
         """``(start, value, rate)`` per piece, starts increasing from 0."""
         raise NotImplementedError
@@ -73,8 +86,29 @@ class Load:
         out = []
         for i, (start, value, rate) in enumerate(raw):
             stop = raw[i + 1][0] if i + 1 < len(raw) else t_end
-            out.append(Piece(float(start), float(stop), value, rate))
+            out.append(Piece(float(start), float(stop), value, rate, self.time_scale))
         return out
+
+    def closing_piece(self, t_end: float) -> Piece | None:
+        """The zero-length piece ``[t_end, t_end]`` when the load jumps exactly at
+        ``t_end``, else ``None``.
+
+        :meth:`pieces` ends with the piece that runs *up to* ``t_end``; an output at
+        ``t_end`` must still report the right limit, as at every other breakpoint, so
+        solvers append this piece and re-equilibrate at ``t_end`` under its formula.
+        """
+        t_end = float(t_end)
+        if t_end <= 0.0:
+            return None
+        beyond = self._pieces(float(np.nextafter(t_end, np.inf)))
+        at_end = [p for p in beyond if p[0] == t_end]
+        if not at_end:
+            return None
+        _, value, rate = at_end[-1]
+        before = self.pieces(t_end)[-1].value(t_end)
+        if float(value(t_end)) == float(before):
+            return None  # a kink: the left and right limits agree
+        return Piece(t_end, t_end, value, rate, self.time_scale)
 
     def breakpoints(self, t_end: float) -> np.ndarray:
         """Times in ``(0, t_end)`` where the load jumps or has a kink."""
@@ -105,8 +139,7 @@ class Step(Load):
 
     def __post_init__(self):
         check_finite("amplitude", self.amplitude)
-        if check_finite("t_on", self.t_on) < 0:
-            raise ValueError(f"t_on must be >= 0, got {self.t_on!r}")
+        check_time("t_on", self.t_on, allow_zero=True)
 
     def _pieces(self, t_end):
         on = (self.t_on, *_constant(self.amplitude))
@@ -123,9 +156,8 @@ class OnOff(Load):
 
     def __post_init__(self):
         check_finite("amplitude", self.amplitude)
-        if check_finite("t_on", self.t_on) < 0:
-            raise ValueError(f"t_on must be >= 0, got {self.t_on!r}")
-        if check_finite("t_off", self.t_off) <= self.t_on:
+        check_time("t_on", self.t_on, allow_zero=True)
+        if check_time("t_off", self.t_off) <= self.t_on:
             raise ValueError(f"t_off must be > t_on, got t_on={self.t_on}, t_off={self.t_off}")
 
     def _pieces(self, t_end):
@@ -142,7 +174,13 @@ class Cosine(Load):
 
     def __post_init__(self):
         check_finite("amplitude", self.amplitude)
-        check_positive("omega", self.omega)
+        if check_positive("omega", self.omega) > 1.0 / MIN_TIME:
+            raise ValueError(f"omega={self.omega!r} exceeds {1 / MIN_TIME:g}: its period is "
+                             "below the smallest resolvable time; rescale the time unit")
+
+    @property
+    def time_scale(self) -> float:
+        return 1.0 / self.omega
 
     def _pieces(self, t_end):
         A, w = self.amplitude, self.omega
@@ -164,7 +202,7 @@ class Triangle(Load):
     def __post_init__(self):
         if check_finite("slope", self.slope) == 0:
             raise ValueError("slope must be non-zero")
-        check_positive("period", self.period)
+        check_time("period", self.period)
 
     @property
     def amplitude(self) -> float:  # the peak value

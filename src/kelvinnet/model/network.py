@@ -56,24 +56,35 @@ class Network:
             raise ValueError(f"links must have shape (n_links, 2) with n_links >= 1, got {links.shape}")
         if not np.issubdtype(links.dtype, np.integer):
             raise ValueError("links must hold integer node indices")
-        links = links.astype(np.int64)
+        # Validation is linear in the size and copies nothing it need not: a network of
+        # millions of links must be cheap to build, so that a solve too big for the
+        # machine is refused at once (kelvinnet.assembly.estimate), not after minutes.
+        links = np.ascontiguousarray(links, dtype=np.int64)
         if links.min() < 0 or links.max() >= n:
             raise ValueError(f"links refer to nodes outside 0..{n - 1}")
-        if np.any(links[:, 0] == links[:, 1]):
+        a, b = links[:, 0], links[:, 1]
+        if np.any(a == b):
             raise ValueError("links must join two different nodes")
-        lengths = np.linalg.norm(X[links[:, 1]] - X[links[:, 0]], axis=1)
-        if np.any(lengths <= 0):
+        length2 = np.zeros(a.size)
+        for c in range(dim):  # by component: gathers from a contiguous column are fastest
+            column = np.ascontiguousarray(X[:, c])
+            length2 += (column.take(b) - column.take(a)) ** 2
+        if not np.all(length2 > 0):
             raise ValueError("links must have positive reference length (coincident nodes)")
         fixed = np.asarray(self.fixed, dtype=bool)
         if fixed.shape != (n, dim):
             raise ValueError(f"fixed must have shape {(n, dim)}, got {fixed.shape}")
         linked = np.zeros(n, dtype=bool)
-        linked[links.ravel()] = True
+        linked[a] = True
+        linked[b] = True
         if not linked.all():
             raise ValueError(f"nodes with no link: {np.flatnonzero(~linked).tolist()}")
         if not fixed.any():
             raise ValueError("the network has no clamped node: rigid-body motion is unconstrained")
-        loaded = np.unique(np.atleast_1d(np.asarray(self.loaded, dtype=np.int64)))
+        loaded = np.atleast_1d(np.asarray(self.loaded))
+        if loaded.size and not np.issubdtype(loaded.dtype, np.integer):
+            raise ValueError(f"loaded must hold integer node indices, got {self.loaded!r}")
+        loaded = np.unique(loaded.astype(np.int64))
         if loaded.size == 0 or loaded.min() < 0 or loaded.max() >= n:
             raise ValueError("loaded must list at least one node index of the network")
         direction = check_finite_array("direction", self.direction).reshape(-1)
@@ -132,18 +143,20 @@ def lattice(nx: int, ny: int) -> Network:
     for label, v in (("nx", nx), ("ny", ny)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
             raise ValueError(f"{label} must be an integer >= 2, got {v!r}")
-    ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
-    ix, iy = ix.ravel(), iy.ravel()
-    node = ix + nx * iy
-    X = np.column_stack([ix, iy]).astype(float)
-    right = ix < nx - 1
-    up = iy < ny - 1
-    links = np.concatenate([
-        np.column_stack([node[right], node[right] + 1]),
-        np.column_stack([node[up], node[up] + nx]),
-        np.column_stack([node[right & up], node[right & up] + nx + 1]),
-    ])
-    fixed = np.zeros((nx * ny, 2), dtype=bool)
-    fixed[iy == 0] = True
-    loaded = node[iy == ny - 1]
+    n = nx * ny
+    X = np.empty((n, 2))
+    X.reshape(ny, nx, 2)[:, :, 0] = np.arange(nx)
+    X.reshape(ny, nx, 2)[:, :, 1] = np.arange(ny)[:, None]
+    grid = np.arange(n, dtype=np.int64).reshape(ny, nx)
+    starts = (grid[:, :-1], grid[:-1, :], grid[:-1, :-1])  # right, up, diagonal neighbours
+    offsets = (1, nx, nx + 1)
+    links = np.empty((sum(s.size for s in starts), 2), dtype=np.int64)
+    k = 0
+    for start, offset in zip(starts, offsets):
+        links[k: k + start.size, 0] = start.ravel()
+        links[k: k + start.size, 1] = start.ravel() + offset
+        k += start.size
+    fixed = np.zeros((n, 2), dtype=bool)
+    fixed[:nx] = True
+    loaded = grid[-1]
     return Network(X, links, fixed, loaded, [0.0, 1.0], name=f"lattice({nx}x{ny})")

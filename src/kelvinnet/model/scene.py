@@ -13,7 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .checks import check_choice, check_positive
+from .checks import check_choice, check_time
 from .elastic import ElasticLaw, elastic_law
 from .loads import Load
 from .network import Network
@@ -64,7 +64,7 @@ class Scene:
         check_choice("strain", self.strain, STRAINS)
         check_choice("control", self.control, CONTROLS)
         object.__setattr__(self, "energy", elastic_law(self.energy))
-        object.__setattr__(self, "t_end", check_positive("t_end", self.t_end))
+        object.__setattr__(self, "t_end", check_time("t_end", self.t_end))
         if self.control == "displacement":
             axis = np.flatnonzero(self.net.direction)
             if axis.size != 1:

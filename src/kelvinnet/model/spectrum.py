@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import check_finite_array, check_positive
+from .checks import MIN_TIME, check_finite, check_finite_array, check_positive
 
 __all__ = ["Prony"]
 
@@ -48,10 +48,13 @@ class Prony:
             raise ValueError(f"taus must be one-dimensional, got shape {taus.shape}")
         if np.any(taus <= 0):
             raise ValueError(f"taus must be positive, got {taus.tolist()}")
+        if np.any(taus < MIN_TIME):
+            raise ValueError(f"taus must be at least {MIN_TIME:g} (the smallest resolvable "
+                             f"time), got {taus.min()!r}; rescale the time unit")
         if np.unique(taus).size != taus.size:
             raise ValueError(f"taus must be distinct, got duplicates in {taus.tolist()}")
-        gamma0 = float(self.gamma0)
-        if not np.isfinite(gamma0) or not 0.0 <= gamma0 <= 1.0:
+        gamma0 = check_finite("gamma0", self.gamma0)
+        if not 0.0 <= gamma0 <= 1.0:
             raise ValueError(f"gamma0 must lie in [0, 1], got {self.gamma0!r}")
         if self.gammas is None:
             gammas = np.full(taus.size, (1.0 - gamma0) / taus.size) if taus.size else np.zeros(0)

@@ -10,7 +10,8 @@ from ..assembly import Assembly
 from ..model.loads import Piece
 from ..solution import SolverError
 
-__all__ = ["equilibrium", "tolerance_scales", "outputs_per_piece", "NewtonStats"]
+__all__ = ["equilibrium", "tolerance_scales", "outputs_per_piece", "scene_pieces", "step_budget",
+           "NewtonStats"]
 
 
 @dataclass
@@ -116,6 +117,29 @@ def tolerance_scales(asm: Assembly) -> tuple[float, np.ndarray]:
     u_scale = float(np.max(np.abs(u))) or 1.0
     e_scale = float(np.max(np.abs(e))) or 1.0
     return u_scale, asm.gammas * asm.scene.spec.modulus * e_scale
+
+
+def step_budget(piece: Piece, per_cycle: int) -> int:
+    """Steps an adaptive integrator may take on ``piece``: ``per_cycle`` for an affine
+    piece, and as many again for every cycle (``2 pi time_scale``) of a load with its
+    own time scale.  The budget guards against runaway stepping and must not fail a
+    well-posed run: it depends on the load, never on the output grid (IDA's own
+    limit counts the steps between two outputs, so sparse outputs over a long cosine
+    used to end a valid run)."""
+    cycles = 0.0
+    if np.isfinite(piece.time_scale):
+        cycles = (piece.stop - piece.start) / (2 * np.pi * piece.time_scale)
+    return int(min(per_cycle * (1.0 + np.ceil(cycles)), 2.0**60))
+
+
+def scene_pieces(scene) -> list[Piece]:
+    """The load pieces a solver integrates: those of ``[0, t_end]``, and a zero-length
+    closing piece when the load jumps exactly at ``t_end`` (it owns the output at
+    ``t_end``, which then reports the right limit like any breakpoint; a solver only
+    re-equilibrates there, with ``Q`` carried over)."""
+    pieces = scene.load.pieces(scene.t_end)
+    closing = scene.load.closing_piece(scene.t_end)
+    return pieces + [closing] if closing is not None else pieces
 
 
 def outputs_per_piece(pieces: list[Piece], t_eval: np.ndarray) -> list[np.ndarray]:

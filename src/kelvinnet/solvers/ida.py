@@ -32,13 +32,17 @@ from ..model.scene import Scene
 from ..assembly.memory import output_array
 from ..solution import Solution, SolverError
 from .schur import SchurPreconditioner
-from .common import NewtonStats, equilibrium, outputs_per_piece, tangent_lu, tolerance_scales
+from .common import (NewtonStats, equilibrium, outputs_per_piece, scene_pieces, step_budget,
+                     tangent_lu, tolerance_scales)
+from ..errors import FailureReason
 from .sundials.embedded import EmbeddedIDA, IDAFailure, NotPositiveDefinite, embedded_unavailable
 
 __all__ = ["solve_ida"]
 
 _MAX_STALLED = 50  # consecutive step attempts without progress before giving up
-MAX_NUM_STEPS = 50_000  # IDA's limit on steps between two outputs, on both drivers
+#: IDA's step budget per load piece, and per load cycle on a piece with a time scale
+#: (:func:`kelvinnet.solvers.common.step_budget`), on both drivers
+MAX_NUM_STEPS = 50_000
 
 
 class _PieceClock:
@@ -56,6 +60,13 @@ class _Stalled(Exception):
         self.t = t
 
 
+class _StepLimit(Exception):
+    """The piece's step budget ran out at local time ``t``."""
+
+    def __init__(self, t: float, budget: int):
+        self.t, self.budget = t, budget
+
+
 class _StepCounter:
     """Counts IDA's accepted steps from the times at which it evaluates the residual.
 
@@ -71,16 +82,21 @@ class _StepCounter:
         self._last = 0.0
         self._tiny = 0
 
-    def start(self, t0: float) -> None:
+    def start(self, t0: float, budget: int | None = None) -> None:
+        """A new piece from local time ``t0``, allowed ``budget`` accepted steps."""
         self._last = t0
         self._pending = False
         self._tiny = 0
+        self._budget = budget
+        self._limit = np.inf if budget is None else self.accepted + budget
 
     def see(self, t: float) -> None:
         if t == self._last:
             return
         if self._pending and t > self._last:
             self.accepted += 1
+            if self.accepted > self._limit:
+                raise _StepLimit(self._last, self._budget)
         # Steps below the resolution of t: IDA can "succeed" forever near a limit point.
         if abs(t - self._last) <= 8 * np.finfo(float).eps * abs(t):
             self._tiny += 1
@@ -116,16 +132,21 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
 
 def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
                 rtol: float, atol: np.ndarray) -> float:
-    """Initial step from the second derivative of ``Q`` at the piece start.
+    """Initial step from the second derivatives of ``Q`` and of the load's response.
 
     IDA's own estimate, ``0.5 / ||y'||``, assumes nothing about curvature; with ``Q``
     starting at zero its weights are pure ``atol`` and it proposes steps near
     ``1e-8 tau`` that then double a dozen times.  The first (order-1) step's local
-    error is about ``h^2/2 ||y''||``, so ``h0 = 0.5 sqrt(2 / ||Q''||)`` in IDA's
+    error is about ``h^2/2 ||y''||``, so ``h0 = 0.5 sqrt(2 / ||y''||)`` in IDA's
     weighted norm (max over components, to be conservative) sits safely inside its
     error test; IDA still controls every step, so this choice costs at most a
     rejected first step.  ``Q'' = (gamma_n sigma_e' - Q_n') / tau_n`` with
-    ``sigma_e'`` along ``(x', value')`` by a central difference.
+    ``sigma_e'`` along ``(x', value')`` by a central difference.  A load that is not
+    affine moves the displacements on its own time scale (a cosine at ``omega = 1e6``
+    bends ``x`` a million times faster than the slowest ``Q``): its part of ``x''``,
+    ``-K^-1 dR_x/dvalue value''``, enters the norm too, and the step is capped at
+    ``sqrt(rtol)`` times that time scale, where a formula whose curvature happens to
+    vanish at the piece start still passes the error test by its third derivative.
     """
     nf = asm.n_free
     x, xp = y0[:nf], yp0[:nf]
@@ -141,9 +162,33 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
     Qpp = (asm.gammas * sigma_rate[:, None] - Qp) / asm.taus
     weights = 1.0 / (rtol * np.abs(Q) + atol[nf:].reshape(Q.shape))
     curvature = float(np.max(np.abs(Qpp) * weights))
+    cap = 0.1 * (piece.stop - piece.start)
+    if np.isfinite(piece.time_scale):
+        cap = min(cap, np.sqrt(rtol) * piece.time_scale)
+        if nf:
+            curvature = max(curvature, _load_curvature(asm, x, Q, piece, rtol, atol[:nf]))
     if not np.isfinite(curvature) or curvature == 0.0:
-        return 0.0  # IDA's own estimate
-    return min(0.5 * np.sqrt(2.0 / curvature), 0.1 * (piece.stop - piece.start))
+        # IDA's own estimate, within the load's time scale when it has one
+        return cap if np.isfinite(piece.time_scale) else 0.0
+    return min(0.5 * np.sqrt(2.0 / curvature), cap)
+
+
+def _load_curvature(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
+                    rtol: float, atol_x: np.ndarray) -> float:
+    """``||x''||`` in IDA's weighted norm for the part of ``x''`` the load's own
+    curvature drives, ``K x'' = -dR_x/dvalue value''`` (``value''`` by a central
+    difference of the rate on the load's time scale, ``dR_x/dvalue`` by one on the
+    value: step sizing needs a few digits, not more)."""
+    t0, d = piece.start, 1e-4 * piece.time_scale
+    accel = (float(piece.rate(t0 + d)) - float(piece.rate(t0 - d))) / (2 * d)
+    if accel == 0.0:
+        return 0.0
+    value = float(piece.value(t0))
+    dv = 1e-6 * max(abs(value), asm.scene.load.peak, np.finfo(float).tiny)
+    dR = (asm.equilibrium_residual(x, Q, value + dv)
+          - asm.equilibrium_residual(x, Q, value - dv)) / (2 * dv)
+    xpp = tangent_lu(asm, x, Q, value).solve(-dR * accel)
+    return float(np.max(np.abs(xpp) / (rtol * np.abs(x) + atol_x)))
 
 
 #: Up to this many numbers (outputs x unknowns) in one piece, scikit-sundae's solve()
@@ -175,7 +220,14 @@ def _integrate_piece(solver: sun.ida.IDA, y0: np.ndarray, yp0: np.ndarray,
             raise SolverError(
                 f"IDA stalled at t={t_stall:.9g} (piece {t0:g}..{t1:g}): the step size "
                 "fell below the resolution of t; the tangent stiffness is probably "
-                "singular there (a limit point or loss of stability)", t_stall) from None
+                "singular there (a limit point or loss of stability)", t_stall,
+                reason=FailureReason.STALL) from None
+        except _StepLimit as exc:
+            t_hit = t0 + exc.t
+            raise SolverError(
+                f"IDA failed at t={t_hit:.9g} (piece {t0:g}..{t1:g}): step budget of "
+                f"{exc.budget} steps for this piece exhausted", t_hit,
+                reason=FailureReason.STEP_LIMIT) from None
         if not r.success:
             t_fail = t0 + float(np.max(r.t, initial=0.0))
             raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
@@ -295,7 +347,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     asm = Assembly(scene)
     if asm.N == 0:
         return _solve_static(asm, t_eval, wall0)
-    pieces = scene.load.pieces(scene.t_end)
+    pieces = scene_pieces(scene)
     owned = outputs_per_piece(pieces, t_eval)
     if atol is None:
         u_scale, q_scale = tolerance_scales(asm)
@@ -330,7 +382,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         linsolver = "schur" if asm.n_free >= _AUTO_SCHUR_MIN_FREE else "sparse"
     options, pre = _linear_solver_options(asm, linsolver, current, pre)
 
-    def make_solver(first_step: float) -> sun.ida.IDA:
+    def make_solver(first_step: float, budget: int) -> sun.ida.IDA:
         # One solver per piece: scikit-sundae applies first_step only when a solver
         # is set up, and each piece needs its own (construction costs about 1 ms).
         with warnings.catch_warnings():
@@ -339,7 +391,9 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
             warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
             return sun.ida.IDA(
                 resfn, rtol=rtol, atol=atol_vec, algebraic_idx=asm.algebraic_idx.tolist(),
-                max_num_steps=MAX_NUM_STEPS, first_step=first_step, **options,
+                # IDA counts per output; the counter enforces the piece's budget (IDA's
+                # limit is a backstop above it: the two counts may differ by a step)
+                max_num_steps=2 * budget + 10, first_step=first_step, **options,
             )
     # What the fields depend on, per output: free displacements and arm sums (on the
     # 100 x 100 lattice a quarter of the state; see BULK_OUTPUT_LIMIT).
@@ -360,8 +414,13 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         t0, t1 = piece.start, piece.stop
         x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, newton)
         y0 = np.concatenate([x, Q.reshape(-1)])
+        if t1 == t0:  # the closing piece: the right limit at t_end, nothing to integrate
+            keep(idx, y0)
+            values[idx] = piece.value(t_eval[idx])
+            continue
         yp0 = _consistent_rates(asm, x, Q, piece, t0)
-        solver = make_solver(_first_step(asm, y0, yp0, piece, rtol, atol_vec))
+        budget = step_budget(piece, MAX_NUM_STEPS)
+        solver = make_solver(_first_step(asm, y0, yp0, piece, rtol, atol_vec), budget)
         # Each piece runs on its own clock (t - t0): after a breakpoint at 1e7 s the
         # first steps of a 1e-6 s relaxation time are far below the resolution of t.
         # Integrated to its end whether or not that is an output of this piece (the
@@ -371,7 +430,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         times = np.append(t_eval[inner] - t0, t1 - t0)
         targets = np.concatenate([inner, idx[t_eval[idx] == t1]])
 
-        counter.start(0.0)
+        counter.start(0.0, budget)
         y_end, piece_nfev, piece_njev = _integrate_piece(solver, y0, yp0, times, targets,
                                                          piece, keep)
         counter.finish()
@@ -418,11 +477,15 @@ def _solve_embedded(asm: Assembly, pre: SchurPreconditioner, pieces, owned,
     totals: dict[str, int] = {}
     x = np.zeros(asm.n_free)
     Q = np.zeros((asm.n_links, asm.N))
-    with EmbeddedIDA(asm, pre, rtol, atol_vec, max_num_steps=MAX_NUM_STEPS) as ida:
+    with EmbeddedIDA(asm, pre, rtol, atol_vec) as ida:
         for piece, idx in zip(pieces, owned):
             t0, t1 = piece.start, piece.stop
             x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, newton)
             y0 = np.concatenate([x, Q.reshape(-1)])
+            if t1 == t0:  # the closing piece: the right limit at t_end only
+                X[idx], S[idx] = x, asm.arm_sum(Q)
+                values[idx] = piece.value(t_eval[idx])
+                continue
             yp0 = _consistent_rates(asm, x, Q, piece, t0)
             first = _first_step(asm, y0, yp0, piece, rtol, atol_vec)
             at_start = idx[t_eval[idx] == t0]
@@ -433,11 +496,18 @@ def _solve_embedded(asm: Assembly, pre: SchurPreconditioner, pieces, owned,
 
             load0, slope = piece.affine
             try:
-                counts = ida.run_piece(y0, yp0, first, times, load0, slope, X, S, targets)
+                budget = step_budget(piece, MAX_NUM_STEPS)
+                counts = ida.run_piece(y0, yp0, first, times, load0, slope, X, S, targets,
+                                       max_steps=budget)
             except IDAFailure as exc:
                 t_fail = t0 + exc.t_local
+                too_much = exc.flag_name == "IDA_TOO_MUCH_WORK"
                 raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
-                                  f"{exc.flag_name}", t_fail) from None
+                                  f"{exc.flag_name}"
+                                  + (f" (step budget of {budget} steps for this piece)"
+                                     if too_much else ""), t_fail,
+                                  reason=FailureReason.STEP_LIMIT if too_much
+                                  else FailureReason.OTHER) from None
             except NotPositiveDefinite as exc:
                 t_fail = t0 + exc.t_local
                 raise _NotPositiveDefinite(
@@ -466,7 +536,7 @@ def _solve_embedded(asm: Assembly, pre: SchurPreconditioner, pieces, owned,
 def _solve_static(asm: Assembly, t_eval: np.ndarray, wall0: float) -> Solution:
     """A purely elastic scene has no memory: equilibrium at each output time."""
     scene = asm.scene
-    pieces = scene.load.pieces(scene.t_end)
+    pieces = scene_pieces(scene)
     newton = NewtonStats()
     Y = output_array((t_eval.size, asm.n_y))
     values = np.empty(t_eval.size)

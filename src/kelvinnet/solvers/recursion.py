@@ -31,7 +31,7 @@ from ..assembly import Assembly
 from ..model.scene import Scene
 from ..assembly.memory import output_array
 from ..solution import Solution, SolverError
-from .common import outputs_per_piece, tolerance_scales
+from .common import outputs_per_piece, scene_pieces, tolerance_scales
 from .newton import ModifiedNewton
 
 __all__ = ["solve_recursion", "step_times"]
@@ -79,7 +79,7 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
     wall0 = time.perf_counter()
     asm = Assembly(scene)
     taus, gammas = asm.taus, asm.gammas
-    pieces = scene.load.pieces(scene.t_end)
+    pieces = scene_pieces(scene)
     owned = outputs_per_piece(pieces, t_eval)
     u_scale, _ = tolerance_scales(asm)
     newton = ModifiedNewton(asm, u_scale)

@@ -30,7 +30,7 @@ from ..assembly import Assembly
 from ..model.scene import Scene
 from ..assembly.memory import output_array
 from ..solution import Solution, SolverError
-from .common import outputs_per_piece, tolerance_scales
+from .common import outputs_per_piece, scene_pieces, tolerance_scales
 from .newton import ModifiedNewton
 
 __all__ = ["solve_reduced", "INTEGRATORS", "DENSE_LIMIT_BYTES"]
@@ -144,7 +144,7 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
     else:
         atol_arg = float(atol)
     cls = getattr(si, integrator)
-    pieces = scene.load.pieces(scene.t_end)
+    pieces = scene_pieces(scene)
     Y = output_array((t_eval.size, asm.n_y))
     values = np.empty(t_eval.size)
     q = np.zeros(nq)
@@ -166,6 +166,8 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
             pending = list(idx)
             while pending and t_eval[pending[0]] <= t0:
                 record(pending.pop(0), 0.0, q)
+            if piece.stop == t0:  # the closing piece: the right limit at t_end only
+                continue
             extra = {"jac": ode.jacobian} if integrator in _IMPLICIT else {}
             solver = cls(ode.rhs, 0.0, q, piece.stop - t0, rtol=rtol, atol=atol_arg, **extra)
             while solver.status == "running":

@@ -44,7 +44,7 @@ from ..model.kernels import PronyKernel, check_kernel
 from ..model.loads import Piece
 from ..model.scene import Scene
 from ..solution import Solution, SolverError
-from .common import outputs_per_piece, tolerance_scales
+from .common import outputs_per_piece, scene_pieces, tolerance_scales
 
 __all__ = ["solve_volterra", "time_grid", "refine_geometric", "GRIDS"]
 
@@ -55,6 +55,8 @@ _MAX_HISTORY_BYTES = 4e9  # O(n * links) memory: refuse runs that cannot fit
 def _piece_times(piece: Piece, dt: float, grid: str, ratio: float) -> np.ndarray:
     """Grid times of one piece, from its start to its stop inclusive."""
     length = piece.stop - piece.start
+    if length == 0.0:  # the closing piece at t_end: its zero-width jump panel only
+        return np.array([piece.start])
     if grid == "uniform":
         m = max(1, int(np.ceil(length / dt - 1e-9)))
         return np.linspace(piece.start, piece.stop, m + 1)
@@ -275,7 +277,7 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
     dt, g, grid, ratio, newton_tol, max_newton = check_options(
         scene, dt, kernel, grid, ratio, newton_tol, max_newton)
     wall0 = time.perf_counter()
-    pieces = scene.load.pieces(scene.t_end)
+    pieces = scene_pieces(scene)
     grids = time_grid(pieces, dt, grid, ratio)
     asm = Assembly(scene)
     n_nodes = 1 + sum(tg.size for tg in grids)  # node 0 is the state at t = 0-
@@ -290,9 +292,10 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
     theta = np.zeros(t_eval.size)
     base = 1
     for tg, idx in zip(grids, owned):
-        k = np.clip(np.searchsorted(tg, t_eval[idx], side="right") - 1, 0, tg.size - 2)
+        k = np.clip(np.searchsorted(tg, t_eval[idx], side="right") - 1, 0, max(tg.size - 2, 0))
         lo[idx] = base + k
-        theta[idx] = (t_eval[idx] - tg[k]) / (tg[k + 1] - tg[k])
+        if tg.size > 1:  # (a closing piece's one node is its own output)
+            theta[idx] = (t_eval[idx] - tg[k]) / (tg[k + 1] - tg[k])
         base += tg.size
     theta[np.isclose(theta, 0.0, rtol=0, atol=1e-12)] = 0.0
     needed = set(lo.tolist()) | set((lo[theta > 0] + 1).tolist())

@@ -300,17 +300,18 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret):
     into ``yout`` and kept in rows ``targets[i]`` of ``X`` and ``S``.  (Normal mode,
     one IDASolve per output, also interpolates ``y'``: on the 100 x 100 lattice, with
     401 outputs against 135 steps, half of SUNDIALS' vector work.)  Returns IDA's flag
-    on failure, else 0; like normal mode, ``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]``
-    steps without reaching the next output."""
+    on failure, else 0, and ``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]`` steps in the
+    piece (unlike normal mode's limit, which counts from the last output, this one
+    does not depend on where the outputs are)."""
     nf, N = P[_NF], P[_N]
     ny = nf + P[_NL] * N
     tstop = times[-1]
     i = 0
-    since_output = 0
+    taken = 0
     while True:
-        if since_output >= P[_MAXSTEPS]:
+        if taken >= P[_MAXSTEPS]:
             return IDA_TOO_MUCH_WORK
-        since_output += 1
+        taken += 1
         flag = _call_idasolve(P[_FN_SOLVE], _voidptr(mem), tstop,
                               _voidptr(tret.ctypes.data), _voidptr(yy), _voidptr(yp),
                               IDA_ONE_STEP)
@@ -324,7 +325,6 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret):
                 return got
             keep_output(_vec(P, yout, ny), nf, N, X[targets[i]], S[targets[i]])
             i += 1
-            since_output = 0
         if flag == IDA_TSTOP_RETURN:
             return 0
 

@@ -104,7 +104,7 @@ class EmbeddedIDA:
     """
 
     def __init__(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
-                 atol: np.ndarray, max_num_steps: int) -> None:
+                 atol: np.ndarray) -> None:
         from . import callbacks as cb  # compiles or loads the cached callbacks
 
         self.lib = lib = sundials.load()
@@ -169,7 +169,6 @@ class EmbeddedIDA:
             raise
         self._initialized = False
         self.rtol = float(rtol)
-        P[cb._MAXSTEPS] = int(max_num_steps)  # per output, as IDA's normal mode counts
         self._residual_address = residual.address
         self._precond = None if psetup is None else (psetup.address, psolve.address)
         self._tret = np.zeros(1)
@@ -288,17 +287,19 @@ class EmbeddedIDA:
     # -- integration ------------------------------------------------------------------
     def run_piece(self, y0: np.ndarray, yp0: np.ndarray, first_step: float,
                   times: np.ndarray, load0: float, slope: float, X: np.ndarray,
-                  S: np.ndarray, targets: np.ndarray) -> dict:
+                  S: np.ndarray, targets: np.ndarray, max_steps: int) -> dict:
         """Integrate from ``(y0, yp0)`` at local time 0 through ``times`` (the last one
         is the piece's end, the stop time) under the load ``load0 + slope t``; the
         state at ``times[i]`` fills row ``targets[i]`` of ``X`` (free displacements)
-        and ``S`` (arm sums) for ``i < targets.size``.  Returns the piece's counters;
+        and ``S`` (arm sums) for ``i < targets.size``, in at most ``max_steps`` steps
+        (counted over the piece, whatever its outputs).  Returns the piece's counters;
         a failure raises :class:`IDAFailure` with the local time reached and IDA's
         flag name."""
         ida, cb = self.lib.ida, self._cb
         self.y[:] = y0
         self.ydot[:] = yp0
         self.floats[cb._C0], self.floats[cb._C1] = load0, slope
+        self.P[cb._MAXSTEPS] = int(max_steps)
         if not self._initialized:
             self._check(ida.IDAInit(self.mem, self._residual_address, 0.0, self.yy, self.yp),
                         "IDAInit")
