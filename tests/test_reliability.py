@@ -227,3 +227,173 @@ def test_smallest_accepted_times_still_run():
     exact = [creep_recovery(PAPER, 1.0, t)[0] for t in (40.0, 80.0)]
     assert sol.response[0] == 0.0
     assert rel_err(sol.response[1:], exact) < 1e-7
+
+
+# -- item 5: a solve too big for the machine is refused at once -------------------------------
+def test_oversized_lattice_is_refused_at_once_naming_the_estimate(monkeypatch):
+    """``lattice(1000, 1000)`` used to end in a bare MemoryError from SuperLU after 28 s.
+    The threshold is whatever the machine has available (patched here to 16 GiB, so
+    the outcome does not depend on the test machine); the refusal names both."""
+    import time
+
+    from kelvinnet.assembly import estimate
+
+    monkeypatch.setattr(estimate, "available_memory", lambda: 16 << 30)
+    t0 = time.perf_counter()
+    net = kn.lattice(1000, 1000)
+    scene = kn.Scene(net, PAPER, kn.Step(1e-3), t_end=80.0)
+    built = time.perf_counter() - t0
+    for method, options in (("ida", {}), ("ida", dict(linsolver="sparse")),
+                            ("recursion", dict(dt=1.0)), ("volterra", dict(dt=1.0))):
+        t0 = time.perf_counter()
+        with pytest.raises(kn.InsufficientMemory, match=r"needs about [\d.]+ GiB.*16 GiB") as info:
+            kn.solve(scene, method=method, **options)
+        assert time.perf_counter() - t0 < 1.0, method
+        assert isinstance(info.value, ValueError) and isinstance(info.value, MemoryError)
+        assert info.value.available == 16 << 30 and info.value.needed > 16 << 30
+    # building the network and scene is not where the time goes (it was 2.6 s + 0.2 s)
+    assert built < 3.0, built
+
+
+def test_memory_threshold_follows_the_available_memory(monkeypatch):
+    from kelvinnet.assembly import estimate
+
+    scene = kn.Scene(kn.lattice(10, 10), PAPER, kn.Step(1e-3), t_end=1.0)
+    need = estimate.estimate_solve(scene, 401).total
+    monkeypatch.setattr(estimate, "available_memory", lambda: need - 1)
+    with pytest.raises(kn.InsufficientMemory, match="t_eval"):
+        kn.solve(scene, rtol=1e-6)
+    fewer = estimate.estimate_solve(scene, 11).total
+    assert fewer < need
+    kn.solve(scene, rtol=1e-6, t_eval=np.linspace(0.0, 1.0, 11))  # fewer outputs fit
+    monkeypatch.setattr(estimate, "available_memory", lambda: need + 1)
+    kn.solve(scene, rtol=1e-6)
+    monkeypatch.setattr(estimate, "available_memory", lambda: None)  # unknown: no check
+    kn.solve(scene, rtol=1e-6)
+
+
+def test_available_memory_reads_meminfo():
+    from kelvinnet.assembly import estimate
+
+    with open("/proc/meminfo") as f:
+        line = next(l for l in f if l.startswith("MemAvailable:"))
+    avail = estimate.available_memory()
+    assert abs(avail - int(line.split()[1]) * 1024) < 0.2 * avail  # it moves between reads
+
+
+@pytest.mark.parametrize("nx, linsolver", [(40, "auto"), (30, "sparse")])
+def test_memory_estimate_bounds_the_measured_peak(nx, linsolver):
+    """The estimate is an upper bound of the peak resident memory a solve adds (in a
+    fresh process, after a warm-up solve that compiles the callbacks), within 2x."""
+    import subprocess
+    import sys
+
+    code = f"""
+import numpy as np, kelvinnet as kn
+from kelvinnet.assembly.estimate import estimate_solve
+def status(key):
+    with open("/proc/self/status") as f:
+        return next(int(l.split()[1]) * 1024 for l in f if l.startswith(key))
+kn.solve(kn.Scene(kn.lattice(4, 4), kn.Prony.paper(), kn.Step(1e-3), t_end=1.0),
+         linsolver={linsolver!r}, rtol=1e-4)
+s = kn.Scene(kn.lattice({nx}, {nx}), kn.Prony.paper(), kn.Step(1e-3), t_end=10.0)
+with open("/proc/self/clear_refs", "w") as f:
+    f.write("5")  # reset the peak (VmHWM) to the current resident size
+base = status("VmRSS:")
+kn.solve(s, linsolver={linsolver!r}, rtol=1e-6)
+print(status("VmHWM:") - base, estimate_solve(s, 401, "ida", {linsolver!r}).total)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, check=True).stdout.split()
+    grew, estimate = float(out[-2]), float(out[-1])
+    assert grew <= estimate <= 2.0 * max(grew, 1.0), (grew, estimate)
+
+
+# -- item 6: failures that say what is wrong in terms of the model -----------------------------
+def test_floating_part_is_refused_at_scene_construction():
+    net = kn.Network([[0.0], [1.0], [2.0], [3.0]], [[0, 1], [2, 3]],
+                     [[True], [False], [False], [False]], [1], [1.0])
+    with pytest.raises(ValueError, match=r"net: 2 node\(s\) .* floating .*nodes 2, 3"):
+        kn.Scene(net, PAPER, kn.Step(1.0))
+    # the same part held by a prescribed displacement is not floating
+    held = kn.Network([[0.0], [1.0], [2.0], [3.0]], [[0, 1], [2, 3]],
+                      [[True], [False], [False], [False]], [3], [1.0])
+    kn.Scene(held, PAPER, kn.Step(1.0), control="displacement")
+    # a lattice whose top half is cut off from the clamped bottom row
+    lat = kn.lattice(4, 4)
+    keep = ~((lat.positions[lat.links[:, 0], 1] == 1) & (lat.positions[lat.links[:, 1], 1] == 2))
+    cut = kn.Network(lat.positions, lat.links[keep], lat.fixed, lat.loaded, lat.direction)
+    with pytest.raises(ValueError, match=r"8 node\(s\).*nodes 8, 9, 10, 11, 12, 13, 14, 15"):
+        kn.Scene(cut, PAPER, kn.Step(1.0))
+
+
+def _four_bar(perturb: float) -> kn.Network:
+    """A square without its diagonal, bottom nodes clamped: it can sway sideways."""
+    X = np.array([[0, 0], [1, 0], [0, 1], [1, 1]], float)
+    X += perturb * np.random.default_rng(0).standard_normal(X.shape)
+    fixed = np.array([[1, 1], [1, 1], [0, 0], [0, 0]], bool)
+    return kn.Network(X, [[0, 2], [1, 3], [2, 3]], fixed, [2, 3], [0.0, 1.0])
+
+
+def _sheared_grid(strain_noise: float = 0.05) -> kn.Network:
+    """A square grid without diagonals (every cell can shear), nodes in general
+    position: the tangent's pivots are round-off, not zeros."""
+    n = 6
+    ix, iy = (v.ravel() for v in np.meshgrid(np.arange(n), np.arange(n)))
+    X = np.c_[ix, iy] + strain_noise * np.random.default_rng(1).standard_normal((n * n, 2))
+    node = ix + n * iy
+    links = np.r_[np.c_[node[ix < n - 1], node[ix < n - 1] + 1],
+                  np.c_[node[iy < n - 1], node[iy < n - 1] + n]]
+    fixed = np.zeros((n * n, 2), bool)
+    fixed[iy == 0] = True
+    return kn.Network(X, links, fixed, node[iy == n - 1], [0.0, 1.0])
+
+
+@pytest.mark.parametrize("net", [_four_bar(0.0), _four_bar(0.1), _sheared_grid()],
+                         ids=["four-bar", "four-bar-general", "sheared-grid"])
+@pytest.mark.parametrize("method, options", METHODS, ids=lambda v: str(v))
+def test_mechanism_is_a_singular_solver_error_naming_the_motion(net, method, options):
+    scene = kn.Scene(net, PAPER, kn.Step(1e-3), t_end=1.0)
+    with pytest.raises(kn.SolverError, match=r"singular tangent stiffness at t=0 .*mechanism"
+                                             r".*free degree\(s\) of freedom: node \d+ x") as info:
+        kn.solve(scene, method=method, **options)
+    assert info.value.reason is kn.FailureReason.SINGULAR
+    assert info.value.t == 0.0
+
+
+def test_weakest_motion_is_the_sway_of_the_four_bar():
+    """The hint is the mechanism itself: both top nodes move along x together."""
+    from kelvinnet.assembly import Assembly
+    from kelvinnet.assembly.factor import MECHANISM_RATIO, weakest_motion
+    from kelvinnet.solvers.common import stiffness
+
+    asm = Assembly(kn.Scene(_four_bar(0.0), PAPER, kn.Step(1e-3), t_end=1.0))
+    K = stiffness(asm, np.zeros(asm.n_free), np.zeros((asm.n_links, asm.N)), 0.0)
+    ratio, v = weakest_motion(K)
+    assert ratio < MECHANISM_RATIO
+    # free dofs: node 2 x, y and node 3 x, y; the sway is x only, equal at both nodes
+    np.testing.assert_allclose(np.abs(v), [1.0, 0.0, 1.0, 0.0], atol=1e-6)
+    # a well-posed network is far from that threshold
+    good = Assembly(kn.Scene(kn.chain(2000), PAPER, kn.Step(1e-3), t_end=1.0))
+    K = stiffness(good, np.zeros(good.n_free), np.zeros((good.n_links, good.N)), 0.0)
+    assert weakest_motion(K)[0] > 1e3 * MECHANISM_RATIO
+
+
+@pytest.mark.parametrize("W, function", [
+    ("K*e**2/2 + Abs(e)**3", "Abs"),
+    ("K*e**2/2 + Heaviside(e)*e**3", "Heaviside"),
+    ("K*e**2/2 + f(e)", "f"),
+])
+def test_energy_without_numerical_code_is_refused_naming_the_function(W, function):
+    import sympy as sp
+
+    from kelvinnet.model.elastic import E, K
+
+    expr = sp.sympify(W, locals={"e": E, "K": K, "f": sp.Function("f")})
+    with pytest.raises(ValueError, match=rf"energy 'mine': .*W uses .*{function}"):
+        kn.Energy(expr, name="mine")
+    with pytest.raises(ValueError, match=rf"energy 'user': .*{function}"):
+        kn.Scene(kn.device(), PAPER, kn.Step(1e-3), energy=expr)
+    # a smooth stand-in for the kink is accepted and solves
+    smooth = K * E**2 / 2 + sp.Piecewise((E**3, E > 0), (0, True))
+    kn.solve(kn.Scene(kn.device(), PAPER, kn.Step(1e-3), energy=smooth, t_end=1.0), rtol=1e-6)

@@ -11,7 +11,7 @@ from .model.kernels import BoxSpectrum, PronyKernel, fit_prony
 from .model.loads import Cosine, Load, OnOff, Step, Triangle
 from .model.network import Network, chain, device, lattice
 from .model.scene import Scene
-from .errors import FailureReason, SolverError
+from .errors import FailureReason, InsufficientMemory, SolverError
 from .solution import Solution, SolveStats
 from .solve import METHODS, solve
 from .model.spectrum import Prony
@@ -21,6 +21,7 @@ __all__ = [
     "Network", "device", "chain", "lattice",
     "Load", "Step", "OnOff", "Cosine", "Triangle",
     "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",
+    "InsufficientMemory",
     "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",
 ]
 __version__ = "0.1.0"

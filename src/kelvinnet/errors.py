@@ -3,14 +3,17 @@
 Bad input is a :class:`ValueError` naming the parameter, raised before any work; a
 solver that cannot continue raises :class:`SolverError`, which names the time reached
 and carries a machine-readable :class:`FailureReason` besides its message, so that
-callers (the benchmark, the command line) never match message text.
+callers (the benchmark, the command line) never match message text.  A run too big
+for the machine is refused before any work with :class:`InsufficientMemory`, which is
+both a ``ValueError`` (the scene or its outputs are too large: change them) and a
+``MemoryError`` (what it would otherwise have become, minutes later).
 """
 
 from __future__ import annotations
 
 from enum import Enum
 
-__all__ = ["FailureReason", "SolverError"]
+__all__ = ["FailureReason", "SolverError", "InsufficientMemory"]
 
 
 class FailureReason(str, Enum):
@@ -44,3 +47,20 @@ class SolverError(RuntimeError):
         super().__init__(message)
         self.t = t
         self.reason = FailureReason(reason)
+
+
+class InsufficientMemory(ValueError, MemoryError):
+    """A solve would need more memory than the machine has available; raised before
+    any work, with the estimate and what is available in the message.
+
+    Attributes
+    ----------
+    needed : int
+        Estimated peak bytes of the solve.
+    available : int
+        Bytes available when it was refused (``MemAvailable`` of ``/proc/meminfo``).
+    """
+
+    def __init__(self, message: str, needed: int, available: int):
+        super().__init__(message)
+        self.needed, self.available = int(needed), int(available)

@@ -7,6 +7,7 @@ from typing import Callable
 import numpy as np
 
 from .model.checks import check_finite_array, check_positive, check_rtol
+from .assembly.estimate import check_memory
 from .model.scene import Scene
 from .solution import Solution
 
@@ -68,6 +69,10 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
     ------
     ValueError
         Bad arguments, before any work starts.
+    InsufficientMemory
+        (a ``ValueError`` and a ``MemoryError``) The solve's estimated memory
+        (:mod:`kelvinnet.assembly.estimate`) exceeds what the machine has available,
+        before any work starts; the message names both.
     SolverError
         The integrator failed; the message names the time reached and the cause.
     """
@@ -88,6 +93,7 @@ def _ida(scene, t_eval, rtol, atol, linsolver: str = "auto", **options):
     from .solvers.ida import LINSOLVERS, solve_ida
     if linsolver not in LINSOLVERS:
         raise ValueError(f"unknown linsolver {linsolver!r}; choose one of {list(LINSOLVERS)}")
+    check_memory(scene, t_eval.size, "ida", linsolver)
     return solve_ida(scene, t_eval, rtol, atol, linsolver)
 
 
@@ -121,6 +127,7 @@ def _recursion(scene, t_eval, rtol, atol, **options):
     from .solvers.recursion import check_options, solve_recursion
     dt, grid, max_wall = check_options(scene, options.get("dt"), options.get("grid"),
                                        options.get("max_wall"))
+    check_memory(scene, t_eval.size, "recursion")
     return solve_recursion(scene, t_eval, dt=dt, grid=grid, max_wall=max_wall)
 
 
@@ -134,6 +141,7 @@ def _reduced(scene, t_eval, rtol, atol, **options):
     max_wall = options.get("max_wall")
     if max_wall is not None:
         max_wall = check_positive("max_wall", max_wall)
+    check_memory(scene, t_eval.size, "reduced")
     return solve_reduced(scene, t_eval, rtol, atol, integrator=integrator, max_wall=max_wall)
 
 

@@ -35,7 +35,44 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 from .compiled import band_cholesky
 
 __all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
-           "BAND_FILL_LIMIT"]
+           "BAND_FILL_LIMIT", "SingularMatrix", "weakest_motion", "MECHANISM_RATIO"]
+
+#: ``|K v| / (max|K| |v|)`` below which the weakest motion ``v`` counts as a mechanism:
+#: far below the ``1/n^2`` of the softest well-posed networks (a chain of 10^4 links),
+#: far above the round-off of a singular matrix.
+MECHANISM_RATIO = 1e-10
+
+
+class SingularMatrix(RuntimeError):
+    """SuperLU found the displacement system exactly singular; ``motion`` is the
+    weakest motion of the matrix (:func:`weakest_motion`), for the solver's message."""
+
+    def __init__(self, message: str, motion: np.ndarray, ratio: float) -> None:
+        super().__init__(message)
+        self.motion, self.ratio = motion, ratio
+
+
+def weakest_motion(K: sps.spmatrix, iterations: int = 3) -> tuple[float, np.ndarray]:
+    """``(ratio, v)``: the motion ``v`` (max-norm 1) that ``K`` resists least, by inverse
+    iteration on ``K + delta I`` (``delta = 1e-9 max|K|`` keeps a singular ``K``
+    factorizable), and ``ratio = |K v| / max|K|``: about round-off for a mechanism,
+    ``lambda_min / lambda_max`` otherwise."""
+    K = sps.csc_matrix(K)
+    n = K.shape[0]
+    scale = float(abs(K).max()) if K.nnz else 0.0
+    if n == 0 or scale == 0.0:
+        return 0.0, np.ones(n)
+    shifted = (K + 1e-9 * scale * sps.identity(n, format="csc")).tocsc()
+    try:
+        lu = spla.splu(shifted, permc_spec="MMD_AT_PLUS_A")
+    except RuntimeError:  # -delta is an eigenvalue: the motion is as weak as delta
+        return 1e-9, np.ones(n)
+    v = np.random.default_rng(0).standard_normal(n)
+    for _ in range(iterations):
+        v = lu.solve(v)
+        v /= np.max(np.abs(v))
+    return float(np.max(np.abs(K @ v)) / scale), v
+
 
 #: band storage ``n (kd + 1)`` allowed, as a multiple of the matrix's non-zeros
 BAND_FILL_LIMIT = 4.0
@@ -161,10 +198,17 @@ class DisplacementFactorizer:
                 return BandedCholesky(B, self._perm)
             # info > 0: not positive definite; SuperLU factors it (or reports singular).
         elif symmetric and ldlt:
-            out = sparse_ldlt(K)
+            try:
+                out = sparse_ldlt(K)
+            except RuntimeError:  # singular without pivoting: SuperLU decides below
+                out = None
             if out is not None:
                 return out
-        return superlu(K)
+        try:
+            return superlu(K)
+        except RuntimeError as exc:  # "Factor is exactly singular"
+            ratio, motion = weakest_motion(K)
+            raise SingularMatrix(str(exc), motion, ratio) from None
 
     def _same_pattern(self, K) -> bool:
         if K.shape != (self.n, self.n):

@@ -9,6 +9,7 @@ QLV requires ``W''(0) = K~`` so that the small-strain limit is the linear device
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import sympy as sp
 
@@ -46,6 +47,7 @@ class ElasticLaw:
             )
         if E not in self.energy.free_symbols:
             raise ValueError("energy must depend on the strain symbol e")
+        _check_printable(self.energy, self.name)
 
     def stress(self) -> sp.Expr:
         """``sigma_e(e) = dW/de``."""
@@ -68,6 +70,41 @@ class ElasticLaw:
                 f"modulus {modulus} (quasi-linear viscoelasticity)"
             )
         return W
+
+
+def _unprintable(expr: sp.Expr) -> list[str]:
+    """Names of the functions in ``expr`` that the code printers cannot print (the
+    kernels are printed as numpy and as plain ``math`` code)."""
+    from sympy.printing.numpy import NumPyPrinter
+    from sympy.printing.pycode import PythonCodePrinter
+
+    bad = set()
+    for part in expr.atoms(sp.Function, sp.Derivative, sp.Subs):
+        for printer in (NumPyPrinter(), PythonCodePrinter()):
+            try:
+                printer.doprint(part)
+            except Exception:  # sympy's PrintMethodNotImplementedError and kin
+                bad.add(type(part).__name__ if not isinstance(part, sp.Derivative)
+                        else f"Derivative of {part.expr}")
+                break
+    return sorted(bad)
+
+
+@lru_cache(maxsize=256)
+def _check_printable(W: sp.Expr, name: str) -> None:
+    """``W``, ``W'`` and ``W''`` (what the link kernels are printed from) must have
+    numerical code: ``Abs`` or ``Heaviside`` differentiate into ``DiracDelta``, and an
+    undefined function into an unevaluated ``Derivative``, which no printer can print."""
+    for order, label in ((0, "W"), (1, "W'"), (2, "W''")):
+        bad = _unprintable(sp.diff(W, E, order) if order else W)
+        if bad:
+            used = sorted({type(f).__name__ for f in sp.preorder_traversal(W)
+                           if isinstance(f, (sp.Function, sp.Min, sp.Max, sp.Piecewise))})
+            raise ValueError(
+                f"energy {name!r}: {label}(e) contains {', '.join(bad)}, which has no "
+                f"numerical code (W uses {', '.join(used) or 'no functions'}); the energy "
+                "must be twice differentiable in e with derivatives that print as numpy "
+                "code (e.g. replace Abs(e) by sqrt(e**2 + c**2) or a Piecewise)")
 
 
 def Quadratic() -> ElasticLaw:

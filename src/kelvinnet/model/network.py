@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sps
+from scipy.sparse.csgraph import connected_components
 
 from .checks import check_finite_array
 
@@ -95,6 +97,17 @@ class Network:
         for field, value in (("positions", X), ("links", links), ("fixed", fixed),
                              ("loaded", loaded), ("direction", direction)):
             object.__setattr__(self, field, _frozen(value))
+
+    def floating_nodes(self, constrained: np.ndarray) -> np.ndarray:
+        """Nodes with no path through links to a node in ``constrained`` (a boolean
+        mask over nodes): the parts of the network that could move as a rigid body."""
+        n = self.n_nodes
+        graph = sps.coo_matrix((np.ones(self.n_links, dtype=np.int8),
+                                (self.links[:, 0], self.links[:, 1])), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        anchored = np.zeros(label.max() + 1, dtype=bool)
+        anchored[label[constrained]] = True
+        return np.flatnonzero(~anchored[label])
 
     @property
     def dim(self) -> int:

@@ -69,8 +69,25 @@ class Scene:
             axis = np.flatnonzero(self.net.direction)
             if axis.size != 1:
                 raise ValueError("control='displacement' needs a load direction along one axis")
+        self._check_anchored()
         # Validate W''(0) = K~ now, before any solve (the kernels are derived by the assembly).
         self.energy.for_modulus(self.spec.modulus)
+
+    def _check_anchored(self) -> None:
+        """Every part of the network must reach a clamped (or, under displacement
+        control, a prescribed) node through links: a floating part has no equilibrium
+        to solve for (its tangent stiffness is singular at any load)."""
+        constrained = self.net.fixed.any(axis=1)
+        if self.control == "displacement":
+            constrained = constrained.copy()
+            constrained[self.net.loaded] = True
+        floating = self.net.floating_nodes(constrained)
+        if floating.size:
+            shown = ", ".join(map(str, floating[:8].tolist())) + (", ..." if floating.size > 8 else "")
+            raise ValueError(
+                f"net: {floating.size} node(s) have no path through links to a clamped "
+                f"node{' or the prescribed nodes' if self.control == 'displacement' else ''} "
+                f"(a floating part, free to move as a rigid body): nodes {shown}")
 
     # -- what the scene needs -----------------------------------------------------
     @property

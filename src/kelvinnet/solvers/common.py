@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from ..assembly import Assembly
+from ..assembly.factor import MECHANISM_RATIO, SingularMatrix, weakest_motion
+from ..errors import FailureReason
 from ..model.loads import Piece
 from ..solution import SolverError
 
@@ -26,10 +28,42 @@ def stiffness(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
     return asm.displacement_matrix(asm.link_jacobian(np.concatenate([x, Q.reshape(-1)]), value))
 
 
+def mechanism_hint(asm: Assembly, motion: np.ndarray, limit: int = 6) -> str:
+    """Which free degrees of freedom carry the motion ``motion`` (one entry per free
+    displacement): the nodes where it is largest, and how many take part."""
+    big = np.flatnonzero(np.abs(motion) >= 0.5 * np.max(np.abs(motion)))
+    big = big[np.argsort(-np.abs(motion[big]), kind="stable")]
+    dofs = asm.free_dofs[big]
+    axes = "xyz"
+    names = [f"node {d // asm.dim}" + (f" {axes[d % asm.dim]}" if asm.dim > 1 else "")
+             for d in dofs[:limit]]
+    more = f" and {dofs.size - limit} more" if dofs.size > limit else ""
+    return (f"the motion it cannot resist moves {dofs.size} free degree(s) of freedom: "
+            f"{', '.join(names)}{more}")
+
+
+def singular_tangent_error(asm: Assembly, t: float, motion: np.ndarray, ratio: float,
+                           where: str = "") -> SolverError:
+    """The :class:`SolverError` for a tangent stiffness singular at ``t``."""
+    return SolverError(
+        f"{where}singular tangent stiffness at t={t:.9g} (|K v| = {ratio:.1e} |K| for its "
+        "weakest motion v): the network is a mechanism there, able to move without "
+        f"straining any link (missing supports or links); {mechanism_hint(asm, motion)}",
+        t, reason=FailureReason.SINGULAR)
+
+
 def tangent_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
-               stats: NewtonStats | None = None):
+               stats: NewtonStats | None = None, t: float = 0.0):
     """LU of the tangent stiffness at ``(x, Q)``; for affine links the assembly's one
-    constant factorization (counted once, when it is made)."""
+    constant factorization (counted once, when it is made).  A singular tangent is a
+    :class:`SolverError` (reason ``SINGULAR``) at ``t`` naming the weakest motion."""
+    try:
+        return _tangent_lu(asm, x, Q, value, stats)
+    except SingularMatrix as exc:
+        raise singular_tangent_error(asm, t, exc.motion, exc.ratio) from None
+
+
+def _tangent_lu(asm, x, Q, value, stats):
     if asm.kernels.constant_stiffness:
         made = "constant_tangent_lu" not in asm.__dict__
         lu = asm.constant_tangent_lu
@@ -56,16 +90,14 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
     x_ref = np.linalg.norm(x, np.inf)
     r_ref = max(norm, abs(value) * np.linalg.norm(asm.force_vector, np.inf))
     for it in range(1, max_iter + 1):
-        try:
-            lu = tangent_lu(asm, x, Q, value, stats)
-        except RuntimeError as exc:  # exactly singular tangent
-            raise SolverError(f"Newton at t={t:.6g}: singular tangent stiffness ({exc}); "
-                              f"residual norm {norm:.3e}", t) from None
+        lu = tangent_lu(asm, x, Q, value, stats, t=t)
         if stats is not None:
             stats.iterations += 1
         dx = lu.solve(-R)
         if not np.all(np.isfinite(dx)):
-            raise SolverError(f"Newton at t={t:.6g}: non-finite update; residual norm {norm:.3e}", t)
+            raise_if_mechanism(asm, x, Q, value, t)
+            raise SolverError(f"Newton at t={t:.6g}: non-finite update; residual norm {norm:.3e}",
+                              t, reason=FailureReason.NON_FINITE)
         # At the round-off floor the residual cannot fall by the Armijo factor, so
         # backtracking would shrink a converged step forever: accept it first.
         if np.linalg.norm(dx, np.inf) <= 1e-13 * max(np.linalg.norm(x, np.inf), x_ref, 1e-300):
@@ -87,11 +119,28 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
         if norm <= 1e-15 * r_ref:
             break
     else:
+        raise_if_mechanism(asm, x0, Q, value, t)
         raise SolverError(f"Newton at t={t:.6g} did not converge in {max_iter} iterations; "
-                          f"residual norm {norm:.3e}", t)
+                          f"residual norm {norm:.3e}", t, reason=FailureReason.NEWTON)
     if stats is not None:
         stats.solves += 1
     return x
+
+
+def raise_if_mechanism(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
+                        t: float) -> None:
+    """After a failed Newton solve: if the tangent where it started is singular to
+    working precision (a mechanism whose pivots are round-off, not exact zeros), say so.
+    ``Q`` may be the arm sums alone (one column), as the fixed-step solvers keep them."""
+    if Q.shape[1] != asm.N:  # only the sum enters the tangent: spread it over the arms
+        Q = np.repeat(Q.sum(axis=1, keepdims=True) / max(asm.N, 1), asm.N, axis=1)
+    with np.errstate(all="ignore"):
+        K = stiffness(asm, x, Q, value)
+        if not np.all(np.isfinite(K.data)):
+            return
+        ratio, motion = weakest_motion(K)
+    if ratio < MECHANISM_RATIO:
+        raise singular_tangent_error(asm, t, motion, ratio, where="Newton failed: ")
 
 
 def linear_response(asm: Assembly, value: float) -> np.ndarray:
@@ -99,7 +148,7 @@ def linear_response(asm: Assembly, value: float) -> np.ndarray:
     Q = np.zeros((asm.n_links, asm.N))
     x0 = np.zeros(asm.n_free)
     R = asm.equilibrium_residual(x0, Q, value)
-    x = tangent_lu(asm, x0, Q, value).solve(-R) if asm.n_free else x0
+    x = tangent_lu(asm, x0, Q, value, t=0.0).solve(-R) if asm.n_free else x0
     return asm.displacements(np.concatenate([x, Q.reshape(-1)]), value)
 
 

@@ -126,7 +126,7 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     h = 1e-6
     Rp = asm.equilibrium_residual(x, Q + h * Qp, value + h * rate)
     Rm = asm.equilibrium_residual(x, Q - h * Qp, value - h * rate)
-    xp = tangent_lu(asm, x, Q, value).solve(-(Rp - Rm) / (2 * h))
+    xp = tangent_lu(asm, x, Q, value, t=t).solve(-(Rp - Rm) / (2 * h))
     return np.concatenate([xp, Qp.reshape(-1)])
 
 
@@ -187,7 +187,7 @@ def _load_curvature(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     dv = 1e-6 * max(abs(value), asm.scene.load.peak, np.finfo(float).tiny)
     dR = (asm.equilibrium_residual(x, Q, value + dv)
           - asm.equilibrium_residual(x, Q, value - dv)) / (2 * dv)
-    xpp = tangent_lu(asm, x, Q, value).solve(-dR * accel)
+    xpp = tangent_lu(asm, x, Q, value, t=t0).solve(-dR * accel)
     return float(np.max(np.abs(xpp) / (rtol * np.abs(x) + atol_x)))
 
 

@@ -18,7 +18,8 @@ import numpy as np
 
 from ..assembly import Assembly
 from ..solution import SolverError
-from .common import tangent_lu
+from ..errors import FailureReason
+from .common import raise_if_mechanism, tangent_lu
 
 __all__ = ["ModifiedNewton", "NewtonCounters"]
 
@@ -56,6 +57,7 @@ class ModifiedNewton:
         self.max_iter = max_iter
         self.affine = asm.kernels.constant_stiffness
         self.lu = None
+        self._verified = False
         self.count = NewtonCounters()
 
     def _q_for_tangent(self, S: np.ndarray) -> np.ndarray:
@@ -70,6 +72,20 @@ class ModifiedNewton:
         except RuntimeError as exc:
             raise SolverError(f"Newton at t={t:.9g}: singular tangent stiffness ({exc})", t) from None
         self.count.factorizations += 1
+
+    def _verify(self, x: np.ndarray, R: np.ndarray, S: np.ndarray, value: float,
+                t: float) -> None:
+        """Once per solve, the first exact step's residual: a tangent singular to working
+        precision (a mechanism in general position, whose pivots are round-off) leaves
+        one of the order of the right side, where an exact solve leaves round-off."""
+        self._verified = True
+        left = self.residual(x, S, value)
+        if np.linalg.norm(left, np.inf) > 1e-6 * np.linalg.norm(R, np.inf):
+            raise_if_mechanism(self.asm, x, S[:, None], value, t)
+            raise SolverError(f"Newton at t={t:.9g}: the linear solve left a residual "
+                              f"{np.linalg.norm(left, np.inf):.3e} (right side "
+                              f"{np.linalg.norm(R, np.inf):.3e}): the tangent is "
+                              "ill-conditioned", t, reason=FailureReason.SINGULAR)
 
     def residual(self, x: np.ndarray, S: np.ndarray, value: float) -> np.ndarray:
         self.count.residual_evals += 1
@@ -100,7 +116,10 @@ class ModifiedNewton:
             self._factor(x, S, value, t)
         if self.affine:  # constant tangent: the Newton step is exact
             self.count.iterations += 1
-            return x + self.lu.solve(-R)
+            x = x + self.lu.solve(-R)
+            if not self._verified and np.any(R):
+                self._verify(x, R, S, value, t)
+            return x
         prev = np.inf
         for _ in range(self.max_iter):
             dx = self.lu.solve(-R)
@@ -123,5 +142,6 @@ class ModifiedNewton:
                 return x
             prev = nd
             R = self.residual(x, S, value)
+        raise_if_mechanism(self.asm, x0, S[:, None], value, t)
         raise SolverError(f"Newton at t={t:.9g} did not converge in {self.max_iter} iterations "
-                          f"(last update {nd:.3e})", t)
+                          f"(last update {nd:.3e})", t, reason=FailureReason.NEWTON)

@@ -32,6 +32,7 @@ import scipy.sparse as sps
 
 from ..assembly import Assembly
 from ..assembly.compiled import schur_expand, schur_reduce
+from .common import tangent_lu
 
 __all__ = ["SchurPreconditioner"]
 
@@ -54,7 +55,9 @@ class SchurPreconditioner:
             ratio = _correction_ratio(asm, parts)
             if ratio is not None:
                 self._keep_link_derivatives(parts)
-                self.lu = asm.constant_tangent_lu
+                # (through tangent_lu: a singular K_xx is a SolverError naming the motion)
+                self.lu = tangent_lu(asm, np.zeros(asm.n_free), np.zeros((asm.n_links, asm.N)),
+                                     0.0)
                 self.factorizations += 1
                 self._fixed_ratio = ratio
 

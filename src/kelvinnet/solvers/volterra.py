@@ -40,16 +40,17 @@ import scipy.sparse.linalg as spla
 
 from ..model.checks import check_choice, check_finite, check_positive
 from ..assembly import Assembly
+from ..assembly.estimate import check_bytes, estimate_solve
 from ..model.kernels import PronyKernel, check_kernel
 from ..model.loads import Piece
 from ..model.scene import Scene
+from ..errors import FailureReason
 from ..solution import Solution, SolverError
-from .common import outputs_per_piece, scene_pieces, tolerance_scales
+from .common import outputs_per_piece, raise_if_mechanism, scene_pieces, tolerance_scales
 
 __all__ = ["solve_volterra", "time_grid", "refine_geometric", "GRIDS"]
 
 GRIDS = ("uniform", "geometric")
-_MAX_HISTORY_BYTES = 4e9  # O(n * links) memory: refuse runs that cannot fit
 
 
 def _piece_times(piece: Piece, dt: float, grid: str, ratio: float) -> np.ndarray:
@@ -170,7 +171,8 @@ class _Equilibrium:
                 lu = self._lu(x, S, value)
             except RuntimeError as exc:  # exactly singular tangent
                 raise SolverError(f"Volterra Newton at t={t:.9g}: singular tangent "
-                                  f"stiffness ({exc}); residual norm {norm:.3e}", t) from None
+                                  f"stiffness ({exc}); residual norm {norm:.3e}", t,
+                                  reason=FailureReason.SINGULAR) from None
             dx = lu.solve(-R)
             if not np.all(np.isfinite(dx)):
                 raise SolverError(f"Volterra Newton at t={t:.9g}: non-finite update; "
@@ -196,6 +198,7 @@ class _Equilibrium:
             x, R, norm = x_new, R_new, norm_new
         else:
             self.stats.iterations += self.max_iter
+            raise_if_mechanism(self.asm, np.asarray(x0, dtype=float), S[:, None], value, t)
             raise SolverError(f"Volterra Newton at t={t:.9g} did not converge in "
                               f"{self.max_iter} iterations; residual norm {norm:.3e}", t)
         self.stats.iterations += it
@@ -279,12 +282,14 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
     wall0 = time.perf_counter()
     pieces = scene_pieces(scene)
     grids = time_grid(pieces, dt, grid, ratio)
-    asm = Assembly(scene)
     n_nodes = 1 + sum(tg.size for tg in grids)  # node 0 is the state at t = 0-
-    if n_nodes * asm.n_links * 8 > _MAX_HISTORY_BYTES:
-        raise ValueError(f"dt={dt:g} needs {n_nodes} steps x {asm.n_links} links of "
-                         f"history (> {_MAX_HISTORY_BYTES / 1e9:g} GB); use a larger dt "
-                         f"or grid='geometric'")
+    # The history (one sigma increment per grid node and link) and the outputs; the
+    # threshold is the machine's available memory (InsufficientMemory, a ValueError).
+    check_bytes(8.0 * n_nodes * scene.net.n_links
+                + estimate_solve(scene, t_eval.size, "volterra").total,
+                f"dt={dt:g} ({n_nodes} steps x {scene.net.n_links} links of history)",
+                "use a larger dt or grid='geometric'")
+    asm = Assembly(scene)
 
     # Which grid nodes feed which output (linear interpolation inside a piece).
     owned = outputs_per_piece(pieces, t_eval)

@@ -114,4 +114,11 @@ def _cached(strain: str, W: sp.Expr, dim: int) -> LinkKernels:
 
 def link_kernels(strain: str, law: ElasticLaw, modulus: float, dim: int) -> LinkKernels:
     """Kernels for ``strain`` x ``law`` at ``modulus`` in ``dim`` dimensions (cached)."""
-    return _cached(strain, law.for_modulus(modulus), dim)
+    try:
+        return _cached(strain, law.for_modulus(modulus), dim)
+    except NotImplementedError as exc:  # sympy's PrintMethodNotImplementedError
+        # The energy's own derivatives print (checked by ElasticLaw); composed with the
+        # strain measure they may still not: say so before any work, not as a traceback.
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"energy {law.name!r} with strain {strain!r}: the link kernels "
+                         f"cannot be printed as numerical code ({first})") from None

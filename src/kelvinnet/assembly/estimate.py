@@ -1,0 +1,160 @@
+"""What a solve will need in memory, estimated from the scene alone, before any work.
+
+A solve holds four kinds of arrays: the assembly's index maps (a few per link), the
+integrator's vectors (IDA's history array and work vectors, GMRES's Krylov basis: a few
+dozen copies of the state), the factorization of the displacement system (or of the
+whole Jacobian on the ``"sparse"`` path), and the outputs (what is kept per output time,
+then the fields: displacement, strain and stress at every output).  None of this needs
+the assembly to be built: the counts come from the network, and the factorization's
+fill from the two orderings the package uses (:mod:`kelvinnet.assembly.factor`): the
+band of the node numbering, or SuperLU's minimum-degree fill, which on the paper's
+lattices grows as ``nnz(K) * 0.9 n^0.22`` (measured for 180 ... 39k unknowns, 1.8 to
+8.3 times ``nnz(K)``; the formula is above every measured point).
+
+:func:`check_memory` compares the estimate with the memory the machine has available
+(``MemAvailable`` in ``/proc/meminfo``, read at each call) and refuses a solve that does
+not fit with :class:`kelvinnet.errors.InsufficientMemory`, naming both.  The estimate
+aims to be an upper bound within a factor of about two; it is a guard against runs that
+cannot fit (the 1000 x 1000 lattice asks for tens of GiB), not a tight prediction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InsufficientMemory
+from ..model.scene import Scene
+
+__all__ = ["MemoryEstimate", "estimate_solve", "available_memory", "check_memory",
+           "check_bytes", "GIB"]
+
+GIB = float(1 << 30)
+#: bytes per entry of a sparse factor (value and row index) and of a CSC matrix
+_SPARSE_ENTRY = 12
+#: state-sized vectors IDA holds: 6 history columns, about 10 work vectors, and for the
+#: Krylov paths a basis of 10 + 2 (with the compiled callbacks' own buffers)
+_IDA_VECTORS = {"sparse": 20, "schur": 40, "embedded": 40}
+#: bytes per link of the assembly's index maps, scatters and kernel temporaries
+_PER_LINK = 400
+_PER_NODE = 120
+_MARGIN = 0.25
+
+
+@dataclass(frozen=True)
+class MemoryEstimate:
+    """Estimated peak bytes of one solve, by part (``parts``: name -> bytes)."""
+
+    parts: dict
+
+    @property
+    def total(self) -> int:
+        return int(sum(self.parts.values()))
+
+    def describe(self) -> str:
+        shown = sorted(self.parts.items(), key=lambda kv: -kv[1])
+        return ", ".join(f"{name} {nbytes / GIB:.3g} GiB" for name, nbytes in shown)
+
+
+def _counts(scene: Scene) -> dict:
+    net = scene.net
+    dim, n_nodes, n_links = net.dim, net.n_nodes, net.n_links
+    constrained = int(net.fixed.sum())
+    if scene.control == "displacement":
+        constrained += int(net.loaded.size)
+    n_free = n_nodes * dim - constrained
+    N = scene.n_arms
+    # K_xx: one dim x dim block per node and two per link (upper bound: fixed dofs drop)
+    nnz_k = dim * dim * (n_nodes + 2 * n_links)
+    span = int(np.max(np.abs(net.links[:, 1] - net.links[:, 0])))
+    kd = dim * span + dim - 1  # half-bandwidth of the node numbering
+    return {"dim": dim, "n_nodes": n_nodes, "n_links": n_links, "n_free": max(n_free, 0),
+            "N": N, "n_y": max(n_free, 0) + n_links * N, "nnz_k": nnz_k, "kd": kd}
+
+
+def _factor_entries(c: dict) -> float:
+    """Entries of one factorization of the displacement system: the band of the node
+    numbering or SuperLU's fill, whichever is smaller (the factorizer picks the band
+    only when it is not much larger than the matrix)."""
+    n = c["n_free"]
+    if n == 0:
+        return 0.0
+    band = n * (c["kd"] + 1.0)
+    superlu = c["nnz_k"] * max(1.0, 0.9 * n**0.22)
+    return min(band, superlu)
+
+
+def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
+                   linsolver: str = "auto") -> MemoryEstimate:
+    """Peak memory of ``solve(scene, method, t_eval of n_t times)``, by part.
+
+    ``linsolver`` (IDA only): ``"auto"`` is estimated as the larger of its two paths
+    for large systems (``"schur"``, ``"embedded"``).
+    Volterra's history (``O(steps x links)``) depends on its grid and is added by
+    :func:`kelvinnet.solvers.volterra.solve_volterra` itself (:func:`check_bytes`).
+    """
+    c = _counts(scene)
+    nf, nl, ny = c["n_free"], c["n_links"], c["n_y"]
+    n_t = int(n_t)
+    parts = {"assembly": _PER_LINK * nl + _PER_NODE * c["n_nodes"]}
+    # fields of the Solution: displacement of every dof, strain and stress of every link
+    fields = 8 * n_t * (c["n_nodes"] * c["dim"] + 2 * nl + 2)
+    factor = _SPARSE_ENTRY * _factor_entries(c)
+    if method == "ida":
+        kept = 8 * n_t * (nf + nl)  # free displacements and arm sums per output
+        # "auto" runs "sparse" only below 64 free displacements, where nothing is large
+        paths = ("schur", "embedded") if linsolver == "auto" else (linsolver,)
+        best = 0.0
+        # factorizations alive at once: Newton's tangent and the solver's, and for links
+        # that are not affine the Schur complement refactorized beside its predecessor
+        factors = 2 if scene.strain == "linear" and scene.energy.name == "quadratic" else 3
+        for path in paths:
+            need = 8 * _IDA_VECTORS[path] * ny + factors * factor
+            if path == "sparse":
+                # the whole Jacobian: pattern, scatter map and the index arrays that build
+                # them (measured about 150 bytes per entry), and SuperLU_MT's fill
+                nnz_j = c["nnz_k"] + nl * c["N"] * (4 * c["dim"] + 1)
+                need += 150 * nnz_j + _SPARSE_ENTRY * _factor_entries(c)
+            best = max(best, need)
+        parts["integrator and factorization"] = best
+        parts["outputs"] = kept + fields
+    else:  # the fixed-step and reduced peers keep the whole state per output
+        parts["integrator and factorization"] = 16 * 8 * ny + 2 * factor
+        parts["outputs"] = 8 * n_t * ny + fields
+    # what the parts leave out (temporaries of the kernels and scatters, allocator
+    # slack): measured peaks on lattices of 30 x 30 ... 100 x 100 were up to 14 % above
+    # the sum of the parts
+    parts["temporaries"] = _MARGIN * sum(parts.values())
+    return MemoryEstimate({k: int(v) for k, v in parts.items()})
+
+
+def available_memory() -> int | None:
+    """Bytes the machine can give a new allocation now (``MemAvailable`` of
+    ``/proc/meminfo``), or ``None`` where that is not known (then nothing is refused)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_bytes(needed: float, what: str, remedy: str) -> None:
+    """Refuse (``InsufficientMemory``) when ``needed`` bytes exceed what is available."""
+    available = available_memory()
+    if available is not None and needed > available:
+        raise InsufficientMemory(
+            f"{what} needs about {needed / GIB:.3g} GiB, more than the {available / GIB:.3g} "
+            f"GiB this machine has available (MemAvailable); {remedy}", needed, available)
+
+
+def check_memory(scene: Scene, n_t: int, method: str = "ida", linsolver: str = "auto") -> None:
+    """Refuse a solve whose estimated peak memory exceeds the machine's available
+    memory, before any work, naming the estimate by part."""
+    est = estimate_solve(scene, n_t, method, linsolver)
+    check_bytes(est.total, f"solving {scene.net!r} with {method} at {n_t} output times "
+                f"({est.describe()})",
+                "use fewer output times (t_eval) or a smaller network")
