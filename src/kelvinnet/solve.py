@@ -6,7 +6,8 @@ from typing import Callable
 
 import numpy as np
 
-from .model.checks import check_finite_array, check_positive
+from .model.checks import check_finite_array, check_positive, check_rtol
+from .assembly.estimate import check_memory
 from .model.scene import Scene
 from .solution import Solution
 
@@ -84,7 +85,8 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
         ``"ida"`` (SUNDIALS IDA on the internal-variable DAE) or ``"volterra"``
         (extended-trapezoid Volterra reference, needs ``dt=``); see ``METHODS``.
     rtol : float
-        Relative tolerance (adaptive methods).
+        Relative tolerance (adaptive methods), in ``[1e-15, 1)``: below, a double
+        cannot hold the digits asked for (:data:`kelvinnet.model.checks.MIN_RTOL`).
     atol : float, optional
         Absolute tolerance; ``None`` scales ``rtol`` by the scene's own magnitudes.
     t_eval : array_like, optional
@@ -102,6 +104,10 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
     ------
     ValueError
         Bad arguments, before any work starts.
+    InsufficientMemory
+        (a ``ValueError`` and a ``MemoryError``) The solve's estimated memory
+        (:mod:`kelvinnet.assembly.estimate`) exceeds what the machine has available,
+        before any work starts; the message names both.
     SolverError
         The integrator failed; the message names the time reached and the cause.
     """
@@ -109,7 +115,7 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
         raise ValueError(f"scene must be a kelvinnet.Scene, got {type(scene).__name__}")
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
-    rtol = check_positive("rtol", rtol)
+    rtol = check_rtol(rtol)
     if atol is not None:
         atol = check_positive("atol", atol)
     t = check_t_eval(scene, t_eval)
@@ -121,6 +127,7 @@ def _ida(scene, t_eval, rtol, atol, linsolver: str = "auto"):
     from .solvers.ida import LINSOLVERS, solve_ida
     if linsolver not in LINSOLVERS:
         raise ValueError(f"unknown linsolver {linsolver!r}; choose one of {list(LINSOLVERS)}")
+    check_memory(scene, t_eval.size, "ida", linsolver)
     return solve_ida(scene, t_eval, rtol, atol, linsolver)
 
 
@@ -136,6 +143,7 @@ def _recursion(scene, t_eval, rtol, atol, dt=None, grid=None, max_wall=None):
     optional ``max_wall=``)."""
     from .solvers.recursion import check_options as check, solve_recursion
     dt, grid, max_wall = check(scene, dt, grid, max_wall)
+    check_memory(scene, t_eval.size, "recursion")
     return solve_recursion(scene, t_eval, dt=dt, grid=grid, max_wall=max_wall)
 
 
@@ -146,6 +154,7 @@ def _reduced(scene, t_eval, rtol, atol, integrator="RK45", max_wall=None):
         raise ValueError(f"unknown integrator {integrator!r}; choose one of {list(INTEGRATORS)}")
     if max_wall is not None:
         max_wall = check_positive("max_wall", max_wall)
+    check_memory(scene, t_eval.size, "reduced")
     return solve_reduced(scene, t_eval, rtol, atol, integrator=integrator, max_wall=max_wall)
 
 

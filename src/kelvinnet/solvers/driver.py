@@ -25,6 +25,7 @@ from ..assembly.memory import output_array
 from ..errors import FailureReason, SolverError
 from ..model.loads import Piece
 from ..solution import Solution, SolveStats
+from .common import scene_pieces
 
 __all__ = ["Span", "Tally", "Method", "Driver", "outputs_per_piece"]
 
@@ -143,7 +144,7 @@ class Driver:
         self.t_eval = t_eval
         self.wall0 = time.perf_counter() if wall0 is None else wall0
         self.max_wall = max_wall
-        self.pieces = self.scene.load.pieces(self.scene.t_end)
+        self.pieces = scene_pieces(self.scene)
         self.spans = [Span.of(p, idx, t_eval)
                       for p, idx in zip(self.pieces, outputs_per_piece(self.pieces, t_eval))]
         n = t_eval.size

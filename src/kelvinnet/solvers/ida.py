@@ -33,7 +33,7 @@ from ..errors import FailureReason, SolverError
 from ..model.loads import Piece
 from ..model.scene import Scene
 from ..solution import Solution
-from .common import tolerance_scales
+from .common import step_budget, tolerance_scales
 from .driver import Driver, Method, Span
 from .newton import NewtonCounts, equilibrium, tangent_lu
 from .schur import SchurPreconditioner
@@ -44,7 +44,9 @@ from .sundials.sksundae import SafeIDA, check_rtol
 __all__ = ["solve_ida"]
 
 _MAX_STALLED = 50  # consecutive step attempts without progress before giving up
-MAX_NUM_STEPS = 50_000  # IDA's limit on steps between two outputs, on both drivers
+#: IDA's step budget per load piece, and per load cycle on a piece with a time scale
+#: (:func:`kelvinnet.solvers.common.step_budget`), on both drivers
+MAX_NUM_STEPS = 50_000
 
 
 class _PieceClock:
@@ -62,6 +64,13 @@ class _Stalled(Exception):
         self.t = t
 
 
+class _StepLimit(Exception):
+    """The piece's step budget ran out at local time ``t``."""
+
+    def __init__(self, t: float, budget: int):
+        self.t, self.budget = t, budget
+
+
 class _StepCounter:
     """Counts IDA's accepted steps from the times at which it evaluates the residual.
 
@@ -77,16 +86,21 @@ class _StepCounter:
         self._last = 0.0
         self._tiny = 0
 
-    def start(self, t0: float) -> None:
+    def start(self, t0: float, budget: int | None = None) -> None:
+        """A new piece from local time ``t0``, allowed ``budget`` accepted steps."""
         self._last = t0
         self._pending = False
         self._tiny = 0
+        self._budget = budget
+        self._limit = np.inf if budget is None else self.accepted + budget
 
     def see(self, t: float) -> None:
         if t == self._last:
             return
         if self._pending and t > self._last:
             self.accepted += 1
+            if self.accepted > self._limit:
+                raise _StepLimit(self._last, self._budget)
         # Steps below the resolution of t: IDA can "succeed" forever near a limit point.
         if abs(t - self._last) <= 8 * np.finfo(float).eps * abs(t):
             self._tiny += 1
@@ -116,22 +130,27 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     h = 1e-6
     Rp = asm.equilibrium_residual(x, Q + h * Qp, value + h * rate)
     Rm = asm.equilibrium_residual(x, Q - h * Qp, value - h * rate)
-    xp = tangent_lu(asm, x, Q, value).solve(-(Rp - Rm) / (2 * h))
+    xp = tangent_lu(asm, x, Q, value, t=t).solve(-(Rp - Rm) / (2 * h))
     return np.concatenate([xp, Qp.reshape(-1)])
 
 
 def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
                 rtol: float, atol: np.ndarray) -> float:
-    """Initial step from the second derivative of ``Q`` at the piece start.
+    """Initial step from the second derivatives of ``Q`` and of the load's response.
 
     IDA's own estimate, ``0.5 / ||y'||``, assumes nothing about curvature; with ``Q``
     starting at zero its weights are pure ``atol`` and it proposes steps near
     ``1e-8 tau`` that then double a dozen times.  The first (order-1) step's local
-    error is about ``h^2/2 ||y''||``, so ``h0 = 0.5 sqrt(2 / ||Q''||)`` in IDA's
+    error is about ``h^2/2 ||y''||``, so ``h0 = 0.5 sqrt(2 / ||y''||)`` in IDA's
     weighted norm (max over components, to be conservative) sits safely inside its
     error test; IDA still controls every step, so this choice costs at most a
     rejected first step.  ``Q'' = (gamma_n sigma_e' - Q_n') / tau_n`` with
-    ``sigma_e'`` along ``(x', value')`` by a central difference.
+    ``sigma_e'`` along ``(x', value')`` by a central difference.  A load that is not
+    affine moves the displacements on its own time scale (a cosine at ``omega = 1e6``
+    bends ``x`` a million times faster than the slowest ``Q``): its part of ``x''``,
+    ``-K^-1 dR_x/dvalue value''``, enters the norm too, and the step is capped at
+    ``sqrt(rtol)`` times that time scale, where a formula whose curvature happens to
+    vanish at the piece start still passes the error test by its third derivative.
     """
     nf = asm.n_free
     x, xp = y0[:nf], yp0[:nf]
@@ -147,9 +166,33 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
     Qpp = (asm.gammas * sigma_rate[:, None] - Qp) / asm.taus
     weights = 1.0 / (rtol * np.abs(Q) + atol[nf:].reshape(Q.shape))
     curvature = float(np.max(np.abs(Qpp) * weights))
+    cap = 0.1 * (piece.stop - piece.start)
+    if np.isfinite(piece.time_scale):
+        cap = min(cap, np.sqrt(rtol) * piece.time_scale)
+        if nf:
+            curvature = max(curvature, _load_curvature(asm, x, Q, piece, rtol, atol[:nf]))
     if not np.isfinite(curvature) or curvature == 0.0:
-        return 0.0  # IDA's own estimate
-    return min(0.5 * np.sqrt(2.0 / curvature), 0.1 * (piece.stop - piece.start))
+        # IDA's own estimate, within the load's time scale when it has one
+        return cap if np.isfinite(piece.time_scale) else 0.0
+    return min(0.5 * np.sqrt(2.0 / curvature), cap)
+
+
+def _load_curvature(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
+                    rtol: float, atol_x: np.ndarray) -> float:
+    """``||x''||`` in IDA's weighted norm for the part of ``x''`` the load's own
+    curvature drives, ``K x'' = -dR_x/dvalue value''`` (``value''`` by a central
+    difference of the rate on the load's time scale, ``dR_x/dvalue`` by one on the
+    value: step sizing needs a few digits, not more)."""
+    t0, d = piece.start, 1e-4 * piece.time_scale
+    accel = (float(piece.rate(t0 + d)) - float(piece.rate(t0 - d))) / (2 * d)
+    if accel == 0.0:
+        return 0.0
+    value = float(piece.value(t0))
+    dv = 1e-6 * max(abs(value), asm.scene.load.peak, np.finfo(float).tiny)
+    dR = (asm.equilibrium_residual(x, Q, value + dv)
+          - asm.equilibrium_residual(x, Q, value - dv)) / (2 * dv)
+    xpp = tangent_lu(asm, x, Q, value, t=t0).solve(-dR * accel)
+    return float(np.max(np.abs(xpp) / (rtol * np.abs(x) + atol_x)))
 
 
 #: Up to this many numbers (outputs x unknowns) in one piece, scikit-sundae's solve()
@@ -205,6 +248,12 @@ def _integrate_piece(solver: SafeIDA, y0: np.ndarray, yp0: np.ndarray,
                 "fell below the resolution of t; the tangent stiffness is probably "
                 "singular there (a limit point or loss of stability)", t_stall,
                 FailureReason.STALL) from None
+        except _StepLimit as exc:
+            t_hit = t0 + exc.t
+            raise SolverError(
+                f"IDA failed at t={t_hit:.9g} (piece {t0:g}..{t1:g}): step budget of "
+                f"{exc.budget} steps for this piece exhausted", t_hit,
+                FailureReason.STEP_LIMIT) from None
         if not r.success:
             t_fail = t0 + float(np.max(r.t, initial=0.0))
             raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
@@ -417,7 +466,7 @@ class _ScikitIDA(Method):
         self.x = np.zeros(asm.n_free)
         self.Q = np.zeros((asm.n_links, asm.N))
 
-    def _make_solver(self, drv: Driver, first_step: float) -> SafeIDA:
+    def _make_solver(self, drv: Driver, first_step: float, budget: int) -> SafeIDA:
         # One solver per piece: scikit-sundae applies first_step only when a solver
         # is set up, and each piece needs its own (construction costs about 1 ms).
         with warnings.catch_warnings():
@@ -426,8 +475,10 @@ class _ScikitIDA(Method):
             warnings.filterwarnings("ignore", message="Custom sparse Jacobian")
             return SafeIDA(  # sksundae.ida.IDA, safe to free and quiet on stdout
                 self.resfn, rtol=self.rtol, atol=self.atol,
-                algebraic_idx=drv.asm.algebraic_idx.tolist(), max_num_steps=MAX_NUM_STEPS,
-                first_step=first_step, **self.options,
+                algebraic_idx=drv.asm.algebraic_idx.tolist(),
+                # IDA counts per output; the counter enforces the piece's budget (IDA's
+                # limit is a backstop above it: the two counts may differ by a step)
+                max_num_steps=2 * budget + 10, first_step=first_step, **self.options,
             )
 
     def advance(self, drv: Driver, span: Span) -> None:
@@ -435,12 +486,15 @@ class _ScikitIDA(Method):
         self.current.piece = span.piece
         self.x, y0, yp0, h0 = _restart(asm, self.x, self.Q, span.piece, self.rtol, self.atol,
                                        self.newton)
-        solver = self._make_solver(drv, h0)
+        drv.keep_state(span.at_start, y0)
+        if span.stop == span.start:  # the closing piece: the right limit at t_end only
+            return
+        budget = step_budget(span.piece, MAX_NUM_STEPS)
+        solver = self._make_solver(drv, h0, budget)
         # Each piece runs on its own clock (t - t0): after a breakpoint at 1e7 s the
         # first steps of a 1e-6 s relaxation time are far below the resolution of t.
-        drv.keep_state(span.at_start, y0)
         times, targets = span.local_times(drv.t_eval)
-        self.counter.start(0.0)
+        self.counter.start(0.0, budget)
         y_end, nfev, njev = _integrate_piece(solver, y0, yp0, times, targets, span.piece,
                                              drv.keep_state)
         self.counter.finish()
@@ -486,7 +540,7 @@ class _Embedded(Method):
 
     def begin(self, drv: Driver) -> None:
         asm = drv.asm
-        self.ida = EmbeddedIDA(asm, self.pre, self.rtol, self.atol, max_num_steps=MAX_NUM_STEPS)
+        self.ida = EmbeddedIDA(asm, self.pre, self.rtol, self.atol)
         self.x = np.zeros(asm.n_free)
         self.Q = np.zeros((asm.n_links, asm.N))
 
@@ -496,14 +550,22 @@ class _Embedded(Method):
         self.x, y0, yp0, h0 = _restart(asm, self.x, self.Q, span.piece, self.rtol, self.atol,
                                        self.newton)
         drv.keep(span.at_start, self.x, asm.arm_sum(self.Q))
+        if t1 == t0:  # the closing piece: the right limit at t_end only
+            return
         times, targets = span.local_times(drv.t_eval)
         load0, slope = span.piece.affine
+        budget = step_budget(span.piece, MAX_NUM_STEPS)
         try:
-            counts = ida.run_piece(y0, yp0, h0, times, load0, slope, drv.X, drv.S, targets)
+            counts = ida.run_piece(y0, yp0, h0, times, load0, slope, drv.X, drv.S, targets,
+                                   max_steps=budget)
         except IDAFailure as exc:
             t_fail = t0 + exc.t_local
+            too_much = exc.flag_name == "IDA_TOO_MUCH_WORK"
             raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
-                              f"{exc.flag_name}", t_fail, failure_reason(exc.flag_name)) from None
+                              f"{exc.flag_name}"
+                              + (f" (step budget of {budget} steps for this piece)"
+                                 if too_much else ""), t_fail,
+                              failure_reason(exc.flag_name)) from None
         except NotPositiveDefinite as exc:
             t_fail = t0 + exc.t_local
             raise _NotPositiveDefinite(

@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from ..assembly import Assembly
+from ..assembly.factor import MECHANISM_RATIO, SingularMatrix, weakest_motion
 from ..errors import FailureReason, SolverError
 
 __all__ = ["NewtonCounts", "damped_newton", "equilibrium", "tangent_lu", "ModifiedNewton"]
@@ -41,10 +42,42 @@ def stiffness(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
     return asm.displacement_matrix(asm.link_jacobian(np.concatenate([x, Q.reshape(-1)]), value))
 
 
+def mechanism_hint(asm: Assembly, motion: np.ndarray, limit: int = 6) -> str:
+    """Which free degrees of freedom carry the motion ``motion`` (one entry per free
+    displacement): the nodes where it is largest, and how many take part."""
+    big = np.flatnonzero(np.abs(motion) >= 0.5 * np.max(np.abs(motion)))
+    big = big[np.argsort(-np.abs(motion[big]), kind="stable")]
+    dofs = asm.free_dofs[big]
+    axes = "xyz"
+    names = [f"node {d // asm.dim}" + (f" {axes[d % asm.dim]}" if asm.dim > 1 else "")
+             for d in dofs[:limit]]
+    more = f" and {dofs.size - limit} more" if dofs.size > limit else ""
+    return (f"the motion it cannot resist moves {dofs.size} free degree(s) of freedom: "
+            f"{', '.join(names)}{more}")
+
+
+def singular_tangent_error(asm: Assembly, t: float, motion: np.ndarray, ratio: float,
+                           where: str = "") -> SolverError:
+    """The :class:`SolverError` for a tangent stiffness singular at ``t``."""
+    return SolverError(
+        f"{where}singular tangent stiffness at t={t:.9g} (|K v| = {ratio:.1e} |K| for its "
+        "weakest motion v): the network is a mechanism there, able to move without "
+        f"straining any link (missing supports or links); {mechanism_hint(asm, motion)}",
+        t, reason=FailureReason.SINGULAR)
+
+
 def tangent_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
-               counts: NewtonCounts | None = None):
+               counts: NewtonCounts | None = None, t: float = 0.0):
     """LU of the tangent stiffness at ``(x, Q)``; for affine links the assembly's one
-    constant factorization (counted once, when it is made)."""
+    constant factorization (counted once, when it is made).  A singular tangent is a
+    :class:`SolverError` (reason ``SINGULAR``) at ``t`` naming the weakest motion."""
+    try:
+        return _tangent_lu(asm, x, Q, value, counts)
+    except SingularMatrix as exc:
+        raise singular_tangent_error(asm, t, exc.motion, exc.ratio) from None
+
+
+def _tangent_lu(asm, x, Q, value, counts):
     if asm.kernels.constant_stiffness:
         made = "constant_tangent_lu" not in asm.__dict__
         lu = asm.constant_tangent_lu
@@ -57,7 +90,8 @@ def tangent_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
 
 def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable, x0: np.ndarray,
                   t: float, *, tol: float, scale: float, r_ref: float, counts: NewtonCounts,
-                  max_iter: int, who: str = "Newton") -> np.ndarray:
+                  max_iter: int, who: str = "Newton",
+                  diagnose: Callable[[np.ndarray], None] | None = None) -> np.ndarray:
     """Solve ``residual(x) = 0`` by Newton with backtracking.
 
     Parameters
@@ -84,6 +118,9 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
     max_iter : int
     who : str
         Names the solver in error messages.
+    diagnose : callable, optional
+        ``x -> None``, called before a non-finite update or non-convergence is raised;
+        it may raise a more telling :class:`SolverError` (a mechanism, say).
 
     Raises
     ------
@@ -103,11 +140,15 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
             break
         try:
             lu = factor(x)
+        except SolverError:  # already says what is singular and where
+            raise
         except RuntimeError as exc:  # exactly singular tangent
             raise SolverError(f"{who} at t={t:.9g}: singular tangent stiffness ({exc}); "
                               f"residual norm {norm:.3e}", t, FailureReason.SINGULAR) from None
         dx = lu.solve(-R)
         if not np.all(np.isfinite(dx)):
+            if diagnose is not None:
+                diagnose(x)
             raise SolverError(f"{who} at t={t:.9g}: non-finite update; residual norm "
                               f"{norm:.3e}", t, FailureReason.NON_FINITE)
         step = float(np.linalg.norm(dx, np.inf))
@@ -135,11 +176,29 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
             break
     else:
         counts.iterations += max_iter
+        if diagnose is not None:
+            diagnose(np.array(x0, dtype=float))
         raise SolverError(f"{who} at t={t:.9g} did not converge in {max_iter} iterations; "
                           f"residual norm {norm:.3e}", t, FailureReason.NEWTON)
     counts.iterations += it
     counts.max_iterations = max(counts.max_iterations, it)
     return x
+
+
+def raise_if_mechanism(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
+                        t: float) -> None:
+    """After a failed Newton solve: if the tangent where it started is singular to
+    working precision (a mechanism whose pivots are round-off, not exact zeros), say so.
+    ``Q`` may be the arm sums alone (one column), as the fixed-step solvers keep them."""
+    if Q.shape[1] != asm.N:  # only the sum enters the tangent: spread it over the arms
+        Q = np.repeat(Q.sum(axis=1, keepdims=True) / max(asm.N, 1), asm.N, axis=1)
+    with np.errstate(all="ignore"):
+        K = stiffness(asm, x, Q, value)
+        if not np.all(np.isfinite(K.data)):
+            return
+        ratio, motion = weakest_motion(K)
+    if ratio < MECHANISM_RATIO:
+        raise singular_tangent_error(asm, t, motion, ratio, where="Newton failed: ")
 
 
 def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: float,
@@ -153,9 +212,10 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
         return asm.equilibrium_residual(x, Q, value)
 
     r_ref = abs(value) * float(np.linalg.norm(asm.force_vector, np.inf))
-    return damped_newton(residual, lambda x: tangent_lu(asm, x, Q, value, counts), x0, t,
+    return damped_newton(residual, lambda x: tangent_lu(asm, x, Q, value, counts, t=t), x0, t,
                          tol=1e-13, scale=max(float(np.linalg.norm(x0, np.inf)), 1e-300),
-                         r_ref=r_ref, counts=counts, max_iter=max_iter)
+                         r_ref=r_ref, counts=counts, max_iter=max_iter,
+                         diagnose=lambda x: raise_if_mechanism(asm, x, Q, value, t))
 
 
 class ModifiedNewton:
@@ -185,6 +245,7 @@ class ModifiedNewton:
         self.max_iter = max_iter
         self.affine = asm.kernels.constant_stiffness
         self.lu = None
+        self._verified = False
         self.count = NewtonCounts()
 
     def _q_for_tangent(self, S: np.ndarray) -> np.ndarray:
@@ -200,6 +261,20 @@ class ModifiedNewton:
             raise SolverError(f"Newton at t={t:.9g}: singular tangent stiffness ({exc})", t,
                               FailureReason.SINGULAR) from None
         self.count.factorizations += 1
+
+    def _verify(self, x: np.ndarray, R: np.ndarray, S: np.ndarray, value: float,
+                t: float) -> None:
+        """Once per solve, the first exact step's residual: a tangent singular to working
+        precision (a mechanism in general position, whose pivots are round-off) leaves
+        one of the order of the right side, where an exact solve leaves round-off."""
+        self._verified = True
+        left = self.residual(x, S, value)
+        if np.linalg.norm(left, np.inf) > 1e-6 * np.linalg.norm(R, np.inf):
+            raise_if_mechanism(self.asm, x, S[:, None], value, t)
+            raise SolverError(f"Newton at t={t:.9g}: the linear solve left a residual "
+                              f"{np.linalg.norm(left, np.inf):.3e} (right side "
+                              f"{np.linalg.norm(R, np.inf):.3e}): the tangent is "
+                              "ill-conditioned", t, reason=FailureReason.SINGULAR)
 
     def residual(self, x: np.ndarray, S: np.ndarray, value: float) -> np.ndarray:
         self.count.residual_evals += 1
@@ -230,7 +305,10 @@ class ModifiedNewton:
             self._factor(x, S, value, t)
         if self.affine:  # constant tangent: the Newton step is exact
             self.count.iterations += 1
-            return x + self.lu.solve(-R)
+            x = x + self.lu.solve(-R)
+            if not self._verified and np.any(R):
+                self._verify(x, R, S, value, t)
+            return x
         prev = np.inf
         for _ in range(self.max_iter):
             dx = self.lu.solve(-R)
@@ -254,5 +332,6 @@ class ModifiedNewton:
                 return x
             prev = nd
             R = self.residual(x, S, value)
+        raise_if_mechanism(self.asm, x0, S[:, None], value, t)
         raise SolverError(f"Newton at t={t:.9g} did not converge in {self.max_iter} iterations "
                           f"(last update {nd:.3e})", t, FailureReason.NEWTON)

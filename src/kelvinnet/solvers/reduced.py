@@ -184,6 +184,8 @@ class _Reduced(Method):
         pending = list(span.index)
         while pending and t_eval[pending[0]] <= t0:
             self._record(drv, pending.pop(0), 0.0, self.q)
+        if span.stop == t0:  # the closing piece: the right limit at t_end only
+            return
         extra = {"jac": ode.jacobian} if self.integrator in _IMPLICIT else {}
         solver = self.cls(ode.rhs, 0.0, self.q, span.stop - t0, rtol=self.rtol, atol=self.atol,
                           **extra)

@@ -38,6 +38,7 @@ import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
 from ..assembly import Assembly
+from ..assembly.estimate import check_bytes, estimate_solve
 from ..errors import FailureReason, SolverError
 from ..model.checks import check_choice, check_finite, check_positive
 from ..model.kernels import PronyKernel, check_kernel
@@ -46,17 +47,17 @@ from ..model.scene import Scene
 from ..solution import Solution
 from .common import tolerance_scales
 from .driver import Driver, Method, Span
-from .newton import NewtonCounts, damped_newton
+from .common import scene_pieces
+from .newton import NewtonCounts, damped_newton, raise_if_mechanism
 
 __all__ = ["solve_volterra", "time_grid", "refine_geometric", "GRIDS"]
 
 GRIDS = ("uniform", "geometric")
-_MAX_HISTORY_BYTES = 4e9  # O(n * links) memory: refuse runs that cannot fit
-
-
 def _piece_times(piece: Piece, dt: float, grid: str, ratio: float) -> np.ndarray:
     """Grid times of one piece, from its start to its stop inclusive."""
     length = piece.stop - piece.start
+    if length == 0.0:  # the closing piece at t_end: its zero-width jump panel only
+        return np.array([piece.start])
     if grid == "uniform":
         m = max(1, int(np.ceil(length / dt - 1e-9)))
         return np.linspace(piece.start, piece.stop, m + 1)
@@ -153,7 +154,9 @@ class _Equilibrium:
         return damped_newton(lambda x: self.residual(x, S, value, inv_a),
                              lambda x: self._lu(x, S, value), x0, t, tol=self.tol, scale=scale,
                              r_ref=r_ref, counts=self.stats, max_iter=self.max_iter,
-                             who="Volterra Newton")
+                             who="Volterra Newton",
+                             diagnose=lambda x: raise_if_mechanism(self.asm, x, S[:, None],
+                                                                   value, t))
 
 
 def check_options(scene: Scene, dt, kernel, grid: str, ratio, newton_tol, max_newton):
@@ -232,14 +235,16 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
     dt, g, grid, ratio, newton_tol, max_newton = check_options(
         scene, dt, kernel, grid, ratio, newton_tol, max_newton)
     wall0 = time.perf_counter()
-    pieces = scene.load.pieces(scene.t_end)
+    pieces = scene_pieces(scene)
     grids = time_grid(pieces, dt, grid, ratio)
-    asm = Assembly(scene)
     n_nodes = 1 + sum(tg.size for tg in grids)  # node 0 is the state at t = 0-
-    if n_nodes * asm.n_links * 8 > _MAX_HISTORY_BYTES:
-        raise ValueError(f"dt={dt:g} needs {n_nodes} steps x {asm.n_links} links of "
-                         f"history (> {_MAX_HISTORY_BYTES / 1e9:g} GB); use a larger dt "
-                         f"or grid='geometric'")
+    # The history (one sigma increment per grid node and link) and the outputs; the
+    # threshold is the machine's available memory (InsufficientMemory, a ValueError).
+    check_bytes(8.0 * n_nodes * scene.net.n_links
+                + estimate_solve(scene, t_eval.size, "volterra").total,
+                f"dt={dt:g} ({n_nodes} steps x {scene.net.n_links} links of history)",
+                "use a larger dt or grid='geometric'")
+    asm = Assembly(scene)
     method = _Volterra(asm, g, grids, _Equilibrium(asm, newton_tol, max_newton),
                        dict(grid=grid, dt=dt, ratio=ratio))
     return Driver(asm, t_eval, wall0).run(method)
@@ -278,9 +283,11 @@ class _Volterra(Method):
         base = 1
         for tg, span in zip(self.grids, drv.spans):
             idx = span.index
-            k = np.clip(np.searchsorted(tg, t_eval[idx], side="right") - 1, 0, tg.size - 2)
+            k = np.clip(np.searchsorted(tg, t_eval[idx], side="right") - 1, 0,
+                        max(tg.size - 2, 0))
             lo[idx] = base + k
-            theta[idx] = (t_eval[idx] - tg[k]) / (tg[k + 1] - tg[k])
+            if tg.size > 1:  # (a closing piece's one node is its own output)
+                theta[idx] = (t_eval[idx] - tg[k]) / (tg[k + 1] - tg[k])
             base += tg.size
         theta[np.isclose(theta, 0.0, rtol=0, atol=1e-12)] = 0.0
         self.needed = set(lo.tolist()) | set((lo[theta > 0] + 1).tolist())

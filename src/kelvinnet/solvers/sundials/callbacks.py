@@ -324,20 +324,21 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret, state):
     into ``yout`` and kept in rows ``targets[i]`` of ``X`` and ``S``.  (Normal mode,
     one IDASolve per output, also interpolates ``y'``: on the 100 x 100 lattice, with
     401 outputs against 135 steps, half of SUNDIALS' vector work.)  Returns 0 at the
-    stop time, IDA's flag on failure (like normal mode, ``IDA_TOO_MUCH_WORK`` after
-    ``P[_MAXSTEPS]`` steps without reaching the next output), or :data:`PAUSED` once
-    ``P[_SLICE_NS]`` nanoseconds have passed: ``state`` (next output, steps since the
-    last one) lets the next call carry on exactly where this one stopped, and the
+    stop time, IDA's flag on failure (``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]`` steps
+    in the piece: unlike normal mode's limit, which counts from the last output, this
+    one does not depend on where the outputs are), or :data:`PAUSED` once
+    ``P[_SLICE_NS]`` nanoseconds have passed: ``state`` (next output, steps taken in the
+    piece) lets the next call carry on exactly where this one stopped, and the
     return lets Python handle a signal (Ctrl-C) in between."""
     nf, N = P[_NF], P[_N]
     ny = nf + P[_NL] * N
     tstop = times[-1]
-    i, since_output = state[0], state[1]
+    i, taken = state[0], state[1]
     deadline = _now_ns(P) + P[_SLICE_NS]
     while True:
-        if since_output >= P[_MAXSTEPS]:
+        if taken >= P[_MAXSTEPS]:
             return IDA_TOO_MUCH_WORK
-        since_output += 1
+        taken += 1
         flag = _call_idasolve(P[_FN_SOLVE], _voidptr(mem), tstop,
                               _voidptr(tret.ctypes.data), _voidptr(yy), _voidptr(yp),
                               IDA_ONE_STEP)
@@ -351,11 +352,10 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret, state):
                 return got
             keep_output(_vec(P, yout, ny), nf, N, X[targets[i]], S[targets[i]])
             i += 1
-            since_output = 0
         if flag == IDA_TSTOP_RETURN:
             return 0
         if _now_ns(P) >= deadline:
-            state[0], state[1] = i, since_output
+            state[0], state[1] = i, taken
             return PAUSED
 
 
