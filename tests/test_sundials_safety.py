@@ -20,9 +20,11 @@ def _run(code: str, timeout: float = 600):
 
 
 def test_twenty_failing_solves_on_every_linear_solver_then_a_normal_one():
-    """rtol 1e-20 (refused up front), and a tolerance IDA accepts but fails on at
-    t = 0 before any factorization (the case that freed garbage pointers): each a
-    clear error, never a crash, and the normal solve after them succeeds."""
+    """rtol 1e-20 (refused up front), and the tightest tolerance accepted up front
+    (rtol 1e-15, atol 1e-300), on which IDA fails at t = 0: each a clear error, never a
+    crash, and the normal solve after them succeeds.  (The failure before any
+    factorization, which freed garbage pointers, is now unreachable through kn.solve;
+    the next test drives it through scikit-sundae directly.)"""
     r = _run(f"""
         import json, sys
         import kelvinnet as kn
@@ -31,7 +33,7 @@ def test_twenty_failing_solves_on_every_linear_solver_then_a_normal_one():
         outcomes = []
         for linsolver in {list(LINSOLVERS)!r}:
             for k in range(20):
-                rtol, atol = (1e-20, None) if k % 2 == 0 else (2.3e-16, 1e-300)
+                rtol, atol = (1e-20, None) if k % 2 == 0 else (1e-15, 1e-300)
                 try:
                     kn.solve(scene, rtol=rtol, atol=atol, linsolver=linsolver)
                     outcomes.append("result")
@@ -84,7 +86,7 @@ def test_an_unfactorized_superlu_solver_is_never_freed():
 def test_sundials_failure_text_reaches_the_error_not_stdout(capsys, linsolver):
     scene = kn.Scene(kn.device(), kn.Prony.paper(), kn.Cosine(1e-3, 0.1), t_end=100.0)
     with pytest.raises(kn.SolverError, match=r"IDA failed at t=0.*SUNDIALS: \[IDAHandleFailure"):
-        kn.solve(scene, rtol=2.3e-16, atol=1e-300, linsolver=linsolver)
+        kn.solve(scene, rtol=1e-15, atol=1e-300, linsolver=linsolver)
     assert capsys.readouterr().out == ""
 
 

@@ -7,7 +7,6 @@ from typing import Callable
 import numpy as np
 
 from .model.checks import check_finite_array, check_positive, check_rtol
-from .assembly.estimate import check_memory
 from .model.scene import Scene
 from .solution import Solution
 
@@ -127,6 +126,7 @@ def _ida(scene, t_eval, rtol, atol, linsolver: str = "auto"):
     from .solvers.ida import LINSOLVERS, solve_ida
     if linsolver not in LINSOLVERS:
         raise ValueError(f"unknown linsolver {linsolver!r}; choose one of {list(LINSOLVERS)}")
+    from .assembly.estimate import check_memory
     check_memory(scene, t_eval.size, "ida", linsolver)
     return solve_ida(scene, t_eval, rtol, atol, linsolver)
 
@@ -143,6 +143,7 @@ def _recursion(scene, t_eval, rtol, atol, dt=None, grid=None, max_wall=None):
     optional ``max_wall=``)."""
     from .solvers.recursion import check_options as check, solve_recursion
     dt, grid, max_wall = check(scene, dt, grid, max_wall)
+    from .assembly.estimate import check_memory
     check_memory(scene, t_eval.size, "recursion")
     return solve_recursion(scene, t_eval, dt=dt, grid=grid, max_wall=max_wall)
 
@@ -154,6 +155,7 @@ def _reduced(scene, t_eval, rtol, atol, integrator="RK45", max_wall=None):
         raise ValueError(f"unknown integrator {integrator!r}; choose one of {list(INTEGRATORS)}")
     if max_wall is not None:
         max_wall = check_positive("max_wall", max_wall)
+    from .assembly.estimate import check_memory
     check_memory(scene, t_eval.size, "reduced")
     return solve_reduced(scene, t_eval, rtol, atol, integrator=integrator, max_wall=max_wall)
 

@@ -5,8 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sps
-from scipy.sparse.csgraph import connected_components
 
 from .checks import check_finite_array
 
@@ -102,6 +100,9 @@ class Network:
         """Nodes with no path through links to a node in ``constrained`` (a boolean
         mask over nodes): the parts of the network that could move as a rigid body."""
         n = self.n_nodes
+        import scipy.sparse as sps  # here, not at import: scipy.sparse costs 0.2 s
+        from scipy.sparse.csgraph import connected_components
+
         graph = sps.coo_matrix((np.ones(self.n_links, dtype=np.int8),
                                 (self.links[:, 0], self.links[:, 1])), shape=(n, n))
         _, label = connected_components(graph, directed=False)
