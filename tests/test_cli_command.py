@@ -312,3 +312,17 @@ def test_without_matplotlib_run_writes_data_and_says_so(tmp_path):
     r = run("paper", "--size", "3", "--quick", "--out", tmp_path / "p", cwd=tmp_path, env=env)
     refused(r, "needs matplotlib", "kelvinnet[plot]")
     assert not (tmp_path / "p").exists()
+
+
+def test_an_oversized_lattice_is_refused_before_it_is_built(tmp_path):
+    """Issue 15 item 5 from the command line: --size 5000 (25 million nodes, tens of
+    seconds to build) is refused from its size alone, naming the estimate and the
+    machine's available memory; the lattice pre-check's own wording shows it never
+    reached the network builder or the solve's estimate."""
+    r = run("run", "creep", "--size", "5000", "--out", tmp_path / "o", cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    errors = [line for line in r.stderr.splitlines() if "error" in line]
+    assert len(errors) == 1, r.stderr
+    assert "a 5000 x 5000 lattice needs about" in errors[0] and "GiB" in errors[0]
+    assert "available" in errors[0]
+    assert not (tmp_path / "o").exists()

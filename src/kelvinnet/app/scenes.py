@@ -262,6 +262,15 @@ def paper_spectrum(reading: str = "3^n") -> Prony:
     return Prony.paper(reading)
 
 
+def _lattice(nx: int, ny: int) -> Network:
+    """``lattice(nx, ny)``, refused before it is built when even its smallest solve
+    cannot fit in the machine's available memory (InsufficientMemory, a ValueError)."""
+    from ..assembly.estimate import check_bytes, lattice_lower_bound
+    check_bytes(lattice_lower_bound(nx, ny), f"a {nx} x {ny} lattice",
+                "use a smaller lattice (--size or nx, ny)")
+    return lattice(nx, ny)
+
+
 def build_network(spec: dict[str, Any] | tuple) -> Network:
     """A network from a picklable description: ``("device",)``, ``("chain", n)`` or
     ``("lattice", nx, ny)``."""
@@ -271,7 +280,7 @@ def build_network(spec: dict[str, Any] | tuple) -> Network:
     if kind == "chain":
         return chain(*args)
     if kind == "lattice":
-        return lattice(*args)
+        return _lattice(*args)
     raise ValueError(f"unknown network type {kind!r}; choose device, chain or lattice")
 
 
@@ -414,7 +423,7 @@ def run_creep(p: Params, t_on: float = 0.0, t_off: float = 40.0, t_end: float = 
         return _run_relaxation(p, t_on, t_off, t_end, n_out)
     spec = p.spectrum()
     strain = p.strain or "linear"
-    net = lattice(p.size, p.size)
+    net = _lattice(p.size, p.size)
     c = static_compliance(net, spec.modulus)
     amp = p.amplitude if p.amplitude is not None else PAPER_CREEP_JUMP / c
     scene = Scene(net, spec, OnOff(amp, t_on, t_off), strain=strain, energy=p.energy,
@@ -470,7 +479,7 @@ def _run_relaxation(p: Params, t_on: float, t_off: float, t_end: float,
                     n_out: int | None) -> SceneResult:
     spec = p.spectrum()
     strain = p.strain or "linear"
-    net = lattice(p.size, p.size)
+    net = _lattice(p.size, p.size)
     k = static_stiffness(net, spec.modulus)
     amp = p.amplitude if p.amplitude is not None else PAPER_CREEP_JUMP
     scene = Scene(net, spec, OnOff(amp, t_on, t_off), strain=strain, energy=p.energy,
@@ -513,7 +522,7 @@ def _run_relaxation(p: Params, t_on: float, t_off: float, t_end: float,
 def _hysteresis_solution(p: Params):
     spec = p.spectrum()
     strain = p.strain or "green"
-    net = lattice(p.size, p.size)
+    net = _lattice(p.size, p.size)
     load = PulseTriangle(PAPER_SLOPE, float(p.period))
     t_end = p.cycles * float(p.period)
     per_cycle = 160 if p.quick else 400  # even: every kink (half periods) is an output time
@@ -841,7 +850,7 @@ def _network(path: Path, net_t: dict) -> Network:
     if kind == "chain":
         return chain(net_t["n"])
     if kind == "lattice":
-        return lattice(net_t["nx"], net_t["ny"])
+        return _lattice(net_t["nx"], net_t["ny"])
     kwargs = {k: _selector(path, f"network.{k}", net_t[k]) for k in ("fixed", "loaded")}
     if "direction" in net_t:
         kwargs["direction"] = np.asarray(net_t["direction"], dtype=float)

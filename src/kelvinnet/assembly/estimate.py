@@ -28,7 +28,7 @@ from ..errors import InsufficientMemory
 from ..model.scene import Scene
 
 __all__ = ["MemoryEstimate", "estimate_solve", "available_memory", "check_memory",
-           "check_bytes", "GIB"]
+           "check_bytes", "lattice_lower_bound", "GIB"]
 
 GIB = float(1 << 30)
 #: bytes per entry of a sparse factor (value and row index) and of a CSC matrix
@@ -158,3 +158,17 @@ def check_memory(scene: Scene, n_t: int, method: str = "ida", linsolver: str = "
     check_bytes(est.total, f"solving {scene.net!r} with {method} at {n_t} output times "
                 f"({est.describe()})",
                 "use fewer output times (t_eval) or a smaller network")
+
+
+def lattice_lower_bound(nx: int, ny: int) -> int:
+    """Bytes that any IDA solve of ``lattice(nx, ny)`` needs at least, from its size
+    alone: the network's own arrays and one factorization of its displacement system
+    (no internal variables, no outputs).  Lets a caller refuse an oversized lattice
+    before building it (building 25 million nodes takes tens of seconds)."""
+    nx, ny = int(nx), int(ny)
+    n_nodes = nx * ny
+    n_links = max(0, 3 * nx * ny - 2 * nx - 2 * ny + 1)
+    n_free = 2 * (n_nodes - nx)  # the bottom row is clamped
+    c = {"dim": 2, "n_nodes": n_nodes, "n_links": n_links, "n_free": n_free, "N": 0,
+         "n_y": n_free, "nnz_k": 4 * (n_nodes + 2 * n_links), "kd": 2 * (nx + 1) + 1}
+    return int(_PER_LINK * n_links + _PER_NODE * n_nodes + _SPARSE_ENTRY * _factor_entries(c))
