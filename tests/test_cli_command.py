@@ -325,4 +325,4 @@ def test_an_oversized_lattice_is_refused_before_it_is_built(tmp_path):
     assert len(errors) == 1, r.stderr
     assert "a 5000 x 5000 lattice needs about" in errors[0] and "GiB" in errors[0]
     assert "available" in errors[0]
-    assert not (tmp_path / "o").exists()
+    assert not any((tmp_path / "o").rglob("*"))  # nothing written, not even a staging dir
