@@ -88,7 +88,7 @@ def test_creep_under_displacement_control_is_a_relaxation_test(tmp_path):
     s = json.loads(r.stdout)
     assert s["options"]["control"] == {"value": "displacement", "from": "command line"}
     names = (tmp_path / "o" / "creep.csv").read_text().splitlines()[0].split(",")
-    assert names[:3] == ["t_s", "prescribed_displacement", "total_reaction"]
+    assert names[:3] == ["t", "load", "response"]
     t, u, R = np.loadtxt(tmp_path / "o" / "creep.csv", delimiter=",", skiprows=1,
                          usecols=(0, 1, 2)).T
     # A linear network with one spectrum relaxes as g = G / K~: R(t) / R(0) is

@@ -164,3 +164,30 @@ def test_a_dotted_base_name_keeps_its_dots(sol, tmp_path):
     npz, csv = sol.save(tmp_path / "run.v2")
     assert (npz.name, csv.name) == ("run.v2.npz", "run.v2.csv")
     assert (tmp_path / "run.v2.columns.csv").is_file()
+
+
+def test_every_csv_the_command_line_writes_reads_with_pandas_and_is_documented(tmp_path):
+    """kelvinnet paper and run write tables that pandas reads with no options, under the
+    same column names as Solution.save, each beside a .columns.csv giving every column's
+    meaning and unit."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    pd = pytest.importorskip("pandas")
+    cli = Path(sys.executable).with_name("kelvinnet")
+    out = tmp_path / "paper"
+    r = subprocess.run([str(cli), "paper", "--size", "4", "--quick", "--out", str(out)],
+                       capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert r.returncode == 0, r.stderr
+    tables = [p for p in out.rglob("*.csv") if not p.name.endswith(".columns.csv")]
+    assert {p.stem for p in tables} >= {"creep", "moduli_device", "hysteresis", "strainmap"}
+    for p in tables:
+        frame = pd.read_csv(p)
+        assert len(frame) > 0 and all(frame[c].dtype.kind in "fi" for c in frame.columns), p
+        doc = pd.read_csv(p.with_name(p.stem + ".columns.csv"))
+        assert list(doc["column"]) == list(frame.columns), p
+        assert set(doc["file"]) == {p.name}
+        assert doc["meaning"].str.len().min() > 0 and doc["unit"].str.len().min() > 0
+    creep = pd.read_csv(out / "creep.csv")
+    assert list(creep.columns[:3]) == ["t", "load", "response"]  # as Solution.save names them

@@ -51,9 +51,39 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "stress": ("link stress s = sigma_e(e) - sum_n Q_n", "[modulus]"),
     "fixed": ("number of clamped axes of the node", "1"),
     "loaded": ("1 if the node is loaded, else 0", "1"),
+    # the command line's tables (kelvinnet run / paper)
+    "exact": ("exact response at t (same meaning as response)", "{response}"),
+    "omega": ("angular frequency of the cosine load", "1/[time]"),
+    "f": ("frequency of the cosine load, omega / (2 pi)", "1/[time]"),
+    "E_storage_exact": ("storage modulus E'(omega) of one device, exact", "[modulus]"),
+    "E_loss_exact": ("loss modulus E''(omega) of one device, exact", "[modulus]"),
+    "E_storage_run": ("storage part of load amplitude / response amplitude, from the "
+                      "time-domain run (device: E'; lattice: E' / (K~ c))", "{ratio}"),
+    "E_loss_run": ("loss part of load amplitude / response amplitude, from the "
+                   "time-domain run (device: E''; lattice: E'' / (K~ c))", "{ratio}"),
+    "E_storage_scaled": ("lattice storage ratio times K~ c (c the static compliance): "
+                         "the device's E'", "[modulus]"),
+    "E_loss_scaled": ("lattice loss ratio times K~ c: the device's E''", "[modulus]"),
+    "rel_err_storage": ("relative error of E_storage_run against E_storage_exact", "1"),
+    "rel_err_loss": ("relative error of E_loss_run against E_loss_exact", "1"),
+    "tan_delta_run": ("loss tangent E_loss_run / E_storage_run", "1"),
+    "tan_delta_device": ("loss tangent E'' / E' of one device, exact", "1"),
+    "rel_err_tan_delta": ("relative error of tan_delta_run against tan_delta_device", "1"),
+    "fit_residual": ("relative residual of the harmonic (plus transient) fit", "1"),
+    "steps": ("IDA steps of the run", "1"),
+    "cycle": ("load cycle (1-based)", "1"),
+    "work_per_cycle": ("work of the loaded nodes' forces over the cycle", "[modulus]"),
+    "loop_area": ("area of the (response, load) loop times the number of loaded nodes",
+                  "[modulus]"),
+    "rel_diff": ("|loop_area / work_per_cycle - 1|", "1"),
+    "drift": ("change of the response over the cycle", "[length]"),
+    **{f"{c}{end}": (f"deformed position of the link's node {end}, {c} component",
+                     "[length]") for c in AXES for end in "ab"},
 }
-_BY_CONTROL = {"force": {"load": "[force]", "response": "[length]"},
-               "displacement": {"load": "[length]", "response": "[force]"}}
+_BY_CONTROL = {"force": {"load": "[force]", "response": "[length]",
+                         "ratio": "[force]/[length]"},
+               "displacement": {"load": "[length]", "response": "[force]",
+                                "ratio": "[force]/[length]"}}
 
 
 def unit(name: str, control: str = "", units: dict[str, str] | None = None) -> str:
@@ -67,6 +97,18 @@ def unit(name: str, control: str = "", units: dict[str, str] | None = None) -> s
             raise ValueError(f"units keys must be 'time', 'length', 'modulus', got {base!r}")
         u = u.replace(f"[{base}]", str(text))
     return u
+
+
+def column_rows(file: str, columns: list[str], control: str = "",
+                units: dict[str, str] | None = None) -> list[tuple[str, str, str, str]]:
+    """``(file, column, meaning, unit)`` for every column of a table the package writes:
+    the rows of its ``.columns.csv``."""
+    return [(file, c, COLUMNS[c][0], unit(c, control, units)) for c in columns]
+
+
+def write_column_table(path: Path, rows: list[tuple[str, str, str, str]]) -> None:
+    """Write a ``.columns.csv`` (``file, column, meaning, unit``) at ``path``."""
+    _write_column_table(rows)(Path(path))
 
 
 # -- all-or-nothing writes -----------------------------------------------------------

@@ -328,11 +328,18 @@ def _writing(outdir: Path, name: str):
 
 def _write_tables(res: SceneResult, d: Path, outdir: Path) -> list[str]:
     names = []
+    from ..export import column_rows, write_column_table
+
+    sol = res.data.get("solution")
+    control = res.data.get("control") or (sol.control if sol is not None else "")
     for name, (cols, data) in res.tables.items():
         with _writing(outdir, f"{name}.csv"):
             np.savetxt(d / f"{name}.csv", data, delimiter=",", header=",".join(cols),
                        comments="", fmt="%.17g")
-        names.append(f"{name}.csv")
+            # the same column names as Solution.save, each with its meaning and unit
+            write_column_table(d / f"{name}.columns.csv",
+                               column_rows(f"{name}.csv", list(cols), control))
+        names += [f"{name}.csv", f"{name}.columns.csv"]
     return names
 
 

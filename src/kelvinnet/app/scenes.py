@@ -363,12 +363,12 @@ def run_moduli(p: Params, workers: int | None = 2, client=None, progress: bool =
                                         lEpp * c * spec.modulus / spec.loss(lat_w)]) - 1)
     res = SceneResult("moduli")
     res.tables["moduli_device"] = (
-        ["omega_rad_s", "f_hz", "E_storage_exact", "E_loss_exact", "E_storage_run",
+        ["omega", "f", "E_storage_exact", "E_loss_exact", "E_storage_run",
          "E_loss_run", "rel_err_storage", "rel_err_loss", "fit_residual", "steps"],
         np.column_stack([omegas, omegas / (2 * math.pi), Ep, Epp, dEp, dEpp, err_p, err_pp,
                          [r.fit_residual for r in dev], [r.steps for r in dev]]))
     res.tables["moduli_lattice"] = (
-        ["omega_rad_s", "E_storage_run", "E_loss_run", "tan_delta_run", "tan_delta_device",
+        ["omega", "E_storage_run", "E_loss_run", "tan_delta_run", "tan_delta_device",
          "rel_err_tan_delta", "E_storage_scaled", "E_loss_scaled", "steps"],
         np.column_stack([lat_w, lEp, lEpp, lEpp / lEp, tan_dev, tan_err,
                          lEp * c * spec.modulus, lEpp * c * spec.modulus,
@@ -433,7 +433,7 @@ def run_creep(p: Params, t_on: float = 0.0, t_off: float = 40.0, t_end: float = 
     sol = solve(scene, t_eval=t, **p.solver().solve_kwargs(1e-8))
     res = SceneResult("creep")
     cols = [t, sol.load, sol.response]
-    names = ["t_s", "force_per_node", "mean_top_displacement"]
+    names = ["t", "load", "response"]
     exactable = strain == "linear" and scene.energy.name == "quadratic"
     if exactable:
         # Linear network with one shared spectrum: u = c K~ (J * dF) (see analysis).
@@ -488,7 +488,7 @@ def _run_relaxation(p: Params, t_on: float, t_off: float, t_end: float,
     sol = solve(scene, t_eval=t, **p.solver().solve_kwargs(1e-8))
     res = SceneResult("creep")
     cols = [t, sol.load, sol.response]
-    names = ["t_s", "prescribed_displacement", "total_reaction"]
+    names = ["t", "load", "response"]
     if strain == "linear" and scene.energy.name == "quadratic":
         # Linear network, one shared spectrum: R = u k [g(t - t_on) - g(t - t_off)].
         g = lambda s: spec.relaxation(s) / spec.modulus  # noqa: E731
@@ -556,10 +556,10 @@ def _hysteresis_numbers(res: SceneResult, scene: Scene, sol, p: Params) -> None:
     energy, area = np.array(energy), np.array(area)
     spec = scene.spec
     omega = 2 * math.pi / period
-    res.tables["hysteresis"] = (["t_s", "force_per_node", "mean_top_displacement"],
+    res.tables["hysteresis"] = (["t", "load", "response"],
                                 np.column_stack([sol.t, sol.load, sol.response]))
     res.tables["hysteresis_cycles"] = (
-        ["cycle", "work_per_cycle", "loop_area", "rel_diff", "drift_of_mean_top_displacement"],
+        ["cycle", "work_per_cycle", "loop_area", "rel_diff", "drift"],
         np.column_stack([np.arange(1, p.cycles + 1), energy, area, np.abs(area / energy - 1),
                          drift]))
     res.numbers.update({
@@ -597,7 +597,7 @@ def run_strainmap(p: Params) -> SceneResult:
     X = net.positions
     U = sol.displacement[k]
     res.tables["strainmap"] = (
-        ["link", "node_a", "node_b", "xa", "ya", "xb", "yb", "strain", "stress"],
+        ["link", "a", "b", "xa", "ya", "xb", "yb", "strain", "stress"],
         np.column_stack([np.arange(net.n_links), net.links, (X + U)[net.links[:, 0]],
                          (X + U)[net.links[:, 1]], sol.strain[k], sol.stress[k]]))
     res.numbers.update({
@@ -1038,8 +1038,7 @@ def run_custom(cs: CustomScene) -> SceneResult:
     """Solve a scene read from a file; tabulate the response and the load."""
     sol = solve(cs.scene, t_eval=cs.t_eval, **cs.solver.solve_kwargs(1e-8))
     res = SceneResult("custom")
-    label = "mean_loaded_displacement" if cs.scene.control == "force" else "total_reaction"
-    res.tables["response"] = (["t_s", "load", label], np.column_stack([sol.t, sol.load,
+    res.tables["response"] = (["t", "load", "response"], np.column_stack([sol.t, sol.load,
                                                                        sol.response]))
     res.numbers.update({"scene": cs.scene.summary(), "source": cs.source,
                         "method": sol.method, "output_times": cs.output,
