@@ -22,7 +22,7 @@ import numpy as np
 from .checks import check_positive
 from .spectrum import Prony
 
-__all__ = ["PronyKernel", "BoxSpectrum", "fit_prony", "check_kernel", "kernel_error"]
+__all__ = ["PronyKernel", "BoxSpectrum", "fit_prony", "check_kernel"]
 
 Kernel = Callable[[np.ndarray], np.ndarray]
 
@@ -184,9 +184,3 @@ def fit_prony(kernel: Kernel, t_min: float, t_max: float, per_decade: int = 2,
     keep = coef[1:] > 0
     return Prony(taus[keep], gamma0=float(coef[0]), gammas=coef[1:][keep],
                  modulus=modulus)
-
-
-def kernel_error(kernel: Kernel, spec: Prony, t: np.ndarray) -> float:
-    """``max |g(t) - g_spec(t)|`` over ``t`` for the normalised kernels."""
-    t = np.asarray(t, dtype=float)
-    return float(np.max(np.abs(np.asarray(kernel(t)) - PronyKernel(spec)(t))))

@@ -48,7 +48,3 @@ def strain_expression(measure: str, dim: int) -> sp.Expr:
         L = sp.sqrt(L2)
         return excess2 / (L * (current + L))
     raise ValueError(f"unknown strain {measure!r}; choose one of {list(STRAINS)}")
-
-def is_linear(measure: str) -> bool:
-    """Linear strain has no geometric stiffness: ``d^2 e / d d^2 = 0``."""
-    return measure == "linear"
