@@ -62,8 +62,8 @@ def band_cholesky(B, kd):
     1-based column at which ``A`` is not positive definite.
 
     The same operations as LAPACK's ``dpbtrf`` in a different order; written here
-    because at half-bandwidths of a few dozen ``dpbtrf`` runs unblocked and took
-    twice as long (1.1 ms against 0.5 ms on the 20 x 20 lattice)."""
+    because at half-bandwidths of a few dozen ``dpbtrf`` runs its unblocked code, which
+    was slower than this compiled loop (timings in docs/developer.md)."""
     n = B.shape[0]
     for j in range(n):
         i0 = max(0, j - kd)

@@ -8,8 +8,8 @@ then the fields: displacement, strain and stress at every output).  None of this
 the assembly to be built: the counts come from the network, and the factorization's
 fill from the two orderings the package uses (:mod:`kelvinnet.assembly.factor`): the
 band of the node numbering, or SuperLU's minimum-degree fill, which on the paper's
-lattices grows as ``nnz(K) * 0.9 n^0.22`` (measured for 180 ... 39k unknowns, 1.8 to
-8.3 times ``nnz(K)``; the formula is above every measured point).
+lattices grows as ``nnz(K) * 0.9 n^0.22``, a formula above every measured fill
+(docs/developer.md has the measurements).
 
 :func:`check_memory` compares the estimate with the memory the machine has available
 (``MemAvailable`` in ``/proc/meminfo``, read at each call) and refuses a solve that does
@@ -113,7 +113,7 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
             need = 8 * _IDA_VECTORS[path] * ny + factors * factor
             if path == "sparse":
                 # the whole Jacobian: pattern, scatter map and the index arrays that build
-                # them (measured about 150 bytes per entry), and SuperLU_MT's fill
+                # them (about 150 bytes per entry, docs/developer.md), and SuperLU_MT's fill
                 nnz_j = c["nnz_k"] + nl * c["N"] * (4 * c["dim"] + 1)
                 need += 150 * nnz_j + _SPARSE_ENTRY * _factor_entries(c)
             best = max(best, need)
@@ -123,8 +123,8 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
         parts["integrator and factorization"] = 16 * 8 * ny + 2 * factor
         parts["outputs"] = 8 * n_t * ny + fields
     # what the parts leave out (temporaries of the kernels and scatters, allocator
-    # slack): measured peaks on lattices of 30 x 30 ... 100 x 100 were up to 14 % above
-    # the sum of the parts
+    # slack): the measured peaks exceeded the sum of the parts by less than _MARGIN
+    # (docs/developer.md)
     parts["temporaries"] = _MARGIN * sum(parts.values())
     return MemoryEstimate({k: int(v) for k, v in parts.items()})
 

@@ -4,10 +4,11 @@ complement of the internal variables), which every solver solves at every step.
 Both matrices are symmetric: every link contributes ``(sigma_e - S) d2e/dd2 +
 sigma_e' (de/dd)(de/dd)^T`` and the Schur correction ``-beta sigma_e' (de/dd)(de/dd)^T``.
 On narrow-banded networks (lattices up to a few hundred free displacements across)
-a banded Cholesky in a reverse Cuthill-McKee order is the fastest exact solver: on
-the 20 x 20 lattice (760 unknowns, half-bandwidth 39) the factorization
-(:func:`kelvinnet.assembly.compiled.band_cholesky`) takes 0.5 ms against SuperLU's 1.2-2 ms,
-and LAPACK's ``dpbtrs`` solve 17 us against SuperLU's 57-90 us.
+a banded Cholesky in a reverse Cuthill-McKee order is the fastest exact solver: a
+band of a few dozen is dense, contiguous work with no index lookups and no pivoting,
+so both the factorization (:func:`kelvinnet.assembly.compiled.band_cholesky`) and
+LAPACK's ``dpbtrs`` solve beat SuperLU's sparse LU on it (timings in
+docs/developer.md, "Performance notes").
 On wide ones the band fills far beyond SuperLU's fill, so :class:`DisplacementFactorizer`
 picks the band only when its storage is within :data:`BAND_FILL_LIMIT` times the
 matrix's non-zeros, and SuperLU (minimum-degree ordering) otherwise.  A matrix
@@ -18,10 +19,13 @@ The constant tangent of affine links, factorized once per solve and applied at e
 Newton iteration, may ask for more (``ldlt=True``): where the band does not apply,
 SuperLU in its symmetric mode without pivoting, kept as ``P^T K P = L D L^T`` when every
 pivot is positive (which proves ``K`` positive definite).  A solve then reads ``L``
-alone, twice, instead of ``L`` and ``U``: on the 100 x 100 lattice (19,800 unknowns,
-987k non-zeros in ``L``) the compiled solve takes 2.5 ms against 5.5 ms on both
-factors.  Checking the pivots means extracting SuperLU's factors (about 40 ms there),
-which the Schur complements refactorized at every setup do not pay.
+alone, twice, instead of ``L`` and ``U``: half the factor data, so the two passes
+share one working set, and on the large lattices the compiled solve beats SuperLU's
+on both factors.
+Checking the pivots means extracting SuperLU's factors, a cost paid once for a
+factorization kept for the whole solve, and not by the Schur complements
+refactorized at every setup, which do not ask for it.  The timings are in
+docs/developer.md.
 """
 
 from __future__ import annotations
@@ -81,8 +85,8 @@ BAND_FILL_LIMIT = 4.0
 def superlu(K: sps.csc_matrix):
     """SuperLU of a displacement-system matrix.  Its pattern is symmetric (that of
     ``K_xx``), so a minimum-degree ordering on ``K + K^T`` gives less fill than the
-    default COLAMD: measured on the 20 x 20 lattice (760 unknowns) 18 % fewer factors,
-    15 % faster factorization and 20 % faster solves."""
+    default COLAMD, and so a faster factorization and faster solves (figures for the
+    20 x 20 lattice in docs/developer.md)."""
     return _SuperLU(spla.splu(K, permc_spec="MMD_AT_PLUS_A"))
 
 

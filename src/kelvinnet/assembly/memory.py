@@ -1,16 +1,15 @@
 """Large output arrays, mapped and faulted in by the kernel in one call.
 
 A solve writes what it keeps at every output time, and then the fields, into arrays
-of ``n_t x n_links`` doubles: 95 MB each on the 100 x 100 lattice at 401 outputs, about
-400 MB per solve in all.  Arrays over 32 MB are always fresh mappings in glibc (smaller
-ones may be recycled from its heap), and every 4 kB page of fresh memory faults on its
-first write.  What a fault costs depends on the machine.  On the one these figures
-come from (a Firecracker VM under nested virtualization, which also hands freed memory
-back to its host about two seconds after it is freed), a first write to fresh memory
-ran at 80 MB/s: 320 MB took 4.4 s, and about two thirds of an 8 s solve of the
-100 x 100 lattice was page faults (2.7 s with this module).  The same 320 MB mapped
-with ``MAP_POPULATE`` (the kernel faults it all in, in one call) took 0.11 s to map
-and 0.05 s to write.  Other machines were not measured.
+of ``n_t x n_links`` doubles, each over 32 MB on the large lattices.  Arrays that
+large are always fresh mappings in glibc (smaller ones may be recycled from its heap),
+and every 4 kB page of fresh memory faults on its first write.  What a fault costs
+depends on the machine: on some virtual machines (nested virtualization, or a host
+that reclaims freed memory soon after it is freed) a first write to fresh memory is
+slow enough that page faults dominate a large solve, while with ``MAP_POPULATE`` the
+kernel faults a whole mapping in with one call, for a small part of that cost.  The
+measurements behind this, and the machine they come from, are in docs/developer.md
+("Performance notes").
 
 So arrays of :data:`PREFAULT_MIN_BYTES` or more are anonymous private mappings with
 ``MAP_POPULATE``, and smaller ones ordinary numpy arrays, which glibc recycles from
@@ -29,9 +28,9 @@ import numpy as np
 __all__ = ["output_array", "PREFAULT_MIN_BYTES"]
 
 #: arrays from this size up are mapped with ``MAP_POPULATE``.  Below it, a repeated
-#: solve's arrays come warm from glibc's heap, and mapping them would cost more (64 MB:
-#: 32 ms mapped and written, against 17 ms for warm memory and 0.7 s for cold): the
-#: 20 x 20 lattice's outputs (2-4 MB each) stay ordinary arrays.
+#: solve's arrays come warm from glibc's heap, and mapping and populating them afresh
+#: would cost more than reusing that warm memory (docs/developer.md): the 20 x 20
+#: lattice's outputs (a few MB each) stay ordinary arrays.
 PREFAULT_MIN_BYTES = 8 << 20
 
 _POPULATE = getattr(mmap, "MAP_POPULATE", None)

@@ -103,7 +103,8 @@ class Assembly:
 
     def arm_sum(self, Q: np.ndarray) -> np.ndarray:
         """``S = sum_n Q_n`` per link (last axis).  A product with ones: numpy's
-        reduction over a short last axis costs six times as much, once per callback."""
+        reduction over a short last axis is several times slower, and this runs once
+        per callback (docs/developer.md)."""
         if Q.shape[-1] != self.N:  # Newton passes S itself as one column
             return Q.sum(axis=-1)
         return Q @ self._ones_arms
@@ -120,10 +121,10 @@ class Assembly:
         relative displacements ``d = u_b - u_a``, never as one product with the
         (constant, for affine links) Jacobian: the difference of two nearby nodal
         displacements is exact (Sterbenz), while ``K x`` rounds each product of a
-        large nodal displacement first.  On the 20 x 20 lattice at long-term creep
-        displacements the product form is off by 30 eps sigma (75 on 40 x 40; it grows
-        with the lattice) against 0.6 here, and at rtol 1e-12 that noise made IDA's
-        steps collapse on the stiff scene S1.
+        large nodal displacement first.  At long-term creep displacements the product
+        form's round-off is many times this loop's and grows with the lattice, and at
+        rtol 1e-12 that noise made IDA's steps collapse on the stiff scene S1 (the
+        figures are in docs/developer.md).
         """
         self._residual_loop(self.displacements(y, value), y, yp, self.a, self.b, self._D,
                             self.taus, self.gammas, self.y_of_dof, self.n_free, out)
@@ -166,7 +167,8 @@ class Assembly:
     @property
     def sparsity(self) -> sps.csc_matrix:
         """CSC pattern of the full Jacobian (int32 indices, sorted), built on first use:
-        only the whole-system sparse path and implicit peers need it (6 ms on 20 x 20)."""
+        only the whole-system sparse path and implicit peers need it, and building it
+        is not free (docs/developer.md), so the other paths never pay for it."""
         return self._jacobian_map["pattern"]
 
     @property
@@ -334,8 +336,9 @@ class Assembly:
 
         Strain, stress and the reaction come from one compiled pass over times and
         links (:func:`kelvinnet.symbolic.loops.fields_loop`, printed from the sympy
-        expressions; the numpy kernels, at about 80 ns per link and time, were 40 % of
-        a 100 x 100 solve).  The tests check it against a link-by-link evaluation."""
+        expressions; the numpy kernels over every link and time were a large share of
+        a big solve, docs/developer.md).  The tests check it against a link-by-link
+        evaluation."""
         n_t, dim = X.shape[0], self.dim
         U = output_array((n_t, self.n_nodes * dim))
         U[:, self.free_dofs] = X

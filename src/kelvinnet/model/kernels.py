@@ -177,7 +177,7 @@ def fit_prony(kernel: Kernel, t_min: float, t_max: float, per_decade: int = 2,
     b = np.asarray(g(t), dtype=float)
     w = np.ones_like(t)
     w[0] = 1e3  # g(0) = 1: the instantaneous modulus must be kept
-    import scipy.optimize as so  # here, not at import: it costs a quarter second
+    import scipy.optimize as so  # here, not at import: importing it is slow (docs/developer.md)
 
     coef, _ = so.nnls(A * w[:, None], b * w)
     coef = coef / coef.sum()

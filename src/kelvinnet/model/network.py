@@ -100,7 +100,7 @@ class Network:
         """Nodes with no path through links to a node in ``constrained`` (a boolean
         mask over nodes): the parts of the network that could move as a rigid body."""
         n = self.n_nodes
-        import scipy.sparse as sps  # here, not at import: scipy.sparse costs 0.2 s
+        import scipy.sparse as sps  # here, not at import: importing it is slow (docs/developer.md)
         from scipy.sparse.csgraph import connected_components
 
         graph = sps.coo_matrix((np.ones(self.n_links, dtype=np.int8),

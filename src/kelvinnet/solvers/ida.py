@@ -196,11 +196,11 @@ def _load_curvature(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
 
 
 #: Up to this many numbers (outputs x unknowns) in one piece, scikit-sundae's solve()
-#: fills every output in one call: 3 us per output on the device (M1) against 10 us
-#: for one call per output.  Beyond it the outputs come one call each: solve() returns
-#: y and y' in full at every output (2 x 401 x 197k numbers on the 100 x 100 lattice),
-#: and writing that much fresh memory cost more than the integration in a cold process
-#: (40 x 40: 1.2 s against 0.45 s warm).
+#: fills every output in one call, which saves a Python round trip per output on
+#: small systems.  Beyond it the outputs come one call each: solve() returns y and y'
+#: in full at every output (2 x 401 x 197k numbers on the 100 x 100 lattice), and in a
+#: cold process writing that much fresh memory cost more than the integration.  The
+#: timings behind both are in docs/developer.md.
 BULK_OUTPUT_LIMIT = 1_000_000
 
 
@@ -278,7 +278,7 @@ def _integrate_piece(solver: SafeIDA, y0: np.ndarray, yp0: np.ndarray,
 
 LINSOLVERS = ("auto", "embedded", "schur", "sparse")
 # Below this many free displacements the Krylov path's Python per iteration costs more
-# than SuperLU_MT on the whole (tiny) system: measured 2.1x on the 1-D device (M1).
+# than SuperLU_MT on the whole (tiny) system (the device M1: docs/developer.md).
 _AUTO_SCHUR_MIN_FREE = 64
 
 
@@ -321,9 +321,9 @@ def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner) -> tuple[dict
     has no linear-solver setup to call, and so never resets its Newton convergence-rate
     estimate to the pessimistic 20 it assumes after each setup (whenever ``cj``
     leaves 0.6 ... 1.67 times its value at the last one).  That reset had cost a
-    second Newton iteration on about one step in six (M2 at rtol 1e-8: 305 -> 263
-    residuals for the same 257 steps).  One iteration is exact here: the corrector
-    equation is linear and solved exactly.
+    second Newton iteration on a sizeable share of the steps and saved none (the counts
+    are in docs/developer.md).  One iteration is exact here: the corrector equation is
+    linear and solved exactly.
     """
     passed = np.empty(asm.n_y)
     pending = [False]
@@ -468,7 +468,8 @@ class _ScikitIDA(Method):
 
     def _make_solver(self, drv: Driver, first_step: float, budget: int) -> SafeIDA:
         # One solver per piece: scikit-sundae applies first_step only when a solver
-        # is set up, and each piece needs its own (construction costs about 1 ms).
+        # is set up, and each piece needs its own (construction is cheap next to a
+        # piece's integration; docs/developer.md).
         with warnings.catch_warnings():
             # scikit-sundae always warns that its own sparse approximation is unused
             # when jacfn is given; that is the intent here.

@@ -4,8 +4,9 @@ IDA calls the residual, and on the Krylov path the preconditioner solve, once or
 per Newton iteration; the output fields are evaluated once per solve over every output
 time and link.  Written as numpy
 expressions over all links each call costs a dozen array temporaries and sparse
-products (65 us for the residual on the 20 x 20 lattice, about what SUNDIALS spends on
-a whole step); one compiled pass over the links costs a few microseconds.
+products, about as much as SUNDIALS spends on a whole step on the paper's lattice; one
+compiled pass over the links costs a small fraction of that (timings in
+docs/developer.md).
 
 The link formulas are not written here: :func:`residual_loop` and
 :func:`fields_loop` print the sympy expressions of :mod:`kelvinnet.symbolic` (``sigma_e`` and the nodal force ``r``,

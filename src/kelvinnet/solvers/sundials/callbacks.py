@@ -322,8 +322,9 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret, state):
     """IDA in one-step mode up to the stop time ``times[-1]``; after each step, the
     states at the outputs ``times[i]`` it passed (``i < targets.size``) are interpolated
     into ``yout`` and kept in rows ``targets[i]`` of ``X`` and ``S``.  (Normal mode,
-    one IDASolve per output, also interpolates ``y'``: on the 100 x 100 lattice, with
-    401 outputs against 135 steps, half of SUNDIALS' vector work.)  Returns 0 at the
+    one IDASolve per output, also interpolates ``y'``, which is a large share of
+    SUNDIALS' vector work when there are more outputs than steps, as on the large
+    lattices; docs/developer.md.)  Returns 0 at the
     stop time, IDA's flag on failure (``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]`` steps
     in the piece: unlike normal mode's limit, which counts from the last output, this
     one does not depend on where the outputs are), or :data:`PAUSED` once

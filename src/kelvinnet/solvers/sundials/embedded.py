@@ -102,7 +102,8 @@ class EmbeddedUnavailable(RuntimeError):
 
 #: How long the compiled output loop runs before it returns to Python, which then
 #: calls it again to carry on (the integration is the same either way): the longest a
-#: Ctrl-C waits.  A return and a call cost a few microseconds.
+#: Ctrl-C waits.  A return and a call cost next to nothing against a slice
+#: (docs/developer.md), so the slice can be short.
 SLICE_SECONDS = 0.02
 
 
@@ -126,9 +127,9 @@ class EmbeddedIDA:
     10, IDA's difference-quotient products, which call the compiled residual), with the
     block elimination as its preconditioner: ``psetup`` assembles and factorizes the
     Schur complement at ``(y, cj)`` whenever IDA asks, ``psolve`` applies it.  (A
-    direct solver with the same factorization, IDA's modified Newton, took 1.8 times
-    the steps on M3 at the same rtol, like the whole-system SuperLU path: the stale
-    matrix's Newton error enters IDA's error estimate.)
+    direct solver with the same factorization, IDA's modified Newton, took many more
+    steps at the same rtol, like the whole-system SuperLU path: the stale matrix's
+    Newton error enters IDA's error estimate; docs/developer.md has the count.)
 
     IDA runs in one-step mode inside a compiled loop that interpolates ``y`` (not
     ``y'``) at each output a step passed (:func:`kelvinnet.solvers.callbacks.output_loop`).
