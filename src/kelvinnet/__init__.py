@@ -8,7 +8,7 @@ sympy-generated sparse Jacobian.
 from .analysis.crosscheck import CrossCheck, crosscheck
 from .model.elastic import ElasticLaw, Energy, Fung, Quadratic
 from .model.kernels import BoxSpectrum, PronyKernel, fit_prony
-from .model.loads import Cosine, Load, OnOff, Step, Triangle
+from .model.loads import Cosine, Load, OnOff, Step, Table, Triangle
 from .model.network import Network, chain, device, lattice
 from .model.scene import Scene
 from .model import select
@@ -21,7 +21,7 @@ from .model.measured import MasterCurve, example_path
 __all__ = [
     "Prony", "MasterCurve", "example_path", "ElasticLaw", "Quadratic", "Fung", "Energy",
     "Network", "device", "chain", "lattice", "select",
-    "Load", "Step", "OnOff", "Cosine", "Triangle",
+    "Load", "Step", "OnOff", "Cosine", "Triangle", "Table",
     "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",
     "InsufficientMemory",
     "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",

@@ -9,15 +9,19 @@ switching time (which an integrator stepping past ``t_off`` would get wrong).
 
 from __future__ import annotations
 
+import csv
+import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from .checks import MIN_TIME, check_finite, check_positive, check_time
+from .checks import (MIN_TIME, check_choice, check_finite, check_finite_array,
+                     check_positive, check_time)
 
-__all__ = ["Load", "Piece", "Step", "OnOff", "Cosine", "Triangle"]
+__all__ = ["Load", "Piece", "Step", "OnOff", "Cosine", "Triangle", "Table"]
 
 
 @dataclass(frozen=True)
@@ -218,3 +222,208 @@ class Triangle(Load):
             pieces.append((t0, *_affine(t0, -sign * A, sign * s)))
             k += 1
         return pieces
+
+
+class Table(Load):
+    """A tabulated history: samples ``(t_i, f_i)``, e.g. an experimental protocol.
+
+    Right-continuous, ``0`` for ``t < t_0`` (a jump to ``f_0`` at ``t_0`` when
+    ``f_0 != 0``, a breakpoint like a :class:`Step`'s), held at ``f_last`` for
+    ``t >= t_last``.
+
+    ``kind="linear"``: linear between samples, one affine piece per sample interval, so
+    every sample is a breakpoint (an integrator restarts there and never steps across
+    a kink) and the compiled embedded driver runs it.  ``kind="pchip"``: scipy's
+    monotone cubic :class:`~scipy.interpolate.PchipInterpolator` through the samples
+    (no overshoot, ``C^1``), one piece from ``t_0`` to ``t_last``, with breakpoints only
+    at the two ends; its time scale is the smallest sample spacing over ``2 pi``.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Sample times: finite, strictly increasing, ``t[0] >= 0``.  ``n >= 1`` for
+        ``"linear"`` (one sample is a step to ``f[0]`` at ``t[0]``), ``n >= 2`` for
+        ``"pchip"``.
+    f : array_like, shape (n,)
+        Sample values (finite).
+    kind : {"linear", "pchip"}
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter: not one-dimensional, lengths that differ, too few
+        samples, a non-finite value, ``t`` not strictly increasing or negative.
+
+    Examples
+    --------
+    >>> load = Table([0.0, 1.0, 3.0], [0.0, 0.01, 0.01])
+    >>> float(load(0.5)), float(load(10.0))
+    (0.005, 0.01)
+    """
+
+    KINDS = ("linear", "pchip")
+
+    def __init__(self, t, f, kind: str = "linear") -> None:
+        kind = check_choice("kind", kind, self.KINDS)
+        t = check_finite_array("t", t)
+        f = check_finite_array("f", f)
+        for name, a in (("t", t), ("f", f)):
+            if a.ndim != 1:
+                raise ValueError(f"{name} must be one-dimensional, got shape {a.shape}")
+        if t.size != f.size:
+            raise ValueError(f"t and f must have the same length, got {t.size} and {f.size}")
+        need = 1 if kind == "linear" else 2
+        if t.size < need:
+            raise ValueError(f"t must hold at least {need} sample(s) for kind={kind!r}, "
+                             f"got {t.size}")
+        check_time("t[0]", float(t[0]), allow_zero=True)
+        steps = np.diff(t)
+        if np.any(steps <= 0):
+            i = int(np.argmax(steps <= 0))
+            raise ValueError(f"t must be strictly increasing: t[{i}]={t[i]!r} >= "
+                             f"t[{i + 1}]={t[i + 1]!r}")
+        if t.size > 1 and float(np.min(steps)) < MIN_TIME:
+            raise ValueError(f"t has a sample spacing below the smallest resolvable time "
+                             f"{MIN_TIME:g}; rescale the time unit")
+        t.setflags(write=False)
+        f.setflags(write=False)
+        pchip = None
+        if kind == "pchip":
+            from scipy.interpolate import PchipInterpolator
+            pchip = PchipInterpolator(t, f, extrapolate=True)
+        self._t, self._f, self._pchip = t, f, pchip
+        self._kind = kind  # last: from here on the instance is frozen
+
+    def __setattr__(self, name, value):
+        if hasattr(self, "_kind"):
+            raise dataclasses.FrozenInstanceError(f"cannot assign to field {name!r}")
+        object.__setattr__(self, name, value)
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times (read-only)."""
+        return self._t
+
+    @property
+    def f(self) -> np.ndarray:
+        """Sample values (read-only)."""
+        return self._f
+
+    @property
+    def kind(self) -> str:
+        return self._kind
+
+    def __repr__(self) -> str:
+        return (f"Table({self._t.size} samples, t in [{self._t[0]:g}, {self._t[-1]:g}], "
+                f"kind={self._kind!r})")
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, Table) and self._kind == other._kind
+                and np.array_equal(self._t, other._t) and np.array_equal(self._f, other._f))
+
+    def __hash__(self) -> int:
+        return hash((self._kind, self._t.tobytes(), self._f.tobytes()))
+
+    @property
+    def amplitude(self) -> float:
+        """The largest ``|f_i|`` (monotone cubic interpolation does not overshoot it)."""
+        return float(np.max(np.abs(self._f)))
+
+    @property
+    def time_scale(self) -> float:
+        if self._pchip is None:
+            return math.inf
+        return float(np.min(np.diff(self._t))) / (2 * math.pi)
+
+    @classmethod
+    def read_csv(cls, path, t_column: str = "t", f_column: str = "f",
+                 kind: str = "linear") -> "Table":
+        """Read samples from a CSV file with a header row naming the columns.
+
+        Blank lines and lines starting with ``#`` are skipped; other columns are
+        ignored.
+
+        Parameters
+        ----------
+        path : str or Path
+        t_column, f_column : str
+            Header names of the time and value columns.
+        kind : {"linear", "pchip"}
+
+        Raises
+        ------
+        ValueError
+            Naming the file (and the line): unreadable file, a missing column, a cell
+            that is not a finite number, times that are not strictly increasing.
+        """
+        kind = check_choice("kind", kind, cls.KINDS)
+        for name, col in (("t_column", t_column), ("f_column", f_column)):
+            if not isinstance(col, str) or not col:
+                raise ValueError(f"{name} must be a column name, got {col!r}")
+        path = Path(path)
+        try:
+            with path.open(newline="", encoding="utf-8") as fh:
+                rows = [(n, row) for n, row in enumerate(csv.reader(fh), start=1)
+                        if row and any(c.strip() for c in row)
+                        and not row[0].lstrip().startswith("#")]
+        except UnicodeDecodeError:
+            raise ValueError(f"{path}: not a text file (not UTF-8)") from None
+        except (OSError, csv.Error) as exc:
+            raise ValueError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}"
+                             ) from None
+        if not rows:
+            raise ValueError(f"{path}: empty file (expected a header row with columns "
+                             f"{t_column!r} and {f_column!r})")
+        head_line, header = rows[0]
+        header = [c.strip() for c in header]
+        cols = []
+        for col in (t_column, f_column):
+            if col not in header:
+                raise ValueError(f"{path}, line {head_line}: no column {col!r} in the header "
+                                 f"{header}")
+            cols.append(header.index(col))
+        t, f = [], []
+        for n, row in rows[1:]:
+            if len(row) != len(header):
+                raise ValueError(f"{path}, line {n}: {len(row)} cells, the header has "
+                                 f"{len(header)}")
+            for j, out in zip(cols, (t, f)):
+                cell = row[j].strip()
+                try:
+                    v = float(cell)
+                except ValueError:
+                    v = math.nan
+                if not math.isfinite(v):
+                    raise ValueError(f"{path}, line {n}: column {header[j]!r}: {cell!r} is "
+                                     "not a finite number")
+                out.append(v)
+            if len(t) > 1 and t[-1] <= t[-2]:
+                raise ValueError(f"{path}, line {n}: {t_column} must be strictly "
+                                 f"increasing, got {t[-2]!r} then {t[-1]!r}")
+        try:
+            return cls(np.array(t), np.array(f), kind=kind)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+    def _pieces(self, t_end):
+        t, f = self._t, self._f
+        out = [] if t[0] == 0 else [(0.0, *_constant(0.0))]
+        if self._pchip is not None:
+            p = self._pchip
+            d = p.derivative()
+            out.append((float(t[0]), lambda s: p(np.asarray(s, dtype=float)),
+                        lambda s: d(np.asarray(s, dtype=float))))
+        else:
+            # Only the intervals that start before t_end: a long table clipped to a
+            # short run builds no piece it will not use.
+            n = int(np.searchsorted(t, t_end, side="left"))
+            slopes = np.diff(f[: n + 1]) / np.diff(t[: n + 1])
+            out.extend((float(t[i]), *_affine(t[i], f[i], slopes[i]))
+                       for i in range(min(n, t.size - 1)))
+        out.append((float(t[-1]), *_constant(float(f[-1]))))
+        return out
+
+    def pieces(self, t_end: float) -> list[Piece]:
+        # Only the cubic piece has a time scale; the constant pieces around it are affine.
+        return [p if p.affine is None else dataclasses.replace(p, time_scale=math.inf)
+                for p in super().pieces(t_end)]
