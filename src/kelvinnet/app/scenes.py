@@ -17,7 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..analysis import moduli as analysis
-from ..model.loads import Cosine, Load, OnOff, Step, Triangle, _affine
+from ..model.loads import Cosine, Load, OnOff, Step, Table, Triangle, _affine
 from ..model.network import Network, chain, device, lattice
 from ..model.scene import Scene
 from ..solve import solve
@@ -655,7 +655,10 @@ _SPECTRUM_KEYS = {"reading": (str,), "taus": (list,), "gamma0": (int, float),
                   "fit": (dict,)}
 _LOAD_KEYS = {"type": (str,), "amplitude": (int, float), "t_on": (int, float),
               "t_off": (int, float), "omega": (int, float), "slope": (int, float),
-              "period": (int, float)}
+              "period": (int, float), "csv": (str,), "kind": (str,), "t_column": (str,),
+              "f_column": (str,)}
+#: A tabulated load (``type = "table"``) reads its samples from a CSV file.
+_TABLE_LOAD_KEYS = ("csv", "kind", "t_column", "f_column")
 _SOLVER_KEYS = {"method": (str,), "rtol": (int, float), "atol": (int, float),
                 "dt": (int, float), "grid": (str,), "ratio": (int, float),
                 "linsolver": (str,), "integrator": (str,)}
@@ -925,9 +928,17 @@ def _load(path: Path, load_t: dict) -> Load:
     args = {k: v for k, v in load_t.items() if k != "type"}
     makers = {"step": Step, "onoff": OnOff, "cosine": Cosine, "triangle": Triangle,
               "pulse_triangle": PulseTriangle}
+    if ltype == "table":
+        for k in args:
+            if k not in _TABLE_LOAD_KEYS:
+                raise SceneFileError(f"{path}: key 'load.{k}' does not apply to a table load "
+                                     f"(takes {', '.join(sorted(_TABLE_LOAD_KEYS))})")
+        data = _file(path, _require(path, load_t, "load", "csv"), "load.csv")
+        # Table.read_csv's errors name the CSV file and its line.
+        return Table.read_csv(data, **{k: v for k, v in args.items() if k != "csv"})
     if ltype not in makers:
         raise SceneFileError(f"{path}: key 'load.type': unknown load {ltype!r}; choose "
-                             f"{', '.join(makers)}")
+                             f"{', '.join([*makers, 'table'])}")
     allowed = {f.name for f in fields(makers[ltype])}
     for k in args:
         if k not in allowed:
