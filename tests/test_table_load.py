@@ -124,6 +124,13 @@ def test_right_continuous_jump_at_t0_and_held_after_the_end():
     # a run ending exactly at t_0 reports the jump there (a closing piece, as a Step's)
     closing = load.closing_piece(T_S[0])
     assert closing is not None and closing.value(T_S[0]) == F_S[0]
+    # and nowhere else: the samples are kinks, even where an interval's formula
+    # evaluated at its end misses the next sample in its last bits
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        t_s = np.cumsum(rng.random(8))
+        table = kn.Table(t_s, rng.standard_normal(8))
+        assert all(table.closing_piece(x) is None for x in t_s[1:])
     # a table starting at t = 0 has no zero piece: the load is f_0 from 0 on
     at_zero = kn.Table([0.0, 1.0], [2.0, 4.0])
     assert at_zero.pieces(2.0)[0].start == 0.0 and float(at_zero(0.0)) == 2.0

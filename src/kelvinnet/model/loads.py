@@ -423,6 +423,15 @@ class Table(Load):
         out.append((float(t[-1]), *_constant(float(f[-1]))))
         return out
 
+    def closing_piece(self, t_end: float) -> Piece | None:
+        """A table is continuous except at ``t_0`` (when ``f_0 != 0``); the base class's
+        comparison of left and right limits would see a jump at every sample where the
+        affine formula of one interval, evaluated at its end, differs from the next
+        sample in its last bits."""
+        if float(t_end) == float(self._t[0]) and self._f[0] != 0.0:
+            return super().closing_piece(t_end)
+        return None
+
     def pieces(self, t_end: float) -> list[Piece]:
         # Only the cubic piece has a time scale; the constant pieces around it are affine.
         return [p if p.affine is None else dataclasses.replace(p, time_scale=math.inf)
