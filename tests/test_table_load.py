@@ -19,7 +19,8 @@ import scipy.linalg as sla
 from scipy.interpolate import PchipInterpolator
 
 import kelvinnet as kn
-from references import (DEVICE_GEOM, lattice_geometry, network_force_system, rel_err)
+from references import (DEVICE_GEOM, lattice_geometry, network_displacement_system,
+                        network_force_system, rel_err)
 
 KELVINNET = Path(sys.executable).with_name("kelvinnet")
 SPEC = dict(taus=[0.5, 5.0], gamma0=0.4, gammas=[0.35, 0.25], modulus=2.0)
@@ -167,6 +168,16 @@ def test_ida_matches_exact_piecewise_linear_response(kind):
     sol = kn.solve(scene, t_eval=t, rtol=1e-10)
     assert rel_err(sol.response, ref) < 1e-7
     assert np.allclose(sol.load, kn.Table(T_S, F_S)(t), rtol=0, atol=1e-15)
+
+
+def test_prescribed_displacement_history_matches_the_exact_reaction():
+    scene = kn.Scene(network("lattice"), prony(), kn.Table(T_S, 0.01 * F_S), t_end=T_END,
+                     control="displacement")
+    t = t_eval_for()
+    ref = lti_piecewise_linear(*network_displacement_system(*geometry("lattice"), **SPEC),
+                               T_S, 0.01 * F_S, t)
+    sol = kn.solve(scene, t_eval=t, rtol=1e-10)
+    assert rel_err(sol.response, ref) < 1e-7
 
 
 @pytest.mark.parametrize("linsolver", ["embedded", "schur", "sparse"])
