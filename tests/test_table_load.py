@@ -159,6 +159,16 @@ def test_pchip_values_rates_and_pieces_match_scipy():
     assert np.max(np.abs(load(t))) <= load.peak  # monotone: no overshoot
 
 
+@pytest.mark.parametrize("kind", ["linear", "pchip"])
+def test_fast_evaluation_is_the_pieces_own_formulas_bit_for_bit(kind):
+    rng = np.random.default_rng(3)
+    for start in (0.0, 0.7):
+        t_s = start + np.concatenate([[0.0], np.cumsum(rng.random(12))])
+        load = kn.Table(t_s, rng.standard_normal(13), kind=kind)
+        t = np.concatenate([np.linspace(0.0, t_s[-1] + 1.0, 501), t_s, np.nextafter(t_s, 0)])
+        assert np.array_equal(load(t), kn.Load.__call__(load, t))  # piece by piece
+
+
 # -- exact references ------------------------------------------------------------------
 @pytest.mark.parametrize("kind", ["device", "lattice"])
 def test_ida_matches_exact_piecewise_linear_response(kind):

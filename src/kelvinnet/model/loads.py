@@ -433,6 +433,25 @@ class Table(Load):
         return None
 
     def pieces(self, t_end: float) -> list[Piece]:
+        if self._pchip is None:
+            return super().pieces(t_end)
         # Only the cubic piece has a time scale; the constant pieces around it are affine.
         return [p if p.affine is None else dataclasses.replace(p, time_scale=math.inf)
                 for p in super().pieces(t_end)]
+
+    def __call__(self, t: np.ndarray | float) -> np.ndarray:
+        """Right-continuous load value at ``t``: the pieces' own formulas, with the
+        arithmetic of :meth:`pieces`, found by bisection (``O(log n)`` per time rather
+        than a pass over every piece)."""
+        t = np.asarray(t, dtype=float)
+        ts, fs = self._t, self._f
+        out = np.zeros_like(t)
+        inside = (t >= ts[0]) & (t < ts[-1])
+        if self._pchip is not None:
+            out[inside] = self._pchip(t[inside])
+        elif np.any(inside):
+            i = np.searchsorted(ts, t[inside], side="right") - 1
+            slopes = np.diff(fs) / np.diff(ts)
+            out[inside] = fs[i] + slopes[i] * (t[inside] - ts[i])
+        out[t >= ts[-1]] = fs[-1]
+        return out
