@@ -60,7 +60,7 @@ class Scene:
         if not isinstance(self.spec, Prony):
             raise ValueError(f"spec must be a Prony spectrum, got {type(self.spec).__name__}")
         if not isinstance(self.load, Load):
-            raise ValueError(f"load must be a Load (Step, OnOff, Cosine, Triangle), got {self.load!r}")
+            raise ValueError(f"load must be a Load (Step, OnOff, Cosine, Triangle, Table), got {self.load!r}")
         check_choice("strain", self.strain, STRAINS)
         check_choice("control", self.control, CONTROLS)
         object.__setattr__(self, "energy", elastic_law(self.energy))
