@@ -9,7 +9,7 @@ from .analysis.crosscheck import CrossCheck, crosscheck
 from .model.elastic import ElasticLaw, Energy, Fung, Quadratic
 from .model.kernels import BoxSpectrum, PronyKernel, fit_prony
 from .model.loads import Cosine, Load, OnOff, Step, Triangle
-from .model.network import Network, chain, device, lattice
+from .model.network import Network, chain, device, lattice, lattice3d
 from .model.scene import Scene
 from .model import select
 from .errors import FailureReason, InsufficientMemory, SolverError
@@ -20,7 +20,7 @@ from .model.measured import MasterCurve, example_path
 
 __all__ = [
     "Prony", "MasterCurve", "example_path", "ElasticLaw", "Quadratic", "Fung", "Energy",
-    "Network", "device", "chain", "lattice", "select",
+    "Network", "device", "chain", "lattice", "lattice3d", "select",
     "Load", "Step", "OnOff", "Cosine", "Triangle",
     "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",
     "InsufficientMemory",

@@ -8,7 +8,7 @@ import numpy as np
 
 from .checks import check_finite_array
 
-__all__ = ["Network", "device", "chain", "lattice"]
+__all__ = ["Network", "device", "chain", "lattice", "lattice3d"]
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -96,19 +96,124 @@ class Network:
                              ("loaded", loaded), ("direction", direction)):
             object.__setattr__(self, field, _frozen(value))
 
-    def floating_nodes(self, constrained: np.ndarray) -> np.ndarray:
-        """Nodes with no path through links to a node in ``constrained`` (a boolean
-        mask over nodes): the parts of the network that could move as a rigid body."""
+    def components(self) -> np.ndarray:
+        """Label of each node's connected part (through links), ``0 .. n_parts - 1``."""
         n = self.n_nodes
         import scipy.sparse as sps  # here, not at import: scipy.sparse costs 0.2 s
         from scipy.sparse.csgraph import connected_components
 
         graph = sps.coo_matrix((np.ones(self.n_links, dtype=np.int8),
                                 (self.links[:, 0], self.links[:, 1])), shape=(n, n))
-        _, label = connected_components(graph, directed=False)
+        return connected_components(graph, directed=False)[1]
+
+    def floating_nodes(self, constrained: np.ndarray, label: np.ndarray | None = None) -> np.ndarray:
+        """Nodes with no path through links to a node in ``constrained`` (a boolean
+        mask over nodes): the parts of the network that could move as a rigid body.
+        ``label`` is :meth:`components`, if already computed."""
+        label = self.components() if label is None else label
         anchored = np.zeros(label.max() + 1, dtype=bool)
         anchored[label[constrained]] = True
         return np.flatnonzero(~anchored[label])
+
+    def free_rigid_modes(self, constrained: np.ndarray, label: np.ndarray | None = None) -> list[str]:
+        """The infinitesimal rigid-body motions of a connected part that move no
+        constrained degree of freedom, named (``"translation along x"``,
+        ``"rotation about an axis parallel to z through (0, 0, 0)"``).
+
+        Parameters
+        ----------
+        constrained : array of bool, shape (n_nodes, dim)
+            Clamped or prescribed degrees of freedom.
+        label : array of int, optional
+            :meth:`components`, if already computed.
+
+        Notes
+        -----
+        Such a motion leaves every link's linear strain at zero, so the tangent at the
+        reference state is singular whatever the strain measure.  A mechanism that is
+        not a rigid motion (a network that is not rigid) is not detected here.
+        """
+        X, dim = self.positions, self.dim
+        constrained = np.asarray(constrained, dtype=bool).reshape(X.shape)
+        label = self.components() if label is None else label
+        n_parts = int(label.max()) + 1
+        count = np.bincount(label, minlength=n_parts).astype(float)
+        centre = np.stack([np.bincount(label, X[:, c], n_parts) for c in range(dim)], axis=1)
+        centre /= count[:, None]
+        # Rotations about the part's centroid, scaled by its size so that translations
+        # and rotations are comparable columns.
+        rel = X - centre[label]
+        size = np.zeros(n_parts)
+        np.maximum.at(size, label, np.abs(rel).max(axis=1))
+        size[size == 0] = 1.0
+        rel /= size[label][:, None]
+        n_rot = {1: 0, 2: 1, 3: 3}[dim]
+        axes_rot = (2,) if dim == 2 else tuple(range(n_rot))
+        # modes[i, a, m]: component a at node i of rigid mode m (translations, then rotations)
+        modes = np.zeros((X.shape[0], dim, dim + n_rot))
+        for a in range(dim):
+            modes[:, a, a] = 1.0
+        for m, c in enumerate(axes_rot):
+            w = np.eye(3)[c]
+            r3 = np.zeros((X.shape[0], 3))
+            r3[:, :dim] = rel
+            modes[:, :, dim + m] = np.cross(w, r3)[:, :dim]
+        node, axis = np.nonzero(constrained)
+        rows = modes[node, axis]
+        gram = np.zeros((n_parts, dim + n_rot, dim + n_rot))
+        np.add.at(gram, label[node], rows[:, :, None] * rows[:, None, :])
+        names = []
+        for part in range(n_parts):
+            value, vector = np.linalg.eigh(gram[part])
+            null = vector[:, value <= 1e-10 * max(value.max(), 1.0)]
+            if null.shape[1] == 0:
+                continue
+            where = "" if n_parts == 1 else f" (the part holding node {int(np.argmax(label == part))})"
+            found = self._name_modes(null, dim, axes_rot, centre[part], size[part])
+            names += [f"{name}{where}" for name in found]
+        return names
+
+    @staticmethod
+    def _name_modes(null: np.ndarray, dim: int, axes_rot: tuple, centre, size) -> list[str]:
+        """Names for a basis of free rigid modes (columns of ``null``: translation
+        coefficients, then scaled rotation coefficients)."""
+        letters = "xyz"
+        names, spanned = [], np.zeros((null.shape[0], 0))
+        projector = null @ null.T
+        for a in range(dim):
+            e = np.eye(null.shape[0])[a]
+            if np.linalg.norm(e - projector @ e) < 1e-8:
+                names.append(f"translation along {letters[a]}")
+                spanned = np.column_stack([spanned, e])
+        n_t = dim
+        for m, c in enumerate(axes_rot):
+            # A pure rotation about an axis parallel to e_c: rotation part e_c only.
+            target = np.zeros(len(axes_rot))
+            target[m] = 1.0
+            y, *_ = np.linalg.lstsq(null[n_t:], target, rcond=None)
+            v = null @ y
+            if np.linalg.norm(v[n_t:] - target) > 1e-8:
+                continue
+            t = np.zeros(3)
+            t[:dim] = v[:n_t]
+            w = np.eye(3)[c]
+            if abs(t @ w) > 1e-8 and f"translation along {letters[c]}" not in names:
+                continue  # a screw motion, named below
+            point = np.zeros(3)
+            point[:dim] = centre
+            point += size * np.cross(w, t - (t @ w) * w)  # u = w x (X - p) with t = w x (c - p)
+            point[np.abs(point) < 1e-9 * size] = 0.0  # no -4e-16 in a message
+            if dim == 2:
+                names.append(f"rotation in the plane about the point ({point[0]:.6g}, {point[1]:.6g})")
+            else:
+                at = ", ".join(f"{letters[a]} = {point[a]:.6g}" for a in range(3) if a != c)
+                names.append(f"rotation about an axis parallel to {letters[c]} at {at}")
+            spanned = np.column_stack([spanned, v])
+        rank = np.linalg.matrix_rank(spanned, tol=1e-8) if spanned.size else 0
+        if rank < null.shape[1]:
+            names.append(f"{null.shape[1] - rank} combined rigid-body motion(s) "
+                         "(a rotation with a translation along its axis)")
+        return names
 
     @property
     def dim(self) -> int:
@@ -266,6 +371,12 @@ def chain(n: int, name: str | None = None) -> Network:
     return Network(X, links, fixed, [n], [1.0], name=name or f"chain({n})")
 
 
+def _check_sizes(**sizes) -> None:
+    for label, v in sizes.items():
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
+            raise ValueError(f"{label} must be an integer >= 2, got {v!r}")
+
+
 def lattice(nx: int, ny: int) -> Network:
     """The paper's ``nx * ny`` lattice with six neighbours per node.
 
@@ -273,9 +384,7 @@ def lattice(nx: int, ny: int) -> Network:
     ``i+nx+1`` (so each cell has one diagonal of length ``sqrt(2)``).  The bottom row is
     clamped in x and y; the top row is loaded along +y, the same force on each node.
     """
-    for label, v in (("nx", nx), ("ny", ny)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
-            raise ValueError(f"{label} must be an integer >= 2, got {v!r}")
+    _check_sizes(nx=nx, ny=ny)
     n = nx * ny
     X = np.empty((n, 2))
     X.reshape(ny, nx, 2)[:, :, 0] = np.arange(nx)
@@ -293,3 +402,47 @@ def lattice(nx: int, ny: int) -> Network:
     fixed[:nx] = True
     loaded = grid[-1]
     return Network(X, links, fixed, loaded, [0.0, 1.0], name=f"lattice({nx}x{ny})")
+
+
+# The forward neighbours of a node in the 3-D lattice: every non-empty sum of distinct unit
+# vectors.  These are the edges of the Kuhn triangulation of each unit cube (six tetrahedra
+# (0, e_a, e_a + e_b, e_x + e_y + e_z) around the body diagonal), so the network is rigid.
+_FORWARD_3D = ((1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (0, 1, 1), (1, 0, 1), (1, 1, 1))
+
+
+def lattice3d(nx: int, ny: int, nz: int) -> Network:
+    """A cubic lattice of ``nx * ny * nz`` nodes, each unit cube split into six tetrahedra.
+
+    Node ``i = ix + nx*(iy + ny*iz)`` sits at ``(ix, iy, iz)`` and links to its forward
+    neighbours along ``e_x, e_y, e_z, e_x+e_y, e_y+e_z, e_x+e_z, e_x+e_y+e_z`` where
+    they exist (the Kuhn triangulation: six tetrahedra around each cube's body
+    diagonal).  Each face of the block carries the stencil of :func:`lattice` (one
+    diagonal per square, from its lower corner).  The face ``iz = 0`` is clamped in x, y
+    and z; the face ``iz = nz-1`` is loaded along +z, the same force on each node.
+
+    Parameters
+    ----------
+    nx, ny, nz : int
+        Nodes along x, y and z (each at least 2).
+
+    Returns
+    -------
+    Network
+        ``dim == 3``, with ``sum over the 7 offsets (dx, dy, dz) of
+        (nx-dx)(ny-dy)(nz-dz)`` links.
+    """
+    _check_sizes(nx=nx, ny=ny, nz=nz)
+    n = nx * ny * nz
+    X = np.empty((nz, ny, nx, 3))
+    X[..., 0] = np.arange(nx)
+    X[..., 1] = np.arange(ny)[:, None]
+    X[..., 2] = np.arange(nz)[:, None, None]
+    grid = np.arange(n, dtype=np.int64).reshape(nz, ny, nx)
+    blocks = []
+    for dx, dy, dz in _FORWARD_3D:
+        start = grid[: nz - dz, : ny - dy, : nx - dx].ravel()
+        blocks.append(np.column_stack([start, start + (dx + nx * (dy + ny * dz))]))
+    fixed = np.zeros((n, 3), dtype=bool)
+    fixed[: nx * ny] = True
+    return Network(X.reshape(n, 3), np.concatenate(blocks), fixed, grid[-1].ravel(),
+                   [0.0, 0.0, 1.0], name=f"lattice3d({nx}x{ny}x{nz})")

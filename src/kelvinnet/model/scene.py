@@ -77,17 +77,24 @@ class Scene:
         """Every part of the network must reach a clamped (or, under displacement
         control, a prescribed) node through links: a floating part has no equilibrium
         to solve for (its tangent stiffness is singular at any load)."""
-        constrained = self.net.fixed.any(axis=1)
+        dofs = self.net.fixed.copy()
         if self.control == "displacement":
-            constrained = constrained.copy()
-            constrained[self.net.loaded] = True
-        floating = self.net.floating_nodes(constrained)
+            dofs[self.net.loaded, np.flatnonzero(self.net.direction)[0]] = True
+        label = self.net.components()
+        floating = self.net.floating_nodes(dofs.any(axis=1), label)
         if floating.size:
             shown = ", ".join(map(str, floating[:8].tolist())) + (", ..." if floating.size > 8 else "")
             raise ValueError(
                 f"net: {floating.size} node(s) have no path through links to a clamped "
                 f"node{' or the prescribed nodes' if self.control == 'displacement' else ''} "
                 f"(a floating part, free to move as a rigid body): nodes {shown}")
+        # An anchored part can still move rigidly (a 3-D block clamped along z only, or
+        # at one node): the tangent is singular at the reference state for every strain.
+        free = self.net.free_rigid_modes(dofs, label)
+        if free:
+            held = "clamped" + (" or prescribed" if self.control == "displacement" else "")
+            raise ValueError(f"net: the {held} degrees of freedom leave rigid-body modes "
+                             f"free: {'; '.join(free)}")
 
     # -- what the scene needs -----------------------------------------------------
     @property
