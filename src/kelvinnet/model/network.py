@@ -143,23 +143,25 @@ class Network:
         # Rotations about the part's centroid, scaled by its size so that translations
         # and rotations are comparable columns.
         rel = X - centre[label]
-        size = np.zeros(n_parts)
-        np.maximum.at(size, label, np.abs(rel).max(axis=1))
+        extent = np.abs(rel).max(axis=1)
+        if n_parts == 1:  # the common case; ufunc.at is slow on a million nodes
+            size = np.array([extent.max()])
+        else:
+            size = np.zeros(n_parts)
+            np.maximum.at(size, label, extent)
         size[size == 0] = 1.0
         rel /= size[label][:, None]
         n_rot = {1: 0, 2: 1, 3: 3}[dim]
         axes_rot = (2,) if dim == 2 else tuple(range(n_rot))
-        # modes[i, a, m]: component a at node i of rigid mode m (translations, then rotations)
-        modes = np.zeros((X.shape[0], dim, dim + n_rot))
-        for a in range(dim):
-            modes[:, a, a] = 1.0
-        for m, c in enumerate(axes_rot):
-            w = np.eye(3)[c]
-            r3 = np.zeros((X.shape[0], 3))
-            r3[:, :dim] = rel
-            modes[:, :, dim + m] = np.cross(w, r3)[:, :dim]
+        # rows[j, m]: rigid mode m (translations, then rotations) at constrained dof j;
+        # built for the constrained dofs only (a million-node network stays cheap)
         node, axis = np.nonzero(constrained)
-        rows = modes[node, axis]
+        rows = np.zeros((node.size, dim + n_rot))
+        rows[np.arange(node.size), axis] = 1.0
+        r3 = np.zeros((node.size, 3))
+        r3[:, :dim] = rel[node]
+        for m, c in enumerate(axes_rot):
+            rows[:, dim + m] = np.cross(np.eye(3)[c], r3)[np.arange(node.size), axis]
         gram = np.zeros((n_parts, dim + n_rot, dim + n_rot))
         np.add.at(gram, label[node], rows[:, :, None] * rows[:, None, :])
         names = []
