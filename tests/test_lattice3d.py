@@ -289,6 +289,20 @@ def test_3d_rigid_modes_are_named():
     kn.Scene(with_fixed(net, tri), SPEC, kn.Step(0.01))
 
 
+@pytest.mark.parametrize("pinned,axis,point", [
+    ([0, 4], "0.707107, 0.707107, 0", "1, 1, 0"),      # (0,0,0) and (1,1,0)
+    ([1, 5], "0.707107, 0.707107, 0", "1.5, 0.5, 0"),  # (1,0,0) and (2,1,0)
+    ([0, 13], "0.57735, 0.57735, 0.57735", "1, 1, 1")])  # (0,0,0) and (1,1,1)
+def test_rotation_about_an_oblique_axis_is_named(pinned, axis, point):
+    """Two pinned nodes leave the rotation about the line through them; the point named
+    is the foot on that line of the centroid (1, 1, 1)."""
+    net = kn.lattice3d(3, 3, 3)
+    fixed = np.zeros((27, 3), dtype=bool)
+    fixed[pinned] = True
+    message = scene_error(with_fixed(net, fixed))
+    assert message.endswith(f"free: rotation about the axis along ({axis}) through ({point})")
+
+
 def test_2d_rigid_modes_are_named():
     net = kn.lattice(4, 4)
     roller = np.zeros((16, 2), dtype=bool)

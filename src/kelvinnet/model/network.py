@@ -211,10 +211,24 @@ class Network:
                 at = ", ".join(f"{letters[a]} = {point[a]:.6g}" for a in range(3) if a != c)
                 names.append(f"rotation about an axis parallel to {letters[c]} at {at}")
             spanned = np.column_stack([spanned, v])
-        rank = np.linalg.matrix_rank(spanned, tol=1e-8) if spanned.size else 0
-        if rank < null.shape[1]:
-            names.append(f"{null.shape[1] - rank} combined rigid-body motion(s) "
-                         "(a rotation with a translation along its axis)")
+        # What the named modes leave over (3-D only: in 2-D the one rotation is named
+        # above): rotations about oblique axes, or screws.  Each is u = t + w x (X - c)
+        # with w = s / size, about the axis through c + w x t / |w|^2 along w.
+        rest = null
+        if spanned.size:
+            basis = np.linalg.qr(spanned)[0]
+            rest = null - basis @ (basis.T @ null)
+        u, sv, _ = np.linalg.svd(rest, full_matrices=False)
+        for v in u[:, sv > 1e-6].T:
+            t, w = v[:n_t], v[n_t:] / size
+            axis = w / np.linalg.norm(w)
+            axis *= np.sign(axis[np.flatnonzero(np.abs(axis) > 1e-9)[0]])  # first non-zero > 0
+            point = centre + np.cross(w, t) / (w @ w)
+            point[np.abs(point) < 1e-9 * size] = 0.0
+            axis[np.abs(axis) < 1e-9] = 0.0
+            kind = "screw motion" if abs(t @ axis) > 1e-8 * np.linalg.norm(v) else "rotation"
+            names.append(f"{kind} about the axis along ({', '.join(f'{a:.6g}' for a in axis)}) "
+                         f"through ({', '.join(f'{p:.6g}' for p in point)})")
         return names
 
     @property
