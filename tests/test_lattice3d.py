@@ -15,7 +15,7 @@ import scipy.linalg as sla
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import onoff_segments
+from references import lti_piecewise_constant, network_displacement_system, onoff_segments
 
 FORWARD = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (0, 1, 1), (1, 0, 1), (1, 1, 1)]
 
@@ -205,6 +205,27 @@ def test_linear_lattice_creep_recovery_against_expm(creep_reference, linsolver):
     assert np.max(np.abs(sol.displacement - ref)) <= 1e-7 * scale
     top = ref[:, scene.net.loaded, 2].mean(axis=1)
     assert np.max(np.abs(sol.response - top)) <= 1e-7 * np.max(np.abs(top))
+
+
+@pytest.mark.parametrize("linsolver", ["embedded", "schur", "sparse"])
+def test_linear_lattice_relaxation_under_prescribed_top_against_expm(linsolver):
+    """Displacement control: the top face's z displacement prescribed (on, then off),
+    its x and y free; the total reaction against the internal-variable system assembled
+    in tests/references.py from this file's own geometry."""
+    pos, links = geometry(3, 2, 3)
+    fixed = np.zeros((len(pos), 3), dtype=bool)
+    fixed[pos[:, 2] == 0] = True
+    top = np.flatnonzero(pos[:, 2] == 2)
+    system = network_displacement_system(pos, np.array(links), fixed, top, np.array([0.0, 0.0, 1.0]),
+                                         TAUS, GAMMA0, GAMMAS, MODULUS)
+    t = np.array([0.0, 0.5, 2.0, 5.0, 8.0, 8.5, 12.0, 30.0])
+    ref = lti_piecewise_constant(*system, onoff_segments(0.01, 0.0, 8.0), t)
+    scene = kn.Scene(kn.lattice3d(3, 2, 3), kn.Prony(TAUS, gamma0=GAMMA0, gammas=GAMMAS,
+                                                    modulus=MODULUS),
+                     kn.OnOff(0.01, 0.0, 8.0), control="displacement", t_end=30.0)
+    sol = kn.solve(scene, rtol=1e-10, t_eval=t, linsolver=linsolver)
+    assert np.max(np.abs(ref)) > 1e-3
+    assert np.max(np.abs(sol.response - ref)) <= 1e-7 * np.max(np.abs(ref))
 
 
 # -- nonlinear strain: the tangent and the Volterra reference ------------------------------

@@ -117,8 +117,11 @@ class Network:
 
     def free_rigid_modes(self, constrained: np.ndarray, label: np.ndarray | None = None) -> list[str]:
         """The infinitesimal rigid-body motions of a connected part that move no
-        constrained degree of freedom, named (``"translation along x"``,
-        ``"rotation about an axis parallel to z through (0, 0, 0)"``).
+        constrained degree of freedom, named: ``"translation along x"``,
+        ``"rotation about an axis parallel to z at x = 0, y = 0"`` (3-D),
+        ``"rotation in the plane about the point (1, 1)"`` (2-D), or a rotation or
+        screw motion about an oblique axis given by its direction and a point on it.
+        An empty list when every part is held.
 
         Parameters
         ----------
