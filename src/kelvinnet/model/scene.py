@@ -75,8 +75,11 @@ class Scene:
 
     def _check_anchored(self) -> None:
         """Every part of the network must reach a clamped (or, under displacement
-        control, a prescribed) node through links: a floating part has no equilibrium
-        to solve for (its tangent stiffness is singular at any load)."""
+        control, a prescribed) node through links, and its held degrees of freedom must
+        stop every rigid-body motion (translations and rotations, each named in the
+        error): a part free to move rigidly has no unique equilibrium (its tangent
+        stiffness is singular at the reference state).  A network that is a mechanism
+        without a free rigid motion is found at run time (``FailureReason.SINGULAR``)."""
         dofs = self.net.fixed.copy()
         if self.control == "displacement":
             dofs[self.net.loaded, np.flatnonzero(self.net.direction)[0]] = True
