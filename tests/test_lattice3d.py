@@ -371,3 +371,16 @@ def test_each_part_is_checked_and_named():
 def test_the_builders_scenes_still_construct(make, control):
     scene = kn.Scene(make(), SPEC, kn.Step(0.01), control=control)
     assert scene.net.free_rigid_modes(scene.net.fixed) == []
+
+
+def test_a_mechanism_with_no_free_rigid_mode_is_left_to_the_solver():
+    """The plain cubic grid on the clamped floor is held against every rigid motion but
+    shears: the scene is built, and the solve stops with SINGULAR at t = 0."""
+    net = kn.lattice3d(3, 3, 3)
+    D = net.positions[net.links[:, 1]] - net.positions[net.links[:, 0]]
+    cubic = kn.Network(net.positions, net.links[np.abs(D).sum(axis=1) == 1], net.fixed.copy(),
+                       net.loaded, net.direction)
+    scene = kn.Scene(cubic, SPEC, kn.Step(0.01), t_end=1.0)
+    with pytest.raises(kn.SolverError, match="mechanism") as info:
+        kn.solve(scene)
+    assert info.value.reason == kn.FailureReason.SINGULAR and info.value.t == 0.0
