@@ -192,3 +192,15 @@ def test_embedded_driver_failure_names_time_and_cause(monkeypatch):
         kn.solve(scene(), rtol=1e-10, t_eval=[0.0, 80.0], linsolver="embedded")
     assert 0.0 < info.value.t < 40.0
     assert info.value.reason is kn.FailureReason.STEP_LIMIT
+
+
+def test_a_network_does_not_freeze_the_callers_arrays():
+    """The network keeps read-only copies; the caller's own arrays stay writable."""
+    import numpy as np
+    X = np.array([[0.0], [1.0]])
+    fixed = np.array([[True], [False]])
+    net = kn.Network(X, np.array([[0, 1]]), fixed, np.array([1]), np.array([1.0]))
+    fixed[1, 0] = True  # must not raise, and must not change the network
+    X[1, 0] = 5.0
+    assert not net.fixed[1, 0] and net.positions[1, 0] == 1.0
+    assert not net.fixed.flags.writeable

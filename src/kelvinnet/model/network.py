@@ -12,7 +12,8 @@ __all__ = ["Network", "device", "chain", "lattice", "lattice3d"]
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
+    # A copy: freezing the caller's own array would make their later writes fail.
+    a = np.array(a, order="C", copy=True)
     a.setflags(write=False)
     return a
 
