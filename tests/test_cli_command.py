@@ -315,7 +315,7 @@ def test_without_matplotlib_run_writes_data_and_says_so(tmp_path):
 
 
 def test_an_oversized_lattice_is_refused_before_it_is_built(tmp_path):
-    """Issue 15 item 5 from the command line: --size 5000 (25 million nodes, tens of
+    """From the command line: --size 5000 (25 million nodes, tens of
     seconds to build) is refused from its size alone, naming the estimate and the
     machine's available memory; the lattice pre-check's own wording shows it never
     reached the network builder or the solve's estimate."""

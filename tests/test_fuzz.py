@@ -1,4 +1,4 @@
-"""Random scenes from a fixed seed (issue 15): valid ones solve, and two linear-solver
+"""Random scenes from a fixed seed: valid ones solve, and two linear-solver
 paths agree to a bound tied to ``rtol``; invalid ones raise a ``ValueError`` naming the
 parameter; nothing else ever escapes.
 

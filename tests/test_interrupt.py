@@ -1,4 +1,4 @@
-"""Ctrl-C inside the embedded driver (issue 15, item 4): the compiled output loop
+"""Ctrl-C inside the embedded driver: the compiled output loop
 returns to Python every few milliseconds of work, so SIGINT one second into a long
 solve raises KeyboardInterrupt at once, the SUNDIALS objects are freed on the way out,
 and the next solve in the same process is bit-identical to one in a fresh process.

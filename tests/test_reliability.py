@@ -1,4 +1,4 @@
-"""Issue 15: valid runs that used to fail, and inputs that used to slip through.
+"""Valid runs that used to fail, and inputs that used to slip through.
 
 Every reference here is computed in the test, independently of the package: the
 internal-variable ODE of a device under a cosine force by its matrix exponential, the
