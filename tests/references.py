@@ -25,6 +25,20 @@ __all__ = ["rel_err", "prony_relaxation", "onoff_segments", "lti_piecewise_const
            "creep_recovery"]
 
 
+def fd_jacobian(asm, y, yp, cj, value, h=1e-6):
+    """Dense dR/dy + cj dR/dy' by central differences, column by column."""
+    n = asm.n_y
+    J = np.empty((n, n))
+    rp, rm = np.empty(n), np.empty(n)
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        asm.residual(y + e, yp + cj * e, value, rp)
+        asm.residual(y - e, yp - cj * e, value, rm)
+        J[:, j] = (rp - rm) / (2 * h)
+    return J
+
+
 def rel_err(resp, ref):
     """The error metric (DESIGN.md sec. 7): max_t |response - ref| / max_t |ref|."""
     resp = np.asarray(resp, dtype=float)
@@ -169,18 +183,13 @@ def network_force_system(pos, links, fixed, loaded, direction, taus, gamma0, gam
     return A, B, c, d
 
 
-def network_displacement_system(pos, links, fixed, loaded, direction, taus, gamma0, gammas,
-                                modulus):
-    """Linear-strain network under displacement control: the loaded nodes' displacement
-    along the (axis-aligned) direction is prescribed to the load value d(t), their other
-    components stay free.  Output: total reaction force on the loaded nodes along the
-    direction, R = sum_k s_k h_k with h = Gp 1 (strain per unit prescribed motion)."""
-    taus = np.asarray(taus, float)
-    gammas = np.asarray(gammas, float)
+def _prescribed_split(pos, links, fixed, loaded, direction):
+    """Displacement control: ``(Gf, h)``, the strain gradient over the free dofs (the
+    loaded nodes' other components included) and ``h = Gp 1``, the link strains per unit
+    prescribed motion of the loaded nodes along the (axis-aligned) direction."""
     n_nodes, dim = pos.shape
     axis = int(np.argmax(np.abs(direction)))
     assert np.allclose(np.abs(direction), np.eye(dim)[axis]), "axis-aligned direction only"
-    sign = float(np.sign(direction[axis]))
     prescribed = np.zeros((n_nodes, dim), dtype=bool)
     prescribed[loaded, axis] = True
     free = ~fixed & ~prescribed
@@ -190,7 +199,18 @@ def network_displacement_system(pos, links, fixed, loaded, direction, taus, gamm
     pidx = -np.ones((n_nodes, dim), dtype=int)
     pidx[prescribed] = np.arange(int(prescribed.sum()))
     Gp = strain_gradient(pos, links, pidx, int(prescribed.sum()))
-    h = Gp @ (sign * np.ones(Gp.shape[1]))
+    return Gf, Gp @ (np.sign(direction[axis]) * np.ones(Gp.shape[1]))
+
+
+def network_displacement_system(pos, links, fixed, loaded, direction, taus, gamma0, gammas,
+                                modulus):
+    """Linear-strain network under displacement control: the loaded nodes' displacement
+    along the (axis-aligned) direction is prescribed to the load value d(t), their other
+    components stay free.  Output: total reaction force on the loaded nodes along the
+    direction, R = sum_k s_k h_k with h = Gp 1 (strain per unit prescribed motion)."""
+    taus = np.asarray(taus, float)
+    gammas = np.asarray(gammas, float)
+    Gf, h = _prescribed_split(pos, links, fixed, loaded, direction)
     nl, N = len(links), taus.size
     if Gf.shape[1]:
         Pf = Gf @ np.linalg.solve(Gf.T @ Gf, Gf.T)
@@ -213,7 +233,6 @@ DEVICE_GEOM = (np.array([[0.0], [1.0]]), np.array([[0, 1]]), np.array([[True], [
                np.array([1]), np.array([1.0]))
 
 
-
 def creep_compliance_by_residues(taus, gamma0, gammas, modulus, t):
     """J(t) by inverse Laplace transform: sE(s) J(s) = 1 with E(s) = K (1 - sum g/(1+s tau)).
 
@@ -232,7 +251,6 @@ def creep_compliance_by_residues(taus, gamma0, gammas, modulus, t):
         dE = modulus * np.sum(gammas * taus / (1.0 + s_m * taus) ** 2)
         J += np.exp(s_m * np.asarray(t, float)) / (s_m * dE)
     return J
-
 
 
 def static_response(pos, links, fixed, loaded, direction, modulus, control="force"):
@@ -257,18 +275,7 @@ def static_response(pos, links, fixed, loaded, direction, modulus, control="forc
                     f[dof_index[node, j]] += direction[j]
         x = np.linalg.solve(modulus * Gm.T @ Gm, f)
         return float(f @ x / len(loaded))
-    axis = int(np.argmax(np.abs(direction)))
-    assert np.allclose(np.abs(direction), np.eye(dim)[axis]), "axis-aligned direction only"
-    prescribed = np.zeros((n_nodes, dim), dtype=bool)
-    prescribed[loaded, axis] = True
-    free = ~fixed & ~prescribed
-    dof_index = -np.ones((n_nodes, dim), dtype=int)
-    dof_index[free] = np.arange(int(free.sum()))
-    Gf = strain_gradient(pos, links, dof_index, int(free.sum()))
-    pidx = -np.ones((n_nodes, dim), dtype=int)
-    pidx[prescribed] = np.arange(int(prescribed.sum()))
-    Gp = strain_gradient(pos, links, pidx, int(prescribed.sum()))
-    h = Gp @ (np.sign(direction[axis]) * np.ones(Gp.shape[1]))  # strain per unit motion
+    Gf, h = _prescribed_split(pos, links, fixed, loaded, direction)
     # e = (I - Pf) h with Pf the projection on the range of Gf (free dofs in equilibrium)
     e = h - Gf @ np.linalg.lstsq(Gf, h, rcond=None)[0] if Gf.shape[1] else h
     return float(modulus * h @ e)

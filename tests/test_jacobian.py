@@ -6,23 +6,11 @@ import pytest
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
+from references import fd_jacobian
+
 SPEC = kn.Prony([0.7, 9.0, 120.0], gamma0=0.2, gammas=[0.3, 0.25, 0.25], modulus=1.7)
 NETS = {"device": kn.device, "chain": lambda: kn.chain(3), "lattice": lambda: kn.lattice(4, 3)}
 ENERGIES = {"quadratic": "quadratic", "fung": kn.Fung(b=6.0)}
-
-
-def fd_jacobian(asm, y, yp, cj, value, h=1e-6):
-    """Dense dR/dy + cj dR/dy' by central differences, column by column."""
-    n = asm.n_y
-    J = np.empty((n, n))
-    rp, rm = np.empty(n), np.empty(n)
-    for j in range(n):
-        e = np.zeros(n)
-        e[j] = h
-        asm.residual(y + e, yp + cj * e, value, rp)
-        asm.residual(y - e, yp - cj * e, value, rm)
-        J[:, j] = (rp - rm) / (2 * h)
-    return J
 
 
 @pytest.mark.parametrize("net", sorted(NETS))

@@ -15,7 +15,8 @@ import scipy.linalg as sla
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import lti_piecewise_constant, network_displacement_system, onoff_segments
+from references import (fd_jacobian, lti_piecewise_constant, network_displacement_system,
+                        onoff_segments)
 
 FORWARD = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (0, 1, 1), (1, 0, 1), (1, 1, 1)]
 
@@ -241,14 +242,7 @@ def test_3d_lattice_jacobian_matches_finite_differences(strain, control):
     yp = rng.standard_normal(asm.n_y)
     cj, value, h = 3.7, 0.02, 1e-6
     J = asm.jacobian(y, cj, value).toarray()
-    J_fd = np.empty_like(J)
-    rp, rm = np.empty(asm.n_y), np.empty(asm.n_y)
-    for j in range(asm.n_y):
-        e = np.zeros(asm.n_y)
-        e[j] = h
-        asm.residual(y + e, yp + cj * e, value, rp)
-        asm.residual(y - e, yp - cj * e, value, rm)
-        J_fd[:, j] = (rp - rm) / (2 * h)
+    J_fd = fd_jacobian(asm, y, yp, cj, value, h)
     scale = np.max(np.abs(J_fd))
     assert np.max(np.abs(J - J_fd)) <= 1e-7 * scale
     assert np.all(np.abs(J_fd[asm.sparsity.toarray() == 0]) <= 1e-9 * scale)

@@ -17,6 +17,8 @@ import pytest
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
+from references import fd_jacobian
+
 meshio = pytest.importorskip("meshio")
 
 
@@ -156,14 +158,7 @@ def test_3d_nonlinear_strain_jacobian_matches_finite_differences(tet_file, strai
     yp = rng.standard_normal(asm.n_y)
     cj, value, h = 3.7, 0.02, 1e-6
     J = asm.jacobian(y, cj, value).toarray()
-    J_fd = np.empty_like(J)
-    rp, rm = np.empty(asm.n_y), np.empty(asm.n_y)
-    for j in range(asm.n_y):
-        e = np.zeros(asm.n_y)
-        e[j] = h
-        asm.residual(y + e, yp + cj * e, value, rp)
-        asm.residual(y - e, yp - cj * e, value, rm)
-        J_fd[:, j] = (rp - rm) / (2 * h)
+    J_fd = fd_jacobian(asm, y, yp, cj, value, h)
     assert np.max(np.abs(J - J_fd)) <= 1e-7 * np.max(np.abs(J_fd))
 
 

@@ -1,4 +1,4 @@
-"""What broke when scikit-sundae's paths were pushed (issue 15, items 1 and 7): a
+"""What broke when scikit-sundae's paths were pushed: a
 solve that fails before SuperLU_MT's first factorization used to corrupt the heap at
 the next solve; SUNDIALS' failure text went to stdout.  Crashes are tested in a
 subprocess."""
@@ -55,7 +55,7 @@ def test_twenty_failing_solves_on_every_linear_solver_then_a_normal_one():
 
 def test_an_unfactorized_superlu_solver_is_never_freed():
     """scikit-sundae alone on a 2-variable DAE, sparse path, failing at t = 0 with
-    IDA_TOO_MUCH_ACC twenty times (check_rtol bypassed): through SafeIDA the process
+    IDA_TOO_MUCH_ACC twenty times (the API refuses rtol 1e-20 up front): through SafeIDA the process
     lives on and a normal solve after it is right."""
     r = _run("""
         import numpy as np, scipy.sparse as sps

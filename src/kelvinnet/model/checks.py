@@ -7,7 +7,9 @@ construction instead of being read as ``1.0`` or parsed.
 
 from __future__ import annotations
 
+import csv
 import numbers
+from pathlib import Path
 
 import numpy as np
 
@@ -89,3 +91,18 @@ def check_choice(name: str, value, choices) -> str:
     if not isinstance(value, str) or value not in choices:
         raise ValueError(f"unknown {name} {value!r}; choose one of {sorted(choices)}")
     return value
+
+
+def read_csv_rows(path, what: str) -> tuple[str, list[list[str]]]:
+    """``(label, rows)``: the quoted file name and the non-blank rows of the CSV file
+    ``path``; a ``ValueError`` naming ``what`` and the file when it is missing or
+    unreadable."""
+    path = Path(path)
+    label = repr(str(path))
+    if not path.is_file():
+        raise ValueError(f"{what} {label} does not exist")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{what} {label} cannot be read: {exc}") from None
+    return label, [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]

@@ -14,13 +14,13 @@ Rows are sorted by frequency or time; every value must be a finite number.
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from .checks import read_csv_rows
 from .prony_fit import FitError, check_measurements
 
 __all__ = ["MasterCurve", "example_path"]
@@ -106,15 +106,7 @@ class MasterCurve:
             Naming the file: missing columns, a non-number (with its line), a
             non-positive frequency or modulus, a negative time.
         """
-        path = Path(path)
-        label = repr(str(path))
-        if not path.is_file():
-            raise ValueError(f"measured data file {label} does not exist")
-        try:
-            text = path.read_text(encoding="utf-8-sig")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValueError(f"measured data file {label} cannot be read: {exc}") from None
-        rows = [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]
+        label, rows = read_csv_rows(path, "measured data file")
         if len(rows) < 2:
             raise ValueError(f"measured data file {label} has no data rows")
         header = [h.strip() for h in rows[0]]

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import read_csv_rows
+
 __all__ = ["read_prony_csv", "write_prony_csv", "PRONY_COLUMNS"]
 
 #: column -> (meaning, unit) of the table kelvinnet writes
@@ -71,15 +73,7 @@ def _number(text: str, column: str, line: int, label: str) -> float:
 
 def read_prony_csv(cls, path, modulus: float | None = None):
     """See :meth:`kelvinnet.Prony.read_csv`."""
-    path = Path(path)
-    label = repr(str(path))
-    if not path.is_file():
-        raise ValueError(f"Prony table {label} does not exist")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"Prony table {label} cannot be read: {exc}") from None
-    rows = [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]
+    label, rows = read_csv_rows(path, "Prony table")
     if not rows:
         raise ValueError(f"Prony table {label} is empty")
     header = [h.strip() for h in rows[0]]

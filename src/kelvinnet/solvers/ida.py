@@ -39,7 +39,7 @@ from .newton import NewtonCounts, equilibrium, tangent_lu
 from .schur import SchurPreconditioner
 from .sundials.embedded import (EmbeddedIDA, EmbeddedUnavailable, IDAFailure, NotPositiveDefinite,
                                 embedded_unavailable)
-from .sundials.sksundae import SafeIDA, check_rtol
+from .sundials.sksundae import SafeIDA
 
 __all__ = ["solve_ida"]
 
@@ -413,7 +413,6 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         ``stats.extra["embedded_retry"]`` why not the embedded one.
     """
     wall0 = time.perf_counter()
-    check_rtol(rtol)
     asm = Assembly(scene)
     drv = Driver(asm, t_eval, wall0)
     if asm.N == 0:

@@ -13,7 +13,8 @@ happened after any IDASolve that failed before its first linear-solver setup, su
 So :class:`SafeIDA` tracks whether the sparse solver has factorized (IDA's Jacobian
 count, one per setup), and a solver that has not is never freed: its Python object is
 given an extra reference when this wrapper is dropped (a small, deliberate leak, only
-on that failure; :func:`check_rtol` refuses the one input known to cause it up front).
+on that failure; :func:`kelvinnet.solve` refuses the one input known to cause it,
+``rtol`` below :data:`kelvinnet.model.checks.MIN_RTOL`, up front).
 
 **SUNDIALS' error text on stdout.**  scikit-sundae's error handler ``print``s
 ``[IDASolve, Error: -22] ...`` to ``sys.stdout``, which corrupts machine-readable
@@ -31,21 +32,9 @@ import sys
 import threading
 from contextlib import contextmanager
 
-import numpy as np
 import sksundae as sun
 
-__all__ = ["SafeIDA", "check_rtol", "MIN_RTOL", "captured_stdout"]
-
-#: The smallest relative tolerance IDA can hold: below the unit roundoff its own test
-#: ``uround * ||y||_wrms > 1`` fails (IDA_TOO_MUCH_ACC) as soon as ``y`` is nonzero.
-MIN_RTOL = float(np.finfo(float).eps)
-
-
-def check_rtol(rtol: float) -> None:
-    """A ``ValueError`` naming ``rtol`` when IDA cannot hold it in double precision."""
-    if not rtol >= MIN_RTOL:
-        raise ValueError(f"rtol={rtol:g} is below the unit roundoff {MIN_RTOL:.3g}: IDA "
-                         "cannot hold it in double precision (use rtol >= 2.3e-16)")
+__all__ = ["SafeIDA", "captured_stdout"]
 
 
 class _ThreadRouter(io.TextIOBase):
