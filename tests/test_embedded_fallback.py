@@ -10,6 +10,7 @@ import pytest
 from numba.core.errors import TypingError
 
 import kelvinnet as kn
+from plain_load import PlainCosine
 from kelvinnet.solvers.sundials import callbacks, embedded
 
 
@@ -52,7 +53,17 @@ def test_a_ctypes_failure_in_the_set_up_falls_back_under_auto(monkeypatch):
 
 
 def test_auto_says_why_it_did_not_run_the_embedded_driver():
-    scene = kn.Scene(kn.lattice(8, 8), kn.Prony.paper(), kn.Cosine(0.01, 0.2), t_end=10.0)
-    sol = kn.solve(scene, rtol=1e-6)
-    assert sol.stats.extra["linsolver"] != "embedded"
-    assert "affine" in sol.stats.extra["embedded_unavailable"]
+    """A load whose pieces are plain callables (a user's own Load subclass) cannot be
+    evaluated in the compiled callbacks: "auto" runs the Krylov path and says why, and
+    the same cosine as a kn.Cosine runs embedded to the same result."""
+    plain = kn.Scene(kn.lattice(8, 8), kn.Prony.paper(), PlainCosine(0.01, 0.2), t_end=10.0)
+    sol = kn.solve(plain, rtol=1e-6)
+    assert sol.stats.extra["linsolver"] == "schur"
+    assert "formula the compiled callbacks cannot evaluate" in sol.stats.extra["embedded_unavailable"]
+    with pytest.raises(ValueError, match="linsolver 'embedded' cannot run this scene: .*formula"):
+        kn.solve(plain, rtol=1e-6, linsolver="embedded")
+    known = kn.solve(kn.Scene(kn.lattice(8, 8), kn.Prony.paper(), kn.Cosine(0.01, 0.2),
+                              t_end=10.0), rtol=1e-6)
+    assert known.stats.extra["linsolver"] == "embedded"
+    assert "embedded_unavailable" not in known.stats.extra
+    np.testing.assert_allclose(known.response, sol.response, rtol=1e-12, atol=0)

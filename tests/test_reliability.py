@@ -106,12 +106,11 @@ def test_step_budget_does_not_depend_on_the_outputs(linsolver, monkeypatch):
     outputs passed and sparse ones failed); with enough budget both pass and agree."""
     import kelvinnet.solvers.ida as ida
 
-    load = kn.Step(1.0) if linsolver == "embedded" else kn.Cosine(1.0, 1.0)
-    scene = kn.Scene(kn.device(), PAPER, load, t_end=20.0)
+    scene = kn.Scene(kn.device(), PAPER, kn.Cosine(1.0, 1.0), t_end=20.0)
     dense, sparse = np.linspace(0.0, 20.0, 1001), np.array([0.0, 20.0])
     full = kn.solve(scene, rtol=1e-9, t_eval=dense, linsolver=linsolver)
     per_piece = full.stats.steps
-    cycles = 0 if linsolver == "embedded" else int(np.ceil(20.0 / (2 * np.pi)))
+    cycles = int(np.ceil(20.0 / (2 * np.pi)))
     monkeypatch.setattr(ida, "MAX_NUM_STEPS", per_piece // (2 * (1 + cycles)))
     for t_eval in (dense, sparse):
         with pytest.raises(kn.SolverError, match="step budget") as info:

@@ -244,9 +244,8 @@ def test_pchip_table_runs_on_ida_against_a_fine_linear_sampling_of_it():
     load = kn.Table(t_s, f_s, kind="pchip")
     scene = kn.Scene(network("lattice"), prony(), load, t_end=6.0)
     t = np.linspace(0.0, 6.0, 25)
-    with pytest.raises(ValueError, match="not affine"):
-        kn.solve(scene, t_eval=t, linsolver="embedded")
     sol = kn.solve(scene, t_eval=t, rtol=1e-10)
+    assert sol.stats.extra["linsolver"] == "embedded"  # the cubic runs compiled
     fine = np.linspace(0.0, 4.0, 4097)  # h = 2^-10: interpolation error ~ 1e-7
     ref = lti_piecewise_linear(*network_force_system(*geometry("lattice"), **SPEC), fine,
                                PchipInterpolator(t_s, f_s)(fine), t)

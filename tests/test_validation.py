@@ -6,6 +6,7 @@ import pytest
 import sympy as sp
 
 import kelvinnet as kn
+from plain_load import PlainCosine
 from kelvinnet.model.elastic import E, K
 
 PAPER = kn.Prony.paper()
@@ -168,13 +169,15 @@ def test_linsolver_choice_is_validated_and_recorded():
     assert chosen(strain="green") == "embedded"
     assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), t_end=1.0) == "embedded"
     assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), strain="green", t_end=1.0) == "embedded"
-    # otherwise by size, as before
-    assert chosen(load=kn.Cosine(1.0, 1.0)) == "sparse"
-    assert chosen(net=kn.lattice(8, 8), load=kn.Cosine(1e-3, 1.0), t_end=1.0) == "schur"
+    # every formula of kelvinnet.model.loads, a cosine included
+    assert chosen(load=kn.Cosine(1.0, 1.0)) == "embedded"
+    # a load the compiled callbacks cannot evaluate: by size, as before
+    assert chosen(load=PlainCosine(1.0, 1.0)) == "sparse"
+    assert chosen(net=kn.lattice(8, 8), load=PlainCosine(1e-3, 1.0), t_end=1.0) == "schur"
 
 
 @pytest.mark.parametrize("kw, why", [
-    (dict(load=kn.Cosine(1.0, 1.0)), "load piece is not affine"),
+    (dict(load=PlainCosine(1.0, 1.0)), "load piece from t=0 has a formula"),
     (dict(net=kn.lattice(60, 60), load=kn.Step(1e-3), strain="green", t_end=1.0),
      "band is too wide"),
 ])

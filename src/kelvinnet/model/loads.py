@@ -14,14 +14,15 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, ClassVar
 
 import numpy as np
 
 from .checks import (MIN_TIME, check_choice, check_finite, check_finite_array,
                      check_positive, check_time)
 
-__all__ = ["Load", "Piece", "Step", "OnOff", "Cosine", "Triangle", "Table"]
+__all__ = ["Load", "Piece", "Formula", "Affine", "Harmonic", "PiecewiseCubic", "Step",
+           "OnOff", "Cosine", "Triangle", "Table"]
 
 
 @dataclass(frozen=True)
@@ -41,32 +42,143 @@ class Piece:
 
     @property
     def affine(self) -> tuple[float, float] | None:
-        """``(value(start), slope)`` when the formula is affine in ``t``, else ``None``
-        (compiled callbacks evaluate such a piece without calling Python)."""
-        if isinstance(self.value, _Affine):
+        """``(value(start), slope)`` when the formula is affine in ``t``, else ``None``."""
+        if isinstance(self.value, Affine):
             return float(self.value(self.start)), self.value.slope
         return None
 
+    @property
+    def formula(self) -> Formula | None:
+        """The piece's formula as data (:class:`Affine`, :class:`Harmonic`,
+        :class:`PiecewiseCubic`), which compiled callbacks evaluate without calling
+        Python; ``None`` when ``value`` is any other callable (a solver can only call
+        it)."""
+        return self.value if isinstance(self.value, Formula) else None
+
+
+class Formula:
+    """A piece's formula that says what it is: its fields are plain data (numbers and
+    read-only arrays), from which a compiled solver evaluates it; calling it evaluates
+    it with numpy, on the global clock.  ``kind`` names the family.
+
+    A :class:`Load` subclass whose pieces use these formulas runs on every solver path;
+    one whose pieces are other callables runs on the paths that call Python.
+    """
+
+    kind: ClassVar[str]
+
+    def __call__(self, t):
+        raise NotImplementedError
+
+    def rate(self, t):
+        """The formula's derivative in ``t``."""
+        raise NotImplementedError
+
 
 @dataclass(frozen=True)
-class _Affine:
-    """``f0 + slope (t - t0)``: a formula that says what it is."""
+class Affine(Formula):
+    """``f0 + slope (t - t0)``."""
 
     t0: float
     f0: float
     slope: float
+    kind: ClassVar[str] = "affine"
 
     def __call__(self, t):
         return self.f0 + self.slope * (np.asarray(t, dtype=float) - self.t0)
+
+    def rate(self, t):
+        return np.full_like(np.asarray(t, dtype=float), self.slope)
+
+
+_Affine = Affine  # the name app/scenes.py and older code use
+
+
+@dataclass(frozen=True)
+class Harmonic(Formula):
+    """``amplitude cos(omega t + phase) + offset``."""
+
+    amplitude: float
+    omega: float
+    phase: float = 0.0
+    offset: float = 0.0
+    kind: ClassVar[str] = "harmonic"
+
+    def __call__(self, t):
+        return (self.amplitude * np.cos(self.omega * np.asarray(t, dtype=float) + self.phase)
+                + self.offset)
+
+    def rate(self, t):
+        return (-self.amplitude * self.omega
+                * np.sin(self.omega * np.asarray(t, dtype=float) + self.phase))
+
+
+class PiecewiseCubic(Formula):
+    """A cubic in each interval ``[breaks[i], breaks[i + 1])``:
+    ``sum_k coefficients[k, i] (t - breaks[i])^(3 - k)``, the layout of scipy's
+    :class:`~scipy.interpolate.PPoly` (and evaluated as it evaluates one: the interval
+    by bisection, the first and last ones extended beyond the breaks, the powers summed
+    from the constant term up).
+
+    Parameters
+    ----------
+    breaks : array_like, shape (m + 1,)
+        Strictly increasing.
+    coefficients : array_like, shape (4, m)
+    """
+
+    kind: ClassVar[str] = "cubic"
+
+    def __init__(self, breaks, coefficients) -> None:
+        from scipy.interpolate import PPoly
+
+        x = np.array(breaks, dtype=float)
+        c = np.array(coefficients, dtype=float)
+        if x.ndim != 1 or x.size < 2 or c.shape != (4, x.size - 1):
+            raise ValueError(f"breaks must have shape (m + 1,) and coefficients (4, m), got "
+                             f"{x.shape} and {c.shape}")
+        x.setflags(write=False)
+        c.setflags(write=False)
+        self._x, self._c = x, c
+        self._ppoly = PPoly(c, x, extrapolate=True)
+        self._slope = self._ppoly.derivative()
+
+    @classmethod
+    def of(cls, ppoly) -> "PiecewiseCubic":
+        """From a cubic scipy :class:`~scipy.interpolate.PPoly` (e.g. a
+        :class:`~scipy.interpolate.PchipInterpolator`)."""
+        return cls(ppoly.x, ppoly.c)
+
+    @property
+    def breaks(self) -> np.ndarray:
+        return self._x
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        return self._c
+
+    def __repr__(self) -> str:
+        return (f"PiecewiseCubic({self._x.size - 1} intervals, "
+                f"t in [{self._x[0]:g}, {self._x[-1]:g}])")
+
+    def __call__(self, t):
+        return self._ppoly(np.asarray(t, dtype=float))
+
+    def rate(self, t):
+        return self._slope(np.asarray(t, dtype=float))
 
 
 def _constant(c: float) -> tuple[Callable, Callable]:
     return _affine(0.0, c, 0.0)
 
 
+def _formula(f: Formula) -> tuple[Callable, Callable]:
+    """A formula and its derivative, as a piece's ``(value, rate)``."""
+    return f, f.rate
+
+
 def _affine(t0: float, f0: float, slope: float) -> tuple[Callable, Callable]:
-    return (_Affine(float(t0), float(f0), float(slope)),
-            lambda t: np.full_like(np.asarray(t, dtype=float), slope))
+    return _formula(Affine(float(t0), float(f0), float(slope)))
 
 
 class Load:
@@ -187,9 +299,7 @@ class Cosine(Load):
         return 1.0 / self.omega
 
     def _pieces(self, t_end):
-        A, w = self.amplitude, self.omega
-        return [(0.0, lambda t: A * np.cos(w * np.asarray(t, dtype=float)),
-                 lambda t: -A * w * np.sin(w * np.asarray(t, dtype=float)))]
+        return [(0.0, *_formula(Harmonic(float(self.amplitude), float(self.omega))))]
 
 
 @dataclass(frozen=True)
@@ -292,6 +402,7 @@ class Table(Load):
             from scipy.interpolate import PchipInterpolator
             pchip = PchipInterpolator(t, f, extrapolate=True)
         self._t, self._f, self._pchip = t, f, pchip
+        self._cubic = None if pchip is None else PiecewiseCubic.of(pchip)
         self._kind = kind  # last: from here on the instance is frozen
 
     def __setattr__(self, name, value):
@@ -409,10 +520,7 @@ class Table(Load):
         t, f = self._t, self._f
         out = [] if t[0] == 0 else [(0.0, *_constant(0.0))]
         if self._pchip is not None:
-            p = self._pchip
-            d = p.derivative()
-            out.append((float(t[0]), lambda s: p(np.asarray(s, dtype=float)),
-                        lambda s: d(np.asarray(s, dtype=float))))
+            out.append((float(t[0]), *_formula(self._cubic)))
         else:
             # Only the intervals that start before t_end: a long table clipped to a
             # short run builds no piece it will not use.

@@ -553,11 +553,13 @@ class _Embedded(Method):
         if t1 == t0:  # the closing piece: the right limit at t_end only
             return
         times, targets = span.local_times(drv.t_eval)
-        load0, slope = span.piece.affine
+        affine = span.piece.affine
+        load0, slope = affine if affine is not None else (0.0, 0.0)
         budget = step_budget(span.piece, MAX_NUM_STEPS)
         try:
             counts = ida.run_piece(y0, yp0, h0, times, load0, slope, drv.X, drv.S, targets,
-                                   max_steps=budget)
+                                   max_steps=budget,
+                                   piece=None if affine is not None else span.piece)
         except IDAFailure as exc:
             t_fail = t0 + exc.t_local
             too_much = exc.flag_name == "IDA_TOO_MUCH_WORK"

@@ -3,7 +3,7 @@
 Everything here is numba code that SUNDIALS calls directly, or that calls SUNDIALS.
 It sees the model only through one *parameter block*: an int64 array of sizes and
 addresses (``P``, laid out by the ``_*`` slot constants below) with a small float64
-block (``F``) for what changes during a solve (the piece's load, the ``cj`` the
+block (``F``) for what changes during a solve (the piece's load formula, the ``cj`` the
 elimination is set for).  The foreign functions it calls (N_VGetArrayPointer,
 IDAGetCurrentCj, IDASolve, LAPACK's dpbtrs) are called through addresses held in the
 block, never baked into the machine code, so that they are compiled once per machine
@@ -41,12 +41,19 @@ install()  # before the first cache=True decorator: the cache lives in the user'
  _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
  _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _PIV, _FN_DATA, _FN_CJ,
  _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _FN_CLOCK, _TIMESPEC, _SLICE_NS,
- _NP) = range(60)
-# The float block: the piece's load as value = c0 + c1 t (local clock), the cj the
-# elimination is set for, and the time at which a refactorization failed (NaN if none).
-_C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _NFL = range(9)
+ _FORMULA, _CUBX, _CUBC, _CUBM, _NP) = range(64)
+# The float block: an affine piece's load as value = c0 + c1 t (local clock), the cj the
+# elimination is set for, the time at which a refactorization failed (NaN if none), and
+# the other formulas' numbers: the piece's start (their clock is global) and a harmonic
+# amplitude, omega, phase and offset.
+(_C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _T0, _HA, _HW, _HP, _HC,
+ _NFL) = range(14)
 
 _BAND, _LU, _LDL = 0, 1, 2  # how the displacement system is factorized (P[_KIND])
+# The piece's load formula (P[_FORMULA]; kelvinnet.model.loads): c0 + c1 t; a harmonic;
+# a piecewise cubic (breaks at P[_CUBX], P[_CUBM] + 1 of them; coefficients at P[_CUBC],
+# scipy's PPoly layout (4, m) in C order).
+_AFFINE, _HARMONIC, _CUBIC = 0, 1, 2
 
 #: :func:`output_loop`'s return when its time slice (``P[_SLICE_NS]``) ran out before
 #: the stop time: not an IDA flag (those are <= 99).
@@ -212,6 +219,51 @@ def keep_output(y, nf, N, x_row, s_row):
         for n in range(N):
             acc += y[nf + k * N + n]
         s_row[k] = acc
+
+
+@numba.njit(cache=True)
+def cubic_value(x, c, s):
+    """A piecewise cubic (scipy's PPoly layout, ``c`` of shape ``(4, m)``) at ``s``, with
+    scipy's arithmetic: the interval by bisection (``x[i] <= s < x[i + 1]``, the first
+    and last intervals extended beyond the breaks), then ``sum_k c[3 - k, i] ds^k``
+    summed from the constant term up."""
+    m = c.shape[1]
+    if s >= x[m]:
+        i = m - 1
+    elif s < x[0]:
+        i = 0
+    else:
+        lo, hi = 0, m
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if s < x[mid]:
+                hi = mid
+            else:
+                lo = mid
+        i = lo
+    ds = s - x[i]
+    res, z = 0.0, 1.0
+    for k in range(4):
+        res = res + c[3 - k, i] * z
+        if k < 3:
+            z *= ds
+    return res
+
+
+@numba.njit(cache=True)
+def load_value(P, F, t):
+    """The piece's load at IDA's (local) time ``t``: ``c0 + c1 t`` for an affine piece,
+    as it always was; the other formulas on the global clock, ``start + t``, with the
+    arithmetic of their numpy evaluation (:mod:`kelvinnet.model.loads`)."""
+    kind = P[_FORMULA]
+    if kind == _AFFINE:
+        return F[_C0] + F[_C1] * t
+    s = F[_T0] + t
+    if kind == _HARMONIC:
+        return F[_HA] * np.cos(F[_HW] * s + F[_HP]) + F[_HC]
+    m = P[_CUBM]
+    return cubic_value(_f64(P[_CUBX], m + 1),
+                       numba.carray(_voidptr(P[_CUBC]), (4, m), np.float64), s)
 
 
 @numba.njit(cache=True)
@@ -446,7 +498,7 @@ LINEAR_SOLVER_OPS = {"gettype": gettype, "solve": solve, "initialize": _zero,
 _WRAPPER_IMPORTS = """
 from kelvinnet.solvers.sundials.callbacks import (
     _IDAResFn, _PrecSetupFn, _block, _f64, _i64, _vec, _voidptr, nodal, factorize_schur,
-    _FLOATS, _NFL, _NF, _N, _NL, _DIM, _NDOF, _C0, _C1, _D, _A, _B, _TAUS, _GAMMAS, _YOF,
+    load_value, _FLOATS, _NFL, _NF, _N, _NL, _DIM, _NDOF, _D, _A, _B, _TAUS, _GAMMAS, _YOF,
     _FORCE, _FVEC, _LOCAL, _FDS, _SIGDD)
 import numpy as np
 """
@@ -459,7 +511,7 @@ def residual(t, yy, yp, rr, ud):
     nf, N, nl = P[_NF], P[_N], P[_NL]
     ny = nf + nl * N
     y, ydot, out = _vec(P, yy, ny), _vec(P, yp, ny), _vec(P, rr, ny)
-    value = F[_C0] + F[_C1] * t
+    value = load_value(P, F, t)
     u = nodal(P, F, y, value)
     D = numba.carray(_voidptr(P[_D]), (P[_DIM], nl), np.float64)
     loop(u, y, ydot, _i64(P[_A], nl), _i64(P[_B], nl), D, _f64(P[_TAUS], N),
@@ -478,7 +530,7 @@ def psetup(t, yy, yp, rr, cj, ud):
     F = _f64(P[_FLOATS], _NFL)
     nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
     y = _vec(P, yy, nf + nl * N)
-    u = nodal(P, F, y, F[_C0] + F[_C1] * t)
+    u = nodal(P, F, y, load_value(P, F, t))
     loop(u, y, _i64(P[_A], nl), _i64(P[_B], nl),
          numba.carray(_voidptr(P[_D]), (dim, nl), np.float64), nf, N,
          numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),

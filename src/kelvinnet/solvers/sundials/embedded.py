@@ -44,8 +44,8 @@ from . import binding as sundials
 from ...assembly import Assembly
 from ..schur import SchurPreconditioner
 
-__all__ = ["embedded_unavailable", "EmbeddedIDA", "EmbeddedUnavailable", "IDAFailure",
-           "NotPositiveDefinite"]
+__all__ = ["embedded_unavailable", "set_load", "EmbeddedIDA", "EmbeddedUnavailable",
+           "IDAFailure", "NotPositiveDefinite"]
 
 
 def _lapack_address(name: str) -> int:
@@ -65,8 +65,12 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
     """Why the embedded driver cannot run this scene (``None`` when it can)."""
     if asm.N == 0:
         return "the scene has no internal variables"
-    if any(p.affine is None for p in pieces):
-        return "a load piece is not affine in t (a compiled callback evaluates the load)"
+    unknown = [p for p in pieces if p.affine is None and p.formula is None]
+    if unknown:
+        return (f"the load piece from t={unknown[0].start:g} has a formula the compiled "
+                f"callbacks cannot evaluate (its value is a plain callable, "
+                f"{type(unknown[0].value).__name__}; the formulas of "
+                f"kelvinnet.model.loads run compiled)")
     if pre.exact_for_any_cj:
         if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "sparse-ldlt", "superlu"):
             return "the displacement system has no factorization the callbacks can apply"
@@ -93,6 +97,35 @@ def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
     if not pre.exact_for_any_cj:
         cb.setup_callback(asm.kernels.expressions, asm.dim)
     cb.compile_output_loop()
+
+
+def set_load(P: np.ndarray, F: np.ndarray, piece, load0: float, slope: float) -> list:
+    """Write the piece's load into the parameter block ``P`` and the float block ``F``,
+    as :func:`kelvinnet.solvers.sundials.callbacks.load_value` reads it: ``load0 + slope
+    t`` on the local clock when ``piece`` is ``None``, else the piece's formula
+    (:attr:`~kelvinnet.model.loads.Piece.formula`, not affine) on the global clock
+    ``piece.start + t``.  Returns the arrays whose addresses ``P`` now holds (the caller
+    keeps them alive while the callbacks may run)."""
+    from . import callbacks as cb
+
+    if piece is None:
+        P[cb._FORMULA] = cb._AFFINE
+        F[cb._C0], F[cb._C1] = load0, slope
+        return []
+    f = piece.formula
+    F[cb._T0] = piece.start
+    if f is not None and f.kind == "harmonic":
+        P[cb._FORMULA] = cb._HARMONIC
+        F[cb._HA], F[cb._HW], F[cb._HP], F[cb._HC] = f.amplitude, f.omega, f.phase, f.offset
+        return []
+    if f is not None and f.kind == "cubic":
+        x = np.ascontiguousarray(f.breaks, dtype=np.float64)
+        c = np.ascontiguousarray(f.coefficients, dtype=np.float64)
+        P[cb._FORMULA] = cb._CUBIC
+        P[cb._CUBX], P[cb._CUBC], P[cb._CUBM] = x.ctypes.data, c.ctypes.data, c.shape[1]
+        return [x, c]
+    raise ValueError(f"piece: the compiled callbacks cannot evaluate its formula "
+                     f"{piece.value!r}")
 
 
 class EmbeddedUnavailable(RuntimeError):
@@ -328,10 +361,13 @@ class EmbeddedIDA:
     # -- integration ------------------------------------------------------------------
     def run_piece(self, y0: np.ndarray, yp0: np.ndarray, first_step: float,
                   times: np.ndarray, load0: float, slope: float, X: np.ndarray,
-                  S: np.ndarray, targets: np.ndarray, max_steps: int) -> dict:
+                  S: np.ndarray, targets: np.ndarray, max_steps: int,
+                  piece=None) -> dict:
         """Integrate from ``(y0, yp0)`` at local time 0 through ``times`` (the last one
-        is the piece's end, the stop time) under the load ``load0 + slope t``; the
-        state at ``times[i]`` fills row ``targets[i]`` of ``X`` (free displacements)
+        is the piece's end, the stop time) under the load ``load0 + slope t``, or, when
+        ``piece`` is given, under its own formula (a :class:`~kelvinnet.model.loads.Piece`
+        that is not affine; ``load0`` and ``slope`` are then unused: :func:`set_load`);
+        the state at ``times[i]`` fills row ``targets[i]`` of ``X`` (free displacements)
         and ``S`` (arm sums) for ``i < targets.size``, in at most ``max_steps`` steps
         (counted over the piece, whatever its outputs).  Returns the piece's counters;
         a failure raises :class:`IDAFailure` with the local time reached and IDA's
@@ -339,7 +375,7 @@ class EmbeddedIDA:
         ida, cb = self.lib.ida, self._cb
         self.y[:] = y0
         self.ydot[:] = yp0
-        self.floats[cb._C0], self.floats[cb._C1] = load0, slope
+        self._load_arrays = set_load(self.P, self.floats, piece, load0, slope)
         self.P[cb._MAXSTEPS] = int(max_steps)
         if not self._initialized:
             self._check(ida.IDAInit(self.mem, self._residual_address, 0.0, self.yy, self.yp),
