@@ -22,7 +22,7 @@ __all__ = ["rel_err", "prony_relaxation", "onoff_segments", "lti_piecewise_const
            "device_force_system", "device_force_reference", "lattice_geometry",
            "strain_gradient", "network_force_system", "network_displacement_system",
            "DEVICE_GEOM", "static_response", "creep_compliance_by_residues",
-           "creep_recovery"]
+           "creep_recovery", "lti_cosine", "lti_piecewise_polynomial"]
 
 
 def fd_jacobian(asm, y, yp, cj, value, h=1e-6):
@@ -227,6 +227,58 @@ def network_displacement_system(pos, links, fixed, loaded, direction, taus, gamm
     c = h @ (modulus * e_Q - E)
     d = h @ (modulus * e_d)
     return A, B, c, d
+
+
+def lti_cosine(A, B, c, d, amplitude, omega, t_eval):
+    """Exact output under ``F = amplitude cos(omega t)`` for ``t >= 0`` (the load of
+    ``kn.Cosine``): the cosine and sine are two more states of a rotation."""
+    A = np.atleast_2d(np.asarray(A, float))
+    n = A.shape[0]
+    M = np.zeros((n + 2, n + 2))
+    M[:n, :n] = A
+    M[:n, n] = amplitude * np.asarray(B, float).ravel()
+    M[n, n + 1], M[n + 1, n] = -omega, omega
+    z0 = np.zeros(n + 2)
+    z0[n] = 1.0
+    out = []
+    for t in t_eval:
+        z = sla.expm(M * t) @ z0
+        out.append(c @ z[:n] + d * amplitude * z[n])
+    return np.array(out)
+
+
+def lti_piecewise_polynomial(A, B, c, d, starts, coefs, t_eval):
+    """Exact output ``c.Q + d F`` of ``Q' = A Q + B F``, ``Q(0) = 0``, for the
+    right-continuous load that is 0 before ``starts[0]`` and on ``[starts[k],
+    starts[k + 1])`` (the last segment without end) the polynomial
+    ``sum_j coefs[k][j] (t - starts[k])^j`` of degree at most 3: on each segment the
+    state ``[Q; F; dF/dt; d2F/dt2; d3F/dt3]`` evolves by the exponential of
+    ``[[A, B, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0], [0, 0, 0, 0, 1], 0]`` (the
+    derivatives of a cubic are a nilpotent chain), from ``d^jF/dt^j = j! coefs[k][j]``;
+    ``Q`` is continuous across segments."""
+    A = np.atleast_2d(np.asarray(A, float))
+    n = A.shape[0]
+    M = np.zeros((n + 4, n + 4))
+    M[:n, :n] = A
+    M[:n, n] = np.asarray(B, float).ravel()
+    for j in range(3):
+        M[n + j, n + j + 1] = 1.0
+    starts = np.asarray(starts, float)
+    t_eval = np.asarray(t_eval, float)
+    out = np.where(t_eval < starts[0], 0.0, np.nan)
+    Q = np.zeros(n)
+    for k, tk in enumerate(starts):
+        t_next = starts[k + 1] if k + 1 < starts.size else np.inf
+        a = np.zeros(4)
+        a[:len(coefs[k])] = coefs[k]
+        z0 = np.concatenate([Q, a * [1.0, 1.0, 2.0, 6.0]])
+        for i in np.flatnonzero((t_eval >= tk) & (t_eval < t_next)):
+            z = sla.expm(M * (t_eval[i] - tk)) @ z0
+            out[i] = c @ z[:n] + d * z[n]
+        if np.isfinite(t_next):
+            Q = (sla.expm(M * (t_next - tk)) @ z0)[:n]
+    assert np.all(np.isfinite(out))
+    return out
 
 
 DEVICE_GEOM = (np.array([[0.0], [1.0]]), np.array([[0, 1]]), np.array([[True], [False]]),

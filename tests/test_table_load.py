@@ -19,7 +19,7 @@ import scipy.linalg as sla
 from scipy.interpolate import PchipInterpolator
 
 import kelvinnet as kn
-from references import (DEVICE_GEOM, lattice_geometry, network_displacement_system,
+from references import (DEVICE_GEOM, lattice_geometry, lti_cosine, network_displacement_system,
                         network_force_system, rel_err)
 
 KELVINNET = Path(sys.executable).with_name("kelvinnet")
@@ -71,24 +71,6 @@ def lti_piecewise_linear(A, B, c, d, t_s, f_s, t_eval):
             Q = (sla.expm(M * (t_next - tk)) @ z0)[:n]
     assert np.all(np.isfinite(out))
     return out
-
-
-def lti_cosine(A, B, c, d, amplitude, omega, t_eval):
-    """Exact output under ``F = amplitude cos(omega t)`` for ``t >= 0`` (the load of
-    ``kn.Cosine``): the cosine and sine are two more states of a rotation."""
-    A = np.atleast_2d(np.asarray(A, float))
-    n = A.shape[0]
-    M = np.zeros((n + 2, n + 2))
-    M[:n, :n] = A
-    M[:n, n] = amplitude * np.asarray(B, float).ravel()
-    M[n, n + 1], M[n + 1, n] = -omega, omega
-    z0 = np.zeros(n + 2)
-    z0[n] = 1.0
-    out = []
-    for t in t_eval:
-        z = sla.expm(M * t) @ z0
-        out.append(c @ z[:n] + d * amplitude * z[n])
-    return np.array(out)
 
 
 def t_eval_for(t_end=T_END, n=33):

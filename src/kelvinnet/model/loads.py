@@ -104,13 +104,20 @@ class Harmonic(Formula):
     offset: float = 0.0
     kind: ClassVar[str] = "harmonic"
 
+    # A zero phase or offset is not added: the result is the same to the bit (but for
+    # the sign of a zero), and the Python paths call this at every residual.
     def __call__(self, t):
-        return (self.amplitude * np.cos(self.omega * np.asarray(t, dtype=float) + self.phase)
-                + self.offset)
+        arg = self.omega * np.asarray(t, dtype=float)
+        if self.phase:
+            arg = arg + self.phase
+        value = self.amplitude * np.cos(arg)
+        return value + self.offset if self.offset else value
 
     def rate(self, t):
-        return (-self.amplitude * self.omega
-                * np.sin(self.omega * np.asarray(t, dtype=float) + self.phase))
+        arg = self.omega * np.asarray(t, dtype=float)
+        if self.phase:
+            arg = arg + self.phase
+        return -self.amplitude * self.omega * np.sin(arg)
 
 
 class PiecewiseCubic(Formula):
@@ -343,10 +350,13 @@ class Table(Load):
 
     ``kind="linear"``: linear between samples, one affine piece per sample interval, so
     every sample is a breakpoint (an integrator restarts there and never steps across
-    a kink) and the compiled embedded driver runs it.  ``kind="pchip"``: scipy's
+    a kink).  ``kind="pchip"``: scipy's
     monotone cubic :class:`~scipy.interpolate.PchipInterpolator` through the samples
     (no overshoot, ``C^1``), one piece from ``t_0`` to ``t_last``, with breakpoints only
-    at the two ends; its time scale is the smallest sample spacing over ``2 pi``.
+    at the two ends (its curvature jumps at the inner samples, inside the piece); its
+    time scale is the smallest sample spacing over ``2 pi``.  Both kinds' formulas are
+    data (:class:`Affine`, :class:`PiecewiseCubic`), which the compiled embedded driver
+    evaluates.
 
     Parameters
     ----------

@@ -407,7 +407,9 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         ``"schur"``: GMRES preconditioned by the exact block elimination of ``Q``
         (:mod:`kelvinnet.solvers.schur`), factorizing only the displacement system.
         ``"sparse"``: SuperLU_MT on the whole system with the analytic CSC Jacobian.
-        ``"auto"`` (default): the embedded driver where it can run, else ``"schur"``
+        ``"auto"`` (default): the embedded driver where it can run (every load formula
+        of :mod:`kelvinnet.model.loads`; not a load whose pieces are plain callables,
+        nor a band too wide for non-affine links), else ``"schur"``
         from 64 free displacements and ``"sparse"`` below; ``stats.extra["linsolver"]``
         says which ran and ``stats.extra["embedded_unavailable"]`` or
         ``stats.extra["embedded_retry"]`` why not the embedded one.

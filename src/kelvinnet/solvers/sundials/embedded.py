@@ -25,8 +25,10 @@ The callbacks themselves are in :mod:`kelvinnet.solvers.callbacks`; this module 
 the SUNDIALS objects and the memory the callbacks read.  The integration is the one of :mod:`kelvinnet.solvers.ida`, piece by piece on each
 piece's own clock from the same consistent states and first steps, with the same
 options, so it takes the same steps (a test checks).  :func:`embedded_unavailable`
-says when it cannot run: load pieces that are not affine in ``t`` (the residual
-callback evaluates the load), a band too wide for non-affine links, no usable
+says when it cannot run: a load piece whose formula the callbacks cannot evaluate
+(they evaluate the residual's load: every formula of :mod:`kelvinnet.model.loads`,
+written into the blocks by :func:`set_load`; a plain Python callable is not one), a
+band too wide for non-affine links, no usable
 SUNDIALS libraries (:mod:`.binding` checks the release and index size), or callbacks
 that fail to compile; a failure while setting the driver up is an
 :class:`EmbeddedUnavailable`.  Either way nothing has been integrated, and ``"auto"``
