@@ -7,7 +7,9 @@ and the cosine scene also on the path ``"auto"`` fell back to while the embedded
 driver ran affine loads only (``"sparse"`` on the device, ``"schur"`` on the lattice).
 A time per step is the wall time of one ``kn.solve`` call (everything it does) over
 ``stats.steps``; each figure is the median over ``--repeats`` solves, the scenes
-interleaved round by round after one warm-up solve each (compilation excluded).
+interleaved round by round after one warm-up solve each (compilation excluded).  The
+process's CPU time per step is reported too: on a shared machine it is the less
+disturbed of the two.
 
 It imports whichever ``kelvinnet`` the interpreter finds (``PYTHONPATH=TREE/src`` for an
 export of another commit) and prints the path that actually ran.  Run it alone.
@@ -55,7 +57,8 @@ def measure(repeats: int, rtol: float) -> list[dict]:
         for load, linsolver in (("onoff", "auto"), ("cosine", "auto"),
                                 ("cosine", fallback_path(network))):
             runs.append(dict(scene=name, load=load, linsolver=linsolver,
-                             scene_obj=build(network, strain, amplitude, load), times=[]))
+                             scene_obj=build(network, strain, amplitude, load), times=[],
+                             cpu=[]))
     for run in runs:  # warm-up: compilation and first-use costs
         sol = kn.solve(run["scene_obj"], rtol=rtol, t_eval=t_eval, linsolver=run["linsolver"])
         run["ran"] = sol.stats.extra.get("linsolver")
@@ -63,14 +66,16 @@ def measure(repeats: int, rtol: float) -> list[dict]:
         run["steps"] = sol.stats.steps
     for _ in range(repeats):
         for run in runs:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             sol = kn.solve(run["scene_obj"], rtol=rtol, t_eval=t_eval,
                            linsolver=run["linsolver"])
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             assert sol.stats.steps == run["steps"]
             run["times"].append(wall / sol.stats.steps)
+            run["cpu"].append(cpu / sol.stats.steps)
     for run in runs:
         run["us_per_step"] = 1e6 * statistics.median(run["times"])
+        run["cpu_us_per_step"] = 1e6 * statistics.median(run["cpu"])
         del run["scene_obj"]
     return runs
 
@@ -87,7 +92,8 @@ def report(runs: list[dict], rtol: float, repeats: int) -> str:
     by = {(r["scene"], r["load"], r["linsolver"]): r for r in runs}
     lines = [f"- kelvinnet from `{here}` (commit {commit}); {platform.processor() or platform.machine()}, "
              f"python {platform.python_version()}; rtol {rtol:g}, 401 outputs, t_end {T_END:g}, "
-             f"cosine omega {OMEGA:.4f}; median of {repeats} solves per figure",
+             f"cosine omega {OMEGA:.4f}; median of {repeats} solves per figure; "
+             "each cell: wall / CPU time per step",
              "",
              "| scene | OnOff, auto | Cosine, auto | Cosine, fallback path | Cosine/OnOff (auto) | "
              "Cosine/OnOff (fallback) |",
@@ -96,10 +102,12 @@ def report(runs: list[dict], rtol: float, repeats: int) -> str:
         on = by[(name, "onoff", "auto")]
         co = by[(name, "cosine", "auto")]
         fb = by[(name, "cosine", fallback_path(network))]
-        cell = lambda r: f"{r['us_per_step']:.1f} us ({r['ran']}, {r['steps']} steps)"
-        lines.append(f"| {name} | {cell(on)} | {cell(co)} | {cell(fb)} | "
-                     f"{co['us_per_step'] / on['us_per_step']:.2f} | "
-                     f"{fb['us_per_step'] / on['us_per_step']:.2f} |")
+        cell = lambda r: (f"{r['us_per_step']:.1f} / {r['cpu_us_per_step']:.1f} us "
+                          f"({r['ran']}, {r['steps']} steps)")
+        ratio = lambda a, b: (f"{a['us_per_step'] / b['us_per_step']:.2f} / "
+                              f"{a['cpu_us_per_step'] / b['cpu_us_per_step']:.2f}")
+        lines.append(f"| {name} | {cell(on)} | {cell(co)} | {cell(fb)} | {ratio(co, on)} | "
+                     f"{ratio(fb, on)} |")
     reasons = sorted({r["why_not"] for r in runs if r["why_not"]})
     if reasons:
         lines += ["", "Why `auto` did not run the embedded driver: " + "; ".join(reasons)]

@@ -179,6 +179,33 @@ def test_a_piece_with_a_plain_callable_is_refused_by_set_load():
         set_load(P, F, piece, 0.0, 0.0)
 
 
+@dataclass(frozen=True)
+class DampedHarmonic(Harmonic):
+    """A user's formula derived from a known one that computes something else."""
+
+    def __call__(self, t):
+        return np.exp(-np.asarray(t, dtype=float)) * super().__call__(t)
+
+
+@dataclass(frozen=True)
+class DampedCosine(Load):
+    amplitude: float
+    omega: float
+
+    def _pieces(self, t_end):
+        f = DampedHarmonic(self.amplitude, self.omega)
+        return [(0.0, f, lambda t: np.zeros_like(np.asarray(t, dtype=float)))]
+
+
+def test_a_subclass_of_a_known_formula_is_not_taken_for_it():
+    """Only the package's own formula types run compiled: a subclass may compute
+    something else, so ``"auto"`` falls back and says why."""
+    scene = kn.Scene(kn.device(), prony(), DampedCosine(1.0, 1.0), t_end=2.0)
+    sol = kn.solve(scene, rtol=1e-6, t_eval=[0.0, 1.0, 2.0])
+    assert sol.stats.extra["linsolver"] == "sparse"
+    assert "DampedHarmonic" in sol.stats.extra["embedded_unavailable"]
+
+
 # -- every load on the embedded driver against exact responses ------------------------------
 def geometry(net):
     return DEVICE_GEOM if net == "device" else lattice_geometry(3, 3)

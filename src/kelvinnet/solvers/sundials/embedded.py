@@ -44,6 +44,7 @@ import numpy as np
 
 from . import binding as sundials
 from ...assembly import Assembly
+from ...model.loads import Affine, Harmonic, PiecewiseCubic
 from ..schur import SchurPreconditioner
 
 __all__ = ["embedded_unavailable", "set_load", "EmbeddedIDA", "EmbeddedUnavailable",
@@ -67,12 +68,12 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
     """Why the embedded driver cannot run this scene (``None`` when it can)."""
     if asm.N == 0:
         return "the scene has no internal variables"
-    unknown = [p for p in pieces if p.affine is None and p.formula is None]
+    unknown = [p for p in pieces if p.affine is None and type(p.formula) not in _COMPILED]
     if unknown:
         return (f"the load piece from t={unknown[0].start:g} has a formula the compiled "
-                f"callbacks cannot evaluate (its value is a plain callable, "
-                f"{type(unknown[0].value).__name__}; the formulas of "
-                f"kelvinnet.model.loads run compiled)")
+                f"callbacks cannot evaluate ({type(unknown[0].value).__name__}; they "
+                f"evaluate {', '.join(f.__name__ for f in _COMPILED)} of "
+                f"kelvinnet.model.loads)")
     if pre.exact_for_any_cj:
         if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "sparse-ldlt", "superlu"):
             return "the displacement system has no factorization the callbacks can apply"
@@ -101,6 +102,11 @@ def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
     cb.compile_output_loop()
 
 
+#: The formulas the callbacks evaluate besides ``c0 + c1 t``, by exact type: a subclass
+#: may compute something else.
+_COMPILED = (Affine, Harmonic, PiecewiseCubic)
+
+
 def set_load(P: np.ndarray, F: np.ndarray, piece, load0: float, slope: float) -> list:
     """Write the piece's load into the parameter block ``P`` and the float block ``F``,
     as :func:`kelvinnet.solvers.sundials.callbacks.load_value` reads it: ``load0 + slope
@@ -116,11 +122,11 @@ def set_load(P: np.ndarray, F: np.ndarray, piece, load0: float, slope: float) ->
         return []
     f = piece.formula
     F[cb._T0] = piece.start
-    if f is not None and f.kind == "harmonic":
+    if type(f) is Harmonic:
         P[cb._FORMULA] = cb._HARMONIC
         F[cb._HA], F[cb._HW], F[cb._HP], F[cb._HC] = f.amplitude, f.omega, f.phase, f.offset
         return []
-    if f is not None and f.kind == "cubic":
+    if type(f) is PiecewiseCubic:
         x = np.ascontiguousarray(f.breaks, dtype=np.float64)
         c = np.ascontiguousarray(f.coefficients, dtype=np.float64)
         P[cb._FORMULA] = cb._CUBIC
