@@ -15,6 +15,7 @@ from .model import select
 from .errors import FailureReason, InsufficientMemory, SolverError
 from .solution import Solution, SolveStats
 from .solve import METHODS, solve
+from .solvers.stepper import StepState, Stepper
 from .model.spectrum import Prony
 from .model.measured import MasterCurve, example_path
 
@@ -22,7 +23,7 @@ __all__ = [
     "Prony", "MasterCurve", "example_path", "ElasticLaw", "Quadratic", "Fung", "Energy",
     "Network", "device", "chain", "lattice", "lattice3d", "select",
     "Load", "Step", "OnOff", "Cosine", "Triangle", "Table",
-    "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",
+    "Scene", "solve", "METHODS", "Stepper", "StepState", "Solution", "SolveStats", "SolverError", "FailureReason",
     "InsufficientMemory",
     "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",
 ]

@@ -167,6 +167,7 @@ class Sundials:
             "IDAGetNumLinIters": (i, [vp, pli]),
             "IDAGetNumLinResEvals": (i, [vp, pli]),
             "IDASetId": (i, [vp, vp]),
+            "IDASetSuppressAlg": (i, [vp, i]),
             "IDASetInitStep": (i, [vp, d]),
             "IDASetStopTime": (i, [vp, d]),
             "IDASolve": (i, [vp, d, pd, vp, vp, i]),

@@ -378,6 +378,45 @@ class EmbeddedIDA:
                 "newton_failures": self._counter(ida.IDAGetNumNonlinSolvConvFails),
                 "error_test_failures": self._counter(ida.IDAGetNumErrTestFails)}
 
+    def suppress_algebraic_error_test(self) -> None:
+        """Leave the algebraic displacements out of IDA's local error test from now on
+        (``IDASetSuppressAlg``; it persists across :meth:`run_piece`).  For the stepper,
+        whose frames kink the load at every frame's start: in an index-1 DAE ``x`` is
+        the equilibrium with the error-controlled ``Q`` and the load at each step,
+        solved to the Newton tolerance, while the kink in ``x'`` would otherwise be
+        resolved by many small steps."""
+        self._check(self.lib.ida.IDASetSuppressAlg(self.mem, 1), "IDASetSuppressAlg")
+
+    def continue_to(self, tstop: float, load0: float, slope: float, max_steps: int) -> None:
+        """Carry on from where the last integration stopped, without re-initializing
+        IDA (its step history is kept), to the new stop time ``tstop`` (local clock)
+        under the load ``load0 + slope t``: for a load continuous at the old stop time
+        whose slope may change there (:class:`kelvinnet.solvers.stepper.Stepper`).  The
+        state at ``tstop`` is then in :attr:`y`; at most ``max_steps`` steps; a failure
+        raises as in :meth:`run_piece`."""
+        ida, cb = self.lib.ida, self._cb
+        if not self._initialized:
+            raise RuntimeError("continue_to needs a first run_piece")
+        if getattr(self, "_no_outputs", None) is None:
+            nf, nl = self.asm.n_free, self.asm.n_links
+            self._no_outputs = (np.empty((1, nf)), np.empty((1, nl)), np.empty(0, dtype=np.int64))
+        X, S, targets = self._no_outputs
+        self.floats[cb._C0], self.floats[cb._C1] = load0, slope
+        self.P[cb._MAXSTEPS] = int(max_steps)
+        times = np.array([float(tstop)])
+        self._check(ida.IDASetStopTime(self.mem, times[0]), "IDASetStopTime")
+        state = np.zeros(2, dtype=np.int64)
+        flag = cb.PAUSED
+        while flag == cb.PAUSED:
+            flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp,
+                                  self.yout, X, S, targets, self._tret, state)
+        if flag < 0:
+            if not np.isnan(self.floats[cb._NOTPD]):
+                raise NotPositiveDefinite(float(self.floats[cb._NOTPD]))
+            reached = C.c_double()
+            ida.IDAGetCurrentTime(self.mem, C.byref(reached))
+            raise IDAFailure(reached.value, ida.IDAGetReturnFlagName(flag).decode())
+
     def close(self) -> None:
         lib = getattr(self, "lib", None)
         if lib is None:
