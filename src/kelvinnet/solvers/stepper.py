@@ -277,8 +277,8 @@ class Stepper:
                 self._restart_frame(t0, t1, v0, slope)
             else:
                 self._engine.advance(t1, v0, slope)
-        except SolverError as exc:
-            self._failed = exc.t
+        except BaseException as exc:  # a failure or an interrupt inside the frame
+            self._failed = exc.t if isinstance(exc, SolverError) else t0
             raise
         if self._engine is not None:
             self._y = self._engine.y.copy()

@@ -1,0 +1,151 @@
+"""Real-time stepping benchmark: wall time per frame of ``kn.Stepper``.
+
+The scene of issue 17's target: the 20 x 20 lattice, the paper spectrum, Green strain,
+rtol 1e-6, frames of 1/60 s, and a load that changes every frame: a tension-only
+``A (1 - cos(2 pi f t)) / 2`` (peak force ``A`` per top node), sampled at each frame's
+ends, linear over each frame (the frames join, so only the first one restarts).
+
+Measured: the wall time of each ``advance`` call (the state it returns included, with
+its displacement and response read), median over the frames; the share spent inside
+the compiled integration (``EmbeddedIDA.continue_to``) against the Python around it;
+IDA's steps per frame; and the accuracy of the stepped response against one
+``kn.solve`` of the same piecewise-linear load (a ``kn.Table`` of the frame values) at
+the same rtol and at rtol 1e-10 (``--no-check`` skips those solves).
+
+    python benchmarks/stepper.py [--frames 600] [--size 20] [--rtol 1e-6] [--json PATH]
+
+Run it alone on the machine: other processes show up in the times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+TARGET_MS = 1.0  # issue 17: under 1 ms per frame (median over 600 frames)
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True, cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def run(frames: int, size: int, rtol: float, amplitude: float, frequency: float,
+        check: bool) -> dict:
+    import kelvinnet as kn
+    from kelvinnet.solvers.sundials import embedded
+
+    dt = 1.0 / 60.0
+    tk = np.arange(frames + 1) * dt
+    fk = amplitude * 0.5 * (1.0 - np.cos(2 * np.pi * frequency * tk))
+    net, spec = kn.lattice(size, size), kn.Prony.paper()
+    scene = kn.Scene(net, spec, kn.Step(amplitude), strain="green")
+
+    warm = kn.Stepper(scene, rtol=rtol)  # compiles (or loads) the callbacks
+    for k in range(5):
+        warm.advance(dt, load=(fk[k], fk[k + 1]))
+    warm.close()
+
+    inside = []
+    original = embedded.EmbeddedIDA.continue_to
+
+    def timed(self, *args, **kwargs):
+        a = time.perf_counter()
+        try:
+            return original(self, *args, **kwargs)
+        finally:
+            inside.append(time.perf_counter() - a)
+
+    t_setup = time.perf_counter()
+    stepper = kn.Stepper(scene, rtol=rtol)
+    t_setup = time.perf_counter() - t_setup
+    wall = np.empty(frames)
+    response = np.empty(frames)
+    steps = np.empty(frames, dtype=int)
+    embedded.EmbeddedIDA.continue_to = timed
+    try:
+        for k in range(frames):
+            a = time.perf_counter()
+            state = stepper.advance(dt, load=(fk[k], fk[k + 1]))
+            state.displacement
+            response[k] = state.response
+            wall[k] = time.perf_counter() - a
+            steps[k] = stepper.steps
+    finally:
+        embedded.EmbeddedIDA.continue_to = original
+    steps_per_frame = np.diff(np.concatenate([[0], steps]))
+    out = {
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "commit": _commit(), "cpu": _cpu(), "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "scene": f"lattice({size}, {size}), Prony.paper(), green, force control",
+        "load": f"{amplitude:g} (1 - cos(2 pi {frequency:g} t)) / 2 per top node, "
+                "linear over each frame",
+        "frames": frames, "dt": dt, "rtol": rtol, "path": stepper.path,
+        "setup_s": t_setup,
+        "median_ms": 1e3 * float(np.median(wall)),
+        "mean_ms": 1e3 * float(np.mean(wall)),
+        "p90_ms": 1e3 * float(np.percentile(wall, 90)),
+        "max_ms": 1e3 * float(np.max(wall)),
+        "first_frame_ms": 1e3 * float(wall[0]),
+        "median_inside_ms": 1e3 * float(np.median(inside)) if inside else None,
+        "median_python_ms": (1e3 * float(np.median(wall[1:] - np.array(inside)))
+                             if len(inside) == frames - 1 else None),
+        "steps": int(steps[-1]), "restarts": stepper.restarts,
+        "steps_per_frame_max": int(steps_per_frame.max()),
+        "response_max": float(np.max(np.abs(response))),
+        "target_met": bool(np.median(wall) * 1e3 < TARGET_MS),
+    }
+    stepper.close()
+    if check:
+        table = kn.Scene(net, spec, kn.Table(tk, fk), strain="green", t_end=tk[-1])
+        ref = kn.solve(table, rtol=1e-10, t_eval=tk[1:]).response
+        same = kn.solve(table, rtol=rtol, t_eval=tk[1:])
+        scale = np.max(np.abs(ref))
+        out["error_stepper"] = float(np.max(np.abs(response - ref)) / scale)
+        out["error_solve_same_rtol"] = float(np.max(np.abs(same.response - ref)) / scale)
+        out["solve_same_rtol_s"] = same.stats.wall_time
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--frames", type=int, default=600)
+    p.add_argument("--size", type=int, default=20)
+    p.add_argument("--rtol", type=float, default=1e-6)
+    p.add_argument("--amplitude", type=float, default=0.02)
+    p.add_argument("--frequency", type=float, default=0.5)
+    p.add_argument("--no-check", action="store_true")
+    p.add_argument("--json", type=Path, default=None)
+    a = p.parse_args(argv)
+    out = run(a.frames, a.size, a.rtol, a.amplitude, a.frequency, not a.no_check)
+    text = json.dumps(out, indent=2)
+    print(text)
+    if a.json is not None:
+        a.json.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
