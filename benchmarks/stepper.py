@@ -13,6 +13,7 @@ IDA's steps per frame; and the accuracy of the stepped response against one
 the same rtol and at rtol 1e-10 (``--no-check`` skips those solves).
 
     python benchmarks/stepper.py [--frames 600] [--size 20] [--rtol 1e-6] [--json PATH]
+                                 [--no-check] [--x-in-error-test]
 
 Run it alone on the machine: other processes show up in the times.
 """
@@ -52,9 +53,12 @@ def _cpu() -> str:
 
 
 def run(frames: int, size: int, rtol: float, amplitude: float, frequency: float,
-        check: bool) -> dict:
+        check: bool, x_in_error_test: bool = False) -> dict:
     import kelvinnet as kn
     from kelvinnet.solvers.sundials import embedded
+
+    if x_in_error_test:  # the comparison: what the stepper would cost without it
+        embedded.EmbeddedIDA.suppress_algebraic_error_test = lambda self: None
 
     dt = 1.0 / 60.0
     tk = np.arange(frames + 1) * dt
@@ -103,6 +107,7 @@ def run(frames: int, size: int, rtol: float, amplitude: float, frequency: float,
         "load": f"{amplitude:g} (1 - cos(2 pi {frequency:g} t)) / 2 per top node, "
                 "linear over each frame",
         "frames": frames, "dt": dt, "rtol": rtol, "path": stepper.path,
+        "x_in_error_test": x_in_error_test,
         "setup_s": t_setup,
         "median_ms": 1e3 * float(np.median(wall)),
         "mean_ms": 1e3 * float(np.mean(wall)),
@@ -137,9 +142,13 @@ def main(argv=None) -> int:
     p.add_argument("--amplitude", type=float, default=0.02)
     p.add_argument("--frequency", type=float, default=0.5)
     p.add_argument("--no-check", action="store_true")
+    p.add_argument("--x-in-error-test", action="store_true",
+                   help="keep the displacements in IDA's error test (as kn.solve does), "
+                        "to measure what leaving them out saves")
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
-    out = run(a.frames, a.size, a.rtol, a.amplitude, a.frequency, not a.no_check)
+    out = run(a.frames, a.size, a.rtol, a.amplitude, a.frequency, not a.no_check,
+              a.x_in_error_test)
     text = json.dumps(out, indent=2)
     print(text)
     if a.json is not None:
