@@ -228,6 +228,14 @@ def test_a_bad_dt_is_a_value_error_naming_it(dt):
     assert stepper.t == 0.0 and stepper.restarts == 0
 
 
+def test_a_frame_below_the_resolution_of_t_is_a_value_error():
+    stepper = kn.Stepper(kn.Scene(kn.device(), kn.Prony.paper(), kn.Step(1.0)))
+    stepper.advance(1e6, load=1.0)
+    with pytest.raises(ValueError, match="dt=1e-12 is below the resolution of t"):
+        stepper.advance(1e-12, load=1.0)
+    assert stepper.advance(1.0, load=1.0).t == 1e6 + 1.0
+
+
 @pytest.mark.parametrize("load", [None, "1", np.nan, (1.0,), (1.0, 2.0, 3.0), (1.0, np.inf),
                                   {1: 0.5}, {0: 0.5, 1: 0.5}, {0: "x"}, True, [[1.0, 2.0]]])
 def test_a_bad_load_is_a_value_error_naming_it(load):

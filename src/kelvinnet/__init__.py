@@ -23,8 +23,8 @@ __all__ = [
     "Prony", "MasterCurve", "example_path", "ElasticLaw", "Quadratic", "Fung", "Energy",
     "Network", "device", "chain", "lattice", "lattice3d", "select",
     "Load", "Step", "OnOff", "Cosine", "Triangle", "Table",
-    "Scene", "solve", "METHODS", "Stepper", "StepState", "Solution", "SolveStats", "SolverError", "FailureReason",
-    "InsufficientMemory",
+    "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",
+    "InsufficientMemory", "Stepper", "StepState",
     "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",
 ]
 __version__ = "0.1.0"

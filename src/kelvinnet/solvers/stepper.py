@@ -107,7 +107,7 @@ class StepState:
         return f"StepState(t={self.t:.9g}, load={self.load:.9g}, response={self.response:.9g})"
 
 
-def _frame_load(load, dt: float) -> tuple[float, float]:
+def _frame_load(load) -> tuple[float, float]:
     """``(value at the frame's start, value at its end)`` from ``advance``'s ``load``.
 
     Forms: a number (constant over the frame), a pair ``(start, end)`` (linear over
@@ -262,7 +262,9 @@ class Stepper:
         if not isinstance(dt, numbers.Real) or isinstance(dt, (bool, np.bool_)) \
                 or not math.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt must be a positive finite number, got {dt!r}")
-        v0, v1 = _frame_load(load, float(dt))
+        if self.t + float(dt) == self.t:
+            raise ValueError(f"dt={dt!r} is below the resolution of t={self.t!r}")
+        v0, v1 = _frame_load(load)
         if getattr(self, "_failed", None) is not None:
             raise RuntimeError(f"the stepper failed at t={self._failed:.9g}; make a new one")
         from ..errors import SolverError
