@@ -6,7 +6,9 @@ rtol 1e-6, frames of 1/60 s, and a load that changes every frame: a tension-only
 ends, linear over each frame (the frames join, so only the first one restarts).
 
 Measured: the wall time of each ``advance`` call (the state it returns included, with
-its displacement and response read), median over the frames; the share spent inside
+its displacement and response read), median over the frames; the thread's CPU time per
+frame beside it (on a shared machine, frames preempted by other processes show a wall
+time far above their CPU time; ``slow_frames`` counts those above 2 ms); the share spent inside
 the compiled integration (``EmbeddedIDA.continue_to``) against the Python around it;
 IDA's steps per frame; and the accuracy of the stepped response against one
 ``kn.solve`` of the same piecewise-linear load (a ``kn.Table`` of the frame values) at
@@ -85,16 +87,18 @@ def run(frames: int, size: int, rtol: float, amplitude: float, frequency: float,
     stepper = kn.Stepper(scene, rtol=rtol)
     t_setup = time.perf_counter() - t_setup
     wall = np.empty(frames)
+    cpu = np.empty(frames)  # this thread's CPU time: what preemption does not inflate
     response = np.empty(frames)
     steps = np.empty(frames, dtype=int)
     embedded.EmbeddedIDA.continue_to = timed
     try:
         for k in range(frames):
-            a = time.perf_counter()
+            a, b = time.perf_counter(), time.thread_time()
             state = stepper.advance(dt, load=(fk[k], fk[k + 1]))
             state.displacement
             response[k] = state.response
             wall[k] = time.perf_counter() - a
+            cpu[k] = time.thread_time() - b
             steps[k] = stepper.steps
     finally:
         embedded.EmbeddedIDA.continue_to = original
@@ -114,6 +118,12 @@ def run(frames: int, size: int, rtol: float, amplitude: float, frequency: float,
         "p90_ms": 1e3 * float(np.percentile(wall, 90)),
         "max_ms": 1e3 * float(np.max(wall)),
         "first_frame_ms": 1e3 * float(wall[0]),
+        "median_cpu_ms": 1e3 * float(np.median(cpu)),
+        "p90_cpu_ms": 1e3 * float(np.percentile(cpu, 90)),
+        "slow_frames": int(np.sum(wall > 2e-3)),
+        "slow_frames_median_cpu_ms": (1e3 * float(np.median(cpu[wall > 2e-3]))
+                                      if np.any(wall > 2e-3) else None),
+        "load_average": os.getloadavg()[0],
         "median_inside_ms": 1e3 * float(np.median(inside)) if inside else None,
         "median_python_ms": (1e3 * float(np.median(wall[1:] - np.array(inside)))
                              if len(inside) == frames - 1 else None),
