@@ -23,9 +23,8 @@ fresh first step (:func:`kelvinnet.solvers.ida._restart`), and IDA re-initialize
 On the embedded driver the algebraic displacements are left out of IDA's local error
 test (``IDASetSuppressAlg``); ``kn.solve`` keeps them in.  A frame's load is affine, but
 its slope changes at every frame's start, and so does ``x'``: with ``x`` in the error
-test IDA resolved that kink anew at every frame, with about ten steps and two
-error-test failures per frame on the 20 x 20 Green lattice (measurements in
-BENCHMARKS.md).  ``Q`` stays continuous with a continuous ``Q'`` there, and in this
+test IDA resolved that kink anew at every frame, with several small steps and
+error-test failures per frame (BENCHMARKS.md has the counts).  ``Q`` stays continuous with a continuous ``Q'`` there, and in this
 index-1 DAE ``x`` is at every step the equilibrium with the error-controlled ``Q`` and
 the frame's load, solved to IDA's Newton tolerance (which still weighs every
 component).  So ``x`` is as accurate as ``Q`` allows, and the tests check the stepped
