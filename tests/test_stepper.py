@@ -178,16 +178,25 @@ def test_a_jump_gives_the_right_limit_as_solve_does():
     assert abs((after.response - before.response) - (-0.75 / spec.modulus)) < 1e-8
 
 
-def test_the_fallback_paths_agree_with_the_embedded_driver():
-    tk, fk, frames = _smooth_frames(40)
+def test_the_fallback_paths_agree_with_one_solve():
+    """scikit-sundae's paths, on linear frames that join and then on jumps to
+    constants, against one solve of the same load."""
+    _, _, smooth = _smooth_frames(30)
+    frames = smooth + [(0.08, 0.08), (0.02, 0.02), (0.02, 0.02), (0.05, 0.05)]
     scene = kn.Scene(kn.lattice(4, 4), kn.Prony(**FAST), kn.Step(0.1), strain="green")
-    ref = kn.Scene(scene.net, scene.spec, kn.Table(tk, fk), strain="green", t_end=tk[-1])
-    ref = kn.solve(ref, rtol=1e-11, t_eval=tk[1:]).response
+    t_left = np.arange(1, len(frames) + 1) * DT * (1 - 1e-13)
+    same = kn.Scene(scene.net, scene.spec, _Frames(DT, frames), strain="green",
+                    t_end=len(frames) * DT)
+    ref = kn.solve(same, rtol=1e-11, t_eval=t_left).response
+    rtol = 1e-7
+    err_solve = rel_err(kn.solve(same, rtol=rtol, t_eval=t_left).response, ref)
     for path in ("embedded", "sparse", "schur"):
-        stepper = kn.Stepper(scene, rtol=1e-7, linsolver=path)
-        assert stepper.path == path
+        stepper = kn.Stepper(scene, rtol=rtol, linsolver=path)
+        assert stepper.path == path and stepper.embedded_unavailable is None
         _, resp, _ = _run(stepper, frames)
-        assert rel_err(resp, ref) < 1e-5, path
+        assert stepper.restarts == 4  # the first frame, and three jumps
+        err = rel_err(resp, ref)
+        assert err <= 10 * max(err_solve, rtol), (path, err, err_solve)
 
 
 def test_auto_falls_back_and_says_why(monkeypatch):
