@@ -15,6 +15,7 @@ from .model import select
 from .errors import FailureReason, InsufficientMemory, SolverError
 from .solution import Solution, SolveStats
 from .solve import METHODS, solve
+from .solvers.stepper import StepState, Stepper
 from .model.spectrum import Prony
 from .model.measured import MasterCurve, example_path
 
@@ -23,7 +24,7 @@ __all__ = [
     "Network", "device", "chain", "lattice", "lattice3d", "select",
     "Load", "Step", "OnOff", "Cosine", "Triangle", "Table",
     "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",
-    "InsufficientMemory",
+    "InsufficientMemory", "Stepper", "StepState",
     "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",
 ]
 __version__ = "0.1.0"
