@@ -521,8 +521,8 @@ class _ScikitIDA(Method):
 
 
 class _NotPositiveDefinite(SolverError):
-    """The embedded driver met a displacement system its banded Cholesky cannot
-    factorize; "auto" reruns the scene on the Krylov path (recorded in the stats)."""
+    """The embedded driver met a displacement system its factorizations without pivoting
+    cannot factorize; "auto" reruns the scene on the Krylov path (recorded in the stats)."""
 
 
 class _Embedded(Method):
@@ -541,6 +541,7 @@ class _Embedded(Method):
     def begin(self, drv: Driver) -> None:
         asm = drv.asm
         self.ida = EmbeddedIDA(asm, self.pre, self.rtol, self.atol)
+        self.schur_kind = self.ida.schur_kind
         self.x = np.zeros(asm.n_free)
         self.Q = np.zeros((asm.n_links, asm.N))
 
@@ -571,8 +572,8 @@ class _Embedded(Method):
             raise _NotPositiveDefinite(
                 f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): the displacement "
                 "system is no longer positive definite (a limit point or loss of "
-                "stability), which the embedded driver's banded Cholesky cannot "
-                "factorize; linsolver='schur' factorizes it by SuperLU", t_fail,
+                "stability), which the embedded driver's Cholesky and L D L^T (no "
+                "pivoting) cannot factorize; linsolver='schur' factorizes it by SuperLU", t_fail,
                 FailureReason.NOT_POSITIVE_DEFINITE) from None
         for k, v in counts.items():
             self.totals[k] = self.totals.get(k, 0) + v
@@ -595,7 +596,7 @@ class _Embedded(Method):
         c.factorizations = (pre.factorizations if affine else setups) + newton.factorizations
         c.extra.update(totals, linsolver="embedded", preconditioner_setups=setups,
                        restart_newton_iterations=newton.iterations,
-                       schur_factorization=pre.lu.kind if affine else "banded-cholesky")
+                       schur_factorization=self.schur_kind)
 
 
 class _Static(Method):

@@ -29,6 +29,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
+from ...assembly.sparse_ldl import ldl_numeric, ldl_solve_strict
 from ...cache import install, printed_module
 from ...symbolic.loops import JIT_LOOP, jacobian_source, residual_source
 from .binding import IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
@@ -41,12 +42,15 @@ install()  # before the first cache=True decorator: the cache lives in the user'
  _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
  _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _PIV, _FN_DATA, _FN_CJ,
  _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _FN_CLOCK, _TIMESPEC, _SLICE_NS,
- _NP) = range(60)
+ _LDLWORK, _NP) = range(61)
 # The float block: the piece's load as value = c0 + c1 t (local clock), the cj the
 # elimination is set for, and the time at which a refactorization failed (NaN if none).
 _C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _NFL = range(9)
 
-_BAND, _LU, _LDL = 0, 1, 2  # how the displacement system is factorized (P[_KIND])
+# How the displacement system is factorized (P[_KIND]): banded Cholesky, SuperLU's LU or
+# its L D L^T (the constant K_xx of affine links), or the compiled sparse L D L^T that
+# the setup refactorizes (non-affine links off the band: kelvinnet.assembly.sparse_ldl).
+_BAND, _LU, _LDL, _SPLDL = 0, 1, 2, 3
 
 #: :func:`output_loop`'s return when its time slice (``P[_SLICE_NS]``) ran out before
 #: the stop time: not an IDA flag (those are <= 99).
@@ -270,6 +274,12 @@ def apply_inverse(P, F, bv, xv):
             return -1
         for i in range(nf):
             rhs[perm[i]] = tmp[i] * inv_scale
+    elif P[_KIND] == _SPLDL:
+        lnz = P[_LNNZ]
+        ldl_solve_strict(_i64(P[_LP], nf + 1), _i64(P[_LI], lnz), _f64(P[_LX], lnz),
+                         _f64(P[_PIV], nf), _i64(P[_PERM], nf), rhs, tmp, rhs)
+        for i in range(nf):
+            rhs[i] *= inv_scale
     else:
         lnz = P[_LNNZ]
         if P[_KIND] == _LDL:
@@ -289,10 +299,12 @@ def apply_inverse(P, F, bv, xv):
 @numba.njit(cache=True)
 def factorize_schur(P, F, t, cj):
     """Non-affine links, after the per-link derivatives are in the block: the Schur
-    complement ``S(y, cj) = K_xx + beta(cj) (dr/dS)(dsigma_e/dd)^T`` assembled into band
-    storage (each upper entry a fixed combination of per-link entries) and factorized
-    in place.  Returns -1, and records ``t``, where it is not positive definite."""
-    nf, nl, dim, kd = P[_NF], P[_NL], P[_DIM], P[_KD]
+    complement ``S(y, cj) = K_xx + beta(cj) (dr/dS)(dsigma_e/dd)^T`` assembled (each
+    upper entry a fixed combination of per-link entries) into band storage or into the
+    permuted upper triangle of the sparse ``L D L^T``, and factorized there (the
+    symbolic analysis was done once, at set-up).  Returns -1, and records ``t``, where
+    it is not positive definite."""
+    nf, nl, dim = P[_NF], P[_NL], P[_DIM]
     local = numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64)
     f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
     sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
@@ -301,17 +313,31 @@ def factorize_schur(P, F, t, cj):
         for j in range(dim):
             for k in range(nl):
                 local[i, j, k] += beta * f_dS[i, k] * sig_dd[j, k]
-    band = _f64(P[_FACTOR], nf * (kd + 1))
-    band[:] = 0.0
-    flat, sp = _i64(P[_UFLAT], P[_NUP]), _i64(P[_SCP], P[_NUP] + 1)
+    sparse = P[_KIND] == _SPLDL
+    nup = P[_NUP]
+    target = _f64(P[_FACTOR], nup if sparse else nf * (P[_KD] + 1))
+    if not sparse:
+        target[:] = 0.0  # the band's padding
+    flat, sp = _i64(P[_UFLAT], nup), _i64(P[_SCP], nup + 1)
     si, sx = _i64(P[_SCI], P[_SCNNZ]), _f64(P[_SCX], P[_SCNNZ])
     kflat = _f64(P[_LOCAL], dim * dim * nl)
-    for e in range(P[_NUP]):
+    for e in range(nup):
         acc = 0.0
         for q in range(sp[e], sp[e + 1]):
             acc += sx[q] * kflat[si[q]]
-        band[flat[e]] = acc
-    if band_cholesky(numba.carray(_voidptr(P[_FACTOR]), (nf, kd + 1), np.float64), kd) != 0:
+        target[flat[e]] = acc
+    if sparse:
+        # the integer work block: parent, counts, pattern, flags (n each), Ap (n + 1), Ai
+        work = _i64(P[_LDLWORK], 5 * nf + 1 + nup)
+        lnz = P[_LNNZ]
+        info = ldl_numeric(nf, work[4 * nf: 5 * nf + 1], work[5 * nf + 1:], target,
+                           _i64(P[_LP], nf + 1), work[:nf], work[nf: 2 * nf],
+                           _i64(P[_LI], lnz), _f64(P[_LX], lnz), _f64(P[_PIV], nf),
+                           _f64(P[_TMP], nf), work[2 * nf: 3 * nf], work[3 * nf: 4 * nf])
+    else:
+        info = band_cholesky(numba.carray(_voidptr(P[_FACTOR]), (nf, P[_KD] + 1),
+                                          np.float64), P[_KD])
+    if info != 0:
         F[_NOTPD] = t
         return -1
     return 0
@@ -487,7 +513,8 @@ def psetup(t, yy, yp, rr, cj, ud):
     return factorize_schur(P, F, t, cj)
 """
 
-_DEPENDS = ("kelvinnet.solvers.sundials.callbacks", "kelvinnet.assembly.compiled")
+_DEPENDS = ("kelvinnet.solvers.sundials.callbacks", "kelvinnet.assembly.compiled",
+            "kelvinnet.assembly.sparse_ldl")
 
 
 @lru_cache(maxsize=64)
@@ -503,7 +530,8 @@ def residual_callback(expressions, dim: int):
 def setup_callback(expressions, dim: int):
     """The preconditioner-setup callback for one non-affine link law: the per-link
     derivatives at ``y`` (:func:`kelvinnet.symbolic.loops.jacobian_source`), then the
-    Schur complement at ``cj`` factorized (:func:`factorize_schur`), which the solves
+    Schur complement at ``cj`` factorized (:func:`factorize_schur`: banded Cholesky or
+    the compiled sparse ``L D L^T``), which the solves
     use until IDA asks for the next setup.  Compiled once per law, cached on disk."""
     source = jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + _PSETUP
     return printed_module(source, "setup_callback", _DEPENDS).psetup

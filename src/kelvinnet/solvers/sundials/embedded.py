@@ -17,16 +17,20 @@ and the loop over a piece's outputs is compiled too.  Two modes:
   Krylov dimension 10, IDA's difference-quotient products on the compiled residual),
   preconditioned by the elimination: ``psetup`` evaluates the per-link derivatives (a
   loop printed from the sympy expressions, :func:`kelvinnet.compiled.jacobian_loop`),
-  assembles the Schur complement straight into band storage and factorizes it
-  (:func:`kelvinnet.compiled.band_cholesky`); ``psolve`` applies it.  This needs the
-  banded Cholesky: SuperLU cannot be refactorized from a callback.
+  assembles the Schur complement and factorizes it, by the banded Cholesky
+  (:func:`kelvinnet.assembly.compiled.band_cholesky`) where the band is narrow, and
+  otherwise by the compiled sparse ``L D L^T`` of :mod:`kelvinnet.assembly.sparse_ldl`,
+  whose ordering and symbolic analysis are done once here; ``psolve`` applies it.
+  Neither pivots: a Schur complement that is not positive definite (a limit point)
+  stops the solve (:class:`NotPositiveDefinite`), and ``"auto"`` reruns the scene on
+  the Krylov path, whose SuperLU pivots.
 
 The callbacks themselves are in :mod:`kelvinnet.solvers.callbacks`; this module owns
 the SUNDIALS objects and the memory the callbacks read.  The integration is the one of :mod:`kelvinnet.solvers.ida`, piece by piece on each
 piece's own clock from the same consistent states and first steps, with the same
 options, so it takes the same steps (a test checks).  :func:`embedded_unavailable`
 says when it cannot run: load pieces that are not affine in ``t`` (the residual
-callback evaluates the load), a band too wide for non-affine links, no usable
+callback evaluates the load), no usable
 SUNDIALS libraries (:mod:`.binding` checks the release and index size), or callbacks
 that fail to compile; a failure while setting the driver up is an
 :class:`EmbeddedUnavailable`.  Either way nothing has been integrated, and ``"auto"``
@@ -42,6 +46,7 @@ import numpy as np
 
 from . import binding as sundials
 from ...assembly import Assembly
+from ...assembly.sparse_ldl import SparseLDLPattern
 from ..schur import SchurPreconditioner
 
 __all__ = ["embedded_unavailable", "EmbeddedIDA", "EmbeddedUnavailable", "IDAFailure",
@@ -70,9 +75,9 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
     if pre.exact_for_any_cj:
         if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "sparse-ldlt", "superlu"):
             return "the displacement system has no factorization the callbacks can apply"
-    elif not asm._factorizer.band:
-        return ("the links are not affine and the displacement system's band is too wide "
-                "for the banded Cholesky (SuperLU cannot be refactorized from a callback)")
+    elif not asm._factorizer.symmetric_pattern:
+        return ("the links are not affine and the displacement system's pattern is not "
+                "symmetric (the setup callback refactorizes it as L D L^T)")
     try:
         sundials.load()
     except sundials.SundialsUnavailable as exc:
@@ -105,6 +110,11 @@ class EmbeddedUnavailable(RuntimeError):
 #: Ctrl-C waits.  A return and a call cost next to nothing against a slice
 #: (docs/developer.md), so the slice can be short.
 SLICE_SECONDS = 0.02
+
+#: Non-affine links: factorize the Schur complement by the banded Cholesky where the band
+#: is narrow enough for it (:attr:`DisplacementFactorizer.band`), which beats the sparse
+#: ``L D L^T`` there (docs/developer.md); ``False`` takes the sparse one everywhere.
+PREFER_BAND = True
 
 
 class NotPositiveDefinite(Exception):
@@ -158,6 +168,7 @@ class EmbeddedIDA:
         self._keep = []  # arrays whose addresses the callbacks hold
         self.asm = asm
         self.affine = pre.exact_for_any_cj
+        self.schur_kind = pre.lu.kind if self.affine else None  # set by _schur_assembly
         nf, N, nl, dim = asm.n_free, asm.N, asm.n_links, asm.dim
 
         def arr(x, dtype=np.float64, order="C"):
@@ -201,7 +212,7 @@ class EmbeddedIDA:
             P[cb._FDS], P[cb._SIGDD] = arr(pre.f_dS), arr(pre.sig_dd)
             self._constant_factor(P, pre.lu, arr)
         else:
-            self._band_assembly(P, arr)
+            self._schur_assembly(P, arr)
         self.P = P
         self._callbacks = (residual, psetup, psolve, ops)  # alive while IDA may call them
 
@@ -284,31 +295,52 @@ class EmbeddedIDA:
         P[cb._LNNZ], P[cb._UNNZ] = L.nnz, U.nnz
         P[cb._PERMR], P[cb._PERMC] = arr(lu.lu.perm_r, np.int64), arr(lu.lu.perm_c, np.int64)
 
-    def _band_assembly(self, P: np.ndarray, arr) -> None:
-        """Non-affine links: where each per-link derivative goes in band storage.  The
-        displacement system's CSC entries are a fixed sparse combination of the
-        per-link ``dim x dim`` blocks (:meth:`Assembly._displacement_map`); its upper
-        triangle, in the reverse Cuthill-McKee order of the factorizer, is the band."""
+    def _schur_assembly(self, P: np.ndarray, arr) -> None:
+        """Non-affine links: where each per-link derivative goes in the storage the
+        setup factorizes.  The displacement system's CSC entries are a fixed sparse
+        combination of the per-link ``dim x dim`` blocks (:meth:`Assembly._displacement_map`);
+        its upper triangle, in the factorization's order, is assembled into band
+        storage (reverse Cuthill-McKee, where the band is narrow and :data:`PREFER_BAND`)
+        or into the CSC data of the sparse ``L D L^T`` (minimum degree), whose symbolic
+        analysis is done here, once (:class:`kelvinnet.assembly.sparse_ldl.SparseLDLPattern`)."""
         from . import callbacks as cb
 
         asm = self.asm
         fac = asm._factorizer
-        scatter, _, _ = asm._displacement_map
-        upper = scatter[fac._upper].tocsr()
-        upper.sort_indices()
-        nf, kd = asm.n_free, fac.kd
-        P[cb._KIND] = cb._BAND
-        P[cb._KD] = kd
-        P[cb._FACTOR] = arr(np.zeros(nf * (kd + 1)))  # rows of B = columns of LAPACK's band
-        P[cb._PERM] = arr(fac._perm, np.int64)
-        P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)
+        scatter, indices, indptr = asm._displacement_map
+        nf = asm.n_free
         P[cb._LOCAL] = arr(np.zeros(asm.dim * asm.dim * asm.n_links))
         P[cb._FDS], P[cb._SIGDD] = (arr(np.zeros(asm.dim * asm.n_links)) for _ in range(2))
-        P[cb._NUP] = upper.shape[0]
-        P[cb._UFLAT] = arr(fac._flat, np.int64)
-        P[cb._SCP], P[cb._SCI], P[cb._SCX] = (arr(upper.indptr, np.int64), arr(upper.indices, np.int64),
-                                     arr(upper.data))
-        P[cb._SCNNZ] = upper.nnz
+        if fac.band and PREFER_BAND:
+            self.schur_kind = "banded-cholesky"
+            upper, flat = fac._upper, fac._flat
+            kd = fac.kd
+            P[cb._KIND] = cb._BAND
+            P[cb._KD] = kd
+            P[cb._FACTOR] = arr(np.zeros(nf * (kd + 1)))  # rows of B = columns of LAPACK's band
+            P[cb._PERM] = arr(fac._perm, np.int64)
+            P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)
+        else:
+            self.schur_kind = "sparse-ldl"
+            pattern = SparseLDLPattern(indices, indptr, nf)
+            upper, flat = pattern.upper, pattern.flat
+            P[cb._KIND] = cb._SPLDL
+            P[cb._FACTOR] = arr(np.zeros(upper.size))  # the permuted upper triangle's data
+            P[cb._PERM] = arr(pattern.perm, np.int64)
+            P[cb._LP] = arr(pattern.Lp, np.int64)
+            P[cb._LNNZ] = pattern.lnnz
+            P[cb._LI], P[cb._LX] = arr(np.zeros(pattern.lnnz, np.int64), np.int64), arr(np.zeros(pattern.lnnz))
+            P[cb._PIV] = arr(np.zeros(nf))
+            # parent, counts, pattern, flags (n each), then Ap and Ai (factorize_schur)
+            P[cb._LDLWORK] = arr(np.concatenate([pattern.parent, np.zeros(3 * nf, np.int64),
+                                                 pattern.Ap, pattern.Ai]), np.int64)
+        rows = scatter[upper].tocsr()
+        rows.sort_indices()
+        P[cb._NUP] = rows.shape[0]
+        P[cb._UFLAT] = arr(flat, np.int64)
+        P[cb._SCP], P[cb._SCI], P[cb._SCX] = (arr(rows.indptr, np.int64), arr(rows.indices, np.int64),
+                                              arr(rows.data))
+        P[cb._SCNNZ] = rows.nnz
 
     # -- helpers ----------------------------------------------------------------------
     def _view(self, v) -> np.ndarray:
