@@ -1,0 +1,212 @@
+"""The embedded driver off the band: non-affine links with the Schur complement
+refactorized in the setup callback by the compiled sparse ``L D L^T``
+(:mod:`kelvinnet.assembly.sparse_ldl`), checked against dense and SuperLU solves,
+against the driver's other paths, and at a limit point."""
+
+import ctypes as C
+
+import numpy as np
+import pytest
+import scipy.sparse as sps
+
+import kelvinnet as kn
+from kelvinnet.assembly import Assembly
+from kelvinnet.model.elastic import E, K
+from kelvinnet.assembly.sparse_ldl import NotPositiveDefinite, SparseLDLPattern
+from kelvinnet.solvers.schur import SchurPreconditioner
+from kelvinnet.solvers.sundials import binding as sundials
+from kelvinnet.solvers.sundials import callbacks, embedded
+
+
+def _pattern(network):
+    asm = Assembly(kn.Scene(network, kn.Prony.paper(), kn.Step(0.01), strain="green",
+                            t_end=1.0))
+    _, indices, indptr = asm._displacement_map
+    return indices, indptr, asm.n_free
+
+
+def _random_symmetric(indices, indptr, n, rng, shift):
+    """Random symmetric values on the pattern; the diagonal is the off-diagonal row sum
+    of absolute values plus ``shift`` (Gershgorin: positive definite for shift > 0)."""
+    A = sps.csc_matrix((rng.standard_normal(len(indices)), indices, indptr), shape=(n, n))
+    A = (A + A.T) / 2
+    A.setdiag(0.0)
+    A.eliminate_zeros()
+    A = sps.csr_matrix(A + sps.diags(np.asarray(abs(A).sum(axis=1)).ravel() + shift))
+    cols = np.repeat(np.arange(n), np.diff(indptr))
+    return np.asarray(A[indices, cols]).ravel()  # the CSC data of the exact pattern
+
+
+@pytest.mark.parametrize("network", [kn.lattice(9, 7), kn.lattice3d(4, 3, 3)],
+                         ids=["lattice", "lattice3d"])
+def test_compiled_ldl_solves_random_spd_matrices_on_the_lattice_pattern(network):
+    """Random positive definite matrices with a lattice's displacement pattern: the
+    factors reproduce the permuted matrix, and the solve matches a dense LAPACK solve
+    and SuperLU's, to round-off."""
+    import scipy.sparse.linalg as spla
+
+    indices, indptr, n = _pattern(network)
+    pat = SparseLDLPattern(indices, indptr, n)
+    assert sorted(pat.perm) == list(range(n))
+    rng = np.random.default_rng(3)
+    for shift in (1.0, 1e-3):
+        data = _random_symmetric(indices, indptr, n, rng, shift)
+        A = sps.csc_matrix((data, indices, indptr), shape=(n, n))
+        f = pat.factorize(data)
+        L = sps.csc_matrix((f.Lx, f.Li, pat.Lp), shape=(n, n)) + sps.identity(n)
+        PAP = A[pat.perm][:, pat.perm].toarray()
+        rebuilt = (L @ sps.diags(f.D) @ L.T).toarray()
+        assert np.max(np.abs(rebuilt - PAP)) <= 1e-14 * np.max(np.abs(PAP))
+        b = rng.standard_normal(n)
+        x = f.solve(b)
+        dense = np.linalg.solve(A.toarray(), b)
+        superlu = spla.spsolve(A, b)
+        cond = np.linalg.cond(A.toarray())
+        residual = np.linalg.norm(A @ x - b) / (np.linalg.norm(A.toarray(), 2) * np.linalg.norm(x))
+        assert residual <= 1e-14, residual
+        for ref in (dense, superlu):  # both backward stable: apart by at most cond * eps
+            assert np.max(np.abs(x - ref)) <= 1e-14 * cond * np.max(np.abs(ref))
+
+
+def test_compiled_ldl_reports_an_indefinite_matrix():
+    """Shifted below its smallest eigenvalue (dense eigenvalues), a matrix of the
+    pattern has one negative eigenvalue: a pivot goes non-positive and the factorization
+    says so, and the same matrix shifted back factorizes."""
+    indices, indptr, n = _pattern(kn.lattice(6, 6))
+    pat = SparseLDLPattern(indices, indptr, n)
+    data = _random_symmetric(indices, indptr, n, np.random.default_rng(4), 0.5)
+    A = sps.csc_matrix((data, indices, indptr), shape=(n, n))
+    lam = np.linalg.eigvalsh(A.toarray())
+    diag = np.flatnonzero(indices == np.repeat(np.arange(n), np.diff(indptr)))
+    for shift, definite in (((lam[0] + lam[1]) / 2, False), (lam[0] / 2, True)):
+        shifted = data.copy()
+        shifted[diag] -= shift
+        if definite:
+            pat.factorize(shifted)
+        else:
+            with pytest.raises(NotPositiveDefinite):
+                pat.factorize(shifted)
+
+
+@pytest.fixture
+def sparse_only(monkeypatch):
+    """The sparse L D L^T even where the band applies (small lattices, quick tests)."""
+    monkeypatch.setattr(embedded, "PREFER_BAND", False)
+
+
+@pytest.mark.parametrize("strain", ["green", "stretch"])
+@pytest.mark.parametrize("control", ["force", "displacement"])
+def test_setup_and_solve_callbacks_invert_the_newton_matrix_off_the_band(sparse_only,
+                                                                         strain, control):
+    """After the setup callback at ``(y, cj)``, the solve callback applies the inverse
+    of the CSC Newton matrix ``dR/dy + cj dR/dy'`` assembled independently of it."""
+    amp = 0.02 if control == "force" else 0.01
+    scene = kn.Scene(kn.lattice(6, 5), kn.Prony.paper(), kn.Step(amp), strain=strain,
+                     control=control, t_end=1.0)
+    asm = Assembly(scene)
+    rng = np.random.default_rng(8)
+    lib = sundials.load()
+    with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8,
+                              np.full(asm.n_y, 1e-10)) as ida:
+        assert ida.schur_kind == "sparse-ldl" and ida.P[callbacks._KIND] == callbacks._SPLDL
+        _, psetup, psolve, _ = ida._callbacks
+        rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
+        try:
+            for cj in (0.01, 3.0, 400.0):
+                x = 0.3 * amp * rng.standard_normal(asm.n_free)
+                y = np.concatenate([x, 0.01 * amp * rng.standard_normal(asm.n_links * asm.N)])
+                ida.y[:] = y
+                ida.floats[callbacks._C0], ida.floats[callbacks._C1] = amp, 0.0
+                ud = C.c_void_p(ida.P.ctypes.data)
+                assert psetup.ctypes(0.0, ida.yy, ida.yp, ida.yp, cj, ud) == 0
+                r = rng.standard_normal(asm.n_y)
+                ida._view(rv)[:] = r
+                assert psolve.ctypes(0.0, ida.yy, ida.yp, ida.yp, rv, zv, cj, 0.0, ud) == 0
+                z = ida._view(zv).copy()
+                J = asm.jacobian(y, cj, amp)
+                assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r)), cj
+        finally:
+            lib.core.N_VDestroy(rv)
+            lib.core.N_VDestroy(zv)
+
+
+LIMIT_FORCE = 0.3  # per loaded node: past the softening peak during the creep
+
+LAWS = [("green", "quadratic"), ("green", "fung"), ("stretch", "quadratic"),
+        ("stretch", "fung")]
+
+
+@pytest.mark.parametrize("strain, energy", LAWS)
+def test_sparse_setup_takes_the_krylov_paths_steps(sparse_only, strain, energy):
+    """Off the band the embedded driver runs the same method as "schur" with the same
+    elimination (a different exact factorization of the same matrix): the steps agree
+    (up to 1 %) and every field to the accuracy asked for."""
+    scene = kn.Scene(kn.lattice(10, 10), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
+                     strain=strain, energy=energy, t_end=80.0)
+    t_eval = np.linspace(0.0, 80.0, 81)
+    a = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="embedded")
+    b = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="schur")
+    assert a.stats.extra["linsolver"] == "embedded"
+    assert a.stats.extra["schur_factorization"] == "sparse-ldl"
+    assert abs(a.stats.steps - b.stats.steps) <= 0.01 * b.stats.steps
+    for name in ("response", "displacement", "strain", "stress"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert np.max(np.abs(x - y)) <= 1e-8 * np.max(np.abs(y)), name
+
+
+@pytest.mark.parametrize("strain, energy", [("green", "fung"), ("stretch", "quadratic")])
+def test_sparse_setup_converges_with_the_tolerance(sparse_only, strain, energy):
+    """A tolerance series against the whole-system SuperLU path at rtol 1e-12 (a
+    different linear solver and Newton iteration): the error falls with rtol and stays
+    within a small multiple of it."""
+    scene = kn.Scene(kn.lattice(8, 8), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
+                     strain=strain, energy=energy, t_end=80.0)
+    t_eval = np.linspace(0.0, 80.0, 81)
+    ref = kn.solve(scene, rtol=1e-12, t_eval=t_eval, linsolver="sparse").response
+    errors = []
+    for rtol in (1e-5, 1e-7, 1e-9):
+        sol = kn.solve(scene, rtol=rtol, t_eval=t_eval, linsolver="embedded")
+        assert sol.stats.extra["schur_factorization"] == "sparse-ldl"
+        errors.append(np.max(np.abs(sol.response - ref)) / np.max(np.abs(ref)))
+    print(errors)
+    assert errors[0] > errors[1] > errors[2]
+    for rtol, err in zip((1e-5, 1e-7, 1e-9), errors):
+        assert err <= 30 * rtol
+
+
+@pytest.mark.parametrize("network, t_end", [(kn.lattice(40, 40), 4.0),
+                                            (kn.lattice3d(8, 8, 8), 4.0)],
+                         ids=["lattice-40x40", "lattice3d-8x8x8"])
+def test_auto_runs_non_banded_green_scenes_on_the_embedded_driver(network, t_end):
+    """Genuinely off the band (no forcing): "auto" takes the embedded driver, which
+    agrees with "schur" and "sparse" to the tolerance."""
+    scene = kn.Scene(network, kn.Prony.paper(), kn.OnOff(0.02, 0.0, t_end / 2),
+                     strain="green", t_end=t_end)
+    assert not Assembly(scene)._factorizer.band
+    t_eval = np.linspace(0.0, t_end, 41)
+    a = kn.solve(scene, rtol=1e-8, t_eval=t_eval)
+    assert a.stats.extra["linsolver"] == "embedded", a.stats.extra
+    assert a.stats.extra["schur_factorization"] == "sparse-ldl"
+    assert "embedded_unavailable" not in a.stats.extra
+    scale = np.max(np.abs(a.response))
+    b = kn.solve(scene, rtol=1e-8, t_eval=t_eval, linsolver="schur")
+    assert np.max(np.abs(a.response - b.response)) <= 1e-8 * scale
+    c = kn.solve(scene, rtol=1e-8, t_eval=t_eval, linsolver="sparse")
+    assert np.max(np.abs(a.response - c.response)) <= 1e-6 * scale
+
+
+def test_a_limit_point_off_the_band_is_reported_and_auto_reruns(sparse_only):
+    """A softening law ``sigma_e = K (e - e^3)`` peaks at ``e = 1/sqrt(3)``; creep under
+    a constant force drives the links past it.  The sparse L D L^T meets a non-positive
+    pivot: "embedded" raises the not-positive-definite failure after the creep has
+    started, and "auto" reruns the scene on the Krylov path and says why."""
+    soft = kn.Energy(K * (E**2 / 2 - E**4 / 4), name="softening")
+    scene = kn.Scene(kn.lattice(5, 4), kn.Prony.paper(), kn.Step(LIMIT_FORCE), energy=soft,
+                     t_end=80.0)
+    with pytest.raises(kn.SolverError, match="no longer positive definite") as info:
+        kn.solve(scene, rtol=1e-8, linsolver="embedded")
+    assert info.value.reason is kn.FailureReason.NOT_POSITIVE_DEFINITE
+    assert 0.0 < info.value.t < 80.0
+    with pytest.raises(kn.SolverError) as again:
+        kn.solve(scene, rtol=1e-8)
+    assert "no longer positive definite" not in str(again.value)  # the rerun's own failure
