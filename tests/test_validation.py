@@ -168,6 +168,8 @@ def test_linsolver_choice_is_validated_and_recorded():
     assert chosen(strain="green") == "embedded"
     assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), t_end=1.0) == "embedded"
     assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), strain="green", t_end=1.0) == "embedded"
+    # non-affine links off the band: the setup callback refactorizes the sparse L D L^T
+    assert chosen(net=kn.lattice(60, 60), load=kn.Step(1e-3), strain="green", t_end=1.0) == "embedded"
     # otherwise by size, as before
     assert chosen(load=kn.Cosine(1.0, 1.0)) == "sparse"
     assert chosen(net=kn.lattice(8, 8), load=kn.Cosine(1e-3, 1.0), t_end=1.0) == "schur"
@@ -175,8 +177,6 @@ def test_linsolver_choice_is_validated_and_recorded():
 
 @pytest.mark.parametrize("kw, why", [
     (dict(load=kn.Cosine(1.0, 1.0)), "load piece is not affine"),
-    (dict(net=kn.lattice(60, 60), load=kn.Step(1e-3), strain="green", t_end=1.0),
-     "band is too wide"),
 ])
 def test_embedded_driver_refuses_what_it_cannot_run(kw, why):
     with pytest.raises(ValueError, match=f"linsolver 'embedded' cannot run this scene: .*{why}"):
