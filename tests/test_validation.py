@@ -171,6 +171,8 @@ def test_linsolver_choice_is_validated_and_recorded():
     assert chosen(net=kn.lattice(8, 8), load=kn.Step(1e-3), strain="green", t_end=1.0) == "embedded"
     # every formula of kelvinnet.model.loads, a cosine included
     assert chosen(load=kn.Cosine(1.0, 1.0)) == "embedded"
+    # non-affine links off the band: the setup callback refactorizes the sparse L D L^T
+    assert chosen(net=kn.lattice(60, 60), load=kn.Step(1e-3), strain="green", t_end=1.0) == "embedded"
     # a load the compiled callbacks cannot evaluate: by size, as before
     assert chosen(load=PlainCosine(1.0, 1.0)) == "sparse"
     assert chosen(net=kn.lattice(8, 8), load=PlainCosine(1e-3, 1.0), t_end=1.0) == "schur"
@@ -178,8 +180,6 @@ def test_linsolver_choice_is_validated_and_recorded():
 
 @pytest.mark.parametrize("kw, why", [
     (dict(load=PlainCosine(1.0, 1.0)), "load piece from t=0 has a formula"),
-    (dict(net=kn.lattice(60, 60), load=kn.Step(1e-3), strain="green", t_end=1.0),
-     "band is too wide"),
 ])
 def test_embedded_driver_refuses_what_it_cannot_run(kw, why):
     with pytest.raises(ValueError, match=f"linsolver 'embedded' cannot run this scene: .*{why}"):
