@@ -20,6 +20,7 @@ import csv
 import json
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Callable
 from xml.sax.saxutils import quoteattr
@@ -181,6 +182,28 @@ def _require_geometry(sol, what: str) -> dict[str, np.ndarray]:
     return geo
 
 
+# -- partial solutions (keep=) -----------------------------------------------------------
+def _kept(sol):
+    """``(times, nodes, links, full)`` of what ``sol`` holds: index arrays into
+    ``sol.t``, the network's nodes and links (``Solution.kept``; every one when the
+    Solution has no record of it)."""
+    kept = getattr(sol, "kept", None)
+    if kept is not None and not kept.full:
+        return kept.times, kept.nodes, kept.links, False
+    n_t = sol.t.size
+    n_nodes = sol.displacement.shape[1] if sol.displacement is not None else 0
+    n_links = sol.strain.shape[1] if sol.strain is not None else 0
+    return np.arange(n_t), np.arange(n_nodes), np.arange(n_links), True
+
+
+def _say_not_kept(sol, what: str, missing: list[str]) -> None:
+    if missing:
+        kept = getattr(sol, "kept", None)
+        said = kept.describe() if kept is not None else "not every field"
+        warnings.warn(f"{what}: {', '.join(missing)} not written: the solve kept {said} "
+                      "(keep= of kelvinnet.solve)", stacklevel=3)
+
+
 # -- npz + CSV ---------------------------------------------------------------------------
 def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -> tuple[Path, Path]:
     """See :meth:`kelvinnet.Solution.save`."""
@@ -192,9 +215,15 @@ def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -
     control = getattr(sol, "control", "")
     geo = _geometry(sol)
     arrays = dict(t=sol.t, response=sol.response, load=sol.load,
-                  displacement=sol.displacement, strain=sol.strain, stress=sol.stress,
                   method=np.str_(sol.method), scene=np.str_(sol.scene_summary),
                   control=np.str_(control), stats=np.str_(json.dumps(_stats(sol), default=str)))
+    for name in ("displacement", "strain", "stress"):
+        if getattr(sol, name) is not None:
+            arrays[name] = np.asarray(getattr(sol, name))
+    times, knodes, klinks, full = _kept(sol)
+    if not full:  # which output times, nodes and links the fields are at
+        arrays.update(kept_times=times, kept_nodes=knodes, kept_links=klinks,
+                      kept=np.str_(sol.kept.describe()))
     velocity = getattr(sol, "velocity", None)
     if velocity is not None:
         arrays["velocity"] = velocity
@@ -211,25 +240,39 @@ def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -
             for c in ("t", "load", "response")]
     if fields:
         geo = _require_geometry(sol, "save(fields=True)")
-        n_t, n, dim = sol.displacement.shape
-        X = geo["positions"]
-        t_rep = np.repeat(sol.t, n)
-        node_cols = ["t", "node", *AXES[:dim], *(f"u_{c}" for c in AXES[:dim])]
-        node_data = [t_rep, np.tile(np.arange(n), n_t), *np.tile(X, (n_t, 1)).T,
-                     *sol.displacement.reshape(-1, dim).T]
-        if velocity is not None:
-            node_cols += [f"v_{c}" for c in AXES[:dim]]
-            node_data += list(np.asarray(velocity).reshape(-1, dim).T)
-        m = sol.strain.shape[1]
-        link_cols = ["t", "link", "a", "b", "strain", "stress"]
-        link_data = [np.repeat(sol.t, m), np.tile(np.arange(m), n_t),
-                     np.tile(geo["links"][:, 0], n_t), np.tile(geo["links"][:, 1], n_t),
-                     sol.strain.reshape(-1), sol.stress.reshape(-1)]
-        nodes_csv, links_csv = named(".nodes.csv"), named(".links.csv")
-        items += [(nodes_csv, _write_csv(node_cols, node_data)),
-                  (links_csv, _write_csv(link_cols, link_data))]
-        rows += [(nodes_csv.name, c, COLUMNS[c][0], unit(c, control, units)) for c in node_cols]
-        rows += [(links_csv.name, c, COLUMNS[c][0], unit(c, control, units)) for c in link_cols]
+        t_f = sol.t[times]
+        n_t = t_f.size
+        missing = []
+        if sol.displacement is not None:
+            _, n, dim = sol.displacement.shape
+            X = geo["positions"][knodes]
+            node_cols = ["t", "node", *AXES[:dim], *(f"u_{c}" for c in AXES[:dim])]
+            node_data = [np.repeat(t_f, n), np.tile(knodes, n_t), *np.tile(X, (n_t, 1)).T,
+                         *np.asarray(sol.displacement).reshape(-1, dim).T]
+            if velocity is not None:
+                node_cols += [f"v_{c}" for c in AXES[:dim]]
+                v = np.asarray(velocity)[times][:, knodes]
+                node_data += list(v.reshape(-1, dim).T)
+            nodes_csv = named(".nodes.csv")
+            items.append((nodes_csv, _write_csv(node_cols, node_data)))
+            rows += [(nodes_csv.name, c, COLUMNS[c][0], unit(c, control, units))
+                     for c in node_cols]
+        else:
+            missing.append(named(".nodes.csv").name)
+        if sol.strain is not None:
+            m = sol.strain.shape[1]
+            ends = geo["links"][klinks]
+            link_cols = ["t", "link", "a", "b", "strain", "stress"]
+            link_data = [np.repeat(t_f, m), np.tile(klinks, n_t), np.tile(ends[:, 0], n_t),
+                         np.tile(ends[:, 1], n_t), np.asarray(sol.strain).reshape(-1),
+                         np.asarray(sol.stress).reshape(-1)]
+            links_csv = named(".links.csv")
+            items.append((links_csv, _write_csv(link_cols, link_data)))
+            rows += [(links_csv.name, c, COLUMNS[c][0], unit(c, control, units))
+                     for c in link_cols]
+        else:
+            missing.append(named(".links.csv").name)
+        _say_not_kept(sol, "save(fields=True)", missing)
     items.append((named(".columns.csv"), _write_column_table(rows)))
     atomic_write(items)
     return npz, series
@@ -274,6 +317,15 @@ def save_vtk(sol, directory, name: str = "solution") -> Path:
     if not isinstance(name, str) or not name or Path(name).name != name:
         raise ValueError(f"name must be a plain file name stem, got {name!r}")
     directory = Path(directory)
+    times, knodes, klinks, full = _kept(sol)
+    disp_k, strain_k, stress_k = sol.displacement, sol.strain, sol.stress
+    if disp_k is None and strain_k is None:
+        raise ValueError("save_vtk: this Solution holds no field to write: the solve kept "
+                         f"{sol.kept.describe() if sol.kept is not None else 'none'} "
+                         "(keep= of kelvinnet.solve)")
+    _say_not_kept(sol, "save_vtk", [name for name, f in (("displacement", disp_k),
+                                                          ("strain and stress", strain_k))
+                                    if f is None])
     X = _pad3(geo["positions"])
     links = np.asarray(geo["links"], dtype="<i8")
     m = links.shape[0]
@@ -286,16 +338,28 @@ def save_vtk(sol, directory, name: str = "solution") -> Path:
     static = (f'<Points>\n{_array(None, X, 3)}</Points>\n<Cells>\n{cells}</Cells>\n')
     velocity = getattr(sol, "velocity", None)
     width = max(4, len(str(sol.t.size - 1)))
-    files = [f"{name}_{k:0{width}d}.vtu" for k in range(sol.t.size)]
+    files = [f"{name}_{k:0{width}d}.vtu" for k in times]
+
+    def spread(values: np.ndarray, where: np.ndarray, n: int) -> np.ndarray:
+        """Kept values at their nodes or links; NaN (absent) at the others."""
+        if full:
+            return np.asarray(values, dtype="<f8")
+        out = np.full((n,) + np.shape(values)[1:], np.nan)
+        out[where] = values
+        return out
 
     def piece(k: int) -> Callable[[Path], None]:
         def write(tmp: Path) -> None:
-            point = _array("displacement", _pad3(sol.displacement[k]), 3)
+            point = ""
+            if disp_k is not None:
+                point += _array("displacement", _pad3(spread(disp_k[k], knodes, X.shape[0])), 3)
             if velocity is not None:
-                point += _array("velocity", _pad3(velocity[k]), 3)
+                point += _array("velocity", _pad3(velocity[times[k]]), 3)
             point += _array("fixed", fixed) + _array("loaded", loaded)
-            cell = (_array("strain", np.asarray(sol.strain[k], dtype="<f8"))
-                    + _array("stress", np.asarray(sol.stress[k], dtype="<f8")))
+            cell = ""
+            if strain_k is not None:
+                cell = (_array("strain", spread(strain_k[k], klinks, m))
+                        + _array("stress", spread(stress_k[k], klinks, m)))
             with open(tmp, "w") as fh:
                 fh.write('<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" '
                          'version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'
@@ -309,7 +373,7 @@ def save_vtk(sol, directory, name: str = "solution") -> Path:
         with open(tmp, "w") as fh:
             fh.write('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" '
                      'byte_order="LittleEndian">\n<Collection>\n')
-            for t, f in zip(sol.t, files):
+            for t, f in zip(sol.t[times], files):
                 fh.write(f'<DataSet timestep="{float(t)!r}" group="" part="0" '
                          f'file={quoteattr(f)}/>\n')
             fh.write("</Collection>\n</VTKFile>\n")
@@ -328,25 +392,42 @@ def to_xarray(sol, units: dict[str, str] | None = None):
         raise ImportError("Solution.to_xarray needs xarray: pip install 'kelvinnet[xarray]'") \
             from None
     control = getattr(sol, "control", "")
-    n_t, n, dim = sol.displacement.shape
+    times, knodes, klinks, full = _kept(sol)
+    net = getattr(sol, "network", None)
+    if net is not None:
+        n, dim = net.n_nodes, net.dim
+    else:
+        n, dim = knodes.size, sol.displacement.shape[2]
 
     def attrs(col: str, long_name: str | None = None) -> dict:
         return {"long_name": long_name or COLUMNS[col][0], "units": unit(col, control, units)}
 
     axis = list(AXES[:dim])
-    ds = xr.Dataset(
-        {"load": (("time",), sol.load, attrs("load")),
-         "response": (("time",), sol.response, attrs("response")),
-         "displacement": (("time", "node", "axis"), sol.displacement,
-                          attrs("u_x", "nodal displacement")),
-         "strain": (("time", "link"), sol.strain, attrs("strain")),
-         "stress": (("time", "link"), sol.stress, attrs("stress"))},
-        coords={"time": ("time", sol.t, attrs("t")),
-                "node": ("node", np.arange(n), attrs("node")),
-                "link": ("link", np.arange(sol.strain.shape[1]), attrs("link")),
-                "axis": ("axis", axis, {"long_name": "coordinate axis"})},
-        attrs={"method": sol.method, "scene": sol.scene_summary, "control": control,
-               "stats": json.dumps(_stats(sol), default=str)})
+    # Every field at every time: on the dimensions time, node, link.  A partial
+    # Solution (keep=): on field_time, kept_node, kept_link, whose coordinates say
+    # which output times, nodes and links they are.
+    ft, fn, fl = ("time", "node", "link") if full else ("field_time", "kept_node", "kept_link")
+    data = {"load": (("time",), sol.load, attrs("load")),
+            "response": (("time",), sol.response, attrs("response"))}
+    coords = {"time": ("time", sol.t, attrs("t")),
+              "node": ("node", np.arange(n), attrs("node")),
+              "axis": ("axis", axis, {"long_name": "coordinate axis"})}
+    if sol.displacement is not None:
+        data["displacement"] = ((ft, fn, "axis"), np.asarray(sol.displacement),
+                                attrs("u_x", "nodal displacement"))
+    if sol.strain is not None:
+        data["strain"] = ((ft, fl), np.asarray(sol.strain), attrs("strain"))
+        data["stress"] = ((ft, fl), np.asarray(sol.stress), attrs("stress"))
+    if full:
+        coords["link"] = ("link", klinks, attrs("link"))
+    else:
+        coords["field_time"] = ("field_time", sol.t[times], attrs("t", "output time of the fields"))
+        coords["kept_node"] = ("kept_node", knodes, attrs("node", "node of the kept fields"))
+        coords["kept_link"] = ("kept_link", klinks, attrs("link", "link of the kept fields"))
+    extra = {} if full else {"kept": sol.kept.describe()}
+    ds = xr.Dataset(data, coords=coords,
+                    attrs={"method": sol.method, "scene": sol.scene_summary, "control": control,
+                           "stats": json.dumps(_stats(sol), default=str), **extra})
     velocity = getattr(sol, "velocity", None)
     if velocity is not None:
         ds["velocity"] = (("time", "node", "axis"), velocity, attrs("v_x", "nodal velocity"))

@@ -80,9 +80,12 @@ class Solution:
     response : ndarray, shape (n_t,)
         Force control: mean displacement of the loaded nodes along the load direction.
         Displacement control: total reaction force on the loaded nodes along it.
-    displacement : ndarray, shape (n_t, n_nodes, dim)
-    strain, stress : ndarray, shape (n_t, n_links)
-        Link strain ``e`` and link stress ``s = sigma_e(e) - sum_n Q_n``.
+    displacement : ndarray, shape (n_t, n_nodes, dim), or None
+    strain, stress : ndarray, shape (n_t, n_links), or None
+        Link strain ``e`` and link stress ``s = sigma_e(e) - sum_n Q_n``.  A solve with
+        ``keep=`` other than ``"all"`` holds them only at the kept output times
+        (``t[kept.times]``) on the kept nodes and links (``kept.nodes``,
+        ``kept.links``), and a field it did not keep at all is ``None``.
     load : ndarray, shape (n_t,)
         The load value at each output time (right limit at a breakpoint).
     stats : SolveStats
@@ -95,6 +98,9 @@ class Solution:
         :func:`kelvinnet.solve` fills it in.
     control : str
         ``"force"`` or ``"displacement"`` (what ``response`` and ``load`` mean).
+    kept : Kept or None
+        What the solve kept (:class:`kelvinnet.Kept`: output-time indices, nodes,
+        links, ``describe()``); ``None`` on a Solution built by hand means every field.
     """
 
     t: np.ndarray
@@ -108,6 +114,7 @@ class Solution:
     scene_summary: str = ""
     network: object = None
     control: str = ""
+    kept: object = None
 
     def save(self, path: str | Path, fields: bool = False,
              units: dict[str, str] | None = None) -> tuple[Path, Path]:

@@ -7,13 +7,14 @@ from typing import Callable
 import numpy as np
 
 from .model.checks import check_finite_array, check_positive, check_rtol
+from .model.keep import Kept, resolve_keep
 from .model.scene import Scene
 from .solution import Solution
 
 __all__ = ["solve", "METHODS", "register_method", "method_options", "check_options",
            "default_t_eval"]
 
-#: name -> callable(scene, t_eval, rtol, atol, **options) -> Solution
+#: name -> callable(scene, t_eval, rtol, atol, keep=Kept, **options) -> Solution
 METHODS: dict[str, Callable[..., Solution]] = {}
 #: name -> (the option names the method takes, whether rtol/atol apply to it)
 _OPTIONS: dict[str, tuple[tuple[str, ...], bool]] = {}
@@ -27,7 +28,8 @@ def register_method(name: str, fn: Callable[..., Solution], options: tuple[str, 
     ----------
     name : str
     fn : callable
-        ``fn(scene, t_eval, rtol, atol, **options) -> Solution``.
+        ``fn(scene, t_eval, rtol, atol, keep=kept, **options) -> Solution``, ``kept`` a
+        :class:`~kelvinnet.model.keep.Kept` (what to keep, already checked).
     options : tuple of str
         The option names it takes; :func:`solve` refuses any other.
     tolerances : bool
@@ -74,7 +76,7 @@ def check_t_eval(scene: Scene, t_eval) -> np.ndarray:
 
 
 def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | None = None,
-          t_eval=None, **options) -> Solution:
+          t_eval=None, keep="all", **options) -> Solution:
     """Simulate ``scene``.
 
     Parameters
@@ -91,6 +93,13 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
     t_eval : array_like, optional
         Strictly increasing output times in ``[0, t_end]``; default 401 uniform times.
         An output at a load breakpoint reports the right limit (after the jump).
+    keep : "all", "response" or Keep
+        What the Solution holds besides the response and the load (always at every
+        output time): ``"all"`` (default) every field at every output time;
+        ``"response"`` none (``displacement``, ``strain``, ``stress`` are ``None``);
+        a :class:`kelvinnet.Keep` the fields at selected output times, on selected
+        nodes or links, or streamed to files.  The solve stores only what these need,
+        and every method honours it.
     **options
         Method-specific options (``dt`` for ``"volterra"``); an unknown or
         inapplicable one is a ``ValueError`` naming it, on every method.
@@ -118,37 +127,38 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
     if atol is not None:
         atol = check_positive("atol", atol)
     t = check_t_eval(scene, t_eval)
+    kept = resolve_keep(keep, scene.net, t, scene.t_end)
     check_options(method, options, atol)
-    return METHODS[method](scene, t, rtol, atol, **options)
+    return METHODS[method](scene, t, rtol, atol, keep=kept, **options)
 
 
-def _ida(scene, t_eval, rtol, atol, linsolver: str = "auto"):
+def _ida(scene, t_eval, rtol, atol, keep: Kept, linsolver: str = "auto"):
     from .solvers.ida import LINSOLVERS, solve_ida
     if linsolver not in LINSOLVERS:
         raise ValueError(f"unknown linsolver {linsolver!r}; choose one of {list(LINSOLVERS)}")
     from .assembly.estimate import check_memory
-    check_memory(scene, t_eval.size, "ida", linsolver)
-    return solve_ida(scene, t_eval, rtol, atol, linsolver)
+    check_memory(scene, t_eval.size, "ida", linsolver, kept=keep)
+    return solve_ida(scene, t_eval, rtol, atol, linsolver, keep=keep)
 
 
-def _volterra(scene, t_eval, rtol, atol, dt=None, kernel=None, grid="uniform", ratio=None,
-              newton_tol=1e-12, max_newton=50):
+def _volterra(scene, t_eval, rtol, atol, keep: Kept, dt=None, kernel=None, grid="uniform",
+              ratio=None, newton_tol=1e-12, max_newton=50):
     from .solvers.volterra import solve_volterra
     return solve_volterra(scene, t_eval, dt, kernel=kernel, grid=grid, ratio=ratio,
-                          newton_tol=newton_tol, max_newton=max_newton)
+                          newton_tol=newton_tol, max_newton=max_newton, keep=keep)
 
 
-def _recursion(scene, t_eval, rtol, atol, dt=None, grid=None, max_wall=None):
+def _recursion(scene, t_eval, rtol, atol, keep: Kept, dt=None, grid=None, max_wall=None):
     """Fixed-step Simo-Hughes/FEBio exponential recursion (``dt=`` or ``grid=``,
     optional ``max_wall=``)."""
     from .solvers.recursion import check_options as check, solve_recursion
     dt, grid, max_wall = check(scene, dt, grid, max_wall)
     from .assembly.estimate import check_memory
-    check_memory(scene, t_eval.size, "recursion")
-    return solve_recursion(scene, t_eval, dt=dt, grid=grid, max_wall=max_wall)
+    check_memory(scene, t_eval.size, "recursion", kept=keep)
+    return solve_recursion(scene, t_eval, dt=dt, grid=grid, max_wall=max_wall, keep=keep)
 
 
-def _reduced(scene, t_eval, rtol, atol, integrator="RK45", max_wall=None):
+def _reduced(scene, t_eval, rtol, atol, keep: Kept, integrator="RK45", max_wall=None):
     """scipy integrators on the reduced ODE in ``Q`` (``integrator=``, ``max_wall=``)."""
     from .solvers.reduced import INTEGRATORS, solve_reduced
     if integrator not in INTEGRATORS:
@@ -156,8 +166,9 @@ def _reduced(scene, t_eval, rtol, atol, integrator="RK45", max_wall=None):
     if max_wall is not None:
         max_wall = check_positive("max_wall", max_wall)
     from .assembly.estimate import check_memory
-    check_memory(scene, t_eval.size, "reduced")
-    return solve_reduced(scene, t_eval, rtol, atol, integrator=integrator, max_wall=max_wall)
+    check_memory(scene, t_eval.size, "reduced", kept=keep)
+    return solve_reduced(scene, t_eval, rtol, atol, integrator=integrator, max_wall=max_wall,
+                         keep=keep)
 
 
 register_method("ida", _ida, ("linsolver",))

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InsufficientMemory
+from ..model.keep import Kept
 from ..model.scene import Scene
 
 __all__ = ["MemoryEstimate", "estimate_solve", "available_memory", "check_memory",
@@ -40,6 +41,9 @@ _IDA_VECTORS = {"sparse": 20, "schur": 40, "embedded": 40}
 _PER_LINK = 400
 _PER_NODE = 120
 _MARGIN = 0.25
+#: numbers of streamed fields held in memory at once (about a chunk of
+#: :mod:`kelvinnet.assembly.outputs`)
+_STREAM_CHUNK = (64 << 20) // 8
 
 
 @dataclass(frozen=True)
@@ -85,9 +89,35 @@ def _factor_entries(c: dict) -> float:
     return min(band, superlu)
 
 
+def _kept_sizes(scene: Scene, n_t: int, kept: Kept | None) -> tuple[float, float, float]:
+    """Numbers stored per solve for what ``kept`` keeps: the response part (every
+    output), the field part (free displacements and arm sums at the kept outputs)
+    and the fields themselves (:mod:`kelvinnet.assembly.outputs`; upper bounds: every
+    dof of a node counted free)."""
+    net = scene.net
+    dim, n_nodes, n_links = net.dim, net.n_nodes, net.n_links
+    if kept is None or kept.full:
+        return 0.0, n_t * (n_nodes * dim + n_links), n_t * (n_nodes * dim + 2 * n_links)
+    links = net.links
+    loaded = np.asarray(net.loaded)
+    if scene.control == "force":
+        response = n_t * loaded.size * dim
+    else:
+        at = np.isin(links, loaded).any(axis=1)
+        response = n_t * (int(at.sum()) + np.union1d(links[at, 0], links[at, 1]).size * dim)
+    ends = np.union1d(kept.nodes, links[kept.links].reshape(-1)).size
+    n_f = kept.times.size
+    stored = n_f * (ends * dim + kept.links.size)
+    fields = n_f * (kept.nodes.size * dim + 2 * kept.links.size)
+    return float(response), float(stored), float(fields)
+
+
 def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
-                   linsolver: str = "auto") -> MemoryEstimate:
-    """Peak memory of ``solve(scene, method, t_eval of n_t times)``, by part.
+                   linsolver: str = "auto", kept: Kept | None = None) -> MemoryEstimate:
+    """Peak memory of ``solve(scene, method, t_eval of n_t times, keep=kept)``, by part.
+
+    ``kept`` (default every field): the outputs count only what it keeps; fields
+    streamed to files (``kept.path``) count one chunk of them, not the whole.
 
     ``linsolver`` (IDA only): ``"auto"`` is estimated as the larger of its two paths
     for large systems (``"schur"``, ``"embedded"``).
@@ -98,11 +128,16 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
     nf, nl, ny = c["n_free"], c["n_links"], c["n_y"]
     n_t = int(n_t)
     parts = {"assembly": _PER_LINK * nl + _PER_NODE * c["n_nodes"]}
-    # fields of the Solution: displacement of every dof, strain and stress of every link
-    fields = 8 * n_t * (c["n_nodes"] * c["dim"] + 2 * nl + 2)
+    response, stored, fields = _kept_sizes(scene, n_t, kept)
+    if kept is not None and kept.path is not None:  # streamed: held a chunk at a time
+        stored, fields = min(stored, _STREAM_CHUNK), min(fields, _STREAM_CHUNK)
+    # what the solve stores at the outputs to build the kept fields, and the fields of
+    # the Solution (displacement, strain, stress of what is kept; the response and
+    # the load at every output)
+    stored_bytes = 8 * (response + stored)
+    fields = 8 * (fields + 2 * n_t)
     factor = _SPARSE_ENTRY * _factor_entries(c)
     if method == "ida":
-        kept = 8 * n_t * (nf + nl)  # free displacements and arm sums per output
         # "auto" runs "sparse" only below 64 free displacements, where nothing is large
         paths = ("schur", "embedded") if linsolver == "auto" else (linsolver,)
         best = 0.0
@@ -118,10 +153,13 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
                 need += 150 * nnz_j + _SPARSE_ENTRY * _factor_entries(c)
             best = max(best, need)
         parts["integrator and factorization"] = best
-        parts["outputs"] = kept + fields
-    else:  # the fixed-step and reduced peers keep the whole state per output
+        parts["outputs"] = stored_bytes + fields
+    else:
         parts["integrator and factorization"] = 16 * 8 * ny + 2 * factor
-        parts["outputs"] = 8 * n_t * ny + fields
+        # the reduced ODE with affine links holds every output's arm sums and free
+        # displacements until its one solve at the end, whatever is kept
+        whole = 8 * n_t * (nf + nl) if method == "reduced" else 0
+        parts["outputs"] = stored_bytes + whole + fields
     # what the parts leave out (temporaries of the kernels and scatters, allocator
     # slack): the measured peaks exceeded the sum of the parts by less than _MARGIN
     # (docs/developer.md)
@@ -151,13 +189,16 @@ def check_bytes(needed: float, what: str, remedy: str) -> None:
             f"GiB this machine has available (MemAvailable); {remedy}", needed, available)
 
 
-def check_memory(scene: Scene, n_t: int, method: str = "ida", linsolver: str = "auto") -> None:
+def check_memory(scene: Scene, n_t: int, method: str = "ida", linsolver: str = "auto",
+                 kept: Kept | None = None) -> None:
     """Refuse a solve whose estimated peak memory exceeds the machine's available
     memory, before any work, naming the estimate by part."""
-    est = estimate_solve(scene, n_t, method, linsolver)
-    check_bytes(est.total, f"solving {scene.net!r} with {method} at {n_t} output times "
-                f"({est.describe()})",
-                "use fewer output times (t_eval) or a smaller network")
+    est = estimate_solve(scene, n_t, method, linsolver, kept)
+    what = "" if kept is None else f", keeping {kept.describe()}"
+    check_bytes(est.total, f"solving {scene.net!r} with {method} at {n_t} output times"
+                f"{what} ({est.describe()})",
+                "use fewer output times (t_eval), keep fewer fields (keep=) or a smaller "
+                "network")
 
 
 def lattice_lower_bound(nx: int, ny: int) -> int:

@@ -349,9 +349,16 @@ class Assembly:
         reaction = np.empty(n_t)
         self._fields_loop(U, np.ascontiguousarray(S, dtype=float), self.a, self.b, self._D,
                           self._reaction_weights, strain, stress, reaction)
-        response = U @ self.response_weights if self.scene.control == "force" else reaction
+        response = self.force_response(U) if self.scene.control == "force" else reaction
         return {"displacement": U.reshape(n_t, self.n_nodes, dim), "strain": strain,
                 "stress": stress, "response": response}
+
+    def force_response(self, U: np.ndarray) -> np.ndarray:
+        """Force control: the response at each row of the nodal displacements ``U``
+        (every dof), from the loaded dofs alone, so that a solve that stores only
+        those (:mod:`kelvinnet.assembly.outputs`) computes it by the same operations."""
+        dofs = np.flatnonzero(self.response_weights)
+        return U[:, dofs] @ self.response_weights[dofs]
 
     @cached_property
     def _fields_loop(self):

@@ -7,10 +7,12 @@ what the fields need at those outputs, count, time, and build the
 only its integration over one piece (:meth:`Method.advance`), as scipy's ``OdeSolver``
 owns the bookkeeping and a method supplies ``_step_impl``.
 
-Outputs are kept as what the fields depend on, the free displacements and the arm sums
-(:meth:`~kelvinnet.assembly.Assembly.fields_of`), in arrays from
-:func:`~kelvinnet.assembly.memory.output_array`.  The driver's Python runs once per
-piece and once per solve, never per step.
+Outputs are kept as what the kept fields depend on, parts of the free displacements
+and the arm sums (:meth:`~kelvinnet.assembly.Assembly.fields_of`), in an
+:class:`~kelvinnet.assembly.outputs.OutputPlan` (``keep=`` of :func:`kelvinnet.solve`:
+every field, the response only, fields at some times, on some nodes or links, or
+streamed to disk).  The driver's Python runs once per piece and once per solve, never
+per step.
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..assembly import Assembly
-from ..assembly.memory import output_array
+from ..assembly.outputs import OutputPlan
 from ..errors import FailureReason, SolverError
+from ..model.keep import Kept, resolve_keep
 from ..model.loads import Piece
 from ..solution import Solution, SolveStats
 from .common import scene_pieces
@@ -135,10 +138,12 @@ class Driver:
         ``time.perf_counter()`` at the start of the solve (default: now).
     max_wall : float, optional
         Wall-time budget (s) that :meth:`check_wall` enforces.
+    kept : Kept, optional
+        What to keep (:func:`kelvinnet.model.keep.resolve_keep`); default every field.
     """
 
     def __init__(self, asm: Assembly, t_eval: np.ndarray, wall0: float | None = None,
-                 max_wall: float | None = None) -> None:
+                 max_wall: float | None = None, kept: Kept | None = None) -> None:
         self.asm = asm
         self.scene = asm.scene
         self.t_eval = t_eval
@@ -148,22 +153,21 @@ class Driver:
         self.spans = [Span.of(p, idx, t_eval)
                       for p, idx in zip(self.pieces, outputs_per_piece(self.pieces, t_eval))]
         n = t_eval.size
-        self.X = output_array((n, asm.n_free))
-        self.S = output_array((n, asm.n_links))
+        if kept is None:
+            kept = resolve_keep("all", self.scene.net, t_eval, self.scene.t_end)
+        self.kept = kept
+        self.outputs = OutputPlan(asm, kept, n)
         self.values = np.empty(n)
         self.tally = Tally()
 
     def keep(self, rows, x: np.ndarray, S: np.ndarray) -> None:
-        """Keep free displacements ``x`` and arm sums ``S`` as outputs ``rows``."""
-        self.X[rows] = x
-        self.S[rows] = S
+        """Keep free displacements ``x`` and arm sums ``S`` as outputs ``rows`` (what
+        of them the kept fields need: :meth:`OutputPlan.keep`)."""
+        self.outputs.keep(rows, x, S)
 
     def keep_state(self, rows, Y: np.ndarray) -> None:
         """:meth:`keep` from full states ``Y = [x, Q]`` (one per row, or one)."""
-        asm = self.asm
-        self.X[rows] = Y[..., : asm.n_free]
-        self.S[rows] = asm.arm_sum(Y[..., asm.n_free:].reshape(*Y.shape[:-1], asm.n_links,
-                                                              asm.N))
+        self.outputs.keep_state(rows, Y)
 
     def check_wall(self, t: float, who: str) -> None:
         """A :class:`SolverError` (``WALL_TIME``) once the budget is spent."""
@@ -179,13 +183,15 @@ class Driver:
             for span in self.spans:
                 method.advance(self, span)
                 self.values[span.index] = span.piece.value(self.t_eval[span.index])
+                self.outputs.release()
             method.finish(self)
         finally:
             method.close()
         fields = method.fields(self)
         if fields is None:
-            fields = self.asm.fields_of(self.X, self.S, self.values)
+            fields = self.outputs.fields(self.values)
         fields.setdefault("load", self.values)
+        fields.setdefault("kept", self.kept)
         c = self.tally
         stats = SolveStats(method=method.label or method.name, unknowns=method.unknowns(self),
                            steps=c.steps, residual_evals=c.residual_evals,

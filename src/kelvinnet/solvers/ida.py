@@ -30,6 +30,7 @@ import sksundae as sun
 
 from ..assembly import Assembly
 from ..errors import FailureReason, SolverError
+from ..model.keep import Kept
 from ..model.loads import Piece
 from ..model.scene import Scene
 from ..solution import Solution
@@ -389,7 +390,7 @@ def _auto_fallback(asm: Assembly) -> str:
 
 
 def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
-              linsolver: str = "auto") -> Solution:
+              linsolver: str = "auto", keep: Kept | None = None) -> Solution:
     """Integrate ``scene`` with IDA, one load piece at a time (:class:`~.driver.Driver`).
 
     Parameters
@@ -411,10 +412,13 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         from 64 free displacements and ``"sparse"`` below; ``stats.extra["linsolver"]``
         says which ran and ``stats.extra["embedded_unavailable"]`` or
         ``stats.extra["embedded_retry"]`` why not the embedded one.
+    keep : Kept, optional
+        What to keep at the outputs (:func:`kelvinnet.model.keep.resolve_keep`);
+        default every field.
     """
     wall0 = time.perf_counter()
     asm = Assembly(scene)
-    drv = Driver(asm, t_eval, wall0)
+    drv = Driver(asm, t_eval, wall0, kept=keep)
     if asm.N == 0:
         return drv.run(_Static())
     atol_vec = _atol_vector(asm, rtol, atol)
@@ -427,13 +431,13 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
             if linsolver == "embedded":
                 raise ValueError(f"linsolver 'embedded' cannot run this scene: {exc}") from None
             extra["embedded_unavailable"] = str(exc)
-            path, drv = _auto_fallback(asm), Driver(asm, t_eval, wall0)
+            path, drv = _auto_fallback(asm), Driver(asm, t_eval, wall0, kept=keep)
         except _NotPositiveDefinite as exc:
             if linsolver == "embedded":
                 raise
             # "auto": the Krylov path factorizes it by SuperLU; a fresh run, recorded
             extra["embedded_retry"] = str(exc)
-            path, drv = _auto_fallback(asm), Driver(asm, t_eval, wall0)
+            path, drv = _auto_fallback(asm), Driver(asm, t_eval, wall0, kept=keep)
     return drv.run(_ScikitIDA(asm, path, pre, rtol, atol_vec, extra))
 
 
@@ -556,7 +560,7 @@ class _Embedded(Method):
         load0, slope = span.piece.affine
         budget = step_budget(span.piece, MAX_NUM_STEPS)
         try:
-            counts = ida.run_piece(y0, yp0, h0, times, load0, slope, drv.X, drv.S, targets,
+            counts = ida.run_piece(y0, yp0, h0, times, load0, slope, drv.outputs, targets,
                                    max_steps=budget)
         except IDAFailure as exc:
             t_fail = t0 + exc.t_local

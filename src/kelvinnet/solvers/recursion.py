@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from ..assembly import Assembly
+from ..model.keep import Kept
 from ..model.scene import Scene
 from ..solution import Solution
 from .common import tolerance_scales
@@ -53,7 +54,7 @@ def step_times(t0: float, t1: float, outputs: np.ndarray, dt: float | None,
 
 def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
                     grid: np.ndarray | None = None,
-                    max_wall: float | None = None) -> Solution:
+                    max_wall: float | None = None, keep: Kept | None = None) -> Solution:
     """Integrate ``scene`` with the Simo-Hughes exponential recursion.
 
     Parameters
@@ -69,6 +70,8 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
     max_wall : float, optional
         Wall-clock budget in seconds; past it the run stops with a
         :class:`SolverError` (``reason`` ``WALL_TIME``) naming the time reached.
+    keep : Kept, optional
+        What to keep at the outputs (:func:`kelvinnet.model.keep.resolve_keep`).
 
     Returns
     -------
@@ -79,7 +82,7 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
     """
     wall0 = time.perf_counter()
     asm = Assembly(scene)
-    return Driver(asm, t_eval, wall0, max_wall).run(_Recursion(asm, dt, grid))
+    return Driver(asm, t_eval, wall0, max_wall, kept=keep).run(_Recursion(asm, dt, grid))
 
 
 class _Recursion(Method):

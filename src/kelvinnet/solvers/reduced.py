@@ -28,6 +28,7 @@ import scipy.sparse.linalg as spla
 
 from ..assembly import Assembly
 from ..errors import FailureReason, SolverError
+from ..model.keep import Kept
 from ..model.scene import Scene
 from ..solution import Solution
 from .common import tolerance_scales
@@ -94,7 +95,8 @@ class _ReducedODE:
 
 
 def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
-                  integrator: str = "RK45", max_wall: float | None = None) -> Solution:
+                  integrator: str = "RK45", max_wall: float | None = None,
+                  keep: Kept | None = None) -> Solution:
     """Integrate the reduced ODE in ``Q`` with a scipy integrator.
 
     Parameters
@@ -110,6 +112,10 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
     integrator : {"RK45", "DOP853", "LSODA", "BDF", "Radau"}
     max_wall : float, optional
         Wall-clock budget (s); past it a :class:`SolverError` names the time reached.
+    keep : Kept, optional
+        What to keep at the outputs (:func:`kelvinnet.model.keep.resolve_keep`).  With
+        affine links the displacements of every output come from one solve at the end,
+        so this method holds every output's arm sums until then whatever is kept.
 
     Returns
     -------
@@ -137,7 +143,7 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
     else:
         atol_arg = float(atol)
     method = _Reduced(_ReducedODE(asm), integrator, rtol, atol_arg)
-    return Driver(asm, t_eval, wall0, max_wall).run(method)
+    return Driver(asm, t_eval, wall0, max_wall, kept=keep).run(method)
 
 
 def _reason(message: str | None) -> FailureReason:
@@ -162,6 +168,7 @@ class _Reduced(Method):
         self.cls = getattr(si, integrator)
         self.rtol, self.atol = rtol, atol
         self.q = np.zeros(ode.nl * ode.N)
+        self.S = None  # affine links: the arm sums of every output, until finish
         self.steps = self.nfev = self.njev = self.nlu = 0
 
     def unknowns(self, drv: Driver) -> int:
@@ -170,9 +177,12 @@ class _Reduced(Method):
     def _record(self, drv: Driver, k: int, t: float, qk: np.ndarray) -> None:
         ode, asm = self.ode, drv.asm
         Q = qk.reshape(asm.n_links, asm.N)
-        # affine links: every output's displacements at once, at the end (finish)
-        x = 0.0 if ode.linear else ode.displacements(Q, float(ode.value(t)))
-        drv.keep(k, x, asm.arm_sum(Q))
+        if ode.linear:  # every output's displacements at once, at the end (finish)
+            if self.S is None:
+                self.S = np.zeros((drv.t_eval.size, asm.n_links))
+            self.S[k] = asm.arm_sum(Q)
+            return
+        drv.keep(k, ode.displacements(Q, float(ode.value(t))), asm.arm_sum(Q))
 
     def advance(self, drv: Driver, span: Span) -> None:
         ode, t_eval, who = self.ode, drv.t_eval, f"reduced/{self.integrator}"
@@ -209,8 +219,10 @@ class _Reduced(Method):
 
     def finish(self, drv: Driver) -> None:
         newton, c = self.ode.newton, drv.tally
-        if self.ode.linear:
-            drv.X[:] = newton.solve_affine_many(drv.S, drv.values, float(drv.t_eval[-1]))
+        if self.ode.linear and self.S is not None:
+            X = newton.solve_affine_many(self.S, drv.values, float(drv.t_eval[-1]))
+            drv.keep(np.arange(drv.t_eval.size), X, self.S)
+            self.S = None
         n = newton.count
         c.steps, c.residual_evals, c.jacobian_evals = self.steps, self.nfev, self.njev
         # every factorization: the integrator's iteration matrix and the equilibrium's

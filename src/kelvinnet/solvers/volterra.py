@@ -46,6 +46,7 @@ from ..model.loads import Piece
 from ..model.scene import Scene
 from ..solution import Solution
 from .common import tolerance_scales
+from ..model.keep import Kept
 from .driver import Driver, Method, Span
 from .common import scene_pieces
 from .newton import NewtonCounts, damped_newton, raise_if_mechanism
@@ -185,7 +186,8 @@ def check_options(scene: Scene, dt, kernel, grid: str, ratio, newton_tol, max_ne
 
 def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
                    grid: str = "uniform", ratio: float | None = None,
-                   newton_tol: float = 1e-12, max_newton: int = 50) -> Solution:
+                   newton_tol: float = 1e-12, max_newton: int = 50,
+                   keep: Kept | None = None) -> Solution:
     """Integrate ``scene`` with the extended-trapezoid Volterra scheme.
 
     Parameters
@@ -211,6 +213,10 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
         scale (the instantaneous linear response to the load's peak).
     max_newton : int
         Newton iterations allowed per step.
+    keep : Kept, optional
+        What to keep at the outputs (:func:`kelvinnet.model.keep.resolve_keep`): the
+        grid nodes store only the kept nodes' displacements and the kept links' strain
+        and stress, and only where a kept output needs them.
 
     Returns
     -------
@@ -241,13 +247,13 @@ def solve_volterra(scene: Scene, t_eval: np.ndarray, dt: float, kernel=None,
     # The history (one sigma increment per grid node and link) and the outputs; the
     # threshold is the machine's available memory (InsufficientMemory, a ValueError).
     check_bytes(8.0 * n_nodes * scene.net.n_links
-                + estimate_solve(scene, t_eval.size, "volterra").total,
+                + estimate_solve(scene, t_eval.size, "volterra", kept=keep).total,
                 f"dt={dt:g} ({n_nodes} steps x {scene.net.n_links} links of history)",
                 "use a larger dt or grid='geometric'")
     asm = Assembly(scene)
     method = _Volterra(asm, g, grids, _Equilibrium(asm, newton_tol, max_newton),
                        dict(grid=grid, dt=dt, ratio=ratio))
-    return Driver(asm, t_eval, wall0).run(method)
+    return Driver(asm, t_eval, wall0, kept=keep).run(method)
 
 
 class _Volterra(Method):
@@ -291,6 +297,9 @@ class _Volterra(Method):
             base += tg.size
         theta[np.isclose(theta, 0.0, rtol=0, atol=1e-12)] = 0.0
         self.needed = set(lo.tolist()) | set((lo[theta > 0] + 1).tolist())
+        kept = self.kept = drv.kept
+        rows = kept.times if (kept.nodes.size or kept.links.size) else kept.times[:0]
+        self.needed_fields = set(lo[rows].tolist()) | set((lo[rows][theta[rows] > 0] + 1).tolist())
 
     def advance(self, drv: Driver, span: Span) -> None:
         asm, eq, g, T, dsig = drv.asm, self.eq, self.g, self.T, self.dsig
@@ -329,19 +338,35 @@ class _Volterra(Method):
             sigma, *force = asm.kernels.residual(*args)
             dsig[j] = sigma - sig_prev
             if j in self.needed:
-                (e,) = asm.kernels.strain(*args)
-                stress = a * (sigma - S)
                 if drv.scene.control == "force":
                     resp = asm.response_weights @ u
                 else:
                     resp = asm.response_weights @ (
                         asm.scatter_full @ (a * np.column_stack(force)).reshape(-1))
-                self.store[j] = (u, np.array(e, dtype=float), stress, float(resp),
+                self.store[j] = (*self._fields_at(drv, j, args, u, a, sigma, S), float(resp),
                                  float(values[k]))
             sig_prev = np.asarray(sigma, dtype=float).copy()
             x_prev2 = x_prev if k > 0 else None
             x_prev = x
         self.j, self.sig_prev, self.x_prev, self.x_prev2 = j, sig_prev, x_prev, x_prev2
+
+    def _fields_at(self, drv: Driver, j: int, args, u, a: float, sigma, S) -> tuple:
+        """The kept parts of ``(displacement, strain, stress)`` at grid node ``j``
+        (``None`` where nothing of them is needed there)."""
+        kept, asm = self.kept, drv.asm
+        if j not in self.needed_fields:
+            return None, None, None
+        e = stress = None
+        if kept.links.size:
+            (e,) = asm.kernels.strain(*args)
+            e, stress = np.array(e, dtype=float), a * (sigma - S)
+            if not kept.full:
+                e, stress = e[kept.links], stress[kept.links]
+        if not kept.nodes.size:
+            u = None
+        elif not kept.full:
+            u = u.reshape(asm.n_nodes, asm.dim)[kept.nodes].reshape(-1)
+        return u, e, stress
 
     def finish(self, drv: Driver) -> None:
         c, n = drv.tally, self.eq.stats
@@ -360,20 +385,32 @@ class _Volterra(Method):
         """The fields at each output, linearly interpolated between the grid nodes that
         bracket it (the scheme's own values, not recomputed from a state)."""
         store, lo, theta, asm, n = self.store, self.lo, self.theta, drv.asm, drv.t_eval.size
+        kept = self.kept
 
-        def field(i):
+        def field(i, parts):
             lo_f, th = store[lo[i]], theta[i]
             if th == 0.0:
-                return lo_f
+                return tuple(lo_f[p] for p in parts)
             hi_f = store[lo[i] + 1]
-            return tuple((1 - th) * np.asarray(p) + th * np.asarray(q)
-                         for p, q in zip(lo_f, hi_f))
+            return tuple((1 - th) * np.asarray(lo_f[p]) + th * np.asarray(hi_f[p])
+                         for p in parts)
 
-        rows = [field(i) for i in range(n)]
+        scalars = [field(i, (3, 4)) for i in range(n)]
+        rows = kept.times
+        with_nodes, with_links = kept.nodes.size > 0, kept.links.size > 0
+        parts = (0,) * with_nodes + (1, 2) * with_links
+        got = [field(i, parts) for i in rows] if parts else []
+        m = rows.size
+        disp = strain = stress = None
+        if with_nodes:
+            disp = np.array([r[0] for r in got]).reshape(m, kept.nodes.size, asm.dim)
+        if with_links:
+            strain = np.array([r[-2] for r in got]).reshape(m, kept.links.size)
+            stress = np.array([r[-1] for r in got]).reshape(m, kept.links.size)
+        out = drv.outputs
         return dict(
-            response=np.array([r[3] for r in rows]),
-            displacement=np.array([r[0] for r in rows]).reshape(n, asm.n_nodes, asm.dim),
-            strain=np.array([r[1] for r in rows]),
-            stress=np.array([r[2] for r in rows]),
-            load=np.array([r[4] for r in rows]),
+            response=np.array([r[0] for r in scalars]),
+            displacement=out.publish("displacement", disp),
+            strain=out.publish("strain", strain), stress=out.publish("stress", stress),
+            load=np.array([r[1] for r in scalars]),
         )

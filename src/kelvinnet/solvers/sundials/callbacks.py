@@ -215,6 +215,20 @@ def keep_output(y, nf, N, x_row, s_row):
 
 
 @numba.njit(cache=True)
+def keep_selected(y, nf, N, cols, links, x_row, s_row):
+    """:func:`keep_output` for the state columns ``cols`` and links ``links`` only (the
+    same sums, in the same order)."""
+    for j in range(cols.shape[0]):
+        x_row[j] = y[cols[j]]
+    for j in range(links.shape[0]):
+        base = nf + links[j] * N
+        acc = 0.0
+        for n in range(N):
+            acc += y[base + n]
+        s_row[j] = acc
+
+
+@numba.njit(cache=True)
 def nodal(P, F, y, value):
     """Full nodal displacements (prescribed ones from the load) into the block's ``u``."""
     u = _f64(P[_U], P[_NDOF])
@@ -318,10 +332,15 @@ def factorize_schur(P, F, t, cj):
 
 
 @numba.njit(cache=True)
-def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret, state):
+def output_loop(P, mem, times, yy, yp, yout, Xr, Sr, rcols, rlinks, Xf, Sf, fcols, flinks,
+                frow, targets, tret, state):
     """IDA in one-step mode up to the stop time ``times[-1]``; after each step, the
     states at the outputs ``times[i]`` it passed (``i < targets.size``) are interpolated
-    into ``yout`` and kept in rows ``targets[i]`` of ``X`` and ``S``.  (Normal mode,
+    into ``yout`` and kept as output ``r = targets[i]``: the state columns ``rcols``
+    and the arm sums of ``rlinks`` in row ``r`` of ``Xr`` and ``Sr`` (the response
+    part), and where ``frow[r] >= 0`` the columns ``fcols`` and links ``flinks`` in
+    row ``frow[r]`` of ``Xf`` and ``Sf`` (the field part; every free displacement and
+    arm sum when those are all of them: :mod:`kelvinnet.assembly.outputs`).  (Normal mode,
     one IDASolve per output, also interpolates ``y'``, which is a large share of
     SUNDIALS' vector work when there are more outputs than steps, as on the large
     lattices; docs/developer.md.)  Returns 0 at the
@@ -331,8 +350,10 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret, state):
     ``P[_SLICE_NS]`` nanoseconds have passed: ``state`` (next output, steps taken in the
     piece) lets the next call carry on exactly where this one stopped, and the
     return lets Python handle a signal (Ctrl-C) in between."""
-    nf, N = P[_NF], P[_N]
-    ny = nf + P[_NL] * N
+    nf, N, nl = P[_NF], P[_N], P[_NL]
+    ny = nf + nl * N
+    every = fcols.shape[0] == nf and flinks.shape[0] == nl  # sorted, unique: all of them
+    response = rcols.shape[0] > 0 or rlinks.shape[0] > 0
     tstop = times[-1]
     i, taken = state[0], state[1]
     deadline = _now_ns(P) + P[_SLICE_NS]
@@ -351,7 +372,16 @@ def output_loop(P, mem, times, yy, yp, yout, X, S, targets, tret, state):
             got = _call_getdky(P[_FN_DKY], _voidptr(mem), min(times[i], t), 0, _voidptr(yout))
             if got < 0:
                 return got
-            keep_output(_vec(P, yout, ny), nf, N, X[targets[i]], S[targets[i]])
+            yv = _vec(P, yout, ny)
+            r = targets[i]
+            if response:
+                keep_selected(yv, nf, N, rcols, rlinks, Xr[r], Sr[r])
+            fr = frow[r]
+            if fr >= 0:
+                if every:
+                    keep_output(yv, nf, N, Xf[fr], Sf[fr])
+                else:
+                    keep_selected(yv, nf, N, fcols, flinks, Xf[fr], Sf[fr])
             i += 1
         if flag == IDA_TSTOP_RETURN:
             return 0
@@ -364,8 +394,9 @@ def compile_output_loop() -> None:
     """Compile (or load) :func:`output_loop` for the argument types the driver passes,
     before a solve rather than at its first piece."""
     P, f1, i1 = types.int64[::1], types.float64[::1], types.int64[::1]
+    f2 = types.float64[:, ::1]
     output_loop.compile((P, types.int64, f1, types.int64, types.int64, types.int64,
-                         types.float64[:, ::1], types.float64[:, ::1], i1, f1, i1))
+                         f2, f2, i1, i1, f2, f2, i1, i1, i1, i1, f1, i1))
 
 
 # -- the callbacks SUNDIALS calls --------------------------------------------------------

@@ -327,12 +327,14 @@ class EmbeddedIDA:
 
     # -- integration ------------------------------------------------------------------
     def run_piece(self, y0: np.ndarray, yp0: np.ndarray, first_step: float,
-                  times: np.ndarray, load0: float, slope: float, X: np.ndarray,
-                  S: np.ndarray, targets: np.ndarray, max_steps: int) -> dict:
+                  times: np.ndarray, load0: float, slope: float, outputs,
+                  targets: np.ndarray, max_steps: int) -> dict:
         """Integrate from ``(y0, yp0)`` at local time 0 through ``times`` (the last one
         is the piece's end, the stop time) under the load ``load0 + slope t``; the
-        state at ``times[i]`` fills row ``targets[i]`` of ``X`` (free displacements)
-        and ``S`` (arm sums) for ``i < targets.size``, in at most ``max_steps`` steps
+        state at ``times[i]`` is output ``targets[i]`` of ``outputs`` (an
+        :class:`~kelvinnet.assembly.outputs.OutputPlan`: the compiled loop writes the
+        free displacements and arm sums it selects) for ``i < targets.size``, and
+        streamed outputs are released after each slice; in at most ``max_steps`` steps
         (counted over the piece, whatever its outputs).  Returns the piece's counters;
         a failure raises :class:`IDAFailure` with the local time reached and IDA's
         flag name."""
@@ -359,9 +361,14 @@ class EmbeddedIDA:
         self._check(ida.IDASetStopTime(self.mem, float(times[-1])), "IDASetStopTime")
         state = np.zeros(2, dtype=np.int64)  # carried between the slices of the loop
         flag = cb.PAUSED
+        o = outputs
+        sinks = (np.asarray(o.Xr), np.asarray(o.Sr), o.rcols, o.rlinks, np.asarray(o.Xf),
+                 np.asarray(o.Sf), o.fcols, o.flinks, o.frow)
         while flag == cb.PAUSED:  # a KeyboardInterrupt raised here leaves via close()
             flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp,
-                                  self.yout, X, S, targets, self._tret, state)
+                                  self.yout, *sinks, targets, self._tret, state)
+            if flag == cb.PAUSED:
+                o.release()
         if flag < 0:
             if not np.isnan(self.floats[cb._NOTPD]):
                 raise NotPositiveDefinite(float(self.floats[cb._NOTPD]))
