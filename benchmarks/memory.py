@@ -4,7 +4,9 @@
 paper spectrum) at rtol 1e-6 with the default 401 output times, once keeping the
 response only and once every field.  Each run is a child process of its own (a fresh
 interpreter: imports, the compiled callbacks from the disk cache, the scene, the
-solve); its peak resident memory is the child's ``ru_maxrss`` from ``os.wait4``.
+solve); its peak resident memory is the child's ``ru_maxrss`` from ``os.wait4``, and
+its CPU time (user and system) is reported beside the wall times, which on a machine
+shared with other work say more about the load than about the solve.
 
     python -m benchmarks.memory --sizes 100 200 300 --out benchmarks/results/memory
 
@@ -61,7 +63,8 @@ def run_child(n: int, keep: str, nice: int) -> dict:
         return {"n": n, "keep": keep, "failed": err.decode()[-2000:], "wall_s": wall,
                 "peak_rss_mb": usage.ru_maxrss / 1024}
     rec = json.loads(out.decode().strip().splitlines()[-1])
-    rec.update(wall_s=wall, peak_rss_mb=usage.ru_maxrss / 1024,
+    rec.update(wall_s=wall, cpu_s=usage.ru_utime + usage.ru_stime,
+               peak_rss_mb=usage.ru_maxrss / 1024,
                rss_before_solve_mb=rec.pop("rss_before_solve_kb") / 1024)
     return rec
 
@@ -92,16 +95,17 @@ def machine() -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| n x n | keep | unknowns | steps | solve (s) | child wall (s) | peak RSS (MB) "
-             "| RSS before solve (MB) | fields held (MB) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| n x n | keep | unknowns | steps | solve wall (s) | child wall (s) "
+             "| child CPU (s) | peak RSS (MB) | RSS before solve (MB) | fields held (MB) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "failed" in r:
             lines.append(f"| {r['n']} | {r['keep']} | failed: {r['failed'].splitlines()[-1]} "
-                         "| | | | | | |")
+                         "| | | | | | | |")
             continue
         lines.append(f"| {r['n']} | {r['keep']} | {r['unknowns']} | {r['steps']} | "
-                     f"{r['solve_s']:.1f} | {r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} | "
+                     f"{r['solve_s']:.1f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
+                     f"{r['peak_rss_mb']:.0f} | "
                      f"{r['rss_before_solve_mb']:.0f} | {r['fields_bytes'] / 2**20:.0f} |")
     return "\n".join(lines)
 
