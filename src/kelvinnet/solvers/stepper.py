@@ -357,8 +357,6 @@ class _EmbeddedEngine:
         self.origin = 0.0   # the global time of the local clock's zero
         self.local = 0.0    # IDA's time (local clock) at the last frame's end
         self._steps_before = 0
-        self._X = np.empty((1, asm.n_free))
-        self._S = np.empty((1, asm.n_links))
         self._none = np.empty(0, dtype=np.int64)
 
     @property
@@ -380,7 +378,7 @@ class _EmbeddedEngine:
         self.origin, self.started = t0, True
         local1 = t1 - t0
         self._guard(t0, lambda: self.ida.run_piece(
-            y0, yp0, h0, np.array([local1]), v0, slope, self._X, self._S, self._none,
+            y0, yp0, h0, np.array([local1]), v0, slope, None, self._none,
             max_steps=MAX_NUM_STEPS))
         self.local = local1
 

@@ -399,15 +399,17 @@ class EmbeddedIDA:
 
     # -- integration ------------------------------------------------------------------
     def run_piece(self, y0: np.ndarray, yp0: np.ndarray, first_step: float,
-                  times: np.ndarray, load0: float, slope: float, X: np.ndarray,
-                  S: np.ndarray, targets: np.ndarray, max_steps: int,
-                  piece=None) -> dict:
+                  times: np.ndarray, load0: float, slope: float, outputs,
+                  targets: np.ndarray, max_steps: int, piece=None) -> dict:
         """Integrate from ``(y0, yp0)`` at local time 0 through ``times`` (the last one
         is the piece's end, the stop time) under the load ``load0 + slope t``, or, when
         ``piece`` is given, under its own formula (a :class:`~kelvinnet.model.loads.Piece`
         that is not affine; ``load0`` and ``slope`` are then unused: :func:`set_load`);
-        the state at ``times[i]`` fills row ``targets[i]`` of ``X`` (free displacements)
-        and ``S`` (arm sums) for ``i < targets.size``, in at most ``max_steps`` steps
+        the state at ``times[i]`` is output ``targets[i]`` of ``outputs`` (an
+        :class:`~kelvinnet.assembly.outputs.OutputPlan`: the compiled loop writes the
+        free displacements and arm sums it selects; ``None`` keeps nothing) for
+        ``i < targets.size``, and streamed outputs are released after each slice; in at
+        most ``max_steps`` steps
         (counted over the piece, whatever its outputs).  Returns the piece's counters;
         a failure raises :class:`IDAFailure` with the local time reached and IDA's
         flag name."""
@@ -434,9 +436,17 @@ class EmbeddedIDA:
         self._check(ida.IDASetStopTime(self.mem, float(times[-1])), "IDASetStopTime")
         state = np.zeros(2, dtype=np.int64)  # carried between the slices of the loop
         flag = cb.PAUSED
+        o = outputs
+        if o is None:
+            sinks = self._no_sinks()
+        else:
+            sinks = (np.asarray(o.Xr), np.asarray(o.Sr), o.rcols, o.rlinks, np.asarray(o.Xf),
+                     np.asarray(o.Sf), o.fcols, o.flinks, o.frow)
         while flag == cb.PAUSED:  # a KeyboardInterrupt raised here leaves via close()
             flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp,
-                                  self.yout, X, S, targets, self._tret, state)
+                                  self.yout, *sinks, targets, self._tret, state)
+            if flag == cb.PAUSED and o is not None:
+                o.release()
         if flag < 0:
             if not np.isnan(self.floats[cb._NOTPD]):
                 raise NotPositiveDefinite(float(self.floats[cb._NOTPD]))
@@ -472,11 +482,8 @@ class EmbeddedIDA:
         ida, cb = self.lib.ida, self._cb
         if not self._initialized:
             raise RuntimeError("continue_to needs a first run_piece")
-        if getattr(self, "_no_outputs", None) is None:
-            nf, nl = self.asm.n_free, self.asm.n_links
-            self._no_outputs = (np.empty((1, nf)), np.empty((1, nl)), np.empty(0, dtype=np.int64))
-        X, S, targets = self._no_outputs
-        self.floats[cb._C0], self.floats[cb._C1] = load0, slope
+        targets = np.empty(0, dtype=np.int64)
+        self._load_arrays = set_load(self.P, self.floats, None, load0, slope)
         self.P[cb._MAXSTEPS] = int(max_steps)
         times = np.array([float(tstop)])
         self._check(ida.IDASetStopTime(self.mem, times[0]), "IDASetStopTime")
@@ -484,13 +491,20 @@ class EmbeddedIDA:
         flag = cb.PAUSED
         while flag == cb.PAUSED:
             flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp,
-                                  self.yout, X, S, targets, self._tret, state)
+                                  self.yout, *self._no_sinks(), targets, self._tret, state)
         if flag < 0:
             if not np.isnan(self.floats[cb._NOTPD]):
                 raise NotPositiveDefinite(float(self.floats[cb._NOTPD]))
             reached = C.c_double()
             ida.IDAGetCurrentTime(self.mem, C.byref(reached))
             raise IDAFailure(reached.value, ida.IDAGetReturnFlagName(flag).decode())
+
+    @staticmethod
+    def _no_sinks() -> tuple:
+        """:func:`~.callbacks.output_loop`'s output arrays when nothing is kept."""
+        none = np.zeros(0, dtype=np.int64)
+        return (np.empty((1, 0)), np.empty((1, 0)), none, none, np.empty((1, 0)),
+                np.empty((1, 0)), none, none, none)
 
     def close(self) -> None:
         lib = getattr(self, "lib", None)
