@@ -52,20 +52,33 @@ __all__ = ["bench_main", "run_bench", "build_scene", "SCENES", "Reference", "ref
 CAP = 120.0
 TARGETS = (1e-6, 1e-8)
 SCENES = ("M1", "M2", "M3", "M4", "S1", "S2")
+# Larger lattices for the CasADi comparison, run only when named (``--scenes``): M2 and M3
+# on 60 x 60 (40 x 40 quick: still small, but distinct from the 20 x 20 scenes).
+LARGE_SCENES = ("M2_60", "M3_60")
+ALL_SCENES = SCENES + LARGE_SCENES
+# Scenes on which CasADi's IDAS runs as a peer when it is installed (an optional
+# benchmark dependency: ``pip install '.[bench]'``).
+CASADI_SCENES = ("M2", "M3") + LARGE_SCENES
+# On the large scenes only IDA (its "auto" path) and CasADi run: the other peers'
+# standing is measured on the 20 x 20 scenes.
+CASADI_RTOLS = [10.0 ** -k for k in range(4, 12)]
+METHOD_NAMES = ("ida", "recursion", "volterra", "reduced", "casadi")
 EXPLICIT = ("RK45", "DOP853")
 IMPLICIT = ("LSODA", "BDF", "Radau")
 # A peer capped at its loosest setting on the first scene is not rerun on these
 # (same lattice and unknowns; green strain costs an inner Newton solve on top).
 INHERIT = {"M3": "M2", "M4": "M2", "S2": "S1"}
 CSV_COLUMNS = ["scene", "method", "variant", "knob", "knob_value", "status", "error",
-               "wall_time", "repeats", "steps", "residual_evals", "jacobian_evals",
+               "wall_time", "build_time", "repeats", "steps", "residual_evals", "jacobian_evals",
                "factorizations", "unknowns", "note"]
 
 
 # ---------------------------------------------------------------------------------
 # Scenes and exact references (built inside the worker)
 # ---------------------------------------------------------------------------------
-def _lattice_size(quick: bool) -> int:
+def _lattice_size(quick: bool, key: str = "M2") -> int:
+    if key in LARGE_SCENES:
+        return 5 if quick else int(key.split("_")[1])
     return 3 if quick else 20
 
 
@@ -83,20 +96,20 @@ def build_scene(key: str, quick: bool):
     describes the exact reference, or the scene when it has none."""
     import kelvinnet as kn
     paper = kn.Prony.paper()
-    n = _lattice_size(quick)
+    n = _lattice_size(quick, key)
     t80 = np.linspace(0.0, 80.0, 401)
     if key == "M1":
         load = kn.OnOff(1.0, 0.0, 40.0)
         sc = kn.Scene(kn.device(), paper, load, t_end=80.0)
         return (sc, t80, creep_recovery(paper, 1.0, 1.0, 40.0, t80),
                 "exact: the Prony creep compliance (closed form)")
-    if key == "M2":
+    if key in ("M2", "M2_60"):
         net = kn.lattice(n, n)
         sc = kn.Scene(net, paper, kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
         c, _ = elastic_lattice(net, paper.modulus)
         ref = creep_recovery(paper, 0.02, c, 40.0, t80)
         return sc, t80, ref, EXACT_LATTICE
-    if key == "M3":
+    if key in ("M3", "M3_60"):
         sc = kn.Scene(kn.lattice(n, n), paper, kn.OnOff(0.02, 0.0, 40.0), strain="green", t_end=80.0)
         return sc, t80, None, ""
     if key == "M4":
@@ -119,7 +132,7 @@ def build_scene(key: str, quick: bool):
         amp = 0.10 * spec.gamma0 / e_unit
         sc = kn.Scene(net, spec, kn.OnOff(amp, 0.0, 1e7), strain="green", t_end=1e8)
         return sc, t_eval, None, f"load {amp:.4g} per node"
-    raise ValueError(f"unknown scene {key!r}; choose one of {list(SCENES)}")
+    raise ValueError(f"unknown scene {key!r}; choose one of {list(ALL_SCENES)}")
 
 
 # ---------------------------------------------------------------------------------
@@ -146,11 +159,18 @@ def _worker(conn, quick: bool) -> None:
             if kind == "scaling":
                 conn.send({"ok": True, "value": _scaling_point(kn, task["n"], task["rtol"])})
                 continue
+            if kind == "casadi_scaling":
+                conn.send({"ok": True, "value": _casadi_scaling_point(kn, task["n"], task["rtol"])})
+                continue
             key = task["scene"]
             if key not in cache:
                 cache[key] = build_scene(key, quick)
                 warm_up(kn, cache[key][0])
             sc, t_eval, _, _ = cache[key]
+            if task["method"] == "casadi":
+                conn.send({"ok": True, "value": _casadi_run(sc, t_eval, task["rtol"],
+                                                            task.get("once", False))})
+                continue
             opts = dict(task.get("options", {}))
             if "grid_per_decade" in opts:
                 per_decade = opts.pop("grid_per_decade")
@@ -175,9 +195,43 @@ def _worker(conn, quick: bool) -> None:
                        "t": getattr(exc, "t", None), "reason": reason})
 
 
+def _casadi_run(sc, t_eval, rtol: float, once: bool) -> dict:
+    """CasADi IDAS on a scene: built once for this rtol (timed apart), then the best of
+    three solves for solves under a second, as for every other method."""
+    from benchmarks.casadi_peer import CasadiPeer
+    peer = CasadiPeer(sc, t_eval, rtol)
+    best, first = math.inf, None
+    for r in range(1 if once else 3):
+        res = peer.solve()
+        best = min(best, res.solve_time)
+        first = first or res
+        if res.solve_time > 1.0:
+            break
+    return {"response": first.response, "stats": first.stats, "wall": best,
+            "build": peer.build_time, "repeats": r + 1}
+
+
+def _casadi_scaling_point(kn, n: int, rtol: float) -> dict:
+    """The scaling study's scene (M2 on an n x n lattice) with CasADi IDAS."""
+    from benchmarks.casadi_peer import CasadiPeer
+    sc = kn.Scene(kn.lattice(n, n), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
+    t_eval = np.linspace(0.0, 80.0, 401)
+    base = _peak_rss()
+    peer = CasadiPeer(sc, t_eval, rtol)
+    wall = math.inf
+    for _ in range(3):
+        res = peer.solve()
+        wall = min(wall, res.solve_time)
+        if wall > 20.0:
+            break
+    return {"n": n, "unknowns": res.stats.unknowns, "wall": wall, "build": peer.build_time,
+            "steps": res.stats.steps, "peak_rss": _peak_rss(), "baseline_rss": base}
+
+
 def _probe(kn) -> dict:
     """Which optional methods and IDA linear solvers this build offers."""
-    out = {"methods": sorted(kn.METHODS), "ida_linsolvers": [None]}
+    from benchmarks.casadi_peer import casadi_version
+    out = {"methods": sorted(kn.METHODS), "ida_linsolvers": [None], "casadi": casadi_version()}
     sc = kn.Scene(kn.device(), kn.Prony.paper(), kn.Step(1.0), t_end=1.0)
     try:
         kn.solve(sc, "ida", rtol=1e-4, t_eval=[0.0, 1.0], linsolver="sparse")
@@ -306,6 +360,7 @@ class Row:
     status: str = "ok"
     error: float = math.nan
     wall_time: float = math.nan
+    build_time: float = math.nan
     repeats: int = 0
     steps: float = math.nan
     residual_evals: float = math.nan
@@ -333,6 +388,11 @@ class Series:
 def plan(key: str, quick: bool, probe: dict) -> list[Series]:
     stiff = key.startswith("S")
     rtols_ida = [1e-4, 1e-8] if quick else [10.0 ** -k for k in range(4, 13)]
+    casadi = []
+    if probe.get("casadi") and key in CASADI_SCENES:
+        casadi = [Series("casadi", "idas", "rtol", [1e-4, 1e-8] if quick else CASADI_RTOLS)]
+    if key in LARGE_SCENES:
+        return [Series("ida", "auto", "rtol", rtols_ida, {"linsolver": "auto"})] + casadi
     out = []
     for ls in probe["ida_linsolvers"]:
         opts = {} if ls is None else {"linsolver": ls}
@@ -361,7 +421,7 @@ def plan(key: str, quick: bool, probe: dict) -> list[Series]:
     # (tens of seconds even on a 3 x 3 lattice); the full run has them.
     for integ in () if (quick and stiff) else IMPLICIT:
         out.append(Series("reduced", integ, "rtol", imp_tols, {"integrator": integ}))
-    return out
+    return out + casadi
 
 
 def _knob_options(s: Series, value) -> tuple[float, dict]:
@@ -424,6 +484,7 @@ def run_series(worker: Worker, key: str, s: Series, ref: Reference, t_end: float
             st = v["stats"]
             row.error = error_of(v["response"], ref.response)
             row.wall_time, row.repeats = v["wall"], v["repeats"]
+            row.build_time = v.get("build", math.nan)
             row.steps = st.steps
             row.residual_evals = st.residual_evals
             row.jacobian_evals = st.jacobian_evals
@@ -610,19 +671,24 @@ def plot_scene(key: str, rows: list[Row], path: Path, note: str) -> None:
     plt.close(fig)
 
 
-def plot_scaling(points: list[dict], path: Path, slope: float) -> None:
+def plot_scaling(points: list[dict], path: Path, slope: float, casadi=()) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     n = np.array([p["unknowns"] for p in points], dtype=float)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    a1.loglog(n, [p["wall"] for p in points], "o-")
-    a1.set_xlabel("unknowns"); a1.set_ylabel("IDA wall time (s)")
-    a1.set_title(f"M2, rtol=1e-6: fitted exponent {slope:.2f}")
-    a2.loglog(n, [p["peak_rss"] / 1e6 for p in points], "s-", label="peak RSS")
+    a1.loglog(n, [p["wall"] for p in points], "o-", label="IDA")
+    if casadi:
+        nc = [p["unknowns"] for p in casadi]
+        a1.loglog(nc, [p["wall"] for p in casadi], "s--", label="CasADi IDAS (solve)")
+        a1.loglog(nc, [p["build"] for p in casadi], "^:", label="CasADi IDAS (build)")
+        a1.legend()
+    a1.set_xlabel("unknowns"); a1.set_ylabel("wall time (s)")
+    a1.set_title(f"M2, rtol=1e-6: IDA's fitted exponent {slope:.2f}")
+    a2.loglog(n, [p["peak_rss"] / 1e6 for p in points], "s-", label="peak RSS (IDA)")
     a2.loglog(n, [(p["peak_rss"] - p["baseline_rss"]) / 1e6 for p in points], "^-",
               label="RSS growth during the solve")
-    a2.set_xlabel("unknowns"); a2.set_ylabel("MB"); a2.legend()
+    a2.set_xlabel("unknowns"); a2.set_ylabel("MB (IDA's worker)"); a2.legend()
     for a in (a1, a2):
         a.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
@@ -749,6 +815,13 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
 
     add("IDA at least as fast as every peer on M2 and M3 at error 1e-8",
         [ratio_line("M2", 1e-8, 1.0), ratio_line("M3", 1e-8, 1.0)])
+    if any(m.startswith("casadi") for k in CASADI_SCENES for m in peers_of(k)):
+        add("Against CasADi IDAS at error 1e-8 (solve time, build excluded): IDA >= 5x faster "
+            "on M2 and M3, >= 20x on the 60 x 60 lattice",
+            [ratio_line("M2", 1e-8, 5.0, only="casadi"), ratio_line("M3", 1e-8, 5.0, only="casadi")]
+            + [ratio_line(k, 1e-8, 20.0, only="casadi") for k in LARGE_SCENES if k in scenes],
+            vacuous=not any(np.isfinite(v[1e-8][0]) for k in CASADI_SCENES
+                            for m, v in peers_of(k).items() if m.startswith("casadi")))
     m3 = scenes.get("M3", {}).get("ida_times", {}).get(1e-8, math.nan)
     add("M3 to error 1e-8 in under 0.2 s (IDA)",
         [(m3 < 0.2 if np.isfinite(m3) else False, f"measured {m3:.3g} s")])
@@ -782,6 +855,20 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
             L.append(f"| {p['n']}x{p['n']} | {p['unknowns']} | {p['steps']} | {p['wall']:.3g} | "
                      f"{p['peak_rss'] / 1e6:.0f} | {(p['peak_rss'] - p['baseline_rss']) / 1e6:.0f} |")
         L.append(f"\nFitted wall ~ unknowns^{scaling['slope']:.2f} (least squares in log-log, all sizes).")
+        cas = {p["n"]: p for p in scaling.get("casadi") or []}
+        if cas:
+            L += ["", "CasADi IDAS on the same scenes and rtol (fresh worker per size, solve best "
+                  "of 3 under 20 s; its error at the same rtol is not IDA's: the work-precision "
+                  "scenes compare at equal error):", "",
+                  "| lattice | CasADi build (s) | CasADi solve (s) | steps | IDA (s) | solve ratio CasADi/IDA |",
+                  "|---|---|---|---|---|---|"]
+            for p in pts:
+                c = cas.get(p["n"])
+                if c is None:
+                    L.append(f"| {p['n']}x{p['n']} | not run | not run | – | {p['wall']:.3g} | – |")
+                    continue
+                L.append(f"| {p['n']}x{p['n']} | {c['build']:.3g} | {c['wall']:.3g} | {c['steps']} | "
+                         f"{p['wall']:.3g} | {c['wall'] / p['wall']:.3g} |")
     for extra in appendices:
         L += ["", extra.read_text().rstrip()]
     path.write_text("\n".join(L) + "\n")
@@ -795,13 +882,16 @@ DESCRIPTIONS = {
     "M4": "{n} x {n} lattice, green strain, triangle wave slope 0.01/(2 pi) per s, period 8 pi s (peak 0.01 per node), three cycles, 401 outputs.",
     "S1": "{n} x {n} lattice, linear strain, 13 relaxation times 1e-6 ... 1e6 s (one per decade, equal weights, gamma0 = 0.05), force on at 0, off at 1e7 s, to 1e8 s; outputs at 0 and 151 log-spaced times 1e-7 ... 1e8 s.",
     "S2": "S1 with green strain and a load giving a long-term link strain of about 10 %.",
+    "M2_60": "M2 on a {n} x {n} lattice (only IDA's auto path and CasADi IDAS run here).",
+    "M3_60": "M3 on a {n} x {n} lattice (only IDA's auto path and CasADi IDAS run here).",
 }
 
 
 def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap: float = CAP,
               scaling_sizes=None, log=print, analysis: Path | None = None,
-              appendices: tuple[Path, ...] = ()) -> dict:
-    """Run the benchmark and write CSV, PNGs and the markdown; return a summary dict."""
+              appendices: tuple[Path, ...] = (), methods=None) -> dict:
+    """Run the benchmark and write CSV, PNGs and the markdown; return a summary dict.
+    ``methods`` (names such as ``"ida"``, ``"casadi"``) keeps only those series."""
     out.mkdir(parents=True, exist_ok=True)
     info = machine_info()
     probe_wall = 1.0 if quick else 20.0
@@ -812,7 +902,8 @@ def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap
     summary: dict = {}
     try:
         probe = worker.call({"kind": "probe"}, timeout=300)["value"]
-        log(f"methods: {probe['methods']}; IDA linsolvers: {probe['ida_linsolvers']}")
+        log(f"methods: {probe['methods']}; IDA linsolvers: {probe['ida_linsolvers']}; "
+            f"casadi: {probe['casadi'] or 'not installed'}")
         for key in scenes:
             log(f"scene {key}")
             refs, note, t_end = scene_references(worker, key, quick, probe, log)
@@ -821,6 +912,8 @@ def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap
             parent = INHERIT.get(key)
             capped_before = summary.get(parent, {}).get("capped_first", set())
             for s in plan(key, quick, probe):
+                if methods is not None and s.method not in methods:
+                    continue
                 name = f"{s.method}/{s.variant}"
                 if name in capped_before and not name.startswith("ida"):
                     rows += [Row(key, s.method, s.variant, s.knob, v, status=f"> {cap:g} s",
@@ -845,7 +938,13 @@ def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap
                 times[name] = {eps: time_to(rs, eps) for eps in TARGETS}
                 times[name]["best"] = min(oks) if oks else math.nan
                 times[name]["runs"] = f"{len(oks)}/{len(rs)} ok"
-            n = _lattice_size(quick)
+                if name.startswith("casadi"):  # the same runs, its build time included
+                    built = [Row(**{**r.__dict__, "wall_time": r.wall_time + r.build_time})
+                             for r in rs]
+                    times[name + " + build"] = {**{eps: time_to(built, eps) for eps in TARGETS},
+                                                "best": times[name]["best"],
+                                                "runs": times[name]["runs"]}
+            n = _lattice_size(quick, key)
             summary[key] = {"times": times, "note": note, "check": check,
                             "png_rel": os.path.relpath(out / f"wp_{key}.png", markdown.parent),
                             "description": DESCRIPTIONS[key].format(n=n),
@@ -862,7 +961,8 @@ def run_bench(out: Path, markdown: Path, quick: bool = False, scenes=SCENES, cap
     scaling = None
     sizes = scaling_sizes if scaling_sizes is not None else ([3, 5] if quick else [10, 20, 40, 70, 100])
     if sizes:
-        scaling = run_scaling(sizes, quick, out, cap_total=600.0, log=log)
+        with_casadi = bool(probe.get("casadi")) and (methods is None or "casadi" in methods)
+        scaling = run_scaling(sizes, quick, out, cap_total=600.0, log=log, casadi=with_casadi)
     for d in summary.values():
         d.pop("capped_first", None)
     if scaling:
@@ -877,39 +977,51 @@ def plan_first(rows: list[Row], r: Row) -> float:
     return next(x.knob_value for x in rows if x.method == r.method and x.variant == r.variant)
 
 
-def run_scaling(sizes, quick: bool, out: Path, cap_total: float, log) -> dict:
-    """M2 at rtol=1e-6 on n x n lattices, each in a fresh worker (peak RSS per size)."""
+def _scaling_points(kind: str, sizes, quick: bool, cap_total: float, log) -> list[dict]:
+    """One scaling measurement per size, each in a fresh worker (peak RSS per size),
+    until one fails or the time budget is spent."""
     points = []
     t_start = time.perf_counter()
     for n in sizes:
         left = cap_total - (time.perf_counter() - t_start)
         if left <= 0:
-            log(f"scaling: time budget spent, {n}x{n} not run")
+            log(f"{kind} {n}x{n}: time budget spent, not run")
             break
         w = Worker(quick)
         try:
-            ans = w.call({"kind": "scaling", "n": n, "rtol": 1e-6}, timeout=min(CAP * 2, left) + 120)
+            ans = w.call({"kind": kind, "n": n, "rtol": 1e-6}, timeout=min(CAP * 2, left) + 120)
         finally:
             w.close()
         if ans is None or not ans["ok"]:
-            log(f"scaling {n}x{n}: {'timeout' if ans is None else ans['error']}")
+            log(f"{kind} {n}x{n}: {'timeout' if ans is None else ans['error']}")
             break
         p = ans["value"]
-        log(f"scaling {n}x{n}: {p['unknowns']} unknowns, {p['wall']:.2f} s, peak {p['peak_rss'] / 1e6:.0f} MB")
+        log(f"{kind} {n}x{n}: {p['unknowns']} unknowns, {p['wall']:.2f} s"
+            + (f" (build {p['build']:.2f} s)" if "build" in p else "")
+            + f", peak {p['peak_rss'] / 1e6:.0f} MB")
         points.append(p)
+    return points
+
+
+def run_scaling(sizes, quick: bool, out: Path, cap_total: float, log, casadi: bool = False) -> dict:
+    """M2 at rtol=1e-6 on n x n lattices, IDA and (``casadi``) CasADi IDAS."""
+    points = _scaling_points("scaling", sizes, quick, cap_total, log)
     if len(points) < 2:
         return None
+    cas = _scaling_points("casadi_scaling", sizes, quick, cap_total, log) if casadi else []
     x = np.log([p["unknowns"] for p in points])
     y = np.log([p["wall"] for p in points])
     slope = float(np.polyfit(x, y, 1)[0])
     slope_large = float(np.polyfit(x[-3:], y[-3:], 1)[0]) if len(points) >= 3 else slope
     with open(out / "scaling.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["n", "unknowns", "steps", "wall", "peak_rss", "baseline_rss"])
+        w = csv.DictWriter(f, fieldnames=["method", "n", "unknowns", "steps", "wall", "build",
+                                          "peak_rss", "baseline_rss"])
         w.writeheader()
-        for p in points:
-            w.writerow(p)
-    plot_scaling(points, out / "scaling.png", slope)
-    return {"points": points, "slope": slope, "slope_large": slope_large}
+        for method, pts in (("ida", points), ("casadi", cas)):
+            for p in pts:
+                w.writerow({"method": method, "build": "", **p})
+    plot_scaling(points, out / "scaling.png", slope, cas)
+    return {"points": points, "slope": slope, "slope_large": slope_large, "casadi": cas}
 
 
 def bench_main(argv: list[str] | None = None) -> int:
@@ -921,7 +1033,12 @@ def bench_main(argv: list[str] | None = None) -> int:
     p.add_argument("--markdown", default=None,
                    help="path of the report (default: OUT/BENCHMARKS.md); the run of record "
                         "writes the checkout's BENCHMARKS.md with --markdown BENCHMARKS.md")
-    p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated subset of " + ",".join(SCENES))
+    p.add_argument("--scenes", default=",".join(SCENES),
+                   help="comma-separated subset of " + ",".join(ALL_SCENES)
+                        + f" (default {','.join(SCENES)})")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated methods to run (ida, recursion, volterra, reduced, "
+                        "casadi); default: all available")
     p.add_argument("--no-scaling", action="store_true", help="skip the lattice-size scaling study")
     p.add_argument("--append", action="append", default=[], metavar="FILE",
                    help="markdown appended to the report, e.g. compare.md from "
@@ -934,13 +1051,21 @@ def bench_main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
-    bad = [s for s in scenes if s not in SCENES]
+    bad = [s for s in scenes if s not in ALL_SCENES]
+    methods = None
+    if args.methods is not None:
+        methods = {m.strip() for m in args.methods.split(",") if m.strip()}
+        unknown = sorted(methods - set(METHOD_NAMES))
+        if unknown or not methods:
+            print(f"kelvinnet bench: error: --methods: unknown method(s) {unknown}; choose from "
+                  f"{','.join(METHOD_NAMES)}", file=sys.stderr)
+            return 2
     missing = [a for a in args.append if not Path(a).is_file()]
     if missing:
         print(f"kelvinnet bench: error: --append: no such file {missing[0]}", file=sys.stderr)
         return 2
     if bad or not scenes:
-        print(f"kelvinnet bench: error: unknown scene(s) {bad}; choose from {','.join(SCENES)}",
+        print(f"kelvinnet bench: error: unknown scene(s) {bad}; choose from {','.join(ALL_SCENES)}",
               file=sys.stderr)
         return 2
     out = Path(args.out)
@@ -953,7 +1078,7 @@ def bench_main(argv: list[str] | None = None) -> int:
     res = run_bench(out, markdown, quick=args.quick, scenes=scenes,
                     scaling_sizes=[] if args.no_scaling else None,
                     log=lambda m: print(m, flush=True), analysis=analysis,
-                    appendices=tuple(Path(a) for a in args.append))
+                    appendices=tuple(Path(a) for a in args.append), methods=methods)
     print(f"wrote {out / 'bench.csv'} and {markdown} ({res['rows']} runs, "
           f"{time.perf_counter() - t0:.0f} s)")
     for k, v in res["verdict"].items():
