@@ -64,13 +64,13 @@ def _counts(scene: Scene) -> dict:
     if scene.control == "displacement":
         constrained += int(net.loaded.size)
     n_free = n_nodes * dim - constrained
-    N = scene.n_arms
+    n_q = scene.n_q
     # K_xx: one dim x dim block per node and two per link (upper bound: fixed dofs drop)
     nnz_k = dim * dim * (n_nodes + 2 * n_links)
     span = int(np.max(np.abs(net.links[:, 1] - net.links[:, 0])))
     kd = dim * span + dim - 1  # half-bandwidth of the node numbering
     return {"dim": dim, "n_nodes": n_nodes, "n_links": n_links, "n_free": max(n_free, 0),
-            "N": N, "n_y": max(n_free, 0) + n_links * N, "nnz_k": nnz_k, "kd": kd}
+            "n_q": n_q, "n_y": max(n_free, 0) + n_q, "nnz_k": nnz_k, "kd": kd}
 
 
 def _factor_entries(c: dict) -> float:
@@ -108,13 +108,15 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
         best = 0.0
         # factorizations alive at once: Newton's tangent and the solver's, and for links
         # that are not affine the Schur complement refactorized beside its predecessor
-        factors = 2 if scene.strain == "linear" and scene.energy.name == "quadratic" else 3
+        affine = scene.strain == "linear" and all(m.energy.name == "quadratic"
+                                                   for _, m in scene.materials)
+        factors = 2 if affine else 3
         for path in paths:
             need = 8 * _IDA_VECTORS[path] * ny + factors * factor
             if path == "sparse":
                 # the whole Jacobian: pattern, scatter map and the index arrays that build
                 # them (about 150 bytes per entry, docs/developer.md), and SuperLU_MT's fill
-                nnz_j = c["nnz_k"] + nl * c["N"] * (4 * c["dim"] + 1)
+                nnz_j = c["nnz_k"] + c["n_q"] * (4 * c["dim"] + 1)
                 need += 150 * nnz_j + _SPARSE_ENTRY * _factor_entries(c)
             best = max(best, need)
         parts["integrator and factorization"] = best
@@ -169,6 +171,6 @@ def lattice_lower_bound(nx: int, ny: int) -> int:
     n_nodes = nx * ny
     n_links = max(0, 3 * nx * ny - 2 * nx - 2 * ny + 1)
     n_free = 2 * (n_nodes - nx)  # the bottom row is clamped
-    c = {"dim": 2, "n_nodes": n_nodes, "n_links": n_links, "n_free": n_free, "N": 0,
+    c = {"dim": 2, "n_nodes": n_nodes, "n_links": n_links, "n_free": n_free, "n_q": 0,
          "n_y": n_free, "nnz_k": 4 * (n_nodes + 2 * n_links), "kd": 2 * (nx + 1) + 1}
     return int(_PER_LINK * n_links + _PER_NODE * n_nodes + _SPARSE_ENTRY * _factor_entries(c))

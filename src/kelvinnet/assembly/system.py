@@ -28,17 +28,28 @@ __all__ = ["Assembly"]
 
 
 class Assembly:
-    """Index maps and evaluators for one scene.  Holds no time-dependent state."""
+    """Index maps and evaluators for one scene.  Holds no time-dependent state.
+
+    ``Assembly(scene)`` of a multi-material scene is a
+    :class:`~kelvinnet.assembly.blocks.BlockAssembly` (one block of links per law);
+    :attr:`blocks` is ``None`` here, where every link has the scene's one law and ``Q``
+    is an ``(n_links, N)`` array.
+    """
+
+    blocks = None
+
+    def __new__(cls, scene: Scene):
+        if cls is Assembly and not scene.uniform:
+            from .blocks import BlockAssembly
+            cls = BlockAssembly
+        return super().__new__(cls)
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
         net = scene.net
         self.dim = dim = net.dim
         self.n_nodes, self.n_links = net.n_nodes, net.n_links
-        self.taus, self.gammas = scene.arms
-        self.N = scene.n_arms
-        self._ones_arms = np.ones(self.N)
-        self.kernels = link_kernels(scene.strain, scene.energy, scene.spec.modulus, scene.dim)
+        self._set_laws(scene)
         a, b = (np.ascontiguousarray(net.links[:, c]) for c in (0, 1))
         self.a, self.b = a, b
         # Reference vectors by component, (dim, n_links): the compiled loops take the
@@ -58,7 +69,7 @@ class Assembly:
         free = ~(fixed | prescribed)
         self.free_dofs = np.flatnonzero(free)
         self.n_free = int(self.free_dofs.size)
-        self.n_y = self.n_free + self.n_links * self.N
+        self.n_y = self.n_free + self.n_q
         self.y_of_dof = np.full(n_dofs, -1, dtype=np.int64)
         self.y_of_dof[self.free_dofs] = np.arange(self.n_free)
         self.algebraic_idx = np.arange(self.n_free)
@@ -86,6 +97,32 @@ class Assembly:
         self.scatter_free = self.scatter_full[self.free_dofs]
         # Its transpose gathers the link relative displacements d = u_b - u_a.
         self.gather_full = self.scatter_full.T.tocsr()
+
+    def _set_laws(self, scene: Scene) -> None:
+        """The link law: arms, kernels and the number of internal variables ``n_q``."""
+        self.taus, self.gammas = scene.arms
+        self.N = scene.n_arms
+        self._ones_arms = np.ones(self.N)
+        self.kernels = link_kernels(scene.strain, scene.energy, scene.spec.modulus, scene.dim)
+        self.n_q = self.n_links * self.N
+
+    # -- internal variables (the layout the solvers use through these) ---------------
+    def q_zeros(self) -> np.ndarray:
+        """``Q = 0`` in this assembly's layout (``n_links x N``)."""
+        return np.zeros((self.n_links, self.N))
+
+    def q_rate(self, sigma: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """``Q' = (gamma_n sigma_e - Q_n) / tau_n`` from the link stresses ``sigma``."""
+        return (self.gammas * sigma[:, None] - Q) / self.taus
+
+    def q_with_sums(self, S: np.ndarray) -> np.ndarray:
+        """A ``Q`` whose arm sums are ``S`` (spread evenly over the arms): only the sum
+        enters the tangent stiffness."""
+        return np.repeat(S[:, None] / max(self.N, 1), self.N, axis=1)
+
+    def state_sums(self, Y: np.ndarray) -> np.ndarray:
+        """Arm sums ``S`` (``... x n_links``) of full states ``Y`` (``... x n_y``)."""
+        return self.arm_sum(Y[..., self.n_free:].reshape(*Y.shape[:-1], self.n_links, self.N))
 
     # -- state -> link quantities ---------------------------------------------------
     def displacements(self, y: np.ndarray, prescribed_value: float) -> np.ndarray:
@@ -177,9 +214,7 @@ class Assembly:
 
     @cached_property
     def _jacobian_map(self) -> dict:
-        dim, nl, N, nf = self.dim, self.n_links, self.N, self.n_free
-        k = np.arange(nl)
-        ends = ((self.a, -1.0), (self.b, 1.0))
+        dim, nl = self.dim, self.n_links
         n_stiff = dim * dim
         one_idx = (n_stiff + 2 * dim) * nl  # V = [dr/dd, dr/dS, dsigma/dd, 1, cj]
         cj_idx = one_idx + 1
@@ -193,17 +228,8 @@ class Assembly:
 
         for r, c, v, sgn in self._stiffness_entries():
             add(r, c, v, sgn)
-        for node_p, sp_ in ends:
-            for i in range(dim):
-                row_x = self.y_of_dof[node_p * dim + i]
-                for n in range(N):
-                    col_q = nf + k * N + n
-                    add(row_x, col_q, (n_stiff + i) * nl + k, sp_)
-                    add(col_q, row_x, (n_stiff + dim + i) * nl + k, -self.gammas[n] * sp_)
-        for n in range(N):
-            q = nf + k * N + n
-            add(q, q, np.full(nl, one_idx), 1.0)
-            add(q, q, np.full(nl, cj_idx), self.taus[n])
+        for r, c, v, sgn in self._arm_entries(one_idx, cj_idx):
+            add(r, c, v, sgn)
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         vidx, coef = np.concatenate(vidx), np.concatenate(coef)
         key = cols * self.n_y + rows
@@ -218,6 +244,24 @@ class Assembly:
         pattern.indptr = pattern.indptr.astype(np.int32)
         return {"nnz": nnz, "scatter": scatter, "pattern": pattern,
                 "cj_column": scatter[:, cj_idx].toarray().ravel()}
+
+    def _arm_entries(self, one_idx: int, cj_idx: int):
+        """``(row, col, kernel index, coefficient)`` of the ``Q`` couplings: ``dr/dS`` on
+        (x, Q_n), ``-gamma_n dsigma/dd`` on (Q_n, x), ``1 + cj tau_n`` on (Q_n, Q_n)."""
+        dim, nl, N, nf = self.dim, self.n_links, self.N, self.n_free
+        k = np.arange(nl)
+        n_stiff = dim * dim
+        for node_p, sp_ in ((self.a, -1.0), (self.b, 1.0)):
+            for i in range(dim):
+                row_x = self.y_of_dof[node_p * dim + i]
+                for n in range(N):
+                    col_q = nf + k * N + n
+                    yield row_x, col_q, (n_stiff + i) * nl + k, sp_
+                    yield col_q, row_x, (n_stiff + dim + i) * nl + k, -self.gammas[n] * sp_
+        for n in range(N):
+            q = nf + k * N + n
+            yield q, q, np.full(nl, one_idx), 1.0
+            yield q, q, np.full(nl, cj_idx), self.taus[n]
 
     def _stiffness_entries(self):
         """``(row, col, kernel index, sign)`` of every link's ``dr/dd`` block on the free
@@ -266,10 +310,11 @@ class Assembly:
         """``K_xx + beta (dr/dS)(dsigma/dd)^T`` per link, on the free displacements.
 
         ``beta = 0`` is the tangent stiffness at fixed ``Q`` (Newton); ``beta(cj)`` gives
-        the Schur complement of the ``Q`` block (:mod:`kelvinnet.solvers.schur`).
+        the Schur complement of the ``Q`` block (:mod:`kelvinnet.solvers.schur`); one
+        ``beta`` per link where the links' arms differ (several materials).
         """
         local, f_dS, sig_dd = self.split_link_jacobian(parts)
-        if beta:
+        if np.any(beta):
             local = local + beta * f_dS[:, None, :] * sig_dd[None, :, :]
         scatter, indices, indptr = self._displacement_map
         nf = self.n_free
@@ -304,8 +349,7 @@ class Assembly:
     def _constant_data(self) -> np.ndarray:
         """For constant kernels (linear strain): the Jacobian data at ``cj = 0``."""
         u = np.zeros(self.n_nodes * self.dim)
-        return self._jacobian_map["scatter"] @ self._kernel_vector(
-            u, np.zeros((self.n_links, self.N)), 0.0)
+        return self._jacobian_map["scatter"] @ self._kernel_vector(u, self.q_zeros(), 0.0)
 
     def jacobian_data(self, y: np.ndarray, cj: float, value: float) -> np.ndarray:
         """CSC data of ``dR/dy + cj dR/dy'`` in the order of :attr:`sparsity`."""
@@ -325,8 +369,7 @@ class Assembly:
     def fields(self, Y: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:
         """Displacement, strain, stress and response at each row of ``Y`` (one row per
         output time)."""
-        Q = Y[:, self.n_free:].reshape(Y.shape[0], self.n_links, self.N)
-        return self.fields_of(Y[:, : self.n_free], self.arm_sum(Q), values)
+        return self.fields_of(Y[:, : self.n_free], self.state_sums(Y), values)
 
     def fields_of(self, X: np.ndarray, S: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:
         """:meth:`fields` from what they depend on: the free displacements ``X``
@@ -347,11 +390,15 @@ class Assembly:
         strain = output_array((n_t, self.n_links))
         stress = output_array((n_t, self.n_links))
         reaction = np.empty(n_t)
-        self._fields_loop(U, np.ascontiguousarray(S, dtype=float), self.a, self.b, self._D,
-                          self._reaction_weights, strain, stress, reaction)
+        self._link_fields(U, np.ascontiguousarray(S, dtype=float), strain, stress, reaction)
         response = U @ self.response_weights if self.scene.control == "force" else reaction
         return {"displacement": U.reshape(n_t, self.n_nodes, dim), "strain": strain,
                 "stress": stress, "response": response}
+
+    def _link_fields(self, U, S, strain, stress, reaction) -> None:
+        """Fill per-link ``strain``, ``stress`` and the ``reaction`` per output."""
+        self._fields_loop(U, S, self.a, self.b, self._D, self._reaction_weights, strain,
+                          stress, reaction)
 
     @cached_property
     def _fields_loop(self):

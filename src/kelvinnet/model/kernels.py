@@ -22,7 +22,7 @@ import numpy as np
 from .checks import check_positive
 from .spectrum import Prony
 
-__all__ = ["PronyKernel", "BoxSpectrum", "fit_prony", "check_kernel"]
+__all__ = ["PronyKernel", "LinkKernels", "BoxSpectrum", "fit_prony", "check_kernel"]
 
 Kernel = Callable[[np.ndarray], np.ndarray]
 
@@ -39,6 +39,22 @@ class PronyKernel:
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
         return self.spec.relaxation(t) / self.spec.modulus
+
+
+@dataclass(frozen=True, eq=False)
+class LinkKernels:
+    """Per-link normalised kernels ``g_k(t)`` of a multi-material scene: each link's
+    material's :class:`PronyKernel`; ``g(t)`` has shape ``t.shape + (n_links,)``."""
+
+    materials: tuple  # ((link_indices, Material), ...), every link once
+    n_links: int
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        out = np.empty(t.shape + (self.n_links,))
+        for links, mat in self.materials:
+            out[..., links] = PronyKernel(mat.spec)(t)[..., None]
+        return out
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ import numpy as np
 from .checks import check_choice, check_time
 from .elastic import ElasticLaw, elastic_law
 from .loads import Load
+from .material import Material, resolve_materials
 from .network import Network
 from .spectrum import Prony
 from .strain import STRAINS
@@ -33,45 +34,69 @@ class Scene:
     ----------
     net : Network
         The network (``kn.device()``, ``kn.chain(n)``, ``kn.lattice(nx, ny)``).
-    spec : Prony
-        The relaxation spectrum shared by every link.
+    spec : Prony or Material or list of (link_indices, Material)
+        The link law: one spectrum (with ``energy``) or one :class:`Material` for every
+        link, or per-link materials as ``(link_indices, Material)`` pairs (each link in
+        exactly one; ``link_indices`` an index array or a boolean mask over the links).
+        After construction ``spec`` and ``energy`` are the one material's spectrum and
+        elastic law when every link has the same law (whatever form it was given in),
+        and ``None`` for a multi-material scene, whose laws are in :attr:`materials`.
     load : Load
         Force per loaded node (``control="force"``) or prescribed displacement of the
         loaded nodes along the load direction (``control="displacement"``).
     strain : {"linear", "green", "stretch"}
-    energy : {"quadratic", "fung"} or ElasticLaw or sympy.Expr
-        Stored energy ``W(e)``; ``W''(0)`` must equal ``spec.modulus``.
+    energy : {"quadratic", "fung"} or ElasticLaw or sympy.Expr, optional
+        Stored energy ``W(e)`` (default quadratic) when ``spec`` is a ``Prony``;
+        ``W''(0)`` must equal ``spec.modulus``.  A :class:`Material` carries its own.
     control : {"force", "displacement"}
     t_end : float
         End of the simulated interval ``[0, t_end]``.
     """
 
     net: Network
-    spec: Prony
+    spec: Prony | Material | list
     load: Load
     strain: str = "linear"
-    energy: str | ElasticLaw = "quadratic"
+    energy: str | ElasticLaw | None = None
     control: str = "force"
     t_end: float = 80.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.net, Network):
             raise ValueError(f"net must be a Network, got {type(self.net).__name__}")
-        if not isinstance(self.spec, Prony):
-            raise ValueError(f"spec must be a Prony spectrum, got {type(self.spec).__name__}")
         if not isinstance(self.load, Load):
             raise ValueError(f"load must be a Load (Step, OnOff, Cosine, Triangle, Table), got {self.load!r}")
         check_choice("strain", self.strain, STRAINS)
         check_choice("control", self.control, CONTROLS)
-        object.__setattr__(self, "energy", elastic_law(self.energy))
+        self._set_materials()
         object.__setattr__(self, "t_end", check_time("t_end", self.t_end))
         if self.control == "displacement":
             axis = np.flatnonzero(self.net.direction)
             if axis.size != 1:
                 raise ValueError("control='displacement' needs a load direction along one axis")
         self._check_anchored()
-        # Validate W''(0) = K~ now, before any solve (the kernels are derived by the assembly).
-        self.energy.for_modulus(self.spec.modulus)
+        if self.uniform:
+            # Validate W''(0) = K~ now, before any solve (the kernels are derived by the
+            # assembly); a Material checked its own.
+            self.energy.for_modulus(self.spec.modulus)
+
+    def _set_materials(self) -> None:
+        """Resolve ``spec``/``energy`` into :attr:`materials`; a scene whose links all
+        have one law keeps ``spec``/``energy`` as that law (today's scene exactly)."""
+        if isinstance(self.spec, Prony):
+            # the one-spectrum scene: no Material in between, today's path
+            object.__setattr__(self, "energy", elastic_law(
+                "quadratic" if self.energy is None else self.energy))
+            object.__setattr__(self, "_materials", None)
+            return
+        mats = resolve_materials(self.spec, self.energy, self.net.n_links)
+        object.__setattr__(self, "_materials", mats if len(mats) > 1 else None)
+        if len(mats) == 1:
+            object.__setattr__(self, "spec", mats[0][1].spec)
+            object.__setattr__(self, "energy", mats[0][1].energy)
+        else:
+            object.__setattr__(self, "spec", None)
+            object.__setattr__(self, "energy", None)
 
     def _check_anchored(self) -> None:
         """Every part of the network must reach a clamped (or, under displacement
@@ -104,15 +129,39 @@ class Scene:
     def dim(self) -> int:
         return self.net.dim
 
+    @property
+    def uniform(self) -> bool:
+        """Whether every link has the same law (``spec``, ``energy``)."""
+        return self._materials is None
+
+    @property
+    def materials(self) -> tuple[tuple[np.ndarray, Material], ...]:
+        """``((link_indices, Material), ...)``: every link in exactly one entry, equal
+        laws merged (one entry for a one-material scene)."""
+        if self._materials is None:
+            return ((np.arange(self.net.n_links), Material(self.spec, self.spec.modulus,
+                                                           self.energy)),)
+        return self._materials
+
+    @property
+    def n_q(self) -> int:
+        """Internal variables of the whole scene (one per link and active arm)."""
+        return int(sum(links.size * mat.n_arms for links, mat in self.materials))
+
     @cached_property
     def arms(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(taus, gammas)`` of the arms that carry stress (``gamma_n > 0``)."""
+        """``(taus, gammas)`` of the arms that carry stress (``gamma_n > 0``); one-material
+        scenes only (see :attr:`materials`)."""
+        if not self.uniform:
+            raise ValueError("a multi-material scene has no one spectrum: see "
+                             "scene.materials")
         active = self.spec.gammas > 0
         return self.spec.taus[active], self.spec.gammas[active]
 
     @property
     def n_arms(self) -> int:
-        """Internal variables per link (0 for a purely elastic scene)."""
+        """Internal variables per link (0 for a purely elastic scene); one-material
+        scenes only."""
         return int(self.arms[0].size)
 
     @property
@@ -121,5 +170,9 @@ class Scene:
         return self.strain != "linear"
 
     def summary(self) -> str:
+        if not self.uniform:
+            laws = "; ".join(f"{links.size} links: {mat!r}" for links, mat in self.materials)
+            return (f"{self.net!r}, {len(self.materials)} materials ({laws}), "
+                    f"strain={self.strain}, control={self.control}, t_end={self.t_end:g}")
         return (f"{self.net!r}, {self.spec.n_arms} arms, strain={self.strain}, "
                 f"energy={self.energy.name}, control={self.control}, t_end={self.t_end:g}")

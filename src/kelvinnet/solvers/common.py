@@ -14,7 +14,7 @@ __all__ = ["tolerance_scales", "linear_response", "scene_pieces", "step_budget"]
 
 def linear_response(asm: Assembly, value: float) -> np.ndarray:
     """Full displacement of the instantaneous linearised response to load ``value``."""
-    Q = np.zeros((asm.n_links, asm.N))
+    Q = asm.q_zeros()
     x0 = np.zeros(asm.n_free)
     R = asm.equilibrium_residual(x0, Q, value)
     x = tangent_lu(asm, x0, Q, value).solve(-R) if asm.n_free else x0
@@ -22,18 +22,21 @@ def linear_response(asm: Assembly, value: float) -> np.ndarray:
 
 
 def tolerance_scales(asm: Assembly) -> tuple[float, np.ndarray]:
-    """Typical magnitudes ``(displacement, Q per arm)`` for absolute tolerances.
+    """Typical magnitudes ``(displacement, Q per arm)`` for absolute tolerances (``Q``
+    per internal variable, ``n_q`` of them, for a multi-material assembly).
 
     Taken from the instantaneous linear response to the load's peak, so that
     ``atol = rtol * scale`` asks for the same relative accuracy whatever the units.
     """
     peak = asm.scene.load.peak
     u = linear_response(asm, peak)
-    y = np.concatenate([u[asm.free_dofs], np.zeros(asm.n_links * asm.N)])
+    y = np.concatenate([u[asm.free_dofs], np.zeros(asm.n_q)])
     _, Q = asm.split(y)
     (e,) = asm.kernels.strain(*asm.link_args(u, Q))
     u_scale = float(np.max(np.abs(u))) or 1.0
     e_scale = float(np.max(np.abs(e))) or 1.0
+    if asm.blocks is not None:
+        return u_scale, asm.q_gamma * asm.q_modulus * e_scale
     return u_scale, asm.gammas * asm.scene.spec.modulus * e_scale
 
 

@@ -162,8 +162,7 @@ class Driver:
         """:meth:`keep` from full states ``Y = [x, Q]`` (one per row, or one)."""
         asm = self.asm
         self.X[rows] = Y[..., : asm.n_free]
-        self.S[rows] = asm.arm_sum(Y[..., asm.n_free:].reshape(*Y.shape[:-1], asm.n_links,
-                                                              asm.N))
+        self.S[rows] = asm.state_sums(Y)
 
     def check_wall(self, t: float, who: str) -> None:
         """A :class:`SolverError` (``WALL_TIME``) once the budget is spent."""

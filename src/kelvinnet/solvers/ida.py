@@ -122,7 +122,7 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     value = float(piece.value(t))
     y = np.concatenate([x, Q.reshape(-1)])
     (sigma,) = asm.kernels.stress(*asm.link_args(asm.displacements(y, value), Q))
-    Qp = (asm.gammas * sigma[:, None] - Q) / asm.taus
+    Qp = asm.q_rate(sigma, Q)
     # d/dt R_x(x(t), Q(t), value(t)) = 0  =>  K x' = -(dR_x/dQ Q' + dR_x/dvalue value').
     # The right side is the derivative along (Q', value'), taken by a central difference:
     # it seeds IDA's predictor only and never enters the solution's accuracy.
@@ -154,7 +154,7 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
     """
     nf = asm.n_free
     x, xp = y0[:nf], yp0[:nf]
-    Q, Qp = y0[nf:].reshape(asm.n_links, asm.N), yp0[nf:].reshape(asm.n_links, asm.N)
+    Q, Qp = asm.split(y0)[1], asm.split(yp0)[1]
     t0, h = piece.start, 1e-6
     value, rate = float(piece.value(t0)), float(piece.rate(t0))
 
@@ -163,7 +163,7 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
         return asm.kernels.stress(*asm.link_args(u, Q))[0]
 
     sigma_rate = (sigma(h) - sigma(-h)) / (2 * h)
-    Qpp = (asm.gammas * sigma_rate[:, None] - Qp) / asm.taus
+    Qpp = asm.q_rate(sigma_rate, Qp)
     weights = 1.0 / (rtol * np.abs(Q) + atol[nf:].reshape(Q.shape))
     curvature = float(np.max(np.abs(Qpp) * weights))
     cap = 0.1 * (piece.stop - piece.start)
@@ -354,8 +354,8 @@ def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
     if atol is not None:
         return np.full(asm.n_y, float(atol))
     u_scale, q_scale = tolerance_scales(asm)
-    return np.concatenate([np.full(asm.n_free, rtol * u_scale),
-                           np.tile(rtol * q_scale, asm.n_links)])
+    per_q = rtol * q_scale if asm.blocks is not None else np.tile(rtol * q_scale, asm.n_links)
+    return np.concatenate([np.full(asm.n_free, rtol * u_scale), per_q])
 
 
 def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: float,
@@ -415,7 +415,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     wall0 = time.perf_counter()
     asm = Assembly(scene)
     drv = Driver(asm, t_eval, wall0)
-    if asm.N == 0:
+    if asm.n_q == 0:
         return drv.run(_Static())
     atol_vec = _atol_vector(asm, rtol, atol)
     path, pre, why_not = _choose_path(asm, linsolver, drv.pieces)
@@ -463,7 +463,7 @@ class _ScikitIDA(Method):
 
         self.resfn = resfn
         self.x = np.zeros(asm.n_free)
-        self.Q = np.zeros((asm.n_links, asm.N))
+        self.Q = asm.q_zeros()
 
     def _make_solver(self, drv: Driver, first_step: float, budget: int) -> SafeIDA:
         # One solver per piece: scikit-sundae applies first_step only when a solver
@@ -500,7 +500,7 @@ class _ScikitIDA(Method):
         self.counter.finish()
         self.nfev += nfev
         self.njev += njev
-        self.x, self.Q = y_end[: asm.n_free], y_end[asm.n_free:].reshape(asm.n_links, asm.N)
+        self.x, self.Q = y_end[: asm.n_free], asm.split(y_end)[1]
 
     def finish(self, drv: Driver) -> None:
         pre, newton, c = self.pre, self.newton, drv.tally
@@ -542,7 +542,7 @@ class _Embedded(Method):
         asm = drv.asm
         self.ida = EmbeddedIDA(asm, self.pre, self.rtol, self.atol)
         self.x = np.zeros(asm.n_free)
-        self.Q = np.zeros((asm.n_links, asm.N))
+        self.Q = asm.q_zeros()
 
     def advance(self, drv: Driver, span: Span) -> None:
         asm, ida = drv.asm, self.ida
@@ -577,7 +577,7 @@ class _Embedded(Method):
         for k, v in counts.items():
             self.totals[k] = self.totals.get(k, 0) + v
         self.x = ida.y[: asm.n_free].copy()
-        self.Q = ida.y[asm.n_free:].reshape(asm.n_links, asm.N).copy()
+        self.Q = asm.split(ida.y)[1].copy()
 
     def close(self) -> None:
         if self.ida is not None:

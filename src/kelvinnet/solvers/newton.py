@@ -190,8 +190,8 @@ def raise_if_mechanism(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float
     """After a failed Newton solve: if the tangent where it started is singular to
     working precision (a mechanism whose pivots are round-off, not exact zeros), say so.
     ``Q`` may be the arm sums alone (one column), as the fixed-step solvers keep them."""
-    if Q.shape[1] != asm.N:  # only the sum enters the tangent: spread it over the arms
-        Q = np.repeat(Q.sum(axis=1, keepdims=True) / max(asm.N, 1), asm.N, axis=1)
+    if Q.ndim == 2 and Q.shape[1] != asm.N:  # only the sum enters the tangent: spread it
+        Q = asm.q_with_sums(Q.sum(axis=1))
     with np.errstate(all="ignore"):
         K = stiffness(asm, x, Q, value)
         if not np.all(np.isfinite(K.data)):

@@ -77,6 +77,9 @@ def solve_recursion(scene: Scene, t_eval: np.ndarray, dt: float | None = None,
         the modified Newton (a Jacobian evaluation is a tangent, factorized at once);
         ``stats.extra["newton_iterations"]``.
     """
+    if not scene.uniform:
+        raise ValueError("scene: method 'recursion' (the FE peer) takes one-material scenes "
+                         "only: its update carries one set of arms for every link")
     wall0 = time.perf_counter()
     asm = Assembly(scene)
     return Driver(asm, t_eval, wall0, max_wall).run(_Recursion(asm, dt, grid))

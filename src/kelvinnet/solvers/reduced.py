@@ -119,6 +119,9 @@ def solve_reduced(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | N
         of the equilibrium inside the right-hand side (``stats.extra`` has both apart,
         and inner_newton_iterations), ``unknowns`` the number of ``Q``.
     """
+    if not scene.uniform:
+        raise ValueError("scene: method 'reduced' (the ODE peer) takes one-material scenes "
+                         "only: its right-hand side carries one set of arms for every link")
     wall0 = time.perf_counter()
     asm = Assembly(scene)
     if asm.N == 0:

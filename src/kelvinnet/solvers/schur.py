@@ -38,11 +38,19 @@ __all__ = ["SchurPreconditioner"]
 
 
 class SchurPreconditioner:
-    """Setup at ``(y, cj, value)``; then :meth:`solve` applies ``J^-1`` exactly."""
+    """Setup at ``(y, cj, value)``; then :meth:`solve` applies ``J^-1`` exactly.
+
+    For a multi-material assembly this is a :class:`BlockSchurPreconditioner`.
+    """
+
+    def __new__(cls, asm: Assembly):
+        if cls is SchurPreconditioner and asm.blocks is not None:
+            cls = BlockSchurPreconditioner
+        return super().__new__(cls)
 
     def __init__(self, asm: Assembly) -> None:
         self.asm = asm
-        self._w = np.empty(asm.n_links * asm.N)
+        self._w = np.empty(asm.n_q)
         self._rhs = np.empty(asm.n_free)
         self.setups = 0
         self.factorizations = 0
@@ -51,14 +59,16 @@ class SchurPreconditioner:
         self._fixed_ratio = None  # c when S(cj) = (1 + c beta(cj)) K_xx for all cj
         if asm.kernels.constant_stiffness:
             parts = asm.link_jacobian(np.zeros(asm.n_y), 0.0)
-            ratio = _correction_ratio(asm, parts)
+            ratio = self._ratio(parts)
             if ratio is not None:
                 self._keep_link_derivatives(parts)
                 # (through tangent_lu: a singular K_xx is a SolverError naming the motion)
-                self.lu = tangent_lu(asm, np.zeros(asm.n_free), np.zeros((asm.n_links, asm.N)),
-                                     0.0)
+                self.lu = tangent_lu(asm, np.zeros(asm.n_free), asm.q_zeros(), 0.0)
                 self.factorizations += 1
                 self._fixed_ratio = ratio
+
+    def _ratio(self, parts: list[np.ndarray]) -> float | None:
+        return _correction_ratio(self.asm, parts)
 
     def _keep_link_derivatives(self, parts: list[np.ndarray]) -> None:
         """The per-link derivatives behind the two off-diagonal blocks:
@@ -115,6 +125,47 @@ class SchurPreconditioner:
             z_x /= self.scale
         schur_expand(z_x, asm.n_free, asm.N, self._gamma_inv_dq, self.sig_dd, asm.a, asm.b,
                      asm.dim, asm.y_of_dof, self._w, out)
+
+
+class BlockSchurPreconditioner(SchurPreconditioner):
+    """The same elimination for links of several materials (flat ``Q``, one ``tau_n``
+    and ``gamma_n`` per internal variable, ``beta(cj)`` per link).  The affine
+    "fixed ratio" path applies only when every block has the same arms (then
+    ``beta(cj)`` is one number); otherwise each setup factorizes ``S(cj)``."""
+
+    def _ratio(self, parts: list[np.ndarray]) -> float | None:
+        return _correction_ratio(self.asm, parts) if self.asm.shared_arms else None
+
+    def _set_dq(self, cj: float) -> None:
+        asm = self.asm
+        self.dq = 1.0 + cj * asm.q_tau
+        self._inv_dq = 1.0 / self.dq
+        self._gamma_inv_dq = asm.q_gamma * self._inv_dq
+        beta = np.bincount(asm.q_link, self._gamma_inv_dq, minlength=asm.n_links)
+        # shared arms: every link's beta is the same number (the fixed-ratio scale)
+        self.beta = float(beta[0]) if self._shared else beta
+
+    @property
+    def _shared(self) -> bool:
+        return self.asm.shared_arms
+
+    def solve(self, r: np.ndarray, out: np.ndarray, cj: float | None = None) -> None:
+        if cj is not None and self._fixed_ratio is not None and cj != self.cj:
+            self._set_cj(cj)
+        asm = self.asm
+        nf, nq = asm.n_free, asm.n_q
+        w = r[nf: nf + nq] * self._inv_dq
+        T = np.bincount(asm.q_link, w, minlength=asm.n_links)
+        rhs = r[:nf] - asm.scatter_free @ (self.f_dS * T).T.reshape(-1)
+        z_x = self.lu.solve(rhs)
+        if self.scale != 1.0:
+            z_x = z_x / self.scale
+        z = np.zeros(asm.n_nodes * asm.dim)
+        z[asm.free_dofs] = z_x
+        d = (asm.gather_full @ z).reshape(asm.n_links, asm.dim)
+        c = np.einsum("ik,ki->k", self.sig_dd, d)
+        out[:nf] = z_x
+        out[nf: nf + nq] = w + c[asm.q_link] * self._gamma_inv_dq
 
 
 def _correction_ratio(asm: Assembly, parts: list[np.ndarray],

@@ -20,6 +20,10 @@ kernels evaluate it unchanged and equilibrium becomes ``P r(x; S_j) = F(t_j) / a
 That nonlinear system is solved by Newton-Raphson with the analytic tangent
 ``P (dr/dd) P^T`` and a sparse LU (``scipy.sparse.linalg.splu``).
 
+A multi-material scene has one kernel per link (its material's, :class:`LinkKernels`),
+so ``a_j`` is one number per link: equilibrium is then ``P (a_j r(x; S_j)) = F(t_j)``,
+link by link weighted, with the tangent weighted alike.
+
 Cost: the history sum at step ``j`` touches every earlier panel of every link, so a
 run of ``n`` steps costs ``O(n^2 * links)`` time (one matrix-vector product per step)
 and ``O(n * links)`` memory (``sigma`` increments of every panel are kept).  This is the
@@ -41,7 +45,7 @@ from ..assembly import Assembly
 from ..assembly.estimate import check_bytes, estimate_solve
 from ..errors import FailureReason, SolverError
 from ..model.checks import check_choice, check_finite, check_positive
-from ..model.kernels import PronyKernel, check_kernel
+from ..model.kernels import LinkKernels, PronyKernel, check_kernel
 from ..model.loads import Piece
 from ..model.scene import Scene
 from ..solution import Solution
@@ -117,7 +121,9 @@ class _Equilibrium:
         self.P = asm.scatter_free.tocsr()
         self.PT = self.P.T.tocsr()
         self.force = asm.scene.control == "force"
+        self.weights = None  # per-link a_j (several kernels), or None: one a_j
         self._lu_const = None
+        self._lu_weights = None
         self.stats = NewtonCounts()
 
     def args(self, u: np.ndarray, S: np.ndarray) -> list[np.ndarray]:
@@ -129,22 +135,30 @@ class _Equilibrium:
         self.stats.residual_evals += 1
         u = self.asm.displacements(x, value)
         sigma, *force = self.kern.residual(*self.args(u, S))
-        R = self.P @ np.column_stack(force).reshape(-1)
+        if self.weights is not None:
+            R = self.P @ (np.column_stack(force) * self.weights[:, None]).reshape(-1)
+        else:
+            R = self.P @ np.column_stack(force).reshape(-1)
         if self.force:
             R -= (value * inv_a) * self.asm.force_vector
         return R
 
     def _lu(self, x, S, value):
-        if self.kern.constant_stiffness and self._lu_const is not None:
+        if self.kern.constant_stiffness and self._lu_const is not None and (
+                self.weights is None or np.array_equal(self.weights, self._lu_weights)):
             return self._lu_const
         parts = self.kern.jacobian(*self.args(self.asm.displacements(x, value), S))
         data = np.concatenate([np.ravel(p) for p in parts[: self.dim * self.dim]])
         nd = self.asm.n_links * self.dim
-        Kd = sps.csr_matrix((data[self._order], (self._rows, self._cols)), shape=(nd, nd))
+        data = data[self._order]
+        if self.weights is not None:
+            data = data * np.repeat(self.weights, self.dim * self.dim)
+        Kd = sps.csr_matrix((data, (self._rows, self._cols)), shape=(nd, nd))
         lu = spla.splu((self.P @ Kd @ self.PT).tocsc())
         self.stats.factorizations += 1
         if self.kern.constant_stiffness:
             self._lu_const = lu
+            self._lu_weights = None if self.weights is None else self.weights.copy()
         return lu
 
     def solve(self, x0, S, value, inv_a, t, scale):
@@ -175,7 +189,13 @@ def check_options(scene: Scene, dt, kernel, grid: str, ratio, newton_tol, max_ne
         ratio = 1.05 if ratio is None else check_finite("ratio", ratio)
         if not 1.0 <= ratio <= 10.0:
             raise ValueError(f"ratio must lie in [1, 10], got {ratio!r}")
-    g = check_kernel(PronyKernel(scene.spec) if kernel is None else kernel, scene.t_end)
+    if not scene.uniform:
+        if kernel is not None:
+            raise ValueError("kernel: a multi-material scene relaxes with each link's own "
+                             "Prony kernel; a user kernel applies to one-material scenes")
+        g = LinkKernels(scene.materials, scene.net.n_links)
+    else:
+        g = check_kernel(PronyKernel(scene.spec) if kernel is None else kernel, scene.t_end)
     newton_tol = check_positive("newton_tol", newton_tol)
     if isinstance(max_newton, bool) or not isinstance(max_newton, (int, np.integer)) \
             or max_newton < 1:
@@ -307,13 +327,18 @@ class _Volterra(Method):
             if not np.all(np.isfinite(gv)):
                 raise SolverError(f"kernel returned non-finite values at t={t:.9g}", t,
                                   FailureReason.NON_FINITE)
-            a = 0.5 * (gv[j - 1] + 1.0)
-            if a <= 0:
+            a = 0.5 * (gv[j - 1] + 1.0)  # one per link when each link has its kernel
+            if np.any(a <= 0):
                 raise SolverError(f"kernel gives a non-positive current-panel weight "
-                                  f"a={a:.3e} at t={t:.9g}", t, FailureReason.OTHER)
+                                  f"a={np.min(a):.3e} at t={t:.9g}", t, FailureReason.OTHER)
             # sum over finished panels i = 1..j-1 of (g(t - T_{i-1}) + g(t - T_i))/2 dsig_i
             w = 0.5 * (gv[:-1] + gv[1:])
-            hist = w @ dsig[1:j] if j > 1 else np.zeros(nl)
+            if j <= 1:
+                hist = np.zeros(nl)
+            elif gv.ndim == 1:
+                hist = w @ dsig[1:j]
+            else:
+                hist = np.einsum("ik,ik->k", w, dsig[1:j])
             S = sig_prev - hist / a
             if k > 0 and x_prev2 is not None:  # extrapolate inside a piece
                 h_now, h_last = t - T[j - 1], T[j - 1] - T[j - 2]
@@ -323,7 +348,11 @@ class _Volterra(Method):
             # Trial Newton iterates may overflow a stiffening law; non-finite residuals
             # are handled (backtracking, then a SolverError), so numpy need not warn.
             with np.errstate(over="ignore", invalid="ignore"):
-                x = eq.solve(guess, S, float(values[k]), 1.0 / a, t, self.u_scale)
+                if gv.ndim == 1:
+                    x = eq.solve(guess, S, float(values[k]), 1.0 / a, t, self.u_scale)
+                else:
+                    eq.weights = a
+                    x = eq.solve(guess, S, float(values[k]), 1.0, t, self.u_scale)
             u = asm.displacements(x, float(values[k]))
             args = eq.args(u, S)
             sigma, *force = asm.kernels.residual(*args)
@@ -334,8 +363,8 @@ class _Volterra(Method):
                 if drv.scene.control == "force":
                     resp = asm.response_weights @ u
                 else:
-                    resp = asm.response_weights @ (
-                        asm.scatter_full @ (a * np.column_stack(force)).reshape(-1))
+                    resp = asm.response_weights @ (asm.scatter_full @ (
+                        np.asarray(a)[..., None] * np.column_stack(force)).reshape(-1))
                 self.store[j] = (u, np.array(e, dtype=float), stress, float(resp),
                                  float(values[k]))
             sig_prev = np.asarray(sigma, dtype=float).copy()

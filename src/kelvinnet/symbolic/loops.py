@@ -58,14 +58,16 @@ def _link_state(dim: int, ind: str) -> list[str]:
             + [f"{ind}S = 0.0", f"{ind}for n in range(N):", f"{ind}    S += y[nf + k * N + n]"])
 
 
-def residual_source(ex: LinkExpressions, dim: int) -> str:
-    """The printed source of :func:`residual_loop` (a function ``loop``)."""
+def residual_source(ex: LinkExpressions, dim: int, zero: bool = True) -> str:
+    """The printed source of :func:`residual_loop` (a function ``loop``); without
+    ``zero`` the loop adds to ``out[:nf]`` instead of zeroing it first (one block of
+    links among several, whose ``Q`` start at ``nf``)."""
     ind = " " * 8
     lines = ["import math",
              "def loop(u, y, yp, a, b, D, taus, gammas, y_of_dof, nf, out):",
-             "    N = taus.shape[0]",
-             "    out[:nf] = 0.0",
-             "    for k in range(a.shape[0]):"]
+             "    N = taus.shape[0]"]
+    lines += ["    out[:nf] = 0.0"] if zero else []
+    lines += ["    for k in range(a.shape[0]):"]
     lines += _link_state(dim, ind)
     lines += [ind + line for line in _printed(ex, (ex.sigma, *ex.force))]  # v0 = sigma
     for i in range(dim):
@@ -155,10 +157,11 @@ def fields_loop(ex: LinkExpressions, dim: int):
 
 
 @lru_cache(maxsize=64)
-def residual_loop(ex: LinkExpressions, dim: int):
+def residual_loop(ex: LinkExpressions, dim: int, zero: bool = True):
     """The compiled residual for one link law:
     ``loop(u, y, yp, a, b, D, taus, gammas, y_of_dof, nf, out)`` fills ``out`` with
     ``R(y, y')`` except the external load, from full nodal displacements ``u``
     (prescribed values included).  Compiled once per law and dimension, and cached on
-    disk keyed by the printed source."""
-    return _jit(residual_source(ex, dim), "residual_loop")
+    disk keyed by the printed source.  ``zero=False``: the loop of one block of links
+    (see :func:`residual_source`), ``nf`` the offset of the block's ``Q``."""
+    return _jit(residual_source(ex, dim, zero), "residual_loop")

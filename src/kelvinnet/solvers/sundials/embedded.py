@@ -63,6 +63,9 @@ def _lapack_address(name: str) -> int:
 
 def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str | None:
     """Why the embedded driver cannot run this scene (``None`` when it can)."""
+    if asm.blocks is not None:
+        return ("the scene has several materials (the compiled callbacks carry one link "
+                "law)")
     if asm.N == 0:
         return "the scene has no internal variables"
     if any(p.affine is None for p in pieces):
