@@ -18,6 +18,7 @@ import numpy as np
 
 from ..analysis import moduli as analysis
 from ..model.loads import Cosine, Load, OnOff, Step, Table, Triangle, _affine
+from ..model.material import Material
 from ..model.network import Network, chain, device, lattice
 from ..model.scene import Scene
 from ..solve import solve
@@ -664,6 +665,11 @@ _SOLVER_KEYS = {"method": (str,), "rtol": (int, float), "atol": (int, float),
                 "linsolver": (str,), "integrator": (str,)}
 _OUTPUT_KEYS = {"spacing": (str,), "n": (int,), "t_first": (int, float), "times": (list,)}
 _CUSTOM_TABLES = ("network", "spectrum", "load", "solver", "output")
+#: Keys of one ``[[material]]``: which links, a spectrum (as in [spectrum], whose
+#: ``modulus`` is the material's), and the law.
+_MATERIAL_KEYS = {"links": (list, str, dict), "modulus": (int, float), "energy": (str,),
+                  "b": (int, float),
+                  **{k: v for k, v in _SPECTRUM_KEYS.items() if k != "modulus"}}
 _CUSTOM_KEYS = {"scene": (str,), "strain": (str,), "energy": (str,), "control": (str,),
                 "t_end": (int, float), "method": (str,), "rtol": (int, float),
                 "n_out": (int,)}
@@ -889,22 +895,22 @@ def _measured(path: Path, data: Path) -> dict[str, np.ndarray]:
                          f"{sorted(cols)}")
 
 
-def _spectrum(path: Path, spec_t: dict) -> Prony:
-    _check_keys(path, spec_t, "spectrum.", _SPECTRUM_KEYS)
+def _spectrum(path: Path, spec_t: dict, prefix: str = "spectrum") -> Prony:
+    _check_keys(path, spec_t, f"{prefix}.", _SPECTRUM_KEYS)
     sources = [k for k in ("reading", "taus", "prony_csv", "fit") if k in spec_t]
     if len(sources) > 1:
-        raise SceneFileError(f"{path}: [spectrum] gives {' and '.join(sources)}: give one "
+        raise SceneFileError(f"{path}: [{prefix}] gives {' and '.join(sources)}: give one "
                              "of reading, taus, prony_csv, fit")
     source = sources[0] if sources else "reading"
     for key in ("gamma0", "gammas", "modulus"):
         if key in spec_t and source != "taus":
-            raise SceneFileError(f"{path}: key 'spectrum.{key}' applies only with "
-                                 "spectrum.taus")
+            raise SceneFileError(f"{path}: key '{prefix}.{key}' applies only with "
+                                 f"{prefix}.taus")
     if source == "taus":
         return Prony(spec_t["taus"], gamma0=spec_t.get("gamma0", 0.25),
                      gammas=spec_t.get("gammas"), modulus=spec_t.get("modulus", 1.0))
     if source == "prony_csv":
-        return Prony.read_csv(_file(path, spec_t["prony_csv"], "spectrum.prony_csv"))
+        return Prony.read_csv(_file(path, spec_t["prony_csv"], f"{prefix}.prony_csv"))
     if source == "fit":
         fit = dict(spec_t["fit"])
         datafile = _file(path, _require(path, fit, "spectrum.fit", "data"), "spectrum.fit.data")
@@ -920,6 +926,54 @@ def _spectrum(path: Path, spec_t: dict) -> Prony:
         except TypeError as exc:
             raise SceneFileError(f"{path}: [spectrum.fit]: {exc}") from None
     return paper_spectrum(spec_t.get("reading", "3^n"))
+
+
+def _link_selector(path: Path, key: str, value, net: Network) -> np.ndarray:
+    """The links of a ``[[material]]``: link indices, or a box or plane selector applied
+    to the links' midpoints."""
+    if isinstance(value, str):
+        raise SceneFileError(f"{path}: key '{key}': links are a list of link indices, a "
+                             "box or plane over the link midpoints, or \"rest\"; got "
+                             f"{value!r}")
+    sel = _selector(path, key, value)
+    if isinstance(sel, np.ndarray):
+        return sel
+    return sel(net.positions[net.links].mean(axis=1))
+
+
+def _materials(path: Path, mats, net: Network) -> list:
+    """``[(link_indices, Material), ...]`` from the ``[[material]]`` tables; at most one
+    of them takes ``links = "rest"`` (every link no other one names)."""
+    if not isinstance(mats, list) or not mats or not all(isinstance(m, dict) for m in mats):
+        raise SceneFileError(f"{path}: 'material' must be an array of tables ([[material]])")
+    pairs, rest = [], None
+    for i, m in enumerate(mats):
+        where = f"material[{i}]"
+        _check_keys(path, m, f"{where}.", _MATERIAL_KEYS)
+        links = _require(path, m, where, "links")
+        spec = _spectrum(path, {k: v for k, v in m.items() if k in _SPECTRUM_KEYS}, where)
+        try:
+            mat = Material(spec, m.get("modulus"), m.get("energy", "quadratic"), m.get("b"))
+        except ValueError as exc:
+            raise SceneFileError(f"{path}: [{where}]: {exc}") from None
+        if links == "rest":
+            if rest is not None:
+                raise SceneFileError(f"{path}: key '{where}.links': \"rest\" is already "
+                                     f"taken by material[{rest}]")
+            rest = i
+            pairs.append(mat)
+            continue
+        pairs.append((_link_selector(path, f"{where}.links", links, net), mat))
+    if rest is not None:
+        left = np.ones(net.n_links, dtype=bool)
+        for i, pair in enumerate(pairs):
+            if i != rest:
+                left[pair[0]] = False
+        if not left.any():
+            raise SceneFileError(f"{path}: key 'material[{rest}].links': \"rest\" is empty "
+                                 "(the other materials take every link)")
+        pairs[rest] = (left, pairs[rest])
+    return pairs
 
 
 def _load(path: Path, load_t: dict) -> Load:
@@ -1014,25 +1068,32 @@ def _output(path: Path, doc: dict, out_t: dict, t_end: float) -> tuple[np.ndarra
 
 def _read_custom(path: Path, doc: dict) -> CustomScene:
     for key, value in doc.items():
-        if key in _CUSTOM_TABLES:
+        if key in _CUSTOM_TABLES or key == "material":
             continue
         if key not in _CUSTOM_KEYS:
             raise SceneFileError(f"{path}: unknown key '{key}' for a custom scene; known: "
                                  f"{', '.join(sorted([*_CUSTOM_KEYS, *_CUSTOM_TABLES]))}")
         _check_type(path, key, value, _CUSTOM_KEYS[key])
-    tables = {k: _table(path, doc, k, required=k in ("network", "spectrum", "load"))
+    per_link = "material" in doc
+    for key in ("spectrum", "energy"):
+        if per_link and key in doc:
+            raise SceneFileError(f"{path}: '{key}' and [[material]] both given: with "
+                                 f"materials each [[material]] gives its own {key}")
+    tables = {k: _table(path, doc, k, required=k in ("network", "load")
+                        or (k == "spectrum" and not per_link))
               for k in _CUSTOM_TABLES}
     solver, solver_keys = _solver(path, doc, tables["solver"])
     current = "network"
     try:
         net = _network(path, tables["network"])
-        current = "spectrum"
-        spec = _spectrum(path, tables["spectrum"])
+        current = "material" if per_link else "spectrum"
+        spec = (_materials(path, doc["material"], net) if per_link
+                else _spectrum(path, tables["spectrum"]))
         current = "load"
         load = _load(path, tables["load"])
         current = "scene"
         scene = Scene(net, spec, load, strain=doc.get("strain", "linear"),
-                      energy=doc.get("energy", "quadratic"),
+                      energy=None if per_link else doc.get("energy", "quadratic"),
                       control=doc.get("control", "force"), t_end=doc.get("t_end", 80.0))
     except SceneFileError:
         raise

@@ -108,8 +108,8 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
         best = 0.0
         # factorizations alive at once: Newton's tangent and the solver's, and for links
         # that are not affine the Schur complement refactorized beside its predecessor
-        affine = scene.strain == "linear" and all(m.energy.name == "quadratic"
-                                                   for _, m in scene.materials)
+        laws = [scene.energy] if scene.uniform else [m.energy for _, m in scene.materials]
+        affine = scene.strain == "linear" and all(law.name == "quadratic" for law in laws)
         factors = 2 if affine else 3
         for path in paths:
             need = 8 * _IDA_VECTORS[path] * ny + factors * factor

@@ -91,7 +91,7 @@ class Material:
                 and np.array_equal(t1, t2) and np.array_equal(g1, g2))
 
     def __repr__(self) -> str:
-        return (f"Material({self.spec.n_arms} arms, modulus={self.modulus:g}, "
+        return (f"Material({self.n_arms} arms, modulus={self.modulus:g}, "
                 f"energy={self.energy.name})")
 
 

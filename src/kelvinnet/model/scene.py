@@ -146,6 +146,8 @@ class Scene:
     @property
     def n_q(self) -> int:
         """Internal variables of the whole scene (one per link and active arm)."""
+        if self.uniform:
+            return self.net.n_links * self.n_arms
         return int(sum(links.size * mat.n_arms for links, mat in self.materials))
 
     @cached_property
