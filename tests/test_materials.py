@@ -309,3 +309,59 @@ def test_peers_refuse_multi_material_scenes():
             kn.solve(scene, method=method, **opts)
     with pytest.raises(ValueError, match="^kernel: a multi-material scene"):
         kn.solve(scene, method="volterra", dt=0.1, kernel=kn.BoxSpectrum(1.0, 0.1, 10.0))
+
+
+# -- scene files -------------------------------------------------------------------------
+TOML_HEAD = ('scene = "custom"\nt_end = 5.0\n[network]\ntype = "lattice"\nnx = 4\nny = 4\n'
+             '[load]\ntype = "step"\namplitude = 0.01\n')
+SOFT_TOML = ('taus = [0.5, 5.0, 50.0]\ngamma0 = 0.45\ngammas = [0.3, 0.0, 0.25]\n'
+             'modulus = 3.0\n')
+
+
+def read_toml(tmp_path, text):
+    from kelvinnet.app.scenes import read_scene_file
+    f = tmp_path / "scene.toml"
+    f.write_text(text)
+    return read_scene_file(f).custom.scene
+
+
+def test_scene_file_materials_are_the_python_scene(tmp_path):
+    """A box over the link midpoints and "rest" give the same materials as the masks in
+    Python, and the same solution bit for bit."""
+    scene = read_toml(tmp_path, TOML_HEAD
+                      + '[[material]]\nlinks = {box_min = [0.0, 0.0], box_max = [1.2, 3.0]}\n'
+                      + 'reading = "3^n"\n'
+                      + '[[material]]\nlinks = "rest"\n' + SOFT_TOML + 'energy = "fung"\nb = 4.0\n')
+    net = kn.lattice(4, 4)
+    left = net.positions[net.links].mean(axis=1)[:, 0] <= 1.2
+    mine = kn.Scene(net, [(left, kn.Material(PAPER)),
+                          (~left, kn.Material(SOFT, modulus=3.0, energy="fung", b=4.0))],
+                    kn.Step(0.01), t_end=5.0)
+    assert not scene.uniform and len(scene.materials) == 2
+    for (l1, m1), (l2, m2) in zip(scene.materials, mine.materials):
+        assert np.array_equal(l1, l2) and m1.same_law(m2)
+    t = np.linspace(0.0, 5.0, 6)
+    a, b = (kn.solve(s, rtol=1e-8, t_eval=t) for s in (scene, mine))
+    assert np.array_equal(a.displacement, b.displacement)
+
+
+@pytest.mark.parametrize("materials, match", [
+    ('[[material]]\nlinks = "rest"\n[[material]]\nlinks = "rest"\n', r"'material\[1\]\.links'"
+     r": \"rest\" is already taken by material\[0\]"),
+    ('[[material]]\nlinks = [0, 1]\n', r"scene: spec \(the materials\): 31 link\(s\) have no"),
+    ('[[material]]\nlinks = "rest"\nmodulus = -1.0\n', r"\[material\[0\]\]: modulus must be "
+     "positive"),
+    ('[[material]]\nlinks = "rest"\nshear = 1.0\n', r"unknown key 'material\[0\]\.shear'"),
+    ('[[material]]\nlinks = "left"\n', r"key 'material\[0\]\.links': links are a list"),
+    ('[[material]]\nlinks = "rest"\ngamma0 = 0.5\n', r"'material\[0\]\.gamma0' applies only "
+     r"with material\[0\]\.taus"),
+    ('energy = "fung"\n[[material]]\nlinks = "rest"\n', r"'energy' and \[\[material\]\] both"),
+    ('[spectrum]\n[[material]]\nlinks = "rest"\n', r"'spectrum' and \[\[material\]\] both"),
+])
+def test_scene_file_bad_materials_name_the_key(tmp_path, materials, match):
+    from kelvinnet.app.scenes import SceneFileError
+    head = TOML_HEAD
+    if materials.startswith("energy"):
+        head, materials = 'energy = "fung"\n' + TOML_HEAD, materials.split("\n", 1)[1]
+    with pytest.raises(SceneFileError, match=match):
+        read_toml(tmp_path, head + materials)

@@ -951,7 +951,8 @@ def _materials(path: Path, mats, net: Network) -> list:
         where = f"material[{i}]"
         _check_keys(path, m, f"{where}.", _MATERIAL_KEYS)
         links = _require(path, m, where, "links")
-        spec = _spectrum(path, {k: v for k, v in m.items() if k in _SPECTRUM_KEYS}, where)
+        spec = _spectrum(path, {k: v for k, v in m.items()
+                                if k in _SPECTRUM_KEYS and k != "modulus"}, where)
         try:
             mat = Material(spec, m.get("modulus"), m.get("energy", "quadratic"), m.get("b"))
         except ValueError as exc:
