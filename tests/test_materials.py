@@ -254,6 +254,18 @@ def test_materials_of_a_one_material_scene():
     assert mat.energy is scene.energy and scene.n_q == 3 * 6
 
 
+def test_multi_material_scene_spec_is_its_materials():
+    import dataclasses
+    scene = two_material_scene(kn.chain(4), t_end=2.0)
+    assert scene.energy is None and scene.spec is scene.materials
+    again = dataclasses.replace(scene, t_end=3.0)
+    assert again.t_end == 3.0 and len(again.materials) == 2
+    for (l1, m1), (l2, m2) in zip(scene.materials, again.materials):
+        assert np.array_equal(l1, l2) and m1 is m2
+    with pytest.raises(ValueError, match="no one spectrum"):
+        scene.arms
+
+
 # -- bad input -----------------------------------------------------------------------------
 def bad(spec, match, net=None, **kw):
     with pytest.raises(ValueError, match=match):

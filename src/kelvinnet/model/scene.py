@@ -39,8 +39,9 @@ class Scene:
         link, or per-link materials as ``(link_indices, Material)`` pairs (each link in
         exactly one; ``link_indices`` an index array or a boolean mask over the links).
         After construction ``spec`` and ``energy`` are the one material's spectrum and
-        elastic law when every link has the same law (whatever form it was given in),
-        and ``None`` for a multi-material scene, whose laws are in :attr:`materials`.
+        elastic law when every link has the same law (whatever form it was given in).
+        In a multi-material scene ``energy`` is ``None`` and ``spec`` is
+        :attr:`materials` (so ``dataclasses.replace(scene, ...)`` rebuilds it).
     load : Load
         Force per loaded node (``control="force"``) or prescribed displacement of the
         loaded nodes along the load direction (``control="displacement"``).
@@ -95,7 +96,7 @@ class Scene:
             object.__setattr__(self, "spec", mats[0][1].spec)
             object.__setattr__(self, "energy", mats[0][1].energy)
         else:
-            object.__setattr__(self, "spec", None)
+            object.__setattr__(self, "spec", mats)
             object.__setattr__(self, "energy", None)
 
     def _check_anchored(self) -> None:
