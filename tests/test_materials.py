@@ -202,6 +202,27 @@ def test_block_schur_solve_is_the_inverse_jacobian():
         assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r))
 
 
+def test_block_schur_fixed_ratio_when_the_arms_are_shared():
+    """Same spectrum, different moduli, linear strain: S(cj) = (1 + c beta(cj)) K_xx on
+    every link with one beta, so K_xx is factorized once and any cj is exact."""
+    from kelvinnet.solvers.schur import SchurPreconditioner
+    asm = Assembly(two_material_scene(kn.lattice(4, 4), "linear", kn.Step(0.05),
+                                      mat_a=kn.Material(SOFT, modulus=1.0),
+                                      mat_b=kn.Material(SOFT, modulus=4.0)))
+    assert len(asm.blocks) == 2 and asm.shared_arms
+    pre = SchurPreconditioner(asm)
+    assert pre.exact_for_any_cj and pre.factorizations == 1
+    rng = np.random.default_rng(5)
+    y = rng.standard_normal(asm.n_y)
+    pre.setup(y, 0.7, 0.0)
+    for cj in (0.7, 40.0):
+        r = rng.standard_normal(asm.n_y)
+        z = np.empty(asm.n_y)
+        pre.solve(r, z, cj)
+        assert np.max(np.abs(asm.jacobian(y, cj, 0.0) @ z - r)) <= 1e-10 * np.max(np.abs(r))
+    assert pre.factorizations == 1
+
+
 # -- Volterra against IDA in 3-D, green strain ------------------------------------------
 def test_heterogeneous_3d_green_lattice_volterra_agrees_with_ida():
     """Two materials (different spectra, moduli and Fung exponents) on a 3 x 3 x 3
