@@ -190,9 +190,7 @@ class OutputPlan:
     def keep_state(self, rows, Y: np.ndarray) -> None:
         """:meth:`keep` from full states ``Y = [x, Q, ...]`` (one per row, or one)."""
         asm = self.asm
-        nq = asm.n_links * asm.N
-        Q = Y[..., asm.n_free: asm.n_free + nq].reshape(*Y.shape[:-1], asm.n_links, asm.N)
-        self.keep(rows, Y[..., : asm.n_free], asm.arm_sum(Q))
+        self.keep(rows, Y[..., : asm.n_free], asm.state_sums(Y))
 
     def release(self) -> None:
         """Streaming: write the stored pages to their files and drop them from memory
@@ -230,7 +228,6 @@ class OutputPlan:
         if links_c is not None:
             a = np.searchsorted(self.field_nodes, asm.a[kept.links]).astype(np.int64)
             b = np.searchsorted(self.field_nodes, asm.b[kept.links]).astype(np.int64)
-            D = np.ascontiguousarray(asm._D[:, kept.links])
             zero_w = np.zeros((dim, kept.links.size))
         width = self.fcols.size + 3 * max(kept.links.size, 1) + kept.nodes.size * dim
         step = n_f if self.path is None else max(1, _CHUNK_BYTES // (8 * width))
@@ -242,8 +239,9 @@ class OutputPlan:
             if links_c is not None:
                 U = links_c.displacements(X, fvalues[lo:hi])
                 st, ss = np.empty((hi - lo, kept.links.size)), np.empty((hi - lo, kept.links.size))
-                asm._fields_loop(U, np.ascontiguousarray(self.Sf[lo:hi], dtype=float), a, b, D,
-                                 zero_w, st, ss, np.empty(hi - lo))
+                asm.link_fields_subset(kept.links, U,
+                                       np.ascontiguousarray(self.Sf[lo:hi], dtype=float), a, b,
+                                       zero_w, st, ss, np.empty(hi - lo))
                 strain[lo:hi], stress[lo:hi] = st, ss
             if self.path is not None:
                 for arr in (disp, strain, stress, *self.buffers[2:]):
@@ -275,10 +273,10 @@ class OutputPlan:
         b = np.searchsorted(nodes, asm.b[links]).astype(np.int64)
         n_t = self.n_t
         reaction = np.empty(n_t)
-        asm._fields_loop(U, np.ascontiguousarray(self.Sr), a, b,
-                         np.ascontiguousarray(asm._D[:, links]),
-                         np.ascontiguousarray(asm._reaction_weights[:, links]),
-                         np.empty((n_t, links.size)), np.empty((n_t, links.size)), reaction)
+        asm.link_fields_subset(links, U, np.ascontiguousarray(self.Sr), a, b,
+                               np.ascontiguousarray(asm._reaction_weights[:, links]),
+                               np.empty((n_t, links.size)), np.empty((n_t, links.size)),
+                               reaction)
         return reaction
 
     def publish(self, name: str, array: np.ndarray | None) -> np.ndarray | None:

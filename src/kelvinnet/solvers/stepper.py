@@ -96,8 +96,8 @@ class StepState:
     @cached_property
     def _fields(self) -> dict:
         asm, y = self._asm, self._y
-        Q = y[asm.n_free:].reshape(1, asm.n_links, asm.N)
-        fields = asm.fields_of(y[None, : asm.n_free], asm.arm_sum(Q), np.array([self.load]))
+        fields = asm.fields_of(y[None, : asm.n_free], asm.state_sums(y)[None],
+                               np.array([self.load]))
         for a in fields.values():
             a.setflags(write=False)
         return fields
@@ -213,7 +213,7 @@ class Stepper:
         self._newton = NewtonCounts()
         self._y = np.zeros(asm.n_y)
         self.embedded_unavailable = None
-        if asm.N == 0:
+        if asm.n_q == 0:
             self.path, self._engine = "static", None
             return
         self._atol = _atol_vector(asm, self.rtol, atol)
@@ -321,7 +321,7 @@ class Stepper:
         asm = self._asm
         value, rate = _affine(t0, v0, slope)
         piece = Piece(t0, t1, value, rate)
-        x, Q = self._y[: asm.n_free], self._y[asm.n_free:].reshape(asm.n_links, asm.N)
+        x, Q = asm.split(self._y)
         _, y0, yp0, h0 = _restart(asm, x.copy(), Q.copy(), piece, self.rtol, self._atol,
                                   self._newton)
         self._engine.restart(t0, y0, yp0, h0, t1, v0, slope)
