@@ -8,6 +8,7 @@ sympy-generated sparse Jacobian.
 from .analysis.crosscheck import CrossCheck, crosscheck
 from .model.elastic import ElasticLaw, Energy, Fung, Quadratic
 from .model.kernels import BoxSpectrum, PronyKernel, fit_prony
+from .model.groups import LoadGroup
 from .model.loads import Cosine, Load, OnOff, Step, Table, Triangle
 from .model.network import Network, chain, device, lattice, lattice3d
 from .model.scene import Scene
@@ -21,7 +22,7 @@ from .model.measured import MasterCurve, example_path
 __all__ = [
     "Prony", "MasterCurve", "example_path", "ElasticLaw", "Quadratic", "Fung", "Energy",
     "Network", "device", "chain", "lattice", "lattice3d", "select",
-    "Load", "Step", "OnOff", "Cosine", "Triangle", "Table",
+    "Load", "Step", "OnOff", "Cosine", "Triangle", "Table", "LoadGroup",
     "Scene", "solve", "METHODS", "Solution", "SolveStats", "SolverError", "FailureReason",
     "InsufficientMemory",
     "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",

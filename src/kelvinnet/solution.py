@@ -80,11 +80,13 @@ class Solution:
     response : ndarray, shape (n_t,)
         Force control: mean displacement of the loaded nodes along the load direction.
         Displacement control: total reaction force on the loaded nodes along it.
+        With load groups: the first group's response (``responses[:, 0]``).
     displacement : ndarray, shape (n_t, n_nodes, dim)
     strain, stress : ndarray, shape (n_t, n_links)
         Link strain ``e`` and link stress ``s = sigma_e(e) - sum_n Q_n``.
-    load : ndarray, shape (n_t,)
-        The load value at each output time (right limit at a breakpoint).
+    load : ndarray, shape (n_t,) or (n_t, n_groups)
+        The load value at each output time (right limit at a breakpoint); with load
+        groups one column per group.
     stats : SolveStats
         Counters with one meaning on every method, per-method ones in ``stats.extra``.
     method : str
@@ -94,7 +96,21 @@ class Solution:
         :meth:`save`, :meth:`save_vtk` and :meth:`to_xarray` write as geometry.
         :func:`kelvinnet.solve` fills it in.
     control : str
-        ``"force"`` or ``"displacement"`` (what ``response`` and ``load`` mean).
+        ``"force"`` or ``"displacement"`` (what ``response`` and ``load`` mean; with
+        load groups, the first group's control).
+    responses : ndarray, shape (n_t, n_groups) or None
+        Every load group's response, as ``response`` for its own control: the mean
+        displacement of its nodes along its unit vectors (force control), or the
+        total reaction on them along those vectors (displacement control).  One
+        column for a scene with one load.
+    reactions : ndarray, shape (n_t, n_held) or None
+        At every clamped or prescribed degree of freedom, the internal force there
+        (the sum of the link forces ``s_k de_k/dx``): the force the support or the
+        prescribed motion applies to the node.  With the applied forces ``F`` it
+        balances: ``sum(reactions) + sum(F) = 0`` per axis at every time.
+    reaction_dofs : ndarray of int, shape (n_held, 2) or None
+        ``(node, axis)`` of each column of ``reactions``, ascending in
+        ``node * dim + axis``.
     """
 
     t: np.ndarray
@@ -108,6 +124,9 @@ class Solution:
     scene_summary: str = ""
     network: object = None
     control: str = ""
+    responses: np.ndarray | None = None
+    reactions: np.ndarray | None = None
+    reaction_dofs: np.ndarray | None = None
 
     def save(self, path: str | Path, fields: bool = False,
              units: dict[str, str] | None = None) -> tuple[Path, Path]:

@@ -20,6 +20,7 @@ import numpy as np
 import scipy.sparse as sps
 
 from .factor import DisplacementFactorizer
+from .loading import GroupMaps
 from .memory import output_array
 from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
@@ -49,12 +50,20 @@ class Assembly:
         n_dofs = self.n_nodes * dim
         fixed = net.fixed.reshape(-1).copy()
         direction = net.direction
+        # Load groups (None: one load on net.loaded along net.direction, today's maps)
+        self.groups = scene.groups
+        maps = None if self.groups is None else GroupMaps(self.groups, self.n_nodes, dim)
         axis = int(np.flatnonzero(direction)[0]) if scene.control == "displacement" else -1
         prescribed = np.zeros(n_dofs, dtype=bool)
-        if axis >= 0:
+        if maps is not None:
+            prescribed[maps.prescribed_dofs] = True
+            self.prescribed_group, self.prescribed_coef = maps.prescribed_group, maps.prescribed_coef
+            self.prescribed_sign = np.nan  # per dof: prescribed_coef
+        elif axis >= 0:
             prescribed[net.loaded * dim + axis] = True
         self.prescribed_dofs = np.flatnonzero(prescribed)
-        self.prescribed_sign = float(direction[axis]) if axis >= 0 else 0.0
+        if maps is None:
+            self.prescribed_sign = float(direction[axis]) if axis >= 0 else 0.0
         free = ~(fixed | prescribed)
         self.free_dofs = np.flatnonzero(free)
         self.n_free = int(self.free_dofs.size)
@@ -74,6 +83,16 @@ class Assembly:
         for c in range(dim):
             w[net.loaded * dim + c] = direction[c]
         self.response_weights = w / (net.loaded.size if scene.control == "force" else 1.0)
+        #: shape of one load value: () for one load, (n_groups,) for load groups
+        self.value_shape = () if maps is None else (len(self.groups),)
+        if maps is not None:
+            self.force_matrix = np.ascontiguousarray(maps.force_full[self.free_dofs])
+            self.group_is_force = maps.is_force
+            self.response_matrix = maps.response_matrix
+            self.response_weights = maps.response_matrix[:, 0].copy()
+            self.force_vector = None  # per group: force_matrix
+        # Clamped and prescribed dofs, where sol.reactions reports the internal force.
+        self.held_dofs = np.flatnonzero(fixed | prescribed)
 
         # Link force r (n_links x dim, row-major) -> nodal force on every dof.
         cols = np.arange(self.n_links * dim)
@@ -93,8 +112,31 @@ class Assembly:
         u = np.zeros(self.n_nodes * self.dim)
         u[self.free_dofs] = y[: self.n_free]
         if self.prescribed_dofs.size:
-            u[self.prescribed_dofs] = self.prescribed_sign * prescribed_value
+            u[self.prescribed_dofs] = self.prescribed_values(prescribed_value)
         return u
+
+    def prescribed_values(self, value):
+        """Displacements of the prescribed dofs at load value ``value`` (a float, or one
+        number per group; rows of values, ``(n_t, n_groups)``, give ``(n_t, n_pre)``; a
+        scalar under load groups is every group's value, as ``0.0`` at the reference)."""
+        if self.groups is None:
+            return self.prescribed_sign * value
+        if np.ndim(value) == 0:
+            return self.prescribed_coef * value
+        return self.prescribed_coef * np.asarray(value)[..., self.prescribed_group]
+
+    def subtract_load(self, R: np.ndarray, value) -> None:
+        """``R -= F(value)`` on the free dofs (force control)."""
+        if self.groups is not None:
+            R -= self.force_matrix @ np.broadcast_to(value, self.value_shape)
+        elif self.scene.control == "force":
+            R -= value * self.force_vector
+
+    def force_scale(self, value) -> float:
+        """``|F(value)|_inf`` bound, the residual scale of a Newton solve."""
+        if self.groups is None:
+            return abs(value) * float(np.linalg.norm(self.force_vector, np.inf))
+        return float(np.max(np.abs(self.force_matrix) @ np.abs(value), initial=0.0))
 
     def link_args(self, u: np.ndarray, Q: np.ndarray) -> list[np.ndarray]:
         """Kernel arguments ``(*d, *D, S)`` for all links."""
@@ -128,8 +170,7 @@ class Assembly:
         """
         self._residual_loop(self.displacements(y, value), y, yp, self.a, self.b, self._D,
                             self.taus, self.gammas, self.y_of_dof, self.n_free, out)
-        if self.scene.control == "force":
-            out[: self.n_free] -= value * self.force_vector
+        self.subtract_load(out[: self.n_free], value)
 
     @cached_property
     def _residual_loop(self):
@@ -144,8 +185,7 @@ class Assembly:
         r = np.column_stack(force).reshape(-1)
         nf = self.n_free
         out[:nf] = self.scatter_free @ r
-        if self.scene.control == "force":
-            out[:nf] -= value * self.force_vector
+        self.subtract_load(out[:nf], value)
         if self.N:
             _, Qp = self.split(yp)
             out[nf:] = (self.taus * Qp + Q - self.gammas * sigma[:, None]).reshape(-1)
@@ -159,8 +199,7 @@ class Assembly:
         self._residual_loop(self.displacements(y, value), y, y, self.a, self.b, self._D,
                             no_arms, no_arms, self.y_of_dof, self.n_free, out)
         R = out[: self.n_free]
-        if self.scene.control == "force":
-            R -= value * self.force_vector
+        self.subtract_load(R, value)
         return R
 
     # -- Jacobian -------------------------------------------------------------------
@@ -343,15 +382,69 @@ class Assembly:
         U = output_array((n_t, self.n_nodes * dim))
         U[:, self.free_dofs] = X
         if self.prescribed_dofs.size:
-            U[:, self.prescribed_dofs] = self.prescribed_sign * np.asarray(values)[:, None]
+            values = np.asarray(values)
+            U[:, self.prescribed_dofs] = self.prescribed_values(
+                values if self.groups is not None else values[:, None])
         strain = output_array((n_t, self.n_links))
         stress = output_array((n_t, self.n_links))
         reaction = np.empty(n_t)
         self._fields_loop(U, np.ascontiguousarray(S, dtype=float), self.a, self.b, self._D,
                           self._reaction_weights, strain, stress, reaction)
-        response = U @ self.response_weights if self.scene.control == "force" else reaction
+        reactions = self.reactions_of(U, S)
+        if self.groups is None:
+            response = U @ self.response_weights if self.scene.control == "force" else reaction
+            responses = response[:, None]
+        else:
+            responses = self.group_responses(U, reactions)
+            response = np.ascontiguousarray(responses[:, 0])
         return {"displacement": U.reshape(n_t, self.n_nodes, dim), "strain": strain,
-                "stress": stress, "response": response}
+                "stress": stress, "response": response, "responses": responses,
+                "reactions": reactions, "reaction_dofs": self.reaction_dofs}
+
+    # -- reactions and per-group responses ------------------------------------------
+    @property
+    def reaction_dofs(self) -> np.ndarray:
+        """``(node, axis)`` of every clamped or prescribed dof (rows of
+        :attr:`held_dofs`, ascending), shape ``(n_held, 2)``."""
+        return np.column_stack([self.held_dofs // self.dim, self.held_dofs % self.dim])
+
+    @cached_property
+    def _held_links(self) -> tuple[np.ndarray, sps.csr_matrix]:
+        """The links at a held dof and the scatter of their forces onto the held dofs."""
+        rows = self.scatter_full[self.held_dofs].tocsc()
+        cols = np.flatnonzero(np.diff(rows.indptr))
+        links = np.unique(cols // self.dim)
+        take = (links[:, None] * self.dim + np.arange(self.dim)).reshape(-1)
+        return links, rows[:, take].tocsr()
+
+    @cached_property
+    def held_scatter(self) -> sps.csr_matrix:
+        """Link forces ``r`` (``n_links * dim``, link-major) to the held dofs."""
+        return self.scatter_full[self.held_dofs].tocsr()
+
+    def reactions_of(self, U: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """The internal force (sum of link forces ``s de/dx``) at every held dof, per
+        row of ``U`` (full displacements, ``n_t x n_dofs``) and ``S`` (arm sums,
+        ``n_t x n_links``): the force the supports (or the prescribed motion) apply,
+        shape ``(n_t, n_held)``.  Only the links at a held dof are evaluated."""
+        n_t, dim = U.shape[0], self.dim
+        links, scatter = self._held_links
+        if links.size == 0 or n_t == 0:
+            return np.zeros((n_t, self.held_dofs.size))
+        Un = U.reshape(n_t, self.n_nodes, dim)
+        d = Un[:, self.b[links]] - Un[:, self.a[links]]
+        D = [c[links] for c in self.D]
+        _, *force = self.kernels.residual(*np.moveaxis(d, -1, 0), *D,
+                                          np.asarray(S, dtype=float)[:, links])
+        r = np.stack(np.broadcast_arrays(*force), axis=-1).reshape(n_t, -1)
+        return np.ascontiguousarray((scatter @ r.T).T)
+
+    def group_responses(self, U: np.ndarray, reactions: np.ndarray) -> np.ndarray:
+        """Each load group's response, ``(n_t, n_groups)``: the mean displacement along
+        its unit vectors (force control) or the total reaction along them
+        (displacement control)."""
+        W = self.response_matrix
+        return np.where(self.group_is_force, U @ W, reactions @ W[self.held_dofs])
 
     @cached_property
     def _fields_loop(self):

@@ -8,6 +8,7 @@ variables at all.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -15,14 +16,13 @@ import numpy as np
 
 from .checks import check_choice, check_time
 from .elastic import ElasticLaw, elastic_law
+from .groups import CONTROLS, GroupedLoad, LoadGroup, resolve_groups
 from .loads import Load
 from .network import Network
 from .spectrum import Prony
 from .strain import STRAINS
 
 __all__ = ["Scene", "CONTROLS"]
-
-CONTROLS = ("force", "displacement")
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,13 +35,21 @@ class Scene:
         The network (``kn.device()``, ``kn.chain(n)``, ``kn.lattice(nx, ny)``).
     spec : Prony
         The relaxation spectrum shared by every link.
-    load : Load
-        Force per loaded node (``control="force"``) or prescribed displacement of the
-        loaded nodes along the load direction (``control="displacement"``).
+    load : Load or list of LoadGroup
+        A Load: force per loaded node (``control="force"``) or prescribed displacement
+        of the loaded nodes along the load direction (``control="displacement"``).
+        A list of :class:`~kelvinnet.LoadGroup`: loads per node, each group with its
+        own nodes, direction (or vectors), history and control (then ``control`` is
+        not given).  One group with a direction is today's scene on that group's
+        nodes and direction (``scene.net`` is the network with them as ``loaded`` and
+        ``direction``); two or more, or vectors per node, make ``scene.load`` a
+        :class:`~kelvinnet.model.groups.GroupedLoad` whose value is one number per
+        group, and ``scene.control`` the first group's control (what
+        ``Solution.response`` means).
     strain : {"linear", "green", "stretch"}
     energy : {"quadratic", "fung"} or ElasticLaw or sympy.Expr
         Stored energy ``W(e)``; ``W''(0)`` must equal ``spec.modulus``.
-    control : {"force", "displacement"}
+    control : {"force", "displacement"}, default "force"
     t_end : float
         End of the simulated interval ``[0, t_end]``.
     """
@@ -51,7 +59,7 @@ class Scene:
     load: Load
     strain: str = "linear"
     energy: str | ElasticLaw = "quadratic"
-    control: str = "force"
+    control: str | None = None
     t_end: float = 80.0
 
     def __post_init__(self) -> None:
@@ -59,19 +67,63 @@ class Scene:
             raise ValueError(f"net must be a Network, got {type(self.net).__name__}")
         if not isinstance(self.spec, Prony):
             raise ValueError(f"spec must be a Prony spectrum, got {type(self.spec).__name__}")
+        if isinstance(self.load, (list, tuple, LoadGroup)):
+            self._take_groups()
+        elif self.control is None:
+            object.__setattr__(self, "control", "force")
         if not isinstance(self.load, Load):
             raise ValueError(f"load must be a Load (Step, OnOff, Cosine, Triangle, Table), got {self.load!r}")
         check_choice("strain", self.strain, STRAINS)
         check_choice("control", self.control, CONTROLS)
         object.__setattr__(self, "energy", elastic_law(self.energy))
         object.__setattr__(self, "t_end", check_time("t_end", self.t_end))
-        if self.control == "displacement":
+        if self.control == "displacement" and self.groups is None:
             axis = np.flatnonzero(self.net.direction)
             if axis.size != 1:
                 raise ValueError("control='displacement' needs a load direction along one axis")
         self._check_anchored()
         # Validate W''(0) = K~ now, before any solve (the kernels are derived by the assembly).
         self.energy.for_modulus(self.spec.modulus)
+
+    def _take_groups(self) -> None:
+        """Resolve load groups; one group with a direction becomes today's scene."""
+        if self.control is not None:
+            raise ValueError("control: with load groups each group has its own control; "
+                             "do not pass control to the Scene")
+        groups = resolve_groups(self.load, self.net)
+        source = self.load if isinstance(self.load, (list, tuple)) else [self.load]
+        if len(groups) == 1 and source[0].vectors is None:
+            g = groups[0]
+            net = dataclasses.replace(self.net, loaded=g.nodes, direction=g.unit[0])
+            for field, value in (("net", net), ("load", g.history), ("control", g.control)):
+                object.__setattr__(self, field, value)
+            return
+        object.__setattr__(self, "load", GroupedLoad(groups))
+        object.__setattr__(self, "control", groups[0].control)
+
+    @property
+    def groups(self):
+        """The resolved load groups (:class:`~kelvinnet.model.groups.ResolvedGroup`), or
+        ``None`` for a scene with one load on ``net.loaded`` along ``net.direction``."""
+        return self.load.groups if isinstance(self.load, GroupedLoad) else None
+
+    def held_dofs(self) -> np.ndarray:
+        """Clamped or prescribed degrees of freedom, a boolean ``(n_nodes, dim)`` mask."""
+        dofs = self.net.fixed.copy()
+        if self.groups is not None:
+            for g in self.groups:
+                if g.control == "displacement":
+                    dofs[g.dof_node, g.dof_axis] = True
+        elif self.control == "displacement":
+            dofs[self.net.loaded, np.flatnonzero(self.net.direction)[0]] = True
+        return dofs
+
+    @property
+    def prescribes(self) -> bool:
+        """Whether some degree of freedom is displacement-controlled."""
+        if self.groups is not None:
+            return "displacement" in self.load.controls
+        return self.control == "displacement"
 
     def _check_anchored(self) -> None:
         """Every part of the network must reach a clamped (or, under displacement
@@ -80,22 +132,20 @@ class Scene:
         error): a part free to move rigidly has no unique equilibrium (its tangent
         stiffness is singular at the reference state).  A network that is a mechanism
         without a free rigid motion is found at run time (``FailureReason.SINGULAR``)."""
-        dofs = self.net.fixed.copy()
-        if self.control == "displacement":
-            dofs[self.net.loaded, np.flatnonzero(self.net.direction)[0]] = True
+        dofs = self.held_dofs()
         label = self.net.components()
         floating = self.net.floating_nodes(dofs.any(axis=1), label)
         if floating.size:
             shown = ", ".join(map(str, floating[:8].tolist())) + (", ..." if floating.size > 8 else "")
             raise ValueError(
                 f"net: {floating.size} node(s) have no path through links to a clamped "
-                f"node{' or the prescribed nodes' if self.control == 'displacement' else ''} "
+                f"node{' or the prescribed nodes' if self.prescribes else ''} "
                 f"(a floating part, free to move as a rigid body): nodes {shown}")
         # An anchored part can still move rigidly (a 3-D block clamped along z only, or
         # at one node): the tangent is singular at the reference state for every strain.
         free = self.net.free_rigid_modes(dofs, label)
         if free:
-            held = "clamped" + (" or prescribed" if self.control == "displacement" else "")
+            held = "clamped" + (" or prescribed" if self.prescribes else "")
             raise ValueError(f"net: the {held} degrees of freedom leave rigid-body modes "
                              f"free: {'; '.join(free)}")
 
@@ -122,4 +172,9 @@ class Scene:
 
     def summary(self) -> str:
         return (f"{self.net!r}, {self.spec.n_arms} arms, strain={self.strain}, "
-                f"energy={self.energy.name}, control={self.control}, t_end={self.t_end:g}")
+                f"energy={self.energy.name}, control={self._controls()}, t_end={self.t_end:g}")
+
+    def _controls(self) -> str:
+        if self.groups is None:
+            return str(self.control)
+        return "[" + ", ".join(self.load.controls) + "] (load groups)"

@@ -9,7 +9,21 @@ from ..assembly import Assembly
 from ..model.loads import Piece
 from .newton import tangent_lu
 
-__all__ = ["tolerance_scales", "linear_response", "scene_pieces", "step_budget"]
+__all__ = ["tolerance_scales", "linear_response", "scene_pieces", "step_budget", "load_at",
+           "rate_at"]
+
+
+def load_at(piece: Piece, t: float):
+    """The load value at one time: a float for one load, a 1-D array (one number per
+    group) for load groups (:class:`~kelvinnet.model.groups.GroupPiece`)."""
+    v = piece.value(t)
+    return float(v) if np.ndim(v) == 0 else v
+
+
+def rate_at(piece: Piece, t: float):
+    """The load rate at one time (as :func:`load_at`)."""
+    v = piece.rate(t)
+    return float(v) if np.ndim(v) == 0 else v
 
 
 def linear_response(asm: Assembly, value: float) -> np.ndarray:

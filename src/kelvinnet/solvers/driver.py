@@ -150,7 +150,7 @@ class Driver:
         n = t_eval.size
         self.X = output_array((n, asm.n_free))
         self.S = output_array((n, asm.n_links))
-        self.values = np.empty(n)
+        self.values = np.empty((n, *asm.value_shape))  # one number per load group
         self.tally = Tally()
 
     def keep(self, rows, x: np.ndarray, S: np.ndarray) -> None:

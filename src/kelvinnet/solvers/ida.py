@@ -33,7 +33,7 @@ from ..errors import FailureReason, SolverError
 from ..model.loads import Piece
 from ..model.scene import Scene
 from ..solution import Solution
-from .common import step_budget, tolerance_scales
+from .common import load_at, rate_at, step_budget, tolerance_scales
 from .driver import Driver, Method, Span
 from .newton import NewtonCounts, equilibrium, tangent_lu
 from .schur import SchurPreconditioner
@@ -55,8 +55,8 @@ class _PieceClock:
     def __init__(self, piece: Piece | None = None) -> None:
         self.piece = piece
 
-    def value(self, t_local: float) -> float:
-        return float(self.piece.value(self.piece.start + t_local))
+    def value(self, t_local: float):
+        return load_at(self.piece, self.piece.start + t_local)
 
 
 class _Stalled(Exception):
@@ -119,14 +119,14 @@ class _StepCounter:
 def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
                       t: float) -> np.ndarray:
     """``y'`` consistent with the equilibrium at ``(t, x, Q)``."""
-    value = float(piece.value(t))
+    value = load_at(piece, t)
     y = np.concatenate([x, Q.reshape(-1)])
     (sigma,) = asm.kernels.stress(*asm.link_args(asm.displacements(y, value), Q))
     Qp = (asm.gammas * sigma[:, None] - Q) / asm.taus
     # d/dt R_x(x(t), Q(t), value(t)) = 0  =>  K x' = -(dR_x/dQ Q' + dR_x/dvalue value').
     # The right side is the derivative along (Q', value'), taken by a central difference:
     # it seeds IDA's predictor only and never enters the solution's accuracy.
-    rate = float(piece.rate(t))
+    rate = rate_at(piece, t)
     h = 1e-6
     Rp = asm.equilibrium_residual(x, Q + h * Qp, value + h * rate)
     Rm = asm.equilibrium_residual(x, Q - h * Qp, value - h * rate)
@@ -156,7 +156,7 @@ def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
     x, xp = y0[:nf], yp0[:nf]
     Q, Qp = y0[nf:].reshape(asm.n_links, asm.N), yp0[nf:].reshape(asm.n_links, asm.N)
     t0, h = piece.start, 1e-6
-    value, rate = float(piece.value(t0)), float(piece.rate(t0))
+    value, rate = load_at(piece, t0), rate_at(piece, t0)
 
     def sigma(s: float) -> np.ndarray:
         u = asm.displacements(np.concatenate([x + s * xp, y0[nf:]]), value + s * rate)
@@ -184,14 +184,32 @@ def _load_curvature(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     difference of the rate on the load's time scale, ``dR_x/dvalue`` by one on the
     value: step sizing needs a few digits, not more)."""
     t0, d = piece.start, 1e-4 * piece.time_scale
-    accel = (float(piece.rate(t0 + d)) - float(piece.rate(t0 - d))) / (2 * d)
+    accel = (rate_at(piece, t0 + d) - rate_at(piece, t0 - d)) / (2 * d)
+    if np.ndim(accel):  # load groups: the derivative along value'' itself
+        return _group_load_curvature(asm, x, Q, piece, accel, rtol, atol_x)
     if accel == 0.0:
         return 0.0
-    value = float(piece.value(t0))
+    value = load_at(piece, t0)
     dv = 1e-6 * max(abs(value), asm.scene.load.peak, np.finfo(float).tiny)
     dR = (asm.equilibrium_residual(x, Q, value + dv)
           - asm.equilibrium_residual(x, Q, value - dv)) / (2 * dv)
     xpp = tangent_lu(asm, x, Q, value, t=t0).solve(-dR * accel)
+    return float(np.max(np.abs(xpp) / (rtol * np.abs(x) + atol_x)))
+
+
+def _group_load_curvature(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
+                          accel: np.ndarray, rtol: float, atol_x: np.ndarray) -> float:
+    """:func:`_load_curvature` for load groups: ``dR_x/dvalue . value''`` by one
+    central difference along ``value''``."""
+    if not np.any(accel):
+        return 0.0
+    t0, value = piece.start, load_at(piece, piece.start)
+    scale = max(float(np.max(np.abs(value))), float(np.max(asm.scene.load.peak)),
+                np.finfo(float).tiny)
+    h = 1e-6 * scale / float(np.max(np.abs(accel)))
+    dR = (asm.equilibrium_residual(x, Q, value + h * accel)
+          - asm.equilibrium_residual(x, Q, value - h * accel)) / (2 * h)
+    xpp = tangent_lu(asm, x, Q, value, t=t0).solve(-dR)
     return float(np.max(np.abs(xpp) / (rtol * np.abs(x) + atol_x)))
 
 
@@ -363,7 +381,7 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
     """The consistent state at a piece's start: ``Q`` carried over, ``x(t+)`` by Newton,
     ``y'`` from the equations, and the first step; returns ``(x, y0, yp0, h0)``."""
     t0 = piece.start
-    x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, counts)
+    x = equilibrium(asm, x, Q, load_at(piece, t0), t0, counts)
     y0 = np.concatenate([x, Q.reshape(-1)])
     yp0 = _consistent_rates(asm, x, Q, piece, t0)
     return x, y0, yp0, _first_step(asm, y0, yp0, piece, rtol, atol)
@@ -611,7 +629,7 @@ class _Static(Method):
         asm, Q = drv.asm, np.zeros((drv.asm.n_links, 0))
         for k in span.index:
             t = float(drv.t_eval[k])
-            self.x = equilibrium(asm, self.x, Q, float(span.piece.value(t)), t, self.newton)
+            self.x = equilibrium(asm, self.x, Q, load_at(span.piece, t), t, self.newton)
             drv.keep(k, self.x, 0.0)
 
     def finish(self, drv: Driver) -> None:

@@ -211,7 +211,7 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
         counts.residual_evals += 1
         return asm.equilibrium_residual(x, Q, value)
 
-    r_ref = abs(value) * float(np.linalg.norm(asm.force_vector, np.inf))
+    r_ref = asm.force_scale(value)
     return damped_newton(residual, lambda x: tangent_lu(asm, x, Q, value, counts, t=t), x0, t,
                          tol=1e-13, scale=max(float(np.linalg.norm(x0, np.inf)), 1e-300),
                          r_ref=r_ref, counts=counts, max_iter=max_iter,
@@ -285,13 +285,15 @@ class ModifiedNewton:
         at once (one triangular solve with a matrix right side, as a user would
         reconstruct the outputs of an ODE solve)."""
         assert self.affine
-        n = values.size
+        n = values.shape[0]
         if self.asm.n_free == 0 or n == 0:
             return np.zeros((n, self.asm.n_free))
         zero = np.zeros(self.asm.n_free)
+        # one float per row, or one number per load group
+        value = (lambda k: values[k]) if values.ndim > 1 else (lambda k: float(values[k]))
         if self.lu is None:
-            self._factor(zero, S[0], float(values[0]), t)
-        R = np.stack([self.residual(zero, S[k], float(values[k])) for k in range(n)], axis=1)
+            self._factor(zero, S[0], value(0), t)
+        R = np.stack([self.residual(zero, S[k], value(k)) for k in range(n)], axis=1)
         self.count.iterations += n
         return self.lu.solve(-R).T
 

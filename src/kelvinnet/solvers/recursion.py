@@ -30,7 +30,7 @@ import numpy as np
 from ..assembly import Assembly
 from ..model.scene import Scene
 from ..solution import Solution
-from .common import tolerance_scales
+from .common import load_at, tolerance_scales
 from .driver import Driver, Method, Span
 from .newton import ModifiedNewton
 
@@ -92,9 +92,17 @@ class _Recursion(Method):
         u_scale, _ = tolerance_scales(asm)
         self.newton = ModifiedNewton(asm, u_scale)
         self.force = asm.scene.control == "force"
+        # load groups: only the force groups' values are scaled by 1/a
+        self.group_is_force = getattr(asm, "group_is_force", None) if asm.groups else None
         self.x = np.zeros(asm.n_free)
         self.Q = np.zeros((asm.n_links, asm.N))
         self.steps = 0
+
+    def _scaled(self, v, a: float):
+        """The load value the step's equilibrium sees: forces divided by ``a``."""
+        if self.group_is_force is not None:
+            return np.where(self.group_is_force, v / a, v)
+        return v / a if self.force else v
 
     @staticmethod
     def _link_sigma(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
@@ -109,7 +117,7 @@ class _Recursion(Method):
         out_at = {float(t_eval[k]): k for k in idx}
         x, Q = self.x, self.Q
         # The jump at the piece start: Q carries over, x re-equilibrates (a = 1).
-        v = float(piece.value(times[0]))
+        v = load_at(piece, times[0])
         x = newton.solve(x, asm.arm_sum(Q), v, times[0])
         sigma = self._link_sigma(asm, x, Q, v)
         x_prev, h_prev = x, None
@@ -122,12 +130,12 @@ class _Recursion(Method):
             E2 = np.exp(-h / (2 * taus))
             a = 1.0 - float(np.sum(gammas * (1.0 - E2)))
             c = Q @ E + sigma * float(np.sum(gammas * (E2 - E)))
-            v = float(piece.value(t))
+            v = load_at(piece, t)
             # Linear extrapolation of x seeds Newton (a kept tangent then needs one
             # or two iterations on smooth stretches).
             guess = x if h_prev is None else x + (x - x_prev) * (h / h_prev)
             x_prev, h_prev = x, h
-            x = newton.solve(guess, c / a, v / a if self.force else v, t)
+            x = newton.solve(guess, c / a, self._scaled(v, a), t)
             sigma_new = self._link_sigma(asm, x, Q, v)
             Q = E * Q + np.outer(sigma_new, gammas * (1.0 - E2)) + np.outer(sigma, gammas * (E2 - E))
             sigma = sigma_new

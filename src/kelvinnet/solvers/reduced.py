@@ -30,7 +30,7 @@ from ..assembly import Assembly
 from ..errors import FailureReason, SolverError
 from ..model.scene import Scene
 from ..solution import Solution
-from .common import tolerance_scales
+from .common import load_at, tolerance_scales
 from .driver import Driver, Method, Span
 from .newton import ModifiedNewton
 
@@ -53,7 +53,7 @@ class _ReducedODE:
         u_scale, _ = tolerance_scales(asm)
         self.newton = ModifiedNewton(asm, u_scale)
         self.x = np.zeros(self.nf)
-        self.value = None  # the current piece's load formula
+        self.value = None  # the current piece's load value on its own clock (load_at)
         self.t_reached = 0.0
         self.check_wall = None  # the driver's budget check, on the piece's clock
         self._jac_const = None
@@ -68,7 +68,7 @@ class _ReducedODE:
         self.check_wall(t)
         self.t_reached = t
         Q = q.reshape(self.nl, self.N)
-        v = float(self.value(t))
+        v = self.value(t)
         x = self.displacements(Q, v)
         u = self.asm.displacements(np.concatenate([x, q]), v)
         (sigma,) = self.asm.kernels.stress(*self.asm.link_args(u, Q))
@@ -78,7 +78,7 @@ class _ReducedODE:
         if self.linear and self._jac_const is not None:
             return self._jac_const
         Q = q.reshape(self.nl, self.N)
-        v = float(self.value(t))
+        v = self.value(t)
         x = self.displacements(Q, v)
         J = self.asm.jacobian(np.concatenate([x, q]), 0.0, v)
         nf, N = self.nf, self.N
@@ -171,7 +171,7 @@ class _Reduced(Method):
         ode, asm = self.ode, drv.asm
         Q = qk.reshape(asm.n_links, asm.N)
         # affine links: every output's displacements at once, at the end (finish)
-        x = 0.0 if ode.linear else ode.displacements(Q, float(ode.value(t)))
+        x = 0.0 if ode.linear else ode.displacements(Q, ode.value(t))
         drv.keep(k, x, asm.arm_sum(Q))
 
     def advance(self, drv: Driver, span: Span) -> None:
@@ -179,7 +179,7 @@ class _Reduced(Method):
         # Each piece runs in its own clock s = t - start: after a late jump the fast
         # modes need steps far below the spacing of doubles near the absolute time.
         t0 = span.start
-        ode.value = lambda s, f=span.piece.value, t0=t0: f(t0 + s)
+        ode.value = lambda s, p=span.piece, t0=t0: load_at(p, t0 + s)
         ode.check_wall = lambda s: drv.check_wall(t0 + s, who)
         pending = list(span.index)
         while pending and t_eval[pending[0]] <= t0:

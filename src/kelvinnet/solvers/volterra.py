@@ -116,7 +116,8 @@ class _Equilibrium:
         self._order = ij * nl + link  # kernel output is component-major
         self.P = asm.scatter_free.tocsr()
         self.PT = self.P.T.tocsr()
-        self.force = asm.scene.control == "force"
+        # under load groups every group's force is scaled (displacement groups have none)
+        self.force = asm.scene.control == "force" or asm.groups is not None
         self._lu_const = None
         self.stats = NewtonCounts()
 
@@ -131,7 +132,7 @@ class _Equilibrium:
         sigma, *force = self.kern.residual(*self.args(u, S))
         R = self.P @ np.column_stack(force).reshape(-1)
         if self.force:
-            R -= (value * inv_a) * self.asm.force_vector
+            self.asm.subtract_load(R, value * inv_a)
         return R
 
     def _lu(self, x, S, value):
@@ -149,8 +150,7 @@ class _Equilibrium:
 
     def solve(self, x0, S, value, inv_a, t, scale):
         """:func:`~.newton.damped_newton`; returns the free displacements."""
-        r_ref = abs(value * inv_a) * float(np.linalg.norm(self.asm.force_vector, np.inf)) \
-            if self.force else 0.0
+        r_ref = self.asm.force_scale(value * inv_a) if self.force else 0.0
         return damped_newton(lambda x: self.residual(x, S, value, inv_a),
                              lambda x: self._lu(x, S, value), x0, t, tol=self.tol, scale=scale,
                              r_ref=r_ref, counts=self.stats, max_iter=self.max_iter,
@@ -299,6 +299,7 @@ class _Volterra(Method):
         self.piece_no += 1
         j, sig_prev, x_prev, x_prev2 = self.j, self.sig_prev, self.x_prev, self.x_prev2
         values = np.asarray(span.piece.value(tg), dtype=float)
+        grouped = asm.groups is not None
         for k, t in enumerate(tg):
             j += 1
             T[j] = t
@@ -323,21 +324,24 @@ class _Volterra(Method):
             # Trial Newton iterates may overflow a stiffening law; non-finite residuals
             # are handled (backtracking, then a SolverError), so numpy need not warn.
             with np.errstate(over="ignore", invalid="ignore"):
-                x = eq.solve(guess, S, float(values[k]), 1.0 / a, t, self.u_scale)
-            u = asm.displacements(x, float(values[k]))
+                v = values[k] if grouped else float(values[k])
+                x = eq.solve(guess, S, v, 1.0 / a, t, self.u_scale)
+            u = asm.displacements(x, v)
             args = eq.args(u, S)
             sigma, *force = asm.kernels.residual(*args)
             dsig[j] = sigma - sig_prev
             if j in self.needed:
                 (e,) = asm.kernels.strain(*args)
                 stress = a * (sigma - S)
-                if drv.scene.control == "force":
+                r = (a * np.column_stack(force)).reshape(-1)
+                if grouped:
+                    resp = 0.0  # from u and the reactions, in fields()
+                elif drv.scene.control == "force":
                     resp = asm.response_weights @ u
                 else:
-                    resp = asm.response_weights @ (
-                        asm.scatter_full @ (a * np.column_stack(force)).reshape(-1))
+                    resp = asm.response_weights @ (asm.scatter_full @ r)
                 self.store[j] = (u, np.array(e, dtype=float), stress, float(resp),
-                                 float(values[k]))
+                                 v, asm.held_scatter @ r)
             sig_prev = np.asarray(sigma, dtype=float).copy()
             x_prev2 = x_prev if k > 0 else None
             x_prev = x
@@ -370,10 +374,19 @@ class _Volterra(Method):
                          for p, q in zip(lo_f, hi_f))
 
         rows = [field(i) for i in range(n)]
-        return dict(
+        out = dict(
             response=np.array([r[3] for r in rows]),
             displacement=np.array([r[0] for r in rows]).reshape(n, asm.n_nodes, asm.dim),
             strain=np.array([r[1] for r in rows]),
             stress=np.array([r[2] for r in rows]),
             load=np.array([r[4] for r in rows]),
+            reactions=np.array([r[5] for r in rows]).reshape(n, asm.held_dofs.size),
+            reaction_dofs=asm.reaction_dofs,
         )
+        if asm.groups is not None:
+            out["responses"] = asm.group_responses(
+                out["displacement"].reshape(n, -1), out["reactions"])
+            out["response"] = np.ascontiguousarray(out["responses"][:, 0])
+        else:
+            out["responses"] = out["response"][:, None]
+        return out

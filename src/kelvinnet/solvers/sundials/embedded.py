@@ -65,6 +65,9 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
     """Why the embedded driver cannot run this scene (``None`` when it can)."""
     if asm.N == 0:
         return "the scene has no internal variables"
+    if asm.groups is not None:
+        return ("the scene has load groups (one load value per group); the compiled "
+                "callbacks evaluate one load on one node set")
     if any(p.affine is None for p in pieces):
         return "a load piece is not affine in t (a compiled callback evaluates the load)"
     if pre.exact_for_any_cj:
