@@ -357,3 +357,42 @@ def test_rigid_body_checks_count_every_displacement_group():
                                            control="displacement")])
     sol = kn.solve(ok, method="ida", rtol=1e-8)
     assert np.all(np.isfinite(sol.reactions))
+
+
+def test_exports_carry_groups_and_reactions(tmp_path):
+    pd = pytest.importorskip("pandas")
+    t = np.linspace(0.0, T_END, 7)
+    sol = kn.solve(_scene(), method="ida", rtol=1e-8, t_eval=t)
+    assert sol.controls == ("force", "force", "displacement", "displacement")
+    npz, _ = sol.save(tmp_path / "run", fields=True)
+    data = kn.Solution.load_npz(npz)
+    for key in ("reactions", "reaction_dofs", "responses", "load"):
+        np.testing.assert_array_equal(data[key], getattr(sol, key))
+    assert data["controls"].tolist() == list(sol.controls)
+    frames = {p.name: pd.read_csv(p) for p in tmp_path.glob("*.csv")}
+    series, per_group = frames["run.csv"], frames["run.groups.csv"]
+    np.testing.assert_array_equal(series.load, sol.load[:, 0])
+    np.testing.assert_array_equal(per_group.response.to_numpy().reshape(t.size, 4), sol.responses)
+    react = frames["run.reactions.csv"]
+    assert list(react.columns) == ["t", "node", "axis", "reaction"]
+    k = 3
+    at = react[react.t == t[k]]
+    np.testing.assert_array_equal(at[["node", "axis"]].to_numpy(), sol.reaction_dofs)
+    np.testing.assert_array_equal(at.reaction, sol.reactions[k])
+    table = frames["run.columns.csv"]
+    for name in ("run.csv", "run.groups.csv", "run.reactions.csv"):
+        assert table[table.file == name].column.tolist() == list(frames[name].columns)
+
+
+def test_paraview_series_carries_the_reactions(tmp_path):
+    meshio = pytest.importorskip("meshio")
+    t = np.linspace(0.0, T_END, 3)
+    sol = kn.solve(_scene(), method="ida", rtol=1e-8, t_eval=t)
+    sol.save_vtk(tmp_path, name="g")
+    mesh = meshio.read(tmp_path / "g_0002.vtu")
+    r = mesh.point_data["reaction"]
+    node, axis = sol.reaction_dofs.T
+    np.testing.assert_array_equal(r[node, axis], sol.reactions[2])
+    held = np.zeros(r.shape, dtype=bool)
+    held[node, axis] = True
+    assert np.all(r[~held] == 0) and np.any(r[held] != 0)

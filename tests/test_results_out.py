@@ -42,7 +42,7 @@ def test_every_csv_reads_with_pandas_as_it_is(sol, tmp_path):
     kn.Prony.paper().to_csv(tmp_path / "prony.csv")
     written = sorted(p.name for p in tmp_path.glob("*.csv"))
     assert written == ["prony.csv", "run.columns.csv", "run.csv", "run.links.csv",
-                       "run.nodes.csv"]
+                       "run.nodes.csv", "run.reactions.csv"]
     frames = {name: pd.read_csv(tmp_path / name) for name in written}
     series = frames["run.csv"]
     assert list(series.columns) == ["t", "load", "response"]
@@ -59,7 +59,7 @@ def test_every_csv_reads_with_pandas_as_it_is(sol, tmp_path):
     # the column table names every column of every file written with it
     table = frames["run.columns.csv"]
     assert list(table.columns) == ["file", "column", "meaning", "unit"]
-    for name in ("run.csv", "run.nodes.csv", "run.links.csv"):
+    for name in ("run.csv", "run.nodes.csv", "run.links.csv", "run.reactions.csv"):
         listed = table[table.file == name].column.tolist()
         assert listed == list(frames[name].columns)
     assert table.meaning.str.len().min() > 5 and table.unit.notna().all()

@@ -41,6 +41,12 @@ COLUMNS: dict[str, tuple[str, str]] = {
                  "control) or total reaction force on them along it (displacement control)",
                  "{response}"),
     "node": ("node index (0-based)", "1"),
+    "group": ("load group index (0-based, the order of the Scene's list of LoadGroup); "
+              "load and response are that group's, by its own control", "1"),
+    "axis": ("coordinate axis of the degree of freedom (0: x, 1: y, 2: z)", "1"),
+    "reaction": ("internal force at a clamped or prescribed degree of freedom (sum of the "
+                 "link forces there): the force its support or prescribed motion applies",
+                 "[force]"),
     "link": ("link index (0-based)", "1"),
     "a": ("first node of the link", "1"),
     "b": ("second node of the link", "1"),
@@ -198,6 +204,14 @@ def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -
     velocity = getattr(sol, "velocity", None)
     if velocity is not None:
         arrays["velocity"] = velocity
+    reactions = getattr(sol, "reactions", None)
+    for key in ("responses", "reactions", "reaction_dofs"):
+        if getattr(sol, key, None) is not None:
+            arrays[key] = getattr(sol, key)
+    controls = tuple(getattr(sol, "controls", ()) or ())
+    if controls:
+        arrays["controls"] = np.array(controls, dtype=np.str_)
+    grouped = np.ndim(sol.load) == 2
     if geo is not None:
         arrays.update(geo)
 
@@ -205,10 +219,25 @@ def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -
         with open(tmp, "wb") as fh:  # a file object: numpy must not append ".npz"
             np.savez_compressed(fh, **arrays)
 
+    first_load = np.asarray(sol.load)[:, 0] if grouped else sol.load
     items = [(npz, write_npz),
-             (series, _write_csv(["t", "load", "response"], [sol.t, sol.load, sol.response]))]
-    rows = [(series.name, c, COLUMNS[c][0], unit(c, control, units))
+             (series, _write_csv(["t", "load", "response"], [sol.t, first_load, sol.response]))]
+    rows = [(series.name, c, COLUMNS[c][0] + (" (of load group 0)" if grouped and c != "t"
+                                              else ""), unit(c, control, units))
             for c in ("t", "load", "response")]
+    if grouped:  # every group's load and response, one row per time and group
+        n_t, n_g = np.shape(sol.load)
+        group_csv = named(".groups.csv")
+        items.append((group_csv, _write_csv(
+            ["t", "group", "load", "response"],
+            [np.repeat(sol.t, n_g), np.tile(np.arange(n_g), n_t),
+             np.asarray(sol.load).reshape(-1), np.asarray(sol.responses).reshape(-1)])))
+        by_group = "; by the group's control: " + ", ".join(
+            f"{g}: {c}" for g, c in enumerate(controls))
+        rows += [(group_csv.name, c, COLUMNS[c][0] + (by_group if c in ("load", "response")
+                                                       else ""),
+                  unit(c, "" if c in ("load", "response") else control, units))
+                 for c in ("t", "group", "load", "response")]
     if fields:
         geo = _require_geometry(sol, "save(fields=True)")
         n_t, n, dim = sol.displacement.shape
@@ -230,6 +259,16 @@ def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -
                   (links_csv, _write_csv(link_cols, link_data))]
         rows += [(nodes_csv.name, c, COLUMNS[c][0], unit(c, control, units)) for c in node_cols]
         rows += [(links_csv.name, c, COLUMNS[c][0], unit(c, control, units)) for c in link_cols]
+        if reactions is not None:
+            held = np.asarray(sol.reaction_dofs)
+            k = held.shape[0]
+            react_cols = ["t", "node", "axis", "reaction"]
+            react_csv = named(".reactions.csv")
+            items.append((react_csv, _write_csv(react_cols, [
+                np.repeat(sol.t, k), np.tile(held[:, 0], n_t), np.tile(held[:, 1], n_t),
+                np.asarray(reactions).reshape(-1)])))
+            rows += [(react_csv.name, c, COLUMNS[c][0], unit(c, control, units))
+                     for c in react_cols]
     items.append((named(".columns.csv"), _write_column_table(rows)))
     atomic_write(items)
     return npz, series
@@ -285,6 +324,11 @@ def save_vtk(sol, directory, name: str = "solution") -> Path:
     loaded[geo["loaded"]] = 1
     static = (f'<Points>\n{_array(None, X, 3)}</Points>\n<Cells>\n{cells}</Cells>\n')
     velocity = getattr(sol, "velocity", None)
+    reaction = None
+    if getattr(sol, "reactions", None) is not None:
+        held = np.asarray(sol.reaction_dofs)
+        reaction = np.zeros((sol.t.size, X.shape[0], 3))
+        reaction[:, held[:, 0], held[:, 1]] = sol.reactions
     width = max(4, len(str(sol.t.size - 1)))
     files = [f"{name}_{k:0{width}d}.vtu" for k in range(sol.t.size)]
 
@@ -294,6 +338,8 @@ def save_vtk(sol, directory, name: str = "solution") -> Path:
             if velocity is not None:
                 point += _array("velocity", _pad3(velocity[k]), 3)
             point += _array("fixed", fixed) + _array("loaded", loaded)
+            if reaction is not None:
+                point += _array("reaction", np.asarray(reaction[k], dtype="<f8"), 3)
             cell = (_array("strain", np.asarray(sol.strain[k], dtype="<f8"))
                     + _array("stress", np.asarray(sol.stress[k], dtype="<f8")))
             with open(tmp, "w") as fh:
@@ -335,7 +381,8 @@ def to_xarray(sol, units: dict[str, str] | None = None):
 
     axis = list(AXES[:dim])
     ds = xr.Dataset(
-        {"load": (("time",), sol.load, attrs("load")),
+        {"load": (("time",) if np.ndim(sol.load) == 1 else ("time", "group"), sol.load,
+                  attrs("load")),
          "response": (("time",), sol.response, attrs("response")),
          "displacement": (("time", "node", "axis"), sol.displacement,
                           attrs("u_x", "nodal displacement")),
@@ -350,6 +397,13 @@ def to_xarray(sol, units: dict[str, str] | None = None):
     velocity = getattr(sol, "velocity", None)
     if velocity is not None:
         ds["velocity"] = (("time", "node", "axis"), velocity, attrs("v_x", "nodal velocity"))
+    if np.ndim(sol.load) == 2:
+        ds["responses"] = (("time", "group"), sol.responses, attrs("response"))
+    if getattr(sol, "reactions", None) is not None:
+        ds["reactions"] = (("time", "held"), sol.reactions, attrs("reaction"))
+        ds["reaction_dofs"] = (("held", "node_axis"), np.asarray(sol.reaction_dofs),
+                               {"long_name": "(node, axis) of each held degree of freedom",
+                                "units": "1"})
     geo = _geometry(sol)
     if geo is not None:
         ds["position"] = (("node", "axis"), geo["positions"], attrs("x", "reference position"))

@@ -111,6 +111,8 @@ class Solution:
     reaction_dofs : ndarray of int, shape (n_held, 2) or None
         ``(node, axis)`` of each column of ``reactions``, ascending in
         ``node * dim + axis``.
+    controls : tuple of str
+        Each load group's control (one entry for a scene with one load).
     """
 
     t: np.ndarray
@@ -127,6 +129,7 @@ class Solution:
     responses: np.ndarray | None = None
     reactions: np.ndarray | None = None
     reaction_dofs: np.ndarray | None = None
+    controls: tuple = ()
 
     def save(self, path: str | Path, fields: bool = False,
              units: dict[str, str] | None = None) -> tuple[Path, Path]:
@@ -151,11 +154,15 @@ class Solution:
 
         Notes
         -----
-        ``<path>.csv`` has the columns ``t, load, response`` and one header row (so
-        ``pandas.read_csv`` reads it as it is); ``<path>.columns.csv`` lists every column
-        written, its meaning and unit (docs/data.md).  The ``.npz`` holds ``t, load,
-        response, displacement, strain, stress, method, scene, control, stats`` and, from
-        the network, ``positions, links, fixed, loaded, direction, dim``.  Nothing is
+        ``<path>.csv`` has the columns ``t, load, response`` (with load groups: the first
+        group's) and one header row (so ``pandas.read_csv`` reads it as it is); with
+        load groups ``<path>.groups.csv`` has ``t, group, load, response`` for every
+        group; with ``fields=True``, ``<path>.reactions.csv`` has ``t, node, axis,
+        reaction`` for every clamped or prescribed dof.  ``<path>.columns.csv`` lists
+        every column written, its meaning and unit (docs/data.md).  The ``.npz`` holds
+        ``t, load, response, responses, reactions, reaction_dofs, controls,
+        displacement, strain, stress, method, scene, control, stats`` and, from the
+        network, ``positions, links, fixed, loaded, direction, dim``.  Nothing is
         moved into place until every file is complete; a write error removes the
         temporaries and raises ``OSError`` naming the file.
         """
@@ -168,8 +175,9 @@ class Solution:
 
         Each ``.vtu`` holds the network as line cells at the reference positions, the
         point fields ``displacement`` (3 components, zero-padded in 1-D and 2-D; use
-        ParaView's Warp By Vector), ``fixed`` (clamped axes per node), ``loaded`` (0/1)
-        and, where the scene has mass, ``velocity``; and the cell fields ``strain`` and
+        ParaView's Warp By Vector), ``fixed`` (clamped axes per node), ``loaded`` (0/1),
+        ``reaction`` (3 components, zero at free dofs) and, where the scene has mass,
+        ``velocity``; and the cell fields ``strain`` and
         ``stress``.  Written directly (VTK XML, base64 binary, exact float64).
         """
         from .export import save_vtk

@@ -60,9 +60,7 @@ class MemoryEstimate:
 def _counts(scene: Scene) -> dict:
     net = scene.net
     dim, n_nodes, n_links = net.dim, net.n_nodes, net.n_links
-    constrained = int(net.fixed.sum())
-    if scene.control == "displacement":
-        constrained += int(net.loaded.size)
+    constrained = int(scene.held_dofs().sum())  # clamped and prescribed
     n_free = n_nodes * dim - constrained
     N = scene.n_arms
     # K_xx: one dim x dim block per node and two per link (upper bound: fixed dofs drop)

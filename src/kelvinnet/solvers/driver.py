@@ -194,4 +194,8 @@ class Driver:
                            wall_time=time.perf_counter() - self.wall0, extra=dict(c.extra))
         return Solution(t=self.t_eval.copy(), stats=stats, method=method.name,
                         scene_summary=self.scene.summary(), network=self.scene.net,
-                        control=self.scene.control, **fields)
+                        control=self.scene.control, controls=self._controls(), **fields)
+
+    def _controls(self) -> tuple[str, ...]:
+        groups = self.scene.groups
+        return (self.scene.control,) if groups is None else tuple(g.control for g in groups)
