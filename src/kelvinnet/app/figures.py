@@ -99,6 +99,8 @@ def plot_response(sol: Solution, control: str = "force", ax=None, show_load: boo
     label = _response_label(control)
     ax = _axes(ax)
     t, y, f = sol.t, sol.response, sol.load
+    if np.ndim(f) == 2:  # load groups: the first group's load, as the response is
+        f = f[:, 0]
     if from_time is not None:
         if not from_time < t[0]:
             raise ValueError(f"from_time must precede the first output {t[0]:g}, "
@@ -193,6 +195,8 @@ def plot_loop(sol: Solution, period: float | None = None, control: str = "force"
     _check_solution(sol)
     ax = _axes(ax, figsize=(5.5, 4.4))
     t, y, f = sol.t, sol.response, sol.load
+    if np.ndim(f) == 2:  # load groups: the first group's load, as the response is
+        f = f[:, 0]
     if period is None:
         ax.plot(y, f, "C0-", lw=1.2)
     else:

@@ -17,6 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..analysis import moduli as analysis
+from ..model.groups import LoadGroup
 from ..model.loads import Cosine, Load, OnOff, Step, Table, Triangle, _affine
 from ..model.network import Network, chain, device, lattice
 from ..model.scene import Scene
@@ -663,7 +664,11 @@ _SOLVER_KEYS = {"method": (str,), "rtol": (int, float), "atol": (int, float),
                 "dt": (int, float), "grid": (str,), "ratio": (int, float),
                 "linsolver": (str,), "integrator": (str,)}
 _OUTPUT_KEYS = {"spacing": (str,), "n": (int,), "t_first": (int, float), "times": (list,)}
-_CUSTOM_TABLES = ("network", "spectrum", "load", "solver", "output")
+_CUSTOM_TABLES = ("network", "spectrum", "load", "load_group", "solver", "output")
+#: One ``[[load_group]]`` table: nodes (a selector), direction or vectors, control, and
+#: the history as a ``[load_group.history]`` table with the keys of ``[load]``.
+_GROUP_KEYS = {"nodes": _SELECTOR, "direction": (list,), "vectors": (list,),
+               "control": (str,), "history": (dict,)}
 _CUSTOM_KEYS = {"scene": (str,), "strain": (str,), "energy": (str,), "control": (str,),
                 "t_end": (int, float), "method": (str,), "rtol": (int, float),
                 "n_out": (int,)}
@@ -922,29 +927,54 @@ def _spectrum(path: Path, spec_t: dict) -> Prony:
     return paper_spectrum(spec_t.get("reading", "3^n"))
 
 
-def _load(path: Path, load_t: dict) -> Load:
-    _check_keys(path, load_t, "load.", _LOAD_KEYS)
-    ltype = _require(path, load_t, "load", "type")
+def _load(path: Path, load_t: dict, prefix: str = "load") -> Load:
+    _check_keys(path, load_t, f"{prefix}.", _LOAD_KEYS)
+    ltype = _require(path, load_t, prefix, "type")
     args = {k: v for k, v in load_t.items() if k != "type"}
     makers = {"step": Step, "onoff": OnOff, "cosine": Cosine, "triangle": Triangle,
               "pulse_triangle": PulseTriangle}
     if ltype == "table":
         for k in args:
             if k not in _TABLE_LOAD_KEYS:
-                raise SceneFileError(f"{path}: key 'load.{k}' does not apply to a table load "
-                                     f"(takes {', '.join(sorted(_TABLE_LOAD_KEYS))})")
-        data = _file(path, _require(path, load_t, "load", "csv"), "load.csv")
+                raise SceneFileError(f"{path}: key '{prefix}.{k}' does not apply to a table "
+                                     f"load (takes {', '.join(sorted(_TABLE_LOAD_KEYS))})")
+        data = _file(path, _require(path, load_t, prefix, "csv"), f"{prefix}.csv")
         # Table.read_csv's errors name the CSV file and its line.
         return Table.read_csv(data, **{k: v for k, v in args.items() if k != "csv"})
     if ltype not in makers:
-        raise SceneFileError(f"{path}: key 'load.type': unknown load {ltype!r}; choose "
+        raise SceneFileError(f"{path}: key '{prefix}.type': unknown load {ltype!r}; choose "
                              f"{', '.join([*makers, 'table'])}")
     allowed = {f.name for f in fields(makers[ltype])}
     for k in args:
         if k not in allowed:
-            raise SceneFileError(f"{path}: key 'load.{k}' does not apply to a {ltype} load "
-                                 f"(takes {', '.join(sorted(allowed))})")
+            raise SceneFileError(f"{path}: key '{prefix}.{k}' does not apply to a {ltype} "
+                                 f"load (takes {', '.join(sorted(allowed))})")
     return makers[ltype](**args)
+
+
+def _load_groups(path: Path, doc: dict) -> list[LoadGroup]:
+    """The ``[[load_group]]`` tables of a custom scene (docs/cli.md)."""
+    groups_t = doc["load_group"]
+    if not isinstance(groups_t, list) or not groups_t \
+            or not all(isinstance(g, dict) for g in groups_t):
+        raise SceneFileError(f"{path}: 'load_group' must be one or more [[load_group]] tables")
+    if "load" in doc:
+        raise SceneFileError(f"{path}: give [load] or [[load_group]] tables, not both")
+    if "control" in doc:
+        raise SceneFileError(f"{path}: key 'control': with [[load_group]] each group has its "
+                             "own control (load_group.control)")
+    out = []
+    for i, g in enumerate(groups_t):
+        where = f"load_group[{i}]"
+        _check_keys(path, g, f"{where}.", _GROUP_KEYS)
+        nodes = _selector(path, f"{where}.nodes", _require(path, g, where, "nodes"))
+        history = _load(path, _require(path, g, where, "history"), f"{where}.history")
+        kwargs = {k: np.asarray(g[k], dtype=float) for k in ("direction", "vectors") if k in g}
+        try:
+            out.append(LoadGroup(nodes, history, control=g.get("control", "force"), **kwargs))
+        except ValueError as exc:
+            raise SceneFileError(f"{path}: [{where}]: {exc}") from None
+    return out
 
 
 def _solver(path: Path, doc: dict, solver_t: dict) -> tuple[SolverOptions, frozenset]:
@@ -1020,8 +1050,10 @@ def _read_custom(path: Path, doc: dict) -> CustomScene:
             raise SceneFileError(f"{path}: unknown key '{key}' for a custom scene; known: "
                                  f"{', '.join(sorted([*_CUSTOM_KEYS, *_CUSTOM_TABLES]))}")
         _check_type(path, key, value, _CUSTOM_KEYS[key])
-    tables = {k: _table(path, doc, k, required=k in ("network", "spectrum", "load"))
-              for k in _CUSTOM_TABLES}
+    grouped = "load_group" in doc
+    tables = {k: _table(path, doc, k, required=k in ("network", "spectrum", "load")
+                        and not (grouped and k == "load"))
+              for k in _CUSTOM_TABLES if k != "load_group"}
     solver, solver_keys = _solver(path, doc, tables["solver"])
     current = "network"
     try:
@@ -1029,11 +1061,12 @@ def _read_custom(path: Path, doc: dict) -> CustomScene:
         current = "spectrum"
         spec = _spectrum(path, tables["spectrum"])
         current = "load"
-        load = _load(path, tables["load"])
+        load = _load_groups(path, doc) if grouped else _load(path, tables["load"])
         current = "scene"
+        control = {} if grouped else {"control": doc.get("control", "force")}
         scene = Scene(net, spec, load, strain=doc.get("strain", "linear"),
-                      energy=doc.get("energy", "quadratic"),
-                      control=doc.get("control", "force"), t_end=doc.get("t_end", 80.0))
+                      energy=doc.get("energy", "quadratic"), t_end=doc.get("t_end", 80.0),
+                      **control)
     except SceneFileError:
         raise
     except TypeError as exc:
@@ -1049,8 +1082,15 @@ def run_custom(cs: CustomScene) -> SceneResult:
     """Solve a scene read from a file; tabulate the response and the load."""
     sol = solve(cs.scene, t_eval=cs.t_eval, **cs.solver.solve_kwargs(1e-8))
     res = SceneResult("custom")
-    res.tables["response"] = (["t", "load", "response"], np.column_stack([sol.t, sol.load,
+    grouped = np.ndim(sol.load) == 2
+    first = sol.load[:, 0] if grouped else sol.load  # with load groups: the first group's
+    res.tables["response"] = (["t", "load", "response"], np.column_stack([sol.t, first,
                                                                        sol.response]))
+    if grouped:  # every group: one row per time and group (as Solution.save writes)
+        n_t, n_g = sol.load.shape
+        res.tables["groups"] = (["t", "group", "load", "response"], np.column_stack(
+            [np.repeat(sol.t, n_g), np.tile(np.arange(n_g), n_t), sol.load.reshape(-1),
+             sol.responses.reshape(-1)]))
     res.numbers.update({"scene": cs.scene.summary(), "source": cs.source,
                         "method": sol.method, "output_times": cs.output,
                         "response_min": float(sol.response.min()),
