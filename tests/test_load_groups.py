@@ -396,3 +396,78 @@ def test_paraview_series_carries_the_reactions(tmp_path):
     held = np.zeros(r.shape, dtype=bool)
     held[node, axis] = True
     assert np.all(r[~held] == 0) and np.any(r[held] != 0)
+
+
+_GROUPS_TOML = """
+scene = "custom"
+t_end = 6.0
+[network]
+type = "lattice"
+nx = 5
+ny = 5
+[spectrum]
+taus = [0.5, 3.0]
+gamma0 = 0.3
+gammas = [0.4, 0.3]
+modulus = 1.5
+[[load_group]]
+nodes = [20, 21, 22]
+direction = [0.0, 1.0]
+[load_group.history]
+type = "onoff"
+amplitude = 0.08
+t_on = 0.0
+t_off = 4.0
+[[load_group]]
+nodes = {box_min = [4.0, 0.5], box_max = [4.0, 3.5]}
+direction = [1.0, -0.5]
+[load_group.history]
+type = "table"
+csv = "g1.csv"
+[[load_group]]
+nodes = [24]
+control = "displacement"
+[load_group.history]
+type = "table"
+csv = "g2.csv"
+[[load_group]]
+nodes = [10]
+vectors = [[-2.0, 0.0]]
+control = "displacement"
+[load_group.history]
+type = "step"
+amplitude = 0.005
+t_on = 2.5
+"""
+
+
+def test_scene_file_load_groups_build_the_same_scene(tmp_path):
+    from kelvinnet.app.scenes import read_scene_file
+    (tmp_path / "g1.csv").write_text("t,f\n0.5,0.02\n2,0.05\n3.5,-0.01\n")
+    (tmp_path / "g2.csv").write_text("t,f\n0,0\n1,0.02\n5,0.01\n")
+    (tmp_path / "s.toml").write_text(_GROUPS_TOML)
+    scene = read_scene_file(tmp_path / "s.toml").custom.scene
+    t = np.linspace(0.0, T_END, 13)
+    a = kn.solve(scene, method="ida", rtol=1e-9, t_eval=t, linsolver="sparse")
+    b = kn.solve(_scene(), method="ida", rtol=1e-9, t_eval=t, linsolver="sparse")
+    np.testing.assert_array_equal(a.displacement, b.displacement)
+    np.testing.assert_array_equal(a.reactions, b.reactions)
+
+
+@pytest.mark.parametrize("change, match", [
+    (('type = "step"\namplitude = 0.005', 'type = "ramp"\namplitude = 0.005'),
+     r"load_group\[3\]\.history\.type"),
+    (("nodes = [24]", "nodes = [24]\ncolour = 1"), r"load_group\[2\]\.colour"),
+    (("nodes = [24]", "nodes = [99]"), r"load_group\[2\].*outside"),
+    (("t_end = 6.0", 't_end = 6.0\ncontrol = "force"'), r"'control'"),
+    (("t_end = 6.0", 't_end = 6.0\n[load]\ntype = "step"\namplitude = 1.0'), r"not both"),
+])
+def test_scene_file_load_group_errors_name_the_key(tmp_path, change, match):
+    from kelvinnet.app.scenes import SceneFileError, read_scene_file
+    (tmp_path / "g1.csv").write_text("t,f\n0.5,0.02\n2,0.05\n3.5,-0.01\n")
+    (tmp_path / "g2.csv").write_text("t,f\n0,0\n1,0.02\n5,0.01\n")
+    text = _GROUPS_TOML.replace(*change)
+    assert text != _GROUPS_TOML
+    (tmp_path / "s.toml").write_text(text)
+    with pytest.raises(SceneFileError, match=match):
+        read_scene_file(tmp_path / "s.toml")

@@ -9,6 +9,7 @@ leaves open are made here and stated in the result's ``notes``.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -1073,7 +1074,10 @@ def _read_custom(path: Path, doc: dict) -> CustomScene:
         raise SceneFileError(f"{path}: [{current}]: {exc}") from None
     except (ValueError, OSError) as exc:
         where = f"[{current}]" if current != "scene" else "scene"
-        raise SceneFileError(f"{path}: {where}: {exc}") from None
+        text = str(exc)
+        if grouped:  # the Scene names a group load[i]: the file's table is load_group[i]
+            text = re.sub(r"\bload\[(\d+)\]", r"load_group[\1]", text)
+        raise SceneFileError(f"{path}: {where}: {text}") from None
     t, label = _output(path, doc, tables["output"], scene.t_end)
     return CustomScene(scene, solver, t, label, str(path), solver_keys)
 

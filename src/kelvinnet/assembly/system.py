@@ -432,12 +432,18 @@ class Assembly:
         if links.size == 0 or n_t == 0:
             return np.zeros((n_t, self.held_dofs.size))
         Un = U.reshape(n_t, self.n_nodes, dim)
-        d = Un[:, self.b[links]] - Un[:, self.a[links]]
         D = [c[links] for c in self.D]
-        _, *force = self.kernels.residual(*np.moveaxis(d, -1, 0), *D,
-                                          np.asarray(S, dtype=float)[:, links])
-        r = np.stack(np.broadcast_arrays(*force), axis=-1).reshape(n_t, -1)
-        return np.ascontiguousarray((scatter @ r.T).T)
+        out = np.empty((n_t, self.held_dofs.size))
+        # in slices of output times: the kernels' temporaries stay a few MB at any size
+        step = max(1, 200_000 // links.size)
+        for lo in range(0, n_t, step):
+            rows = slice(lo, min(lo + step, n_t))
+            d = Un[rows, self.b[links]] - Un[rows, self.a[links]]
+            _, *force = self.kernels.residual(*np.moveaxis(d, -1, 0), *D,
+                                              np.asarray(S[rows], dtype=float)[:, links])
+            r = np.stack(np.broadcast_arrays(*force), axis=-1).reshape(d.shape[0], -1)
+            out[rows] = (scatter @ r.T).T
+        return out
 
     def group_responses(self, U: np.ndarray, reactions: np.ndarray) -> np.ndarray:
         """Each load group's response, ``(n_t, n_groups)``: the mean displacement along
