@@ -80,14 +80,16 @@ class Solution:
     response : ndarray, shape (n_t,)
         Force control: mean displacement of the loaded nodes along the load direction.
         Displacement control: total reaction force on the loaded nodes along it.
+        With load groups: the first group's response (``responses[:, 0]``).
     displacement : ndarray, shape (n_t, n_nodes, dim), or None
     strain, stress : ndarray, shape (n_t, n_links), or None
         Link strain ``e`` and link stress ``s = sigma_e(e) - sum_n Q_n``.  A solve with
         ``keep=`` other than ``"all"`` holds them only at the kept output times
         (``t[kept.times]``) on the kept nodes and links (``kept.nodes``,
         ``kept.links``), and a field it did not keep at all is ``None``.
-    load : ndarray, shape (n_t,)
-        The load value at each output time (right limit at a breakpoint).
+    load : ndarray, shape (n_t,) or (n_t, n_groups)
+        The load value at each output time (right limit at a breakpoint); with load
+        groups one column per group.
     stats : SolveStats
         Counters with one meaning on every method, per-method ones in ``stats.extra``.
     method : str
@@ -101,6 +103,21 @@ class Solution:
     kept : Kept or None
         What the solve kept (:class:`kelvinnet.Kept`: output-time indices, nodes,
         links, ``describe()``); ``None`` on a Solution built by hand means every field.
+    responses : ndarray, shape (n_t, n_groups) or None
+        Every load group's response, as ``response`` for its own control: the mean
+        displacement of its nodes along its unit vectors (force control), or the
+        total reaction on them along those vectors (displacement control).  One
+        column for a scene with one load.
+    reactions : ndarray, shape (n_t, n_held) or None
+        At every clamped or prescribed degree of freedom, the internal force there
+        (the sum of the link forces ``s_k de_k/dx``): the force the support or the
+        prescribed motion applies to the node.  With the applied forces ``F`` it
+        balances: ``sum(reactions) + sum(F) = 0`` per axis at every time.
+    reaction_dofs : ndarray of int, shape (n_held, 2) or None
+        ``(node, axis)`` of each column of ``reactions``, ascending in
+        ``node * dim + axis``.
+    controls : tuple of str
+        Each load group's control (one entry for a scene with one load).
     """
 
     t: np.ndarray
@@ -115,6 +132,10 @@ class Solution:
     network: object = None
     control: str = ""
     kept: object = None
+    responses: np.ndarray | None = None
+    reactions: np.ndarray | None = None
+    reaction_dofs: np.ndarray | None = None
+    controls: tuple = ()
 
     def save(self, path: str | Path, fields: bool = False,
              units: dict[str, str] | None = None) -> tuple[Path, Path]:
@@ -139,11 +160,15 @@ class Solution:
 
         Notes
         -----
-        ``<path>.csv`` has the columns ``t, load, response`` and one header row (so
-        ``pandas.read_csv`` reads it as it is); ``<path>.columns.csv`` lists every column
-        written, its meaning and unit (docs/data.md).  The ``.npz`` holds ``t, load,
-        response, displacement, strain, stress, method, scene, control, stats`` and, from
-        the network, ``positions, links, fixed, loaded, direction, dim``.  Nothing is
+        ``<path>.csv`` has the columns ``t, load, response`` (with load groups: the first
+        group's) and one header row (so ``pandas.read_csv`` reads it as it is); with
+        load groups ``<path>.groups.csv`` has ``t, group, load, response`` for every
+        group; with ``fields=True``, ``<path>.reactions.csv`` has ``t, node, axis,
+        reaction`` for every clamped or prescribed dof.  ``<path>.columns.csv`` lists
+        every column written, its meaning and unit (docs/data.md).  The ``.npz`` holds
+        ``t, load, response, responses, reactions, reaction_dofs, controls,
+        displacement, strain, stress, method, scene, control, stats`` and, from the
+        network, ``positions, links, fixed, loaded, direction, dim``.  Nothing is
         moved into place until every file is complete; a write error removes the
         temporaries and raises ``OSError`` naming the file.
         """
@@ -156,8 +181,9 @@ class Solution:
 
         Each ``.vtu`` holds the network as line cells at the reference positions, the
         point fields ``displacement`` (3 components, zero-padded in 1-D and 2-D; use
-        ParaView's Warp By Vector), ``fixed`` (clamped axes per node), ``loaded`` (0/1)
-        and, where the scene has mass, ``velocity``; and the cell fields ``strain`` and
+        ParaView's Warp By Vector), ``fixed`` (clamped axes per node), ``loaded`` (0/1),
+        ``reaction`` (3 components, zero at free dofs) and, where the scene has mass,
+        ``velocity``; and the cell fields ``strain`` and
         ``stress``.  Written directly (VTK XML, base64 binary, exact float64).
         """
         from .export import save_vtk

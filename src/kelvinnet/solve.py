@@ -128,6 +128,10 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
         atol = check_positive("atol", atol)
     t = check_t_eval(scene, t_eval)
     kept = resolve_keep(keep, scene.net, t, scene.t_end)
+    if not kept.full and scene.groups is not None:
+        # the groups' responses and the reactions are computed from the full fields
+        raise ValueError("keep: a scene with load groups keeps every field (keep='all'); "
+                         f"got {keep!r}")
     check_options(method, options, atol)
     return METHODS[method](scene, t, rtol, atol, keep=kept, **options)
 

@@ -245,6 +245,21 @@ class BlockAssembly(Assembly):
         from ..symbolic.loops import fields_loop
         return [fields_loop(b.kernels.expressions, self.dim) for b in self.blocks]
 
+    def residual_on(self, links: np.ndarray, *values) -> list[np.ndarray]:
+        """:meth:`Assembly.residual_on` block by block."""
+        shape = np.broadcast(*values).shape
+        outs = None
+        for blk in self.blocks:
+            pick = np.flatnonzero(np.isin(links, blk.links))
+            if pick.size == 0:
+                continue
+            res = blk.kernels.residual(*[v[..., pick] if np.ndim(v) else v for v in values])
+            if outs is None:
+                outs = [np.empty(shape) for _ in res]
+            for o, r in zip(outs, res):
+                o[..., pick] = r
+        return outs
+
     def link_fields_subset(self, links, U, S, a, b, weights, strain, stress, reaction) -> None:
         """:meth:`Assembly.link_fields_subset` block by block."""
         n_t = U.shape[0]

@@ -31,7 +31,7 @@ from ..errors import FailureReason, SolverError
 from ..model.keep import Kept
 from ..model.scene import Scene
 from ..solution import Solution
-from .common import tolerance_scales
+from .common import load_at, tolerance_scales
 from .driver import Driver, Method, Span
 from .newton import ModifiedNewton
 
@@ -54,7 +54,7 @@ class _ReducedODE:
         u_scale, _ = tolerance_scales(asm)
         self.newton = ModifiedNewton(asm, u_scale)
         self.x = np.zeros(self.nf)
-        self.value = None  # the current piece's load formula
+        self.value = None  # the current piece's load value on its own clock (load_at)
         self.t_reached = 0.0
         self.check_wall = None  # the driver's budget check, on the piece's clock
         self._jac_const = None
@@ -69,7 +69,7 @@ class _ReducedODE:
         self.check_wall(t)
         self.t_reached = t
         Q = q.reshape(self.nl, self.N)
-        v = float(self.value(t))
+        v = self.value(t)
         x = self.displacements(Q, v)
         u = self.asm.displacements(np.concatenate([x, q]), v)
         (sigma,) = self.asm.kernels.stress(*self.asm.link_args(u, Q))
@@ -79,7 +79,7 @@ class _ReducedODE:
         if self.linear and self._jac_const is not None:
             return self._jac_const
         Q = q.reshape(self.nl, self.N)
-        v = float(self.value(t))
+        v = self.value(t)
         x = self.displacements(Q, v)
         J = self.asm.jacobian(np.concatenate([x, q]), 0.0, v)
         nf, N = self.nf, self.N
@@ -185,14 +185,14 @@ class _Reduced(Method):
                 self.S = np.zeros((drv.t_eval.size, asm.n_links))
             self.S[k] = asm.arm_sum(Q)
             return
-        drv.keep(k, ode.displacements(Q, float(ode.value(t))), asm.arm_sum(Q))
+        drv.keep(k, ode.displacements(Q, ode.value(t)), asm.arm_sum(Q))
 
     def advance(self, drv: Driver, span: Span) -> None:
         ode, t_eval, who = self.ode, drv.t_eval, f"reduced/{self.integrator}"
         # Each piece runs in its own clock s = t - start: after a late jump the fast
         # modes need steps far below the spacing of doubles near the absolute time.
         t0 = span.start
-        ode.value = lambda s, f=span.piece.value, t0=t0: f(t0 + s)
+        ode.value = lambda s, p=span.piece, t0=t0: load_at(p, t0 + s)
         ode.check_wall = lambda s: drv.check_wall(t0 + s, who)
         pending = list(span.index)
         while pending and t_eval[pending[0]] <= t0:

@@ -121,7 +121,8 @@ class _Equilibrium:
         self._order = ij * nl + link  # kernel output is component-major
         self.P = asm.scatter_free.tocsr()
         self.PT = self.P.T.tocsr()
-        self.force = asm.scene.control == "force"
+        # under load groups every group's force is scaled (displacement groups have none)
+        self.force = asm.scene.control == "force" or asm.groups is not None
         self.weights = None  # per-link a_j (several kernels), or None: one a_j
         self._lu_const = None
         self._lu_weights = None
@@ -141,7 +142,7 @@ class _Equilibrium:
         else:
             R = self.P @ np.column_stack(force).reshape(-1)
         if self.force:
-            R -= (value * inv_a) * self.asm.force_vector
+            self.asm.subtract_load(R, value * inv_a)
         return R
 
     def _lu(self, x, S, value):
@@ -164,8 +165,7 @@ class _Equilibrium:
 
     def solve(self, x0, S, value, inv_a, t, scale):
         """:func:`~.newton.damped_newton`; returns the free displacements."""
-        r_ref = abs(value * inv_a) * float(np.linalg.norm(self.asm.force_vector, np.inf)) \
-            if self.force else 0.0
+        r_ref = self.asm.force_scale(value * inv_a) if self.force else 0.0
         return damped_newton(lambda x: self.residual(x, S, value, inv_a),
                              lambda x: self._lu(x, S, value), x0, t, tol=self.tol, scale=scale,
                              r_ref=r_ref, counts=self.stats, max_iter=self.max_iter,
@@ -328,6 +328,7 @@ class _Volterra(Method):
         self.piece_no += 1
         j, sig_prev, x_prev, x_prev2 = self.j, self.sig_prev, self.x_prev, self.x_prev2
         values = np.asarray(span.piece.value(tg), dtype=float)
+        grouped = asm.groups is not None
         for k, t in enumerate(tg):
             j += 1
             T[j] = t
@@ -357,23 +358,26 @@ class _Volterra(Method):
             # Trial Newton iterates may overflow a stiffening law; non-finite residuals
             # are handled (backtracking, then a SolverError), so numpy need not warn.
             with np.errstate(over="ignore", invalid="ignore"):
+                v = values[k] if grouped else float(values[k])
                 if gv.ndim == 1:
-                    x = eq.solve(guess, S, float(values[k]), 1.0 / a, t, self.u_scale)
+                    x = eq.solve(guess, S, v, 1.0 / a, t, self.u_scale)
                 else:
                     eq.weights = a
-                    x = eq.solve(guess, S, float(values[k]), 1.0, t, self.u_scale)
-            u = asm.displacements(x, float(values[k]))
+                    x = eq.solve(guess, S, v, 1.0, t, self.u_scale)
+            u = asm.displacements(x, v)
             args = eq.args(u, S)
             sigma, *force = asm.kernels.residual(*args)
             dsig[j] = sigma - sig_prev
             if j in self.needed:
-                if drv.scene.control == "force":
+                r = (np.asarray(a)[..., None] * np.column_stack(force)).reshape(-1)
+                if grouped:
+                    resp = 0.0  # from u and the reactions, in fields()
+                elif drv.scene.control == "force":
                     resp = asm.response_weights @ u
                 else:
-                    resp = asm.response_weights @ (asm.scatter_full @ (
-                        np.asarray(a)[..., None] * np.column_stack(force)).reshape(-1))
+                    resp = asm.response_weights @ (asm.scatter_full @ r)
                 self.store[j] = (*self._fields_at(drv, j, args, u, a, sigma, S), float(resp),
-                                 float(values[k]))
+                                 v, asm.held_scatter @ r)
             sig_prev = np.asarray(sigma, dtype=float).copy()
             x_prev2 = x_prev if k > 0 else None
             x_prev = x
@@ -424,7 +428,7 @@ class _Volterra(Method):
             return tuple((1 - th) * np.asarray(lo_f[p]) + th * np.asarray(hi_f[p])
                          for p in parts)
 
-        scalars = [field(i, (3, 4)) for i in range(n)]
+        scalars = [field(i, (3, 4, 5)) for i in range(n)]
         rows = kept.times
         with_nodes, with_links = kept.nodes.size > 0, kept.links.size > 0
         parts = (0,) * with_nodes + (1, 2) * with_links
@@ -436,10 +440,19 @@ class _Volterra(Method):
         if with_links:
             strain = np.array([r[-2] for r in got]).reshape(m, kept.links.size)
             stress = np.array([r[-1] for r in got]).reshape(m, kept.links.size)
-        out = drv.outputs
-        return dict(
+        plan = drv.outputs
+        out = dict(
             response=np.array([r[0] for r in scalars]),
-            displacement=out.publish("displacement", disp),
-            strain=out.publish("strain", strain), stress=out.publish("stress", stress),
+            reactions=np.array([r[2] for r in scalars]).reshape(n, asm.held_dofs.size),
+            reaction_dofs=asm.reaction_dofs,
+            displacement=plan.publish("displacement", disp),
+            strain=plan.publish("strain", strain), stress=plan.publish("stress", stress),
             load=np.array([r[1] for r in scalars]),
         )
+        if asm.groups is not None:
+            out["responses"] = asm.group_responses(
+                out["displacement"].reshape(n, -1), out["reactions"])
+            out["response"] = np.ascontiguousarray(out["responses"][:, 0])
+        else:
+            out["responses"] = out["response"][:, None]
+        return out

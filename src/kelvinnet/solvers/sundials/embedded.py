@@ -75,6 +75,9 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
                 "law)")
     if asm.N == 0:
         return "the scene has no internal variables"
+    if asm.groups is not None:
+        return ("the scene has load groups (one load value per group); the compiled "
+                "callbacks evaluate one load on one node set")
     unknown = [p for p in pieces if p.affine is None and type(p.formula) not in _COMPILED]
     if unknown:
         return (f"the load piece from t={unknown[0].start:g} has a formula the compiled "
