@@ -95,6 +95,10 @@ class Solution:
         :func:`kelvinnet.solve` fills it in.
     control : str
         ``"force"`` or ``"displacement"`` (what ``response`` and ``load`` mean).
+    velocity : ndarray, shape (n_t, n_nodes, dim), or None
+        Nodal velocities of a scene with mass (``None`` without): the velocity unknown
+        ``v`` on every massed free degree of freedom, ``0`` on clamped ones, and NaN on
+        the rest (massless or prescribed), which carry no velocity unknown.
     """
 
     t: np.ndarray
@@ -108,6 +112,7 @@ class Solution:
     scene_summary: str = ""
     network: object = None
     control: str = ""
+    velocity: np.ndarray | None = None
 
     def save(self, path: str | Path, fields: bool = False,
              units: dict[str, str] | None = None) -> tuple[Path, Path]:

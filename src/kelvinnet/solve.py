@@ -131,8 +131,18 @@ def _ida(scene, t_eval, rtol, atol, linsolver: str = "auto"):
     return solve_ida(scene, t_eval, rtol, atol, linsolver)
 
 
+def _overdamped_only(scene: Scene, method: str, why: str) -> None:
+    """A ``ValueError`` when a method of the overdamped model is given a scene with mass
+    or damping (before any work)."""
+    if scene.dynamic:
+        raise ValueError(f"method {method!r} cannot run a scene with mass or damping: {why}; "
+                         "method='ida' integrates it")
+
+
 def _volterra(scene, t_eval, rtol, atol, dt=None, kernel=None, grid="uniform", ratio=None,
               newton_tol=1e-12, max_newton=50):
+    _overdamped_only(scene, "volterra", "it solves the paper's overdamped hereditary "
+                     "integral equation (equilibrium at every time, no inertia)")
     from .solvers.volterra import solve_volterra
     return solve_volterra(scene, t_eval, dt, kernel=kernel, grid=grid, ratio=ratio,
                           newton_tol=newton_tol, max_newton=max_newton)
@@ -141,6 +151,8 @@ def _volterra(scene, t_eval, rtol, atol, dt=None, kernel=None, grid="uniform", r
 def _recursion(scene, t_eval, rtol, atol, dt=None, grid=None, max_wall=None):
     """Fixed-step Simo-Hughes/FEBio exponential recursion (``dt=`` or ``grid=``,
     optional ``max_wall=``)."""
+    _overdamped_only(scene, "recursion", "the exponential recursion updates Q at nodal "
+                     "equilibrium (the overdamped model)")
     from .solvers.recursion import check_options as check, solve_recursion
     dt, grid, max_wall = check(scene, dt, grid, max_wall)
     from .assembly.estimate import check_memory
@@ -150,6 +162,8 @@ def _recursion(scene, t_eval, rtol, atol, dt=None, grid=None, max_wall=None):
 
 def _reduced(scene, t_eval, rtol, atol, integrator="RK45", max_wall=None):
     """scipy integrators on the reduced ODE in ``Q`` (``integrator=``, ``max_wall=``)."""
+    _overdamped_only(scene, "reduced", "its ODE is in Q alone, with the displacements in "
+                     "equilibrium (the overdamped model)")
     from .solvers.reduced import INTEGRATORS, solve_reduced
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choose one of {list(INTEGRATORS)}")

@@ -1,7 +1,8 @@
 """Global residual, CSC sparsity pattern and Jacobian scatter for a scene.
 
 Unknowns ``y = [x_free, Q]``: the free nodal displacements, then ``N`` internal
-variables per link (link-major).  Residuals
+variables per link (link-major); a scene with mass appends the velocities of its massed
+dofs, ``y = [x_free, Q, v]`` (their rows: :mod:`kelvinnet.assembly.inertia`).  Residuals
 
     R_x = sum_k r_k - F(t)                        (algebraic)
     R_Q = tau_n Q_n' + Q_n - gamma_n sigma_e(e)   (differential)
@@ -20,6 +21,7 @@ import numpy as np
 import scipy.sparse as sps
 
 from .factor import DisplacementFactorizer
+from .inertia import Inertia
 from .memory import output_array
 from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
@@ -58,10 +60,15 @@ class Assembly:
         free = ~(fixed | prescribed)
         self.free_dofs = np.flatnonzero(free)
         self.n_free = int(self.free_dofs.size)
-        self.n_y = self.n_free + self.n_links * self.N
+        #: mass and damping rows (None for the overdamped model: today's DAE)
+        self.inertia = (Inertia(scene.mass, scene.damping, self.free_dofs, dim,
+                                self.n_free + self.n_q) if scene.dynamic else None)
+        self.n_v = 0 if self.inertia is None else self.inertia.n_v
+        self.n_y = self.n_free + self.n_q + self.n_v
         self.y_of_dof = np.full(n_dofs, -1, dtype=np.int64)
         self.y_of_dof[self.free_dofs] = np.arange(self.n_free)
-        self.algebraic_idx = np.arange(self.n_free)
+        self.algebraic_idx = (np.arange(self.n_free) if self.inertia is None
+                              else self.inertia.algebraic)
 
         # Load vector per unit load value (force control) on free dofs.
         fvec = np.zeros(n_dofs)
@@ -87,6 +94,11 @@ class Assembly:
         # Its transpose gathers the link relative displacements d = u_b - u_a.
         self.gather_full = self.scatter_full.T.tocsr()
 
+    @property
+    def n_q(self) -> int:
+        """Number of internal variables ``Q`` in the state."""
+        return self.n_links * self.N
+
     # -- state -> link quantities ---------------------------------------------------
     def displacements(self, y: np.ndarray, prescribed_value: float) -> np.ndarray:
         """Full nodal displacement vector (``n_nodes * dim``) from ``y``."""
@@ -110,7 +122,8 @@ class Assembly:
         return Q @ self._ones_arms
 
     def split(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return y[: self.n_free], y[self.n_free:].reshape(self.n_links, self.N)
+        return y[: self.n_free], y[self.n_free: self.n_free + self.n_q].reshape(self.n_links,
+                                                                                 self.N)
 
     # -- residual -------------------------------------------------------------------
     def residual(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
@@ -130,6 +143,8 @@ class Assembly:
                             self.taus, self.gammas, self.y_of_dof, self.n_free, out)
         if self.scene.control == "force":
             out[: self.n_free] -= value * self.force_vector
+        if self.inertia is not None:
+            self.inertia.add_residual(y, yp, out)
 
     @cached_property
     def _residual_loop(self):
@@ -148,7 +163,9 @@ class Assembly:
             out[:nf] -= value * self.force_vector
         if self.N:
             _, Qp = self.split(yp)
-            out[nf:] = (self.taus * Qp + Q - self.gammas * sigma[:, None]).reshape(-1)
+            out[nf: nf + self.n_q] = (self.taus * Qp + Q - self.gammas * sigma[:, None]).reshape(-1)
+        if self.inertia is not None:
+            self.inertia.add_residual(y, yp, out)
 
     def equilibrium_residual(self, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
         """``R_x`` for free displacements ``x`` at internal variables ``Q`` (any number
@@ -204,6 +221,9 @@ class Assembly:
             q = nf + k * N + n
             add(q, q, np.full(nl, one_idx), 1.0)
             add(q, q, np.full(nl, cj_idx), self.taus[n])
+        if self.inertia is not None:
+            for r, c, v, s in self.inertia.jacobian_entries(one_idx, cj_idx):
+                add(r, c, v, s)
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         vidx, coef = np.concatenate(vidx), np.concatenate(coef)
         key = cols * self.n_y + rows
@@ -325,7 +345,7 @@ class Assembly:
     def fields(self, Y: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:
         """Displacement, strain, stress and response at each row of ``Y`` (one row per
         output time)."""
-        Q = Y[:, self.n_free:].reshape(Y.shape[0], self.n_links, self.N)
+        Q = Y[:, self.n_free: self.n_free + self.n_q].reshape(Y.shape[0], self.n_links, self.N)
         return self.fields_of(Y[:, : self.n_free], self.arm_sum(Q), values)
 
     def fields_of(self, X: np.ndarray, S: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:

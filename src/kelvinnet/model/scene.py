@@ -14,6 +14,7 @@ from functools import cached_property
 import numpy as np
 
 from .checks import check_choice, check_time
+from .inertia import nodal_values
 from .elastic import ElasticLaw, elastic_law
 from .loads import Load
 from .network import Network
@@ -44,6 +45,15 @@ class Scene:
     control : {"force", "displacement"}
     t_end : float
         End of the simulated interval ``[0, t_end]``.
+    mass : float or array_like, optional
+        Nodal mass (one value, or one per node), ``>= 0``; every free degree of
+        freedom of a node with positive mass carries a velocity unknown and obeys
+        ``m x'' + c x' + f_int = F``.  Clamped and prescribed degrees of freedom
+        carry none.  ``None`` (default): the overdamped model.
+    damping : float or array_like, optional
+        Linear viscous damping to ground per node (one value, or one per node),
+        ``>= 0``: the force ``-c x'`` on each free degree of freedom.  On a massless
+        node it makes the equilibrium row first-order, ``c x' + f_int = F``.
     """
 
     net: Network
@@ -53,6 +63,8 @@ class Scene:
     energy: str | ElasticLaw = "quadratic"
     control: str = "force"
     t_end: float = 80.0
+    mass: object = None
+    damping: object = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.net, Network):
@@ -65,6 +77,9 @@ class Scene:
         check_choice("control", self.control, CONTROLS)
         object.__setattr__(self, "energy", elastic_law(self.energy))
         object.__setattr__(self, "t_end", check_time("t_end", self.t_end))
+        for name in ("mass", "damping"):
+            object.__setattr__(self, name, nodal_values(name, getattr(self, name),
+                                                        self.net.n_nodes))
         if self.control == "displacement":
             axis = np.flatnonzero(self.net.direction)
             if axis.size != 1:
@@ -115,6 +130,19 @@ class Scene:
         """Internal variables per link (0 for a purely elastic scene)."""
         return int(self.arms[0].size)
 
+    @cached_property
+    def dynamic(self) -> bool:
+        """Whether a free degree of freedom has mass or damping (the scene then carries
+        velocities or first-order displacement rows: :mod:`kelvinnet.model.inertia`);
+        ``False`` is the overdamped model, integrated exactly as without them."""
+        if self.mass is None and self.damping is None:
+            return False
+        free = ~self.net.fixed
+        if self.control == "displacement":
+            free[self.net.loaded, np.flatnonzero(self.net.direction)[0]] = False
+        held = free.any(axis=1)
+        return any(v is not None and bool(np.any(v[held] > 0)) for v in (self.mass, self.damping))
+
     @property
     def geometric(self) -> bool:
         """Whether the tangent carries geometric stiffness (strain not linear)."""
@@ -122,4 +150,5 @@ class Scene:
 
     def summary(self) -> str:
         return (f"{self.net!r}, {self.spec.n_arms} arms, strain={self.strain}, "
-                f"energy={self.energy.name}, control={self.control}, t_end={self.t_end:g}")
+                f"energy={self.energy.name}, control={self.control}, t_end={self.t_end:g}"
+                + (", with mass/damping" if self.dynamic else ""))

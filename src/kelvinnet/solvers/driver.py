@@ -150,6 +150,7 @@ class Driver:
         n = t_eval.size
         self.X = output_array((n, asm.n_free))
         self.S = output_array((n, asm.n_links))
+        self.V = output_array((n, asm.n_v)) if asm.n_v else None  # velocities (mass)
         self.values = np.empty(n)
         self.tally = Tally()
 
@@ -162,8 +163,10 @@ class Driver:
         """:meth:`keep` from full states ``Y = [x, Q]`` (one per row, or one)."""
         asm = self.asm
         self.X[rows] = Y[..., : asm.n_free]
-        self.S[rows] = asm.arm_sum(Y[..., asm.n_free:].reshape(*Y.shape[:-1], asm.n_links,
-                                                              asm.N))
+        self.S[rows] = asm.arm_sum(Y[..., asm.n_free: asm.n_free + asm.n_q].reshape(
+            *Y.shape[:-1], asm.n_links, asm.N))
+        if self.V is not None:
+            self.V[rows] = Y[..., asm.n_free + asm.n_q:]
 
     def check_wall(self, t: float, who: str) -> None:
         """A :class:`SolverError` (``WALL_TIME``) once the budget is spent."""
@@ -186,6 +189,9 @@ class Driver:
         if fields is None:
             fields = self.asm.fields_of(self.X, self.S, self.values)
         fields.setdefault("load", self.values)
+        if self.V is not None:
+            fields.setdefault("velocity", self.asm.inertia.velocity_field(
+                self.V, self.asm.free_dofs, self.scene.net.fixed))
         c = self.tally
         stats = SolveStats(method=method.label or method.name, unknowns=method.unknowns(self),
                            steps=c.steps, residual_evals=c.residual_evals,

@@ -35,6 +35,7 @@ from ..model.scene import Scene
 from ..solution import Solution
 from .common import step_budget, tolerance_scales
 from .driver import Driver, Method, Span
+from .inertia import dynamic_restart, velocity_scales
 from .newton import NewtonCounts, equilibrium, tangent_lu
 from .schur import SchurPreconditioner
 from .sundials.embedded import (EmbeddedIDA, EmbeddedUnavailable, IDAFailure, NotPositiveDefinite,
@@ -354,14 +355,20 @@ def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
     if atol is not None:
         return np.full(asm.n_y, float(atol))
     u_scale, q_scale = tolerance_scales(asm)
-    return np.concatenate([np.full(asm.n_free, rtol * u_scale),
-                           np.tile(rtol * q_scale, asm.n_links)])
+    parts = [np.full(asm.n_free, rtol * u_scale), np.tile(rtol * q_scale, asm.n_links)]
+    if asm.n_v:  # velocities: the speed of each massed dof (solvers/inertia.py)
+        parts.append(rtol * velocity_scales(asm, u_scale))
+    return np.concatenate(parts)
 
 
 def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: float,
-             atol: np.ndarray, counts: NewtonCounts):
+             atol: np.ndarray, counts: NewtonCounts, v: np.ndarray | None = None):
     """The consistent state at a piece's start: ``Q`` carried over, ``x(t+)`` by Newton,
-    ``y'`` from the equations, and the first step; returns ``(x, y0, yp0, h0)``."""
+    ``y'`` from the equations, and the first step; returns ``(x, y0, yp0, h0)``.  With
+    mass or damping, velocities ``v`` and the differential displacements are carried
+    over too (:func:`~.inertia.dynamic_restart`)."""
+    if asm.inertia is not None:
+        return dynamic_restart(asm, x, Q, v, piece, rtol, atol, counts)
     t0 = piece.start
     x = equilibrium(asm, x, Q, float(piece.value(t0)), t0, counts)
     y0 = np.concatenate([x, Q.reshape(-1)])
@@ -415,7 +422,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
     wall0 = time.perf_counter()
     asm = Assembly(scene)
     drv = Driver(asm, t_eval, wall0)
-    if asm.N == 0:
+    if asm.N == 0 and asm.inertia is None:  # with mass: IDA on x and v
         return drv.run(_Static())
     atol_vec = _atol_vector(asm, rtol, atol)
     path, pre, why_not = _choose_path(asm, linsolver, drv.pieces)
@@ -464,6 +471,7 @@ class _ScikitIDA(Method):
         self.resfn = resfn
         self.x = np.zeros(asm.n_free)
         self.Q = np.zeros((asm.n_links, asm.N))
+        self.v = np.zeros(asm.n_v)
 
     def _make_solver(self, drv: Driver, first_step: float, budget: int) -> SafeIDA:
         # One solver per piece: scikit-sundae applies first_step only when a solver
@@ -485,7 +493,7 @@ class _ScikitIDA(Method):
         asm = drv.asm
         self.current.piece = span.piece
         self.x, y0, yp0, h0 = _restart(asm, self.x, self.Q, span.piece, self.rtol, self.atol,
-                                       self.newton)
+                                       self.newton, self.v)
         drv.keep_state(span.at_start, y0)
         if span.stop == span.start:  # the closing piece: the right limit at t_end only
             return
@@ -500,7 +508,8 @@ class _ScikitIDA(Method):
         self.counter.finish()
         self.nfev += nfev
         self.njev += njev
-        self.x, self.Q = y_end[: asm.n_free], y_end[asm.n_free:].reshape(asm.n_links, asm.N)
+        self.x, self.Q = asm.split(y_end)
+        self.v = y_end[asm.n_free + asm.n_q:]
 
     def finish(self, drv: Driver) -> None:
         pre, newton, c = self.pre, self.newton, drv.tally

@@ -23,6 +23,13 @@ fixed multiple of the stiffness block, ``(dr/dS)(dsigma_e/dd)^T = c dr/dd`` with
 once per solve and each setup only rescales: IDA's ``cj`` changes every few steps,
 and each change would otherwise cost a factorization.  The proportionality is checked
 numerically on the actual links, never assumed from the strain measure's name.
+
+With mass or damping (:mod:`kelvinnet.assembly.inertia`) the kinematic rows give
+``z_v = cj z_x - r_v`` on each massed dof, and eliminating ``v`` too adds
+``cj^2 m + cj c`` (``cj c`` on a massless damped dof) to the diagonal of ``S`` and
+``(cj m + c) r_v`` to its right side: the same sparsity, still symmetric positive
+definite.  That diagonal is not proportional to ``K_xx``, so the fixed-ratio shortcut
+does not apply and every setup refactorizes.
 """
 
 from __future__ import annotations
@@ -49,7 +56,8 @@ class SchurPreconditioner:
         self.scale = 1.0
         self.cj = None  # the cj that D_q and the scale were last set for
         self._fixed_ratio = None  # c when S(cj) = (1 + c beta(cj)) K_xx for all cj
-        if asm.kernels.constant_stiffness:
+        self._diag_pos = None  # data positions of S's diagonal (mass and damping only)
+        if asm.kernels.constant_stiffness and asm.inertia is None:
             parts = asm.link_jacobian(np.zeros(asm.n_y), 0.0)
             ratio = _correction_ratio(asm, parts)
             if ratio is not None:
@@ -73,7 +81,13 @@ class SchurPreconditioner:
         parts = asm.link_jacobian(y, value)
         self._keep_link_derivatives(parts)
         self._set_dq(cj)
-        return asm.displacement_matrix(parts, beta=self.beta)
+        S = asm.displacement_matrix(parts, beta=self.beta)
+        if asm.inertia is not None:
+            self.cj = cj
+            if self._diag_pos is None:
+                self._diag_pos = _diagonal_positions(S)
+            S.data[self._diag_pos] += asm.inertia.displacement_diagonal(cj, asm.n_free)
+        return S
 
     @property
     def exact_for_any_cj(self) -> bool:
@@ -110,11 +124,26 @@ class SchurPreconditioner:
         asm = self.asm
         schur_reduce(r, asm.n_free, asm.N, self._inv_dq, self.f_dS, asm.a, asm.b, asm.dim,
                      asm.y_of_dof, self._w, self._rhs)
+        inr = asm.inertia
+        if inr is not None and inr.n_v:  # eliminate v: r_x += (cj m + c) r_v
+            self._rhs[inr.massed] += (self.cj * inr.m + inr.c_massed) * r[inr.v_rows]
         z_x = self.lu.solve(self._rhs)
         if self.scale != 1.0:
             z_x /= self.scale
         schur_expand(z_x, asm.n_free, asm.N, self._gamma_inv_dq, self.sig_dd, asm.a, asm.b,
                      asm.dim, asm.y_of_dof, self._w, out)
+        if inr is not None and inr.n_v:
+            out[inr.v_rows] = self.cj * z_x[inr.massed] - r[inr.v_rows]
+
+
+def _diagonal_positions(S: sps.csc_matrix) -> np.ndarray:
+    """Index into ``S.data`` of each diagonal entry (every free dof has one: its own
+    links' stiffness)."""
+    cols = np.repeat(np.arange(S.shape[1]), np.diff(S.indptr))
+    pos = np.flatnonzero(S.indices == cols)
+    if pos.size != S.shape[0]:
+        raise ValueError("the displacement system lacks a diagonal entry")
+    return pos
 
 
 def _correction_ratio(asm: Assembly, parts: list[np.ndarray],

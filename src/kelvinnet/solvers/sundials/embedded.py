@@ -63,6 +63,8 @@ def _lapack_address(name: str) -> int:
 
 def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str | None:
     """Why the embedded driver cannot run this scene (``None`` when it can)."""
+    if asm.inertia is not None:
+        return "the scene has mass or damping (the embedded driver integrates the overdamped DAE)"
     if asm.N == 0:
         return "the scene has no internal variables"
     if any(p.affine is None for p in pieces):

@@ -1,0 +1,146 @@
+"""IDA's consistent restart, rates, first step and tolerances for scenes with mass or
+damping (the rows of :mod:`kelvinnet.assembly.inertia`; DESIGN.md 9.3).
+
+At a breakpoint ``Q`` cannot jump (as without mass), and neither can the displacement
+of a massed or damped dof nor a velocity: under a force jump only the *massless
+undamped* displacements (the algebraic unknowns) jump, re-solved by Newton with the
+differential ones held.  Prescribed dofs carry no mass, so a prescribed displacement
+jump moves the prescribed dofs and, through the links, the algebraic ones at once,
+while the massed and damped dofs follow continuously: nothing new to do there.
+Rates: ``x' = v`` on a massed dof, ``v'`` from its equation of motion, ``x'`` from
+``c x' = F - f_int`` on a massless damped one, ``Q'`` from its ODE, and ``x'`` of the
+algebraic dofs from the differentiated equilibrium with the others' rates given.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from ..assembly import Assembly
+from ..model.loads import Piece
+from .newton import NewtonCounts, damped_newton, stiffness
+
+__all__ = ["dynamic_restart", "dynamic_rates", "dynamic_first_step", "velocity_scales"]
+
+
+def _algebraic_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
+    """LU of the tangent restricted to the algebraic dofs (the others held)."""
+    alg = asm.inertia.algebraic
+    K = stiffness(asm, x, Q, value).tocsc()[alg][:, alg].tocsc()
+    return spla.splu(K)
+
+
+def _hold_equilibrium(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float, t: float,
+                      counts: NewtonCounts) -> np.ndarray:
+    """``x`` with its algebraic entries in equilibrium at ``(Q, value)`` and the
+    differential ones held, by :func:`~.newton.damped_newton` to round-off."""
+    alg = asm.inertia.algebraic
+    x = np.array(x, dtype=float)
+    if alg.size == 0:
+        return x
+
+    def full(xa):
+        z = x.copy()
+        z[alg] = xa
+        return z
+
+    def residual(xa):
+        counts.residual_evals += 1
+        return asm.equilibrium_residual(full(xa), Q, value)[alg]
+
+    def factor(xa):
+        counts.factorizations += 1
+        return _algebraic_lu(asm, full(xa), Q, value)
+
+    r_ref = abs(value) * float(np.linalg.norm(asm.force_vector, np.inf))
+    x0 = x[alg]
+    x[alg] = damped_newton(residual, factor, x0, t, tol=1e-13,
+                           scale=max(float(np.linalg.norm(x, np.inf)), 1e-300),
+                           r_ref=r_ref, counts=counts, max_iter=50,
+                           who="Newton (restart of the massless dofs)")
+    return x
+
+
+def dynamic_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, v: np.ndarray,
+                  piece: Piece, t: float) -> np.ndarray:
+    """``y'`` consistent with the DAE at ``(t, x, Q, v)`` (``x`` in equilibrium on the
+    algebraic dofs)."""
+    inr, nf = asm.inertia, asm.n_free
+    value, rate = float(piece.value(t)), float(piece.rate(t))
+    y = np.concatenate([x, Q.reshape(-1), v])
+    (sigma,) = asm.kernels.stress(*asm.link_args(asm.displacements(y, value), Q))
+    Qp = (asm.gammas * sigma[:, None] - Q) / asm.taus
+    R = asm.equilibrium_residual(x, Q, value)  # f_int - F on every free dof
+    xp = np.zeros(nf)
+    xp[inr.massed] = v
+    vp = -(R[inr.massed] + inr.c_massed * v) / inr.m
+    xp[inr.damped] = -R[inr.damped] / inr.c_damped
+    alg = inr.algebraic
+    if alg.size:
+        # d/dt R_a = 0 with the differential rates given: K_aa x_a' = -(dR_a along
+        # (x_d', Q', value')), by a central difference (it seeds IDA's predictor only)
+        h = 1e-6
+        Rp = asm.equilibrium_residual(x + h * xp, Q + h * Qp, value + h * rate)[alg]
+        Rm = asm.equilibrium_residual(x - h * xp, Q - h * Qp, value - h * rate)[alg]
+        xp[alg] = _algebraic_lu(asm, x, Q, value).solve(-(Rp - Rm) / (2 * h))
+    return np.concatenate([xp, Qp.reshape(-1), vp])
+
+
+def dynamic_restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, v: np.ndarray, piece: Piece,
+                    rtol: float, atol: np.ndarray, counts: NewtonCounts):
+    """The consistent state at a piece's start; returns ``(x, y0, yp0, h0)``."""
+    t0 = piece.start
+    x = _hold_equilibrium(asm, x, Q, float(piece.value(t0)), t0, counts)
+    y0 = np.concatenate([x, Q.reshape(-1), v])
+    yp0 = dynamic_rates(asm, x, Q, v, piece, t0)
+    return x, y0, yp0, dynamic_first_step(asm, y0, yp0, piece, rtol, atol)
+
+
+def dynamic_first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
+                       rtol: float, atol: np.ndarray) -> float:
+    """Initial step ``0.5 sqrt(2 / ||y''||)`` in IDA's weighted norm over the
+    differential unknowns (``Q``, the massed and damped displacements, ``v``), as
+    :func:`kelvinnet.solvers.ida._first_step` does for ``Q`` alone.  ``y''`` follows
+    from differentiating the rate equations along ``(x', Q', value')`` by central
+    differences: step sizing needs a few digits, and IDA still controls every step."""
+    inr, nf, nq = asm.inertia, asm.n_free, asm.n_q
+    x, xp = y0[:nf], yp0[:nf]
+    Q, Qp = asm.split(y0)[1], asm.split(yp0)[1]
+    vp = yp0[nf + nq:]
+    t0, h = piece.start, 1e-6
+    value, rate = float(piece.value(t0)), float(piece.rate(t0))
+
+    def sigma(s: float) -> np.ndarray:
+        u = asm.displacements(np.concatenate([x + s * xp, Q.reshape(-1)]), value + s * rate)
+        return asm.kernels.stress(*asm.link_args(u, Q))[0]
+
+    Qpp = (asm.gammas * ((sigma(h) - sigma(-h)) / (2 * h))[:, None] - Qp) / asm.taus
+    dR = (asm.equilibrium_residual(x + h * xp, Q + h * Qp, value + h * rate)
+          - asm.equilibrium_residual(x - h * xp, Q - h * Qp, value - h * rate)) / (2 * h)
+    ypp = np.zeros_like(y0)
+    ypp[nf: nf + nq] = Qpp.reshape(-1)
+    ypp[inr.massed] = vp
+    ypp[nf + nq:] = -(dR[inr.massed] + inr.c_massed * vp) / inr.m
+    ypp[inr.damped] = -dR[inr.damped] / inr.c_damped
+    weights = 1.0 / (rtol * np.abs(y0) + atol)
+    curvature = float(np.max(np.abs(ypp) * weights, initial=0.0))
+    cap = 0.1 * (piece.stop - piece.start)
+    if np.isfinite(piece.time_scale):
+        cap = min(cap, np.sqrt(rtol) * piece.time_scale)
+    if not np.isfinite(curvature) or curvature == 0.0:
+        return cap if np.isfinite(piece.time_scale) else 0.0
+    return min(0.5 * np.sqrt(2.0 / curvature), cap)
+
+
+def velocity_scales(asm: Assembly, u_scale: float) -> np.ndarray:
+    """Typical speed of each massed dof for its absolute tolerance:
+    ``u_scale / (sqrt(m/k) + c/k)`` with ``k`` the dof's diagonal stiffness at the
+    reference state, i.e. ``u omega`` when underdamped and ``u k / c`` when overdamped
+    (the peak speed of one mass-spring-dashpot released by ``u``)."""
+    inr = asm.inertia
+    K = stiffness(asm, np.zeros(asm.n_free), np.zeros((asm.n_links, asm.N)), 0.0)
+    k = np.asarray(K.diagonal())[inr.massed]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_dof = np.sqrt(inr.m / k) + inr.c_massed / k
+    return np.where((k > 0) & np.isfinite(t_dof) & (t_dof > 0), u_scale / t_dof, u_scale)
