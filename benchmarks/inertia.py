@@ -145,13 +145,17 @@ def main(argv=None) -> int:
             best = min(best, time.perf_counter() - t0)
         return best, res
 
+    # IDA at rtol and two tighter ones: BDF's global error on an oscillating system
+    # runs above its rtol, so the comparison is also made at matched error
     for linsolver in ("schur", "sparse"):
-        wall, sol = timed(f"ida/{linsolver}", lambda: kn.solve(scene, rtol=args.rtol,
-                                                                t_eval=t_eval,
-                                                                linsolver=linsolver))
-        rows.append({"method": f"ida/{linsolver}", "time": wall, "error": err(sol.response),
-                     "steps": sol.stats.steps, "unknowns": sol.stats.unknowns})
-        print(rows[-1], flush=True)
+        for rtol in (args.rtol, args.rtol / 10, args.rtol / 100):
+            wall, sol = timed(f"ida/{linsolver}", lambda: kn.solve(scene, rtol=rtol,
+                                                                    t_eval=t_eval,
+                                                                    linsolver=linsolver))
+            rows.append({"method": f"ida/{linsolver}", "rtol": rtol, "time": wall,
+                         "error": err(sol.response), "steps": sol.stats.steps,
+                         "unknowns": sol.stats.unknowns})
+            print(rows[-1], flush=True)
     # peers' atol: rtol times the typical magnitudes of x, v and Q (from the reference
     # state at t_off, the most loaded instant), the scaling IDA's atol=None applies
     z_scale = np.abs(_state_at(A, b, segments, t_off))
@@ -161,8 +165,8 @@ def main(argv=None) -> int:
         try:
             wall, (resp, counts) = timed(method, lambda: run_peer(method, A, b, rz, segments,
                                                                    t_eval, args.rtol, atol))
-            rows.append({"method": f"solve_ivp/{method}", "time": wall, "error": err(resp),
-                         **counts})
+            rows.append({"method": f"solve_ivp/{method}", "rtol": args.rtol, "time": wall,
+                         "error": err(resp), **counts})
         except Exception as exc:  # noqa: BLE001 (a peer failing is a result)
             rows.append({"method": f"solve_ivp/{method}", "time": np.nan, "error": np.nan,
                          "status": f"{type(exc).__name__}: {exc}"})

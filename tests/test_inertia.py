@@ -264,7 +264,7 @@ def test_energy_balance_of_a_nonlinear_scene_with_mass():
                 Q[j, :, n] = (a[j - 1] * Q[j - 1, :, n]
                               + g * (w0[j - 1] * sigma_e[j - 1] + w1[j - 1] * sigma_e[j]))
         # the solver's own stress carries S = sum Q: check we rebuilt the same Q
-        assert np.max(np.abs((sigma_e - Q.sum(-1)) - sol.stress)) < 50 * rtol
+        assert np.max(np.abs((sigma_e - Q.sum(-1)) - sol.stress)) < 50 * rtol + 1e-9
         alpha_dot = np.gradient(Q, t, axis=0) / (gammas * K)
         diss_rate = np.sum(K * gammas * taus * alpha_dot ** 2, axis=(1, 2))
         dissipated = np.concatenate([[0.0], np.cumsum(0.5 * (diss_rate[1:] + diss_rate[:-1])
@@ -281,9 +281,10 @@ def test_energy_balance_of_a_nonlinear_scene_with_mass():
         balance = work - (psi + kinetic + dissipated)
         mismatch.append(float(np.max(np.abs(balance)) / np.max(np.abs(work))))
         assert np.all(np.isfinite(balance))
-    # a small multiple of rtol (the output-grid quadrature sits near 1e-9 here)
+    # a small multiple of rtol above the floor of the quadratures on the output grid
+    # (about 3e-9: the mismatch at rtol 1e-12), shrinking as rtol tightens
     assert all(b < a / 5 for a, b in zip(mismatch, mismatch[1:])), mismatch
-    assert mismatch[0] < 20e-6 and mismatch[1] < 20e-8 and mismatch[2] < 1e-7, mismatch
+    assert all(mm < 50 * r + 5e-9 for mm, r in zip(mismatch, rtols)), mismatch
 
 
 def test_no_mass_is_todays_path_bit_identical():

@@ -134,13 +134,24 @@ def dynamic_first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Pi
 
 
 def velocity_scales(asm: Assembly, u_scale: float) -> np.ndarray:
-    """Typical speed of each massed dof for its absolute tolerance:
-    ``u_scale / (sqrt(m/k) + c/k)`` with ``k`` the dof's diagonal stiffness at the
-    reference state, i.e. ``u omega`` when underdamped and ``u k / c`` when overdamped
-    (the peak speed of one mass-spring-dashpot released by ``u``)."""
+    """Typical speed of the massed dofs, for their absolute tolerance: ``u_scale / t_v``
+    with ``t_v = sqrt(m/k) + c/k`` from Rayleigh quotients along the instantaneous
+    linear response ``u`` to the load's peak (``k = u^T K u``, ``m = u^T M u``,
+    ``c = u^T C u``, each over ``|u|_inf^2``).  That is ``u omega`` when underdamped and
+    ``u k / c`` when overdamped, ``omega`` the frequency of the mode the load excites
+    (the lowest, on a lattice under a uniform load), where one dof's own
+    ``sqrt(k_ii/m_i)`` overstates it many times."""
+    from .common import linear_response
     inr = asm.inertia
+    u = linear_response(asm, asm.scene.load.peak)[asm.free_dofs]
+    top = float(np.max(np.abs(u), initial=0.0))
+    if top == 0.0:
+        return np.full(inr.n_v, u_scale)
+    u = u / top
     K = stiffness(asm, np.zeros(asm.n_free), np.zeros((asm.n_links, asm.N)), 0.0)
-    k = np.asarray(K.diagonal())[inr.massed]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_dof = np.sqrt(inr.m / k) + inr.c_massed / k
-    return np.where((k > 0) & np.isfinite(t_dof) & (t_dof > 0), u_scale / t_dof, u_scale)
+    k = float(u @ (K @ u))
+    w = u[inr.massed] ** 2
+    m, c = float(w @ inr.m), float(w @ inr.c_massed)
+    t_v = np.sqrt(m / k) + c / k if k > 0 else 0.0
+    speed = u_scale / t_v if np.isfinite(t_v) and t_v > 0 else u_scale
+    return np.full(inr.n_v, speed)
