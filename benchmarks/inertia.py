@@ -12,7 +12,8 @@ eliminate: that is the peers' system, assembled here from the geometry alone (no
 piece by piece across the load jump (as a user would), with the exact sparse Jacobian
 ``A`` for the implicit methods.  The reference is DOP853 on that ODE at rtol 1e-13 (no
 IDA run enters it).  Error metric: DESIGN.md sec. 7 on the mean loaded-node displacement.
-Each timing is the best of ``--repeats`` runs in this process after a warm-up.
+Each timing is the best of ``--repeats`` runs (default one: a run takes seconds) in
+this process, IDA's after one warm-up solve per path (numba's compilation).
 """
 
 from __future__ import annotations
@@ -112,7 +113,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=20)
     ap.add_argument("--rtol", type=float, default=1e-8)
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--peers", default=",".join(PEERS))
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -126,18 +127,19 @@ def main(argv=None) -> int:
     t_eval = np.linspace(0.0, t_end, 401)
     segments = [(0.0, t_off, amp), (t_off, t_end, 0.0)]
     n_f = net.n_nodes * net.dim - int(np.asarray(net.fixed).sum())
-    # atol per component, as IDA's: rtol times each block's magnitude from the
-    # reference run (displacements, velocities, each arm's Q)
     ref_t0 = time.perf_counter()
     ref, _ = run_peer("DOP853", A, b, rz, segments, t_eval, 1e-13, 1e-16)
     ref_time = time.perf_counter() - ref_t0
     err = lambda r: float(np.max(np.abs(r - ref)) / np.max(np.abs(ref)))  # noqa: E731
+    # the reference's own accuracy: against the same method at rtol 1e-12
+    ref_check = err(run_peer("DOP853", A, b, rz, segments, t_eval, 1e-12, 1e-15)[0])
+    print(f"mass {mass:.6g}, {A.shape[0]} unknowns, reference {ref_time:.1f} s, "
+          f"reference vs rtol 1e-12: {ref_check:.2e}", flush=True)
 
     scene = kn.Scene(net, spec, kn.OnOff(amp, 0.0, t_off), t_end=t_end, mass=mass)
     rows = []
 
-    def timed(label, fn):
-        fn()  # warm-up (compilation, caches)
+    def timed(fn):
         best, res = np.inf, None
         for _ in range(args.repeats):
             t0 = time.perf_counter()
@@ -148,8 +150,9 @@ def main(argv=None) -> int:
     # IDA at rtol and two tighter ones: BDF's global error on an oscillating system
     # runs above its rtol, so the comparison is also made at matched error
     for linsolver in ("schur", "sparse"):
+        kn.solve(scene, rtol=1e-3, t_eval=t_eval, linsolver=linsolver)  # warm-up (numba)
         for rtol in (args.rtol, args.rtol / 10, args.rtol / 100):
-            wall, sol = timed(f"ida/{linsolver}", lambda: kn.solve(scene, rtol=rtol,
+            wall, sol = timed(lambda: kn.solve(scene, rtol=rtol,
                                                                     t_eval=t_eval,
                                                                     linsolver=linsolver))
             rows.append({"method": f"ida/{linsolver}", "rtol": rtol, "time": wall,
@@ -163,7 +166,7 @@ def main(argv=None) -> int:
         nv = A.shape[0]
         atol = args.rtol * np.maximum(_block_max(z_scale, n_f, nv), 1e-300)
         try:
-            wall, (resp, counts) = timed(method, lambda: run_peer(method, A, b, rz, segments,
+            wall, (resp, counts) = timed(lambda: run_peer(method, A, b, rz, segments,
                                                                    t_eval, args.rtol, atol))
             rows.append({"method": f"solve_ivp/{method}", "rtol": args.rtol, "time": wall,
                          "error": err(resp), **counts})
@@ -173,7 +176,7 @@ def main(argv=None) -> int:
         print(rows[-1], flush=True)
     result = {"size": args.size, "rtol": args.rtol, "mass": mass, "period": PERIOD,
               "unknowns": A.shape[0], "reference": "DOP853 rtol 1e-13",
-              "reference_time": ref_time, "rows": rows}
+              "reference_time": ref_time, "reference_vs_rtol_1e-12": ref_check, "rows": rows}
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "inertia.json").write_text(json.dumps(result, indent=1, default=float))

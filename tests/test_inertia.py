@@ -165,6 +165,35 @@ def test_lattice_with_nodal_masses_matches_the_matrix_exponential(linsolver, mas
     assert np.isnan(sol.velocity[0, 4]).all() == massless
 
 
+@pytest.mark.parametrize("linsolver", ["sparse", "schur"])
+def test_prescribed_displacement_next_to_a_mass_matches_the_matrix_exponential(linsolver):
+    """chain(2) under displacement control: node 2 prescribed (no mass), node 1 massed
+    and damped.  Linear strain, L = 1: e_1 = x, e_2 = u_p - x, s_k = Kt e_k - S_k,
+    m x'' + c x' + s_1 - s_2 = 0; the response is the reaction s_2.  At the jumps of
+    u_p the massed x and v are continuous (no impulse through a finite spring)."""
+    m, c, N = 0.5, 0.2, TAUS.size
+    n = 2 + 2 * N  # [x, v, Q_1 (link 1), Q_2 (link 2)]
+    A, B = np.zeros((n, n)), np.zeros(n)
+    A[0, 1] = 1.0
+    A[1, 0], A[1, 1] = -2 * MODULUS / m, -c / m
+    A[1, 2:2 + N], A[1, 2 + N:] = 1.0 / m, -1.0 / m
+    B[1] = MODULUS / m
+    for k in range(N):
+        A[2 + k, 0] = GAMMAS[k] * MODULUS / TAUS[k]
+        A[2 + N + k, 0] = -GAMMAS[k] * MODULUS / TAUS[k]
+        B[2 + N + k] = GAMMAS[k] * MODULUS / TAUS[k]
+        A[2 + k, 2 + k] = A[2 + N + k, 2 + N + k] = -1.0 / TAUS[k]
+    out = np.zeros(n)
+    out[0], out[2 + N:] = -MODULUS, -1.0
+    t = np.linspace(0.0, 10.0, 201)
+    scene = kn.Scene(kn.chain(2), _spec(), kn.OnOff(0.3, 1.0, 5.0), control="displacement",
+                     t_end=10.0, mass=[0.0, m, 7.0], damping=[0.0, c, 1.0])  # node 2: ignored
+    sol = kn.solve(scene, rtol=1e-11, t_eval=t, linsolver=linsolver)
+    ref = lti_piecewise_constant(A, B, out, MODULUS, onoff_segments(0.3, 1.0, 5.0), t)
+    assert rel_err(sol.response, ref) < 1e-8
+    assert np.isnan(sol.velocity[:, 2, 0]).all()  # prescribed: no velocity unknown
+
+
 STRAINS = ["linear", "green", "stretch"]
 ENERGIES = ["quadratic", "fung"]
 

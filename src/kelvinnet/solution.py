@@ -124,8 +124,8 @@ class Solution:
             Base name; a ``.npz`` or ``.csv`` suffix is dropped.
         fields : bool, default False
             Also write ``<path>.nodes.csv`` (one row per output time and node: ``t, node,
-            x, y[, z], u_x, u_y[, u_z]``) and ``<path>.links.csv`` (``t, link, a, b,
-            strain, stress``).
+            x, y[, z], u_x, u_y[, u_z]``, and ``v_x, ...`` where the scene has mass)
+            and ``<path>.links.csv`` (``t, link, a, b, strain, stress``).
         units : dict, optional
             Spell out the units in the column table, e.g. ``{"time": "s", "length": "mm",
             "modulus": "N mm"}``; default the model's own ``[time]``, ``[length]``,
@@ -140,7 +140,8 @@ class Solution:
         ``<path>.csv`` has the columns ``t, load, response`` and one header row (so
         ``pandas.read_csv`` reads it as it is); ``<path>.columns.csv`` lists every column
         written, its meaning and unit (docs/data.md).  The ``.npz`` holds ``t, load,
-        response, displacement, strain, stress, method, scene, control, stats`` and, from
+        response, displacement, strain, stress, method, scene, control, stats`` (and
+        ``velocity`` where the scene has mass) and, from
         the network, ``positions, links, fixed, loaded, direction, dim``.  Nothing is
         moved into place until every file is complete; a write error removes the
         temporaries and raises ``OSError`` naming the file.

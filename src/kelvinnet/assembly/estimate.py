@@ -69,8 +69,10 @@ def _counts(scene: Scene) -> dict:
     nnz_k = dim * dim * (n_nodes + 2 * n_links)
     span = int(np.max(np.abs(net.links[:, 1] - net.links[:, 0])))
     kd = dim * span + dim - 1  # half-bandwidth of the node numbering
+    n_v = max(n_free, 0) if scene.mass is not None else 0  # velocities: at most one per dof
     return {"dim": dim, "n_nodes": n_nodes, "n_links": n_links, "n_free": max(n_free, 0),
-            "N": N, "n_y": max(n_free, 0) + n_links * N, "nnz_k": nnz_k, "kd": kd}
+            "N": N, "n_y": max(n_free, 0) + n_links * N + n_v, "nnz_k": nnz_k, "kd": kd,
+            "n_v": n_v}
 
 
 def _factor_entries(c: dict) -> float:
@@ -99,10 +101,10 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
     n_t = int(n_t)
     parts = {"assembly": _PER_LINK * nl + _PER_NODE * c["n_nodes"]}
     # fields of the Solution: displacement of every dof, strain and stress of every link
-    fields = 8 * n_t * (c["n_nodes"] * c["dim"] + 2 * nl + 2)
+    fields = 8 * n_t * (c["n_nodes"] * c["dim"] * (2 if c["n_v"] else 1) + 2 * nl + 2)
     factor = _SPARSE_ENTRY * _factor_entries(c)
     if method == "ida":
-        kept = 8 * n_t * (nf + nl)  # free displacements and arm sums per output
+        kept = 8 * n_t * (nf + nl + c["n_v"])  # free displacements, arm sums, velocities
         # "auto" runs "sparse" only below 64 free displacements, where nothing is large
         paths = ("schur", "embedded") if linsolver == "auto" else (linsolver,)
         best = 0.0

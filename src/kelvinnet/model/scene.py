@@ -63,8 +63,8 @@ class Scene:
     energy: str | ElasticLaw = "quadratic"
     control: str = "force"
     t_end: float = 80.0
-    mass: object = None
-    damping: object = None
+    mass: float | np.ndarray | None = None
+    damping: float | np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.net, Network):
@@ -140,8 +140,9 @@ class Scene:
         free = ~self.net.fixed
         if self.control == "displacement":
             free[self.net.loaded, np.flatnonzero(self.net.direction)[0]] = False
-        held = free.any(axis=1)
-        return any(v is not None and bool(np.any(v[held] > 0)) for v in (self.mass, self.damping))
+        moving = free.any(axis=1)  # nodes with a free degree of freedom
+        return any(v is not None and bool(np.any(v[moving] > 0))
+                   for v in (self.mass, self.damping))
 
     @property
     def geometric(self) -> bool:

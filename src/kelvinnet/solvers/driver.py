@@ -160,7 +160,8 @@ class Driver:
         self.S[rows] = S
 
     def keep_state(self, rows, Y: np.ndarray) -> None:
-        """:meth:`keep` from full states ``Y = [x, Q]`` (one per row, or one)."""
+        """:meth:`keep` from full states ``Y = [x, Q]`` or ``[x, Q, v]`` (one per row, or
+        one); the velocities, when the scene has them, are kept too."""
         asm = self.asm
         self.X[rows] = Y[..., : asm.n_free]
         self.S[rows] = asm.arm_sum(Y[..., asm.n_free: asm.n_free + asm.n_q].reshape(

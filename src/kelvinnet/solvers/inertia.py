@@ -63,9 +63,9 @@ def _hold_equilibrium(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
 
 
 def dynamic_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, v: np.ndarray,
-                  piece: Piece, t: float) -> np.ndarray:
+                  piece: Piece, t: float, counts: NewtonCounts | None = None) -> np.ndarray:
     """``y'`` consistent with the DAE at ``(t, x, Q, v)`` (``x`` in equilibrium on the
-    algebraic dofs)."""
+    algebraic dofs); the factorization it makes is added to ``counts``."""
     inr, nf = asm.inertia, asm.n_free
     value, rate = float(piece.value(t)), float(piece.rate(t))
     y = np.concatenate([x, Q.reshape(-1), v])
@@ -84,6 +84,8 @@ def dynamic_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, v: np.ndarray,
         Rp = asm.equilibrium_residual(x + h * xp, Q + h * Qp, value + h * rate)[alg]
         Rm = asm.equilibrium_residual(x - h * xp, Q - h * Qp, value - h * rate)[alg]
         xp[alg] = _algebraic_lu(asm, x, Q, value).solve(-(Rp - Rm) / (2 * h))
+        if counts is not None:
+            counts.factorizations += 1
     return np.concatenate([xp, Qp.reshape(-1), vp])
 
 
@@ -93,7 +95,7 @@ def dynamic_restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, v: np.ndarray, 
     t0 = piece.start
     x = _hold_equilibrium(asm, x, Q, float(piece.value(t0)), t0, counts)
     y0 = np.concatenate([x, Q.reshape(-1), v])
-    yp0 = dynamic_rates(asm, x, Q, v, piece, t0)
+    yp0 = dynamic_rates(asm, x, Q, v, piece, t0, counts)
     return x, y0, yp0, dynamic_first_step(asm, y0, yp0, piece, rtol, atol)
 
 
