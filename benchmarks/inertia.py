@@ -83,8 +83,15 @@ def mass_for_period(K, period: float) -> float:
     return lam / (2 * np.pi / period) ** 2
 
 
-def run_peer(method: str, A, b, rz, segments, t_eval, rtol: float, atol) -> tuple[np.ndarray, dict]:
-    """solve_ivp piece by piece; returns the response at ``t_eval`` and counters."""
+class OverCap(Exception):
+    """A peer ran past the wall-time cap (checked in its right-hand side)."""
+
+
+def run_peer(method: str, A, b, rz, segments, t_eval, rtol: float, atol,
+             cap: float = np.inf) -> tuple[np.ndarray, dict]:
+    """solve_ivp piece by piece; returns the response at ``t_eval`` and counters.
+    Past ``cap`` seconds the right-hand side raises :class:`OverCap`."""
+    start = time.perf_counter()
     z = np.zeros(A.shape[0])
     out = np.empty(t_eval.size)
     nfev = njev = 0
@@ -96,8 +103,12 @@ def run_peer(method: str, A, b, rz, segments, t_eval, rtol: float, atol) -> tupl
         # BDF and Radau take the exact sparse Jacobian; LSODA accepts only a dense one
         # (8k x 8k here), so it gets none and differences it if it turns stiff
         kw = {"jac": A} if method in ("BDF", "Radau") else {}
-        sol = solve_ivp(lambda t, y: A @ y + rhs_b, (t0, t1), z, method=method, t_eval=ts,
-                        rtol=rtol, atol=atol, **kw)
+        def rhs(t, y, rhs_b=rhs_b):
+            if time.perf_counter() - start > cap:
+                raise OverCap(f"over the {cap:g} s cap at t = {t:.4g}")
+            return A @ y + rhs_b
+
+        sol = solve_ivp(rhs, (t0, t1), z, method=method, t_eval=ts, rtol=rtol, atol=atol, **kw)
         if sol.status != 0:
             raise RuntimeError(f"{method} failed: {sol.message}")
         out[own] = rz @ sol.y[:, : int(own.sum())]
@@ -115,6 +126,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--peers", default=",".join(PEERS))
+    ap.add_argument("--cap", type=float, default=300.0, help="wall-time cap per peer run (s)")
+    ap.add_argument("--no-ida", action="store_true", help="time the peers only")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
 
@@ -149,7 +162,7 @@ def main(argv=None) -> int:
 
     # IDA at rtol and two tighter ones: BDF's global error on an oscillating system
     # runs above its rtol, so the comparison is also made at matched error
-    for linsolver in ("schur", "sparse"):
+    for linsolver in (() if args.no_ida else ("schur", "sparse")):
         kn.solve(scene, rtol=1e-3, t_eval=t_eval, linsolver=linsolver)  # warm-up (numba)
         for rtol in (args.rtol, args.rtol / 10, args.rtol / 100):
             wall, sol = timed(lambda: kn.solve(scene, rtol=rtol,
@@ -167,7 +180,7 @@ def main(argv=None) -> int:
         atol = args.rtol * np.maximum(_block_max(z_scale, n_f, nv), 1e-300)
         try:
             wall, (resp, counts) = timed(lambda: run_peer(method, A, b, rz, segments,
-                                                                   t_eval, args.rtol, atol))
+                                                          t_eval, args.rtol, atol, args.cap))
             rows.append({"method": f"solve_ivp/{method}", "rtol": args.rtol, "time": wall,
                          "error": err(resp), **counts})
         except Exception as exc:  # noqa: BLE001 (a peer failing is a result)
