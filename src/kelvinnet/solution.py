@@ -118,6 +118,10 @@ class Solution:
         ``node * dim + axis``.
     controls : tuple of str
         Each load group's control (one entry for a scene with one load).
+    velocity : ndarray, shape (n_t, n_nodes, dim), or None
+        Nodal velocities of a scene with mass (``None`` without): the velocity unknown
+        ``v`` on every massed free degree of freedom, ``0`` on clamped ones, and NaN on
+        the rest (massless or prescribed), which carry no velocity unknown.
     """
 
     t: np.ndarray
@@ -136,6 +140,7 @@ class Solution:
     reactions: np.ndarray | None = None
     reaction_dofs: np.ndarray | None = None
     controls: tuple = ()
+    velocity: np.ndarray | None = None
 
     def save(self, path: str | Path, fields: bool = False,
              units: dict[str, str] | None = None) -> tuple[Path, Path]:
@@ -147,8 +152,8 @@ class Solution:
             Base name; a ``.npz`` or ``.csv`` suffix is dropped.
         fields : bool, default False
             Also write ``<path>.nodes.csv`` (one row per output time and node: ``t, node,
-            x, y[, z], u_x, u_y[, u_z]``) and ``<path>.links.csv`` (``t, link, a, b,
-            strain, stress``).
+            x, y[, z], u_x, u_y[, u_z]``, and ``v_x, ...`` where the scene has mass)
+            and ``<path>.links.csv`` (``t, link, a, b, strain, stress``).
         units : dict, optional
             Spell out the units in the column table, e.g. ``{"time": "s", "length": "mm",
             "modulus": "N mm"}``; default the model's own ``[time]``, ``[length]``,
@@ -167,7 +172,8 @@ class Solution:
         reaction`` for every clamped or prescribed dof.  ``<path>.columns.csv`` lists
         every column written, its meaning and unit (docs/data.md).  The ``.npz`` holds
         ``t, load, response, responses, reactions, reaction_dofs, controls,
-        displacement, strain, stress, method, scene, control, stats`` and, from the
+        displacement, strain, stress, method, scene, control, stats`` (and
+        ``velocity`` where the scene has mass) and, from the
         network, ``positions, links, fixed, loaded, direction, dim``.  Nothing is
         moved into place until every file is complete; a write error removes the
         temporaries and raises ``OSError`` naming the file.

@@ -128,10 +128,11 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
         atol = check_positive("atol", atol)
     t = check_t_eval(scene, t_eval)
     kept = resolve_keep(keep, scene.net, t, scene.t_end)
-    if not kept.full and scene.groups is not None:
-        # the groups' responses and the reactions are computed from the full fields
-        raise ValueError("keep: a scene with load groups keeps every field (keep='all'); "
-                         f"got {keep!r}")
+    if not kept.full and (scene.groups is not None or scene.dynamic):
+        # the groups' responses and the reactions are computed from the full fields, and
+        # the velocities are stored beside them
+        raise ValueError("keep: a scene with load groups, mass or damping keeps every "
+                         f"field (keep='all'); got {keep!r}")
     check_options(method, options, atol)
     return METHODS[method](scene, t, rtol, atol, keep=kept, **options)
 
@@ -145,8 +146,18 @@ def _ida(scene, t_eval, rtol, atol, keep: Kept, linsolver: str = "auto"):
     return solve_ida(scene, t_eval, rtol, atol, linsolver, keep=keep)
 
 
+def _overdamped_only(scene: Scene, method: str, why: str) -> None:
+    """A ``ValueError`` when a method of the overdamped model is given a scene with mass
+    or damping (before any work)."""
+    if scene.dynamic:
+        raise ValueError(f"method {method!r} cannot run a scene with mass or damping: {why}; "
+                         "method='ida' integrates it")
+
+
 def _volterra(scene, t_eval, rtol, atol, keep: Kept, dt=None, kernel=None, grid="uniform",
               ratio=None, newton_tol=1e-12, max_newton=50):
+    _overdamped_only(scene, "volterra", "it solves the paper's overdamped hereditary "
+                     "integral equation (equilibrium at every time, no inertia)")
     from .solvers.volterra import solve_volterra
     return solve_volterra(scene, t_eval, dt, kernel=kernel, grid=grid, ratio=ratio,
                           newton_tol=newton_tol, max_newton=max_newton, keep=keep)
@@ -155,6 +166,8 @@ def _volterra(scene, t_eval, rtol, atol, keep: Kept, dt=None, kernel=None, grid=
 def _recursion(scene, t_eval, rtol, atol, keep: Kept, dt=None, grid=None, max_wall=None):
     """Fixed-step Simo-Hughes/FEBio exponential recursion (``dt=`` or ``grid=``,
     optional ``max_wall=``)."""
+    _overdamped_only(scene, "recursion", "the exponential recursion updates Q at nodal "
+                     "equilibrium (the overdamped model)")
     from .solvers.recursion import check_options as check, solve_recursion
     dt, grid, max_wall = check(scene, dt, grid, max_wall)
     from .assembly.estimate import check_memory
@@ -164,6 +177,8 @@ def _recursion(scene, t_eval, rtol, atol, keep: Kept, dt=None, grid=None, max_wa
 
 def _reduced(scene, t_eval, rtol, atol, keep: Kept, integrator="RK45", max_wall=None):
     """scipy integrators on the reduced ODE in ``Q`` (``integrator=``, ``max_wall=``)."""
+    _overdamped_only(scene, "reduced", "its ODE is in Q alone, with the displacements in "
+                     "equilibrium (the overdamped model)")
     from .solvers.reduced import INTEGRATORS, solve_reduced
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choose one of {list(INTEGRATORS)}")

@@ -71,8 +71,10 @@ def _counts(scene: Scene) -> dict:
     nnz_k = dim * dim * (n_nodes + 2 * n_links)
     span = int(np.max(np.abs(net.links[:, 1] - net.links[:, 0])))
     kd = dim * span + dim - 1  # half-bandwidth of the node numbering
+    n_v = max(n_free, 0) if scene.mass is not None else 0  # velocities: at most one per dof
     return {"dim": dim, "n_nodes": n_nodes, "n_links": n_links, "n_free": max(n_free, 0),
-            "n_q": n_q, "n_y": max(n_free, 0) + n_q, "nnz_k": nnz_k, "kd": kd}
+            "n_q": n_q, "n_y": max(n_free, 0) + n_q + n_v, "nnz_k": nnz_k, "kd": kd,
+            "n_v": n_v}
 
 
 def _factor_entries(c: dict) -> float:
@@ -132,8 +134,9 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
     # what the solve stores at the outputs to build the kept fields, and the fields of
     # the Solution (displacement, strain, stress of what is kept; the response and
     # the load at every output)
-    stored_bytes = 8 * (response + stored)
-    fields = 8 * (fields + 2 * n_t)
+    # (with mass: the velocities of every free dof, stored and as a field)
+    stored_bytes = 8 * (response + stored + n_t * c["n_v"])
+    fields = 8 * (fields + 2 * n_t + n_t * c["n_nodes"] * c["dim"] * bool(c["n_v"]))
     factor = _SPARSE_ENTRY * _factor_entries(c)
     if method == "ida":
         # "auto" runs "sparse" only below 64 free displacements, where nothing is large

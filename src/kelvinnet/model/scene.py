@@ -15,6 +15,7 @@ from functools import cached_property
 import numpy as np
 
 from .checks import check_choice, check_time
+from .inertia import nodal_values
 from .elastic import ElasticLaw, elastic_law
 from .groups import CONTROLS, GroupedLoad, LoadGroup, resolve_groups
 from .loads import Load
@@ -60,6 +61,15 @@ class Scene:
     control : {"force", "displacement"}, default "force"
     t_end : float
         End of the simulated interval ``[0, t_end]``.
+    mass : float or array_like, optional
+        Nodal mass (one value, or one per node), ``>= 0``; every free degree of
+        freedom of a node with positive mass carries a velocity unknown and obeys
+        ``m x'' + c x' + f_int = F``.  Clamped and prescribed degrees of freedom
+        carry none.  ``None`` (default): the overdamped model.
+    damping : float or array_like, optional
+        Linear viscous damping to ground per node (one value, or one per node),
+        ``>= 0``: the force ``-c x'`` on each free degree of freedom.  On a massless
+        node it makes the equilibrium row first-order, ``c x' + f_int = F``.
     """
 
     net: Network
@@ -69,6 +79,8 @@ class Scene:
     energy: str | ElasticLaw | None = None
     control: str | None = None
     t_end: float = 80.0
+    mass: float | np.ndarray | None = None
+    damping: float | np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.net, Network):
@@ -83,6 +95,9 @@ class Scene:
         check_choice("control", self.control, CONTROLS)
         self._set_materials()
         object.__setattr__(self, "t_end", check_time("t_end", self.t_end))
+        for name in ("mass", "damping"):
+            object.__setattr__(self, name, nodal_values(name, getattr(self, name),
+                                                        self.net.n_nodes))
         if self.control == "displacement" and self.groups is None:
             axis = np.flatnonzero(self.net.direction)
             if axis.size != 1:
@@ -217,6 +232,20 @@ class Scene:
         scenes only."""
         return int(self.arms[0].size)
 
+    @cached_property
+    def dynamic(self) -> bool:
+        """Whether a free degree of freedom has mass or damping (the scene then carries
+        velocities or first-order displacement rows: :mod:`kelvinnet.model.inertia`);
+        ``False`` is the overdamped model, integrated exactly as without them."""
+        if self.mass is None and self.damping is None:
+            return False
+        free = ~self.net.fixed
+        if self.control == "displacement":
+            free[self.net.loaded, np.flatnonzero(self.net.direction)[0]] = False
+        moving = free.any(axis=1)  # nodes with a free degree of freedom
+        return any(v is not None and bool(np.any(v[moving] > 0))
+                   for v in (self.mass, self.damping))
+
     @property
     def geometric(self) -> bool:
         """Whether the tangent carries geometric stiffness (strain not linear)."""
@@ -228,7 +257,8 @@ class Scene:
             return (f"{self.net!r}, {len(self.materials)} materials ({laws}), "
                     f"strain={self.strain}, control={self._controls()}, t_end={self.t_end:g}")
         return (f"{self.net!r}, {self.spec.n_arms} arms, strain={self.strain}, "
-                f"energy={self.energy.name}, control={self._controls()}, t_end={self.t_end:g}")
+                f"energy={self.energy.name}, control={self._controls()}, t_end={self.t_end:g}"
+                + (", with mass/damping" if self.dynamic else ""))
 
     def _controls(self) -> str:
         if self.groups is None:

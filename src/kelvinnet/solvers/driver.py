@@ -158,6 +158,7 @@ class Driver:
         self.kept = kept
         self.outputs = OutputPlan(asm, kept, n)
         self.values = np.empty((n, *asm.value_shape))  # one number per load group
+        self.V = output_array((n, asm.n_v)) if asm.n_v else None  # velocities (mass)
         self.tally = Tally()
 
     def keep(self, rows, x: np.ndarray, S: np.ndarray) -> None:
@@ -166,8 +167,12 @@ class Driver:
         self.outputs.keep(rows, x, S)
 
     def keep_state(self, rows, Y: np.ndarray) -> None:
-        """:meth:`keep` from full states ``Y = [x, Q]`` (one per row, or one)."""
+        """:meth:`keep` from full states ``Y = [x, Q]`` or ``[x, Q, v]`` (one per row, or
+        one); the velocities, when the scene has them, are kept too."""
         self.outputs.keep_state(rows, Y)
+        if self.V is not None:
+            asm = self.asm
+            self.V[rows] = Y[..., asm.n_free + asm.n_q:]
 
     def check_wall(self, t: float, who: str) -> None:
         """A :class:`SolverError` (``WALL_TIME``) once the budget is spent."""
@@ -192,6 +197,9 @@ class Driver:
             fields = self.outputs.fields(self.values)
         fields.setdefault("load", self.values)
         fields.setdefault("kept", self.kept)
+        if self.V is not None:
+            fields.setdefault("velocity", self.asm.inertia.velocity_field(
+                self.V, self.asm.free_dofs, self.scene.net.fixed))
         c = self.tally
         stats = SolveStats(method=method.label or method.name, unknowns=method.unknowns(self),
                            steps=c.steps, residual_evals=c.residual_evals,

@@ -205,6 +205,9 @@ class Stepper:
         from .ida import _atol_vector, _choose_path
         from .newton import NewtonCounts
 
+        if scene.dynamic or scene.groups is not None:
+            raise ValueError("scene: the Stepper runs overdamped scenes with one load "
+                             "(no mass or damping, no load groups)")
         self.scene = scene
         self._asm = asm = Assembly(scene)
         self.t = 0.0
