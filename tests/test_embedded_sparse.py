@@ -108,7 +108,7 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix_off_the_band(sparse_
     lib = sundials.load()
     with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8,
                               np.full(asm.n_y, 1e-10)) as ida:
-        assert ida.schur_kind == "sparse-ldl" and ida.P[callbacks._KIND] == callbacks._SPLDL
+        assert ida.schur_kind == "compiled-ldlt" and ida.P[callbacks._KIND] == callbacks._SPLDL
         _, psetup, psolve, _ = ida._callbacks
         rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
         try:
@@ -147,7 +147,7 @@ def test_sparse_setup_takes_the_krylov_paths_steps(sparse_only, strain, energy):
     a = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="embedded")
     b = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="schur")
     assert a.stats.extra["linsolver"] == "embedded"
-    assert a.stats.extra["schur_factorization"] == "sparse-ldl"
+    assert a.stats.extra["schur_factorization"] == "compiled-ldlt"
     assert abs(a.stats.steps - b.stats.steps) <= 0.01 * b.stats.steps
     for name in ("response", "displacement", "strain", "stress"):
         x, y = getattr(a, name), getattr(b, name)
@@ -166,7 +166,7 @@ def test_sparse_setup_converges_with_the_tolerance(sparse_only, strain, energy):
     errors = []
     for rtol in (1e-5, 1e-7, 1e-9):
         sol = kn.solve(scene, rtol=rtol, t_eval=t_eval, linsolver="embedded")
-        assert sol.stats.extra["schur_factorization"] == "sparse-ldl"
+        assert sol.stats.extra["schur_factorization"] == "compiled-ldlt"
         errors.append(np.max(np.abs(sol.response - ref)) / np.max(np.abs(ref)))
     print(errors)
     assert errors[0] > errors[1] > errors[2]
@@ -186,7 +186,7 @@ def test_auto_runs_non_banded_green_scenes_on_the_embedded_driver(network, t_end
     t_eval = np.linspace(0.0, t_end, 41)
     a = kn.solve(scene, rtol=1e-8, t_eval=t_eval)
     assert a.stats.extra["linsolver"] == "embedded", a.stats.extra
-    assert a.stats.extra["schur_factorization"] == "sparse-ldl"
+    assert a.stats.extra["schur_factorization"] == "compiled-ldlt"
     assert "embedded_unavailable" not in a.stats.extra
     scale = np.max(np.abs(a.response))
     b = kn.solve(scene, rtol=1e-8, t_eval=t_eval, linsolver="schur")

@@ -152,7 +152,7 @@ class SparseLDLPattern:
         The elimination tree and the column pointers of the strictly lower ``L``.
     """
 
-    kind = "sparse-ldl"
+    kind = "compiled-ldlt"
 
     def __init__(self, indices: np.ndarray, indptr: np.ndarray, n: int) -> None:
         self.n = n
@@ -207,7 +207,7 @@ class NotPositiveDefinite(ArithmeticError):
 class SparseLDL:
     """One numeric factorization from :meth:`SparseLDLPattern.factorize`."""
 
-    kind = "sparse-ldl"
+    kind = "compiled-ldlt"
 
     def __init__(self, pattern: SparseLDLPattern, Li: np.ndarray, Lx: np.ndarray,
                  D: np.ndarray) -> None:

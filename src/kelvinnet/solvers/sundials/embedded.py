@@ -321,7 +321,7 @@ class EmbeddedIDA:
             P[cb._PERM] = arr(fac._perm, np.int64)
             P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)
         else:
-            self.schur_kind = "sparse-ldl"
+            self.schur_kind = "compiled-ldlt"
             pattern = SparseLDLPattern(indices, indptr, nf)
             upper, flat = pattern.upper, pattern.flat
             P[cb._KIND] = cb._SPLDL
