@@ -210,3 +210,24 @@ def test_a_limit_point_off_the_band_is_reported_and_auto_reruns(sparse_only):
     with pytest.raises(kn.SolverError) as again:
         kn.solve(scene, rtol=1e-8)
     assert "no longer positive definite" not in str(again.value)  # the rerun's own failure
+
+
+def test_auto_runs_large_3d_non_affine_scenes_on_schur(monkeypatch):
+    """Past the threshold, "auto" picks "schur" for a 3-D non-banded non-affine scene and
+    says why; an explicit "embedded" still takes the embedded driver."""
+    from kelvinnet.assembly import Assembly
+    from kelvinnet.solvers import ida
+    from kelvinnet.solvers.common import scene_pieces
+
+    scene = kn.Scene(kn.lattice3d(8, 8, 8), kn.Prony.paper(), kn.Step(1e-3), strain="green",
+                     t_end=1.0)
+    asm = Assembly(scene)
+    assert not asm._factorizer.band  # off the band: the compiled L D L^T would run
+    monkeypatch.setattr(ida, "AUTO_COMPILED_LDL_MAX_FREE_3D", asm.n_free - 1)
+    path, _, why = ida._choose_path(asm, "auto", scene_pieces(scene))
+    assert path == "schur" and "SuperLU factorizes them faster" in why
+    path, _, why = ida._choose_path(asm, "embedded", scene_pieces(scene))
+    assert path == "embedded" and why is None
+    monkeypatch.setattr(ida, "AUTO_COMPILED_LDL_MAX_FREE_3D", asm.n_free)
+    path, _, why = ida._choose_path(asm, "auto", scene_pieces(scene))
+    assert path == "embedded" and why is None
