@@ -239,6 +239,12 @@ def _limit_file_size():
 
 
 def test_full_disk_names_the_file_and_leaves_nothing(tmp_path):
+    # The same run once without the limit first: numba's on-disk cache of the compiled
+    # callbacks (files larger than the limit) is then warm, and the limited run's only
+    # writes are its results, which is what this test is about.
+    warm = run("run", "creep", "--size", "3", "--quiet", "--out", tmp_path / "warm",
+               cwd=tmp_path)
+    assert warm.returncode == 0, warm.stderr
     out = tmp_path / "o"
     r = run("run", "creep", "--size", "3", "--quiet", "--out", out, cwd=tmp_path,
             preexec_fn=_limit_file_size)

@@ -232,26 +232,26 @@ def test_smallest_accepted_times_still_run():
 def test_oversized_lattice_is_refused_at_once_naming_the_estimate(monkeypatch):
     """``lattice(1000, 1000)`` used to end in a bare MemoryError from SuperLU after 28 s.
     The threshold is whatever the machine has available (patched here to 16 GiB, so
-    the outcome does not depend on the test machine); the refusal names both."""
-    import time
-
+    the outcome does not depend on the test machine); the refusal names both.  "At
+    once" is checked by work, not by the clock: the refusal comes before the scene is
+    assembled (an assembly would raise here)."""
+    from kelvinnet import assembly
     from kelvinnet.assembly import estimate
 
     monkeypatch.setattr(estimate, "available_memory", lambda: 16 << 30)
-    t0 = time.perf_counter()
     net = kn.lattice(1000, 1000)
     scene = kn.Scene(net, PAPER, kn.Step(1e-3), t_end=80.0)
-    built = time.perf_counter() - t0
+
+    def no_assembly(self, *args, **kwargs):
+        raise AssertionError("the scene was assembled before the memory check")
+
+    monkeypatch.setattr(assembly.Assembly, "__init__", no_assembly)
     for method, options in (("ida", {}), ("ida", dict(linsolver="sparse")),
                             ("recursion", dict(dt=1.0)), ("volterra", dict(dt=1.0))):
-        t0 = time.perf_counter()
         with pytest.raises(kn.InsufficientMemory, match=r"needs about [\d.]+ GiB.*16 GiB") as info:
             kn.solve(scene, method=method, **options)
-        assert time.perf_counter() - t0 < 1.0, method
         assert isinstance(info.value, ValueError) and isinstance(info.value, MemoryError)
         assert info.value.available == 16 << 30 and info.value.needed > 16 << 30
-    # building the network and scene is not where the time goes (it was 2.6 s + 0.2 s)
-    assert built < 3.0, built
 
 
 def test_memory_threshold_follows_the_available_memory(monkeypatch):
