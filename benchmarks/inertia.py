@@ -33,8 +33,9 @@ PERIOD = 25.0  # target period (s) of the lowest instantaneous mode
 
 
 def peer_system(net, spec, mass: float):
-    """``(A, b, r)``: ``z' = A z + b F`` with ``z = [x, v, Q_1..Q_N]`` over the free dofs,
-    and the response weights ``r`` on ``z`` (mean loaded displacement along the load)."""
+    """``(A, b, r, K)``: ``z' = A z + b F`` with ``z = [x, v, Q_1..Q_N]`` over the free
+    dofs, the response weights ``r`` on ``z`` (mean loaded displacement along the load),
+    and the instantaneous stiffness ``K`` of the free dofs."""
     X, links, dim = net.positions, net.links, net.dim
     free = ~np.asarray(net.fixed)
     idx = -np.ones(free.shape, dtype=int)

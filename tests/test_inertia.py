@@ -6,7 +6,6 @@ Every reference is assembled here from the documented model with numpy/scipy
 """
 import numpy as np
 import pytest
-import scipy.linalg as sla
 
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
