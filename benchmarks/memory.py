@@ -2,7 +2,8 @@
 
 ``kn.lattice(n, n)`` linear creep-recovery (``OnOff(0.02, 0, 40)``, ``t_end = 80``, the
 paper spectrum) at rtol 1e-6 with the default 401 output times, once keeping the
-response only and once every field.  Each run is a child process of its own (a fresh
+response only and once every field (``--modes`` adds ``stream``: every field, streamed
+to ``.npy`` files in a temporary directory).  Each run is a child process of its own (a fresh
 interpreter: imports, the compiled callbacks from the disk cache, the scene, the
 solve); its peak resident memory is the child's ``ru_maxrss`` from ``os.wait4``, and
 its CPU time (user and system) is reported beside the wall times, which on a machine
@@ -25,7 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-MODES = ("response", "all")
+MODES = ("response", "all", "stream")
 
 _CHILD = r"""
 import json, resource, sys, time
@@ -36,10 +37,18 @@ n, keep = int(sys.argv[1]), sys.argv[2]
 scene = kn.Scene(kn.lattice(n, n), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0), t_end=80.0)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t1 = time.perf_counter()
-sol = kn.solve(scene, rtol=1e-6, keep=keep)
+if keep == "stream":  # every field, streamed to .npy files in a temporary directory
+    import tempfile
+    keep_arg = kn.Keep(path=tempfile.mkdtemp(prefix="kn-memory-"))
+else:
+    keep_arg = keep
+sol = kn.solve(scene, rtol=1e-6, keep=keep_arg)
 t2 = time.perf_counter()
 held = sum(np.asarray(a).nbytes for a in (sol.displacement, sol.strain, sol.stress)
-           if a is not None)
+           if a is not None and not isinstance(a, np.memmap))
+if keep == "stream":
+    import shutil
+    shutil.rmtree(keep_arg.path)
 print(json.dumps({"n": n, "keep": keep, "unknowns": sol.stats.unknowns,
                   "method": sol.stats.method, "steps": sol.stats.steps,
                   "solve_s": t2 - t1, "setup_s": t1 - t0,
@@ -96,7 +105,7 @@ def machine() -> dict:
 
 def table(rows: list[dict]) -> str:
     lines = ["| n x n | keep | unknowns | steps | solve wall (s) | child wall (s) "
-             "| child CPU (s) | peak RSS (MB) | RSS before solve (MB) | fields held (MB) |",
+             "| child CPU (s) | peak RSS (MiB) | RSS before solve (MiB) | fields held (MiB) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "failed" in r:
@@ -113,7 +122,7 @@ def table(rows: list[dict]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[100, 200, 300])
-    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
+    ap.add_argument("--modes", nargs="+", default=["response", "all"], choices=MODES)
     ap.add_argument("--nice", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
