@@ -625,6 +625,8 @@ def machine_info() -> dict:
         info["scikit-sundae"] = sksundae.__version__
     except (ImportError, AttributeError):
         pass
+    from benchmarks.casadi_peer import casadi_version
+    info["casadi"] = casadi_version() or "not installed"
     import kelvinnet
     info["kelvinnet"] = str(Path(kelvinnet.__file__).resolve().parent)
     try:
@@ -715,7 +717,7 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
         L += ["", analysis.read_text().rstrip()]
     L += ["", "## Machine", ""]
     for k in ("Model name", "CPU(s)", "Core(s) per socket", "Thread(s) per core", "platform",
-              "python", "numpy", "scipy", "scikit-sundae", "kelvinnet", "commit"):
+              "python", "numpy", "scipy", "scikit-sundae", "casadi", "kelvinnet", "commit"):
         if k in info:
             L.append(f"- {k}: {info[k]}")
     L += ["", "## Protocol", "",
@@ -782,7 +784,7 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
         if d is None:
             return None, f"{key}: not run"
         if only and not any(m.startswith(only) for m in peers_of(key)):
-            return None, f"{key}: {only} not available in this build"
+            return None, f"{key}: {only} not run (not in this build, or left out by --methods)"
         ida = d["ida_times"][eps]
         if not np.isfinite(ida):
             return False, f"{key}: IDA did not reach {eps:g}"
