@@ -186,8 +186,9 @@ class BlockAssembly(Assembly):
         for blk, loop in zip(self.blocks, self._block_loops):
             loop(u, y, yp, blk.a, blk.b, blk.D, blk.taus, blk.gammas, self.y_of_dof, blk.q0,
                  out)
-        if self.scene.control == "force":
-            out[:nf] -= value * self.force_vector
+        self.subtract_load(out[:nf], value)
+        if self.inertia is not None:
+            self.inertia.add_residual(y, yp, out)
 
     def residual_numpy(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
         _, Q = self.split(y)
@@ -195,10 +196,11 @@ class BlockAssembly(Assembly):
         r = np.column_stack(force).reshape(-1)
         nf = self.n_free
         out[:nf] = self.scatter_free @ r
-        if self.scene.control == "force":
-            out[:nf] -= value * self.force_vector
+        self.subtract_load(out[:nf], value)
         _, Qp = self.split(yp)
         out[nf: nf + self.n_q] = self.q_tau * Qp + Q - self.q_gamma * sigma[self.q_link]
+        if self.inertia is not None:
+            self.inertia.add_residual(y, yp, out)
 
     def equilibrium_residual(self, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
         """``R_x`` at internal variables ``Q`` (flat, or per-link columns): only the arm
@@ -217,8 +219,7 @@ class BlockAssembly(Assembly):
         for blk, loop, s0 in zip(self.blocks, self._block_loops, starts):
             loop(u, y, y, blk.a, blk.b, blk.D, no_arms, no_arms, self.y_of_dof, s0, out)
         R = out[:nf]
-        if self.scene.control == "force":
-            R -= value * self.force_vector
+        self.subtract_load(R, value)
         return R
 
     # -- Jacobian ----------------------------------------------------------------------

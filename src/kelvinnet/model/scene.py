@@ -239,10 +239,8 @@ class Scene:
         ``False`` is the overdamped model, integrated exactly as without them."""
         if self.mass is None and self.damping is None:
             return False
-        free = ~self.net.fixed
-        if self.control == "displacement":
-            free[self.net.loaded, np.flatnonzero(self.net.direction)[0]] = False
-        moving = free.any(axis=1)  # nodes with a free degree of freedom
+        # clamped and prescribed dofs (of every displacement group) carry no mass
+        moving = (~self.held_dofs()).any(axis=1)  # nodes with a free degree of freedom
         return any(v is not None and bool(np.any(v[moving] > 0))
                    for v in (self.mass, self.damping))
 

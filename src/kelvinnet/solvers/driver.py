@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..assembly import Assembly
+from ..assembly.memory import output_array
 from ..assembly.outputs import OutputPlan
 from ..errors import FailureReason, SolverError
 from ..model.keep import Kept, resolve_keep
