@@ -280,3 +280,138 @@ def test_materials_and_groups_without_mass_volterra_converges_to_the_reference(
     assert _rel(rich_u.reshape(t_out.size, -1), U) <= 1e-2 * errs[1]
     assert _rel(rich_r, R) <= 1e-2 * _rel(runs[1].reactions, R)
     check_fields(runs[1], ref_massless, 1e-4, velocity=False)
+
+
+# -- the Jacobian: materials + groups + mass, 2-D and 3-D, nonlinear strains and energies
+def _jacobian_scene(dim, strain, energy, rng):
+    net = kn.lattice(4, 3) if dim == 2 else kn.lattice3d(3, 3, 3)
+    X = net.positions
+    top = np.flatnonzero(X[:, -1] == X[:, -1].max())
+    side = np.flatnonzero((X[:, 0] == X[:, 0].max()) & (X[:, -1] > 0)
+                          & (X[:, -1] < X[:, -1].max()))
+    across = np.eye(dim)[0]
+    grp = [kn.LoadGroup(top[:-1], kn.OnOff(0.05, 0.0, 0.5), direction=np.ones(dim)),
+           kn.LoadGroup(top[-1:], kn.Table([0.0, 0.5, 1.0], [0.0, 0.02, 0.01]),
+                        control="displacement"),
+           kn.LoadGroup(side, kn.Step(-0.03), direction=across, control="displacement")]
+    fung = energy == "fung"
+    mats = materials(net, energy, b=(4.0, 9.0) if fung else (None, None))
+    mass = rng.uniform(0.5, 2.0, net.n_nodes)
+    damping = rng.uniform(0.1, 1.0, net.n_nodes)
+    interior = np.flatnonzero((X[:, -1] > 0) & (X[:, -1] < X[:, -1].max()))
+    mass[interior[0]] = 0.0                         # massless, damped: first order
+    mass[interior[-1]] = damping[interior[-1]] = 0.0  # algebraic
+    mass[top[-1]] = 0.0   # the prescribed node: its other dofs algebraic
+    damping[top[-1]] = 0.0
+    return kn.Scene(net, mats, grp, strain=strain, mass=mass, damping=damping, t_end=1.0)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("energy", ["quadratic", "fung"])
+@pytest.mark.parametrize("strain", ["green", "stretch"])
+def test_jacobian_with_materials_groups_and_mass_matches_finite_differences(strain, energy,
+                                                                             dim):
+    rng = np.random.default_rng(11 + dim)
+    asm = Assembly(_jacobian_scene(dim, strain, energy, rng))
+    inr = asm.inertia
+    assert asm.blocks is not None and len(asm.blocks) == 2
+    assert asm.groups is not None and asm.prescribed_dofs.size > 0
+    assert inr.n_v > 0 and inr.damped.size > 0 and inr.algebraic.size > 0
+    y = np.concatenate([0.05 * rng.standard_normal(asm.n_free),
+                        0.02 * rng.standard_normal(asm.n_q),
+                        0.05 * rng.standard_normal(asm.n_v)])
+    yp = rng.standard_normal(asm.n_y)
+    cj, value = 3.7, np.array([0.04, 0.02, -0.03])
+    J = asm.jacobian(y, cj, value).toarray()
+    J_fd = fd_jacobian(asm, y, yp, cj, value)
+    scale = np.max(np.abs(J_fd))
+    assert np.max(np.abs(J - J_fd)) <= 1e-7 * scale
+    assert np.all(np.abs(J_fd[asm.sparsity.toarray() == 0]) <= 1e-9 * scale)
+    # the printed loops against the numpy kernels, load and inertia rows included
+    r1, r2 = np.empty(asm.n_y), np.empty(asm.n_y)
+    asm.residual(y, yp, value, r1)
+    asm.residual_numpy(y, yp, value, r2)
+    assert np.max(np.abs(r1 - r2)) <= 1e-13 * np.max(np.abs(r2))
+    # the load enters: the residual at another load value differs on the force rows
+    r3 = np.empty(asm.n_y)
+    asm.residual(y, yp, value + 0.01, r3)
+    assert np.max(np.abs(r3 - r1)) > 1e-3
+
+
+@pytest.mark.parametrize("strain", ["linear", "green"])
+def test_block_schur_inverts_the_newton_matrix_with_groups_and_mass(strain):
+    from kelvinnet.solvers.schur import BlockSchurPreconditioner, SchurPreconditioner
+    rng = np.random.default_rng(5)
+    asm = Assembly(_jacobian_scene(2, strain, "quadratic", rng))
+    pre = SchurPreconditioner(asm)
+    assert isinstance(pre, BlockSchurPreconditioner) and not pre.exact_for_any_cj
+    y = 0.02 * rng.standard_normal(asm.n_y)
+    cj, value = 2.3, np.array([0.04, 0.02, -0.03])
+    pre.setup(y, cj, value)
+    r = rng.standard_normal(asm.n_y)
+    z = np.empty(asm.n_y)
+    pre.solve(r, z)
+    J = asm.jacobian(y, cj, value)
+    assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r))
+
+
+# -- the embedded driver says why not, for each combination -----------------------------
+#: what each feature's refusal says (the phrase the embedded driver's reason contains)
+PHRASES = {"materials": "several materials", "groups": "load groups", "mass": "mass or damping"}
+COMBINATIONS = [("materials", "groups", "mass"), ("materials", "groups"), ("materials", "mass"),
+                ("groups", "mass")]
+
+
+def _feature_scene(features):
+    net = kn.lattice(NX, NY)
+    spec = materials(net) if "materials" in features else SPEC_A
+    load = groups() if "groups" in features else kn.OnOff(0.1, 0.0, 3.0)
+    inertia = dict(mass=MASS, damping=DAMPING) if "mass" in features else {}
+    return kn.Scene(net, spec, load, t_end=T_END, **inertia)
+
+
+@pytest.mark.parametrize("features", COMBINATIONS, ids="+".join)
+def test_auto_falls_back_and_names_a_feature_the_scene_has(features):
+    scene = _feature_scene(features)
+    t = np.linspace(0.0, T_END, 7)
+    sol = kn.solve(scene, rtol=1e-6, t_eval=t)
+    reason = sol.stats.extra["embedded_unavailable"]
+    named = [f for f, phrase in PHRASES.items() if phrase in reason]
+    assert named and set(named) <= set(features), reason
+    # the fallback is the named path, the same numbers as asking for it
+    assert sol.stats.method != "ida/embedded"
+    again = kn.solve(scene, rtol=1e-6, t_eval=t, linsolver=sol.stats.method.split("/")[1])
+    assert np.array_equal(sol.displacement, again.displacement)
+    with pytest.raises(ValueError, match="linsolver 'embedded'") as err:
+        kn.solve(scene, rtol=1e-6, t_eval=t, linsolver="embedded")
+    assert reason in str(err.value)
+
+
+# -- one material, one load, no mass, given in the new forms: today's scene -----------
+@pytest.mark.parametrize("control", ["force", "displacement"])
+def test_one_material_one_load_massless_in_the_new_forms_is_todays_scene(control):
+    net = kn.lattice(5, 4)
+    spec = kn.Prony.paper()
+    load = kn.OnOff(0.05 if control == "force" else 0.01, 0.0, 6.0)
+    common = dict(strain="green", t_end=12.0)
+    today = kn.Scene(net, spec, load, control=control, energy="fung", **common)
+    new = kn.Scene(net, [(np.arange(net.n_links), kn.Material(spec, energy="fung"))],
+                   [kn.LoadGroup(net.loaded, load, direction=net.direction, control=control)],
+                   mass=0.0, damping=np.zeros(net.n_nodes), **common)
+    assert new.uniform and new.groups is None and not new.dynamic
+    assert new.mass is None and new.damping is None and new.control == control
+    assert type(Assembly(new)) is Assembly and Assembly(new).n_v == 0
+    t = np.linspace(0.0, 12.0, 13)
+    for method, options in (("ida", dict(rtol=1e-8)), ("volterra", dict(dt=0.1))):
+        a = kn.solve(today, method=method, t_eval=t, **options)
+        b = kn.solve(new, method=method, t_eval=t, **options)
+        assert a.stats.method == b.stats.method
+        assert a.stats.steps == b.stats.steps
+        for field in ("response", "responses", "displacement", "strain", "stress",
+                      "reactions", "load"):
+            assert np.array_equal(getattr(a, field), getattr(b, field)), (method, field)
+        assert a.velocity is None and b.velocity is None
+    assert b.stats.method == "volterra" and a.stats.method == "volterra"
+    ida = kn.solve(new, rtol=1e-8, t_eval=t)
+    assert ida.stats.method == "ida/embedded"
+    assert "embedded_unavailable" not in ida.stats.extra
