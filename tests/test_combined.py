@@ -82,22 +82,24 @@ def _affine_at(hist, t):
     return v0 + slope * (t - start), slope
 
 
-def reference(t_eval, mass, damping):
+def reference(t_eval, mass, damping, laws_ab=(LAW_A, LAW_B)):
     """Full displacements ``U`` and velocities ``V`` (``n_t x n_dofs``; ``V`` NaN on
     dofs without a velocity unknown, 0 on clamped ones), the held dofs (ascending) and
-    their reactions ``R`` (internal force there), linear strain, quadratic energy."""
+    their reactions ``R`` (internal force there), linear strain, quadratic energy,
+    ``laws_ab`` the (modulus, taus, gammas) of the left and the right links."""
     pos, links, fixed, _, _ = lattice_geometry(NX, NY)
     n_nodes, dim = pos.shape
     n_dofs, n_g, nl = n_nodes * dim, len(LAYOUT), len(links)
     left = left_links(pos, links)
-    laws = [LAW_A if left[k] else LAW_B for k in range(nl)]
+    laws = [laws_ab[0] if left[k] else laws_ab[1] for k in range(nl)]
     Kt = np.array([law[0] for law in laws])
     var_link, var_tau, var_gamma = [], [], []
     for k, (_, taus, gammas) in enumerate(laws):
         for tau, g in zip(taus, gammas):
             if g > 0:
                 var_link.append(k), var_tau.append(tau), var_gamma.append(g)
-    var_link, var_tau, var_gamma = map(np.array, (var_link, var_tau, var_gamma))
+    var_link, var_tau, var_gamma = (np.array(v, dtype=dt) for v, dt in
+                                    ((var_link, int), (var_tau, float), (var_gamma, float)))
     nq = var_link.size
     E = np.zeros((nl, nq))  # S = E Q
     E[var_link, np.arange(nq)] = 1.0
@@ -264,6 +266,22 @@ def test_materials_and_groups_without_mass_match_the_matrix_exponential_ida(
     sol = kn.solve(scene, rtol=1e-11, t_eval=t_out, linsolver=linsolver)
     assert sol.stats.method == f"ida/{linsolver}"
     check_fields(sol, ref_massless, 1e-8, velocity=False)
+
+
+@pytest.mark.parametrize("linsolver", ["sparse", "schur"])
+def test_elastic_materials_groups_and_mass_match_the_matrix_exponential(t_out, linsolver):
+    """Two elastic materials (no arm: no internal variable at all) with groups and
+    mass: the dynamics is the mass-spring-dashpot system alone."""
+    net = kn.lattice(NX, NY)
+    left = left_links(net.positions, net.links)
+    mats = [(left, kn.Material(kn.Prony([], gamma0=1.0), modulus=MOD_A)),
+            (~left, kn.Material(kn.Prony([], gamma0=1.0), modulus=MOD_B))]
+    scene = kn.Scene(net, mats, groups(), t_end=T_END, mass=MASS, damping=DAMPING)
+    assert Assembly(scene).n_q == 0
+    sol = kn.solve(scene, rtol=1e-11, t_eval=t_out, linsolver=linsolver)
+    assert sol.stats.method == f"ida/{linsolver}"
+    check_fields(sol, reference(t_out, MASS, DAMPING, ((MOD_A, [], []), (MOD_B, [], []))),
+                 1e-8)
 
 
 def test_materials_and_groups_without_mass_volterra_converges_to_the_reference(

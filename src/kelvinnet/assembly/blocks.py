@@ -165,7 +165,8 @@ class BlockAssembly(Assembly):
         Yq = Y[..., self.n_free: self.n_free + self.n_q]
         if Yq.ndim == 1:
             return self._sum_matrix @ Yq
-        return (self._sum_matrix @ Yq.reshape(-1, self.n_q).T).T.reshape(
+        rows = int(np.prod(Y.shape[:-1]))  # not -1: a scene without arms has n_q = 0
+        return (self._sum_matrix @ Yq.reshape(rows, self.n_q).T).T.reshape(
             *Y.shape[:-1], self.n_links)
 
     def split(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
