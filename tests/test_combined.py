@@ -255,6 +255,8 @@ def test_materials_groups_and_mass_match_the_matrix_exponential(t_out, ref_mass,
     sol = kn.solve(scene, rtol=1e-11, t_eval=t_out, linsolver=linsolver)
     assert sol.stats.method == f"ida/{linsolver}"
     assert sol.load.shape == (t_out.size, 3)
+    assert sol.scene_summary.endswith("with mass/damping")
+    assert "2 materials" in sol.scene_summary and "(load groups)" in sol.scene_summary
     check_fields(sol, ref_mass, 1e-8)
 
 

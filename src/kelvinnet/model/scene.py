@@ -253,7 +253,8 @@ class Scene:
         if not self.uniform:
             laws = "; ".join(f"{links.size} links: {mat!r}" for links, mat in self.materials)
             return (f"{self.net!r}, {len(self.materials)} materials ({laws}), "
-                    f"strain={self.strain}, control={self._controls()}, t_end={self.t_end:g}")
+                    f"strain={self.strain}, control={self._controls()}, t_end={self.t_end:g}"
+                    + (", with mass/damping" if self.dynamic else ""))
         return (f"{self.net!r}, {self.spec.n_arms} arms, strain={self.strain}, "
                 f"energy={self.energy.name}, control={self._controls()}, t_end={self.t_end:g}"
                 + (", with mass/damping" if self.dynamic else ""))
