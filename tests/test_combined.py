@@ -435,3 +435,19 @@ def test_one_material_one_load_massless_in_the_new_forms_is_todays_scene(control
     ida = kn.solve(new, rtol=1e-8, t_eval=t)
     assert ida.stats.method == "ida/embedded"
     assert "embedded_unavailable" not in ida.stats.extra
+
+
+def test_green_materials_and_groups_volterra_agrees_with_ida():
+    """Nonlinear (green strain): no closed form, so IDA at rtol 1e-11 against the
+    Richardson extrapolation of Volterra at dt and dt/2, which converge at second
+    order; the extrapolation lands far closer to IDA than either run."""
+    scene = combined_scene(mass=False, strain="green")
+    t = np.linspace(0.0, T_END, 13)
+    ida = kn.solve(scene, rtol=1e-11, t_eval=t)
+    runs = [kn.solve(scene, method="volterra", dt=dt, t_eval=t) for dt in (0.02, 0.01)]
+    errs = [_rel(r.displacement, ida.displacement) for r in runs]
+    assert abs(np.log2(errs[0] / errs[1]) - 2.0) <= 0.05, errs
+    rich = (4 * runs[1].displacement - runs[0].displacement) / 3
+    assert _rel(rich, ida.displacement) <= 1e-3 * errs[1]
+    rich_r = (4 * runs[1].reactions - runs[0].reactions) / 3
+    assert _rel(rich_r, ida.reactions) <= 1e-3 * _rel(runs[1].reactions, ida.reactions)
