@@ -239,10 +239,8 @@ class Scene:
         ``False`` is the overdamped model, integrated exactly as without them."""
         if self.mass is None and self.damping is None:
             return False
-        free = ~self.net.fixed
-        if self.control == "displacement":
-            free[self.net.loaded, np.flatnonzero(self.net.direction)[0]] = False
-        moving = free.any(axis=1)  # nodes with a free degree of freedom
+        # clamped and prescribed dofs (of every displacement group) carry no mass
+        moving = (~self.held_dofs()).any(axis=1)  # nodes with a free degree of freedom
         return any(v is not None and bool(np.any(v[moving] > 0))
                    for v in (self.mass, self.damping))
 
@@ -255,7 +253,8 @@ class Scene:
         if not self.uniform:
             laws = "; ".join(f"{links.size} links: {mat!r}" for links, mat in self.materials)
             return (f"{self.net!r}, {len(self.materials)} materials ({laws}), "
-                    f"strain={self.strain}, control={self._controls()}, t_end={self.t_end:g}")
+                    f"strain={self.strain}, control={self._controls()}, t_end={self.t_end:g}"
+                    + (", with mass/damping" if self.dynamic else ""))
         return (f"{self.net!r}, {self.spec.n_arms} arms, strain={self.strain}, "
                 f"energy={self.energy.name}, control={self._controls()}, t_end={self.t_end:g}"
                 + (", with mass/damping" if self.dynamic else ""))
