@@ -381,3 +381,24 @@ def test_velocity_is_exported(tmp_path):
     assert "v_x" in (tmp_path / "run.columns.csv").read_text()
     pvd = sol.save_vtk(tmp_path / "vtk")
     assert 'Name="velocity"' in (pvd.parent / "solution_0001.vtu").read_text()
+
+
+def test_scene_file_mass_and_damping_build_the_same_scene(tmp_path):
+    """A custom scene file's top-level ``mass`` and ``damping`` (a number, or one per
+    node) give the scene the Python API builds, bit for bit; a bad value names the key."""
+    from kelvinnet.app.scenes import SceneFileError, read_scene_file
+    text = ('scene = "custom"\nt_end = 4.0\nmass = [0.0, 0.0, 0.5, 0.25]\ndamping = 0.1\n'
+            '[network]\ntype = "chain"\nn = 3\n[spectrum]\ntaus = [1.0, 10.0]\n'
+            '[load]\ntype = "onoff"\namplitude = 0.5\nt_on = 0.0\nt_off = 2.0\n')
+    (tmp_path / "m.toml").write_text(text)
+    scene = read_scene_file(tmp_path / "m.toml").custom.scene
+    ref = kn.Scene(kn.chain(3), kn.Prony([1.0, 10.0]), kn.OnOff(0.5, 0.0, 2.0), t_end=4.0,
+                   mass=[0.0, 0.0, 0.5, 0.25], damping=0.1)
+    t = np.linspace(0.0, 4.0, 9)
+    a = kn.solve(scene, rtol=1e-8, t_eval=t)
+    b = kn.solve(ref, rtol=1e-8, t_eval=t)
+    np.testing.assert_array_equal(a.displacement, b.displacement)
+    np.testing.assert_array_equal(a.velocity, b.velocity)
+    (tmp_path / "bad.toml").write_text(text.replace("damping = 0.1", "damping = -1.0"))
+    with pytest.raises(SceneFileError, match="damping"):
+        read_scene_file(tmp_path / "bad.toml")

@@ -678,7 +678,7 @@ _GROUP_KEYS = {"nodes": _SELECTOR, "direction": (list,), "vectors": (list,),
                "control": (str,), "history": (dict,)}
 _CUSTOM_KEYS = {"scene": (str,), "strain": (str,), "energy": (str,), "control": (str,),
                 "t_end": (int, float), "method": (str,), "rtol": (int, float),
-                "n_out": (int,)}
+                "n_out": (int,), "mass": (int, float, list), "damping": (int, float, list)}
 
 
 @dataclass(frozen=True)
@@ -1129,7 +1129,8 @@ def _read_custom(path: Path, doc: dict) -> CustomScene:
         control = {} if grouped else {"control": doc.get("control", "force")}
         scene = Scene(net, spec, load, strain=doc.get("strain", "linear"),
                       energy=None if per_link else doc.get("energy", "quadratic"),
-                      t_end=doc.get("t_end", 80.0), **control)
+                      t_end=doc.get("t_end", 80.0), mass=doc.get("mass"),
+                      damping=doc.get("damping"), **control)
     except SceneFileError:
         raise
     except TypeError as exc:
