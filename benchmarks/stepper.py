@@ -1,6 +1,6 @@
 """Real-time stepping benchmark: wall time per frame of ``kn.Stepper``.
 
-The scene of issue 17's target: the 20 x 20 lattice, the paper spectrum, Green strain,
+The real-time target scene: the 20 x 20 lattice, the paper spectrum, Green strain,
 rtol 1e-6, frames of 1/60 s, and a load that changes every frame: a tension-only
 ``A (1 - cos(2 pi f t)) / 2`` (peak force ``A`` per top node), sampled at each frame's
 ends, linear over each frame (the frames join, so only the first one restarts).
@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-TARGET_MS = 1.0  # issue 17: under 1 ms per frame (median over 600 frames)
+TARGET_MS = 1.0  # the target: under 1 ms per frame (median over 600 frames)
 
 
 def _commit() -> str:
