@@ -32,12 +32,12 @@ def test_energy_symbol_with_other_assumptions_and_foreign_symbol():
 
 
 def test_import_is_light():
-    code = ("import sys, time; t = time.perf_counter(); import kelvinnet; "
-            "print(time.perf_counter() - t, 'sympy' in sys.modules, "
-            "'scipy.optimize' in sys.modules, 'matplotlib' in sys.modules)")
+    """``import kelvinnet`` loads none of the heavy modules (sympy, scipy's optimizers
+    and sparse algebra, numba, matplotlib: together most of a second); checked by the
+    modules, not the clock (the time is in BENCHMARKS.md's first-solve figures)."""
+    heavy = ("sympy", "scipy.optimize", "scipy.sparse", "numba", "matplotlib")
+    code = ("import sys; import kelvinnet; "
+            f"print(*[m in sys.modules for m in {heavy!r}])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
-    # The modules are the contract (they cost most of a second); the time is measured
-    # on a shared machine, so it is only checked against a loose bound.
-    assert out[1:] == ["False", "False", "False"]
-    assert float(out[0]) < 0.6
+    assert out == ["False"] * len(heavy), dict(zip(heavy, out))
