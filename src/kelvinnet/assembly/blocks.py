@@ -191,17 +191,8 @@ class BlockAssembly(Assembly):
         if self.inertia is not None:
             self.inertia.add_residual(y, yp, out)
 
-    def residual_numpy(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
-        _, Q = self.split(y)
-        sigma, *force = self.kernels.residual(*self.link_args(self.displacements(y, value), Q))
-        r = np.column_stack(force).reshape(-1)
-        nf = self.n_free
-        out[:nf] = self.scatter_free @ r
-        self.subtract_load(out[:nf], value)
-        _, Qp = self.split(yp)
-        out[nf: nf + self.n_q] = self.q_tau * Qp + Q - self.q_gamma * sigma[self.q_link]
-        if self.inertia is not None:
-            self.inertia.add_residual(y, yp, out)
+    def _q_residual(self, sigma: np.ndarray, Q: np.ndarray, Qp: np.ndarray) -> np.ndarray:
+        return self.q_tau * Qp + Q - self.q_gamma * sigma[self.q_link]
 
     def equilibrium_residual(self, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
         """``R_x`` at internal variables ``Q`` (flat, or per-link columns): only the arm

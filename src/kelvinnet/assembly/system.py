@@ -234,11 +234,15 @@ class Assembly:
         nf = self.n_free
         out[:nf] = self.scatter_free @ r
         self.subtract_load(out[:nf], value)
-        if self.N:
+        if self.n_q:
             _, Qp = self.split(yp)
-            out[nf: nf + self.n_q] = (self.taus * Qp + Q - self.gammas * sigma[:, None]).reshape(-1)
+            out[nf: nf + self.n_q] = self._q_residual(sigma, Q, Qp)
         if self.inertia is not None:
             self.inertia.add_residual(y, yp, out)
+
+    def _q_residual(self, sigma: np.ndarray, Q: np.ndarray, Qp: np.ndarray) -> np.ndarray:
+        """``R_Q = tau_n Q_n' + Q_n - gamma_n sigma_e`` (flat, in the layout of ``Q``)."""
+        return (self.taus * Qp + Q - self.gammas * sigma[:, None]).reshape(-1)
 
     def equilibrium_residual(self, x: np.ndarray, Q: np.ndarray, value: float) -> np.ndarray:
         """``R_x`` for free displacements ``x`` at internal variables ``Q`` (any number

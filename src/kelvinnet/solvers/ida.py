@@ -424,10 +424,10 @@ AUTO_COMPILED_LDL_MAX_FREE_3D = 2000
 def _auto_prefers_superlu(asm: Assembly, pre: SchurPreconditioner) -> str | None:
     """Why ``"auto"`` takes ``"schur"`` over an embedded driver that could run (``None``
     when it does not)."""
-    from .sundials.embedded import PREFER_BAND
+    from .sundials.embedded import banded_setup
     if pre.exact_for_any_cj or asm.dim < 3 or asm.n_free <= AUTO_COMPILED_LDL_MAX_FREE_3D:
         return None
-    if asm._factorizer.band and PREFER_BAND:
+    if banded_setup(asm):
         return None
     return (f"'auto' runs 3-D non-affine scenes off the band with more than "
             f"{AUTO_COMPILED_LDL_MAX_FREE_3D} free displacements on 'schur' (SuperLU "

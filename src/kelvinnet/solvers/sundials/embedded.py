@@ -165,6 +165,12 @@ SLICE_SECONDS = 0.02
 PREFER_BAND = True
 
 
+def banded_setup(asm: Assembly) -> bool:
+    """Whether the setup callback of non-affine links factorizes the Schur complement in
+    band storage (else by the compiled sparse ``L D L^T``)."""
+    return bool(asm._factorizer.band) and PREFER_BAND
+
+
 class NotPositiveDefinite(Exception):
     """The Schur complement lost positive definiteness at local time ``t_local`` (a limit
     point or loss of stability; the Krylov path factorizes it by SuperLU instead)."""
@@ -359,7 +365,7 @@ class EmbeddedIDA:
         nf = asm.n_free
         P[cb._LOCAL] = arr(np.zeros(asm.dim * asm.dim * asm.n_links))
         P[cb._FDS], P[cb._SIGDD] = (arr(np.zeros(asm.dim * asm.n_links)) for _ in range(2))
-        if fac.band and PREFER_BAND:
+        if banded_setup(asm):
             self.schur_kind = "banded-cholesky"
             upper, flat = fac._upper, fac._flat
             kd = fac.kd
