@@ -1,6 +1,6 @@
 """The embedded driver off the band: non-affine links with the Schur complement
 refactorized in the setup callback by the compiled sparse ``L D L^T``
-(:mod:`kelvinnet.assembly.sparse_ldl`), checked against dense and SuperLU solves,
+(the supernodal Cholesky of :mod:`kelvinnet.assembly.sparse_ldl`), checked against dense and SuperLU solves,
 against the driver's other paths, and at a limit point."""
 
 import ctypes as C
@@ -37,25 +37,37 @@ def _random_symmetric(indices, indptr, n, rng, shift):
     return np.asarray(A[indices, cols]).ravel()  # the CSC data of the exact pattern
 
 
-@pytest.mark.parametrize("network", [kn.lattice(9, 7), kn.lattice3d(4, 3, 3)],
-                         ids=["lattice", "lattice3d"])
-def test_compiled_ldl_solves_random_spd_matrices_on_the_lattice_pattern(network):
-    """Random positive definite matrices with a lattice's displacement pattern: the
-    factors reproduce the permuted matrix, and the solve matches a dense LAPACK solve
-    and SuperLU's, to round-off."""
+def _coords(network):
+    asm = Assembly(kn.Scene(network, kn.Prony.paper(), kn.Step(0.01), strain="green",
+                            t_end=1.0))
+    return network.positions[asm.free_dofs // asm.dim]
+
+
+@pytest.mark.parametrize("ordering", ["nd", "mmd"])
+@pytest.mark.parametrize("network", [kn.lattice(9, 7), kn.lattice3d(4, 3, 3),
+                                     kn.lattice3d(7, 6, 5)],
+                         ids=["lattice", "lattice3d", "lattice3d-7x6x5"])
+def test_compiled_cholesky_solves_random_spd_matrices_on_the_lattice_pattern(network,
+                                                                             ordering):
+    """Random positive definite matrices with a lattice's displacement pattern, in both
+    orders: the factors reproduce the permuted matrix, and the solve matches a dense
+    LAPACK solve and SuperLU's, to round-off (the 7 x 6 x 5 lattice has supernodes
+    large enough for the BLAS updates, the small ones take the inline loop)."""
     import scipy.sparse.linalg as spla
 
     indices, indptr, n = _pattern(network)
-    pat = SparseLDLPattern(indices, indptr, n)
+    pat = SparseLDLPattern(indices, indptr, n, coords=_coords(network), ordering=ordering)
     assert sorted(pat.perm) == list(range(n))
+    assert pat.ordering == ("nested-dissection" if ordering == "nd" else "minimum-degree")
     rng = np.random.default_rng(3)
     for shift in (1.0, 1e-3):
         data = _random_symmetric(indices, indptr, n, rng, shift)
         A = sps.csc_matrix((data, indices, indptr), shape=(n, n))
         f = pat.factorize(data)
-        L = sps.csc_matrix((f.Lx, f.Li, pat.Lp), shape=(n, n)) + sps.identity(n)
+        L = f.L()
+        assert L.nnz - n >= pat.lnnz  # the exact fill, and the supernodes' zeros
         PAP = A[pat.perm][:, pat.perm].toarray()
-        rebuilt = (L @ sps.diags(f.D) @ L.T).toarray()
+        rebuilt = (L @ L.T).toarray()
         assert np.max(np.abs(rebuilt - PAP)) <= 1e-14 * np.max(np.abs(PAP))
         b = rng.standard_normal(n)
         x = f.solve(b)
@@ -68,12 +80,23 @@ def test_compiled_ldl_solves_random_spd_matrices_on_the_lattice_pattern(network)
             assert np.max(np.abs(x - ref)) <= 1e-14 * cond * np.max(np.abs(ref))
 
 
-def test_compiled_ldl_reports_an_indefinite_matrix():
+def test_nested_dissection_fills_less_than_minimum_degree_in_3d():
+    """On a 3-D lattice nested dissection's fill and flops are below minimum degree's
+    (the counts are the exact ones of the elimination tree, not estimates)."""
+    network = kn.lattice3d(10, 10, 10)
+    indices, indptr, n = _pattern(network)
+    nd = SparseLDLPattern(indices, indptr, n, coords=_coords(network))
+    mmd = SparseLDLPattern(indices, indptr, n, ordering="mmd")
+    assert nd.lnnz < mmd.lnnz and nd.flops < mmd.flops
+
+
+def test_compiled_cholesky_reports_an_indefinite_matrix():
     """Shifted below its smallest eigenvalue (dense eigenvalues), a matrix of the
     pattern has one negative eigenvalue: a pivot goes non-positive and the factorization
-    says so, and the same matrix shifted back factorizes."""
-    indices, indptr, n = _pattern(kn.lattice(6, 6))
-    pat = SparseLDLPattern(indices, indptr, n)
+    says so, and the same matrix shifted back factorizes; a NaN entry is reported too."""
+    network = kn.lattice(6, 6)
+    indices, indptr, n = _pattern(network)
+    pat = SparseLDLPattern(indices, indptr, n, coords=_coords(network))
     data = _random_symmetric(indices, indptr, n, np.random.default_rng(4), 0.5)
     A = sps.csc_matrix((data, indices, indptr), shape=(n, n))
     lam = np.linalg.eigvalsh(A.toarray())
@@ -86,6 +109,28 @@ def test_compiled_ldl_reports_an_indefinite_matrix():
         else:
             with pytest.raises(NotPositiveDefinite):
                 pat.factorize(shifted)
+    bad = data.copy()
+    bad[diag[n // 2]] = np.nan
+    with pytest.raises(NotPositiveDefinite):
+        pat.factorize(bad)
+
+
+def test_band_or_sparse_cost_model(monkeypatch):
+    """Small bands are taken without a sparse analysis; a wide one the cost model
+    weighs against the sparse flops, and the reason says which won."""
+    from kelvinnet.assembly import factor
+
+    small = Assembly(kn.Scene(kn.lattice(8, 8), kn.Prony.paper(), kn.Step(0.01),
+                              strain="green", t_end=1.0))._factorizer
+    band, why = small.band_or_sparse()
+    assert band and "band Cholesky of" in why and small._sparse_pattern is None
+    monkeypatch.setattr(factor, "BAND_ONLY_FLOPS", 0.0)
+    band, why = small.band_or_sparse()
+    expected = small.n * small.kd ** 2 / factor.BAND_RATE <= (
+        small.sparse_pattern.flops / factor.SUPERNODAL_RATE)
+    assert band == expected and "estimated" in why
+    monkeypatch.setattr(factor, "SUPERNODAL_RATE", 1e-3)  # a sparse Cholesky that crawls
+    assert small.band_or_sparse()[0]
 
 
 @pytest.fixture
@@ -108,7 +153,7 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix_off_the_band(sparse_
     lib = sundials.load()
     with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8,
                               np.full(asm.n_y, 1e-10)) as ida:
-        assert ida.schur_kind == "compiled-ldlt" and ida.P[callbacks._KIND] == callbacks._SPLDL
+        assert ida.schur_kind == "compiled-cholesky" and ida.P[callbacks._KIND] == callbacks._SPLDL
         _, psetup, psolve, _ = ida._callbacks
         rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
         try:
@@ -147,7 +192,7 @@ def test_sparse_setup_takes_the_krylov_paths_steps(sparse_only, strain, energy):
     a = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="embedded")
     b = kn.solve(scene, rtol=1e-9, t_eval=t_eval, linsolver="schur")
     assert a.stats.extra["linsolver"] == "embedded"
-    assert a.stats.extra["schur_factorization"] == "compiled-ldlt"
+    assert a.stats.extra["schur_factorization"] == "compiled-cholesky"
     assert abs(a.stats.steps - b.stats.steps) <= 0.01 * b.stats.steps
     for name in ("response", "displacement", "strain", "stress"):
         x, y = getattr(a, name), getattr(b, name)
@@ -166,7 +211,7 @@ def test_sparse_setup_converges_with_the_tolerance(sparse_only, strain, energy):
     errors = []
     for rtol in (1e-5, 1e-7, 1e-9):
         sol = kn.solve(scene, rtol=rtol, t_eval=t_eval, linsolver="embedded")
-        assert sol.stats.extra["schur_factorization"] == "compiled-ldlt"
+        assert sol.stats.extra["schur_factorization"] == "compiled-cholesky"
         errors.append(np.max(np.abs(sol.response - ref)) / np.max(np.abs(ref)))
     print(errors)
     assert errors[0] > errors[1] > errors[2]
@@ -186,7 +231,8 @@ def test_auto_runs_non_banded_green_scenes_on_the_embedded_driver(network, t_end
     t_eval = np.linspace(0.0, t_end, 41)
     a = kn.solve(scene, rtol=1e-8, t_eval=t_eval)
     assert a.stats.extra["linsolver"] == "embedded", a.stats.extra
-    assert a.stats.extra["schur_factorization"] == "compiled-ldlt"
+    assert a.stats.extra["schur_factorization"] == "compiled-cholesky"
+    assert "over" in a.stats.extra["schur_factorization_reason"]  # band storage refused
     assert "embedded_unavailable" not in a.stats.extra
     scale = np.max(np.abs(a.response))
     b = kn.solve(scene, rtol=1e-8, t_eval=t_eval, linsolver="schur")
@@ -212,22 +258,15 @@ def test_a_limit_point_off_the_band_is_reported_and_auto_reruns(sparse_only):
     assert "no longer positive definite" not in str(again.value)  # the rerun's own failure
 
 
-def test_auto_runs_large_3d_non_affine_scenes_on_schur(monkeypatch):
-    """Past the threshold, "auto" picks "schur" for a 3-D non-banded non-affine scene and
-    says why; an explicit "embedded" still takes the embedded driver."""
-    from kelvinnet.assembly import Assembly
+def test_auto_runs_large_3d_non_affine_scenes_embedded():
+    """A 3-D non-banded non-affine scene: "auto" takes the embedded driver (its sparse
+    Cholesky beats SuperLU there), with no reason to give."""
     from kelvinnet.solvers import ida
     from kelvinnet.solvers.common import scene_pieces
 
     scene = kn.Scene(kn.lattice3d(8, 8, 8), kn.Prony.paper(), kn.Step(1e-3), strain="green",
                      t_end=1.0)
     asm = Assembly(scene)
-    assert not asm._factorizer.band  # off the band: the compiled L D L^T would run
-    monkeypatch.setattr(ida, "AUTO_COMPILED_LDL_MAX_FREE_3D", asm.n_free - 1)
-    path, _, why = ida._choose_path(asm, "auto", scene_pieces(scene))
-    assert path == "schur" and "SuperLU factorizes them faster" in why
-    path, _, why = ida._choose_path(asm, "embedded", scene_pieces(scene))
-    assert path == "embedded" and why is None
-    monkeypatch.setattr(ida, "AUTO_COMPILED_LDL_MAX_FREE_3D", asm.n_free)
+    assert not asm._factorizer.band
     path, _, why = ida._choose_path(asm, "auto", scene_pieces(scene))
     assert path == "embedded" and why is None

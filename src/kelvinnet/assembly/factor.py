@@ -37,9 +37,11 @@ from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from .compiled import band_cholesky
+from .sparse_ldl import SparseLDLPattern
 
 __all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
-           "BAND_FILL_LIMIT", "SingularMatrix", "weakest_motion", "MECHANISM_RATIO"]
+           "BAND_FILL_LIMIT", "SingularMatrix", "weakest_motion", "MECHANISM_RATIO",
+           "BAND_ONLY_FLOPS", "BAND_RATE", "SUPERNODAL_RATE"]
 
 #: ``|K v| / (max|K| |v|)`` below which the weakest motion ``v`` counts as a mechanism:
 #: far below the ``1/n^2`` of the softest well-posed networks (a chain of 10^4 links),
@@ -80,6 +82,15 @@ def weakest_motion(K: sps.spmatrix, iterations: int = 3) -> tuple[float, np.ndar
 
 #: band storage ``n (kd + 1)`` allowed, as a multiple of the matrix's non-zeros
 BAND_FILL_LIMIT = 4.0
+
+
+#: A band Cholesky of at most this many flops (``n kd^2``: about 10 ms) is taken without
+#: the sparse symbolic analysis, which would cost about as much as it could save.
+BAND_ONLY_FLOPS = 1e7
+#: Flops per second of the compiled band Cholesky and of the supernodal sparse one on
+#: one core, as measured on 2-D lattices from 10 x 10 to 100 x 100 (BENCHMARKS.md):
+#: the cost model of :meth:`DisplacementFactorizer.band_or_sparse`.
+BAND_RATE, SUPERNODAL_RATE = 0.7e9, 3.0e9
 
 
 def superlu(K: sps.csc_matrix):
@@ -157,11 +168,16 @@ class BandedCholesky:
 class DisplacementFactorizer:
     """Factorizes matrices with one fixed symmetric sparsity pattern (CSC ``indices``,
     ``indptr`` of ``n x n``); the ordering and the scatter into band storage are
-    computed once here."""
+    computed once here.  ``coords`` (a position per unknown) lets the sparse Cholesky
+    (:attr:`sparse_pattern`) order by nested dissection."""
 
-    def __init__(self, indices: np.ndarray, indptr: np.ndarray, n: int) -> None:
+    def __init__(self, indices: np.ndarray, indptr: np.ndarray, n: int,
+                 coords: np.ndarray | None = None) -> None:
         self.n = n
         self.indices, self.indptr = indices, indptr
+        self.coords = coords
+        self.kd = None
+        self._sparse_pattern = None
         nnz = int(indptr[-1])
         cols = np.repeat(np.arange(n), np.diff(indptr))
         rows = np.asarray(indices, dtype=np.int64)
@@ -188,6 +204,38 @@ class DisplacementFactorizer:
         self._perm = perm
         self._upper = np.flatnonzero(pr <= pc)
         self._flat = pc[self._upper] * (self.kd + 1) + self.kd + pr[self._upper] - pc[self._upper]
+
+    @property
+    def sparse_pattern(self) -> SparseLDLPattern:
+        """The symbolic analysis of the supernodal sparse Cholesky of this pattern
+        (:class:`kelvinnet.assembly.sparse_ldl.SparseLDLPattern`), made on first use."""
+        if self._sparse_pattern is None:
+            self._sparse_pattern = SparseLDLPattern(self.indices, self.indptr, self.n,
+                                                    coords=self.coords)
+        return self._sparse_pattern
+
+    def band_or_sparse(self) -> tuple[bool, str]:
+        """Whether a symmetric positive definite matrix of this pattern, factorized again
+        and again, is cheaper in band storage (``True``) than by the supernodal sparse
+        Cholesky, and why: the band where its storage is allowed (:data:`BAND_FILL_LIMIT`)
+        and either its flops ``n kd^2`` are below :data:`BAND_ONLY_FLOPS` or its time at
+        :data:`BAND_RATE` is below the sparse one's (its flops from the symbolic
+        analysis, at :data:`SUPERNODAL_RATE`)."""
+        if not self.symmetric_pattern:
+            return False, "the pattern is not symmetric"
+        band_flops = float(self.n) * self.kd * self.kd
+        if not self.band:
+            return False, (f"band storage n (kd + 1) = {self.n * (self.kd + 1)} is over "
+                           f"{BAND_FILL_LIMIT:g} times the non-zeros")
+        if band_flops <= BAND_ONLY_FLOPS:
+            return True, f"band Cholesky of {band_flops:.3g} flops (kd = {self.kd})"
+        sparse = self.sparse_pattern
+        tb, ts = band_flops / BAND_RATE, sparse.flops / SUPERNODAL_RATE
+        if tb <= ts:
+            return True, (f"band Cholesky estimated {tb * 1e3:.3g} ms against the sparse "
+                          f"one's {ts * 1e3:.3g} ms")
+        return False, (f"sparse Cholesky estimated {ts * 1e3:.3g} ms against the band's "
+                       f"{tb * 1e3:.3g} ms (kd = {self.kd})")
 
     def __call__(self, K: sps.csc_matrix, ldlt: bool = False):
         """An exact factorization of ``K`` (same pattern), with ``.solve`` and ``.kind``;

@@ -382,7 +382,8 @@ class Assembly:
     @cached_property
     def _factorizer(self) -> DisplacementFactorizer:
         _, indices, indptr = self._displacement_map
-        return DisplacementFactorizer(indices, indptr, self.n_free)
+        coords = self.scene.net.positions[self.free_dofs // self.dim]
+        return DisplacementFactorizer(indices, indptr, self.n_free, coords=coords)
 
     def factorize(self, K: sps.csc_matrix, ldlt: bool = False):
         """Exact factorization of a displacement-system matrix from

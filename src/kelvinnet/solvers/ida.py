@@ -404,35 +404,11 @@ def _choose_path(asm: Assembly, linsolver: str, pieces) -> tuple[str, SchurPreco
         return linsolver, None, None
     pre = SchurPreconditioner(asm)
     why_not = embedded_unavailable(asm, pre, pieces)
-    if why_not is None and linsolver == "auto":
-        why_not = _auto_prefers_superlu(asm, pre)
     if why_not is None:
         return "embedded", pre, None
     if linsolver == "embedded":
         raise ValueError(f"linsolver 'embedded' cannot run this scene: {why_not}")
     return _auto_fallback(asm), pre, why_not
-
-
-#: Under ``"auto"``, 3-D scenes of non-affine links off the band with more free
-#: displacements than this run on ``"schur"``: the embedded setup refactorizes them by
-#: the compiled sparse ``L D L^T``, whose fill in 3-D grows faster than SuperLU's
-#: (measured on kn.lattice3d green: 8^3 embedded 0.83x of "schur", 10^3 1.3x;
-#: docs/developer.md).
-AUTO_COMPILED_LDL_MAX_FREE_3D = 2000
-
-
-def _auto_prefers_superlu(asm: Assembly, pre: SchurPreconditioner) -> str | None:
-    """Why ``"auto"`` takes ``"schur"`` over an embedded driver that could run (``None``
-    when it does not)."""
-    from .sundials.embedded import banded_setup
-    if pre.exact_for_any_cj or asm.dim < 3 or asm.n_free <= AUTO_COMPILED_LDL_MAX_FREE_3D:
-        return None
-    if banded_setup(asm):
-        return None
-    return (f"'auto' runs 3-D non-affine scenes off the band with more than "
-            f"{AUTO_COMPILED_LDL_MAX_FREE_3D} free displacements on 'schur' (SuperLU "
-            "factorizes them faster than the embedded driver's compiled L D L^T); "
-            "linsolver='embedded' runs them embedded")
 
 
 def _auto_fallback(asm: Assembly) -> str:
@@ -600,6 +576,7 @@ class _Embedded(Method):
         asm = drv.asm
         self.ida = EmbeddedIDA(asm, self.pre, self.rtol, self.atol)
         self.schur_kind = self.ida.schur_kind
+        self.schur_reason = self.ida.schur_reason
         self.x = np.zeros(asm.n_free)
         self.Q = asm.q_zeros()
 
@@ -657,6 +634,8 @@ class _Embedded(Method):
         c.extra.update(totals, linsolver="embedded", preconditioner_setups=setups,
                        restart_newton_iterations=newton.iterations,
                        schur_factorization=self.schur_kind)
+        if self.schur_reason is not None:
+            c.extra["schur_factorization_reason"] = self.schur_reason
 
 
 class _Static(Method):

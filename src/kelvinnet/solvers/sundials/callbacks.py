@@ -29,7 +29,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
-from ...assembly.sparse_ldl import ldl_numeric, ldl_solve_strict
+from ...assembly.sparse_ldl import supernodal_factor, supernodal_solve
 from ...cache import install, printed_module
 from ...symbolic.loops import JIT_LOOP, jacobian_source, residual_source
 from .binding import IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
@@ -42,7 +42,7 @@ install()  # before the first cache=True decorator: the cache lives in the user'
  _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
  _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _PIV, _FN_DATA, _FN_CJ,
  _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _FN_CLOCK, _TIMESPEC, _SLICE_NS,
- _FORMULA, _CUBX, _CUBC, _CUBM, _LDLWORK, _NP) = range(65)
+ _FORMULA, _CUBX, _CUBC, _CUBM, _LDLWORK, _FSIZE, _NP) = range(66)
 # The float block: an affine piece's load as value = c0 + c1 t (local clock), the cj the
 # elimination is set for, the time at which a refactorization failed (NaN if none), and
 # the other formulas' numbers: the piece's start (their clock is global) and a harmonic
@@ -152,6 +152,13 @@ def _i64(addr, n):
 @numba.njit(inline="always")
 def _i32(addr, n):
     return numba.carray(_voidptr(addr), (n,), np.int32)
+
+
+@numba.njit(inline="always")
+def _int_block(addr):
+    """The sparse Cholesky's integer block (its length is its first slot)."""
+    return numba.carray(_voidptr(addr), (numba.carray(_voidptr(addr), (1,), np.int64)[0],),
+                        np.int64)
 
 
 @numba.njit(inline="always")
@@ -341,9 +348,7 @@ def apply_inverse(P, F, bv, xv):
         for i in range(nf):
             rhs[perm[i]] = tmp[i] * inv_scale
     elif P[_KIND] == _SPLDL:
-        lnz = P[_LNNZ]
-        ldl_solve_strict(_i64(P[_LP], nf + 1), _i64(P[_LI], lnz), _f64(P[_LX], lnz),
-                         _f64(P[_PIV], nf), _i64(P[_PERM], nf), rhs, tmp, rhs)
+        supernodal_solve(_int_block(P[_LDLWORK]), _f64(P[_FACTOR], P[_FSIZE]), rhs, rhs)
         for i in range(nf):
             rhs[i] *= inv_scale
     else:
@@ -381,9 +386,8 @@ def factorize_schur(P, F, t, cj):
                 local[i, j, k] += beta * f_dS[i, k] * sig_dd[j, k]
     sparse = P[_KIND] == _SPLDL
     nup = P[_NUP]
-    target = _f64(P[_FACTOR], nup if sparse else nf * (P[_KD] + 1))
-    if not sparse:
-        target[:] = 0.0  # the band's padding
+    target = _f64(P[_FACTOR], P[_LNNZ] if sparse else nf * (P[_KD] + 1))
+    target[:] = 0.0  # the band's padding, the supernodes' fill and explicit zeros
     flat, sp = _i64(P[_UFLAT], nup), _i64(P[_SCP], nup + 1)
     si, sx = _i64(P[_SCI], P[_SCNNZ]), _f64(P[_SCX], P[_SCNNZ])
     kflat = _f64(P[_LOCAL], dim * dim * nl)
@@ -393,13 +397,7 @@ def factorize_schur(P, F, t, cj):
             acc += sx[q] * kflat[si[q]]
         target[flat[e]] = acc
     if sparse:
-        # the integer work block: parent, counts, pattern, flags (n each), Ap (n + 1), Ai
-        work = _i64(P[_LDLWORK], 5 * nf + 1 + nup)
-        lnz = P[_LNNZ]
-        info = ldl_numeric(nf, work[4 * nf: 5 * nf + 1], work[5 * nf + 1:], target,
-                           _i64(P[_LP], nf + 1), work[:nf], work[nf: 2 * nf],
-                           _i64(P[_LI], lnz), _f64(P[_LX], lnz), _f64(P[_PIV], nf),
-                           _f64(P[_TMP], nf), work[2 * nf: 3 * nf], work[3 * nf: 4 * nf])
+        info = supernodal_factor(_int_block(P[_LDLWORK]), _f64(P[_FACTOR], P[_FSIZE]))
     else:
         info = band_cholesky(numba.carray(_voidptr(P[_FACTOR]), (nf, P[_KD] + 1),
                                           np.float64), P[_KD])

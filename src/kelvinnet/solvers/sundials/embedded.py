@@ -19,8 +19,10 @@ and the loop over a piece's outputs is compiled too.  Two modes:
   loop printed from the sympy expressions, :func:`kelvinnet.compiled.jacobian_loop`),
   assembles the Schur complement and factorizes it, by the banded Cholesky
   (:func:`kelvinnet.assembly.compiled.band_cholesky`) where the band is narrow, and
-  otherwise by the compiled sparse ``L D L^T`` of :mod:`kelvinnet.assembly.sparse_ldl`,
-  whose ordering and symbolic analysis are done once here; ``psolve`` applies it.
+  otherwise by the compiled supernodal sparse Cholesky of
+  :mod:`kelvinnet.assembly.sparse_ldl` (a cost model chooses:
+  :meth:`~kelvinnet.assembly.factor.DisplacementFactorizer.band_or_sparse`), whose
+  ordering and symbolic analysis are done once here; ``psolve`` applies it.
   Neither pivots: a Schur complement that is not positive definite (a limit point)
   stops the solve (:class:`NotPositiveDefinite`), and ``"auto"`` reruns the scene on
   the Krylov path, whose SuperLU pivots.
@@ -159,16 +161,24 @@ class EmbeddedUnavailable(RuntimeError):
 #: (docs/developer.md), so the slice can be short.
 SLICE_SECONDS = 0.02
 
-#: Non-affine links: factorize the Schur complement by the banded Cholesky where the band
-#: is narrow enough for it (:attr:`DisplacementFactorizer.band`), which beats the sparse
-#: ``L D L^T`` there (docs/developer.md); ``False`` takes the sparse one everywhere.
+#: Non-affine links: factorize the Schur complement by the banded Cholesky where the cost
+#: model says it is cheaper than the supernodal sparse Cholesky
+#: (:meth:`DisplacementFactorizer.band_or_sparse`); ``False`` takes the sparse one
+#: everywhere.
 PREFER_BAND = True
 
 
 def banded_setup(asm: Assembly) -> bool:
     """Whether the setup callback of non-affine links factorizes the Schur complement in
-    band storage (else by the compiled sparse ``L D L^T``)."""
-    return bool(asm._factorizer.band) and PREFER_BAND
+    band storage (else by the compiled supernodal sparse Cholesky)."""
+    return setup_choice(asm)[0]
+
+
+def setup_choice(asm: Assembly) -> tuple[bool, str]:
+    """:func:`banded_setup` and why (for ``stats.extra``)."""
+    if not PREFER_BAND:
+        return False, "PREFER_BAND is off"
+    return asm._factorizer.band_or_sparse()
 
 
 class NotPositiveDefinite(Exception):
@@ -223,6 +233,7 @@ class EmbeddedIDA:
         self.asm = asm
         self.affine = pre.exact_for_any_cj
         self.schur_kind = pre.lu.kind if self.affine else None  # set by _schur_assembly
+        self.schur_reason = None
         nf, N, nl, dim = asm.n_free, asm.N, asm.n_links, asm.dim
 
         def arr(x, dtype=np.float64, order="C"):
@@ -365,7 +376,8 @@ class EmbeddedIDA:
         nf = asm.n_free
         P[cb._LOCAL] = arr(np.zeros(asm.dim * asm.dim * asm.n_links))
         P[cb._FDS], P[cb._SIGDD] = (arr(np.zeros(asm.dim * asm.n_links)) for _ in range(2))
-        if banded_setup(asm):
+        band, self.schur_reason = setup_choice(asm)
+        if band:
             self.schur_kind = "banded-cholesky"
             upper, flat = fac._upper, fac._flat
             kd = fac.kd
@@ -375,19 +387,16 @@ class EmbeddedIDA:
             P[cb._PERM] = arr(fac._perm, np.int64)
             P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)
         else:
-            self.schur_kind = "compiled-ldlt"
-            pattern = SparseLDLPattern(indices, indptr, nf)
+            self.schur_kind = SparseLDLPattern.kind
+            pattern = fac.sparse_pattern
             upper, flat = pattern.upper, pattern.flat
             P[cb._KIND] = cb._SPLDL
-            P[cb._FACTOR] = arr(np.zeros(upper.size))  # the permuted upper triangle's data
-            P[cb._PERM] = arr(pattern.perm, np.int64)
-            P[cb._LP] = arr(pattern.Lp, np.int64)
-            P[cb._LNNZ] = pattern.lnnz
-            P[cb._LI], P[cb._LX] = arr(np.zeros(pattern.lnnz, np.int64), np.int64), arr(np.zeros(pattern.lnnz))
-            P[cb._PIV] = arr(np.zeros(nf))
-            # parent, counts, pattern, flags (n each), then Ap and Ai (factorize_schur)
-            P[cb._LDLWORK] = arr(np.concatenate([pattern.parent, np.zeros(3 * nf, np.int64),
-                                                 pattern.Ap, pattern.Ai]), np.int64)
+            # the float block (L's supernodes first: factorize_schur zeroes and fills
+            # them) and the integer block (symbolic analysis, BLAS addresses, workspace)
+            P[cb._FACTOR] = arr(np.zeros(pattern.float_size))
+            P[cb._FSIZE] = pattern.float_size
+            P[cb._LNNZ] = pattern.float_entries
+            P[cb._LDLWORK] = arr(pattern.int_block, np.int64)
         rows = scatter[upper].tocsr()
         rows.sort_indices()
         P[cb._NUP] = rows.shape[0]
