@@ -334,22 +334,31 @@ def test_output_paths_agree_on_every_field(monkeypatch):
 
 
 @pytest.mark.parametrize("control", ["force", "displacement"])
-@pytest.mark.parametrize("linsolver", ["embedded", "embedded-ldlt", "embedded-superlu", "schur",
-                                       "sparse"])
+@pytest.mark.parametrize("linsolver", ["embedded", "embedded-cholesky", "embedded-ldlt",
+                                       "embedded-superlu", "schur", "sparse"])
 def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control, monkeypatch):
     """Every IDA linear-solver path reproduces the independent expm lattice solution;
     the embedded driver with each factorization of the displacement system (this
     lattice's narrow band takes the banded Cholesky unless the band is disallowed; then
-    the sparse LDL^T, unless that is refused too, as for a matrix it finds indefinite)."""
+    the supernodal sparse Cholesky, unless that refuses the matrix (as an indefinite
+    one), then SuperLU's L D L^T, unless that is refused too)."""
     t_eval = np.linspace(0.0, 40.0, 81)
     amp = 1e-3 if control == "force" else 1e-2
     scene = kn.Scene(kn.lattice(5, 4), make_prony(LATTICE_SPEC), kn.OnOff(amp, 0.0, 20.0),
                      control=control, t_end=40.0)
     factorization = "banded-cholesky"
-    if linsolver in ("embedded-ldlt", "embedded-superlu"):
+    if linsolver in ("embedded-cholesky", "embedded-ldlt", "embedded-superlu"):
         import kelvinnet.assembly.factor
+        from kelvinnet.assembly.sparse_ldl import NotPositiveDefinite, SparseLDLPattern
         monkeypatch.setattr(kelvinnet.assembly.factor, "BAND_FILL_LIMIT", 0.0)
-        factorization = "sparse-ldlt"
+        factorization = "compiled-cholesky"
+
+        def refuse(self, data):
+            raise NotPositiveDefinite(0)
+
+        if linsolver != "embedded-cholesky":
+            monkeypatch.setattr(SparseLDLPattern, "factorize", refuse)
+            factorization = "sparse-ldlt"
         if linsolver == "embedded-superlu":
             monkeypatch.setattr(kelvinnet.assembly.factor, "sparse_ldlt", lambda K: None)
             factorization = "superlu"

@@ -60,36 +60,48 @@ def test_unsymmetric_values_go_to_superlu():
     np.testing.assert_allclose(K2 @ lu.solve(b), b, rtol=0, atol=1e-9)
 
 
-def test_wide_band_uses_superlu():
+def _wide_band_matrix():
+    rng = np.random.default_rng(4)
+    n = 300
+    R = sps.random(n, n, density=0.01, random_state=rng)
+    A = (R + R.T + 10 * sps.identity(n)).tocsc()
+    A.sort_indices()
+    return A, n, rng
+
+
+def test_wide_band_takes_the_sparse_cholesky():
     """A pattern whose band after RCM is far wider than its non-zeros (a random sparse
-    symmetric matrix) is not stored as a band."""
-    rng = np.random.default_rng(4)
-    n = 300
-    R = sps.random(n, n, density=0.01, random_state=rng)
-    A = (R + R.T + 10 * sps.identity(n)).tocsc()
-    A.sort_indices()
-    f = DisplacementFactorizer(A.indices, A.indptr, n)
-    assert not f.band
-    lu = f(A)
-    assert lu.kind == "superlu"
-    b = rng.standard_normal(n)
-    np.testing.assert_allclose(A @ lu.solve(b), b, rtol=0, atol=1e-10)
-
-
-def test_wide_band_spd_takes_the_sparse_ldlt_when_asked():
-    """The random symmetric matrix above, made positive definite: with ``ldlt=True``
-    SuperLU's symmetric factorization is kept as L D L^T (unit L with its diagonal
-    first, positive pivots, P^T A P = L D L^T to round-off), and solves like a dense
-    solve; without it, and for an indefinite matrix, the pivoting LU."""
-    rng = np.random.default_rng(4)
-    n = 300
-    R = sps.random(n, n, density=0.01, random_state=rng)
-    A = (R + R.T + 10 * sps.identity(n)).tocsc()
-    A.sort_indices()
+    symmetric matrix) is not stored as a band: a positive definite matrix goes to the
+    supernodal sparse Cholesky, which solves like a dense solve, an indefinite one and
+    an unsymmetric one to SuperLU."""
+    A, n, rng = _wide_band_matrix()
     assert np.min(np.linalg.eigvalsh(A.toarray())) > 0
     f = DisplacementFactorizer(A.indices, A.indptr, n)
-    assert f(A).kind == "superlu"
-    fac = f(A, ldlt=True)
+    assert not f.band
+    fac = f(A)
+    assert fac.kind == "compiled-cholesky"
+    b = rng.standard_normal(n)
+    np.testing.assert_allclose(fac.solve(b), np.linalg.solve(A.toarray(), b), rtol=0, atol=1e-12)
+    indefinite = (A - 12.0 * sps.identity(n)).tocsc()
+    indefinite.sort_indices()
+    assert np.min(np.linalg.eigvalsh(indefinite.toarray())) < 0
+    lu = f(indefinite)
+    assert lu.kind == "superlu"
+    np.testing.assert_allclose(indefinite @ lu.solve(b), b, rtol=0, atol=1e-9)
+    unsym = A.copy()
+    unsym.data[np.flatnonzero(unsym.indices != np.repeat(np.arange(n), np.diff(A.indptr)))[0]] *= 1.5
+    assert f(unsym).kind == "superlu"
+
+
+def test_sparse_ldlt_keeps_superlus_symmetric_factorization():
+    """The random symmetric matrix above: SuperLU's symmetric factorization kept as
+    L D L^T (unit L with its diagonal first, positive pivots, P^T A P = L D L^T to
+    round-off) solves like a dense solve; the factorizer takes it with ``ldlt=True``
+    where the sparse Cholesky refuses the matrix."""
+    from kelvinnet.assembly.factor import sparse_ldlt
+
+    A, n, rng = _wide_band_matrix()
+    fac = sparse_ldlt(A)
     assert fac.kind == "sparse-ldlt"
     L, d, p = fac.L, fac.d, fac.perm
     assert np.all(d > 0)
@@ -104,8 +116,7 @@ def test_wide_band_spd_takes_the_sparse_ldlt_when_asked():
     np.testing.assert_allclose(fac.solve(b), np.linalg.solve(A.toarray(), b), rtol=0, atol=1e-12)
     indefinite = (A - 12.0 * sps.identity(n)).tocsc()
     indefinite.sort_indices()
-    assert np.min(np.linalg.eigvalsh(indefinite.toarray())) < 0
-    assert f(indefinite, ldlt=True).kind == "superlu"
+    assert sparse_ldlt(indefinite) is None
 
 
 @pytest.mark.parametrize("strain", ["linear", "green"])

@@ -37,7 +37,7 @@ from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from .compiled import band_cholesky
-from .sparse_ldl import SparseLDLPattern
+from .sparse_ldl import NotPositiveDefinite, SparseLDLPattern
 
 __all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
            "BAND_FILL_LIMIT", "SingularMatrix", "weakest_motion", "MECHANISM_RATIO",
@@ -177,7 +177,7 @@ class DisplacementFactorizer:
         self.indices, self.indptr = indices, indptr
         self.coords = coords
         self.kd = None
-        self._sparse_pattern = None
+        self._sparse_pattern = self._choice = None
         nnz = int(indptr[-1])
         cols = np.repeat(np.arange(n), np.diff(indptr))
         rows = np.asarray(indices, dtype=np.int64)
@@ -238,24 +238,34 @@ class DisplacementFactorizer:
                        f"{tb * 1e3:.3g} ms (kd = {self.kd})")
 
     def __call__(self, K: sps.csc_matrix, ldlt: bool = False):
-        """An exact factorization of ``K`` (same pattern), with ``.solve`` and ``.kind``;
-        ``ldlt``: try :func:`sparse_ldlt` where the band does not apply."""
-        symmetric = ((self.band or ldlt) and self.symmetric_pattern and self._same_pattern(K)
+        """An exact factorization of ``K`` (same pattern), with ``.solve`` and ``.kind``:
+        a symmetric ``K`` by the banded or the supernodal sparse Cholesky, whichever
+        :meth:`band_or_sparse` picks; where that finds ``K`` not positive definite, and
+        for an unsymmetric ``K``, SuperLU (with ``ldlt``, first its symmetric
+        ``L D L^T``: :func:`sparse_ldlt`)."""
+        symmetric = (self.symmetric_pattern and self._same_pattern(K)
                      and self._symmetric(K.data))
-        if symmetric and self.band:
+        if symmetric and self._choice is None:
+            self._choice = self.band_or_sparse()
+        if symmetric and self._choice[0]:
             B = np.zeros(self.n * (self.kd + 1))
             B[self._flat] = K.data[self._upper]
             B = B.reshape(self.n, self.kd + 1)
             if band_cholesky(B, self.kd) == 0:
                 return BandedCholesky(B, self._perm)
             # info > 0: not positive definite; SuperLU factors it (or reports singular).
-        elif symmetric and ldlt:
+        elif symmetric:
             try:
-                out = sparse_ldlt(K)
-            except RuntimeError:  # singular without pivoting: SuperLU decides below
-                out = None
-            if out is not None:
-                return out
+                return self.sparse_pattern.factorize(np.ascontiguousarray(K.data, dtype=float))
+            except NotPositiveDefinite:
+                pass  # SuperLU factors it (or reports singular)
+            if ldlt:
+                try:
+                    out = sparse_ldlt(K)
+                except RuntimeError:  # singular without pivoting: SuperLU decides below
+                    out = None
+                if out is not None:
+                    return out
         try:
             return superlu(K)
         except RuntimeError as exc:  # "Factor is exactly singular"

@@ -89,7 +89,8 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
                 f"evaluate {', '.join(f.__name__ for f in _COMPILED)} of "
                 f"kelvinnet.model.loads)")
     if pre.exact_for_any_cj:
-        if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "sparse-ldlt", "superlu"):
+        if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "compiled-cholesky",
+                                                 "sparse-ldlt", "superlu"):
             return "the displacement system has no factorization the callbacks can apply"
     elif not asm._factorizer.symmetric_pattern:
         return ("the links are not affine and the displacement system's pattern is not "
@@ -338,6 +339,13 @@ class EmbeddedIDA:
             P[cb._FACTOR] = arr(factor, order="F")
             P[cb._PERM] = arr(lu._perm, np.int64)
             P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)  # n kd nrhs ldab ldb info
+            return
+        if lu.kind == SparseLDLPattern.kind:  # the supernodal Cholesky's two blocks
+            P[cb._KIND] = cb._SPLDL
+            P[cb._FACTOR] = arr(lu.float_block)
+            P[cb._FSIZE] = lu.float_block.size
+            P[cb._LNNZ] = lu.pattern.float_entries
+            P[cb._LDLWORK] = arr(lu.int_block, np.int64)
             return
         if lu.kind == "sparse-ldlt":  # L and the pivots, read by one compiled solve
             P[cb._KIND] = cb._LDL
