@@ -36,7 +36,7 @@ def _scene(kn, net, strain):
 
 
 def _factor_time(kn, net) -> dict:
-    """One numeric L D L^T of the green Schur complement at the reference state, with
+    """One numeric sparse Cholesky of the green Schur complement at the reference state, with
     the symbolic analysis it needs (the same compiled kernel the setup callback runs)."""
     from kelvinnet.assembly import Assembly
     from kelvinnet.assembly.sparse_ldl import SparseLDLPattern
@@ -44,7 +44,8 @@ def _factor_time(kn, net) -> dict:
     asm = Assembly(_scene(kn, net, "green"))
     _, indices, indptr = asm._displacement_map
     t0 = time.perf_counter()
-    pattern = SparseLDLPattern(indices, indptr, asm.n_free)
+    pattern = SparseLDLPattern(indices, indptr, asm.n_free,
+                               coords=net.positions[asm.free_dofs // asm.dim])
     symbolic = time.perf_counter() - t0
     K = asm.displacement_matrix(asm.link_jacobian(np.zeros(asm.n_y), 0.0), beta=0.5)
     pattern.factorize(K.data)  # compile / load

@@ -609,7 +609,7 @@ class _Embedded(Method):
             raise _NotPositiveDefinite(
                 f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): the displacement "
                 "system is no longer positive definite (a limit point or loss of "
-                "stability), which the embedded driver's Cholesky and L D L^T (no "
+                "stability), which the embedded driver's Cholesky factorizations (no "
                 "pivoting) cannot factorize; linsolver='schur' factorizes it by SuperLU", t_fail,
                 FailureReason.NOT_POSITIVE_DEFINITE) from None
         for k, v in counts.items():

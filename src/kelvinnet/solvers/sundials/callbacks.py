@@ -51,8 +51,9 @@ install()  # before the first cache=True decorator: the cache lives in the user'
  _NFL) = range(14)
 
 # How the displacement system is factorized (P[_KIND]): banded Cholesky, SuperLU's LU or
-# its L D L^T (the constant K_xx of affine links), or the compiled sparse L D L^T that
-# the setup refactorizes (non-affine links off the band: kelvinnet.assembly.sparse_ldl).
+# its L D L^T (the constant K_xx of affine links), or the compiled supernodal sparse
+# Cholesky (kelvinnet.assembly.sparse_ldl: the constant K_xx, or the Schur complement
+# the setup refactorizes off the band).
 _BAND, _LU, _LDL, _SPLDL = 0, 1, 2, 3
 # The piece's load formula (P[_FORMULA]; kelvinnet.model.loads): c0 + c1 t; a harmonic;
 # a piecewise cubic (breaks at P[_CUBX], P[_CUBM] + 1 of them; coefficients at P[_CUBC],
@@ -372,7 +373,7 @@ def factorize_schur(P, F, t, cj):
     """Non-affine links, after the per-link derivatives are in the block: the Schur
     complement ``S(y, cj) = K_xx + beta(cj) (dr/dS)(dsigma_e/dd)^T`` assembled (each
     upper entry a fixed combination of per-link entries) into band storage or into the
-    permuted upper triangle of the sparse ``L D L^T``, and factorized there (the
+    supernodes of the sparse Cholesky (zeroed first), and factorized there (the
     symbolic analysis was done once, at set-up).  Returns -1, and records ``t``, where
     it is not positive definite."""
     nf, nl, dim = P[_NF], P[_NL], P[_DIM]
@@ -612,7 +613,7 @@ def setup_callback(expressions, dim: int):
     """The preconditioner-setup callback for one non-affine link law: the per-link
     derivatives at ``y`` (:func:`kelvinnet.symbolic.loops.jacobian_source`), then the
     Schur complement at ``cj`` factorized (:func:`factorize_schur`: banded Cholesky or
-    the compiled sparse ``L D L^T``), which the solves
+    the compiled supernodal sparse Cholesky), which the solves
     use until IDA asks for the next setup.  Compiled once per law, cached on disk."""
     source = jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + _PSETUP
     return printed_module(source, "setup_callback", _DEPENDS).psetup

@@ -94,7 +94,7 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
             return "the displacement system has no factorization the callbacks can apply"
     elif not asm._factorizer.symmetric_pattern:
         return ("the links are not affine and the displacement system's pattern is not "
-                "symmetric (the setup callback refactorizes it as L D L^T)")
+                "symmetric (the setup callback refactorizes it by a Cholesky factorization)")
     try:
         sundials.load()
     except sundials.SundialsUnavailable as exc:
@@ -197,7 +197,7 @@ class EmbeddedIDA:
     addresses) and frees the SUNDIALS objects in :meth:`close`.
 
     Affine links: a matrix-embedded linear solver, exact at IDA's current ``cj`` with
-    the one factorization of ``K_xx`` (banded Cholesky, sparse L D L^T, or SuperLU's LU
+    the one factorization of ``K_xx`` (banded or sparse Cholesky, SuperLU's L D L^T, or its LU
     where neither applies).  Otherwise SUNDIALS' own GMRES, as on the Krylov path (left-preconditioned, Krylov dimension
     10, IDA's difference-quotient products, which call the compiled residual), with the
     block elimination as its preconditioner: ``psetup`` assembles and factorizes the
@@ -374,7 +374,7 @@ class EmbeddedIDA:
         combination of the per-link ``dim x dim`` blocks (:meth:`Assembly._displacement_map`);
         its upper triangle, in the factorization's order, is assembled into band
         storage (reverse Cuthill-McKee, where the band is narrow and :data:`PREFER_BAND`)
-        or into the CSC data of the sparse ``L D L^T`` (minimum degree), whose symbolic
+        or into the supernodes of the sparse Cholesky (nested dissection), whose symbolic
         analysis is done here, once (:class:`kelvinnet.assembly.sparse_ldl.SparseLDLPattern`)."""
         from . import callbacks as cb
 
