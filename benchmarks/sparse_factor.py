@@ -35,10 +35,12 @@ def _baseline(rev: str):
     src = subprocess.run(["git", "show", f"{rev}:src/kelvinnet/assembly/sparse_ldl.py"],
                          cwd=root, capture_output=True, text=True, check=True).stdout
     src = src.replace("from ..cache import install", "from kelvinnet.cache import install")
+    src = src.replace("cache=True", "cache=False")  # a module loaded from a path: no disk cache
     path = Path(tempfile.gettempdir()) / f"kelvinnet_baseline_sparse_ldl_{rev}.py"
     path.write_text(src)
     spec = importlib.util.spec_from_file_location(f"baseline_sparse_ldl_{rev}", path)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
     return mod
 

@@ -482,8 +482,9 @@ def _factor_loop(ib, fb, n, ns, lnz, sup, Lpi, Lpx, Ls, col_sup, Map, Head, Next
 @numba.njit(cache=True)
 def supernodal_solve(ib, fb, b, out):
     """``out = A^-1 b`` from :func:`supernodal_factor`'s ``L`` (``P^T A P = L L^T``):
-    forward and backward by supernodes, dense loops over each block.  ``out`` may be
-    ``b``."""
+    forward and backward by supernodes; the entries of a supernode's rows below its
+    columns are gathered into a contiguous buffer once (the update buffer), so that the
+    loops over each block's columns run on contiguous data.  ``out`` may be ``b``."""
     n, ns, lnz = ib[_N], ib[_NS], ib[_LNZ]
     sup = ib[ib[_OSUP]: ib[_OSUP] + ns + 1]
     Lpi = ib[ib[_OLPI]: ib[_OLPI] + ns + 1]
@@ -492,6 +493,7 @@ def supernodal_solve(ib, fb, b, out):
     perm = ib[ib[_OPERM]: ib[_OPERM] + n]
     w0 = lnz + ib[_CSIZE] + 2
     x = fb[w0: w0 + n]
+    t = fb[lnz: lnz + ib[_CSIZE]]
     L = fb[:lnz]
     for i in range(n):
         x[i] = b[perm[i]]
@@ -499,23 +501,32 @@ def supernodal_solve(ib, fb, b, out):
         k1, k2 = sup[s], sup[s + 1]
         nscol = k2 - k1
         psi, nsrow, psx = Lpi[s], Lpi[s + 1] - Lpi[s], Lpx[s]
-        for j in range(nscol):  # L11 y = x1, by columns
+        nb = nsrow - nscol
+        for i in range(nb):
+            t[i] = 0.0
+        for j in range(nscol):  # L11 y = x1 and t = L21 y, by columns
             c = psx + j * nsrow
             yj = x[k1 + j] / L[c + j]
             x[k1 + j] = yj
             for i in range(j + 1, nscol):
                 x[k1 + i] -= L[c + i] * yj
-            for i in range(nscol, nsrow):
-                x[Ls[psi + i]] -= L[c + i] * yj
+            c += nscol
+            for i in range(nb):
+                t[i] += L[c + i] * yj
+        for i in range(nb):
+            x[Ls[psi + nscol + i]] -= t[i]
     for s in range(ns - 1, -1, -1):
         k1, k2 = sup[s], sup[s + 1]
         nscol = k2 - k1
         psi, nsrow, psx = Lpi[s], Lpi[s + 1] - Lpi[s], Lpx[s]
+        nb = nsrow - nscol
+        for i in range(nb):
+            t[i] = x[Ls[psi + nscol + i]]
         for j in range(nscol - 1, -1, -1):  # L^T by dot products with the same columns
             c = psx + j * nsrow
             acc = x[k1 + j]
-            for i in range(nscol, nsrow):
-                acc -= L[c + i] * x[Ls[psi + i]]
+            for i in range(nb):
+                acc -= L[c + nscol + i] * t[i]
             for i in range(j + 1, nscol):
                 acc -= L[c + i] * x[k1 + i]
             x[k1 + j] = acc / L[c + j]
