@@ -36,6 +36,29 @@ def test_compiled_lu_solve_matches_superlu():
     assert np.max(np.abs(A @ out - b)) <= 1e-10
 
 
+def invoke_setup_and_solve(ida, cj, rv, zv):
+    """The embedded driver's setup at ``(ida.y, cj)`` then its solve of ``rv`` into
+    ``zv``, called as IDA calls them (the direct solve as of its setup: the ``cj`` it
+    would follow afterwards is IDA's, and there is no IDA run here)."""
+    import ctypes as C
+
+    from kelvinnet.solvers.sundials import callbacks
+
+    _, setup, solve, _ = ida._callbacks
+    ud = C.c_void_p(ida.P.ctypes.data)
+    if ida.linear_solver == "gmres":
+        assert setup.ctypes(0.0, ida.yy, ida.yp, ida.yp, cj, ud) == 0
+        assert solve.ctypes(0.0, ida.yy, ida.yp, ida.yp, rv, zv, cj, 0.0, ud) == 0
+        return
+    assert setup.ctypes(0.0, cj, ida.yy, ida.yp, ida.yp, None, ud, None, None, None) == 0
+    follow = int(ida.P[callbacks._CJFIT])
+    ida.P[callbacks._CJFIT] = 0
+    try:
+        assert solve.ctypes(C.c_void_p(ida.ls), None, zv, rv, 0.0) == 0
+    finally:
+        ida.P[callbacks._CJFIT] = follow
+
+
 def test_compiled_ldl_solve_matches_a_dense_solve():
     """The two passes over L of the sparse LDL^T against a dense solve, on a symmetric
     positive definite matrix whose ordering is not the identity."""
@@ -104,11 +127,16 @@ def test_binding_refuses_a_release_it_does_not_declare(monkeypatch):
 @pytest.mark.parametrize("strain, energy", [("linear", "quadratic"), ("green", "quadratic"),
                                             ("green", "fung")])
 @pytest.mark.parametrize("control", ["force", "displacement"])
-def test_embedded_driver_takes_the_scikit_sundae_drivers_steps(control, strain, energy):
+def test_embedded_driver_takes_the_scikit_sundae_drivers_steps(monkeypatch, control, strain,
+                                                               energy):
     """Same method, options, pieces and starting states as the Krylov path, with the
-    same block elimination (exact for affine links; GMRES's preconditioner otherwise):
-    the steps agree (up to 1 %, for round-off in the linear solves flipping an error
-    test) and every field agrees to the accuracy asked for."""
+    same block elimination (exact for affine links; GMRES's preconditioner otherwise,
+    the embedded driver's "gmres" solve): the steps agree (up to 1 %, for round-off in
+    the linear solves flipping an error test) and every field agrees to the accuracy
+    asked for."""
+    from kelvinnet.solvers.sundials import embedded
+
+    monkeypatch.setattr(embedded, "NONAFFINE_SOLVER", "gmres")
     amp = 0.02 if control == "force" else 0.01
     scene = kn.Scene(kn.lattice(12, 12), kn.Prony.paper(), kn.OnOff(amp, 0.0, 40.0),
                      control=control, strain=strain, energy=energy, t_end=80.0)
@@ -146,13 +174,15 @@ def test_compiled_link_derivatives_match_the_numpy_kernels(strain, energy, contr
             assert np.max(np.abs(g - ref)) <= 1e-14 * max(1.0, np.max(np.abs(ref)))
 
 
+@pytest.mark.parametrize("nonaffine", ["direct", "gmres"])
 @pytest.mark.parametrize("strain", ["green", "stretch"])
 @pytest.mark.parametrize("control", ["force", "displacement"])
-def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control):
-    """Non-affine links: after the setup callback at ``(y, cj)`` the solve callback
-    applies the inverse of the CSC Newton matrix ``dR/dy + cj dR/dy'`` at that state,
-    exactly (the Schur complement assembled in band storage by the callback, against
-    the sparse Jacobian assembled independently of it)."""
+def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control, nonaffine):
+    """Non-affine links: after the setup callback at ``(y, cj)`` (IDA's Jacobian
+    callback for the direct solve, GMRES's preconditioner setup otherwise) the solve
+    callback applies the inverse of the CSC Newton matrix ``dR/dy + cj dR/dy'`` at that
+    state, exactly (the Schur complement assembled in band storage by the callback,
+    against the sparse Jacobian assembled independently of it)."""
     import ctypes as C
 
     from kelvinnet.assembly import Assembly
@@ -166,8 +196,8 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control):
     rng = np.random.default_rng(8)
     lib = sundials.load()
     with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8,
-                              np.full(asm.n_y, 1e-10)) as ida:
-        _, psetup, psolve, _ = ida._callbacks
+                              np.full(asm.n_y, 1e-10), nonaffine=nonaffine) as ida:
+        assert ida.linear_solver == nonaffine
         rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
         try:
             for cj in (0.01, 3.0, 400.0):
@@ -175,11 +205,9 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control):
                 y = np.concatenate([x, 0.01 * amp * rng.standard_normal(asm.n_links * asm.N)])
                 ida.y[:] = y
                 ida.floats[callbacks._C0], ida.floats[callbacks._C1] = amp, 0.0
-                ud = C.c_void_p(ida.P.ctypes.data)
-                assert psetup.ctypes(0.0, ida.yy, ida.yp, ida.yp, cj, ud) == 0
                 r = rng.standard_normal(asm.n_y)
                 ida._view(rv)[:] = r
-                assert psolve.ctypes(0.0, ida.yy, ida.yp, ida.yp, rv, zv, cj, 0.0, ud) == 0
+                invoke_setup_and_solve(ida, cj, rv, zv)
                 z = ida._view(zv).copy()
                 J = asm.jacobian(y, cj, amp)
                 assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r)), cj

@@ -17,6 +17,8 @@ from kelvinnet.solvers.schur import SchurPreconditioner
 from kelvinnet.solvers.sundials import binding as sundials
 from kelvinnet.solvers.sundials import callbacks, embedded
 
+from test_embedded import invoke_setup_and_solve
+
 
 def _pattern(network):
     asm = Assembly(kn.Scene(network, kn.Prony.paper(), kn.Step(0.01), strain="green",
@@ -94,10 +96,12 @@ def sparse_only(monkeypatch):
     monkeypatch.setattr(embedded, "PREFER_BAND", False)
 
 
+@pytest.mark.parametrize("nonaffine", ["direct", "gmres"])
 @pytest.mark.parametrize("strain", ["green", "stretch"])
 @pytest.mark.parametrize("control", ["force", "displacement"])
 def test_setup_and_solve_callbacks_invert_the_newton_matrix_off_the_band(sparse_only,
-                                                                         strain, control):
+                                                                         strain, control,
+                                                                         nonaffine):
     """After the setup callback at ``(y, cj)``, the solve callback applies the inverse
     of the CSC Newton matrix ``dR/dy + cj dR/dy'`` assembled independently of it."""
     amp = 0.02 if control == "force" else 0.01
@@ -107,9 +111,8 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix_off_the_band(sparse_
     rng = np.random.default_rng(8)
     lib = sundials.load()
     with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8,
-                              np.full(asm.n_y, 1e-10)) as ida:
+                              np.full(asm.n_y, 1e-10), nonaffine=nonaffine) as ida:
         assert ida.schur_kind == "compiled-ldlt" and ida.P[callbacks._KIND] == callbacks._SPLDL
-        _, psetup, psolve, _ = ida._callbacks
         rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
         try:
             for cj in (0.01, 3.0, 400.0):
@@ -117,11 +120,9 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix_off_the_band(sparse_
                 y = np.concatenate([x, 0.01 * amp * rng.standard_normal(asm.n_links * asm.N)])
                 ida.y[:] = y
                 ida.floats[callbacks._C0], ida.floats[callbacks._C1] = amp, 0.0
-                ud = C.c_void_p(ida.P.ctypes.data)
-                assert psetup.ctypes(0.0, ida.yy, ida.yp, ida.yp, cj, ud) == 0
                 r = rng.standard_normal(asm.n_y)
                 ida._view(rv)[:] = r
-                assert psolve.ctypes(0.0, ida.yy, ida.yp, ida.yp, rv, zv, cj, 0.0, ud) == 0
+                invoke_setup_and_solve(ida, cj, rv, zv)
                 z = ida._view(zv).copy()
                 J = asm.jacobian(y, cj, amp)
                 assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r)), cj
@@ -137,10 +138,11 @@ LAWS = [("green", "quadratic"), ("green", "fung"), ("stretch", "quadratic"),
 
 
 @pytest.mark.parametrize("strain, energy", LAWS)
-def test_sparse_setup_takes_the_krylov_paths_steps(sparse_only, strain, energy):
-    """Off the band the embedded driver runs the same method as "schur" with the same
-    elimination (a different exact factorization of the same matrix): the steps agree
-    (up to 1 %) and every field to the accuracy asked for."""
+def test_sparse_setup_takes_the_krylov_paths_steps(sparse_only, monkeypatch, strain, energy):
+    """Off the band the embedded driver's "gmres" solve is the same method as "schur"
+    with the same elimination (a different exact factorization of the same matrix): the
+    steps agree (up to 1 %) and every field to the accuracy asked for."""
+    monkeypatch.setattr(embedded, "NONAFFINE_SOLVER", "gmres")
     scene = kn.Scene(kn.lattice(10, 10), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
                      strain=strain, energy=energy, t_end=80.0)
     t_eval = np.linspace(0.0, 80.0, 81)

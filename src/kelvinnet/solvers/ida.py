@@ -600,6 +600,7 @@ class _Embedded(Method):
         asm = drv.asm
         self.ida = EmbeddedIDA(asm, self.pre, self.rtol, self.atol)
         self.schur_kind = self.ida.schur_kind
+        self.linear_solver = self.ida.linear_solver
         self.x = np.zeros(asm.n_free)
         self.Q = asm.q_zeros()
 
@@ -648,13 +649,16 @@ class _Embedded(Method):
     def finish(self, drv: Driver) -> None:
         pre, newton, c, totals = self.pre, self.newton, drv.tally, dict(self.totals)
         affine = pre.exact_for_any_cj
-        setups = totals.pop("preconditioner_setups", 0)
+        # IDA's linear-solver setups (the GMRES preconditioner's or the direct solve's),
+        # and the direct solve's own refactorizations at a Newton iterate
+        setups = totals.pop("linear_setups", 0) + totals.get("direct_refreshes", 0)
         c.steps = totals.pop("steps", 0)
         c.residual_evals = totals.pop("residual_evals", 0)
-        # Non-affine links: each preconditioner setup evaluates the link Jacobian.
+        # Non-affine links: each setup evaluates the link Jacobian and refactorizes.
         c.jacobian_evals = (0 if affine else setups) + newton.factorizations
         c.factorizations = (pre.factorizations if affine else setups) + newton.factorizations
-        c.extra.update(totals, linsolver="embedded", preconditioner_setups=setups,
+        c.extra.update(totals, linsolver="embedded", linear_setups=setups,
+                       embedded_linear_solver=self.linear_solver,
                        restart_newton_iterations=newton.iterations,
                        schur_factorization=self.schur_kind)
 

@@ -27,13 +27,14 @@ from functools import lru_cache
 
 __all__ = ["load", "Sundials", "SundialsUnavailable", "SUNLinearSolverOps",
            "SUNLinearSolverStruct", "SUPPORTED_VERSION", "IDA_ONE_STEP",
-           "IDA_TSTOP_RETURN", "IDA_TOO_MUCH_WORK", "PREC_LEFT", "MATRIX_EMBEDDED"]
+           "IDA_TSTOP_RETURN", "IDA_TOO_MUCH_WORK", "PREC_LEFT", "MATRIX_EMBEDDED", "DIRECT"]
 
 IDA_ONE_STEP = 2  # IDASolve's itask: return after one internal step
 IDA_TSTOP_RETURN = 1  # IDASolve's flag: the stop time was reached
 IDA_TOO_MUCH_WORK = -1  # IDASolve's flag: too many steps without reaching tout
 PREC_LEFT = 1  # SUN_PREC_LEFT
 MATRIX_EMBEDDED = 3  # SUNLinearSolver_Type SUNLINEARSOLVER_MATRIX_EMBEDDED
+DIRECT = 0  # SUNLinearSolver_Type SUNLINEARSOLVER_DIRECT
 
 #: The one SUNDIALS release whose struct layout is declared here (scikit-sundae 1.2's).
 SUPPORTED_VERSION = (7, 9, 0)
@@ -131,6 +132,7 @@ class Sundials:
         self.nvec = C.CDLL(_find(libdir, "sundials_nvecserial"), mode=mode)
         self.ida = C.CDLL(_find(libdir, "sundials_ida"), mode=mode)
         self.spgmr = C.CDLL(_find(libdir, "sundials_sunlinsolspgmr"), mode=mode)
+        self.dense = C.CDLL(_find(libdir, "sundials_sunmatrixdense"), mode=mode)
         vp, i, d, li = C.c_void_p, C.c_int, C.c_double, C.c_long
         pvp, pd, pli, pi = (C.POINTER(C.c_void_p), C.POINTER(C.c_double),
                             C.POINTER(C.c_long), C.POINTER(C.c_int))
@@ -141,6 +143,7 @@ class Sundials:
             "SUNContext_ClearErrHandlers": (i, [vp]),
             "SUNLinSolNewEmpty": (vp, [vp]),
             "SUNLinSolFreeEmpty": (None, [vp]),
+            "SUNMatDestroy": (None, [vp]),
             "N_VDestroy": (None, [vp]),
             "N_VGetArrayPointer": (vp, [vp]),
         })
@@ -151,6 +154,7 @@ class Sundials:
             "N_VGetLength_Serial": (idx, [vp]),
             "N_VEnableFusedOps_Serial": (i, [vp, i]),
         })
+        self._declare(self.dense, {"SUNDenseMatrix": (vp, [idx, idx, vp])})
         self._declare(self.spgmr, {
             "SUNLinSol_SPGMR": (vp, [vp, i, i, vp]),
             "SUNLinSolFree_SPGMR": (i, [vp]),
@@ -163,6 +167,10 @@ class Sundials:
             "IDASetUserData": (i, [vp, vp]),
             "IDASetLinearSolver": (i, [vp, vp, vp]),
             "IDASetPreconditioner": (i, [vp, vp, vp]),
+            "IDASetJacFn": (i, [vp, vp]),
+            "IDASetDeltaCjLSetup": (i, [vp, d]),
+            "IDAGetNumJacEvals": (i, [vp, pli]),
+            "IDAGetNumLinSolvSetups": (i, [vp, pli]),
             "IDAGetNumPrecEvals": (i, [vp, pli]),
             "IDAGetNumLinIters": (i, [vp, pli]),
             "IDAGetNumLinResEvals": (i, [vp, pli]),

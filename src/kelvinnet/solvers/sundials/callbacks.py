@@ -32,7 +32,7 @@ from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
 from ...assembly.sparse_ldl import ldl_numeric, ldl_solve_strict
 from ...cache import install, printed_module
 from ...symbolic.loops import JIT_LOOP, jacobian_source, residual_source
-from .binding import IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
+from .binding import DIRECT, IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
 
 install()  # before the first cache=True decorator: the cache lives in the user's cache dir
 
@@ -42,13 +42,14 @@ install()  # before the first cache=True decorator: the cache lives in the user'
  _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
  _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _PIV, _FN_DATA, _FN_CJ,
  _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _FN_CLOCK, _TIMESPEC, _SLICE_NS,
- _FORMULA, _CUBX, _CUBC, _CUBM, _LDLWORK, _NP) = range(65)
+ _FORMULA, _CUBX, _CUBC, _CUBM, _LDLWORK, _CJFIT, _FN_JAC, _FN_TIME, _FN_Y, _PTR,
+ _NP) = range(70)
 # The float block: an affine piece's load as value = c0 + c1 t (local clock), the cj the
 # elimination is set for, the time at which a refactorization failed (NaN if none), and
 # the other formulas' numbers: the piece's start (their clock is global) and a harmonic
 # amplitude, omega, phase and offset.
 (_C0, _C1, _SIGN, _RATIO, _CJ, _SCALE, _CJOUT, _NOTPD, _T0, _HA, _HW, _HP, _HC,
- _NFL) = range(14)
+ _CJ0, _S0, _CJIDA, _TLAST, _NLAST, _REFRESH, _TNOW, _REFRESHES, _NFL) = range(22)
 
 # How the displacement system is factorized (P[_KIND]): banded Cholesky, SuperLU's LU or
 # its L D L^T (the constant K_xx of affine links), or the compiled sparse L D L^T that
@@ -58,6 +59,11 @@ _BAND, _LU, _LDL, _SPLDL = 0, 1, 2, 3
 # a piecewise cubic (breaks at P[_CUBX], P[_CUBM] + 1 of them; coefficients at P[_CUBC],
 # scipy's PPoly layout (4, m) in C order).
 _AFFINE, _HARMONIC, _CUBIC = 0, 1, 2
+
+#: A linear solve's unrecoverable failure as IDA reads it (``SUNLS_PSOLVE_FAIL_UNREC``:
+#: IDA ends the step with ``IDA_LSOLVE_FAIL``; a bare -1 is not among the codes it
+#: interprets and would pass as success).
+_LS_FAIL = -808
 
 #: :func:`output_loop`'s return when its time slice (``P[_SLICE_NS]``) ran out before
 #: the stop time: not an IDA flag (those are <= 99).
@@ -99,6 +105,13 @@ def _call_p_p(typingctx, fn, a):
 def _call_i_pp(typingctx, fn, a, b):
     """``int fn(void*, void*)`` (IDAGetCurrentCj)."""
     sig = types.int32(types.int64, types.voidptr, types.voidptr)
+    return sig, _indirect(sig)
+
+
+@intrinsic
+def _call_jac(typingctx, fn, t, cj, y, yp, r, J, ud, t1, t2, t3):
+    """``int IDALsJacFn(double t, double cj, N_Vector y, yp, r, SUNMatrix, void*, N_Vector x 3)``."""
+    sig = types.int32(types.int64, types.float64, types.float64, *([types.voidptr] * 8))
     return sig, _indirect(sig)
 
 
@@ -487,6 +500,10 @@ _PrecSetupFn = types.int32(types.float64, types.voidptr, types.voidptr, types.vo
 _PrecSolveFn = types.int32(types.float64, types.voidptr, types.voidptr, types.voidptr,
                            types.voidptr, types.voidptr, types.float64, types.float64,
                            types.voidptr)
+# IDALsJacFn: t, cj, y, y', r, the matrix, user data, three work vectors
+_JacFn = types.int32(types.float64, types.float64, types.voidptr, types.voidptr,
+                     types.voidptr, types.voidptr, types.voidptr, types.voidptr,
+                     types.voidptr, types.voidptr)
 
 
 @numba.cfunc(_SolveFn, nopython=True, cache=True)
@@ -510,9 +527,93 @@ def psolve(t, yy, yp, rr, rvec, zvec, cj, delta, ud):
     return apply_inverse(P, _f64(P[_FLOATS], _NFL), _vec(P, rvec, ny), _vec(P, zvec, ny))
 
 
+@numba.cfunc(_SolveFn, nopython=True, cache=True)
+def solve_lagged(ls, A, x, b, tol):
+    """Non-affine links, direct: ``J^-1`` at the state and ``cj`` of the last setup
+    (:data:`DIRECT_SOLVER_OPS`); IDA scales the result for the change in ``cj`` since."""
+    P = _content(ls)
+    F = _f64(P[_FLOATS], _NFL)
+    ny = P[_NF] + P[_NL] * P[_N]
+    if P[_CJFIT] == 0:
+        return _LS_FAIL if apply_inverse(P, F, _vec(P, b, ny), _vec(P, x, ny)) else 0
+    mem = _voidptr(P[_MEM])
+    if _call_i_pp(P[_FN_CJ], mem, _voidptr(P[_FLOATS] + 8 * _CJOUT)) != 0:
+        return _LS_FAIL
+    if _call_i_pp(P[_FN_TIME], mem, _voidptr(P[_FLOATS] + 8 * _TNOW)) != 0:
+        return _LS_FAIL
+    cj = F[_CJOUT]
+    if cj != F[_CJ]:
+        set_cj(P, F, cj, F[_RATIO])
+        F[_SCALE] /= F[_S0]
+    xv, bv = _vec(P, x, ny), _vec(P, b, ny)
+    flag = apply_inverse(P, F, bv, xv)
+    if flag != 0:
+        return _LS_FAIL
+    norm = 0.0
+    for i in range(ny):
+        norm = max(norm, abs(xv[i]))
+    if F[_TNOW] == F[_TLAST] and norm > F[_REFRESH] * F[_NLAST] and P[_FN_JAC] != 0:
+        # a later Newton iteration of the same step that contracted poorly: the matrix
+        # is stale in the state, so it is refreshed here at the current iterate
+        if _call_i_pp(P[_FN_Y], mem, _voidptr(P[_PTR])) != 0:
+            return _LS_FAIL
+        yy = _voidptr(_i64(P[_PTR], 1)[0])
+        cjida = F[_CJIDA]
+        flag = _call_jac(P[_FN_JAC], F[_TNOW], cj, yy, yy, yy, A,
+                         _voidptr(numba.carray(ls, (1,), np.int64)[0]),
+                         yy, yy, yy)
+        F[_CJIDA] = cjida
+        if flag != 0:
+            return _LS_FAIL
+        F[_REFRESHES] += 1.0
+        if apply_inverse(P, F, bv, xv) != 0:
+            return _LS_FAIL
+        norm = 0.0
+        for i in range(ny):
+            norm = max(norm, abs(xv[i]))
+    F[_TLAST], F[_NLAST] = F[_TNOW], norm
+    undo = 0.5 * (1.0 + cj / F[_CJIDA])  # IDA multiplies by its inverse
+    if undo != 1.0:
+        for i in range(ny):
+            xv[i] *= undo
+    return flag
+
+
+@numba.njit(cache=True)
+def fit_ratio(P, F, cj):
+    """The ``c`` for which ``(dr/dS)(dsigma_e/dd)^T`` is closest to ``c dr/dd`` over the
+    links (least squares; exact for affine links), from the per-link derivatives before
+    :func:`factorize_schur` adds the first to the second; with it the solve follows a
+    change of ``cj`` by the scale ``(1 + c beta(cj)) / (1 + c beta(cj_0))``."""
+    nl, dim = P[_NL], P[_DIM]
+    local = numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64)
+    f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
+    sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
+    num, den = 0.0, 0.0
+    for i in range(dim):
+        for j in range(dim):
+            for k in range(nl):
+                num += f_dS[i, k] * sig_dd[j, k] * local[i, j, k]
+                den += local[i, j, k] * local[i, j, k]
+    c = num / den if den > 0.0 else 0.0
+    F[_RATIO] = c
+    N = P[_N]
+    taus, gammas = _f64(P[_TAUS], N), _f64(P[_GAMMAS], N)
+    beta = 0.0
+    for n in range(N):
+        beta += gammas[n] / (1.0 + cj * taus[n])
+    F[_CJ0] = cj
+    F[_S0] = 1.0 + c * beta
+
+
 @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
 def gettype(ls):
     return MATRIX_EMBEDDED
+
+
+@numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
+def gettype_direct(ls):
+    return DIRECT
 
 
 @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
@@ -548,15 +649,26 @@ LINEAR_SOLVER_OPS = {"gettype": gettype, "solve": solve, "initialize": _zero,
                      "setup": _zero2, "setscalingvectors": _zero3, "setzeroguess": _zero_flag,
                      "numiters": _zero, "resnorm": _zero_norm, "lastflag": _zero}
 
+#: Non-affine links, direct: IDA's matrix-based interface, so that IDA itself decides
+#: when to refactorize (``cj`` out of 0.6 ... 1.67 times its value at the last setup,
+#: a Newton failure with a stale matrix) and scales each solution by ``2/(1 + cj/cj_old)``
+#: for the change in ``cj`` since, as for its own direct solvers; a matrix-embedded
+#: solver gets neither (IDA never calls its setup).  The work of the setup is done by
+#: the Jacobian callback (:func:`setup_callback`), which IDA calls right before this
+#: solver's (empty) setup with the state and ``cj``; the solve applies the elimination.
+DIRECT_SOLVER_OPS = {"gettype": gettype_direct, "solve": solve_lagged, "initialize": _zero,
+                     "setup": _zero2, "setzeroguess": _zero_flag, "lastflag": _zero}
+
 
 # The two per-law callbacks, printed with the loop they wrap into one module that
 # kelvinnet.cache names by a hash of its text (and of this file and the compiled
 # linear algebra, which numba compiles into them), so numba caches them on disk.
 _WRAPPER_IMPORTS = """
 from kelvinnet.solvers.sundials.callbacks import (
-    _IDAResFn, _PrecSetupFn, _block, _f64, _i64, _vec, _voidptr, nodal, factorize_schur,
+    _IDAResFn, _PrecSetupFn, _JacFn, _block, _f64, _i64, _vec, _voidptr, nodal, factorize_schur,
+    fit_ratio,
     load_value, _FLOATS, _NFL, _NF, _N, _NL, _DIM, _NDOF, _D, _A, _B, _TAUS, _GAMMAS, _YOF,
-    _FORCE, _FVEC, _LOCAL, _FDS, _SIGDD)
+    _FORCE, _FVEC, _LOCAL, _FDS, _SIGDD, _CJIDA, _TLAST)
 import numpy as np
 """
 
@@ -596,6 +708,25 @@ def psetup(t, yy, yp, rr, cj, ud):
     return factorize_schur(P, F, t, cj)
 """
 
+_JACSETUP = """
+@numba.cfunc(_JacFn, nopython=True, cache=True)
+def jacsetup(t, cj, yy, yp, rr, Jm, ud, t1, t2, t3):
+    P = _block(ud)
+    F = _f64(P[_FLOATS], _NFL)
+    nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
+    y = _vec(P, yy, nf + nl * N)
+    u = nodal(P, F, y, load_value(P, F, t))
+    loop(u, y, _i64(P[_A], nl), _i64(P[_B], nl),
+         numba.carray(_voidptr(P[_D]), (dim, nl), np.float64), nf, N,
+         numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),
+         numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64),
+         numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64))
+    fit_ratio(P, F, cj)
+    F[_CJIDA] = cj
+    F[_TLAST] = np.nan
+    return factorize_schur(P, F, t, cj)
+"""
+
 _DEPENDS = ("kelvinnet.solvers.sundials.callbacks", "kelvinnet.assembly.compiled",
             "kelvinnet.assembly.sparse_ldl")
 
@@ -610,11 +741,14 @@ def residual_callback(expressions, dim: int):
 
 
 @lru_cache(maxsize=64)
-def setup_callback(expressions, dim: int):
-    """The preconditioner-setup callback for one non-affine link law: the per-link
-    derivatives at ``y`` (:func:`kelvinnet.symbolic.loops.jacobian_source`), then the
-    Schur complement at ``cj`` factorized (:func:`factorize_schur`: banded Cholesky or
-    the compiled sparse ``L D L^T``), which the solves
-    use until IDA asks for the next setup.  Compiled once per law, cached on disk."""
-    source = jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + _PSETUP
-    return printed_module(source, "setup_callback", _DEPENDS).psetup
+def setup_callback(expressions, dim: int, direct: bool = True):
+    """The setup callback for one non-affine link law: the per-link derivatives at
+    ``y`` (:func:`kelvinnet.symbolic.loops.jacobian_source`), then the Schur complement
+    at ``cj`` factorized (:func:`factorize_schur`: banded Cholesky or the compiled
+    sparse ``L D L^T``), which the solves use until IDA asks for the next setup.  With
+    ``direct``, IDA's Jacobian callback (``IDALsJacFn``: IDA calls it where it sets its
+    direct solvers up, :data:`DIRECT_SOLVER_OPS`), else GMRES's preconditioner setup
+    (``IDALsPrecSetupFn``).  Compiled once per law and kind, cached on disk."""
+    wrapper, name = (_JACSETUP, "jacsetup") if direct else (_PSETUP, "psetup")
+    source = jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + wrapper
+    return getattr(printed_module(source, "setup_callback", _DEPENDS), name)

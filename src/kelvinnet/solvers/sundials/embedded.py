@@ -110,7 +110,7 @@ def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
 
     cb.residual_callback(asm.kernels.expressions, asm.dim)
     if not pre.exact_for_any_cj:
-        cb.setup_callback(asm.kernels.expressions, asm.dim)
+        cb.setup_callback(asm.kernels.expressions, asm.dim, NONAFFINE_SOLVER != "gmres")
     cb.compile_output_loop()
 
 
@@ -165,6 +165,39 @@ SLICE_SECONDS = 0.02
 PREFER_BAND = True
 
 
+#: Non-affine links: IDA's linear solve.
+#:
+#: - ``"direct"``: modified Newton through IDA's direct-solver interface
+#:   (:data:`kelvinnet.solvers.sundials.callbacks.DIRECT_SOLVER_OPS`) on the exact
+#:   elimination at the state of the last factorization, which follows ``cj`` without a
+#:   new one: ``D_q`` at the current ``cj`` and the factorized Schur complement scaled by
+#:   ``(1 + c beta(cj)) / (1 + c beta(cj_0))`` (:func:`~.callbacks.fit_ratio`; exact
+#:   where the links are affine).  IDA refactorizes when ``cj`` leaves
+#:   ``[(1 - d)/(1 + d), (1 + d)/(1 - d)]`` times its value there, ``d =``
+#:   :data:`DIRECT_DELTA_CJ`, and after a Newton failure; the solve refactorizes at the
+#:   current iterate when a Newton iteration contracts by less than
+#:   :data:`DIRECT_REFRESH_RATE` (the matrix is stale in the state).
+#: - ``"lagged"``: IDA's plain modified Newton on the same elimination, at the state and
+#:   ``cj`` of the last setup, with IDA's own refactorization rule (its default
+#:   ``d = 0.25``) and ``cj`` scaling: what IDA does on the ``"sparse"`` path with the
+#:   whole Jacobian, and takes its steps.
+#: - ``"gmres"``: SUNDIALS' GMRES with the elimination as its preconditioner and
+#:   difference-quotient products, as on the Krylov path (a residual and a solve more
+#:   per Newton iteration).
+#:
+#: On the 20 x 20 ... 100 x 100 creep-recovery scenes ``"direct"`` took the steps of
+#: ``"gmres"`` with a fifth of the factorizations, and ``"lagged"`` about 20 % more
+#: steps (docs/developer.md).
+NONAFFINE_SOLVER = "direct"
+_NONAFFINE_SOLVERS = ("direct", "lagged", "gmres")
+#: ``"direct"``: IDA's ``dcj`` (``IDASetDeltaCjLSetup``): a refactorization when ``cj``
+#: changes by a factor of 19 since the last one (the solve follows smaller changes).
+DIRECT_DELTA_CJ = 0.9
+#: ``"direct"``: a Newton iteration whose correction is larger than this fraction of the
+#: previous one's, in the same step, refactorizes at the current iterate.
+DIRECT_REFRESH_RATE = 0.02
+
+
 def banded_setup(asm: Assembly) -> bool:
     """Whether the setup callback of non-affine links factorizes the Schur complement in
     band storage (else by the compiled sparse ``L D L^T``)."""
@@ -200,9 +233,14 @@ class EmbeddedIDA:
     """
 
     def __init__(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
-                 atol: np.ndarray) -> None:
-        self.ctx, self.mem, self.ls = C.c_void_p(), C.c_void_p(), None
+                 atol: np.ndarray, nonaffine: str | None = None) -> None:
+        nonaffine = NONAFFINE_SOLVER if nonaffine is None else nonaffine
+        if nonaffine not in _NONAFFINE_SOLVERS:
+            raise ValueError(f"nonaffine: one of {_NONAFFINE_SOLVERS}, not {nonaffine!r}")
+        self.ctx, self.mem, self.ls, self.A = C.c_void_p(), C.c_void_p(), None, None
         self.yy = self.yp = self.yout = self.atol = self.ids = None
+        #: IDA's linear solve: "exact" (affine links), "direct" or "gmres"
+        self.linear_solver = "exact" if pre.exact_for_any_cj else nonaffine
         try:
             self._setup(asm, pre, rtol, atol)
         except Exception as exc:  # ctypes, numba or SUNDIALS: nothing has run yet
@@ -216,9 +254,12 @@ class EmbeddedIDA:
 
         self.lib = lib = sundials.load()
         residual = cb.residual_callback(asm.kernels.expressions, asm.dim)
-        psetup = None if pre.exact_for_any_cj else cb.setup_callback(asm.kernels.expressions,
-                                                                      asm.dim)
-        psolve, ops = cb.psolve, cb.LINEAR_SOLVER_OPS
+        mode = self.linear_solver
+        direct = mode in ("direct", "lagged")
+        psetup = None if mode == "exact" else cb.setup_callback(asm.kernels.expressions,
+                                                                 asm.dim, direct)
+        psolve, ops = ((cb.solve_lagged, cb.DIRECT_SOLVER_OPS) if direct
+                       else (cb.psolve, cb.LINEAR_SOLVER_OPS))
         self._keep = []  # arrays whose addresses the callbacks hold
         self.asm = asm
         self.affine = pre.exact_for_any_cj
@@ -240,6 +281,12 @@ class EmbeddedIDA:
         # The foreign functions the callbacks call, by address (see callbacks.py).
         P[cb._FN_DATA] = lib.address(lib.core, "N_VGetArrayPointer")
         P[cb._FN_CJ] = lib.address(lib.ida, "IDAGetCurrentCj")
+        P[cb._CJFIT] = self.linear_solver == "direct"
+        P[cb._FN_TIME] = lib.address(lib.ida, "IDAGetCurrentTime")
+        P[cb._FN_Y] = lib.address(lib.ida, "IDAGetCurrentY")
+        P[cb._PTR] = arr(np.zeros(1, dtype=np.int64), np.int64)
+        self.floats[cb._REFRESH] = DIRECT_REFRESH_RATE
+        self.floats[cb._TLAST] = np.nan
         P[cb._FN_SOLVE] = lib.address(lib.ida, "IDASolve")
         P[cb._FN_DKY] = lib.address(lib.ida, "IDAGetDky")
         P[cb._FN_DPBTRS] = _lapack_address("dpbtrs")
@@ -275,7 +322,10 @@ class EmbeddedIDA:
         self._initialized = False
         self.rtol = float(rtol)
         self._residual_address = residual.address
-        self._precond = None if psetup is None else (psetup.address, psolve.address)
+        self._precond = (psetup.address, psolve.address) if mode == "gmres" else None
+        self._jacobian = psetup.address if direct else None
+        if mode == "direct":  # the solve's own refactorization
+            P[cb._FN_JAC] = psetup.address
         self._tret = np.zeros(1)
         self._cb = cb
 
@@ -298,7 +348,7 @@ class EmbeddedIDA:
         ids = self._view(self.ids)
         ids[:] = 1.0
         ids[asm.algebraic_idx] = 0.0  # the displacements: algebraic
-        if self.affine:
+        if self.linear_solver != "gmres":
             self.ls = lib.core.SUNLinSolNewEmpty(self.ctx)
             if not self.ls:
                 raise RuntimeError("SUNLinSolNewEmpty failed")
@@ -309,6 +359,13 @@ class EmbeddedIDA:
                 setattr(table, name, fn.address)
         else:
             self.ls = lib.spgmr.SUNLinSol_SPGMR(self.yy, sundials.PREC_LEFT, 10, self.ctx)
+        if self.linear_solver in ("direct", "lagged"):
+            # IDA's direct interface zeroes a SUNMatrix and hands it to the Jacobian
+            # callback and the solver, which keep theirs in the parameter block: a 1 x 1
+            # dense matrix stands in, and nothing reads it.
+            self.A = lib.dense.SUNDenseMatrix(1, 1, self.ctx)
+            if not self.A:
+                raise RuntimeError("SUNDenseMatrix failed")
 
         self.mem = C.c_void_p(lib.ida.IDACreate(self.ctx))
         P[cb._MEM] = self.mem.value
@@ -432,15 +489,21 @@ class EmbeddedIDA:
         self.ydot[:] = yp0
         self._load_arrays = set_load(self.P, self.floats, piece, load0, slope)
         self.P[cb._MAXSTEPS] = int(max_steps)
+        self.floats[cb._REFRESHES] = 0.0
         if not self._initialized:
             self._check(ida.IDAInit(self.mem, self._residual_address, 0.0, self.yy, self.yp),
                         "IDAInit")
             self._check(ida.IDASVtolerances(self.mem, self.rtol, self.atol), "IDASVtolerances")
             self._check(ida.IDASetUserData(self.mem, self.P.ctypes.data), "IDASetUserData")
-            self._check(ida.IDASetLinearSolver(self.mem, self.ls, None), "IDASetLinearSolver")
-            if not self.affine:
+            self._check(ida.IDASetLinearSolver(self.mem, self.ls, self.A), "IDASetLinearSolver")
+            if self._precond is not None:
                 self._check(ida.IDASetPreconditioner(self.mem, *self._precond),
                             "IDASetPreconditioner")
+            if self._jacobian is not None:
+                self._check(ida.IDASetJacFn(self.mem, self._jacobian), "IDASetJacFn")
+            if self.linear_solver == "direct":
+                self._check(ida.IDASetDeltaCjLSetup(self.mem, DIRECT_DELTA_CJ),
+                            "IDASetDeltaCjLSetup")
             self._check(ida.IDASetId(self.mem, self.ids), "IDASetId")
             # No IDASetMaxNumSteps: in one-step mode the output loop counts the steps.
             self._initialized = True
@@ -470,6 +533,8 @@ class EmbeddedIDA:
             raise IDAFailure(reached.value, name)
         return {"steps": self._counter(ida.IDAGetNumSteps),
                 "preconditioner_setups": self._counter(ida.IDAGetNumPrecEvals),
+                "linear_setups": self._counter(ida.IDAGetNumLinSolvSetups),
+                "direct_refreshes": int(self.floats[cb._REFRESHES]),
                 "linear_iterations": self._counter(ida.IDAGetNumLinIters),
                 "product_residual_evals": self._counter(ida.IDAGetNumLinResEvals),
                 "residual_evals": self._counter(ida.IDAGetNumResEvals),
@@ -528,11 +593,14 @@ class EmbeddedIDA:
             lib.ida.IDAFree(C.byref(self.mem))
             self.mem = C.c_void_p()
         if self.ls:
-            if self.affine:
+            if self.linear_solver != "gmres":
                 lib.core.SUNLinSolFreeEmpty(self.ls)
             else:
                 lib.spgmr.SUNLinSolFree_SPGMR(self.ls)
             self.ls = None
+        if self.A:
+            lib.core.SUNMatDestroy(self.A)
+            self.A = None
         for v in (self.yy, self.yp, self.yout, self.atol, self.ids):
             if v:
                 lib.core.N_VDestroy(v)
