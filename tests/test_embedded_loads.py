@@ -270,16 +270,21 @@ def test_a_device_under_a_prescribed_cosine_against_the_hereditary_integral():
 @pytest.mark.parametrize("strain", ["linear", "green"])
 @pytest.mark.parametrize("control", ["force", "displacement"])
 @pytest.mark.parametrize("load_key", ["cosine", "shifted-sine", "triangle", "cubic-pieces"])
-def test_embedded_takes_the_schur_paths_steps_and_agrees_with_sparse(load_key, control, strain):
+def test_embedded_takes_the_schur_paths_steps_and_agrees_with_sparse(monkeypatch, load_key,
+                                                                      control, strain):
     """The embedded driver integrates the same pieces from the same states with the
-    same method as ``"schur"`` (the exact elimination for linear strain; GMRES
-    preconditioned by it for Green strain, whose setup evaluates the load at IDA's time
-    under displacement control): the steps agree (up to 1 %, for round-off flipping an
-    error test, as in test_embedded.py) and every field to 10 rtol.  ``"sparse"``
-    solves its Newton systems differently and agrees to 100 rtol.  (``Table(kind=
-    "pchip")`` is left to the exact references above: its inner samples, curvature
-    jumps inside one piece, put every path's error near 50 rtol at rtol 1e-9, and two
-    paths as far apart.)"""
+    same method as ``"schur"`` (the exact elimination for linear strain; for Green
+    strain its "gmres" solve, GMRES preconditioned by the elimination, whose setup
+    evaluates the load at IDA's time under displacement control): the steps agree (up
+    to 1 %, for round-off flipping an error test, as in test_embedded.py) and every
+    field to 10 rtol.  ``"sparse"`` solves its Newton systems differently and agrees to
+    100 rtol, and so does the embedded driver's default direct solve for Green strain.
+    (``Table(kind="pchip")`` is left to the exact references above: its inner samples,
+    curvature jumps inside one piece, put every path's error near 50 rtol at rtol 1e-9,
+    and two paths as far apart.)"""
+    from kelvinnet.solvers.sundials import embedded
+
+    direct = None
     s = 0.01 if control == "force" else 1e-3
     load = {"shifted-sine": lambda: ShiftedSine(0.8 * s, 2.1, 0.3 * s, 0.7),
             "cubic-pieces": lambda: CubicPieces(T_S, s * F_S)}.get(
@@ -287,8 +292,14 @@ def test_embedded_takes_the_schur_paths_steps_and_agrees_with_sparse(load_key, c
     scene = kn.Scene(kn.lattice(4, 4), kn.Prony.paper(), load, strain=strain,
                      control=control, t_end=T_END)
     t, rtol = t_eval(), 1e-9
+    if strain != "linear":
+        direct = kn.solve(scene, rtol=rtol, t_eval=t, linsolver="embedded")
+        assert direct.stats.extra["embedded_linear_solver"] == "direct"
+        monkeypatch.setattr(embedded, "NONAFFINE_SOLVER", "gmres")
     sols = {path: kn.solve(scene, rtol=rtol, t_eval=t, linsolver=path)
             for path in ("embedded", "schur", "sparse")}
+    if direct is not None:
+        assert rel_err(direct.response, sols["sparse"].response) <= 100 * rtol
     emb, schur = sols["embedded"], sols["schur"]
     assert emb.stats.extra["linsolver"] == "embedded"
     print(f"steps {emb.stats.steps} {schur.stats.steps}; against schur "

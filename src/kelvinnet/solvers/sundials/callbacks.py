@@ -9,7 +9,7 @@ IDAGetCurrentCj, IDASolve, LAPACK's dpbtrs) are called through addresses held in
 block, never baked into the machine code, so that they are compiled once per machine
 and cached on disk (``cache=True``, in the user's cache directory:
 :mod:`kelvinnet.cache`).  The two that depend on the link law, the residual and the
-preconditioner setup (:func:`residual_callback`, :func:`setup_callback`), are printed
+setup of non-affine links (:func:`residual_callback`, :func:`setup_callback`), are printed
 around the link loops of :mod:`kelvinnet.symbolic.loops` into a source file named by
 its hash, and cached the same way.
 
@@ -529,8 +529,14 @@ def psolve(t, yy, yp, rr, rvec, zvec, cj, delta, ud):
 
 @numba.cfunc(_SolveFn, nopython=True, cache=True)
 def solve_lagged(ls, A, x, b, tol):
-    """Non-affine links, direct: ``J^-1`` at the state and ``cj`` of the last setup
-    (:data:`DIRECT_SOLVER_OPS`); IDA scales the result for the change in ``cj`` since."""
+    """Non-affine links, direct (:data:`DIRECT_SOLVER_OPS`): the elimination at the state
+    of the last factorization.  With ``P[_CJFIT]`` 0 (``"lagged"``) at its ``cj`` too,
+    and IDA scales the result by ``2 / (1 + cj/cj_old)``.  Otherwise (``"direct"``) at
+    IDA's current ``cj``: ``D_q`` exact, the factorized Schur complement scaled as
+    :func:`fit_ratio` says, and IDA's scaling undone; and where a later Newton iteration
+    of the same step (same ``t_n``) comes out larger than ``F[_REFRESH]`` times the
+    previous one, the matrix is refactorized at the current iterate (the Jacobian
+    callback at ``P[_FN_JAC]``) and the solve repeated."""
     P = _content(ls)
     F = _f64(P[_FLOATS], _NFL)
     ny = P[_NF] + P[_NL] * P[_N]

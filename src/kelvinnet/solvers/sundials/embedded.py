@@ -13,17 +13,18 @@ and the loop over a piece's outputs is compiled too.  Two modes:
   setup, no products, no Krylov vectors).  ``K_xx`` is applied in the callback by
   LAPACK's ``dpbtrs`` (banded Cholesky) or by two compiled triangular solves on
   SuperLU's factors (:func:`lu_solve`).
-- **Otherwise**: SUNDIALS' own GMRES as on the Krylov path (left-preconditioned,
-  Krylov dimension 10, IDA's difference-quotient products on the compiled residual),
-  preconditioned by the elimination: ``psetup`` evaluates the per-link derivatives (a
-  loop printed from the sympy expressions, :func:`kelvinnet.compiled.jacobian_loop`),
-  assembles the Schur complement and factorizes it, by the banded Cholesky
+- **Otherwise**: a direct solve (modified Newton) through IDA's direct-solver
+  interface: IDA's Jacobian callback evaluates the per-link derivatives (a loop printed
+  from the sympy expressions, :func:`kelvinnet.compiled.jacobian_loop`), assembles the
+  Schur complement and factorizes it, by the banded Cholesky
   (:func:`kelvinnet.assembly.compiled.band_cholesky`) where the band is narrow, and
   otherwise by the compiled sparse ``L D L^T`` of :mod:`kelvinnet.assembly.sparse_ldl`,
-  whose ordering and symbolic analysis are done once here; ``psolve`` applies it.
-  Neither pivots: a Schur complement that is not positive definite (a limit point)
-  stops the solve (:class:`NotPositiveDefinite`), and ``"auto"`` reruns the scene on
-  the Krylov path, whose SuperLU pivots.
+  whose ordering and symbolic analysis are done once here; the solve applies the
+  elimination, following ``cj`` between factorizations (:data:`NONAFFINE_SOLVER` says
+  how, and keeps SUNDIALS' GMRES preconditioned by the same elimination as an internal
+  alternative).  Neither factorization pivots: a Schur complement that is not positive
+  definite (a limit point) stops the solve (:class:`NotPositiveDefinite`), and
+  ``"auto"`` reruns the scene on the Krylov path, whose SuperLU pivots.
 
 The callbacks themselves are in :mod:`kelvinnet.solvers.callbacks`; this module owns
 the SUNDIALS objects and the memory the callbacks read.  The integration is the one of :mod:`kelvinnet.solvers.ida`, piece by piece on each
@@ -220,13 +221,14 @@ class EmbeddedIDA:
 
     Affine links: a matrix-embedded linear solver, exact at IDA's current ``cj`` with
     the one factorization of ``K_xx`` (banded Cholesky, sparse L D L^T, or SuperLU's LU
-    where neither applies).  Otherwise SUNDIALS' own GMRES, as on the Krylov path (left-preconditioned, Krylov dimension
-    10, IDA's difference-quotient products, which call the compiled residual), with the
-    block elimination as its preconditioner: ``psetup`` assembles and factorizes the
-    Schur complement at ``(y, cj)`` whenever IDA asks, ``psolve`` applies it.  (A
-    direct solver with the same factorization, IDA's modified Newton, took many more
-    steps at the same rtol, like the whole-system SuperLU path: the stale matrix's
-    Newton error enters IDA's error estimate; docs/developer.md has the count.)
+    where neither applies).  Otherwise (``nonaffine``, default
+    :data:`NONAFFINE_SOLVER`): ``"direct"`` or ``"lagged"``, a direct linear solver
+    that IDA sets up through its Jacobian callback, which assembles and factorizes the
+    Schur complement at IDA's ``(y, cj)``, and whose solve applies the elimination; or
+    ``"gmres"``, SUNDIALS' own GMRES as on the Krylov path (left-preconditioned, Krylov
+    dimension 10, IDA's difference-quotient products, which call the compiled
+    residual), with the same setup as its preconditioner's.  :attr:`linear_solver`
+    says which (``"exact"`` for affine links).
 
     IDA runs in one-step mode inside a compiled loop that interpolates ``y`` (not
     ``y'``) at each output a step passed (:func:`kelvinnet.solvers.callbacks.output_loop`).
