@@ -2,12 +2,15 @@
 Schur complement refactorized in its setup callback), and 3-D lattices.
 
     python -m benchmarks.green_scaling [--out DIR] [--sizes 10,20,40,60,100] [--cubes 10,15]
+                                       [--gmres 20,60]
 
 Each point runs in a fresh (spawned) process after a warm-up on a small lattice of the
 same strain and dimension (compilation excluded), and is the best of ``--repeat`` solves of M2's load
 (OnOff 0.02 on 0..40, t_end 80, the paper spectrum) at rtol 1e-6 under
 ``linsolver="auto"``; green strain also runs on ``"schur"`` (the path "auto" took off
-the band before the sparse refactorization) at the sizes in ``--schur``.  The cubes
+the band before the sparse refactorization) at the sizes in ``--schur``, and on the
+embedded driver's GMRES solve (its non-affine solve before the direct one) at the
+sizes in ``--gmres``.  The cubes
 (``kn.lattice3d(n, n, n)``, green and linear, the same load) run once each.  For every
 cube, and for ``--factor-only`` cubes that are not solved, one numeric
 refactorization of the Schur complement at the reference state is timed too.  Writes
@@ -58,6 +61,10 @@ def _point(task: dict) -> dict:
     import kelvinnet as kn
 
     kind, n, strain, linsolver = task["kind"], task["n"], task["strain"], task["linsolver"]
+    if linsolver == "embedded-gmres":  # the embedded driver's GMRES solve (internal switch)
+        from kelvinnet.solvers.sundials import embedded
+
+        embedded.NONAFFINE_SOLVER, linsolver = "gmres", "embedded"
     if kind == "factor":
         return {**task, **_factor_time(kn, kn.lattice3d(n, n, n))}
     net = kn.lattice(n, n) if kind == "2d" else kn.lattice3d(n, n, n)
@@ -73,7 +80,9 @@ def _point(task: dict) -> dict:
     out = {**task, "unknowns": s.unknowns, "wall": wall, "steps": s.steps,
            "factorizations": s.factorizations, "ran": s.extra.get("linsolver"),
            "schur_factorization": s.extra.get("schur_factorization"),
-           "linear_iterations": s.extra.get("linear_iterations", 0)}
+           "linear_iterations": s.extra.get("linear_iterations", 0),
+           "newton_iterations": s.extra.get("newton_iterations"),
+           "embedded_linear_solver": s.extra.get("embedded_linear_solver")}
     if kind == "3d" and strain == "green":
         out.update(_factor_time(kn, net))
     return out
@@ -100,6 +109,7 @@ def _plot(rows, path: Path, slopes: dict) -> None:
     styles = {("2d", "linear", "auto"): ("o-", "2-D linear (auto)"),
               ("2d", "green", "auto"): ("s-", "2-D green (auto)"),
               ("2d", "green", "schur"): ("x--", "2-D green (schur)"),
+              ("2d", "green", "embedded-gmres"): ("+--", "2-D green (embedded, GMRES)"),
               ("3d", "linear", "auto"): ("^:", "3-D linear (auto)"),
               ("3d", "green", "auto"): ("v:", "3-D green (auto)")}
     for key, (style, label) in styles.items():
@@ -124,6 +134,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None)
     p.add_argument("--sizes", default="10,20,40,60,100")
     p.add_argument("--schur", default="40,60")
+    p.add_argument("--gmres", default="", help="sizes of green on the embedded GMRES solve")
     p.add_argument("--cubes", default="10,15")
     p.add_argument("--factor-only", default="20")
     p.add_argument("--repeat", type=int, default=3)
@@ -137,6 +148,8 @@ def main(argv=None) -> int:
              for n in ints(args.sizes) for st in ("linear", "green")]
     tasks += [dict(kind="2d", n=n, strain="green", linsolver="schur", repeat=args.repeat)
               for n in ints(args.schur)]
+    tasks += [dict(kind="2d", n=n, strain="green", linsolver="embedded-gmres", repeat=args.repeat)
+              for n in ints(args.gmres)]
     tasks += [dict(kind="3d", n=n, strain=st, linsolver="auto", repeat=1)
               for n in ints(args.cubes) for st in ("linear", "green")]
     tasks += [dict(kind="factor", n=n, strain="green", linsolver="-", repeat=0)
