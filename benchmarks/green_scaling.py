@@ -6,7 +6,8 @@ Schur complement refactorized in its setup callback), and 3-D lattices.
 
 Each point runs in a fresh (spawned) process after a warm-up on a small lattice of the
 same strain and dimension (compilation excluded), and is the best of ``--repeat`` solves of M2's load
-(OnOff 0.02 on 0..40, t_end 80, the paper spectrum) at rtol 1e-6 under
+(OnOff 0.02 on 0..40, t_end 80, the paper spectrum; the process's CPU time beside
+the wall time, best of the repeats each, for a shared machine) at rtol 1e-6 under
 ``linsolver="auto"``; green strain also runs on ``"schur"`` (the path "auto" took off
 the band before the sparse refactorization) at the sizes in ``--schur``, and on the
 embedded driver's GMRES solve (its non-affine solve before the direct one) at the
@@ -71,13 +72,14 @@ def _point(task: dict) -> dict:
     small = kn.lattice(3, 3) if kind == "2d" else kn.lattice3d(2, 2, 3)  # same dimension
     kn.solve(_scene(kn, small, strain), rtol=RTOL, linsolver=linsolver)  # compiles
     sc = _scene(kn, net, strain)
-    wall = np.inf
+    wall = cpu = np.inf
     for _ in range(task["repeat"]):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sol = kn.solve(sc, rtol=RTOL, linsolver=linsolver)
         wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
     s = sol.stats
-    out = {**task, "unknowns": s.unknowns, "wall": wall, "steps": s.steps,
+    out = {**task, "unknowns": s.unknowns, "wall": wall, "cpu": cpu, "steps": s.steps,
            "factorizations": s.factorizations, "ran": s.extra.get("linsolver"),
            "schur_factorization": s.extra.get("schur_factorization"),
            "linear_iterations": s.extra.get("linear_iterations", 0),
