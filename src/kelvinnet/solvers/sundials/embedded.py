@@ -187,8 +187,8 @@ PREFER_BAND = True
 #:   per Newton iteration).
 #:
 #: On the 20 x 20 ... 100 x 100 creep-recovery scenes ``"direct"`` took the steps of
-#: ``"gmres"`` with a fifth of the factorizations, and ``"lagged"`` about 20 % more
-#: steps (docs/developer.md).
+#: ``"gmres"`` with under a third of its factorizations (6 against 20-21), and
+#: ``"lagged"`` about 20 % more steps (docs/developer.md).
 NONAFFINE_SOLVER = "direct"
 _NONAFFINE_SOLVERS = ("direct", "lagged", "gmres")
 #: ``"direct"``: IDA's ``dcj`` (``IDASetDeltaCjLSetup``): a refactorization when ``cj``
@@ -241,7 +241,7 @@ class EmbeddedIDA:
             raise ValueError(f"nonaffine: one of {_NONAFFINE_SOLVERS}, not {nonaffine!r}")
         self.ctx, self.mem, self.ls, self.A = C.c_void_p(), C.c_void_p(), None, None
         self.yy = self.yp = self.yout = self.atol = self.ids = None
-        #: IDA's linear solve: "exact" (affine links), "direct" or "gmres"
+        #: IDA's linear solve: "exact" (affine links), "direct", "lagged" or "gmres"
         self.linear_solver = "exact" if pre.exact_for_any_cj else nonaffine
         try:
             self._setup(asm, pre, rtol, atol)
