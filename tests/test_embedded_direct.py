@@ -87,7 +87,7 @@ def test_direct_solve_converges_with_the_tolerance(monkeypatch, name, network, s
         sol = kn.solve(scene, rtol=rtol, t_eval=t_eval, linsolver="embedded")
         extra = sol.stats.extra
         assert extra["embedded_linear_solver"] == "direct"
-        assert extra["schur_factorization"] == ("banded-cholesky" if banded else "compiled-ldlt")
+        assert extra["schur_factorization"] == ("banded-cholesky" if banded else "compiled-cholesky")
         errors.append(_rel(sol.response, ref))
     print(name, errors)
     assert errors[0] > errors[1] > errors[2]
