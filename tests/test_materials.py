@@ -114,13 +114,12 @@ def test_two_material_lattice_matches_independent_assembly(lattice_case, linsolv
     assert np.max(np.abs(sol.response - ref)) <= 1e-8 * np.max(np.abs(ref))
 
 
-def test_two_material_lattice_auto_says_why_not_embedded(lattice_case):
+def test_two_material_lattice_auto_runs_embedded(lattice_case):
     scene, t, ref, _ = lattice_case
     sol = kn.solve(scene, rtol=1e-10, t_eval=t)
-    assert "several materials" in sol.stats.extra["embedded_unavailable"]
+    assert sol.stats.method == "ida/embedded"
+    assert "embedded_unavailable" not in sol.stats.extra
     assert np.max(np.abs(sol.response - ref)) <= 1e-8 * np.max(np.abs(ref))
-    with pytest.raises(ValueError, match="linsolver 'embedded'.*several materials"):
-        kn.solve(scene, rtol=1e-10, t_eval=t, linsolver="embedded")
 
 
 def test_two_material_lattice_volterra_converges_to_the_reference(lattice_case):

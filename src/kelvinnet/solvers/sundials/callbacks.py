@@ -42,7 +42,24 @@ install()  # before the first cache=True decorator: the cache lives in the user'
  _PERM, _TMP, _LAPI, _UPLO, _KIND, _LP, _LI, _LX, _UP, _UI, _UX, _PERMR, _PERMC, _LNNZ,
  _UNNZ, _LOCAL, _NUP, _UFLAT, _SCP, _SCI, _SCX, _SCNNZ, _PIV, _FN_DATA, _FN_CJ,
  _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _FN_CLOCK, _TIMESPEC, _SLICE_NS,
- _FORMULA, _CUBX, _CUBC, _CUBM, _LDLWORK, _NP) = range(65)
+ _FORMULA, _CUBX, _CUBC, _CUBM, _LDLWORK, _NY, _NBLK, _BLKTAB, _QSTART, _QCOUNT,
+ _QTAU, _QGAMMA, _NQ, _LBETA, _NG, _GINT, _GFLT, _GVAL, _PREGRP, _PRECOEF, _FNNZ, _FROW,
+ _FGRP, _FCOEF, _NP) = range(84)
+# Several materials (P[_NBLK] > 0 blocks; kelvinnet.assembly.blocks): each block's
+# arrays by address in the block table P[_BLKTAB], _BW slots a block: its links' ends,
+# reference vectors, arms, the offset of its Q in y, its link and arm counts, its links
+# in the network, and the scratch its derivative loop writes (block link order).  Q is
+# then described per link (first Q in y, arm count) and per internal variable (tau,
+# gamma), and beta(cj) is per link (P[_LBETA]).
+(_BA, _BB, _BD, _BTAUS, _BGAMMAS, _BQ0, _BNL, _BN, _BLINKS, _BLOCAL, _BFDS, _BSIGDD,
+ _BW) = range(13)
+# Load groups (P[_NG] > 0 groups; kelvinnet.assembly.loading): one formula per group in
+# an int table (_GIW a group: kind, cubic breaks, cubic coefficients, cubic count) and a
+# float table (_GFW a group, the load_value slots below), the values at the last time
+# in P[_GVAL]; the prescribed dofs' group and coefficient; the force matrix's nonzeros
+# (free row, group, coefficient).
+_GIW = 4
+(_GC0, _GC1, _GT0, _GHA, _GHW, _GHP, _GHC, _GFW) = range(8)
 # The float block: an affine piece's load as value = c0 + c1 t (local clock), the cj the
 # elimination is set for, the time at which a refactorization failed (NaN if none), and
 # the other formulas' numbers: the piece's start (their clock is global) and a harmonic
@@ -240,6 +257,20 @@ def keep_selected(y, nf, N, cols, links, x_row, s_row):
 
 
 @numba.njit(cache=True)
+def keep_selected_q(y, qstart, qcount, cols, links, x_row, s_row):
+    """:func:`keep_selected` where each link's internal variables are
+    ``y[qstart[k]: qstart[k] + qcount[k]]`` (several materials)."""
+    for j in range(cols.shape[0]):
+        x_row[j] = y[cols[j]]
+    for j in range(links.shape[0]):
+        k = links[j]
+        acc = 0.0
+        for q in range(qstart[k], qstart[k] + qcount[k]):
+            acc += y[q]
+        s_row[j] = acc
+
+
+@numba.njit(cache=True)
 def cubic_value(x, c, s):
     """A piecewise cubic (scipy's PPoly layout, ``c`` of shape ``(4, m)``) at ``s``, with
     scipy's arithmetic: the interval by bisection (``x[i] <= s < x[i + 1]``, the first
@@ -273,6 +304,9 @@ def load_value(P, F, t):
     """The piece's load at IDA's (local) time ``t``: ``c0 + c1 t`` for an affine piece,
     as it always was; the other formulas on the global clock, ``start + t``, with the
     arithmetic of their numpy evaluation (:mod:`kelvinnet.model.loads`)."""
+    if P[_NG] > 0:
+        group_values(P, t)
+        return 0.0
     kind = P[_FORMULA]
     if kind == _AFFINE:
         return F[_C0] + F[_C1] * t
@@ -285,6 +319,45 @@ def load_value(P, F, t):
 
 
 @numba.njit(cache=True)
+def group_values(P, t):
+    """Load groups: each group's value at IDA's (local) time ``t`` into ``P[_GVAL]``,
+    each by its own formula with :func:`load_value`'s arithmetic."""
+    ng = P[_NG]
+    gi = numba.carray(_voidptr(P[_GINT]), (ng, _GIW), np.int64)
+    gf = numba.carray(_voidptr(P[_GFLT]), (ng, _GFW), np.float64)
+    out = _f64(P[_GVAL], ng)
+    for g in range(ng):
+        kind = gi[g, 0]
+        if kind == _AFFINE:
+            out[g] = gf[g, _GC0] + gf[g, _GC1] * t
+            continue
+        s = gf[g, _GT0] + t
+        if kind == _HARMONIC:
+            out[g] = gf[g, _GHA] * np.cos(gf[g, _GHW] * s + gf[g, _GHP]) + gf[g, _GHC]
+        else:
+            m = gi[g, 3]
+            out[g] = cubic_value(_f64(gi[g, 1], m + 1),
+                                 numba.carray(_voidptr(gi[g, 2]), (4, m), np.float64), s)
+
+
+@numba.njit(cache=True)
+def subtract_load(P, value, out):
+    """``R_x -= F(value)`` (force control): the force vector times the one load, or
+    under load groups the force matrix times the group values."""
+    nf = P[_NF]
+    if P[_NG] > 0:
+        nnz = P[_FNNZ]
+        rows, grp = _i64(P[_FROW], nnz), _i64(P[_FGRP], nnz)
+        coef, gval = _f64(P[_FCOEF], nnz), _f64(P[_GVAL], P[_NG])
+        for e in range(nnz):
+            out[rows[e]] -= coef[e] * gval[grp[e]]
+    elif P[_FORCE]:
+        fvec = _f64(P[_FVEC], nf)
+        for i in range(nf):
+            out[i] -= value * fvec[i]
+
+
+@numba.njit(cache=True)
 def nodal(P, F, y, value):
     """Full nodal displacements (prescribed ones from the load) into the block's ``u``."""
     u = _f64(P[_U], P[_NDOF])
@@ -292,6 +365,12 @@ def nodal(P, F, y, value):
     for i in range(P[_NF]):
         u[free[i]] = y[i]
     pre = _i64(P[_PRE], P[_NPRE])
+    if P[_NG] > 0:  # each prescribed dof: its coefficient times its group's value
+        grp, coef = _i64(P[_PREGRP], P[_NPRE]), _f64(P[_PRECOEF], P[_NPRE])
+        gval = _f64(P[_GVAL], P[_NG])
+        for i in range(P[_NPRE]):
+            u[pre[i]] = coef[i] * gval[grp[i]]
+        return u
     for i in range(P[_NPRE]):
         u[pre[i]] = F[_SIGN] * value
     return u
@@ -315,17 +394,83 @@ def set_cj(P, F, cj, ratio):
 
 
 @numba.njit(cache=True)
+def set_cj_blocks(P, F, cj, ratio):
+    """:func:`set_cj` for several materials: ``D_q^-1`` and ``gamma D_q^-1`` per internal
+    variable, ``beta(cj)`` per link (``P[_LBETA]``), and the scale from the first
+    link's beta (affine links: every block has the same arms, so one beta)."""
+    nq, nl = P[_NQ], P[_NL]
+    taus, gammas = _f64(P[_QTAU], nq), _f64(P[_QGAMMA], nq)
+    inv_dq, g_inv_dq = _f64(P[_INVDQ], nq), _f64(P[_GINVDQ], nq)
+    for q in range(nq):
+        inv_dq[q] = 1.0 / (1.0 + cj * taus[q])
+        g_inv_dq[q] = gammas[q] * inv_dq[q]
+    qstart, qcount = _i64(P[_QSTART], nl), _i64(P[_QCOUNT], nl)
+    beta = _f64(P[_LBETA], nl)
+    nf = P[_NF]
+    for k in range(nl):
+        acc = 0.0
+        for q in range(qstart[k] - nf, qstart[k] - nf + qcount[k]):
+            acc += g_inv_dq[q]
+        beta[k] = acc
+    F[_CJ] = cj
+    F[_SCALE] = 1.0 + ratio * (beta[0] if nl > 0 else 0.0)
+
+
+@numba.njit(cache=True)
+def block_reduce(r, nf, qstart, qcount, inv_dq, f_dS, a, b, dim, y_of_dof, w, rhs):
+    """:func:`~kelvinnet.assembly.compiled.schur_reduce` with each link's internal
+    variables at ``y[qstart[k]: qstart[k] + qcount[k]]`` and ``D_q^-1`` per variable."""
+    rhs[:] = r[:nf]
+    for k in range(a.shape[0]):
+        t = 0.0
+        for q in range(qstart[k] - nf, qstart[k] - nf + qcount[k]):
+            w[q] = r[nf + q] * inv_dq[q]
+            t += w[q]
+        for i in range(dim):
+            j = y_of_dof[b[k] * dim + i]
+            if j >= 0:
+                rhs[j] -= f_dS[i, k] * t
+            j = y_of_dof[a[k] * dim + i]
+            if j >= 0:
+                rhs[j] += f_dS[i, k] * t
+
+
+@numba.njit(cache=True)
+def block_expand(z_x, nf, qstart, qcount, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
+    """:func:`~kelvinnet.assembly.compiled.schur_expand` in the layout of
+    :func:`block_reduce`."""
+    out[:nf] = z_x
+    for k in range(a.shape[0]):
+        c = 0.0
+        for i in range(dim):
+            j = y_of_dof[b[k] * dim + i]
+            if j >= 0:
+                c += sig_dd[i, k] * z_x[j]
+            j = y_of_dof[a[k] * dim + i]
+            if j >= 0:
+                c -= sig_dd[i, k] * z_x[j]
+        for q in range(qstart[k] - nf, qstart[k] - nf + qcount[k]):
+            out[nf + q] = w[q] + c * gamma_inv_dq[q]
+
+
+@numba.njit(cache=True)
 def apply_inverse(P, F, bv, xv):
     """``xv = J^-1 bv`` by block elimination, with ``D_q`` and the factorization as
     last set (:func:`set_cj`; the constant ``K_xx`` or the last setup)."""
     nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
-    inv_dq, g_inv_dq = _f64(P[_INVDQ], N), _f64(P[_GINVDQ], N)
+    blocks = P[_NBLK] > 0
+    nd = P[_NQ] if blocks else N  # D_q^-1: per internal variable, or per arm
+    inv_dq, g_inv_dq = _f64(P[_INVDQ], nd), _f64(P[_GINVDQ], nd)
     a, b = _i64(P[_A], nl), _i64(P[_B], nl)
     yof = _i64(P[_YOF], P[_NDOF])
     f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
     sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
-    w, rhs = _f64(P[_W], nl * N), _f64(P[_RHS], nf)
-    schur_reduce(bv, nf, N, inv_dq, f_dS, a, b, dim, yof, w, rhs)
+    w, rhs = _f64(P[_W], P[_NY] - nf), _f64(P[_RHS], nf)
+    if blocks:
+        qstart, qcount = _i64(P[_QSTART], nl), _i64(P[_QCOUNT], nl)
+        block_reduce(bv, nf, qstart, qcount, inv_dq, f_dS, a, b, dim, yof, w, rhs)
+    else:
+        schur_reduce(bv, nf, N, inv_dq, f_dS, a, b, dim, yof, w, rhs)
     tmp = _f64(P[_TMP], nf)
     inv_scale = 1.0 / F[_SCALE]
     if P[_KIND] == _BAND:
@@ -358,7 +503,10 @@ def apply_inverse(P, F, bv, xv):
                      _i64(P[_PERMR], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
         for i in range(nf):
             rhs[i] *= inv_scale
-    schur_expand(rhs, nf, N, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
+    if blocks:
+        block_expand(rhs, nf, qstart, qcount, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
+    else:
+        schur_expand(rhs, nf, N, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
     return 0
 
 
@@ -374,11 +522,19 @@ def factorize_schur(P, F, t, cj):
     local = numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64)
     f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
     sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
-    beta = set_cj(P, F, cj, 0.0)
-    for i in range(dim):
-        for j in range(dim):
-            for k in range(nl):
-                local[i, j, k] += beta * f_dS[i, k] * sig_dd[j, k]
+    if P[_NBLK] > 0:  # several materials: beta(cj) per link
+        set_cj_blocks(P, F, cj, 0.0)
+        lbeta = _f64(P[_LBETA], nl)
+        for i in range(dim):
+            for j in range(dim):
+                for k in range(nl):
+                    local[i, j, k] += lbeta[k] * f_dS[i, k] * sig_dd[j, k]
+    else:
+        beta = set_cj(P, F, cj, 0.0)
+        for i in range(dim):
+            for j in range(dim):
+                for k in range(nl):
+                    local[i, j, k] += beta * f_dS[i, k] * sig_dd[j, k]
     sparse = P[_KIND] == _SPLDL
     nup = P[_NUP]
     target = _f64(P[_FACTOR], nup if sparse else nf * (P[_KD] + 1))
@@ -429,7 +585,9 @@ def output_loop(P, mem, times, yy, yp, yout, Xr, Sr, rcols, rlinks, Xf, Sf, fcol
     piece) lets the next call carry on exactly where this one stopped, and the
     return lets Python handle a signal (Ctrl-C) in between."""
     nf, N, nl = P[_NF], P[_N], P[_NL]
-    ny = nf + nl * N
+    ny = P[_NY]
+    blocks = P[_NBLK] > 0  # several materials: each link's Q where the block puts it
+    qstart, qcount = _i64(P[_QSTART], nl if blocks else 0), _i64(P[_QCOUNT], nl if blocks else 0)
     every = fcols.shape[0] == nf and flinks.shape[0] == nl  # sorted, unique: all of them
     response = rcols.shape[0] > 0 or rlinks.shape[0] > 0
     tstop = times[-1]
@@ -452,6 +610,14 @@ def output_loop(P, mem, times, yy, yp, yout, Xr, Sr, rcols, rlinks, Xf, Sf, fcol
                 return got
             yv = _vec(P, yout, ny)
             r = targets[i]
+            if blocks:
+                if response:
+                    keep_selected_q(yv, qstart, qcount, rcols, rlinks, Xr[r], Sr[r])
+                if frow[r] >= 0:
+                    keep_selected_q(yv, qstart, qcount, fcols, flinks, Xf[frow[r]],
+                                    Sf[frow[r]])
+                i += 1
+                continue
             if response:
                 keep_selected(yv, nf, N, rcols, rlinks, Xr[r], Sr[r])
             fr = frow[r]
@@ -494,11 +660,14 @@ def solve(ls, A, x, b, tol):
     """Affine links: the linear solver's solve, exact at IDA's current ``cj``."""
     P = _content(ls)
     F = _f64(P[_FLOATS], _NFL)
-    ny = P[_NF] + P[_NL] * P[_N]
+    ny = P[_NY]
     if _call_i_pp(P[_FN_CJ], _voidptr(P[_MEM]), _voidptr(P[_FLOATS] + 8 * _CJOUT)) != 0:
         return -1
     if F[_CJOUT] != F[_CJ]:
-        set_cj(P, F, F[_CJOUT], F[_RATIO])
+        if P[_NBLK] > 0:
+            set_cj_blocks(P, F, F[_CJOUT], F[_RATIO])
+        else:
+            set_cj(P, F, F[_CJOUT], F[_RATIO])
     return apply_inverse(P, F, _vec(P, b, ny), _vec(P, x, ny))
 
 
@@ -506,7 +675,7 @@ def solve(ls, A, x, b, tol):
 def psolve(t, yy, yp, rr, rvec, zvec, cj, delta, ud):
     """Non-affine links: GMRES's preconditioner, exact at the last setup."""
     P = _block(ud)
-    ny = P[_NF] + P[_NL] * P[_N]
+    ny = P[_NY]
     return apply_inverse(P, _f64(P[_FLOATS], _NFL), _vec(P, rvec, ny), _vec(P, zvec, ny))
 
 
@@ -555,8 +724,9 @@ LINEAR_SOLVER_OPS = {"gettype": gettype, "solve": solve, "initialize": _zero,
 _WRAPPER_IMPORTS = """
 from kelvinnet.solvers.sundials.callbacks import (
     _IDAResFn, _PrecSetupFn, _block, _f64, _i64, _vec, _voidptr, nodal, factorize_schur,
-    load_value, _FLOATS, _NFL, _NF, _N, _NL, _DIM, _NDOF, _D, _A, _B, _TAUS, _GAMMAS, _YOF,
-    _FORCE, _FVEC, _LOCAL, _FDS, _SIGDD)
+    load_value, subtract_load, _FLOATS, _NFL, _NF, _N, _NL, _DIM, _NDOF, _D, _A, _B, _TAUS,
+    _GAMMAS, _YOF, _LOCAL, _FDS, _SIGDD, _NY, _BLKTAB, _BW, _BA, _BB, _BD, _BTAUS,
+    _BGAMMAS, _BQ0, _BNL, _BN, _BLINKS, _BLOCAL, _BFDS, _BSIGDD)
 import numpy as np
 """
 
@@ -566,18 +736,76 @@ def residual(t, yy, yp, rr, ud):
     P = _block(ud)
     F = _f64(P[_FLOATS], _NFL)
     nf, N, nl = P[_NF], P[_N], P[_NL]
-    ny = nf + nl * N
+    ny = P[_NY]
     y, ydot, out = _vec(P, yy, ny), _vec(P, yp, ny), _vec(P, rr, ny)
     value = load_value(P, F, t)
     u = nodal(P, F, y, value)
     D = numba.carray(_voidptr(P[_D]), (P[_DIM], nl), np.float64)
     loop(u, y, ydot, _i64(P[_A], nl), _i64(P[_B], nl), D, _f64(P[_TAUS], N),
          _f64(P[_GAMMAS], N), _i64(P[_YOF], P[_NDOF]), nf, out)
-    if P[_FORCE]:
-        fvec = _f64(P[_FVEC], nf)
-        for i in range(nf):
-            out[i] -= value * fvec[i]
+    subtract_load(P, value, out)
     return 0
+"""
+
+# Several materials: one printed loop per block (loop0, loop1, ..), each over its own
+# links, arms and Q (the block table's entries for block {i}); the residual zeroes the
+# forces once and each block adds its links' (residual_source with zero=False).
+_BLOCK_RESIDUAL_HEAD = """
+@numba.cfunc(_IDAResFn, nopython=True, cache=True)
+def residual(t, yy, yp, rr, ud):
+    P = _block(ud)
+    F = _f64(P[_FLOATS], _NFL)
+    nf, dim = P[_NF], P[_DIM]
+    ny = P[_NY]
+    y, ydot, out = _vec(P, yy, ny), _vec(P, yp, ny), _vec(P, rr, ny)
+    value = load_value(P, F, t)
+    u = nodal(P, F, y, value)
+    yof = _i64(P[_YOF], P[_NDOF])
+    T = _i64(P[_BLKTAB], {nb} * _BW)
+    out[:nf] = 0.0
+"""
+_BLOCK_RESIDUAL_CALL = """    o = {i} * _BW
+    nl, N = T[o + _BNL], T[o + _BN]
+    loop{i}(u, y, ydot, _i64(T[o + _BA], nl), _i64(T[o + _BB], nl),
+          numba.carray(_voidptr(T[o + _BD]), (dim, nl), np.float64), _f64(T[o + _BTAUS], N),
+          _f64(T[o + _BGAMMAS], N), yof, T[o + _BQ0], out)
+"""
+_BLOCK_RESIDUAL_TAIL = """    subtract_load(P, value, out)
+    return 0
+"""
+# The setup: each block's derivative loop into its scratch (block link order), copied
+# to the network's link order, where factorize_schur assembles the Schur complement.
+_BLOCK_PSETUP_HEAD = """
+@numba.cfunc(_PrecSetupFn, nopython=True, cache=True)
+def psetup(t, yy, yp, rr, cj, ud):
+    P = _block(ud)
+    F = _f64(P[_FLOATS], _NFL)
+    nf, nla, dim = P[_NF], P[_NL], P[_DIM]
+    y = _vec(P, yy, P[_NY])
+    u = nodal(P, F, y, load_value(P, F, t))
+    local = numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nla), np.float64)
+    f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nla), np.float64)
+    sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nla), np.float64)
+    T = _i64(P[_BLKTAB], {nb} * _BW)
+"""
+_BLOCK_PSETUP_CALL = """    o = {i} * _BW
+    nl = T[o + _BNL]
+    bl = numba.carray(_voidptr(T[o + _BLOCAL]), (dim, dim, nl), np.float64)
+    bf = numba.carray(_voidptr(T[o + _BFDS]), (dim, nl), np.float64)
+    bs = numba.carray(_voidptr(T[o + _BSIGDD]), (dim, nl), np.float64)
+    loop{i}(u, y, _i64(T[o + _BA], nl), _i64(T[o + _BB], nl),
+          numba.carray(_voidptr(T[o + _BD]), (dim, nl), np.float64), T[o + _BQ0],
+          T[o + _BN], bl, bf, bs)
+    links = _i64(T[o + _BLINKS], nl)
+    for k in range(nl):
+        lk = links[k]
+        for i in range(dim):
+            f_dS[i, lk] = bf[i, k]
+            sig_dd[i, lk] = bs[i, k]
+            for j in range(dim):
+                local[i, j, lk] = bl[i, j, k]
+"""
+_BLOCK_PSETUP_TAIL = """    return factorize_schur(P, F, t, cj)
 """
 
 _PSETUP = """
@@ -586,7 +814,7 @@ def psetup(t, yy, yp, rr, cj, ud):
     P = _block(ud)
     F = _f64(P[_FLOATS], _NFL)
     nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
-    y = _vec(P, yy, nf + nl * N)
+    y = _vec(P, yy, P[_NY])
     u = nodal(P, F, y, load_value(P, F, t))
     loop(u, y, _i64(P[_A], nl), _i64(P[_B], nl),
          numba.carray(_voidptr(P[_D]), (dim, nl), np.float64), nf, N,
@@ -618,3 +846,36 @@ def setup_callback(expressions, dim: int):
     use until IDA asks for the next setup.  Compiled once per law, cached on disk."""
     source = jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + _PSETUP
     return printed_module(source, "setup_callback", _DEPENDS).psetup
+
+
+def _renamed(source: str, i: int) -> str:
+    """A printed loop's source with its function ``loop`` named ``loop{i}``."""
+    if source.count("def loop(") != 1:
+        raise RuntimeError("a printed loop's source defines no single function 'loop'")
+    return source.replace("def loop(", f"def loop{i}(") + (
+        f"\nloop{i} = numba.njit(cache=True, fastmath=False)(loop{i})\n")
+
+
+@lru_cache(maxsize=64)
+def block_residual_callback(expressions: tuple, dim: int):
+    """:func:`residual_callback` for several materials: one printed residual loop per
+    block law (``expressions`` in block order), called over each block's links."""
+    loops = "".join(_renamed(residual_source(ex, dim, zero=False), i)
+                    for i, ex in enumerate(expressions))
+    body = (_BLOCK_RESIDUAL_HEAD.format(nb=len(expressions))
+            + "".join(_BLOCK_RESIDUAL_CALL.format(i=i) for i in range(len(expressions)))
+            + _BLOCK_RESIDUAL_TAIL)
+    source = "import numba\n" + loops + _WRAPPER_IMPORTS + body
+    return printed_module(source, "block_residual_callback", _DEPENDS).residual
+
+
+@lru_cache(maxsize=64)
+def block_setup_callback(expressions: tuple, dim: int):
+    """:func:`setup_callback` for several materials: each block's printed derivative
+    loop, then the Schur complement with ``beta(cj)`` per link factorized."""
+    loops = "".join(_renamed(jacobian_source(ex, dim), i) for i, ex in enumerate(expressions))
+    body = (_BLOCK_PSETUP_HEAD.format(nb=len(expressions))
+            + "".join(_BLOCK_PSETUP_CALL.format(i=i) for i in range(len(expressions)))
+            + _BLOCK_PSETUP_TAIL)
+    source = "import numba\n" + loops + _WRAPPER_IMPORTS + body
+    return printed_module(source, "block_setup_callback", _DEPENDS).psetup

@@ -25,6 +25,12 @@ and the loop over a piece's outputs is compiled too.  Two modes:
   stops the solve (:class:`NotPositiveDefinite`), and ``"auto"`` reruns the scene on
   the Krylov path, whose SuperLU pivots.
 
+Several materials (:mod:`kelvinnet.assembly.blocks`): one printed link loop per block,
+each over its own links, arms and slice of ``Q``; the affine mode where every block is
+affine and they share their arms (one ``beta(cj)``, as
+:class:`~kelvinnet.solvers.schur.BlockSchurPreconditioner` decides), otherwise the
+refactorizing setup with ``beta(cj)`` per link.
+
 The callbacks themselves are in :mod:`kelvinnet.solvers.callbacks`; this module owns
 the SUNDIALS objects and the memory the callbacks read.  The integration is the one of :mod:`kelvinnet.solvers.ida`, piece by piece on each
 piece's own clock from the same consistent states and first steps, with the same
@@ -72,20 +78,18 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
     """Why the embedded driver cannot run this scene (``None`` when it can)."""
     if asm.inertia is not None:
         return "the scene has mass or damping (the embedded driver integrates the overdamped DAE)"
-    if asm.blocks is not None:
-        return ("the scene has several materials (the compiled callbacks carry one link "
-                "law)")
-    if asm.N == 0:
+    if asm.n_q == 0:
         return "the scene has no internal variables"
     if asm.groups is not None:
         return ("the scene has load groups (one load value per group); the compiled "
                 "callbacks evaluate one load on one node set")
-    unknown = [p for p in pieces if p.affine is None and type(p.formula) not in _COMPILED]
-    if unknown:
-        return (f"the load piece from t={unknown[0].start:g} has a formula the compiled "
-                f"callbacks cannot evaluate ({type(unknown[0].value).__name__}; they "
-                f"evaluate {', '.join(f.__name__ for f in _COMPILED)} of "
-                f"kelvinnet.model.loads)")
+    for p in pieces:
+        bad = _uncompiled(p)
+        if bad is not None:
+            return (f"the load piece from t={p.start:g} has a formula the compiled "
+                    f"callbacks cannot evaluate ({type(bad.value).__name__}; they "
+                    f"evaluate {', '.join(f.__name__ for f in _COMPILED)} of "
+                    f"kelvinnet.model.loads)")
     if pre.exact_for_any_cj:
         if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "sparse-ldlt", "superlu"):
             return "the displacement system has no factorization the callbacks can apply"
@@ -103,14 +107,36 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
     return None
 
 
+def _uncompiled(piece):
+    """The piece (or, under load groups, the group's piece) whose formula the compiled
+    callbacks cannot evaluate; ``None`` when they evaluate every one."""
+    parts = getattr(piece.value, "parts", None)  # load groups: one piece per group
+    for p in (piece,) if parts is None else parts:
+        if p.affine is None and type(p.formula) not in _COMPILED:
+            return p
+    return None
+
+
+def _law_callbacks(asm: Assembly, affine: bool):
+    """The residual and (non-affine links) setup callbacks of this assembly's law, or
+    of its blocks' laws (several materials)."""
+    from . import callbacks as cb
+
+    if asm.blocks is None:
+        ex = asm.kernels.expressions
+        return (cb.residual_callback(ex, asm.dim),
+                None if affine else cb.setup_callback(ex, asm.dim))
+    ex = tuple(b.kernels.expressions for b in asm.blocks)
+    return (cb.block_residual_callback(ex, asm.dim),
+            None if affine else cb.block_setup_callback(ex, asm.dim))
+
+
 def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
     """Compile (or load from the disk cache) every callback this scene's driver will
     call, so that no compilation is left for the middle of a solve."""
     from . import callbacks as cb
 
-    cb.residual_callback(asm.kernels.expressions, asm.dim)
-    if not pre.exact_for_any_cj:
-        cb.setup_callback(asm.kernels.expressions, asm.dim)
+    _law_callbacks(asm, pre.exact_for_any_cj)
     cb.compile_output_loop()
 
 
@@ -119,15 +145,19 @@ def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
 _COMPILED = (Affine, Harmonic, PiecewiseCubic)
 
 
-def set_load(P: np.ndarray, F: np.ndarray, piece, load0: float, slope: float) -> list:
+def set_load(P: np.ndarray, F: np.ndarray, piece, load0, slope) -> list:
     """Write the piece's load into the parameter block ``P`` and the float block ``F``,
     as :func:`kelvinnet.solvers.sundials.callbacks.load_value` reads it: ``load0 + slope
     t`` on the local clock when ``piece`` is ``None``, else the piece's formula
     (:attr:`~kelvinnet.model.loads.Piece.formula`, not affine) on the global clock
-    ``piece.start + t``.  Returns the arrays whose addresses ``P`` now holds (the caller
-    keeps them alive while the callbacks may run)."""
+    ``piece.start + t``.  Under load groups (``P[_NG] > 0``) ``load0`` and ``slope`` are
+    arrays, one number per group, and a piece's formula is each group's own
+    (:func:`_set_group_load`).  Returns the arrays whose addresses ``P`` now holds (the
+    caller keeps them alive while the callbacks may run)."""
     from . import callbacks as cb
 
+    if P[cb._NG] > 0:
+        return _set_group_load(P, piece, load0, slope)
     if piece is None:
         P[cb._FORMULA] = cb._AFFINE
         F[cb._C0], F[cb._C1] = load0, slope
@@ -146,6 +176,47 @@ def set_load(P: np.ndarray, F: np.ndarray, piece, load0: float, slope: float) ->
         return [x, c]
     raise ValueError(f"piece: the compiled callbacks cannot evaluate its formula "
                      f"{piece.value!r}")
+
+
+def _set_group_load(P: np.ndarray, piece, load0, slope) -> list:
+    """:func:`set_load` under load groups: each group's formula into its rows of the
+    group tables (:func:`kelvinnet.solvers.sundials.callbacks.group_values`): an affine
+    one as its value at the piece's start plus its slope times local time, the others on
+    the global clock ``piece.start + t``."""
+    from . import callbacks as cb
+
+    ng = int(P[cb._NG])
+    gi = np.ctypeslib.as_array(C.cast(int(P[cb._GINT]), C.POINTER(C.c_int64)), (ng, cb._GIW))
+    gf = np.ctypeslib.as_array(C.cast(int(P[cb._GFLT]), C.POINTER(C.c_double)), (ng, cb._GFW))
+    gi[:] = 0
+    gf[:] = 0.0
+    if piece is None:
+        gi[:, 0] = cb._AFFINE
+        gf[:, cb._GC0] = np.broadcast_to(load0, (ng,))
+        gf[:, cb._GC1] = np.broadcast_to(slope, (ng,))
+        return []
+    keep = []
+    for g, part in enumerate(piece.value.parts):
+        if part.affine is not None:
+            gi[g, 0] = cb._AFFINE
+            gf[g, cb._GC0], gf[g, cb._GC1] = float(part.value(piece.start)), part.value.slope
+            continue
+        f = part.formula
+        gf[g, cb._GT0] = piece.start
+        if type(f) is Harmonic:
+            gi[g, 0] = cb._HARMONIC
+            gf[g, cb._GHA], gf[g, cb._GHW], gf[g, cb._GHP], gf[g, cb._GHC] = (
+                f.amplitude, f.omega, f.phase, f.offset)
+        elif type(f) is PiecewiseCubic:
+            x = np.ascontiguousarray(f.breaks, dtype=np.float64)
+            c = np.ascontiguousarray(f.coefficients, dtype=np.float64)
+            gi[g, 0] = cb._CUBIC
+            gi[g, 1], gi[g, 2], gi[g, 3] = x.ctypes.data, c.ctypes.data, c.shape[1]
+            keep += [x, c]
+        else:
+            raise ValueError(f"piece: the compiled callbacks cannot evaluate the formula "
+                             f"{part.value!r} of load group {g}")
+    return keep
 
 
 class EmbeddedUnavailable(RuntimeError):
@@ -215,15 +286,14 @@ class EmbeddedIDA:
         from . import callbacks as cb  # compiles or loads the cached callbacks
 
         self.lib = lib = sundials.load()
-        residual = cb.residual_callback(asm.kernels.expressions, asm.dim)
-        psetup = None if pre.exact_for_any_cj else cb.setup_callback(asm.kernels.expressions,
-                                                                      asm.dim)
+        residual, psetup = _law_callbacks(asm, pre.exact_for_any_cj)
         psolve, ops = cb.psolve, cb.LINEAR_SOLVER_OPS
         self._keep = []  # arrays whose addresses the callbacks hold
         self.asm = asm
         self.affine = pre.exact_for_any_cj
         self.schur_kind = pre.lu.kind if self.affine else None  # set by _schur_assembly
-        nf, N, nl, dim = asm.n_free, asm.N, asm.n_links, asm.dim
+        nf, nl, dim = asm.n_free, asm.n_links, asm.dim
+        N = asm.N if asm.blocks is None else 0  # several materials: arms per block
 
         def arr(x, dtype=np.float64, order="C"):
             a = np.array(x, dtype=dtype, order=order, copy=True)
@@ -255,11 +325,20 @@ class EmbeddedIDA:
         P[cb._PRE] = arr(asm.prescribed_dofs, np.int64)
         P[cb._A], P[cb._B] = arr(asm.a, np.int64), arr(asm.b, np.int64)
         P[cb._D] = arr(asm._D)
-        P[cb._TAUS], P[cb._GAMMAS] = arr(asm.taus), arr(asm.gammas)
+        P[cb._NY], P[cb._NQ] = asm.n_y, asm.n_q
         P[cb._YOF] = arr(asm.y_of_dof, np.int64)
-        P[cb._FVEC] = arr(asm.force_vector if asm.scene.control == "force" else np.zeros(nf))
-        P[cb._W], P[cb._RHS] = arr(np.zeros(nl * N)), arr(np.zeros(nf))
-        P[cb._INVDQ], P[cb._GINVDQ] = arr(np.zeros(N)), arr(np.zeros(N))
+        if asm.blocks is None:
+            P[cb._TAUS], P[cb._GAMMAS] = arr(asm.taus), arr(asm.gammas)
+            n_dq = N
+        else:
+            self._block_table(P, arr)
+            n_dq = asm.n_q
+        if asm.groups is None:
+            P[cb._FVEC] = arr(asm.force_vector if asm.scene.control == "force" else np.zeros(nf))
+        else:
+            self._group_tables(P, arr)
+        P[cb._W], P[cb._RHS] = arr(np.zeros(asm.n_q)), arr(np.zeros(nf))
+        P[cb._INVDQ], P[cb._GINVDQ] = arr(np.zeros(n_dq)), arr(np.zeros(n_dq))
         P[cb._TMP] = arr(np.zeros(nf))
         P[cb._UPLO] = arr(np.frombuffer(b"U\0", dtype=np.uint8), np.uint8)
         if self.affine:
@@ -278,6 +357,53 @@ class EmbeddedIDA:
         self._precond = None if psetup is None else (psetup.address, psolve.address)
         self._tret = np.zeros(1)
         self._cb = cb
+
+    def _block_table(self, P: np.ndarray, arr) -> None:
+        """Several materials: each block's arrays in the block table, and ``Q`` per link
+        (first entry in ``y``, arm count) and per variable (``tau``, ``gamma``)."""
+        from . import callbacks as cb
+
+        asm, dim = self.asm, self.asm.dim
+        T = np.zeros(len(asm.blocks) * cb._BW, dtype=np.int64)
+        qstart = np.zeros(asm.n_links, dtype=np.int64)
+        qcount = np.zeros(asm.n_links, dtype=np.int64)
+        for i, blk in enumerate(asm.blocks):
+            o, nl = i * cb._BW, blk.links.size
+            T[o + cb._BA], T[o + cb._BB] = arr(blk.a, np.int64), arr(blk.b, np.int64)
+            T[o + cb._BD] = arr(blk.D)
+            T[o + cb._BTAUS], T[o + cb._BGAMMAS] = arr(blk.taus), arr(blk.gammas)
+            T[o + cb._BQ0], T[o + cb._BNL], T[o + cb._BN] = blk.q0, nl, blk.N
+            T[o + cb._BLINKS] = arr(blk.links, np.int64)
+            T[o + cb._BLOCAL] = arr(np.zeros(dim * dim * nl))
+            T[o + cb._BFDS], T[o + cb._BSIGDD] = arr(np.zeros(dim * nl)), arr(np.zeros(dim * nl))
+            qstart[blk.links] = blk.q0 + np.arange(nl) * blk.N
+            qcount[blk.links] = blk.N
+        P[cb._NBLK] = len(asm.blocks)
+        P[cb._BLKTAB] = arr(T, np.int64)
+        P[cb._QSTART], P[cb._QCOUNT] = arr(qstart, np.int64), arr(qcount, np.int64)
+        P[cb._QTAU], P[cb._QGAMMA] = arr(asm.q_tau), arr(asm.q_gamma)
+        P[cb._LBETA] = arr(np.zeros(asm.n_links))
+        # set_cj's uniform arms are never read; valid addresses all the same
+        P[cb._TAUS], P[cb._GAMMAS] = arr(np.zeros(1)), arr(np.zeros(1))
+
+    def _group_tables(self, P: np.ndarray, arr) -> None:
+        """Load groups: the formula tables :func:`set_load` fills, the group of each
+        prescribed dof and its coefficient, and the force matrix's nonzeros."""
+        from . import callbacks as cb
+
+        asm = self.asm
+        ng = len(asm.groups)
+        P[cb._NG] = ng
+        P[cb._GINT] = arr(np.zeros((ng, cb._GIW), dtype=np.int64), np.int64)
+        P[cb._GFLT] = arr(np.zeros((ng, cb._GFW)))
+        P[cb._GVAL] = arr(np.zeros(ng))
+        P[cb._PREGRP] = arr(asm.prescribed_group, np.int64)
+        P[cb._PRECOEF] = arr(asm.prescribed_coef)
+        rows, grp = np.nonzero(asm.force_matrix)
+        P[cb._FNNZ] = rows.size
+        P[cb._FROW], P[cb._FGRP] = arr(rows, np.int64), arr(grp, np.int64)
+        P[cb._FCOEF] = arr(asm.force_matrix[rows, grp])
+        P[cb._FVEC] = arr(np.zeros(max(asm.n_free, 1)))
 
     def _create_sundials_objects(self, lib, P: np.ndarray, atol: np.ndarray, ops) -> None:
         """Context, vectors (fused operations on), linear solver and IDA memory."""
