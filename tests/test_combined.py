@@ -378,8 +378,7 @@ def test_block_schur_inverts_the_newton_matrix_with_groups_and_mass(strain):
 # -- the embedded driver says why not, for each combination -----------------------------
 #: what each feature's refusal says (the phrase the embedded driver's reason contains)
 PHRASES = {"materials": "several materials", "groups": "load groups", "mass": "mass or damping"}
-COMBINATIONS = [("materials", "groups", "mass"), ("materials", "groups"), ("materials", "mass"),
-                ("groups", "mass")]
+COMBINATIONS = [("materials", "groups", "mass"), ("materials", "mass"), ("groups", "mass")]
 
 
 def _feature_scene(features):

@@ -149,3 +149,93 @@ def test_block_callbacks_invert_the_newton_matrix(strain):
         finally:
             for v in (rv, zv, out):
                 lib.core.N_VDestroy(v)
+
+
+# -- load groups ------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def groups_case():
+    import test_load_groups as tg
+    t = np.linspace(0.0, tg.T_END, 61)
+    return tg, (t, tg.reference(t))
+
+
+def test_group_piece_affine_is_its_value_at_the_piece_start(groups_case):
+    """A group whose own affine piece started before the combined piece: the combined
+    piece's (value(start), slope) is the groups' values at *its* start."""
+    tg, _ = groups_case
+    pieces = tg._scene().load.pieces(tg.T_END)
+    assert len(pieces) > 3
+    for p in pieces:
+        v0, slope = p.affine
+        assert np.array_equal(v0, p.value(p.start))
+        assert np.allclose(p.value(p.start + 0.01), v0 + 0.01 * slope, rtol=0, atol=1e-15)
+
+
+def test_mixed_groups_embedded_tolerance_series_reaches_the_independent_reference(
+        groups_case):
+    """Two force groups and two displacement groups (one per-node vector of length 2):
+    displacements, reactions and each group's response against the matrix exponential,
+    the error falling with rtol, in the Krylov path's steps."""
+    tg, ref = groups_case
+    t, (U, held_dofs, R, F) = ref
+    errs = []
+    for rtol in (1e-7, 1e-9, 1e-11):
+        a = kn.solve(tg._scene(), rtol=rtol, t_eval=t, linsolver="embedded")
+        b = kn.solve(tg._scene(), rtol=rtol, t_eval=t, linsolver="schur")
+        _same_steps(a, b)
+        assert a.load.shape == (t.size, 4)
+        errs.append(max(_rel(a.displacement.reshape(t.size, -1), U), _rel(a.reactions, R)))
+        assert errs[-1] <= 10 * rtol, (rtol, errs[-1])
+    assert errs[0] > errs[1] > errs[2]
+    tg._check_against_reference(a, ref, 1e-9)
+
+
+def test_auto_runs_load_groups_embedded(groups_case):
+    tg, ref = groups_case
+    sol = kn.solve(tg._scene(), rtol=1e-11, t_eval=ref[0])
+    assert sol.stats.method == "ida/embedded"
+    assert "embedded_unavailable" not in sol.stats.extra
+    tg._check_against_reference(sol, ref, 1e-8)
+
+
+def test_materials_and_groups_embedded_match_the_matrix_exponential():
+    """Two materials (different arms) with a force group and two displacement groups:
+    the massless reference of test_combined.py."""
+    import test_combined as tc
+    t = np.linspace(0.0, tc.T_END, 61)
+    ref = tc.reference(t, None, None)
+    errs = []
+    for rtol in (1e-7, 1e-9, 1e-11):
+        a = kn.solve(tc.combined_scene(mass=False), rtol=rtol, t_eval=t, linsolver="embedded")
+        b = kn.solve(tc.combined_scene(mass=False), rtol=rtol, t_eval=t, linsolver="schur")
+        _same_steps(a, b, share=0.03)  # 602 against 588 at 1e-11
+        errs.append(tc._rel(a.displacement.reshape(t.size, -1), ref[0]))
+        assert errs[-1] <= 10 * rtol, (rtol, errs[-1])
+    assert errs[0] > errs[1] > errs[2]
+    tc.check_fields(a, ref, 1e-9, velocity=False)
+    assert kn.solve(tc.combined_scene(mass=False), rtol=1e-6, t_eval=t).stats.method == \
+        "ida/embedded"
+
+
+@pytest.mark.parametrize("strain", ["linear", "green"])
+def test_groups_of_every_compiled_formula_take_the_krylov_paths_steps(strain):
+    """A cosine force group, a pchip-tabulated displacement group and an affine one,
+    each evaluated by its own compiled formula: the Krylov path's steps and fields."""
+    net = kn.lattice(6, 6)
+    top = np.flatnonzero(net.positions[:, 1] == net.positions[:, 1].max())
+    right = np.flatnonzero((net.positions[:, 0] == net.positions[:, 0].max())
+                           & (net.positions[:, 1] > 0) & (net.positions[:, 1] < 5))
+    groups = [kn.LoadGroup(top[:3], kn.Cosine(0.05, 1.3), direction=(0.0, 1.0)),
+              kn.LoadGroup(right, kn.Table([0.0, 1.0, 3.0, 6.0], [0.0, 0.01, -0.005, 0.0],
+                                           kind="pchip"),
+                           direction=(1.0, 0.0), control="displacement"),
+              kn.LoadGroup(top[3:], kn.OnOff(0.04, 1.0, 4.0), direction=(0.0, -1.0))]
+    scene = kn.Scene(net, PAPER, groups, strain=strain, t_end=8.0)
+    t = np.linspace(0.0, 8.0, 81)
+    a = kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="embedded")
+    b = kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="schur")
+    _same_steps(a, b)
+    assert np.max(np.abs(a.responses), axis=0).min() > 1e-3  # every group moves
+    for name in ("responses", "displacement", "strain", "stress", "reactions"):
+        assert _rel(getattr(a, name), getattr(b, name)) <= 1e-6, name
+

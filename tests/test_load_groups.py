@@ -239,11 +239,10 @@ def test_one_group_is_todays_scene_bit_for_bit(method, options, control):
         assert np.array_equal(getattr(a, field), getattr(b, field)), field
 
 
-def test_embedded_driver_says_why_not():
+def test_auto_runs_load_groups_on_the_embedded_driver():
     sol = kn.solve(_scene(), method="ida", rtol=1e-6)
-    assert "load groups" in sol.stats.extra["embedded_unavailable"]
-    with pytest.raises(ValueError, match="embedded.*load groups"):
-        kn.solve(_scene(), method="ida", rtol=1e-6, linsolver="embedded")
+    assert sol.stats.method == "ida/embedded"
+    assert "embedded_unavailable" not in sol.stats.extra
 
 
 def test_static_scene_with_groups(ref):

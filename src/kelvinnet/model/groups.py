@@ -193,11 +193,13 @@ class GroupPiece(Piece):
 
     @property
     def affine(self):
-        """``(value(start), slope)`` as arrays when every group's piece is affine."""
+        """``(value(start), slope)`` as arrays when every group's piece is affine (each
+        group's value at this piece's start, which a group's own piece may precede)."""
         parts = getattr(self.value, "parts", None)
         if parts is None or any(p.affine is None for p in parts):
             return None
-        return (np.array([p.affine[0] for p in parts]), np.array([p.affine[1] for p in parts]))
+        return (np.array([float(p.value(self.start)) for p in parts]),
+                np.array([p.affine[1] for p in parts]))
 
 
 class _Stacked:

@@ -29,7 +29,11 @@ Several materials (:mod:`kelvinnet.assembly.blocks`): one printed link loop per 
 each over its own links, arms and slice of ``Q``; the affine mode where every block is
 affine and they share their arms (one ``beta(cj)``, as
 :class:`~kelvinnet.solvers.schur.BlockSchurPreconditioner` decides), otherwise the
-refactorizing setup with ``beta(cj)`` per link.
+refactorizing setup with ``beta(cj)`` per link.  Load groups
+(:mod:`kelvinnet.assembly.loading`): the load value is one number per group, each by its
+own formula (:func:`set_load`), entering the prescribed dofs and the force rows of its
+group, so force and displacement control mix; reactions and responses come after, from
+the kept displacements and arm sums, as on the other paths.
 
 The callbacks themselves are in :mod:`kelvinnet.solvers.callbacks`; this module owns
 the SUNDIALS objects and the memory the callbacks read.  The integration is the one of :mod:`kelvinnet.solvers.ida`, piece by piece on each
@@ -80,9 +84,6 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
         return "the scene has mass or damping (the embedded driver integrates the overdamped DAE)"
     if asm.n_q == 0:
         return "the scene has no internal variables"
-    if asm.groups is not None:
-        return ("the scene has load groups (one load value per group); the compiled "
-                "callbacks evaluate one load on one node set")
     for p in pieces:
         bad = _uncompiled(p)
         if bad is not None:
