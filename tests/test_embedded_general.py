@@ -239,3 +239,66 @@ def test_groups_of_every_compiled_formula_take_the_krylov_paths_steps(strain):
     for name in ("responses", "displacement", "strain", "stress", "reactions"):
         assert _rel(getattr(a, name), getattr(b, name)) <= 1e-6, name
 
+
+# -- the Stepper on load groups -----------------------------------------------------------
+def _group_frames(tg, t):
+    """Frames between the outputs, each group's load linear over the frame (its value
+    at the frame's two ends, from the written-out affine histories)."""
+    tt = np.round(t, 12)
+    for i in range(t.size - 1):
+        s0, s1 = tt[i], tt[i + 1]
+        load = {}
+        for g, h in enumerate(tg.HISTORIES):
+            start, v, slope = [p for p in h if p[0] <= s0][-1]
+            load[g] = (v + slope * (s0 - start), v + slope * (s1 - start))
+        yield i + 1, s1 - s0, load
+
+
+@pytest.mark.parametrize("linsolver", ["embedded", "schur"])
+def test_stepper_with_load_groups_reaches_the_independent_reference(groups_case, linsolver):
+    """Frames of 0.1 s with every group's load given per frame (jumps where a history
+    jumps): the stepped displacements and group-0 response against the matrix
+    exponential at every frame end (but the three jump times, where a frame ends on the
+    left limit and the reference gives the right one), over a tolerance series."""
+    tg, (t, (U, _, _, _)) = groups_case
+    scale = np.max(np.abs(U))
+    jumps = {0.5, 2.5, 4.0}
+    errs = []
+    for rtol in (1e-6, 1e-8, 1e-10):
+        with kn.Stepper(tg._scene(), rtol=rtol, linsolver=linsolver) as st:
+            assert st.path == linsolver and st.embedded_unavailable is None
+            err = 0.0
+            for i, dt, load in _group_frames(tg, t):
+                s = st.advance(dt, load=load)
+                assert s.load.shape == (4,) and s.responses.shape == (4,)
+                if round(t[i], 12) in jumps:
+                    continue
+                err = max(err, np.max(np.abs(s.displacement.reshape(-1) - U[i])),
+                          abs(s.response - U[i, [41, 43, 45]].mean()))
+            assert st.restarts >= 4  # the first frame and the three jumps
+        errs.append(err / scale)
+        assert errs[-1] <= 10 * rtol, (rtol, errs[-1])
+    assert errs[0] > errs[1] > errs[2]
+
+
+def test_stepper_with_load_groups_holds_unnamed_groups_and_refuses_bad_loads(groups_case):
+    tg, _ = groups_case
+    with kn.Stepper(tg._scene(), rtol=1e-6) as st:
+        with pytest.raises(ValueError, match="load: this scene has 4 load groups"):
+            st.advance(0.1, load=0.01)
+        with pytest.raises(ValueError, match="load: keys are load-group indices 0..3"):
+            st.advance(0.1, load={4: 0.01})
+        with pytest.raises(ValueError, match="load"):
+            st.advance(0.1, load={0: (0.01, 0.02, 0.03)})
+        assert st.t == 0.0
+        a = st.advance(0.1, load={0: 0.05, 2: (0.0, 0.002)})
+        assert np.array_equal(a.load, [0.05, 0.0, 0.002, 0.0])
+        b = st.advance(0.1, load={2: 0.002})  # the rest hold: no jump, no restart
+        assert np.array_equal(b.load, a.load) and st.restarts == 1
+        assert "load=[0.05, 0, 0.002, 0]" in repr(b)
+
+
+def test_stepper_still_refuses_mass():
+    import test_combined as tc
+    with pytest.raises(ValueError, match="scene: the Stepper runs overdamped scenes"):
+        kn.Stepper(tc.combined_scene(mass=True))

@@ -59,12 +59,17 @@ class StepState:
     ----------
     t : float
         Time.
-    load : float
-        The load value at ``t`` (the frame's end value).
+    load : float or ndarray
+        The load value at ``t`` (the frame's end value); with load groups one number
+        per group, shape ``(n_groups,)``.
     displacement : ndarray, shape (n_nodes, dim)
     response : float
         As ``Solution.response``: the mean loaded-node displacement along the load
-        (force control) or the total reaction force (displacement control).
+        (force control) or the total reaction force (displacement control); with load
+        groups, group 0's.
+    responses : ndarray, shape (n_groups,)
+        As a row of ``Solution.responses``: each group's response (one entry without
+        groups).
     strain, stress : ndarray, shape (n_links,)
         Link strain and stress, computed on first access.
     """
@@ -81,9 +86,13 @@ class StepState:
 
     @cached_property
     def response(self) -> float:
-        if self._asm.scene.control == "force":
+        if self._asm.groups is None and self._asm.scene.control == "force":
             return float(self.displacement.reshape(-1) @ self._asm.response_weights)
         return float(self._fields["response"][0])
+
+    @property
+    def responses(self) -> np.ndarray:
+        return self._fields["responses"][0]
 
     @property
     def strain(self) -> np.ndarray:
@@ -103,7 +112,27 @@ class StepState:
         return fields
 
     def __repr__(self) -> str:
-        return f"StepState(t={self.t:.9g}, load={self.load:.9g}, response={self.response:.9g})"
+        load = (f"{self.load:.9g}" if np.ndim(self.load) == 0
+                else "[" + ", ".join(f"{v:.9g}" for v in self.load) + "]")
+        return f"StepState(t={self.t:.9g}, load={load}, response={self.response:.9g})"
+
+
+def _group_frame_load(load, current: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_frame_load` for a scene with load groups: ``load`` is a dict
+    ``{group: number or pair}``; a group it does not name holds its value (``current``,
+    the last frame's end value) over the frame."""
+    n = current.size
+    if not isinstance(load, dict):
+        raise ValueError(f"load: this scene has {n} load groups; give a dict "
+                         f"{{group index: number or (start, end)}}, got {load!r}")
+    bad = [k for k in load if not isinstance(k, numbers.Integral) or isinstance(k, bool)
+           or not 0 <= k < n]
+    if bad:
+        raise ValueError(f"load: keys are load-group indices 0..{n - 1}, got {bad!r}")
+    v0, v1 = current.copy(), current.copy()
+    for g, entry in load.items():
+        v0[g], v1[g] = _frame_load({0: entry})
+    return v0, v1
 
 
 def _frame_load(load) -> tuple[float, float]:
@@ -112,7 +141,7 @@ def _frame_load(load) -> tuple[float, float]:
     Forms: a number (constant over the frame), a pair ``(start, end)`` (linear over
     the frame), or a dict ``{group: number or pair}`` keyed by load-group index.  A
     scene has one load today, group ``0``; with load groups each group gets its
-    entry and the values become one per group."""
+    entry and the values become one per group (:func:`_group_frame_load`)."""
     if isinstance(load, dict):
         if set(load) != {0}:
             raise ValueError(f"load: a dict is keyed by load-group index, and this scene "
@@ -183,11 +212,15 @@ class Stepper:
     -----
     :meth:`advance` takes ``load`` as a number (constant over the frame), a pair
     ``(start, end)`` (linear over the frame), or ``{0: number or pair}`` (by load
-    group; a scene has one load, group 0).  A frame whose start value differs from the
+    group; a scene has one load, group 0).  A scene with load groups takes the dict
+    ``{group: number or pair}``, keyed by group index (the order of the scene's
+    groups); a group the dict does not name holds its last value over the frame.  A
+    frame whose start value differs from the
     previous frame's end value (the first frame: from 0) starts with a jump, handled as
     a breakpoint of :func:`kelvinnet.solve`: the state just after the jump is the right
     limit.  Continuous frames (linear frames that join, or repeated constants) carry
-    on without a restart.  Continuity is exact equality of the two values.
+    on without a restart.  Continuity is exact equality of the two values (of every
+    group's).
     """
 
     def __init__(self, scene, rtol: float = 1e-6, atol: float | None = None,
@@ -205,14 +238,15 @@ class Stepper:
         from .ida import _atol_vector, _choose_path
         from .newton import NewtonCounts
 
-        if scene.dynamic or scene.groups is not None:
-            raise ValueError("scene: the Stepper runs overdamped scenes with one load "
-                             "(no mass or damping, no load groups)")
+        if scene.dynamic:
+            raise ValueError("scene: the Stepper runs overdamped scenes (no mass or "
+                             "damping)")
         self.scene = scene
         self._asm = asm = Assembly(scene)
         self.t = 0.0
         self.restarts = 0
-        self._value = 0.0     # the load at t (the last frame's end value)
+        # the load at t (the last frame's end value): one number per group with groups
+        self._value = 0.0 if asm.groups is None else np.zeros(len(asm.groups))
         self._newton = NewtonCounts()
         self._y = np.zeros(asm.n_y)
         self.embedded_unavailable = None
@@ -248,6 +282,7 @@ class Stepper:
             The load over the frame: a number (constant), a pair ``(start, end)``
             (linear from ``start`` at ``t`` to ``end`` at ``t + dt``), or
             ``{0: number or pair}`` (by load group; a scene has one load, group 0).
+            With load groups, ``{group: number or pair}``; unnamed groups hold.
 
         Returns
         -------
@@ -266,7 +301,10 @@ class Stepper:
             raise ValueError(f"dt must be a positive finite number, got {dt!r}")
         if self.t + float(dt) == self.t:
             raise ValueError(f"dt={dt!r} is below the resolution of t={self.t!r}")
-        v0, v1 = _frame_load(load)
+        if self._asm.groups is None:
+            v0, v1 = _frame_load(load)
+        else:
+            v0, v1 = _group_frame_load(load, self._value)
         if getattr(self, "_failed", None) is not None:
             raise RuntimeError(f"the stepper failed at t={self._failed:.9g}; make a new one")
         from ..errors import SolverError
@@ -277,7 +315,7 @@ class Stepper:
         try:
             if self._engine is None:
                 self._static(t1, v1)
-            elif v0 != self._value or not self._engine.started:
+            elif not np.array_equal(v0, self._value) or not self._engine.started:
                 self._restart_frame(t0, t1, v0, slope)
             else:
                 self._engine.advance(t1, v0, slope)
@@ -322,8 +360,12 @@ class Stepper:
         from .ida import _restart
 
         asm = self._asm
-        value, rate = _affine(t0, v0, slope)
-        piece = Piece(t0, t1, value, rate)
+        if asm.groups is None:
+            piece = Piece(t0, t1, *_affine(t0, v0, slope))
+        else:  # one affine piece per group, stacked as a load-group piece
+            from ..model.groups import GroupPiece, _Stacked
+            parts = [Piece(t0, t1, *_affine(t0, a, b)) for a, b in zip(v0, slope)]
+            piece = GroupPiece(t0, t1, _Stacked(parts, "value"), _Stacked(parts, "rate"))
         x, Q = asm.split(self._y)
         _, y0, yp0, h0 = _restart(asm, x.copy(), Q.copy(), piece, self.rtol, self._atol,
                                   self._newton)
