@@ -218,9 +218,13 @@ def test_materials_and_groups_embedded_match_the_matrix_exponential():
 
 
 @pytest.mark.parametrize("strain", ["linear", "green"])
-def test_groups_of_every_compiled_formula_take_the_krylov_paths_steps(strain):
+def test_groups_of_every_compiled_formula_take_the_krylov_paths_steps(monkeypatch, strain):
     """A cosine force group, a pchip-tabulated displacement group and an affine one,
-    each evaluated by its own compiled formula: the Krylov path's steps and fields."""
+    each evaluated by its own compiled formula: the Krylov path's steps and fields.
+    Green strain runs the embedded GMRES here, the Krylov path's own linear solve, so
+    that the steps compare; the default direct solve's fields are checked against the
+    same Krylov solution to the tolerance."""
+    from kelvinnet.solvers.sundials import embedded
     net = kn.lattice(6, 6)
     top = np.flatnonzero(net.positions[:, 1] == net.positions[:, 1].max())
     right = np.flatnonzero((net.positions[:, 0] == net.positions[:, 0].max())
@@ -232,8 +236,14 @@ def test_groups_of_every_compiled_formula_take_the_krylov_paths_steps(strain):
               kn.LoadGroup(top[3:], kn.OnOff(0.04, 1.0, 4.0), direction=(0.0, -1.0))]
     scene = kn.Scene(net, PAPER, groups, strain=strain, t_end=8.0)
     t = np.linspace(0.0, 8.0, 81)
-    a = kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="embedded")
     b = kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="schur")
+    if strain == "green":
+        direct = kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="embedded")
+        assert direct.stats.extra["embedded_linear_solver"] == "direct"
+        for name in ("responses", "displacement", "reactions"):
+            assert _rel(getattr(direct, name), getattr(b, name)) <= 1e-6, name
+        monkeypatch.setattr(embedded, "NONAFFINE_SOLVER", "gmres")
+    a = kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="embedded")
     _same_steps(a, b)
     assert np.max(np.abs(a.responses), axis=0).min() > 1e-3  # every group moves
     for name in ("responses", "displacement", "strain", "stress", "reactions"):
