@@ -1,7 +1,7 @@
 """With the installed package read-only (a system or container install), a solve runs
 on the compiled path and a second process reuses every compiled callback from the
-user's cache directory (``KELVINNET_CACHE_DIR``): it compiles nothing and rewrites no
-cache file.
+user's cache directory (``KELVINNET_CACHE_DIR``): it compiles nothing, rewrites no
+cache file, and does not import sympy (the printed link-law code is kept there too).
 
 The package, and the site-packages holding numba and scikit-sundae, are made
 read-only for the child processes by read-only bind mounts in a private mount
@@ -52,7 +52,8 @@ for name, mod in list(sys.modules.items()):
             compiled += value.cache_hits == 0
 print(json.dumps({"linsolver": sol.stats.extra["linsolver"], "writable": writable,
                   "fallback": sol.stats.extra.get("embedded_unavailable"),
-                  "compiled": compiled, "hits": hits, "response": sol.response.tolist()}))
+                  "compiled": compiled, "hits": hits, "response": sol.response.tolist(),
+                  "sympy": "sympy" in sys.modules}))
 """
 
 
@@ -103,6 +104,7 @@ def test_read_only_install_solves_and_reuses_its_compiled_callbacks(tmp_path):
     second = run()
     assert second["linsolver"] == "embedded"
     assert second["compiled"] == 0 and second["hits"] > 0
+    assert first["sympy"] and not second["sympy"]  # the printed code came from the cache
     assert _snapshot(cache) == files  # nothing recompiled, nothing rewritten
     assert second["response"] == first["response"]
 

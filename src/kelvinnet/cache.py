@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import atexit
 import hashlib
+import json
 import importlib.util
 import os
 import shutil
@@ -26,8 +27,9 @@ import tempfile
 from functools import lru_cache
 from pathlib import Path
 from types import ModuleType
+from typing import Callable
 
-__all__ = ["cache_dir", "install", "printed_module", "numba_cache_dir"]
+__all__ = ["cache_dir", "install", "printed_module", "numba_cache_dir", "derived"]
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -167,3 +169,60 @@ def printed_module(source: str, kind: str, depends_on: tuple[str, ...] = ()) -> 
     sys.modules[name] = module
     spec.loader.exec_module(module)
     return module
+
+
+#: The sources whose code decides what :func:`derived` keeps: the symbolic derivation
+#: and its printing (relative to the package), and sympy's release file.
+_DERIVATION_SOURCES = ("cache.py", "model/elastic.py", "model/strain.py",
+                       "symbolic/__init__.py", "symbolic/expressions.py", "symbolic/loops.py")
+
+
+@lru_cache(maxsize=1)
+def _derivation_stamp() -> str:
+    """A hash of the package's symbolic and printing sources and of sympy's release
+    (found, not imported): editing either, or another sympy, invalidates every
+    :func:`derived` entry."""
+    digest = hashlib.sha256()
+    for rel in _DERIVATION_SOURCES:
+        digest.update(rel.encode() + b"\0" + (_PACKAGE / rel).read_bytes())
+    spec = importlib.util.find_spec("sympy")
+    if spec is not None and spec.submodule_search_locations:
+        release = Path(list(spec.submodule_search_locations)[0]) / "release.py"
+        digest.update(release.read_bytes() if release.exists() else b"?")
+    return digest.hexdigest()
+
+
+def _derived_dir() -> Path:
+    return _root() / "derived"
+
+
+def derived(kind: str, key: str, build: Callable[[], object]) -> object:
+    """What ``build()`` returns (JSON data: the printed source of a link law's code),
+    kept on disk under ``kind`` and ``key`` so that a later process need not import
+    sympy to derive it again.
+
+    ``key`` must name everything the result depends on besides the package's own
+    symbolic sources, which :func:`_derivation_stamp` covers.  The file holds the full
+    key and stamp and is used only when both match; one that cannot be read or
+    written (a read-only cache directory) only means ``build()`` runs."""
+    stamp = _derivation_stamp()
+    name = hashlib.sha256(f"{kind}\0{key}\0{stamp}".encode()).hexdigest()[:32]
+    path = _derived_dir() / f"{kind}_{name}.json"
+    try:
+        entry = json.loads(path.read_text())
+        if entry["kind"] == kind and entry["key"] == key and entry["stamp"] == stamp:
+            return entry["value"]
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    value = build()
+    text = json.dumps({"kind": kind, "key": key, "stamp": stamp, "value": value})
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # A unique name, then renamed: concurrent processes never see half a file.
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return value

@@ -45,7 +45,7 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ElasticLaw:
     """A stored energy ``W(e; K)``.
 
@@ -81,6 +81,30 @@ class ElasticLaw:
             raise ValueError("energy must depend on the strain symbol e")
         object.__setattr__(self, "energy", energy)
         _check_printable(energy, self.name)
+
+    @property
+    def key(self) -> str:
+        """A text naming the energy exactly (two laws with the same key have the same
+        ``W``): the key of what is derived from it and kept on disk
+        (:func:`kelvinnet.cache.derived`)."""
+        key = self.__dict__.get("_key")
+        if key is None:
+            key = "W:" + _sympy().srepr(self.energy)
+            object.__setattr__(self, "_key", key)
+        return key
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, ElasticLaw):
+            return NotImplemented
+        return self.name == other.name and self.key == other.key
+
+    def __hash__(self) -> int:
+        return hash((self.name, self.key))
+
+    def check_modulus(self, modulus: float) -> None:
+        """:class:`ValueError` unless ``W'(0) = 0`` and ``W''(0) = modulus``
+        (:meth:`for_modulus`, which also returns ``W``)."""
+        self.for_modulus(modulus)
 
     def stress(self) -> sp.Expr:
         """``sigma_e(e) = dW/de``."""
@@ -147,19 +171,49 @@ def _check_printable(W: sp.Expr, name: str) -> None:
                 "code (e.g. replace Abs(e) by sqrt(e**2 + c**2) or a Piecewise)")
 
 
+def _builtin_energy(spec: tuple) -> sp.Expr:
+    """``W`` of a built-in law: ``("quadratic",)`` or ``("fung", b)``."""
+    sp = _sympy()
+    E, K = symbols()
+    if spec[0] == "quadratic":
+        return K * E**2 / 2
+    bs = sp.Float(spec[1])
+    return K / bs**2 * (sp.exp(bs * E) - 1 - bs * E)
+
+
+class _BuiltinLaw(ElasticLaw):
+    """A built-in law (:func:`Quadratic`, :func:`Fung`): its sympy energy is built on
+    first use, so a scene whose derived code is on disk never imports sympy.  Its
+    checks hold for every modulus (``W'(0) = 0`` and ``W''(0) = K`` by construction),
+    and its key names it without sympy."""
+
+    def __init__(self, spec: tuple, name: str) -> None:
+        object.__setattr__(self, "name", name)
+        object.__setattr__(self, "_spec", spec)
+        object.__setattr__(self, "_key", ":".join(
+            [spec[0], *(float(v).hex() for v in spec[1:])]))
+
+    def __getattr__(self, attr: str):
+        # Only ``energy`` is missing from a new instance: built once, on first access.
+        if attr == "energy":
+            W = _builtin_energy(self.__dict__["_spec"])
+            object.__setattr__(self, "energy", W)
+            return W
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {attr!r}")
+
+    def check_modulus(self, modulus: float) -> None:
+        return None
+
+
 def Quadratic() -> ElasticLaw:
     """Linear elasticity, ``W = K e^2 / 2``."""
-    E, K = symbols()
-    return ElasticLaw(K * E**2 / 2, name="quadratic")
+    return _BuiltinLaw(("quadratic",), name="quadratic")
 
 
 def Fung(b: float = 10.0) -> ElasticLaw:
     """Fung's exponential stiffening, ``sigma_e = (K/b)(exp(b e) - 1)``, ``b > 0``."""
     b = check_positive("b", b)
-    sp = _sympy()
-    E, K = symbols()
-    bs = sp.Float(b)
-    return ElasticLaw(K / bs**2 * (sp.exp(bs * E) - 1 - bs * E), name=f"fung(b={b:g})")
+    return _BuiltinLaw(("fung", b), name=f"fung(b={b:g})")
 
 
 def Energy(W: sp.Expr, name: str = "user") -> ElasticLaw:

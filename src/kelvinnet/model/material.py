@@ -70,7 +70,7 @@ class Material:
         else:
             law = elastic_law(self.energy)
         object.__setattr__(self, "energy", law)
-        law.for_modulus(modulus)  # W''(0) = K~, before any work
+        law.check_modulus(modulus)  # W''(0) = K~, before any work
 
     @property
     def arms(self) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +87,9 @@ class Material:
         """Whether the two materials are the same link law (same active arms, modulus
         and energy): links of both can share one block."""
         (t1, g1), (t2, g2) = self.arms, other.arms
-        return (self.modulus == other.modulus and self.energy.energy == other.energy.energy
+        same_energy = (self.energy.key == other.energy.key  # without sympy when equal
+                       or self.energy.energy == other.energy.energy)
+        return (self.modulus == other.modulus and same_energy
                 and np.array_equal(t1, t2) and np.array_equal(g1, g2))
 
     def __repr__(self) -> str:

@@ -8,7 +8,7 @@ import numpy as np
 
 from .checks import check_finite_array
 
-__all__ = ["Network", "device", "chain", "lattice", "lattice3d"]
+__all__ = ["Network", "device", "chain", "lattice", "lattice3d", "connected_components"]
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -99,13 +99,7 @@ class Network:
 
     def components(self) -> np.ndarray:
         """Label of each node's connected part (through links), ``0 .. n_parts - 1``."""
-        n = self.n_nodes
-        import scipy.sparse as sps  # here, not at import: importing it is slow (docs/developer.md)
-        from scipy.sparse.csgraph import connected_components
-
-        graph = sps.coo_matrix((np.ones(self.n_links, dtype=np.int8),
-                                (self.links[:, 0], self.links[:, 1])), shape=(n, n))
-        return connected_components(graph, directed=False)[1]
+        return connected_components(self.n_nodes, self.links)
 
     def floating_nodes(self, constrained: np.ndarray, label: np.ndarray | None = None) -> np.ndarray:
         """Nodes with no path through links to a node in ``constrained`` (a boolean
@@ -344,6 +338,36 @@ class Network:
         from .table import network_from_networkx
         return network_from_networkx(graph, fixed, loaded, direction, pos=pos,
                                      fixed_axes=fixed_axes, name=name)
+
+
+def connected_components(n_nodes: int, links: np.ndarray) -> np.ndarray:
+    """Label of each of ``n_nodes`` nodes' connected part through ``links`` (pairs of
+    node indices), numbered ``0 ..`` in the order of each part's lowest node (the
+    labels of scipy's ``connected_components``, without importing scipy.sparse on
+    the way to a first solve).
+
+    Hooking and pointer jumping, vectorized: every tree's root is its lowest node;
+    each round hooks the larger root of every link onto the smaller one, then points
+    every node at its root.  Each round at least halves the number of trees of every
+    part that is not yet one tree, so there are at most ``log2(n_nodes) + 1`` rounds.
+    """
+    parent = np.arange(n_nodes)
+    links = np.asarray(links, dtype=np.intp).reshape(-1, 2)
+    a, b = links[:, 0], links[:, 1]
+    while True:
+        ra, rb = parent[a], parent[b]
+        hook = ra != rb
+        if not hook.any():
+            break
+        lo, hi = np.minimum(ra[hook], rb[hook]), np.maximum(ra[hook], rb[hook])
+        np.minimum.at(parent, hi, lo)  # roots only: a root's parent stays below it
+        while True:  # point every node at its root
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
+    roots, label = np.unique(parent, return_inverse=True)
+    return label.reshape(-1)
 
 
 def assemble_network(X: np.ndarray, links: np.ndarray, fixed_nodes: np.ndarray,

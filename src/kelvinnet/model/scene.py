@@ -106,7 +106,7 @@ class Scene:
         if self.uniform:
             # Validate W''(0) = K~ now, before any solve (the kernels are derived by the
             # assembly); a Material checked its own.
-            self.energy.for_modulus(self.spec.modulus)
+            self.energy.check_modulus(self.spec.modulus)
 
     def _set_materials(self) -> None:
         """Resolve ``spec``/``energy`` into :attr:`materials`; a scene whose links all

@@ -22,11 +22,10 @@ test checks against one-step mode.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import warnings
-
-import sksundae as sun
 
 from ..assembly import Assembly
 from ..errors import FailureReason, SolverError
@@ -41,7 +40,9 @@ from .newton import NewtonCounts, equilibrium, tangent_lu
 from .schur import SchurPreconditioner
 from .sundials.embedded import (EmbeddedIDA, EmbeddedUnavailable, IDAFailure, NotPositiveDefinite,
                                 embedded_unavailable)
-from .sundials.sksundae import SafeIDA
+
+if TYPE_CHECKING:
+    from .sundials.sksundae import SafeIDA
 
 __all__ = ["solve_ida"]
 
@@ -320,6 +321,7 @@ def _linear_solver_options(asm: Assembly, linsolver: str, current,
     def psolve(t, y, yp, res, rvec, zvec, cj, delta):
         pre.solve(rvec, zvec)
 
+    import sksundae as sun  # here: the embedded driver does not need its Python layer
     return {"linsolver": "gmres", "krylov_dim": 10,
             "precond": sun.ida.IDAPrecond(psetup, psolve)}, pre
 
@@ -362,6 +364,7 @@ def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner) -> tuple[dict
             pre.solve(rvec, zvec, cj)
         pending[0] = False
 
+    import sksundae as sun  # here: the embedded driver does not need its Python layer
     return {"linsolver": "gmres", "krylov_dim": 10,
             "precond": sun.ida.IDAPrecond(None, psolve),
             "jactimes": sun.ida.IDAJacTimes(None, jtimes)}, pre
@@ -526,6 +529,7 @@ class _ScikitIDA(Method):
         # One solver per piece: scikit-sundae applies first_step only when a solver
         # is set up, and each piece needs its own (construction is cheap next to a
         # piece's integration; docs/developer.md).
+        from .sundials.sksundae import SafeIDA  # scikit-sundae's Python layer, on first use
         with warnings.catch_warnings():
             # scikit-sundae always warns that its own sparse approximation is unused
             # when jacfn is given; that is the intent here.

@@ -22,13 +22,11 @@ scatter did; the relative displacements ``d = u_b - u_a`` are formed first (see
 
 from __future__ import annotations
 
+import functools
+import inspect
 from functools import lru_cache
 
-import numpy as np
-import sympy as sp
-from sympy.printing.pycode import PythonCodePrinter
-
-from ..cache import printed_module
+from ..cache import derived, printed_module
 from .expressions import LinkExpressions
 
 __all__ = ["residual_loop", "fields_loop", "jacobian_loop", "residual_source",
@@ -39,14 +37,36 @@ __all__ = ["residual_loop", "fields_loop", "jacobian_loop", "residual_source",
 JIT_LOOP = "\nimport numba\nloop = numba.njit(cache=True, fastmath=False)(loop)\n"
 
 
-class _Printer(PythonCodePrinter):
-    """Plain ``math`` calls (numba compiles them) and float literals."""
+@lru_cache(maxsize=1)
+def _printer_class():
+    from sympy.printing.pycode import PythonCodePrinter
 
-    def _print_Rational(self, expr):
-        return repr(float(expr))
+    class _Printer(PythonCodePrinter):
+        """Plain ``math`` calls (numba compiles them) and float literals."""
 
-    def _print_Integer(self, expr):
-        return repr(float(expr))
+        def _print_Rational(self, expr):
+            return repr(float(expr))
+
+        def _print_Integer(self, expr):
+            return repr(float(expr))
+
+    return _Printer
+
+
+def _kept(kind: str):
+    """A printed source, kept on disk (:func:`kelvinnet.cache.derived`) under the link
+    law's key and the other arguments: printed once, without sympy afterwards."""
+    def wrap(fn):
+        signature = inspect.signature(fn)
+
+        @functools.wraps(fn)
+        def kept(ex: LinkExpressions, *args, **kwargs):
+            bound = signature.bind(ex, *args, **kwargs)
+            bound.apply_defaults()
+            key = repr((ex.key, *list(bound.arguments.values())[1:]))
+            return derived(kind, key, lambda: fn(*bound.args, **bound.kwargs))
+        return kept
+    return wrap
 
 
 def _link_state(dim: int, ind: str) -> list[str]:
@@ -58,6 +78,7 @@ def _link_state(dim: int, ind: str) -> list[str]:
             + [f"{ind}S = 0.0", f"{ind}for n in range(N):", f"{ind}    S += y[nf + k * N + n]"])
 
 
+@_kept("residual_source")
 def residual_source(ex: LinkExpressions, dim: int, zero: bool = True) -> str:
     """The printed source of :func:`residual_loop` (a function ``loop``); without
     ``zero`` the loop adds to ``out[:nf]`` instead of zeroing it first (one block of
@@ -86,17 +107,19 @@ def residual_source(ex: LinkExpressions, dim: int, zero: bool = True) -> str:
 def _printed(ex: LinkExpressions, exprs) -> list[str]:
     """Assignments computing ``exprs`` (common subexpressions first) in the loop's
     names: ``d0..``, ``D0..``, ``S``; the results are ``v0, v1, ..``."""
+    import sympy as sp
     names = {s: f"d{i}" for i, s in enumerate(ex.d)}
     names.update({s: f"D{i}" for i, s in enumerate(ex.D)})
     names[ex.S] = "S"
     exprs = [sp.sympify(e).xreplace({k: sp.Symbol(v) for k, v in names.items()})
              for e in exprs]
     subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("c"))
-    p = _Printer({"fully_qualified_modules": True})
+    p = _printer_class()({"fully_qualified_modules": True})
     return ([f"{s} = {p.doprint(e)}" for s, e in subs]
             + [f"v{i} = {p.doprint(e)}" for i, e in enumerate(reduced)])
 
 
+@_kept("fields_source")
 def _fields_source(ex: LinkExpressions, dim: int) -> str:
     ind = " " * 12
     lines = ["import math",
@@ -115,6 +138,7 @@ def _fields_source(ex: LinkExpressions, dim: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+@_kept("jacobian_source")
 def jacobian_source(ex: LinkExpressions, dim: int) -> str:
     """The printed source of :func:`jacobian_loop` (a function ``loop``)."""
     ind = " " * 8

@@ -23,6 +23,7 @@ import glob
 import importlib
 import importlib.util
 import os
+import sys
 from functools import lru_cache
 
 __all__ = ["load", "Sundials", "SundialsUnavailable", "SUNLinearSolverOps",
@@ -103,9 +104,37 @@ def _find(libdir: str, stem: str) -> str:
     return hits[0]
 
 
+def _build_config() -> tuple[str, str] | None:
+    """``(SUNDIALS_VERSION, SUNDIALS_INT_TYPE)`` from the ``py_config.pxi`` that
+    scikit-sundae's wheel ships (its build parsed them from sundials_config.h, and its
+    compiled modules include the file), found without importing the package; ``None``
+    where the file is missing or does not name both."""
+    spec = importlib.util.find_spec("sksundae")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    values = {}
+    try:
+        with open(os.path.join(list(spec.submodule_search_locations)[0], "py_config.pxi")) as fh:
+            for line in fh:
+                name, eq, value = line.partition("=")
+                if eq:
+                    values[name.strip()] = value.strip().strip('"')
+    except OSError:
+        return None
+    if "SUNDIALS_VERSION" in values and "SUNDIALS_INT_TYPE" in values:
+        return values["SUNDIALS_VERSION"], values["SUNDIALS_INT_TYPE"]
+    return None
+
+
 def _scikit_sundae_config() -> tuple[str, str]:
-    """The SUNDIALS release and ``sunindextype`` scikit-sundae was built against (it
-    parsed them from that build's sundials_config.h)."""
+    """The SUNDIALS release and ``sunindextype`` scikit-sundae was built against: from
+    its build configuration (:func:`_build_config`) unless the package is imported
+    already, since importing its Python layer brings scipy.optimize with it (a quarter
+    of a second the embedded driver does not need); else from its compiled module."""
+    if "sksundae" not in sys.modules:
+        config = _build_config()
+        if config is not None:
+            return config
     common = importlib.import_module("sksundae._cy_common")
     return str(common.SUNDIALS_VERSION), str(common.SUNDIALS_INT_TYPE)
 
@@ -119,7 +148,13 @@ class Sundials:
     size checks (``sunrealtype`` is ``double``; ``sunindextype`` is :attr:`index_t`)."""
 
     def __init__(self, libdir: str) -> None:
-        importlib.import_module("sksundae")  # loads the same libraries first, with their deps
+        # The libraries are loaded by path from scikit-sundae's folder: the same files
+        # its extension modules link to (their own dependencies found through their
+        # RPATH), whether or not scikit-sundae is imported in this process.  In the
+        # order its IDA module lists them: libsundials_ida carries copies of the
+        # vector and SPGMR functions, and a library loaded after it would bind its own
+        # operations tables to those copies (the layout check below would then see
+        # another SPGMR than the one it looks up).
         version, int_type = _scikit_sundae_config()
         if int_type not in _INDEX_TYPES:
             raise SundialsUnavailable(f"scikit-sundae reports sunindextype {int_type!r}, "
@@ -129,8 +164,8 @@ class Sundials:
         mode = getattr(os, "RTLD_GLOBAL", 0)
         self.core = C.CDLL(_find(libdir, "sundials_core"), mode=mode)
         self.nvec = C.CDLL(_find(libdir, "sundials_nvecserial"), mode=mode)
-        self.ida = C.CDLL(_find(libdir, "sundials_ida"), mode=mode)
         self.spgmr = C.CDLL(_find(libdir, "sundials_sunlinsolspgmr"), mode=mode)
+        self.ida = C.CDLL(_find(libdir, "sundials_ida"), mode=mode)
         vp, i, d, li = C.c_void_p, C.c_int, C.c_double, C.c_long
         pvp, pd, pli, pi = (C.POINTER(C.c_void_p), C.POINTER(C.c_double),
                             C.POINTER(C.c_long), C.POINTER(C.c_int))

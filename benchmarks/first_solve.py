@@ -1,0 +1,126 @@
+"""The first solve in a fresh process: import, scene and solve, warm and empty disk cache.
+
+    python -m benchmarks.first_solve [TREE ...] [--runs 5] [--size 20] [--out FILE]
+
+The scene is M3 (the 20 x 20 lattice, the paper's spectrum, green strain, creep-recovery
+``OnOff(0.02, 0, 40)`` to ``t_end = 80``, rtol 1e-6).  Each measurement is one fresh
+``python`` process that imports ``kelvinnet`` from one tree's ``src`` (checked against
+``kelvinnet.__file__``; default: the tree this script is in) and times, with
+``time.perf_counter``, ``import kelvinnet``, ``kn.Scene(...)`` and ``kn.solve(...)``;
+"first solve" is their sum (the interpreter's own start-up is not in it, the process's
+whole wall time is reported beside it).
+
+- **warm**: ``KELVINNET_CACHE_DIR`` a directory that one untimed process of the same tree
+  has filled; every timed process reuses it.  Bytecode is written and reused as in a
+  user's interpreter (``PYTHONDONTWRITEBYTECODE`` is dropped from the child's
+  environment), so the untimed process also leaves the tree's ``__pycache__`` warm.
+- **empty**: ``KELVINNET_CACHE_DIR`` a new, empty directory for every process.
+
+With several trees the processes alternate tree by tree within each run, so a change
+of the machine's load hits every tree alike.  Prints, per tree and cache state, the
+median, min and max over ``--runs`` processes of every phase, and checks that every
+process of every tree gave the same steps and the same response (bit for bit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CHILD = r"""
+import json, sys, time
+t0 = time.perf_counter()
+sys.path.insert(0, sys.argv[1] + "/src")
+import kelvinnet as kn
+t1 = time.perf_counter()
+n = int(sys.argv[2])
+scene = kn.Scene(kn.lattice(n, n), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
+                 strain="green", t_end=80.0)
+t2 = time.perf_counter()
+sol = kn.solve(scene, rtol=1e-6)
+t3 = time.perf_counter()
+print(json.dumps({"import": t1 - t0, "scene": t2 - t1, "solve": t3 - t2, "first": t3 - t0,
+                  "where": kn.__file__, "steps": int(sol.stats.steps),
+                  "linsolver": sol.stats.extra.get("linsolver"),
+                  "sympy": "sympy" in sys.modules,
+                  "response": [float(v).hex() for v in sol.response]}))
+"""
+
+PHASES = ("first", "import", "scene", "solve", "process")
+
+
+def run_once(tree: Path, size: int, cache: Path) -> dict:
+    env = dict(os.environ, KELVINNET_CACHE_DIR=str(cache))
+    # As a user's interpreter runs: bytecode cached beside the sources (and beside the
+    # printed modules in the kelvinnet cache), not compiled again in every process.
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    start = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", CHILD, str(tree), str(size)],
+                         capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - start
+    if out.returncode != 0:
+        raise RuntimeError(f"{tree}: child failed\n{out.stderr[-3000:]}")
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    if tree.resolve() not in Path(result["where"]).resolve().parents:
+        raise RuntimeError(f"kelvinnet imported from {result['where']}, not from {tree}")
+    result["process"] = wall
+    return result
+
+
+def measure(trees: list[Path], runs: int, size: int, work: Path) -> dict:
+    results = {str(t): {"warm": [], "empty": []} for t in trees}
+    warm = {}
+    for i, tree in enumerate(trees):
+        warm[tree] = work / f"warm-{i}"
+        run_once(tree, size, warm[tree])  # fills the cache, untimed
+    for r in range(runs):
+        for i, tree in enumerate(trees):
+            results[str(tree)]["warm"].append(run_once(tree, size, warm[tree]))
+            results[str(tree)]["empty"].append(run_once(tree, size, work / f"empty-{i}-{r}"))
+    return results
+
+
+def summary(results: dict) -> str:
+    lines = ["| tree | cache | " + " | ".join(f"{p} median (min-max) s" for p in PHASES)
+             + " | sympy imported |",
+             "|---|---|" + "---|" * len(PHASES) + "---|"]
+    for tree, by_state in results.items():
+        for state, runs in by_state.items():
+            cells = []
+            for p in PHASES:
+                v = [r[p] for r in runs]
+                cells.append(f"{statistics.median(v):.3f} ({min(v):.3f}-{max(v):.3f})")
+            sympy = sorted({r["sympy"] for r in runs})
+            lines.append(f"| {tree} | {state} | " + " | ".join(cells) + f" | {sympy} |")
+    every = [r for by_state in results.values() for runs in by_state.values() for r in runs]
+    same = all(r["response"] == every[0]["response"] and r["steps"] == every[0]["steps"]
+               for r in every)
+    lines += ["", f"linsolver: {sorted({r['linsolver'] for r in every})}; steps: "
+              f"{sorted({r['steps'] for r in every})}; every response bit-identical: {same}"]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("trees", nargs="*", type=Path,
+                   default=[Path(__file__).resolve().parent.parent])
+    p.add_argument("--runs", type=int, default=5)
+    p.add_argument("--size", type=int, default=20)
+    p.add_argument("--out", type=Path, help="also write the raw results (JSON) here")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="kn-first-solve-") as work:
+        results = measure([t.resolve() for t in args.trees], args.runs, args.size, Path(work))
+    if args.out:
+        args.out.write_text(json.dumps(results, indent=1))
+    print(summary(results))
+
+
+if __name__ == "__main__":
+    main()
