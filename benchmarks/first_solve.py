@@ -8,7 +8,9 @@ The scene is M3 (the 20 x 20 lattice, the paper's spectrum, green strain, creep-
 ``kelvinnet.__file__``; default: the tree this script is in) and times, with
 ``time.perf_counter``, ``import kelvinnet``, ``kn.Scene(...)`` and ``kn.solve(...)``;
 "first solve" is their sum (the interpreter's own start-up is not in it, the process's
-whole wall time is reported beside it).
+whole wall time is reported beside it, and ``cpu``, the child's CPU time from its start
+to the end of the solve: on a shared machine it moves much less with the load than the
+wall times do).
 
 - **warm**: ``KELVINNET_CACHE_DIR`` a directory that one untimed process of the same tree
   has filled; every timed process reuses it.  Bytecode is written and reused as in a
@@ -46,14 +48,16 @@ scene = kn.Scene(kn.lattice(n, n), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
 t2 = time.perf_counter()
 sol = kn.solve(scene, rtol=1e-6)
 t3 = time.perf_counter()
+cpu = time.process_time()
 print(json.dumps({"import": t1 - t0, "scene": t2 - t1, "solve": t3 - t2, "first": t3 - t0,
+                  "cpu": cpu,
                   "where": kn.__file__, "steps": int(sol.stats.steps),
                   "linsolver": sol.stats.extra.get("linsolver"),
                   "sympy": "sympy" in sys.modules,
                   "response": [float(v).hex() for v in sol.response]}))
 """
 
-PHASES = ("first", "import", "scene", "solve", "process")
+PHASES = ("first", "cpu", "import", "scene", "solve", "process")
 
 
 def run_once(tree: Path, size: int, cache: Path) -> dict:
