@@ -224,3 +224,26 @@ print(repr((common.SUNDIALS_VERSION, common.SUNDIALS_INT_TYPE)) == repr(binding.
     first, second = out.stdout.strip().splitlines()
     assert first == "(7, 9, 0) False False"
     assert second == "True"  # the build file says what the compiled module reports
+
+
+def test_a_kernel_that_cannot_be_kept_is_lambdified_and_not_stored(fresh_cache, monkeypatch):
+    from kelvinnet.symbolic import expressions as X
+    args = [np.linspace(-0.1, 0.1, 5), np.linspace(0.05, -0.02, 5), np.ones(5), np.zeros(5),
+            np.linspace(0.0, 0.3, 5)]
+    X._cached.cache_clear()
+    kept = X.link_kernels("green", kn.Fung(2.0), 1.5, 2)
+    expected = {n: [np.asarray(v) for v in getattr(kept, n)(*args)] for n in X._KERNELS}
+    X._cached.cache_clear()
+    for f in (fresh_cache / "derived").glob("link_kernels_*.json"):
+        f.unlink()
+    real = X._kernel_source
+    monkeypatch.setattr(X, "_kernel_source",
+                        lambda a, e: None if len(e) == 1 else real(a, e))  # strain, stress
+    unkept = X.link_kernels("green", kn.Fung(2.0), 1.5, 2)
+    X._cached.cache_clear()
+    assert not list((fresh_cache / "derived").glob("link_kernels_*.json"))
+    for name in X._KERNELS:
+        got = getattr(unkept, name)(*args)
+        assert len(got) == len(expected[name])
+        for g, e in zip(got, expected[name]):
+            np.testing.assert_array_equal(g, e)

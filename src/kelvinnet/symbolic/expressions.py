@@ -122,7 +122,11 @@ def _kernel_source(args, exprs) -> dict:
         if attr is None:
             return None
         names[name] = attr
-    return {"source": inspect.getsource(f), "name": f.__name__, "globals": names}
+    try:
+        source = inspect.getsource(f)  # lambdify keeps it in linecache
+    except (OSError, TypeError):
+        return None
+    return {"source": source, "name": f.__name__, "globals": names}
 
 
 def _kernel(printed: dict) -> Callable:
