@@ -22,6 +22,8 @@ With several trees the processes alternate tree by tree within each run, so a ch
 of the machine's load hits every tree alike.  Prints, per tree and cache state, the
 median, min and max over ``--runs`` processes of every phase, and checks that every
 process of every tree gave the same steps and the same response (bit for bit).
+``--paper-check`` instead solves M2 and M3 at rtol 1e-6 and 1e-8 (401 outputs) once in
+each tree and prints the steps, the path and a hash of the response's bytes.
 """
 
 from __future__ import annotations
@@ -56,6 +58,40 @@ print(json.dumps({"import": t1 - t0, "scene": t2 - t1, "solve": t3 - t2, "first"
                   "sympy": "sympy" in sys.modules,
                   "response": [float(v).hex() for v in sol.response]}))
 """
+
+PAPER_CHECK = r"""
+import hashlib, json, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1] + "/src")
+import kelvinnet as kn
+out = {"where": kn.__file__}
+for key, strain in (("M2", "linear"), ("M3", "green")):
+    sc = kn.Scene(kn.lattice(20, 20), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
+                  strain=strain, t_end=80.0)
+    for rtol in (1e-6, 1e-8):
+        sol = kn.solve(sc, rtol=rtol, t_eval=np.linspace(0.0, 80.0, 401))
+        out[f"{key} rtol {rtol:g}"] = [int(sol.stats.steps), sol.stats.extra.get("linsolver"),
+                                       hashlib.sha256(sol.response.tobytes()).hexdigest()[:16]]
+print(json.dumps(out))
+"""
+
+
+def paper_check(trees: list[Path]) -> str:
+    """M2 and M3 at rtol 1e-6 and 1e-8 (401 outputs) in each tree: steps, path and a
+    hash of the response's bytes, and whether every tree agrees."""
+    rows = {}
+    for tree in trees:
+        out = subprocess.run([sys.executable, "-c", PAPER_CHECK, str(tree)],
+                             capture_output=True, text=True)
+        if out.returncode != 0:
+            raise RuntimeError(f"{tree}: child failed\n{out.stderr[-3000:]}")
+        rows[str(tree)] = json.loads(out.stdout.strip().splitlines()[-1])
+    lines = [f"{tree}: " + json.dumps({k: v for k, v in r.items() if k != "where"})
+             for tree, r in rows.items()]
+    same = len({json.dumps({k: v for k, v in r.items() if k != "where"})
+                for r in rows.values()}) == 1
+    return "\n".join(lines + [f"every tree the same steps and response: {same}"])
+
 
 PHASES = ("first", "cpu", "import", "scene", "solve", "process")
 
@@ -118,7 +154,13 @@ def main(argv=None) -> None:
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--size", type=int, default=20)
     p.add_argument("--out", type=Path, help="also write the raw results (JSON) here")
+    p.add_argument("--paper-check", action="store_true",
+                   help="instead: M2 and M3 at rtol 1e-6 and 1e-8 in each tree, steps and "
+                        "a hash of the response")
     args = p.parse_args(argv)
+    if args.paper_check:
+        print(paper_check([t.resolve() for t in args.trees]))
+        return
     with tempfile.TemporaryDirectory(prefix="kn-first-solve-") as work:
         results = measure([t.resolve() for t in args.trees], args.runs, args.size, Path(work))
     if args.out:
