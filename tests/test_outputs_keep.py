@@ -262,3 +262,165 @@ def test_the_memory_estimate_counts_only_what_is_kept(monkeypatch):
         estimate.check_memory(scene, t.size, "ida", kept=kept["all"])
     streamed = kn.model.keep.resolve_keep(kn.Keep(path="unused"), scene.net, t, 80.0)
     assert estimate.estimate_solve(scene, t.size, "ida", kept=streamed).total < limit
+
+
+# -- scenes with load groups, mass or damping ------------------------------------------
+# Every group's response and the reactions are kept at every output whatever keep=
+# says (from the response part of the plan, not from kept fields), and the velocities
+# like the displacements: each is compared with the full solve's for exact equality.
+G_T = np.linspace(0.0, 6.0, 31)
+G_TIMES, G_NODES, G_LINKS = [0, 5, 12, 20, 30], [3, 10, 13, 24], [0, 7, 33]
+
+
+def _grouped():
+    """Force groups along two directions and displacement groups along +y and -x."""
+    net = kn.lattice(5, 5)
+    return kn.Scene(net, kn.Prony([0.5, 3.0], gamma0=0.3, gammas=[0.4, 0.3]), [
+        kn.LoadGroup([20, 21, 22], kn.OnOff(0.08, 0.0, 4.0), direction=(0.0, 1.0)),
+        kn.LoadGroup([9, 14, 19], kn.Table([0.5, 2.0, 3.5], [0.02, 0.05, -0.01]),
+                     direction=(1.0, -0.5)),
+        kn.LoadGroup([24], kn.Table([0.0, 1.0, 5.0], [0.0, 0.02, 0.01]), direction=(0, 1),
+                     control="displacement"),
+        kn.LoadGroup([10], kn.Step(0.005, t_on=2.5), vectors=[[-2.0, 0.0]],
+                     control="displacement")], t_end=6.0)
+
+
+def _massed(control="force"):
+    mass = np.linspace(0.2, 0.6, 25)
+    mass[5] = 0.0  # a massless node: NaN velocity, no unknown
+    amp = 1e-2 if control == "force" else 1e-3
+    return kn.Scene(kn.lattice(5, 5), SPEC, kn.OnOff(amp, 0.0, 3.0), t_end=6.0, mass=mass,
+                    damping=0.1, control=control)
+
+
+G_RUNS = {"grouped/sparse": (_grouped, "ida", dict(linsolver="sparse")),
+          "grouped/schur": (_grouped, "ida", dict(linsolver="schur")),
+          "grouped/volterra": (_grouped, "volterra", dict(dt=0.05)),
+          "grouped/recursion": (_grouped, "recursion", dict(dt=0.05)),
+          "massed/force": (_massed, "ida", {}),
+          "massed/displacement": (lambda: _massed("displacement"), "ida",
+                                  dict(linsolver="schur"))}
+
+
+@pytest.fixture(scope="module", params=list(G_RUNS))
+def general(request):
+    make, method, options = G_RUNS[request.param]
+    scene = make()
+
+    def run(keep="all"):
+        return kn.solve(scene, method, rtol=1e-8, t_eval=G_T, keep=keep, **options)
+    return scene, run, run()
+
+
+def _assert_reported_equal(full, part):
+    for name in ("response", "responses", "reactions", "reaction_dofs", "load", "t"):
+        np.testing.assert_array_equal(getattr(part, name), getattr(full, name), err_msg=name)
+    assert np.max(np.abs(part.reactions)) > 0 and part.responses.shape == full.responses.shape
+
+
+@pytest.mark.parametrize("keep", ["response", kn.Keep(times=G_T[G_TIMES], nodes=G_NODES,
+                                                       links=G_LINKS),
+                                  kn.Keep(links=G_LINKS), kn.Keep(nodes=G_NODES)],
+                         ids=["response", "times-nodes-links", "links", "nodes"])
+def test_groups_and_mass_keep_responses_reactions_and_the_kept_fields(general, keep):
+    scene, run, full = general
+    part = run(keep)
+    assert part.stats.method == full.stats.method
+    _assert_reported_equal(full, part)
+    times = np.arange(G_T.size) if keep == "response" or keep.times is None else G_TIMES
+    nodes = None if keep == "response" or keep.nodes is None else G_NODES
+    links = None if keep == "response" or keep.links is None else G_LINKS
+    _assert_kept_equal(full, part, times, nodes, links)
+    if full.velocity is None:
+        assert part.velocity is None
+    elif nodes is None:
+        assert part.velocity is None
+    else:
+        np.testing.assert_array_equal(part.velocity, full.velocity[times][:, nodes])
+
+
+def test_the_velocity_of_a_massless_node_stays_nan_and_a_massed_one_moves():
+    scene = _massed()
+    full = kn.solve(scene, rtol=1e-8, t_eval=G_T)
+    part = kn.solve(scene, rtol=1e-8, t_eval=G_T, keep=kn.Keep(nodes=[1, 5, 17],
+                                                                 times=G_T[3:9]))
+    np.testing.assert_array_equal(part.velocity, full.velocity[3:9][:, [1, 5, 17]])
+    assert np.all(part.velocity[:, 0] == 0.0)  # node 1: clamped
+    assert np.all(np.isnan(part.velocity[:, 1]))  # node 5: massless
+    assert np.max(np.abs(part.velocity[:, 2])) > 0
+
+
+def test_streamed_velocity_of_a_massed_scene_maps_its_file(tmp_path):
+    scene = _massed()
+    full = kn.solve(scene, rtol=1e-8, t_eval=G_T)
+    part = kn.solve(scene, rtol=1e-8, t_eval=G_T, keep=kn.Keep(nodes=G_NODES,
+                                                               path=tmp_path / "o"))
+    assert isinstance(part.velocity, np.memmap)
+    np.testing.assert_array_equal(np.load(tmp_path / "o" / "velocity.npy"),
+                                  full.velocity[:, G_NODES])
+    _assert_reported_equal(full, part)
+
+
+@pytest.mark.parametrize("make", [_grouped, _massed], ids=["grouped", "massed"])
+def test_what_the_plan_stores_is_what_it_says_and_the_estimate_bounds_it(make):
+    """The plan's buffers hold exactly the columns it names, the response part a small
+    fraction of the whole state; the memory estimate counts at least that."""
+    from kelvinnet.assembly import Assembly
+    from kelvinnet.assembly.outputs import OutputPlan
+    from kelvinnet.model.keep import resolve_keep
+    scene = make()
+    asm = Assembly(scene)
+    for keep in ("all", "response", kn.Keep(times=G_T[G_TIMES], nodes=G_NODES),
+                 kn.Keep(links=G_LINKS)):
+        kept = resolve_keep(keep, scene.net, G_T, scene.t_end)
+        plan = OutputPlan(asm, kept, G_T.size)
+        Y = np.random.default_rng(0).normal(size=(G_T.size, asm.n_y))
+        plan.keep_state(np.arange(G_T.size), Y)
+        held = [*plan.buffers] + ([plan.V] if plan.V is not None else [])
+        assert sum(a.nbytes for a in held) == plan.nbytes()
+        if not kept.full:
+            assert plan.Xr.shape == (G_T.size, plan.rcols.size)
+            assert plan.Xf.shape == (kept.times.size, plan.fcols.size)
+            assert plan.rcols.size < asm.n_free and plan.rlinks.size < asm.n_links
+        part = estimate._kept_sizes(scene, G_T.size, kept)
+        assert 8 * (part[0] + part[1]) >= plan.nbytes()
+    every = resolve_keep("all", scene.net, G_T, scene.t_end)
+    resp = resolve_keep("response", scene.net, G_T, scene.t_end)
+    assert (OutputPlan(asm, resp, G_T.size).nbytes()
+            < 0.6 * OutputPlan(asm, every, G_T.size).nbytes())
+
+
+def test_exports_of_a_partial_grouped_or_massed_solution(tmp_path):
+    pd = pytest.importorskip("pandas")
+    scene = _massed()
+    full = kn.solve(scene, rtol=1e-8, t_eval=G_T)
+    part = kn.solve(scene, rtol=1e-8, t_eval=G_T,
+                    keep=kn.Keep(times=G_T[G_TIMES], nodes=G_NODES))
+    with pytest.warns(UserWarning, match="links.csv not written.*displacements of 4"):
+        part.save(tmp_path / "p", fields=True)
+    nodes = pd.read_csv(tmp_path / "p.nodes.csv")
+    row = nodes[(nodes.node == 13) & (nodes.t == G_T[12])].iloc[0]
+    assert row.v_y == full.velocity[12, 13, 1] and row.u_x == full.displacement[12, 13, 0]
+    react = pd.read_csv(tmp_path / "p.reactions.csv")
+    assert len(react) == G_T.size * full.reaction_dofs.shape[0]
+    np.testing.assert_array_equal(react.reaction.to_numpy().reshape(G_T.size, -1),
+                                  full.reactions)
+    data = kn.Solution.load_npz(tmp_path / "p.npz")
+    np.testing.assert_array_equal(data["velocity"], part.velocity)
+    np.testing.assert_array_equal(data["reactions"], full.reactions)
+    meshio = pytest.importorskip("meshio")
+    with pytest.warns(UserWarning, match="save_vtk: strain and stress not written"):
+        pvd = part.save_vtk(tmp_path / "vtk")
+    files = [d.get("file") for d in ET.parse(pvd).getroot().iter("DataSet")]
+    m = meshio.read(tmp_path / "vtk" / files[2])
+    np.testing.assert_array_equal(m.point_data["velocity"][G_NODES, :2],
+                                  full.velocity[12, G_NODES])
+    assert np.all(np.isnan(m.point_data["velocity"][[0, 7], :2]))
+    held = full.reaction_dofs
+    np.testing.assert_array_equal(m.point_data["reaction"][held[:, 0], held[:, 1]],
+                                  full.reactions[12])
+    grouped = kn.solve(_grouped(), rtol=1e-8, t_eval=G_T, keep="response")
+    with pytest.warns(UserWarning, match="nodes.csv, .*links.csv not written"):
+        grouped.save(tmp_path / "g", fields=True)
+    groups = pd.read_csv(tmp_path / "g.groups.csv")
+    assert len(groups) == G_T.size * 4 and (tmp_path / "g.reactions.csv").exists()

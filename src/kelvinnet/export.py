@@ -280,7 +280,7 @@ def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -
                          *np.asarray(sol.displacement).reshape(-1, dim).T]
             if velocity is not None:
                 node_cols += [f"v_{c}" for c in AXES[:dim]]
-                v = np.asarray(velocity)[times][:, knodes]
+                v = np.asarray(velocity) if not full else np.asarray(velocity)[times][:, knodes]
                 node_data += list(v.reshape(-1, dim).T)
             nodes_csv = named(".nodes.csv")
             items.append((nodes_csv, _write_csv(node_cols, node_data)))
@@ -307,8 +307,9 @@ def save(sol, path, fields: bool = False, units: dict[str, str] | None = None) -
             k = held.shape[0]
             react_cols = ["t", "node", "axis", "reaction"]
             react_csv = named(".reactions.csv")
+            n_all = sol.t.size  # reactions are kept at every output, whatever keep= says
             items.append((react_csv, _write_csv(react_cols, [
-                np.repeat(sol.t, k), np.tile(held[:, 0], n_t), np.tile(held[:, 1], n_t),
+                np.repeat(sol.t, k), np.tile(held[:, 0], n_all), np.tile(held[:, 1], n_all),
                 np.asarray(reactions).reshape(-1)])))
             rows += [(react_csv.name, c, COLUMNS[c][0], unit(c, control, units))
                      for c in react_cols]
@@ -397,8 +398,9 @@ def save_vtk(sol, directory, name: str = "solution") -> Path:
             point = ""
             if disp_k is not None:
                 point += _array("displacement", _pad3(spread(disp_k[k], knodes, X.shape[0])), 3)
-            if velocity is not None:
-                point += _array("velocity", _pad3(velocity[times[k]]), 3)
+            if velocity is not None:  # kept like the displacements (keep=)
+                v = velocity[times[k]] if full else spread(velocity[k], knodes, X.shape[0])
+                point += _array("velocity", _pad3(v), 3)
             point += _array("fixed", fixed) + _array("loaded", loaded)
             if reaction is not None:
                 point += _array("reaction", np.asarray(reaction[times[k]], dtype="<f8"), 3)
@@ -477,7 +479,8 @@ def to_xarray(sol, units: dict[str, str] | None = None):
                            "stats": json.dumps(_stats(sol), default=str), **extra})
     velocity = getattr(sol, "velocity", None)
     if velocity is not None:
-        ds["velocity"] = (("time", "node", "axis"), velocity, attrs("v_x", "nodal velocity"))
+        ds["velocity"] = ((ft, fn, "axis"), np.asarray(velocity),
+                          attrs("v_x", "nodal velocity"))
     if np.ndim(sol.load) == 2:
         ds["responses"] = (("time", "group"), sol.responses, attrs("response"))
     if getattr(sol, "reactions", None) is not None:

@@ -128,11 +128,6 @@ def solve(scene: Scene, method: str = "ida", rtol: float = 1e-8, atol: float | N
         atol = check_positive("atol", atol)
     t = check_t_eval(scene, t_eval)
     kept = resolve_keep(keep, scene.net, t, scene.t_end)
-    if not kept.full and (scene.groups is not None or scene.dynamic):
-        # the groups' responses and the reactions are computed from the full fields, and
-        # the velocities are stored beside them
-        raise ValueError("keep: a scene with load groups, mass or damping keeps every "
-                         f"field (keep='all'); got {keep!r}")
     check_options(method, options, atol)
     return METHODS[method](scene, t, rtol, atol, keep=kept, **options)
 

@@ -91,24 +91,38 @@ def _factor_entries(c: dict) -> float:
 
 def _kept_sizes(scene: Scene, n_t: int, kept: Kept | None) -> tuple[float, float, float]:
     """Numbers stored per solve for what ``kept`` keeps: the response part (every
-    output), the field part (free displacements and arm sums at the kept outputs)
-    and the fields themselves (:mod:`kelvinnet.assembly.outputs`; upper bounds: every
-    dof of a node counted free)."""
+    output), the field part (free displacements and arm sums at the kept outputs; with
+    mass the velocities of the kept nodes there) and the fields themselves, the
+    reactions and per-group responses included (:mod:`kelvinnet.assembly.outputs`;
+    upper bounds: every dof of a node counted free)."""
     net = scene.net
     dim, n_nodes, n_links = net.dim, net.n_nodes, net.n_links
+    mass = dim * (scene.mass is not None)  # velocities per node
+    held = scene.held_dofs()
+    n_held = int(held.sum())
+    # reactions and per-group responses, with load groups, mass or damping (every output)
+    reported = n_t * (n_held + len(scene.groups or ())) if (
+        scene.groups is not None or scene.dynamic) else 0
     if kept is None or kept.full:
-        return 0.0, n_t * (n_nodes * dim + n_links), n_t * (n_nodes * dim + 2 * n_links)
+        return (0.0, n_t * (n_nodes * (dim + mass) + n_links),
+                n_t * (n_nodes * (dim + mass) + 2 * n_links) + reported)
     links = net.links
     loaded = np.asarray(net.loaded)
     if scene.control == "force":
-        response = n_t * loaded.size * dim
+        nodes, at = loaded, np.zeros(links.shape[0], dtype=bool)
     else:
         at = np.isin(links, loaded).any(axis=1)
-        response = n_t * (int(at.sum()) + np.union1d(links[at, 0], links[at, 1]).size * dim)
+        nodes = np.union1d(links[at, 0], links[at, 1])
+    if reported:  # the links at a held dof, their ends and the force groups' nodes
+        at |= held[links].any(axis=(1, 2))
+        extra = [links[at].reshape(-1)]
+        extra += [g.nodes for g in scene.groups or () if g.control == "force"]
+        nodes = np.union1d(nodes, np.concatenate(extra))
+    response = n_t * (int(at.sum()) + nodes.size * dim)
     ends = np.union1d(kept.nodes, links[kept.links].reshape(-1)).size
     n_f = kept.times.size
-    stored = n_f * (ends * dim + kept.links.size)
-    fields = n_f * (kept.nodes.size * dim + 2 * kept.links.size)
+    stored = n_f * (ends * dim + kept.links.size + kept.nodes.size * mass)
+    fields = n_f * (kept.nodes.size * (dim + mass) + 2 * kept.links.size) + reported
     return float(response), float(stored), float(fields)
 
 
@@ -134,9 +148,8 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
     # what the solve stores at the outputs to build the kept fields, and the fields of
     # the Solution (displacement, strain, stress of what is kept; the response and
     # the load at every output)
-    # (with mass: the velocities of every free dof, stored and as a field)
-    stored_bytes = 8 * (response + stored + n_t * c["n_v"])
-    fields = 8 * (fields + 2 * n_t + n_t * c["n_nodes"] * c["dim"] * bool(c["n_v"]))
+    stored_bytes = 8 * (response + stored)
+    fields = 8 * (fields + 2 * n_t)
     factor = _SPARSE_ENTRY * _factor_entries(c)
     if method == "ida":
         # "auto" runs "sparse" only below 64 free displacements, where nothing is large

@@ -8,8 +8,13 @@ arm sums ``S = sum_n Q_n`` (:meth:`~kelvinnet.assembly.Assembly.fields_of`).  An
 - the **response part**, at every output time: under force control the free
   displacements of the loaded degrees of freedom; under displacement control the arm
   sums of the links at the loaded nodes and the free displacements of their ends.
+  A scene with load groups, mass or damping also reports every group's response and
+  the reactions at every output, whatever is kept: its response part adds the free
+  displacements of the nodes those need (the ends of the links at a clamped or
+  prescribed dof, the nodes of the force groups) and the arm sums of those links.
 - the **field part**, at the kept output times only: the free displacements of the kept
-  nodes and of the ends of the kept links, and the arm sums of the kept links.
+  nodes and of the ends of the kept links, and the arm sums of the kept links; with
+  mass, the velocity unknowns of the kept nodes.
 
 With ``keep="all"`` the field part is every free displacement and every arm sum at
 every output (as before the choice existed), and the response comes from it.  Each
@@ -34,7 +39,7 @@ __all__ = ["OutputPlan", "FIELD_FILES"]
 
 #: the files a streamed solve leaves in ``Kept.path``
 FIELD_FILES = {"displacement": "displacement.npy", "strain": "strain.npy",
-               "stress": "stress.npy"}
+               "stress": "stress.npy", "velocity": "velocity.npy"}
 _BUFFER_FILES = ("kept_x.npy", "kept_s.npy")
 #: rows of fields computed at once when streaming (about this many bytes per chunk)
 _CHUNK_BYTES = 64 << 20
@@ -65,14 +70,19 @@ class _Compact:
         self.free_from = np.searchsorted(cols, y[self.free_at])
         pre = np.isin(dofs, asm.prescribed_dofs)
         self.pre_at = np.flatnonzero(pre)
-        self.sign = asm.prescribed_sign
+        self.pre_from = np.searchsorted(asm.prescribed_dofs, dofs[self.pre_at])
+        self.asm = asm
         self.width = dofs.size
 
     def displacements(self, X: np.ndarray, values: np.ndarray) -> np.ndarray:
         U = np.zeros((X.shape[0], self.width))
         U[:, self.free_at] = X[:, self.free_from]
         if self.pre_at.size:
-            U[:, self.pre_at] = self.sign * np.asarray(values)[:, None]
+            asm, values = self.asm, np.asarray(values)
+            if asm.groups is None:
+                U[:, self.pre_at] = asm.prescribed_sign * values[:, None]
+            else:  # one value per group: as Assembly.fields_of, then these dofs of it
+                U[:, self.pre_at] = asm.prescribed_values(values)[:, self.pre_from]
         return U
 
 
@@ -116,9 +126,14 @@ class OutputPlan:
         else:
             rw = asm._reaction_weights
             self.response_links = np.flatnonzero(np.any(rw != 0.0, axis=0)).astype(np.int64)
+        #: the Solution has per-group responses and reactions (load groups, mass, damping)
+        self.with_reactions = asm.groups is not None or asm.inertia is not None
+        self.vcols = empty  # velocity unknowns kept (into v), with mass
         if self.full:
             self.fcols, self.flinks = np.arange(nf, dtype=np.int64), np.arange(nl, dtype=np.int64)
             self.rcols, self.rlinks = empty, empty
+            if asm.n_v:
+                self.vcols = np.arange(asm.n_v, dtype=np.int64)
         else:
             self.flinks = kept.links
             self.field_nodes = np.union1d(kept.nodes, _ends(asm, kept.links)).astype(np.int64)
@@ -130,7 +145,19 @@ class OutputPlan:
                 self.rlinks = self.response_links
                 self.response_nodes = _ends(asm, self.rlinks).astype(np.int64)
                 self.rcols = _free_columns(asm, self.response_nodes)
+            if self.with_reactions:
+                held_links, _ = asm._held_links
+                self.held_nodes = _ends(asm, held_links).astype(np.int64)
+                nodes = self.held_nodes
+                if asm.groups is not None:
+                    self.group_nodes = np.unique(asm.response_rows // asm.dim).astype(np.int64)
+                    nodes = np.union1d(nodes, self.group_nodes)
+                self.rcols = np.union1d(self.rcols, _free_columns(asm, nodes)).astype(np.int64)
+                self.rlinks = np.union1d(self.rlinks, held_links).astype(np.int64)
+            if asm.n_v and kept.nodes.size:
+                self.vcols = self._velocity_columns(kept.nodes)
         self.path = kept.path
+        self._V: np.ndarray | None = None
         self._buffers: tuple | None = None  # allocated on first use (see buffers)
 
     @property
@@ -150,6 +177,29 @@ class OutputPlan:
                 Sf = self._file(_BUFFER_FILES[1], (n_f, self.flinks.size))
             self._buffers = (Xr, Sr, Xf, Sf)
         return self._buffers
+
+    def _velocity_columns(self, nodes: np.ndarray) -> np.ndarray:
+        """The velocity unknowns (indices into ``v``) of the massed dofs of ``nodes``."""
+        asm = self.asm
+        massed_dofs = asm.free_dofs[asm.inertia.massed]
+        return np.flatnonzero(np.isin(massed_dofs // asm.dim, nodes)).astype(np.int64)
+
+    @property
+    def V(self) -> np.ndarray | None:
+        """The kept velocity unknowns, ``(n_kept_times, vcols.size)`` (``None`` without
+        mass), allocated on first use."""
+        if not self.asm.n_v:
+            return None
+        if self._V is None:
+            self._V = output_array((self.kept.times.size, self.vcols.size))
+        return self._V
+
+    def nbytes(self) -> int:
+        """Bytes of what the plan stores (its buffers, allocated or not)."""
+        n_f = self.kept.times.size
+        numbers = (self.n_t * (self.rcols.size + self.rlinks.size)
+                   + n_f * (self.fcols.size + self.flinks.size + self.vcols.size))
+        return 8 * numbers
 
     Xr = property(lambda self: self.buffers[0])
     Sr = property(lambda self: self.buffers[1])
@@ -188,9 +238,18 @@ class OutputPlan:
             self.Sf[fr[have]] = S[have][:, self.flinks]
 
     def keep_state(self, rows, Y: np.ndarray) -> None:
-        """:meth:`keep` from full states ``Y = [x, Q, ...]`` (one per row, or one)."""
+        """:meth:`keep` from full states ``Y = [x, Q, ...]`` (one per row, or one), and
+        with mass the velocities of the kept nodes at the kept times."""
         asm = self.asm
         self.keep(rows, Y[..., : asm.n_free], asm.state_sums(Y))
+        if asm.n_v:
+            rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+            fr = self.frow[rows]
+            have = fr >= 0
+            if np.any(have) and self.vcols.size:
+                v = Y[..., asm.n_free + asm.n_q:]
+                v = np.broadcast_to(v, (rows.size, asm.n_v)) if v.ndim < 2 else v
+                self.V[fr[have]] = v[have][:, self.vcols] if not self.full else v[have]
 
     def release(self) -> None:
         """Streaming: write the stored pages to their files and drop them from memory
@@ -208,9 +267,18 @@ class OutputPlan:
         if self.full:
             out = asm.fields_of(self.Xf, self.Sf, values)
             out["kept"] = self.kept
+            out["velocity"] = self.velocity()
             return out
-        out = {"response": self._response(values), "kept": self.kept,
-               "displacement": None, "strain": None, "stress": None}
+        out = {"kept": self.kept, "displacement": None, "strain": None, "stress": None}
+        if self.with_reactions:
+            out.update(self._reactions_and_responses(values))
+            out["velocity"] = self.publish("velocity", self.velocity())
+        if asm.groups is None:
+            out["response"] = self._response(values)
+            if self.with_reactions:
+                out["responses"] = out["response"][:, None]
+        else:
+            out["response"] = np.ascontiguousarray(out["responses"][:, 0])
         kept = self.kept
         if kept.times.size == 0 or (kept.nodes.size == 0 and kept.links.size == 0):
             self._remove_buffers()
@@ -278,6 +346,52 @@ class OutputPlan:
                                np.empty((n_t, links.size)), np.empty((n_t, links.size)),
                                reaction)
         return reaction
+
+    def _reactions_and_responses(self, values: np.ndarray) -> dict:
+        """Reactions and every group's response at every output from the response
+        part, by the same operations as :meth:`Assembly.fields_of` on the full state."""
+        asm, n_t = self.asm, self.n_t
+        links, _ = asm._held_links
+        nodes = self.held_nodes
+        c = _Compact(asm, nodes, self.rcols)
+        Un = c.displacements(self.Xr, values).reshape(n_t, nodes.size, asm.dim)
+        S = self.Sr[:, np.searchsorted(self.rlinks, links)]
+        reactions = asm.reactions_at(Un, np.searchsorted(nodes, asm.a[links]),
+                                     np.searchsorted(nodes, asm.b[links]), S)
+        out = {"reactions": reactions, "reaction_dofs": asm.reaction_dofs}
+        if asm.groups is None:  # the one response: the caller's
+            return out
+        g = _Compact(asm, self.group_nodes, self.rcols)
+        U = g.displacements(self.Xr, values)
+        dofs = (self.group_nodes[:, None] * asm.dim + np.arange(asm.dim)).reshape(-1)
+        pick = np.searchsorted(dofs, asm.response_rows)
+        W = asm.response_matrix
+        responses = np.where(asm.group_is_force, U[:, pick] @ W[asm.response_rows],
+                             reactions @ W[asm.held_dofs])
+        out["responses"] = responses
+        return out
+
+    def velocity(self) -> np.ndarray | None:
+        """The Solution's ``velocity``: ``(n_kept_times, n_kept_nodes, dim)``, ``v`` on
+        the massed dofs, ``0`` on clamped ones, NaN on the rest (as
+        :meth:`~kelvinnet.assembly.inertia.Inertia.velocity_field`); ``None`` without
+        mass or when no node is kept."""
+        asm = self.asm
+        if not asm.n_v:
+            return None
+        fixed = self.asm.scene.net.fixed
+        if self.full:
+            return asm.inertia.velocity_field(self.V, asm.free_dofs, fixed)
+        nodes = self.kept.nodes
+        if not nodes.size or not self.kept.times.size:
+            return None
+        dim = asm.dim
+        dofs = (nodes[:, None] * dim + np.arange(dim)).reshape(-1)
+        out = np.full((self.kept.times.size, dofs.size), np.nan)
+        out[:, np.asarray(fixed).reshape(-1)[dofs]] = 0.0
+        massed_dofs = asm.free_dofs[asm.inertia.massed][self.vcols]
+        out[:, np.searchsorted(dofs, massed_dofs)] = self.V
+        return out.reshape(self.kept.times.size, nodes.size, dim)
 
     def publish(self, name: str, array: np.ndarray | None) -> np.ndarray | None:
         """A field a method built itself, as the Solution holds it: written to its

@@ -489,20 +489,31 @@ class Assembly:
         row of ``U`` (full displacements, ``n_t x n_dofs``) and ``S`` (arm sums,
         ``n_t x n_links``): the force the supports (or the prescribed motion) apply,
         shape ``(n_t, n_held)``.  Only the links at a held dof are evaluated."""
-        n_t, dim = U.shape[0], self.dim
+        links, _ = self._held_links
+        n_t = U.shape[0]
+        return self.reactions_at(U.reshape(n_t, self.n_nodes, self.dim), self.a[links],
+                                 self.b[links], np.asarray(S)[:, links] if links.size else S)
+
+    def reactions_at(self, Un: np.ndarray, a: np.ndarray, b: np.ndarray,
+                     S: np.ndarray) -> np.ndarray:
+        """:meth:`reactions_of` from nodal displacements ``Un`` (``n_t x nodes x dim``)
+        of any set of nodes holding the held links' ends: ``a``, ``b`` the held links'
+        end nodes as indices into ``Un``'s nodes and ``S`` their arm sums (``n_t x
+        n_held_links``).  One code for the full and the kept outputs
+        (:mod:`kelvinnet.assembly.outputs`), so their reactions agree bit for bit."""
+        n_t = Un.shape[0]
         links, scatter = self._held_links
         if links.size == 0 or n_t == 0:
             return np.zeros((n_t, self.held_dofs.size))
-        Un = U.reshape(n_t, self.n_nodes, dim)
         D = [c[links] for c in self.D]
         out = np.empty((n_t, self.held_dofs.size))
         # in slices of output times: the kernels' temporaries stay a few MB at any size
         step = max(1, 200_000 // links.size)
         for lo in range(0, n_t, step):
             rows = slice(lo, min(lo + step, n_t))
-            d = Un[rows, self.b[links]] - Un[rows, self.a[links]]
+            d = Un[rows, b] - Un[rows, a]
             _, *force = self.residual_on(links, *np.moveaxis(d, -1, 0), *D,
-                                         np.asarray(S[rows], dtype=float)[:, links])
+                                         np.asarray(S[rows], dtype=float))
             r = np.stack(np.broadcast_arrays(*force), axis=-1).reshape(d.shape[0], -1)
             out[rows] = (scatter @ r.T).T
         return out
@@ -516,8 +527,15 @@ class Assembly:
         """Each load group's response, ``(n_t, n_groups)``: the mean displacement along
         its unit vectors (force control) or the total reaction along them
         (displacement control)."""
-        W = self.response_matrix
-        return np.where(self.group_is_force, U @ W, reactions @ W[self.held_dofs])
+        W, dofs = self.response_matrix, self.response_rows
+        return np.where(self.group_is_force, U[:, dofs] @ W[dofs], reactions @ W[self.held_dofs])
+
+    @cached_property
+    def response_rows(self) -> np.ndarray:
+        """The dofs on which some group's response weight is not zero: the force
+        groups' responses are products over these alone, so that a solve that stores
+        only them (:mod:`kelvinnet.assembly.outputs`) computes the same numbers."""
+        return np.flatnonzero(np.any(self.response_matrix != 0.0, axis=1))
 
     def _link_fields(self, U, S, strain, stress, reaction) -> None:
         """Fill per-link ``strain``, ``stress`` and the ``reaction`` per output."""

@@ -26,7 +26,10 @@ KEEP_CHOICES = ("all", "response")
 class Keep:
     """Which fields a solve keeps (``kn.solve(..., keep=kn.Keep(...))``).
 
-    The response and the load are kept at every output time whatever this says.
+    The response and the load are kept at every output time whatever this says; so
+    are, on a scene with load groups, mass or damping, every group's response and the
+    reactions.  With mass the velocities are kept like the displacements (on
+    ``nodes`` at ``times``).
 
     Parameters
     ----------

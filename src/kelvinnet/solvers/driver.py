@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..assembly import Assembly
-from ..assembly.memory import output_array
 from ..assembly.outputs import OutputPlan
 from ..errors import FailureReason, SolverError
 from ..model.keep import Kept, resolve_keep
@@ -159,7 +158,6 @@ class Driver:
         self.kept = kept
         self.outputs = OutputPlan(asm, kept, n)
         self.values = np.empty((n, *asm.value_shape))  # one number per load group
-        self.V = output_array((n, asm.n_v)) if asm.n_v else None  # velocities (mass)
         self.tally = Tally()
 
     def keep(self, rows, x: np.ndarray, S: np.ndarray) -> None:
@@ -169,11 +167,9 @@ class Driver:
 
     def keep_state(self, rows, Y: np.ndarray) -> None:
         """:meth:`keep` from full states ``Y = [x, Q]`` or ``[x, Q, v]`` (one per row, or
-        one); the velocities, when the scene has them, are kept too."""
+        one); the velocities, when the scene has them, are kept too (on the kept nodes
+        at the kept times)."""
         self.outputs.keep_state(rows, Y)
-        if self.V is not None:
-            asm = self.asm
-            self.V[rows] = Y[..., asm.n_free + asm.n_q:]
 
     def check_wall(self, t: float, who: str) -> None:
         """A :class:`SolverError` (``WALL_TIME``) once the budget is spent."""
@@ -198,9 +194,6 @@ class Driver:
             fields = self.outputs.fields(self.values)
         fields.setdefault("load", self.values)
         fields.setdefault("kept", self.kept)
-        if self.V is not None:
-            fields.setdefault("velocity", self.asm.inertia.velocity_field(
-                self.V, self.asm.free_dofs, self.scene.net.fixed))
         c = self.tally
         stats = SolveStats(method=method.label or method.name, unknowns=method.unknowns(self),
                            steps=c.steps, residual_evals=c.residual_evals,

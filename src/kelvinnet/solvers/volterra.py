@@ -370,14 +370,15 @@ class _Volterra(Method):
             dsig[j] = sigma - sig_prev
             if j in self.needed:
                 r = (np.asarray(a)[..., None] * np.column_stack(force)).reshape(-1)
-                if grouped:
-                    resp = 0.0  # from u and the reactions, in fields()
+                react = asm.held_scatter @ r
+                if grouped:  # every group's, whatever fields are kept
+                    resp = asm.group_responses(u[None], react[None])[0]
                 elif drv.scene.control == "force":
-                    resp = asm.response_weights @ u
+                    resp = float(asm.response_weights @ u)
                 else:
-                    resp = asm.response_weights @ (asm.scatter_full @ r)
-                self.store[j] = (*self._fields_at(drv, j, args, u, a, sigma, S), float(resp),
-                                 v, asm.held_scatter @ r)
+                    resp = float(asm.response_weights @ (asm.scatter_full @ r))
+                self.store[j] = (*self._fields_at(drv, j, args, u, a, sigma, S), resp,
+                                 v, react)
             sig_prev = np.asarray(sigma, dtype=float).copy()
             x_prev2 = x_prev if k > 0 else None
             x_prev = x
@@ -450,8 +451,7 @@ class _Volterra(Method):
             load=np.array([r[1] for r in scalars]),
         )
         if asm.groups is not None:
-            out["responses"] = asm.group_responses(
-                out["displacement"].reshape(n, -1), out["reactions"])
+            out["responses"] = out["response"].reshape(n, -1)
             out["response"] = np.ascontiguousarray(out["responses"][:, 0])
         else:
             out["responses"] = out["response"][:, None]
