@@ -139,3 +139,91 @@ def test_crosscheck_subcommand(capsys):
     assert main(["crosscheck", "--dts", "x"]) == 2
     err = capsys.readouterr().err
     assert "dts must be comma-separated" in err and "Traceback" not in err
+
+
+# -- --keep: what the solve keeps ---------------------------------------------------------
+def test_keep_on_the_command_line_and_in_scene_files(tmp_path, capsys):
+    """--keep response and a spec reach kn.solve: the run writes the same response table
+    as a full run, and solution.npz holds only what was kept."""
+    from kelvinnet import Solution
+    base = ["run", "creep", "--size", "3", "--quick", "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "full")]) == 0
+    capsys.readouterr()
+    assert main(base + ["--keep", "response", "--json", "--out", str(tmp_path / "r")]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["options"]["keep"] == {"value": "response", "from": "command line"}
+    full = np.loadtxt(tmp_path / "full" / "creep.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(
+        np.loadtxt(tmp_path / "r" / "creep.csv", delimiter=",", skiprows=1), full)
+    data = Solution.load_npz(tmp_path / "r" / "solution.npz")
+    assert "displacement" not in data and "response only" in str(data["kept"])
+    every = Solution.load_npz(tmp_path / "full" / "solution.npz")
+    assert main(base + ["--keep", "times=0,40; nodes=0-2,7; links=3", "--out",
+                        str(tmp_path / "s")]) == 0
+    data = Solution.load_npz(tmp_path / "s" / "solution.npz")
+    np.testing.assert_array_equal(data["kept_nodes"], [0, 1, 2, 7])
+    np.testing.assert_array_equal(data["t"][data["kept_times"]], [0.0, 40.0])
+    k = np.searchsorted(every["t"], [0.0, 40.0])
+    np.testing.assert_array_equal(data["displacement"], every["displacement"][k][:, [0, 1, 2, 7]])
+    np.testing.assert_array_equal(data["strain"], every["strain"][k][:, [3]])
+    # a custom scene file: [solver] keep, as a string or a table; --keep overrides it
+    f = tmp_path / "c.toml"
+    text = ('scene = "custom"\nt_end = 20.0\nn_out = 21\n[network]\ntype = "chain"\nn = 3\n'
+            '[spectrum]\nreading = "3n"\n[load]\ntype = "onoff"\namplitude = 1.0\n'
+            't_on = 0.0\nt_off = 10.0\n[solver]\n')
+    f.write_text(text + '[solver.keep]\ntimes = [5.0, 20.0]\nlinks = [0, 2]\n')
+    assert main(["run", str(f), "--quiet", "--out", str(tmp_path / "c")]) == 0
+    data = Solution.load_npz(tmp_path / "c" / "solution.npz")
+    assert data["strain"].shape == (2, 2) and "displacement" not in data
+    assert main(["run", str(f), "--quiet", "--keep", "all", "--out", str(tmp_path / "c2")]) == 0
+    assert Solution.load_npz(tmp_path / "c2" / "solution.npz")["strain"].shape == (21, 3)
+    f.write_text(text + 'keep = "response"\n')
+    assert main(["run", str(f), "--quiet", "--out", str(tmp_path / "c3")]) == 0
+    assert "strain" not in Solution.load_npz(tmp_path / "c3" / "solution.npz")
+    g = tmp_path / "h.toml"
+    g.write_text('scene = "creep"\nsize = 3\nquick = true\nkeep = "response"\n')
+    assert main(["run", str(g), "--quiet", "--out", str(tmp_path / "h")]) == 0
+    assert "strain" not in Solution.load_npz(tmp_path / "h" / "solution.npz")
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--keep", "everything"], "argument --keep: 'everything' is not one of all, response"),
+    (["--keep", "nodes=-1"], "argument --keep: nodes must be indices"),
+    (["--keep", "times=soon"], "argument --keep: times must be finite numbers"),
+    (["--keep", "colour=red"], "argument --keep: 'colour=red' is not key=value"),
+    (["--keep", "links=3;links=4"], "argument --keep: 'links' is given twice"),
+    (["--keep", "times=1.234"], "--keep: times [1.234] are not output times"),
+    (["--keep", "nodes=999"], "--keep: nodes indices [999] lie outside 0..8"),
+])
+def test_a_bad_keep_names_the_option_without_a_traceback(argv, needle, tmp_path, capsys):
+    assert main(["run", "creep", "--size", "3", "--quick", "--quiet", *argv,
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["run", "strainmap", "--keep", "response"], "--keep does not apply to scene 'strainmap'"),
+    (["run", "moduli", "--keep", "response"], "--keep does not apply to scene 'moduli'"),
+    (["paper", "--keep", "response"], "--keep does not apply"),
+])
+def test_keep_is_refused_where_the_scene_needs_every_field(argv, needle, tmp_path, capsys):
+    assert main(argv + ["--size", "3", "--quick", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+
+
+def test_a_bad_keep_in_a_scene_file_names_the_file_and_key(tmp_path, capsys):
+    f = tmp_path / "k.toml"
+    f.write_text('scene = "creep"\nsize = 3\nquick = true\nkeep = "times=x"\n')
+    assert main(["run", str(f), "--quiet", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert str(f) in err and "key 'keep': times must be finite" in err
+    f.write_text('scene = "creep"\nsize = 3\nquick = true\nkeep = "times=3.3"\n')
+    assert main(["run", str(f), "--quiet", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert f"{f}: key 'keep': times [3.3] are not output times" in err
+    f.write_text('scene = "strainmap"\nsize = 3\nkeep = "response"\n')
+    assert main(["run", str(f), "--quiet", "--out", str(tmp_path / "o")]) == 2
+    assert "key 'keep' does not apply to scene 'strainmap'" in capsys.readouterr().err

@@ -33,7 +33,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..errors import SolverError
-from .scenes import (METHOD_OPTIONS, SCENE_OPTIONS, SCENES, Params, SceneResult, read_scene_file, run_custom,
+from .scenes import (METHOD_OPTIONS, SCENE_OPTIONS, SCENES, Params, SceneResult, parse_keep,
+                     read_scene_file, run_custom,
                      run_scene)
 from .sweep import WorkerDied, show_progress
 
@@ -68,6 +69,13 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _keep(text: str):
+    try:
+        return parse_keep(text, "")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).lstrip(": ")) from None
+
+
 def _out_dir(text: str) -> Path:
     if not text.strip():
         # Path("") is ".": an empty --out (an unset shell variable) would write here.
@@ -95,14 +103,16 @@ _FLAGS = {"size": "--size", "reading": "--reading", "strain": "--strain",
           "energy": "--energy", "control": "--control", "method": "--method",
           "rtol": "--rtol", "dt": "--dt", "grid": "--grid", "amplitude": "--amplitude",
           "period": "--period", "cycles": "--cycles", "omegas": "--omega",
-          "quick": "--quick", "workers": "--workers", "scheduler": "--scheduler"}
-_SOLVER = {"method", "rtol", "dt", "grid"}
+          "quick": "--quick", "workers": "--workers", "scheduler": "--scheduler",
+          "keep": "--keep"}
+_SOLVER = {"method", "rtol", "dt", "grid", "keep"}
 _SWEEP = {"workers", "scheduler"}
 #: The options each scene uses; any other given option is refused by name.
 APPLIES: dict[str, set[str]] = {k: set(v) & set(_FLAGS) for k, v in SCENE_OPTIONS.items()}
 APPLIES["moduli"] |= _SWEEP
 APPLIES["custom"] = set(_SOLVER)
-APPLIES["paper"] = set().union(*(APPLIES[k] for k in SCENES))
+# the paper draws the strain map (every field at its peak): it keeps every field
+APPLIES["paper"] = set().union(*(APPLIES[k] for k in SCENES)) - {"keep"}
 _WHY = {
     "control": "only the moduli and creep scenes have a choice of drive (hysteresis and "
                "the strain map are force-controlled; any other displacement-controlled "
@@ -112,6 +122,9 @@ _WHY = {
     "cycles": "only the hysteresis and strain-map scenes have cycles",
     "amplitude": "only the creep scene's load is free (the moduli are linear, the "
                  "hysteresis force has the paper's slope: set --period)",
+    "keep": "only the creep and hysteresis scenes and custom scene files choose what to "
+            "keep (the strain map and the paper draw every field; the moduli sweep keeps "
+            "its own)",
     "workers": "only the moduli sweep runs in parallel",
     "scheduler": "only the moduli sweep runs in parallel",
 }
@@ -154,6 +167,9 @@ def _parser() -> argparse.ArgumentParser:
                       default=None, help="moduli: angular frequency (rad/s); repeatable")
     opts.add_argument("--quick", action="store_true", default=None,
                       help="fewer frequencies and samples")
+    opts.add_argument("--keep", type=_keep, default=None, metavar="WHAT",
+                      help="what the solve keeps: all (default), response, or "
+                           "'times=0,40;nodes=3,7;links=0-5;path=DIR' (docs/cli.md)")
 
     p = _Parser(prog="kelvinnet", description="Quasi-linear viscoelastic networks of "
                 "modified Kelvin devices: scenes, sweeps and the paper's figures.")
@@ -187,7 +203,7 @@ def _refuse_inapplicable(given: dict[str, Any], kind: str, label: str) -> None:
             why = _WHY.get(name)
             if kind == "custom":
                 why = ("a scene file gives its own network, material and load; the command "
-                       "line may override only --method, --rtol, --dt, --grid")
+                       "line may override only --method, --rtol, --dt, --grid, --keep")
             raise CliError(f"{_FLAGS[name]} does not apply to {label}" + (f": {why}" if why
                                                                           else ""))
 
@@ -431,7 +447,14 @@ def _cmd_run(args) -> dict:
         client = _client(args)
         try:
             _status(args, f"kelvinnet: running {name} ...")
-            res = compute()
+            try:
+                res = compute()
+            except ValueError as exc:  # kn.solve checked keep against the output times
+                if not str(exc).startswith("keep"):
+                    raise
+                source = "--keep" if "keep" in given else f"{target}: key 'keep'"
+                why = str(exc).removeprefix("keep: ").removeprefix("keep ")
+                raise CliError(f"kelvinnet: error: {source}: {why}") from None
         finally:
             if client is not None:
                 client.close()

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..analysis import moduli as analysis
 from ..model.groups import LoadGroup
+from ..model.keep import KEEP_CHOICES, Keep
 from ..model.loads import Cosine, Load, OnOff, Step, Table, Triangle, _affine
 from ..model.material import Material
 from ..model.network import Network, chain, device, lattice
@@ -30,6 +31,7 @@ from .sweep import sweep
 __all__ = ["SCENES", "SCENE_OPTIONS", "Params", "SceneResult", "SceneFileError", "ModulusTask",
            "SolverOptions", "PulseTriangle", "build_network", "paper_spectrum",
            "static_compliance", "run_scene", "read_scene_file", "run_creep", "run_moduli",
+           "parse_keep",
            "run_hysteresis", "run_strainmap", "run_custom", "output_times"]
 
 SCENES = ("creep", "moduli", "hysteresis", "strainmap")
@@ -45,7 +47,99 @@ SCENE_OPTIONS: dict[str, frozenset] = {
     "hysteresis": frozenset({"size", "reading", "strain", "energy", "period", "cycles",
                              "quick"}) | _SOLVER_FIELDS,
 }
+# the strain map draws every field at its last peak: it keeps every field
 SCENE_OPTIONS["strainmap"] = SCENE_OPTIONS["hysteresis"]
+# what to keep (keep= of kelvinnet.solve): the scenes that read only the response
+SCENE_OPTIONS["creep"] |= {"keep"}
+SCENE_OPTIONS["hysteresis"] |= {"keep"}
+
+#: the keys of a keep specification (the fields of kelvinnet.Keep)
+KEEP_KEYS = ("times", "nodes", "links", "path")
+
+
+def parse_keep(value, where: str = "keep"):
+    """``keep=`` of :func:`kelvinnet.solve` from a command-line text or a TOML value.
+
+    ``"all"``, ``"response"``, or ``"times=0,40,80;nodes=3,7;links=0-5;path=DIR"``:
+    ``key=value`` pairs separated by ``;``, each value a comma-separated list (``a-b``
+    an inclusive range of indices; ``all`` for every node or link); a TOML table takes
+    the same keys with lists.  Returns the string or a :class:`kelvinnet.Keep`; a
+    ``ValueError`` starting with ``where`` otherwise.  Whether the times are output
+    times and the indices in range is checked by the solve, before any work.
+    """
+    if value is None or isinstance(value, Keep):
+        return value
+    if isinstance(value, str):
+        text = value.strip()
+        if text in KEEP_CHOICES:
+            return text
+        if "=" not in text:
+            raise ValueError(f"{where}: {value!r} is not one of {', '.join(KEEP_CHOICES)} "
+                             "or a spec like 'times=0,40;nodes=3,7;links=0-5;path=DIR'")
+        parts: dict[str, Any] = {}
+        for item in text.split(";"):
+            if not item.strip():
+                continue
+            key, sep, rest = (x.strip() for x in item.partition("="))
+            if not sep or key not in KEEP_KEYS:
+                raise ValueError(f"{where}: {item.strip()!r} is not key=value with a key "
+                                 f"of {', '.join(KEEP_KEYS)}")
+            if key in parts:
+                raise ValueError(f"{where}: {key!r} is given twice")
+            parts[key] = rest
+    elif isinstance(value, dict):
+        parts = dict(value)
+        for key in parts:
+            if key not in KEEP_KEYS:
+                raise ValueError(f"{where}: unknown key {key!r}; known: {', '.join(KEEP_KEYS)}")
+    else:
+        raise ValueError(f"{where}: must be {', '.join(KEEP_CHOICES)} or a spec, got "
+                         f"{type(value).__name__}")
+    if not parts:
+        raise ValueError(f"{where}: an empty spec keeps nothing it can name; give "
+                         "'response' for the response only")
+    kw: dict[str, Any] = {}
+    for key, v in parts.items():
+        if key == "path":
+            if not isinstance(v, str) or not v:
+                raise ValueError(f"{where}: path must be a directory name, got {v!r}")
+            kw[key] = v
+        elif v == "all" and key != "times":
+            kw[key] = "all"
+        else:
+            kw[key] = _keep_list(v, key, where)
+    return Keep(**kw)
+
+
+def _keep_list(v, key: str, where: str) -> list:
+    items = [x.strip() for x in v.split(",")] if isinstance(v, str) else v
+    if not isinstance(items, list) or not items or any(x == "" for x in items):
+        raise ValueError(f"{where}: {key} must be a non-empty comma-separated list, got {v!r}")
+    out: list = []
+    for x in items:
+        try:
+            if key == "times":
+                t = float(x)
+                if isinstance(x, bool) or not math.isfinite(t):
+                    raise ValueError
+                out.append(t)
+            elif isinstance(x, str) and re.fullmatch(r"\d+-\d+", x):
+                lo, hi = (int(y) for y in x.split("-"))
+                if hi < lo:
+                    raise ValueError
+                out.extend(range(lo, hi + 1))
+            else:
+                if isinstance(x, bool) or (isinstance(x, float) and not x.is_integer()):
+                    raise ValueError
+                i = int(x)
+                if i < 0 or (isinstance(x, str) and not x.isdigit()):
+                    raise ValueError
+                out.append(i)
+        except (TypeError, ValueError):
+            what = "finite numbers (output times)" if key == "times" else \
+                "indices (integers >= 0, or ranges a-b)"
+            raise ValueError(f"{where}: {key} must be {what}, got {x!r}") from None
+    return out
 
 #: The paper's instantaneous elastic deformation in the creep test ("about 6e-4 units").
 PAPER_CREEP_JUMP = 6e-4
@@ -85,6 +179,8 @@ class SolverOptions:
     ratio: float | None = None
     linsolver: str | None = None
     integrator: str | None = None
+    #: ``keep=`` of :func:`kelvinnet.solve` (every method takes it): see :func:`parse_keep`
+    keep: Any = None
 
     def given(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)
@@ -97,7 +193,7 @@ class SolverOptions:
                              f"{', '.join(METHOD_OPTIONS)}")
         takes = METHOD_OPTIONS[self.method]
         for name in self.given():
-            if name not in takes:
+            if name not in takes and name != "keep":
                 raise ValueError(f"{where}option '{name}' does not apply to method "
                                  f"{self.method!r} (it takes {', '.join(takes)})")
         for name in METHOD_REQUIRES.get(self.method, ()):
@@ -111,6 +207,9 @@ class SolverOptions:
         if self.grid is not None and self.grid not in ("uniform", "geometric"):
             raise ValueError(f"{where}option 'grid' must be 'uniform' or 'geometric', "
                              f"got {self.grid!r}")
+        if not (self.keep is None or isinstance(self.keep, Keep) or self.keep in KEEP_CHOICES):
+            raise ValueError(f"{where}option 'keep' must be {', '.join(KEEP_CHOICES)} or a "
+                             f"kelvinnet.Keep, got {self.keep!r}")
 
     def solve_kwargs(self, default_rtol: float) -> dict[str, Any]:
         """Keyword arguments of :func:`kelvinnet.solve`."""
@@ -195,6 +294,9 @@ class Params:
         How many of the log-sweep frequencies the lattice is run at.
     quick : bool
         Fewer frequencies and output samples (tests, smoke runs).
+    keep : str or Keep, optional
+        Creep and hysteresis: ``keep=`` of :func:`kelvinnet.solve` (default every
+        field); their tables and figures need only the response.
     """
 
     size: int = 20
@@ -212,6 +314,7 @@ class Params:
     omegas: tuple[float, ...] | None = None
     lattice_points: int = 6
     quick: bool = False
+    keep: Any = None
 
     def __post_init__(self) -> None:
         if isinstance(self.size, bool) or not isinstance(self.size, int) or self.size < 2:
@@ -233,7 +336,8 @@ class Params:
         return paper_spectrum(self.reading)
 
     def solver(self) -> SolverOptions:
-        return SolverOptions(self.method, rtol=self.rtol, dt=self.dt, grid=self.grid)
+        return SolverOptions(self.method, rtol=self.rtol, dt=self.dt, grid=self.grid,
+                             keep=self.keep)
 
 
 @dataclass
@@ -639,7 +743,7 @@ _PARAM_TYPES: dict[str, tuple[type, ...]] = {
     "size": (int,), "reading": (str,), "strain": (str,), "energy": (str,),
     "control": (str,), "method": (str,), "rtol": (int, float), "dt": (int, float),
     "grid": (str,), "amplitude": (int, float), "period": (int, float), "cycles": (int,),
-    "omegas": (list,), "lattice_points": (int,), "quick": (bool,),
+    "omegas": (list,), "lattice_points": (int,), "quick": (bool,), "keep": (str, dict),
 }
 
 _SELECTOR = (list, str, dict)
@@ -664,7 +768,7 @@ _LOAD_KEYS = {"type": (str,), "amplitude": (int, float), "t_on": (int, float),
 _TABLE_LOAD_KEYS = ("csv", "kind", "t_column", "f_column")
 _SOLVER_KEYS = {"method": (str,), "rtol": (int, float), "atol": (int, float),
                 "dt": (int, float), "grid": (str,), "ratio": (int, float),
-                "linsolver": (str,), "integrator": (str,)}
+                "linsolver": (str,), "integrator": (str,), "keep": (str, dict)}
 _OUTPUT_KEYS = {"spacing": (str,), "n": (int,), "t_first": (int, float), "times": (list,)}
 _CUSTOM_TABLES = ("network", "spectrum", "load", "load_group", "solver", "output")
 #: Keys of one ``[[material]]``: which links, a spectrum (as in [spectrum], whose
@@ -785,6 +889,8 @@ def read_scene_file(path: str | Path) -> SceneFile:
     if "omegas" in kwargs:
         kwargs["omegas"] = tuple(kwargs["omegas"])
     try:
+        if "keep" in kwargs:
+            kwargs["keep"] = parse_keep(kwargs["keep"], "key 'keep'")
         params = Params(**kwargs)
     except ValueError as exc:
         raise SceneFileError(f"{path}: {exc}") from None
@@ -1042,6 +1148,11 @@ def _solver(path: Path, doc: dict, solver_t: dict) -> tuple[SolverOptions, froze
                 raise SceneFileError(f"{path}: '{key}' is given both at the top and in "
                                      "[solver]; give it once")
             given[key] = doc[key]
+    if "keep" in given:
+        try:
+            given["keep"] = parse_keep(given["keep"], "key 'solver.keep'")
+        except ValueError as exc:
+            raise SceneFileError(f"{path}: [solver]: {exc}") from None
     opts = SolverOptions(**given)
     try:
         opts.check()
