@@ -63,8 +63,8 @@ class ShiftedSine(Load):
 class CubicPieces(Load):
     """A user's own Load built from the package's formulas: the monotone cubic through
     ``(t, f)`` as one :class:`PiecewiseCubic` piece per sample interval, so that every
-    sample is a breakpoint (``Table(kind="pchip")`` is one piece whose curvature jumps
-    at the inner samples, which costs every path accuracy there)."""
+    sample is a breakpoint (as ``Table(kind="pchip")`` builds it, here written
+    independently of it)."""
 
     def __init__(self, t, f) -> None:
         self.t, self.f = np.asarray(t, float), np.asarray(f, float)
@@ -277,9 +277,7 @@ def test_embedded_takes_the_schur_paths_steps_and_agrees_with_sparse(load_key, c
     under displacement control): the steps agree (up to 1 %, for round-off flipping an
     error test, as in test_embedded.py) and every field to 10 rtol.  ``"sparse"``
     solves its Newton systems differently and agrees to 100 rtol.  (``Table(kind=
-    "pchip")`` is left to the exact references above: its inner samples, curvature
-    jumps inside one piece, put every path's error near 50 rtol at rtol 1e-9, and two
-    paths as far apart.)"""
+    "pchip")`` builds the pieces of "cubic-pieces"; the exact references above run it.)"""
     s = 0.01 if control == "force" else 1e-3
     load = {"shifted-sine": lambda: ShiftedSine(0.8 * s, 2.1, 0.3 * s, 0.7),
             "cubic-pieces": lambda: CubicPieces(T_S, s * F_S)}.get(

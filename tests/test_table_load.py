@@ -19,8 +19,8 @@ import scipy.linalg as sla
 from scipy.interpolate import PchipInterpolator
 
 import kelvinnet as kn
-from references import (DEVICE_GEOM, lattice_geometry, lti_cosine, network_displacement_system,
-                        network_force_system, rel_err)
+from references import (DEVICE_GEOM, lattice_geometry, lti_cosine, lti_piecewise_polynomial,
+                        network_displacement_system, network_force_system, rel_err)
 
 KELVINNET = Path(sys.executable).with_name("kelvinnet")
 SPEC = dict(taus=[0.5, 5.0], gamma0=0.4, gammas=[0.35, 0.25], modulus=2.0)
@@ -130,13 +130,17 @@ def test_pchip_values_rates_and_pieces_match_scipy():
     expected[t >= t_s[-1]] = f_s[-1]
     assert np.allclose(load(t), expected, rtol=0, atol=1e-15)
     pieces = load.pieces(6.0)
-    assert [p.start for p in pieces] == [0.0, t_s[0], t_s[-1]]
-    cubic = pieces[1]
-    assert cubic.affine is None
-    assert cubic.time_scale == pytest.approx(0.3 / (2 * np.pi))
-    assert np.isinf(pieces[0].time_scale) and np.isinf(pieces[2].time_scale)
-    tm = np.linspace(t_s[0], t_s[-1], 97)
-    assert np.allclose(cubic.rate(tm), ref.derivative()(tm), rtol=1e-13, atol=1e-14)
+    # every sample a breakpoint: one cubic piece per sample interval
+    assert [p.start for p in pieces] == [0.0, *t_s]
+    assert [p.stop for p in pieces] == [*t_s, 6.0]
+    for p, h in zip(pieces[1:-1], np.diff(t_s)):
+        assert p.affine is None and type(p.formula) is kn.model.loads.PiecewiseCubic
+        assert p.time_scale == pytest.approx(h / (2 * np.pi))
+        tm = np.linspace(p.start, p.stop, 33)
+        assert np.allclose(p.value(tm), ref(tm), rtol=0, atol=1e-15)
+        assert np.allclose(p.rate(tm), ref.derivative()(tm), rtol=1e-13, atol=1e-14)
+    assert np.isinf(pieces[0].time_scale) and np.isinf(pieces[-1].time_scale)
+    assert [p.start for p in load.pieces(1.2)] == [0.0, 0.5, 1.0]  # clipped to t_end
     assert load.peak == pytest.approx(1.1)
     assert np.max(np.abs(load(t))) <= load.peak  # monotone: no overshoot
 
@@ -232,6 +236,40 @@ def test_pchip_table_runs_on_ida_against_a_fine_linear_sampling_of_it():
     ref = lti_piecewise_linear(*network_force_system(*geometry("lattice"), **SPEC), fine,
                                PchipInterpolator(t_s, f_s)(fine), t)
     assert rel_err(sol.response, ref) < 2e-6
+
+
+def _pchip_reference(system, t_s, f_s, t):
+    """The exact response to scipy's pchip of the samples (0 before, held after), by
+    the matrix exponential of the piecewise-cubic input (references.py)."""
+    pp = PchipInterpolator(t_s, f_s)
+    starts = list(t_s)
+    coefs = [pp.c[::-1, i] for i in range(t_s.size - 1)] + [[f_s[-1]]]
+    if t_s[0] > 0:
+        starts, coefs = [0.0, *starts], [[0.0], *coefs]
+    return lti_piecewise_polynomial(*system, starts, coefs, t)
+
+
+@pytest.mark.parametrize("linsolver", ["embedded", "schur"])
+def test_pchip_error_drops_with_rtol_under_displacement_control(linsolver):
+    """Each sample interval is its own cubic piece, so IDA never steps across a jump of
+    the curvature: its error against the exact response falls with rtol (a tolerance
+    series) and stays within a few rtol.  With one piece over every sample (the table
+    before) this scene's error was 5.8e-8 at rtol 1e-9 and 1.0e-4 at rtol 1e-5."""
+    t_s, f_s = T_S, 0.01 * F_S
+    load = kn.Table(t_s, f_s, kind="pchip")
+    scene = kn.Scene(network("lattice"), prony(), load, t_end=T_END, control="displacement")
+    t = t_eval_for(n=41)
+    ref = _pchip_reference(network_displacement_system(*geometry("lattice"), **SPEC),
+                           t_s, f_s, t)
+    rtols = [1e-5, 1e-7, 1e-9]
+    errors = []
+    for rtol in rtols:
+        sol = kn.solve(scene, t_eval=t, rtol=rtol, linsolver=linsolver)
+        assert sol.stats.extra["linsolver"] == linsolver
+        assert sol.stats.restarts == t_s.size  # the jump at t_0, every inner sample, t_last
+        errors.append(rel_err(sol.response, ref))
+    assert errors[0] > errors[1] > errors[2], errors
+    assert all(e < 10 * r for e, r in zip(errors, rtols)), errors
 
 
 # -- bad input -------------------------------------------------------------------------

@@ -352,10 +352,12 @@ class Table(Load):
     every sample is a breakpoint (an integrator restarts there and never steps across
     a kink).  ``kind="pchip"``: scipy's
     monotone cubic :class:`~scipy.interpolate.PchipInterpolator` through the samples
-    (no overshoot, ``C^1``), one piece from ``t_0`` to ``t_last``, with breakpoints only
-    at the two ends (its curvature jumps at the inner samples, inside the piece); its
-    time scale is the smallest sample spacing over ``2 pi``.  Both kinds' formulas are
-    data (:class:`Affine`, :class:`PiecewiseCubic`), which the compiled embedded driver
+    (no overshoot, ``C^1``), one cubic piece per sample interval, so that here too
+    every sample is a breakpoint: the curvature jumps there, and an integrator that
+    stepped across it would lose an order (on a 3 x 3 lattice under displacement
+    control at rtol 1e-9, 5.8e-8 against 5.8e-9 with a piece per interval).  A
+    piece's time scale is its interval over ``2 pi``.  Both kinds' formulas are data
+    (:class:`Affine`, :class:`PiecewiseCubic`), which the compiled embedded driver
     evaluates.
 
     Parameters
@@ -412,7 +414,7 @@ class Table(Load):
             from scipy.interpolate import PchipInterpolator
             pchip = PchipInterpolator(t, f, extrapolate=True)
         self._t, self._f, self._pchip = t, f, pchip
-        self._cubic = None if pchip is None else PiecewiseCubic.of(pchip)
+        self._cubics: dict[int, PiecewiseCubic] = {}  # per interval, built when first used
         self._kind = kind  # last: from here on the instance is frozen
 
     def __setattr__(self, name, value):
@@ -529,17 +531,26 @@ class Table(Load):
     def _pieces(self, t_end):
         t, f = self._t, self._f
         out = [] if t[0] == 0 else [(0.0, *_constant(0.0))]
+        # Only the intervals that start before t_end: a long table clipped to a short
+        # run builds no piece it will not use.
+        n = int(np.searchsorted(t, t_end, side="left"))
         if self._pchip is not None:
-            out.append((float(t[0]), *_formula(self._cubic)))
+            out.extend((float(t[i]), *_formula(self._cubic(i)))
+                       for i in range(min(n, t.size - 1)))
         else:
-            # Only the intervals that start before t_end: a long table clipped to a
-            # short run builds no piece it will not use.
-            n = int(np.searchsorted(t, t_end, side="left"))
             slopes = np.diff(f[: n + 1]) / np.diff(t[: n + 1])
             out.extend((float(t[i]), *_affine(t[i], f[i], slopes[i]))
                        for i in range(min(n, t.size - 1)))
         out.append((float(t[-1]), *_constant(float(f[-1]))))
         return out
+
+    def _cubic(self, i: int) -> PiecewiseCubic:
+        """The interpolant on sample interval ``i`` alone: the interpolant's own
+        coefficients there, so it gives the whole interpolant's values bit for bit."""
+        if i not in self._cubics:
+            pp = self._pchip
+            self._cubics[i] = PiecewiseCubic(pp.x[i: i + 2], pp.c[:, i: i + 1])
+        return self._cubics[i]
 
     def closing_piece(self, t_end: float) -> Piece | None:
         """A table is continuous except at ``t_0`` (when ``f_0 != 0``); the base class's
@@ -553,9 +564,17 @@ class Table(Load):
     def pieces(self, t_end: float) -> list[Piece]:
         if self._pchip is None:
             return super().pieces(t_end)
-        # Only the cubic piece has a time scale; the constant pieces around it are affine.
-        return [p if p.affine is None else dataclasses.replace(p, time_scale=math.inf)
-                for p in super().pieces(t_end)]
+        # A cubic piece's time scale is its own interval's; the constant pieces before
+        # and after the samples are affine.
+        out = []
+        for p in super().pieces(t_end):
+            if p.affine is None:
+                i = int(np.searchsorted(self._t, p.start, side="right")) - 1
+                scale = float(self._t[i + 1] - self._t[i]) / (2 * math.pi)
+            else:
+                scale = math.inf
+            out.append(dataclasses.replace(p, time_scale=scale))
+        return out
 
     def __call__(self, t: np.ndarray | float) -> np.ndarray:
         """Right-continuous load value at ``t``: the pieces' own formulas, with the
