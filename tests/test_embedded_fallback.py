@@ -67,3 +67,33 @@ def test_auto_says_why_it_did_not_run_the_embedded_driver():
     assert known.stats.extra["linsolver"] == "embedded"
     assert "embedded_unavailable" not in known.stats.extra
     np.testing.assert_allclose(known.response, sol.response, rtol=1e-12, atol=0)
+
+
+def test_every_reason_the_embedded_driver_cannot_run_is_named():
+    """A scene that misses the embedded driver on several counts (two materials, load
+    groups, mass, a load whose pieces are plain callables) is told each of them, in
+    stats.extra["embedded_unavailable"] (one string, the reasons joined by "; ") and in
+    the error of linsolver="embedded"; a scene with one reason gets that one alone."""
+    net = kn.lattice(4, 4)
+    soft = kn.Material(kn.Prony([1.0, 10.0], gamma0=0.5), modulus=0.5)
+    stiff = kn.Material(kn.Prony([2.0], gamma0=0.3), modulus=2.0)
+    left = np.flatnonzero(net.positions[net.links].mean(axis=1)[:, 0] < 1.5)
+    right = np.setdiff1d(np.arange(net.n_links), left)
+    scene = kn.Scene(net, [(left, soft), (right, stiff)],
+                     [kn.LoadGroup([12, 13], PlainCosine(0.01, 0.2)),
+                      kn.LoadGroup([15], kn.Step(0.005), direction=(1.0, 0.0))],
+                     t_end=4.0, mass=0.3)
+    sol = kn.solve(scene, rtol=1e-6, t_eval=np.linspace(0.0, 4.0, 5))
+    why = sol.stats.extra["embedded_unavailable"]
+    assert isinstance(why, str)
+    parts = why.split("; ")
+    for needle in ("mass or damping", "several materials", "load groups",
+                   "formula the compiled callbacks cannot evaluate (function"):
+        assert sum(needle in p for p in parts) == 1, (needle, why)
+    assert len(parts) == 4, why
+    with pytest.raises(ValueError, match="(?s)cannot run this scene: .*mass.*materials.*"
+                                         "load groups.*formula"):
+        kn.solve(scene, rtol=1e-6, linsolver="embedded")
+    one = kn.Scene(net, kn.Prony.paper(), kn.Step(0.01), t_end=4.0, mass=0.3)
+    assert kn.solve(one, rtol=1e-6, t_eval=[0.0, 4.0]).stats.extra["embedded_unavailable"] == (
+        "the scene has mass or damping (the embedded driver integrates the overdamped DAE)")

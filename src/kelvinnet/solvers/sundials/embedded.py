@@ -69,38 +69,45 @@ def _lapack_address(name: str) -> int:
 
 
 def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str | None:
-    """Why the embedded driver cannot run this scene (``None`` when it can)."""
+    """Why the embedded driver cannot run this scene: every reason, joined by ``"; "``
+    (no reason holds one itself; ``None`` when it can run).  The callbacks are compiled only when nothing else stands
+    in the way (a compilation of seconds for a scene that cannot run would be wasted)."""
+    why = []
     if asm.inertia is not None:
-        return "the scene has mass or damping (the embedded driver integrates the overdamped DAE)"
+        why.append("the scene has mass or damping (the embedded driver integrates the "
+                   "overdamped DAE)")
     if asm.blocks is not None:
-        return ("the scene has several materials (the compiled callbacks carry one link "
-                "law)")
+        why.append("the scene has several materials (the compiled callbacks carry one link "
+                   "law)")
     if asm.N == 0:
-        return "the scene has no internal variables"
+        why.append("the scene has no internal variables")
     if asm.groups is not None:
-        return ("the scene has load groups (one load value per group); the compiled "
-                "callbacks evaluate one load on one node set")
+        why.append("the scene has load groups (one load value per group, where the "
+                   "compiled callbacks evaluate one load on one node set)")
+    if asm.groups is not None:  # each group's own history (the stacked pieces are no formula)
+        pieces = [p for g in asm.groups for p in g.history.pieces(asm.scene.t_end)]
     unknown = [p for p in pieces if p.affine is None and type(p.formula) not in _COMPILED]
     if unknown:
-        return (f"the load piece from t={unknown[0].start:g} has a formula the compiled "
-                f"callbacks cannot evaluate ({type(unknown[0].value).__name__}; they "
-                f"evaluate {', '.join(f.__name__ for f in _COMPILED)} of "
-                f"kelvinnet.model.loads)")
+        kinds = ", ".join(dict.fromkeys(type(p.value).__name__ for p in unknown))
+        why.append(f"the load piece from t={unknown[0].start:g} has a formula the compiled "
+                   f"callbacks cannot evaluate ({kinds}: they evaluate "
+                   f"{', '.join(f.__name__ for f in _COMPILED)} of kelvinnet.model.loads)")
     if pre.exact_for_any_cj:
         if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "sparse-ldlt", "superlu"):
-            return "the displacement system has no factorization the callbacks can apply"
+            why.append("the displacement system has no factorization the callbacks can apply")
     elif not asm._factorizer.symmetric_pattern:
-        return ("the links are not affine and the displacement system's pattern is not "
-                "symmetric (the setup callback refactorizes it as L D L^T)")
+        why.append("the links are not affine and the displacement system's pattern is not "
+                   "symmetric (the setup callback refactorizes it as L D L^T)")
     try:
         sundials.load()
     except sundials.SundialsUnavailable as exc:
-        return str(exc)
-    try:
-        _compile_callbacks(asm, pre)
-    except Exception as exc:  # numba, llvmlite or ctypes: any failure to build them
-        return f"the embedded callbacks failed to compile: {type(exc).__name__}: {exc}"
-    return None
+        why.append(str(exc))
+    if not why:
+        try:
+            _compile_callbacks(asm, pre)
+        except Exception as exc:  # numba, llvmlite or ctypes: any failure to build them
+            why.append(f"the embedded callbacks failed to compile: {type(exc).__name__}: {exc}")
+    return "; ".join(why) or None
 
 
 def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
