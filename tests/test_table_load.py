@@ -19,7 +19,8 @@ import scipy.linalg as sla
 from scipy.interpolate import PchipInterpolator
 
 import kelvinnet as kn
-from references import (DEVICE_GEOM, lattice_geometry, lti_cosine, lti_piecewise_polynomial,
+from references import (DEVICE_GEOM, creep_compliance_by_residues, lattice_geometry,
+                        lti_cosine, lti_piecewise_polynomial,
                         network_displacement_system, network_force_system, rel_err)
 
 KELVINNET = Path(sys.executable).with_name("kelvinnet")
@@ -272,6 +273,71 @@ def test_pchip_error_drops_with_rtol_under_displacement_control(linsolver):
     assert all(e < 10 * r for e, r in zip(errors, rtols)), errors
 
 
+# -- a staircase: Table(kind="previous") ----------------------------------------------
+def _staircase_exact(t, t_s, f_s):
+    """Superposition of steps of the exact creep compliance (residues, references.py):
+    ``u(t) = sum_i (f_i - f_(i-1)) J(t - t_i)`` for ``t >= t_i``, the device (L = 1)."""
+    out = np.zeros_like(t)
+    for ti, jump in zip(t_s, np.diff(np.concatenate([[0.0], f_s]))):
+        on = t >= ti
+        out[on] += jump * creep_compliance_by_residues(**SPEC, t=t[on] - ti)
+    return out
+
+
+def test_staircase_values_pieces_and_jumps():
+    load = kn.Table(T_S, F_S, kind="previous")
+    t = np.array([0.0, 0.49, 0.5, 0.7, 1.0, 2.2, 2.5, 4.99, 5.0, 9.0])
+    np.testing.assert_array_equal(load(t), [0.0, 0.0, 0.3, 0.3, 1.0, -0.5, -0.5, 0.8, 0.2, 0.2])
+    pieces = load.pieces(T_END)
+    assert [p.start for p in pieces] == [0.0, *T_S]
+    assert [p.affine for p in pieces] == [(0.0, 0.0)] + [(f, 0.0) for f in F_S]
+    np.testing.assert_array_equal(load.breakpoints(T_END), T_S)
+    assert load.time_scale == np.inf and load.peak == 1.0
+    # a run that ends on a sample reports the value from there on (the right limit)
+    assert float(load.closing_piece(2.0).value(2.0)) == -0.5
+    assert load.closing_piece(2.5) is None  # -0.5 on both sides: no jump
+    fine = np.linspace(0.0, 6.0, 601)
+    assert np.array_equal(load(fine), kn.Load.__call__(load, fine))
+
+
+@pytest.mark.parametrize("method, options", [
+    ("ida", dict(linsolver="embedded")), ("ida", dict(linsolver="schur")),
+    ("ida", dict(linsolver="sparse")), ("volterra", dict(dt=2.0 ** -6)),
+    ("recursion", dict(dt=2.0 ** -6)), ("reduced", dict(integrator="RK45"))])
+def test_staircase_on_every_path_against_superposed_exact_creep_compliances(method, options):
+    scene = kn.Scene(network("device"), prony(), kn.Table(T_S, F_S, kind="previous"),
+                     t_end=T_END)
+    t = t_eval_for()
+    ref = _staircase_exact(t, T_S, F_S)
+    if method == "ida":
+        errors = []
+        for rtol in (1e-6, 1e-8, 1e-10):
+            sol = kn.solve(scene, t_eval=t, rtol=rtol, **options)
+            assert sol.stats.method == f"ida/{options['linsolver']}"
+            errors.append(rel_err(sol.response, ref))
+        assert errors[0] > errors[1] > errors[2] and errors[2] < 1e-8, errors
+    else:
+        kw = dict(rtol=1e-8) if method == "reduced" else {}
+        sol = kn.solve(scene, method, t_eval=t, **kw, **options)
+        assert rel_err(sol.response, ref) < 2e-5
+    assert sol.stats.restarts == T_S.size
+    np.testing.assert_array_equal(sol.load, kn.Table(T_S, F_S, kind="previous")(t))
+
+
+@pytest.mark.parametrize("args, needle", [
+    (([0.0, 2.0, 1.0], [0, 1, 2]), "t must be strictly increasing: t[1]=2.0"),
+    (([0.0, np.nan], [0, 1]), "t must be finite"),
+    (([0.0, 1.0], [0, np.inf]), "f must be finite"),
+    (([0.0, 1.0], [0, 1, 2]), "t and f must have the same length"),
+    (([], []), "at least 1"),
+])
+def test_staircase_bad_input_names_the_parameter(args, needle):
+    with pytest.raises(ValueError) as info:
+        kn.Table(*args, kind="previous")
+    assert needle in str(info.value)
+    assert kn.Table([1.5], [3.0], kind="previous")(np.array([1.0, 2.0])).tolist() == [0.0, 3.0]
+
+
 # -- bad input -------------------------------------------------------------------------
 @pytest.mark.parametrize("args, kwargs, needle", [
     (([0.0, 1.0, 1.0], [0, 1, 2]), {}, "t must be strictly increasing"),
@@ -379,3 +445,15 @@ def test_scene_file_table_load_errors(tmp_path, load, data, needle):
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert "Traceback" not in r.stderr and needle in r.stderr, r.stderr
     assert str(scene_file) in r.stderr
+
+
+def test_scene_file_staircase_table_runs_as_the_python_scene(tmp_path):
+    from kelvinnet.app.scenes import read_scene_file
+    (tmp_path / "steps.csv").write_text("t,f\n" + "".join(f"{a},{b}\n" for a, b in
+                                                          zip(T_S, F_S)))
+    (tmp_path / "s.toml").write_text(
+        'scene = "custom"\nt_end = 8.0\n[network]\ntype = "device"\n'
+        '[spectrum]\ntaus = [0.5, 5.0]\ngamma0 = 0.4\ngammas = [0.35, 0.25]\nmodulus = 2.0\n'
+        '[load]\ntype = "table"\ncsv = "steps.csv"\nkind = "previous"\n')
+    scene = read_scene_file(tmp_path / "s.toml").custom.scene
+    assert scene.load == kn.Table(T_S, F_S, kind="previous")

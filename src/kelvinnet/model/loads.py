@@ -356,19 +356,21 @@ class Table(Load):
     every sample is a breakpoint: the curvature jumps there, and an integrator that
     stepped across it would lose an order (on a 3 x 3 lattice under displacement
     control at rtol 1e-9, 5.8e-8 against 5.8e-9 with a piece per interval).  A
-    piece's time scale is its interval over ``2 pi``.  Both kinds' formulas are data
-    (:class:`Affine`, :class:`PiecewiseCubic`), which the compiled embedded driver
-    evaluates.
+    piece's time scale is its interval over ``2 pi``.  ``kind="previous"``: piecewise
+    constant, ``f_i`` on ``[t_i, t_(i+1))`` (a staircase: a jump at every sample where
+    the value changes, each sample a breakpoint, like a sequence of steps).
+    Every kind's formulas are data (:class:`Affine`, :class:`PiecewiseCubic`), which
+    the compiled embedded driver evaluates.
 
     Parameters
     ----------
     t : array_like, shape (n,)
         Sample times: finite, strictly increasing, ``t[0] >= 0``.  ``n >= 1`` for
-        ``"linear"`` (one sample is a step to ``f[0]`` at ``t[0]``), ``n >= 2`` for
-        ``"pchip"``.
+        ``"linear"`` and ``"previous"`` (one sample is a step to ``f[0]`` at ``t[0]``),
+        ``n >= 2`` for ``"pchip"``.
     f : array_like, shape (n,)
         Sample values (finite).
-    kind : {"linear", "pchip"}
+    kind : {"linear", "pchip", "previous"}
 
     Raises
     ------
@@ -383,7 +385,7 @@ class Table(Load):
     (0.005, 0.01)
     """
 
-    KINDS = ("linear", "pchip")
+    KINDS = ("linear", "pchip", "previous")
 
     def __init__(self, t, f, kind: str = "linear") -> None:
         kind = check_choice("kind", kind, self.KINDS)
@@ -394,7 +396,7 @@ class Table(Load):
                 raise ValueError(f"{name} must be one-dimensional, got shape {a.shape}")
         if t.size != f.size:
             raise ValueError(f"t and f must have the same length, got {t.size} and {f.size}")
-        need = 1 if kind == "linear" else 2
+        need = 2 if kind == "pchip" else 1
         if t.size < need:
             raise ValueError(f"t must hold at least {need} sample(s) for kind={kind!r}, "
                              f"got {t.size}")
@@ -402,8 +404,8 @@ class Table(Load):
         steps = np.diff(t)
         if np.any(steps <= 0):
             i = int(np.argmax(steps <= 0))
-            raise ValueError(f"t must be strictly increasing: t[{i}]={t[i]!r} >= "
-                             f"t[{i + 1}]={t[i + 1]!r}")
+            raise ValueError(f"t must be strictly increasing: t[{i}]={float(t[i])!r} >= "
+                             f"t[{i + 1}]={float(t[i + 1])!r}")
         if t.size > 1 and float(np.min(steps)) < MIN_TIME:
             raise ValueError(f"t has a sample spacing below the smallest resolvable time "
                              f"{MIN_TIME:g}; rescale the time unit")
@@ -471,7 +473,7 @@ class Table(Load):
         path : str or Path
         t_column, f_column : str
             Header names of the time and value columns.
-        kind : {"linear", "pchip"}
+        kind : {"linear", "pchip", "previous"}
 
         Raises
         ------
@@ -537,6 +539,9 @@ class Table(Load):
         if self._pchip is not None:
             out.extend((float(t[i]), *_formula(self._cubic(i)))
                        for i in range(min(n, t.size - 1)))
+        elif self._kind == "previous":
+            out.extend((float(t[i]), *_constant(float(f[i])))
+                       for i in range(min(n, t.size - 1)))
         else:
             slopes = np.diff(f[: n + 1]) / np.diff(t[: n + 1])
             out.extend((float(t[i]), *_affine(t[i], f[i], slopes[i]))
@@ -556,8 +561,10 @@ class Table(Load):
         """A table is continuous except at ``t_0`` (when ``f_0 != 0``); the base class's
         comparison of left and right limits would see a jump at every sample where the
         affine formula of one interval, evaluated at its end, differs from the next
-        sample in its last bits."""
-        if float(t_end) == float(self._t[0]) and self._f[0] != 0.0:
+        sample in its last bits.  A staircase (``"previous"``) jumps wherever its value
+        changes, and its constants compare exactly."""
+        if self._kind == "previous" or (float(t_end) == float(self._t[0])
+                                        and self._f[0] != 0.0):
             return super().closing_piece(t_end)
         return None
 
@@ -586,6 +593,8 @@ class Table(Load):
         inside = (t >= ts[0]) & (t < ts[-1])
         if self._pchip is not None:
             out[inside] = self._pchip(t[inside])
+        elif self._kind == "previous":
+            out[inside] = fs[np.searchsorted(ts, t[inside], side="right") - 1]
         elif np.any(inside):
             i = np.searchsorted(ts, t[inside], side="right") - 1
             slopes = np.diff(fs) / np.diff(ts)
