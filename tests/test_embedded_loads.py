@@ -63,8 +63,8 @@ class ShiftedSine(Load):
 class CubicPieces(Load):
     """A user's own Load built from the package's formulas: the monotone cubic through
     ``(t, f)`` as one :class:`PiecewiseCubic` piece per sample interval, so that every
-    sample is a breakpoint (``Table(kind="pchip")`` is one piece whose curvature jumps
-    at the inner samples, which costs every path accuracy there)."""
+    sample is a breakpoint (as ``Table(kind="pchip")`` builds it, here written
+    independently of it)."""
 
     def __init__(self, t, f) -> None:
         self.t, self.f = np.asarray(t, float), np.asarray(f, float)
@@ -279,9 +279,8 @@ def test_embedded_takes_the_schur_paths_steps_and_agrees_with_sparse(monkeypatch
     to 1 %, for round-off flipping an error test, as in test_embedded.py) and every
     field to 10 rtol.  ``"sparse"`` solves its Newton systems differently and agrees to
     100 rtol, and so does the embedded driver's default direct solve for Green strain.
-    (``Table(kind="pchip")`` is left to the exact references above: its inner samples,
-    curvature jumps inside one piece, put every path's error near 50 rtol at rtol 1e-9,
-    and two paths as far apart.)"""
+    (``Table(kind="pchip")`` builds the pieces of "cubic-pieces"; the exact references
+    above run it.)"""
     from kelvinnet.solvers.sundials import embedded
 
     direct = None
