@@ -1,0 +1,459 @@
+"""Time per IDA step on the paper's 20 x 20 scenes against the floor of its own pieces.
+
+``python -m benchmarks.floor [--repeats 7] [--rtols 1e-6,1e-8] [--size 20] [--markdown PATH]``
+
+In one process, on M2 (``--size`` x ``--size`` lattice, linear strain, paper spectrum,
+``OnOff(0.02, 0, 40)``, ``t_end`` 80, 401 outputs) and M3 (the same, Green strain):
+
+- **Time per step**: the wall time of one ``kn.solve`` call on its default path (the
+  embedded driver) over ``stats.steps``, the median over ``--repeats`` solves after one
+  warm-up solve (compilation excluded); the process's CPU time per step beside it.
+- **The floor**: the compiled pieces the driver calls, each timed alone in a tight
+  compiled loop (the median over batches): the residual callback; the linear solver's
+  solve (affine links: the matrix-embedded ``solve``, i.e. the block elimination
+  around LAPACK's banded ``dpbtrs``; Green strain: the preconditioner solve ``psolve``,
+  and its setup ``psetup``); and one operation on state-sized vectors (SUNDIALS'
+  ``N_VLinearSum`` on the driver's serial vectors, with a compiled ``z = a x + b y``
+  over numpy arrays of ``n_y`` beside it).  They are called with a state the driver
+  reached (its first piece integrated to ``t = 20``), through the same addresses
+  SUNDIALS calls.
+
+The floor is combined two ways: as the target states it (two solves, 30 vector
+operations and three residuals per step), and with the per-step counts of the timed
+solve (``stats``: residuals, including the difference-quotient products of GMRES, and
+linear solves per step; Green strain also its setups per step), still with 30 vector
+operations.  The ratio step / floor is what the target bounds.
+
+It imports whichever ``kelvinnet`` the interpreter finds (``PYTHONPATH=TREE/src`` for
+another tree) and prints where from.  Run it alone, with ``nice``; the numbers are only
+comparable within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes as C
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numba
+import numpy as np
+from numba import types
+from numba.extending import intrinsic
+
+__all__ = ["SCENES", "build", "FloorPieces", "measure_steps", "floors", "main"]
+
+SCENES = (("M2", "linear"), ("M3", "green"))
+T_END, N_OUT = 80.0, 401
+ISSUE_COUNTS = {"solves": 2.0, "vector_ops": 30.0, "residuals": 3.0}
+LINCOMB_VECTORS = 6  # IDA's predictor and interpolation at order 5
+STATE_TIME = 20.0  # where the pieces are timed: inside the first piece (the load on)
+
+
+def build(strain: str, size: int = 20):
+    """The harness's M2 (``strain="linear"``) or M3 (``"green"``) on a ``size`` lattice."""
+    import kelvinnet as kn
+
+    return kn.Scene(kn.lattice(size, size), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
+                    strain=strain, t_end=T_END)
+
+
+# -- calling C function pointers from a compiled loop -----------------------------------
+def _codegen(sig, void=False):
+    from kelvinnet.solvers.sundials.callbacks import _indirect
+    return _indirect(sig, void)
+
+
+@intrinsic
+def _call_res(typingctx, fn, t, yy, yp, rr, ud):
+    """``int res(double t, N_Vector yy, N_Vector yp, N_Vector rr, void* ud)``."""
+    sig = types.int32(types.int64, types.float64, *([types.int64] * 4))
+    return sig, _codegen(sig)
+
+
+@intrinsic
+def _call_solve(typingctx, fn, ls, A, x, b, tol):
+    """``int solve(SUNLinearSolver ls, SUNMatrix A, N_Vector x, N_Vector b, double tol)``."""
+    sig = types.int32(types.int64, types.int64, types.int64, types.int64, types.int64,
+                      types.float64)
+    return sig, _codegen(sig)
+
+
+@intrinsic
+def _call_psolve(typingctx, fn, t, yy, yp, rr, r, z, cj, delta, ud):
+    """``int psolve(t, yy, yp, rr, r, z, double cj, double delta, void* ud)``."""
+    sig = types.int32(types.int64, types.float64, *([types.int64] * 5), types.float64,
+                      types.float64, types.int64)
+    return sig, _codegen(sig)
+
+
+@intrinsic
+def _call_psetup(typingctx, fn, t, yy, yp, rr, cj, ud):
+    """``int psetup(double t, yy, yp, rr, double cj, void* ud)``."""
+    sig = types.int32(types.int64, types.float64, *([types.int64] * 3), types.float64,
+                      types.int64)
+    return sig, _codegen(sig)
+
+
+@intrinsic
+def _call_linsum(typingctx, fn, a, x, b, y, z):
+    """``void N_VLinearSum(double a, N_Vector x, double b, N_Vector y, N_Vector z)``."""
+    sig = types.none(types.int64, types.float64, types.int64, types.float64, types.int64,
+                     types.int64)
+    return sig, _codegen(sig, void=True)
+
+
+@intrinsic
+def _call_norm(typingctx, fn, x, w):
+    """``double N_VWrmsNorm(N_Vector x, N_Vector w)``."""
+    sig = types.float64(types.int64, types.int64, types.int64)
+    return sig, _codegen(sig)
+
+
+@intrinsic
+def _call_lincomb(typingctx, fn, nvec, c, X, z):
+    """``int N_VLinearCombination(int nvec, double* c, N_Vector* X, N_Vector z)``."""
+    sig = types.int32(types.int64, types.int32, types.int64, types.int64, types.int64)
+    return sig, _codegen(sig)
+
+
+# Each loop calls its piece ``reps`` times; the pointers are opaque, so nothing is hoisted.
+@numba.njit
+def _loop_res(reps, fn, t, yy, yp, rr, ud):
+    s = 0
+    for _ in range(reps):
+        s += _call_res(fn, t, yy, yp, rr, ud)
+    return s
+
+
+@numba.njit
+def _loop_solve(reps, fn, ls, x, b):
+    s = 0
+    for _ in range(reps):
+        s += _call_solve(fn, ls, 0, x, b, 0.0)
+    return s
+
+
+@numba.njit
+def _loop_psolve(reps, fn, t, yy, yp, rr, r, z, cj, ud):
+    s = 0
+    for _ in range(reps):
+        s += _call_psolve(fn, t, yy, yp, rr, r, z, cj, 0.0, ud)
+    return s
+
+
+@numba.njit
+def _loop_psetup(reps, fn, t, yy, yp, rr, cj, ud):
+    s = 0
+    for _ in range(reps):
+        s += _call_psetup(fn, t, yy, yp, rr, cj, ud)
+    return s
+
+
+@numba.njit
+def _loop_linsum(reps, fn, x, y, z):
+    for _ in range(reps):
+        _call_linsum(fn, 1.0, x, -0.5, y, z)
+    return 0
+
+
+@numba.njit
+def _loop_norm(reps, fn, x, w):
+    s = 0.0
+    for _ in range(reps):
+        s += _call_norm(fn, x, w)
+    return s
+
+
+@numba.njit
+def _loop_lincomb(reps, fn, nvec, c, X, z):
+    s = 0
+    for _ in range(reps):
+        s += _call_lincomb(fn, np.int32(nvec), c, X, z)
+    return s
+
+
+@numba.njit
+def _loop_numpy_linsum(reps, x, y, z):
+    for _ in range(reps):
+        for i in range(z.shape[0]):
+            z[i] = x[i] - 0.5 * y[i]
+    return 0
+
+
+def _per_call(run, batch_seconds: float = 0.02, batches: int = 15) -> tuple[float, float]:
+    """Wall and CPU seconds per call of ``run(reps)``: each the median over ``batches``
+    batches of about ``batch_seconds`` (``run(1)`` first, untimed, compiles and warms)."""
+    run(1)
+    t0 = time.perf_counter()
+    run(10)
+    reps = max(10, int(batch_seconds / max((time.perf_counter() - t0) / 10, 1e-9)))
+    walls, cpus = [], []
+    for _ in range(batches):
+        t0, c0 = time.perf_counter(), time.process_time()
+        run(reps)
+        walls.append((time.perf_counter() - t0) / reps)
+        cpus.append((time.process_time() - c0) / reps)
+    return statistics.median(walls), statistics.median(cpus)
+
+
+@dataclass
+class FloorPieces:
+    """The embedded driver of one scene, integrated to :data:`STATE_TIME`, and callers of
+    its compiled pieces; :meth:`close` frees the SUNDIALS objects."""
+
+    scene: object
+    rtol: float = 1e-8
+    affine: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        from kelvinnet.assembly import Assembly
+        from kelvinnet.solvers import ida as ida_mod
+        from kelvinnet.solvers.common import scene_pieces
+        from kelvinnet.solvers.newton import NewtonCounts
+        from kelvinnet.solvers.schur import SchurPreconditioner
+        from kelvinnet.solvers.sundials import callbacks as cb
+        from kelvinnet.solvers.sundials.embedded import EmbeddedIDA
+
+        asm = self.asm = Assembly(self.scene)
+        pre = SchurPreconditioner(asm)
+        atol = ida_mod._atol_vector(asm, self.rtol, None)
+        self.ida = drv = EmbeddedIDA(asm, pre, self.rtol, atol)
+        self.affine = drv.affine
+        piece = scene_pieces(self.scene)[0]
+        x, y0, yp0, h0 = ida_mod._restart(asm, np.zeros(asm.n_free), asm.q_zeros(), piece,
+                                          self.rtol, atol, NewtonCounts())
+        affine = piece.affine
+        drv.run_piece(y0, yp0, h0, np.array([STATE_TIME]), affine[0], affine[1], None,
+                      np.empty(0, dtype=np.int64), max_steps=100000)
+        lib, ny = drv.lib, asm.n_y
+        self.ny = ny
+        self._vecs = [lib.nvec.N_VNew_Serial(ny, drv.ctx) for _ in range(4)]
+        for v in self._vecs:
+            lib.nvec.N_VEnableFusedOps_Serial(v, 1)
+        self.rr, self.b, self.x, self.z = self._vecs
+        rng = np.random.default_rng(0)
+        for v in self._vecs:
+            drv._view(v)[:] = rng.standard_normal(ny) * 1e-3
+        self.ud = int(drv.P.ctypes.data)
+        self.yy, self.yp = int(drv.yy), int(drv.yp)
+        self.residual = int(drv._residual_address)
+        self.linsum = lib.address(lib.core, "N_VLinearSum")
+        self.norm = lib.address(lib.core, "N_VWrmsNorm")
+        self.lincomb = lib.address(lib.core, "N_VLinearCombination")
+        # the predictor's and the interpolation's combination at order 5: six vectors
+        self._comb = [lib.nvec.N_VNew_Serial(ny, drv.ctx) for _ in range(LINCOMB_VECTORS)]
+        for v in self._comb:
+            lib.nvec.N_VEnableFusedOps_Serial(v, 1)
+            drv._view(v)[:] = rng.standard_normal(ny)
+        self._comb_ptrs = np.array([int(v) for v in self._comb], dtype=np.int64)
+        self._comb_c = np.linspace(1.0, 0.1, LINCOMB_VECTORS)
+        cj = C.c_double()
+        lib.ida.IDAGetCurrentCj(drv.mem, C.byref(cj))
+        self.cj = cj.value
+        if self.affine:
+            self.solve_fn = int(cb.LINEAR_SOLVER_OPS["solve"].address)
+            self.ls = int(drv.ls)
+        else:
+            self.psetup_fn, self.psolve_fn = (int(a) for a in drv._precond)
+        self._np = [rng.standard_normal(ny) for _ in range(3)]
+
+    # each takes a repetition count and runs the piece that many times
+    def run_residual(self, reps: int) -> None:
+        _loop_res(reps, self.residual, STATE_TIME, self.yy, self.yp, self.rr, self.ud)
+
+    def run_solve(self, reps: int) -> None:
+        if self.affine:
+            flag = _loop_solve(reps, self.solve_fn, self.ls, self.x, self.b)
+        else:
+            flag = _loop_psolve(reps, self.psolve_fn, STATE_TIME, self.yy, self.yp, self.rr,
+                                self.b, self.x, self.cj, self.ud)
+        if flag != 0:
+            raise RuntimeError(f"the linear solve returned {flag}")
+
+    def run_setup(self, reps: int) -> None:
+        if self.affine:
+            return
+        flag = _loop_psetup(reps, self.psetup_fn, STATE_TIME, self.yy, self.yp, self.rr,
+                            self.cj, self.ud)
+        if flag != 0:
+            raise RuntimeError(f"the setup returned {flag}")
+
+    def run_vector_op(self, reps: int) -> None:
+        _loop_linsum(reps, self.linsum, self.x, self.b, self.z)
+
+    def run_norm(self, reps: int) -> None:
+        _loop_norm(reps, self.norm, self.x, self.b)
+
+    def run_combination(self, reps: int) -> None:
+        _loop_lincomb(reps, self.lincomb, LINCOMB_VECTORS, self._comb_c.ctypes.data,
+                      self._comb_ptrs.ctypes.data, self.z)
+
+    def run_numpy_vector_op(self, reps: int) -> None:
+        _loop_numpy_linsum(reps, *self._np)
+
+    def time_pieces(self) -> dict[str, tuple[float, float]]:
+        """Wall and CPU seconds per call of each piece."""
+        out = {"residual": _per_call(self.run_residual), "solve": _per_call(self.run_solve),
+               "vector_op": _per_call(self.run_vector_op),
+               "numpy_vector_op": _per_call(self.run_numpy_vector_op),
+               "norm": _per_call(self.run_norm), "combination": _per_call(self.run_combination)}
+        out["setup"] = (0.0, 0.0) if self.affine else _per_call(self.run_setup, batches=7)
+        return out
+
+    def close(self) -> None:
+        lib = self.ida.lib
+        for v in self._vecs + self._comb:
+            lib.core.N_VDestroy(v)
+        self._vecs = self._comb = []
+        self.ida.close()
+
+
+def measure_steps(scene, rtol: float, repeats: int) -> dict:
+    """Wall and CPU time per step of ``kn.solve`` on its default path (medians over
+    ``repeats`` solves after one warm-up) and the per-step counts of its stats."""
+    import kelvinnet as kn
+
+    t_eval = np.linspace(0.0, T_END, N_OUT)
+    sol = kn.solve(scene, rtol=rtol, t_eval=t_eval)
+    st = sol.stats
+    walls, cpus = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        again = kn.solve(scene, rtol=rtol, t_eval=t_eval)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+        if again.stats.steps != st.steps:
+            raise RuntimeError("a repeated solve took other steps")
+    ex, steps = st.extra, st.steps
+    newton = ex.get("newton_iterations", 0)
+    lin = ex.get("linear_iterations", 0)
+    affine = ex.get("preconditioner_setups", 0) == 0 and lin == 0
+    return {"path": ex.get("linsolver"), "steps": steps, "wall": statistics.median(walls) / steps,
+            "cpu": statistics.median(cpus) / steps,
+            "residuals": (st.residual_evals + ex.get("product_residual_evals", 0)) / steps,
+            # matrix-embedded: one solve per Newton iteration; left-preconditioned GMRES:
+            # one preconditioner solve per Newton iteration and one per GMRES iteration
+            "solves": (newton if affine else newton + lin) / steps,
+            "setups": ex.get("preconditioner_setups", 0) / steps, "response": sol.response}
+
+
+def floors(pieces: dict, counts: dict, k: int = 0) -> dict[str, float]:
+    """The floor per step, as the target states it and with the measured counts, from
+    the pieces' wall (``k = 0``) or CPU (``k = 1``) times."""
+    p = {name: t[k] for name, t in pieces.items()}
+    vec = ISSUE_COUNTS["vector_ops"] * p["vector_op"]
+    issue = ISSUE_COUNTS["solves"] * p["solve"] + vec + ISSUE_COUNTS["residuals"] * p["residual"]
+    measured = (counts["solves"] * p["solve"] + vec + counts["residuals"] * p["residual"]
+                + counts["setups"] * p["setup"])
+    return {"issue": issue, "measured": measured}
+
+
+def _commit() -> str:
+    import kelvinnet as kn
+
+    here = Path(kn.__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "."],
+                               capture_output=True, text=True, check=True).stdout.strip()
+        return out + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run(rtols, repeats: int, size: int) -> list[dict]:
+    rows = []
+    for name, strain in SCENES:
+        scene = build(strain, size)
+        fp = FloorPieces(scene)
+        try:
+            pieces = fp.time_pieces()
+        finally:
+            fp.close()
+        for rtol in rtols:
+            counts = measure_steps(scene, rtol, repeats)
+            fl = (floors(pieces, counts, 0), floors(pieces, counts, 1))
+            rows.append(dict(scene=name, strain=strain, rtol=rtol, ny=fp.ny, pieces=pieces,
+                             counts=counts, floor=fl))
+    return rows
+
+
+def report(rows: list[dict], repeats: int, size: int) -> str:
+    import os
+
+    import kelvinnet as kn
+
+    us = lambda s: f"{1e6 * s:.1f}"
+    pair = lambda t: f"{us(t[0])} / {us(t[1])}"
+    lines = [f"- kelvinnet from `{Path(kn.__file__).resolve().parent}` (commit {_commit()}); "
+             f"{platform.machine()}, python {platform.python_version()}; load average "
+             f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} at the end; {size} x {size} "
+             f"lattice, {N_OUT} outputs; step times: median of {repeats} solves; "
+             "every cell wall / CPU time",
+             "",
+             "Pieces (microseconds per call, median over batches in a compiled loop; the "
+             "vector op is SUNDIALS' N_VLinearSum on n_y, the numpy column a compiled "
+             "z = x - 0.5 y on n_y):",
+             "",
+             "| scene | n_y | residual | solve | setup | vector op | (numpy loop) | WRMS norm | "
+             f"combination of {LINCOMB_VECTORS} |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    seen = set()
+    for r in rows:
+        if r["scene"] in seen:
+            continue
+        seen.add(r["scene"])
+        p = r["pieces"]
+        lines.append(f"| {r['scene']} | {r['ny']} | {pair(p['residual'])} | {pair(p['solve'])} | "
+                     f"{pair(p['setup']) if p['setup'][0] else '-'} | {pair(p['vector_op'])} | "
+                     f"{pair(p['numpy_vector_op'])} | {pair(p['norm'])} | "
+                     f"{pair(p['combination'])} |")
+    lines += ["",
+              "Per step (microseconds; floor as the target states it: 2 solves + 30 vector "
+              "ops + 3 residuals; with the measured counts: residuals/step x residual + "
+              "solves/step x solve + setups/step x setup + 30 vector ops):",
+              "",
+              "| scene | rtol | path | steps | time / step | residuals, solves, "
+              "setups per step | floor (target) | ratio | floor (counts) | ratio |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        c, (fw, fc) = r["counts"], r["floor"]
+        lines.append(f"| {r['scene']} | {r['rtol']:g} | {c['path']} | {c['steps']} | "
+                     f"{us(c['wall'])} / {us(c['cpu'])} | {c['residuals']:.2f}, "
+                     f"{c['solves']:.2f}, {c['setups']:.2f} | {us(fw['issue'])} / "
+                     f"{us(fc['issue'])} | {c['wall'] / fw['issue']:.2f} / "
+                     f"{c['cpu'] / fc['issue']:.2f} | {us(fw['measured'])} / "
+                     f"{us(fc['measured'])} | {c['wall'] / fw['measured']:.2f} / "
+                     f"{c['cpu'] / fc['measured']:.2f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--rtols", default="1e-6,1e-8", help="comma-separated")
+    ap.add_argument("--size", type=int, default=20)
+    ap.add_argument("--markdown", type=Path, help="also write the tables to this file")
+    args = ap.parse_args(argv)
+    if args.repeats < 1:
+        ap.error("--repeats must be at least 1")
+    if args.size < 2:
+        ap.error("--size must be at least 2")
+    rtols = [float(s) for s in args.rtols.split(",") if s.strip()]
+    rows = run(rtols, args.repeats, args.size)
+    text = report(rows, args.repeats, args.size)
+    print(text)
+    if args.markdown:
+        args.markdown.write_text(text + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

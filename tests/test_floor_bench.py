@@ -1,0 +1,72 @@
+"""The floor benchmark's pieces (benchmarks/floor.py) run and are what they claim to be;
+no time is asserted."""
+
+import numpy as np
+import pytest
+
+from benchmarks import floor
+
+
+@pytest.fixture(params=["linear", "green"])
+def pieces(request):
+    fp = floor.FloorPieces(floor.build(request.param, size=5))
+    yield fp
+    fp.close()
+
+
+def _view(fp, v):
+    return fp.ida._view(v).copy()
+
+
+def test_every_piece_runs_through_the_drivers_addresses(pieces):
+    for name in ("residual", "solve", "setup", "vector_op", "numpy_vector_op", "norm",
+                 "combination"):
+        getattr(pieces, "run_" + name)(3)
+    for v in (pieces.rr, pieces.x, pieces.z):
+        assert np.all(np.isfinite(_view(pieces, v)))
+
+
+def test_the_residual_piece_is_the_drivers_residual(pieces):
+    """The callback called by address writes the assembly's residual at the state the
+    driver reached."""
+    fp = pieces
+    fp.run_residual(1)
+    asm = fp.asm
+    y, yp = fp.ida.y.copy(), fp.ida.ydot.copy()
+    ref = np.zeros(asm.n_y)
+    asm.residual(y, yp, 0.02, ref)  # OnOff(0.02, 0, 40) at t = 20
+    np.testing.assert_allclose(_view(fp, fp.rr), ref, rtol=1e-12, atol=1e-15)
+
+
+def test_the_affine_solve_piece_inverts_the_newton_matrix():
+    """Linear strain: the residual is affine in (y, y'), so J(cj) x = R(y + x, y' + cj x)
+    - R(y, y') exactly but for round-off; the solve piece must return x = J^-1 b."""
+    fp = floor.FloorPieces(floor.build("linear", size=5))
+    try:
+        assert fp.affine
+        fp.run_solve(1)
+        asm = fp.asm
+        x, b = _view(fp, fp.x), _view(fp, fp.b)
+        y, yp = fp.ida.y.copy(), fp.ida.ydot.copy()
+        r0, r1 = np.zeros(asm.n_y), np.zeros(asm.n_y)
+        asm.residual(y, yp, 0.02, r0)
+        asm.residual(y + x, yp + fp.cj * x, 0.02, r1)
+        np.testing.assert_allclose(r1 - r0, b, rtol=0, atol=1e-9 * np.max(np.abs(b)))
+    finally:
+        fp.close()
+
+
+def test_floor_combines_the_pieces_as_stated():
+    pieces = {"residual": (3.0, 1.0), "solve": (5.0, 2.0), "vector_op": (0.5, 0.1),
+              "setup": (100.0, 50.0)}
+    counts = {"residuals": 1.5, "solves": 1.0, "setups": 0.1}
+    wall = floor.floors(pieces, counts, 0)
+    assert wall["issue"] == pytest.approx(2 * 5.0 + 30 * 0.5 + 3 * 3.0)
+    assert wall["measured"] == pytest.approx(1.5 * 3.0 + 1.0 * 5.0 + 30 * 0.5 + 0.1 * 100.0)
+    assert floor.floors(pieces, counts, 1)["issue"] == pytest.approx(2 * 2.0 + 30 * 0.1 + 3.0)
+
+
+def test_step_counts_come_from_the_default_path():
+    c = floor.measure_steps(floor.build("linear", size=4), 1e-4, repeats=1)
+    assert c["path"] == "embedded" and c["steps"] > 0
+    assert c["residuals"] >= 1.0 and c["solves"] >= 1.0 and c["setups"] == 0.0
