@@ -251,6 +251,12 @@ class FloorPieces:
         for v in self._comb:
             lib.nvec.N_VEnableFusedOps_Serial(v, 1)
             drv._view(v)[:] = rng.standard_normal(ny)
+        ops = getattr(drv, "vector_ops", "sundials")  # the driver's own combination, if any
+        if ops != "sundials":
+            from kelvinnet.solvers.sundials import callbacks as cb
+            lib.replace_vector_op(self.z, "N_VLinearCombination_Serial",
+                                  cb.combination_for(lib.index_t).address)
+        self.vector_ops = ops
         self._comb_ptrs = np.array([int(v) for v in self._comb], dtype=np.int64)
         self._comb_c = np.linspace(1.0, 0.1, LINCOMB_VECTORS)
         cj = C.c_double()

@@ -21,19 +21,27 @@ __all__ = ["schur_reduce", "schur_expand", "band_cholesky"]
 def schur_reduce(r, nf, N, inv_dq, f_dS, a, b, dim, y_of_dof, w, rhs):
     """``w = D_q^-1 r_q`` and ``rhs = r_x - K_xq (sum_n w_n)`` (block elimination of Q);
     ``inv_dq = 1 / (1 + cj tau_n)``."""
-    rhs[:] = r[:nf]
+    # The same operations in the same order as the plain form (bit for bit); the copy
+    # as a loop, the scaled arm in a local and the dof offsets hoisted cost a third
+    # less on the 20 x 20 lattice (docs/developer.md).
+    for i in range(nf):
+        rhs[i] = r[i]
     for k in range(a.shape[0]):
+        base = k * N
         t = 0.0
         for n in range(N):
-            w[k * N + n] = r[nf + k * N + n] * inv_dq[n]
-            t += w[k * N + n]
+            v = r[nf + base + n] * inv_dq[n]
+            w[base + n] = v
+            t += v
+        bk, ak = b[k] * dim, a[k] * dim
         for i in range(dim):
-            j = y_of_dof[b[k] * dim + i]
+            f = f_dS[i, k] * t
+            j = y_of_dof[bk + i]
             if j >= 0:
-                rhs[j] -= f_dS[i, k] * t
-            j = y_of_dof[a[k] * dim + i]
+                rhs[j] -= f
+            j = y_of_dof[ak + i]
             if j >= 0:
-                rhs[j] += f_dS[i, k] * t
+                rhs[j] += f
 
 
 @numba.njit(cache=True)

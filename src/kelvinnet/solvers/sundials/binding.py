@@ -260,10 +260,46 @@ class Sundials:
                 self.spgmr.SUNLinSolFree_SPGMR(ls)
             self.core.N_VDestroy(v)
 
+    @property
+    def serial_data_offset(self) -> int:
+        """The byte offset of ``data`` in a serial vector's content ``{sunindextype
+        length; int own_data; double* data}``."""
+        return 8 if self.index_t is C.c_int32 else 16
+
+    def replace_vector_op(self, v: int, symbol: str, address: int) -> bool:
+        """Point the operation of the serial vector ``v`` that is ``symbol`` (an
+        ``N_V*_Serial`` function) at ``address`` instead; its clones (IDA's own vectors)
+        copy it.  The generic vector is ``{content, ops, sunctx}`` and its ops a table
+        of function pointers: the slot is the one holding ``symbol``'s address, found by
+        its value rather than by the declared order, and the serial content
+        ``{length, own_data, data}`` is checked against ``N_VGetLength_Serial`` and
+        ``N_VGetArrayPointer`` first (``data`` sits at :attr:`serial_data_offset`).
+        Returns whether the op was replaced (``False``, and nothing changed, where the
+        layout is not as expected)."""
+        words = C.cast(v, C.POINTER(C.c_void_p))
+        if not words[0]:
+            return False
+        length = C.cast(words[0], C.POINTER(self.index_t))[0]
+        data = C.c_void_p.from_address(words[0] + self.serial_data_offset).value
+        if length != self.nvec.N_VGetLength_Serial(v) or data != self.core.N_VGetArrayPointer(v):
+            return False
+        target = self.address(self.nvec, symbol)
+        table = C.cast(words[1], C.POINTER(C.c_void_p))
+        slots = [i for i in range(_VECTOR_OPS_SCANNED) if table[i] == target]
+        if len(slots) != 1:
+            return False
+        table[slots[0]] = address
+        return True
+
     @staticmethod
     def linear_solver(ls: int) -> SUNLinearSolverStruct:
         """The generic struct of the solver at address ``ls``, to read or write."""
         return C.cast(ls, C.POINTER(SUNLinearSolverStruct)).contents
+
+
+#: How many leading slots of a vector's ops table :meth:`Sundials.replace_vector_op`
+#: reads: SUNDIALS 7.9.0's table has 59 (the fused operations sit near slot 34).
+_VECTOR_OPS_SCANNED = 48
 
 
 @lru_cache(maxsize=1)

@@ -468,6 +468,129 @@ def output_loop(P, mem, times, yy, yp, yout, Xr, Sr, rcols, rlinks, Xf, Sf, fcol
             return PAUSED
 
 
+# -- a fused vector operation IDA calls on the driver's vectors -----------------------
+@intrinsic
+def _address(typingctx, ptr):
+    """A ``void*`` as an integer."""
+    if not isinstance(ptr, types.RawPointer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.ptrtoint(args[0], ir.IntType(64))
+
+    return types.int64(ptr), codegen
+
+
+@numba.njit(inline="always")
+def _serial(v, start, stop, wide):
+    """Elements ``start:stop`` of the serial N_Vector at address ``v``: the generic
+    vector's first word is its content, ``{sunindextype length; int own_data; double*
+    data}``, so ``data`` is its second word with 32-bit indices and its third with
+    64-bit ones (``wide``; checked by :meth:`~.binding.Sundials.replace_vector_op`
+    before this is installed)."""
+    content = numba.carray(_voidptr(v), (1,), np.int64)[0]
+    data = numba.carray(_voidptr(content), (3,), np.int64)[2 if wide else 1]
+    return numba.carray(_voidptr(data + 8 * start), (stop - start,), np.float64)
+
+
+@numba.njit(inline="always")
+def _serial_length(v, wide):
+    content = numba.carray(_voidptr(v), (1,), np.int64)[0]
+    if wide:
+        return numba.carray(_voidptr(content), (1,), np.int64)[0]
+    return np.int64(numba.carray(_voidptr(content), (1,), np.int32)[0])
+
+
+#: The block length of :func:`combine`: the output's block stays in L1 across its
+#: passes over the inputs.
+COMBINE_BLOCK = 512
+
+
+@numba.njit(cache=True)
+def combine(c, X, z, wide):
+    """``z = sum_i c[i] X[i]`` on serial N_Vectors (``X``, ``z``: addresses), bit for
+    bit what SUNDIALS 7.9's ``N_VLinearCombination_Serial`` computes, but in one sweep
+    over memory: that function makes one pass over the vectors per term, reading and
+    writing ``z`` each time; here the same passes run block by block
+    (:data:`COMBINE_BLOCK` elements), so each element sees the same operations in the
+    same order (also when some ``X[i]`` is ``z``: an element depends on itself only).
+    With one term it is ``N_VScale`` (``c x``: its copy, negation and in-place branches
+    give the same bits), with two ``N_VLinearSum``, whose only branches that round
+    differently from ``a x + b y`` are ``a (x + y)`` and ``a (x - y)``.  ``wide``: 64-bit
+    ``sunindextype``."""
+    nvec = c.shape[0]
+    n = _serial_length(z, wide)
+    x0 = X[0]
+    first_is_z = x0 == z
+    pair_sum = pair_diff = False
+    if nvec == 2:
+        a, b = c[0], c[1]
+        if a != 1.0 and b != 1.0 and a != -1.0 and b != -1.0:
+            pair_sum = a == b
+            pair_diff = not pair_sum and a == -b
+    for start in range(0, n, COMBINE_BLOCK):
+        stop = min(n, start + COMBINE_BLOCK)
+        zd = _serial(z, start, stop, wide)
+        m = stop - start
+        if nvec == 1:
+            xd = _serial(x0, start, stop, wide)
+            for j in range(m):
+                zd[j] = c[0] * xd[j]
+            continue
+        if nvec == 2:
+            xd, yd = _serial(x0, start, stop, wide), _serial(X[1], start, stop, wide)
+            a, b = c[0], c[1]
+            if pair_sum:
+                for j in range(m):
+                    zd[j] = a * (xd[j] + yd[j])
+            elif pair_diff:
+                for j in range(m):
+                    zd[j] = a * (xd[j] - yd[j])
+            else:
+                for j in range(m):
+                    zd[j] = a * xd[j] + b * yd[j]
+            continue
+        if first_is_z:
+            if c[0] != 1.0:
+                for j in range(m):
+                    zd[j] *= c[0]
+        else:
+            xd = _serial(x0, start, stop, wide)
+            for j in range(m):
+                zd[j] = c[0] * xd[j]
+        for i in range(1, nvec):
+            xd = _serial(X[i], start, stop, wide)
+            ci = c[i]
+            for j in range(m):
+                zd[j] += ci * xd[j]
+    return 0
+
+
+_LinearCombinationFn = types.int32(types.int32, types.voidptr, types.voidptr, types.voidptr)
+
+
+@numba.cfunc(_LinearCombinationFn, nopython=True, cache=True)
+def linear_combination(nvec, c, X, z):
+    """The vectors' ``nvlinearcombination`` (IDA's predictor, its interpolation
+    ``IDAGetDky`` and the step's completion): :func:`combine`, 32-bit indices."""
+    return combine(numba.carray(c, (nvec,), np.float64), numba.carray(X, (nvec,), np.int64),
+                   _address(z), False)
+
+
+@numba.cfunc(_LinearCombinationFn, nopython=True, cache=True)
+def linear_combination_wide(nvec, c, X, z):
+    """:func:`linear_combination` for 64-bit indices."""
+    return combine(numba.carray(c, (nvec,), np.float64), numba.carray(X, (nvec,), np.int64),
+                   _address(z), True)
+
+
+def combination_for(index_t) -> object:
+    """The :func:`linear_combination` cfunc for SUNDIALS' index type (a ctypes type)."""
+    import ctypes
+
+    return linear_combination if index_t is ctypes.c_int32 else linear_combination_wide
+
+
 def compile_output_loop() -> None:
     """Compile (or load) :func:`output_loop` for the argument types the driver passes,
     before a solve rather than at its first piece."""

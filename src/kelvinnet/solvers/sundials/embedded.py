@@ -292,6 +292,14 @@ class EmbeddedIDA:
             lib.nvec.N_VNew_Serial(ny, self.ctx) for _ in range(5))
         for v in (self.yy, self.yp, self.yout, self.atol, self.ids):
             lib.nvec.N_VEnableFusedOps_Serial(v, 1)
+        # IDA's linear combinations (predictor, interpolation) in one sweep over memory,
+        # bit for bit SUNDIALS' own (callbacks.combine); IDA's vectors are clones of yy,
+        # and IDAGetDky combines into yout.  Left as they are where the layout differs.
+        self.vector_ops = "sundials"
+        combination = cb.combination_for(lib.index_t).address
+        if all([lib.replace_vector_op(v, "N_VLinearCombination_Serial", combination)
+                for v in (self.yy, self.yp, self.yout)]):
+            self.vector_ops = "compiled-combination"
         self.y = self._view(self.yy)
         self.ydot = self._view(self.yp)
         self._view(self.atol)[:] = atol
