@@ -14,7 +14,9 @@ In one process, on M2 (``--size`` x ``--size`` lattice, linear strain, paper spe
   around LAPACK's banded ``dpbtrs``; Green strain: the preconditioner solve ``psolve``,
   and its setup ``psetup``); and one operation on state-sized vectors (SUNDIALS'
   ``N_VLinearSum`` on the driver's serial vectors, with a compiled ``z = a x + b y``
-  over numpy arrays of ``n_y`` beside it).  They are called with a state the driver
+  over numpy arrays of ``n_y`` beside it), and IDA's weighted RMS norm and a linear
+  combination of six vectors (the predictor's and the interpolation's at order 5), the
+  driver's own where it installs them.  They are called with a state the driver
   reached (its first piece integrated to ``t = 20``), through the same addresses
   SUNDIALS calls.
 
@@ -256,6 +258,9 @@ class FloorPieces:
             from kelvinnet.solvers.sundials import callbacks as cb
             lib.replace_vector_op(self.z, "N_VLinearCombination_Serial",
                                   cb.combination_for(lib.index_t).address)
+        if ops.endswith("+norm"):
+            from kelvinnet.solvers.sundials import callbacks as cb
+            lib.replace_vector_op(self.x, "N_VWrmsNorm_Serial", cb.norm_for(lib.index_t).address)
         self.vector_ops = ops
         self._comb_ptrs = np.array([int(v) for v in self._comb], dtype=np.int64)
         self._comb_c = np.linspace(1.0, 0.1, LINCOMB_VECTORS)

@@ -67,14 +67,16 @@ def test_combination_is_sundials_bit_for_bit(ctx, n, coefficients, alias):
     np.testing.assert_array_equal(results[1], results[0])
 
 
-def test_the_driver_installs_it_and_takes_the_same_run(monkeypatch):
-    """With the compiled combination and with SUNDIALS' own: the same steps and the
-    same response, bit for bit."""
+@pytest.mark.parametrize("strain", ["linear", "green"])
+def test_the_driver_installs_it_and_takes_the_same_run(monkeypatch, strain):
+    """With the compiled combination and with SUNDIALS' own (the norm SUNDIALS' on
+    both): the same steps and the same response, bit for bit."""
+    from kelvinnet.solvers.sundials import embedded
+    monkeypatch.setattr(embedded, "COMPILED_NORM", False)
     scene = kn.Scene(kn.lattice(6, 6), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
-                     t_end=80.0)
+                     strain=strain, t_end=80.0)
     t = np.linspace(0.0, 80.0, 161)
     ours = kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="embedded")
-    from kelvinnet.solvers.sundials import embedded
     seen = []
     real = embedded.EmbeddedIDA._create_sundials_objects
 
@@ -92,3 +94,46 @@ def test_the_driver_installs_it_and_takes_the_same_run(monkeypatch):
     assert ours.stats.residual_evals == theirs.stats.residual_evals
     np.testing.assert_array_equal(ours.response, theirs.response)
     np.testing.assert_array_equal(ours.strain, theirs.strain)
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 9, 1000, 7486])
+def test_weighted_rms_is_the_norm_to_rounding(ctx, n):
+    """The compiled error norm against SUNDIALS' and against an exactly rounded sum
+    (math.fsum): the same number to a few ulps."""
+    import math
+
+    fn = C.CFUNCTYPE(C.c_double, C.c_void_p, C.c_void_p)
+    theirs = fn(LIB.address(LIB.nvec, "N_VWrmsNorm_Serial"))
+    ours = fn(cb.norm_for(LIB.index_t).address)
+    x, w = _vectors(ctx, n, 2, np.random.default_rng(n))
+    xd, wd = _data(x, n), _data(w, n)
+    exact = math.sqrt(math.fsum((xd * wd) ** 2) / n)
+    for value in (ours(x, w), theirs(x, w)):
+        assert value == pytest.approx(exact, rel=8 * n ** 0.5 * 2.2e-16 + 4e-16)
+    for v in (x, w):
+        LIB.core.N_VDestroy(v)
+
+
+def test_the_compiled_norm_keeps_the_affine_steps(monkeypatch):
+    """Linear strain, the compiled norm on and off: the same steps and residuals, the
+    response equal to rounding."""
+    from kelvinnet.solvers.sundials import embedded
+    scene = kn.Scene(kn.lattice(6, 6), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
+                     t_end=80.0)
+    t = np.linspace(0.0, 80.0, 161)
+    runs, seen = [], []
+    real = embedded.EmbeddedIDA._create_sundials_objects
+
+    def spy(self, *args):
+        real(self, *args)
+        seen.append(self.vector_ops)
+
+    monkeypatch.setattr(embedded.EmbeddedIDA, "_create_sundials_objects", spy)
+    for on in (True, False):
+        monkeypatch.setattr(embedded, "COMPILED_NORM", on)
+        runs.append(kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="embedded"))
+    assert seen == ["compiled-combination+norm", "compiled-combination"]
+    a, b = runs
+    assert a.stats.steps == b.stats.steps and a.stats.residual_evals == b.stats.residual_evals
+    np.testing.assert_allclose(a.response, b.response, rtol=0,
+                               atol=1e-13 * np.max(np.abs(b.response)))

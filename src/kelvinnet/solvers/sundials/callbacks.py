@@ -591,6 +591,59 @@ def combination_for(index_t) -> object:
     return linear_combination if index_t is ctypes.c_int32 else linear_combination_wide
 
 
+@numba.njit(cache=True)
+def weighted_rms(x, w, wide):
+    """``sqrt(sum_i (x_i w_i)^2 / n)`` on serial N_Vectors (addresses), IDA's error
+    norm, summed in eight interleaved partial sums (element ``i`` into sum ``i % 8``,
+    then added pairwise) instead of SUNDIALS' one running sum, whose chain of dependent
+    additions bounds its speed: the same terms, rounded differently (a relative
+    difference of order ``n`` ulps at most, far below any tolerance IDA compares it
+    with)."""
+    n = _serial_length(x, wide)
+    xd, wd = _serial(x, 0, n, wide), _serial(w, 0, n, wide)
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
+    m = n - n % 8
+    for i in range(0, m, 8):
+        p0, p1 = xd[i] * wd[i], xd[i + 1] * wd[i + 1]
+        p2, p3 = xd[i + 2] * wd[i + 2], xd[i + 3] * wd[i + 3]
+        p4, p5 = xd[i + 4] * wd[i + 4], xd[i + 5] * wd[i + 5]
+        p6, p7 = xd[i + 6] * wd[i + 6], xd[i + 7] * wd[i + 7]
+        s0 += p0 * p0
+        s1 += p1 * p1
+        s2 += p2 * p2
+        s3 += p3 * p3
+        s4 += p4 * p4
+        s5 += p5 * p5
+        s6 += p6 * p6
+        s7 += p7 * p7
+    for i in range(m, n):
+        p = xd[i] * wd[i]
+        s0 += p * p
+    return np.sqrt((((s0 + s1) + (s2 + s3)) + ((s4 + s5) + (s6 + s7))) / n)
+
+
+_WrmsNormFn = types.float64(types.voidptr, types.voidptr)
+
+
+@numba.cfunc(_WrmsNormFn, nopython=True, cache=True)
+def wrms_norm(x, w):
+    """The vectors' ``nvwrmsnorm``: :func:`weighted_rms`, 32-bit indices."""
+    return weighted_rms(_address(x), _address(w), False)
+
+
+@numba.cfunc(_WrmsNormFn, nopython=True, cache=True)
+def wrms_norm_wide(x, w):
+    """:func:`wrms_norm` for 64-bit indices."""
+    return weighted_rms(_address(x), _address(w), True)
+
+
+def norm_for(index_t) -> object:
+    """The :func:`wrms_norm` cfunc for SUNDIALS' index type (a ctypes type)."""
+    import ctypes
+
+    return wrms_norm if index_t is ctypes.c_int32 else wrms_norm_wide
+
+
 def compile_output_loop() -> None:
     """Compile (or load) :func:`output_loop` for the argument types the driver passes,
     before a solve rather than at its first piece."""

@@ -171,6 +171,12 @@ def banded_setup(asm: Assembly) -> bool:
     return bool(asm._factorizer.band) and PREFER_BAND
 
 
+#: Whether IDA's weighted RMS norm is, with affine links, the compiled one with
+#: interleaved partial sums (:func:`kelvinnet.solvers.sundials.callbacks.weighted_rms`);
+#: ``False`` keeps SUNDIALS' own, bit for bit.
+COMPILED_NORM = True
+
+
 class NotPositiveDefinite(Exception):
     """The Schur complement lost positive definiteness at local time ``t_local`` (a limit
     point or loss of stability; the Krylov path factorizes it by SuperLU instead)."""
@@ -295,11 +301,18 @@ class EmbeddedIDA:
         # IDA's linear combinations (predictor, interpolation) in one sweep over memory,
         # bit for bit SUNDIALS' own (callbacks.combine); IDA's vectors are clones of yy,
         # and IDAGetDky combines into yout.  Left as they are where the layout differs.
+        # Affine links: its error norm in interleaved partial sums (callbacks.weighted_rms),
+        # the same terms rounded differently, where SUNDIALS' one running sum is bound by
+        # the latency of its additions.  Not under GMRES: its iteration counts follow
+        # the norm's last bits at tight tolerances (docs/developer.md).
         self.vector_ops = "sundials"
         combination = cb.combination_for(lib.index_t).address
         if all([lib.replace_vector_op(v, "N_VLinearCombination_Serial", combination)
                 for v in (self.yy, self.yp, self.yout)]):
             self.vector_ops = "compiled-combination"
+        if COMPILED_NORM and self.affine and lib.replace_vector_op(self.yy, "N_VWrmsNorm_Serial",
+                                                   cb.norm_for(lib.index_t).address):
+            self.vector_ops += "+norm"
         self.y = self._view(self.yy)
         self.ydot = self._view(self.yp)
         self._view(self.atol)[:] = atol
