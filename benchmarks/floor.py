@@ -7,7 +7,9 @@ In one process, on M2 (``--size`` x ``--size`` lattice, linear strain, paper spe
 
 - **Time per step**: the wall time of one ``kn.solve`` call on its default path (the
   embedded driver) over ``stats.steps``, the median over ``--repeats`` solves after one
-  warm-up solve (compilation excluded); the process's CPU time per step beside it.
+  warm-up solve (compilation excluded); the process's CPU time per step beside it, and
+  the part of it spent in the compiled loop (``EmbeddedIDA.run_piece``: IDA's steps and
+  the outputs; the rest is the solve's Python set-up, restarts and fields).
 - **The floor**: the compiled pieces the driver calls, each timed alone in a tight
   compiled loop (the median over batches): the residual callback; the linear solver's
   solve (affine links: the matrix-embedded ``solve``, i.e. the block elimination
@@ -330,23 +332,44 @@ def measure_steps(scene, rtol: float, repeats: int) -> dict:
     ``repeats`` solves after one warm-up) and the per-step counts of its stats."""
     import kelvinnet as kn
 
+    from kelvinnet.solvers.sundials import embedded
+
     t_eval = np.linspace(0.0, T_END, N_OUT)
     sol = kn.solve(scene, rtol=rtol, t_eval=t_eval)
     st = sol.stats
-    walls, cpus = [], []
-    for _ in range(repeats):
+    walls, cpus, loops = [], [], []
+    inside = [0.0, 0.0]
+    real = embedded.EmbeddedIDA.run_piece
+
+    def timed(self, *args, **kwargs):  # the compiled loop: IDA's steps and the outputs
         t0, c0 = time.perf_counter(), time.process_time()
-        again = kn.solve(scene, rtol=rtol, t_eval=t_eval)
-        walls.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
-        if again.stats.steps != st.steps:
-            raise RuntimeError("a repeated solve took other steps")
+        try:
+            return real(self, *args, **kwargs)
+        finally:
+            inside[0] += time.perf_counter() - t0
+            inside[1] += time.process_time() - c0
+
+    embedded.EmbeddedIDA.run_piece = timed
+    try:
+        for _ in range(repeats):
+            inside[:] = [0.0, 0.0]
+            t0, c0 = time.perf_counter(), time.process_time()
+            again = kn.solve(scene, rtol=rtol, t_eval=t_eval)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+            loops.append(tuple(inside))
+            if again.stats.steps != st.steps:
+                raise RuntimeError("a repeated solve took other steps")
+    finally:
+        embedded.EmbeddedIDA.run_piece = real
     ex, steps = st.extra, st.steps
     newton = ex.get("newton_iterations", 0)
     lin = ex.get("linear_iterations", 0)
     affine = ex.get("preconditioner_setups", 0) == 0 and lin == 0
     return {"path": ex.get("linsolver"), "steps": steps, "wall": statistics.median(walls) / steps,
             "cpu": statistics.median(cpus) / steps,
+            "loop_wall": statistics.median(w for w, _ in loops) / steps,
+            "loop_cpu": statistics.median(c for _, c in loops) / steps,
             "residuals": (st.residual_evals + ex.get("product_residual_evals", 0)) / steps,
             # matrix-embedded: one solve per Newton iteration; left-preconditioned GMRES:
             # one preconditioner solve per Newton iteration and one per GMRES iteration
@@ -431,18 +454,21 @@ def report(rows: list[dict], repeats: int, size: int) -> str:
               "ops + 3 residuals; with the measured counts: residuals/step x residual + "
               "solves/step x solve + setups/step x setup + 30 vector ops):",
               "",
-              "| scene | rtol | path | steps | time / step | residuals, solves, "
-              "setups per step | floor (target) | ratio | floor (counts) | ratio |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| scene | rtol | path | steps | time / step | of it in the compiled loop | "
+              "residuals, solves, setups per step | floor (target) | ratio | floor (counts) "
+              "| ratio | compiled loop / floor (counts) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         c, (fw, fc) = r["counts"], r["floor"]
         lines.append(f"| {r['scene']} | {r['rtol']:g} | {c['path']} | {c['steps']} | "
-                     f"{us(c['wall'])} / {us(c['cpu'])} | {c['residuals']:.2f}, "
+                     f"{us(c['wall'])} / {us(c['cpu'])} | {us(c['loop_wall'])} / "
+                     f"{us(c['loop_cpu'])} | {c['residuals']:.2f}, "
                      f"{c['solves']:.2f}, {c['setups']:.2f} | {us(fw['issue'])} / "
                      f"{us(fc['issue'])} | {c['wall'] / fw['issue']:.2f} / "
                      f"{c['cpu'] / fc['issue']:.2f} | {us(fw['measured'])} / "
                      f"{us(fc['measured'])} | {c['wall'] / fw['measured']:.2f} / "
-                     f"{c['cpu'] / fc['measured']:.2f} |")
+                     f"{c['cpu'] / fc['measured']:.2f} | {c['loop_wall'] / fw['measured']:.2f} / "
+                     f"{c['loop_cpu'] / fc['measured']:.2f} |")
     return "\n".join(lines)
 
 

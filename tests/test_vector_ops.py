@@ -133,6 +133,7 @@ def test_the_compiled_norm_keeps_the_affine_steps(monkeypatch):
         monkeypatch.setattr(embedded, "COMPILED_NORM", on)
         runs.append(kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="embedded"))
     assert seen == ["compiled-combination+norm", "compiled-combination"]
+    assert [r.stats.extra["vector_ops"] for r in runs] == seen
     a, b = runs
     assert a.stats.steps == b.stats.steps and a.stats.residual_evals == b.stats.residual_evals
     np.testing.assert_allclose(a.response, b.response, rtol=0,

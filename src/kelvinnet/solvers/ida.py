@@ -600,6 +600,7 @@ class _Embedded(Method):
         asm = drv.asm
         self.ida = EmbeddedIDA(asm, self.pre, self.rtol, self.atol)
         self.schur_kind = self.ida.schur_kind
+        self.vector_ops = self.ida.vector_ops
         self.x = np.zeros(asm.n_free)
         self.Q = asm.q_zeros()
 
@@ -656,7 +657,7 @@ class _Embedded(Method):
         c.factorizations = (pre.factorizations if affine else setups) + newton.factorizations
         c.extra.update(totals, linsolver="embedded", preconditioner_setups=setups,
                        restart_newton_iterations=newton.iterations,
-                       schur_factorization=self.schur_kind)
+                       schur_factorization=self.schur_kind, vector_ops=self.vector_ops)
 
 
 class _Static(Method):
