@@ -298,7 +298,8 @@ class Sundials:
 
 
 #: How many leading slots of a vector's ops table :meth:`Sundials.replace_vector_op`
-#: reads: SUNDIALS 7.9.0's table has 59 (the fused operations sit near slot 34).
+#: reads: SUNDIALS 7.9.0's serial vector fills slots up to 56 (its print function);
+#: the WRMS norm is slot 22, the linear combination slot 31.
 _VECTOR_OPS_SCANNED = 48
 
 
