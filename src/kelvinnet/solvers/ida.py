@@ -582,6 +582,7 @@ class _Embedded(Method):
         self.schur_kind = self.ida.schur_kind
         self.schur_reason = self.ida.schur_reason
         self.linear_solver = self.ida.linear_solver
+        self.vector_ops = self.ida.vector_ops
         self.x = np.zeros(asm.n_free)
         self.Q = asm.q_zeros()
 
@@ -641,7 +642,7 @@ class _Embedded(Method):
         c.extra.update(totals, linsolver="embedded", linear_setups=setups,
                        embedded_linear_solver=self.linear_solver,
                        restart_newton_iterations=newton.iterations,
-                       schur_factorization=self.schur_kind)
+                       schur_factorization=self.schur_kind, vector_ops=self.vector_ops)
         if self.schur_reason is not None:
             c.extra["schur_factorization_reason"] = self.schur_reason
 
