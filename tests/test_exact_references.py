@@ -340,18 +340,22 @@ def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control
     """Every IDA linear-solver path reproduces the independent expm lattice solution;
     the embedded driver with each factorization of the displacement system (this
     lattice's narrow band takes the banded Cholesky unless the band is disallowed; then
-    the sparse LDL^T, unless that is refused too, as for a matrix it finds indefinite)."""
+    the compiled sparse LDL^T, unless that is refused too, as for a matrix it finds
+    indefinite, which leaves SuperLU)."""
     t_eval = np.linspace(0.0, 40.0, 81)
     amp = 1e-3 if control == "force" else 1e-2
     scene = kn.Scene(kn.lattice(5, 4), make_prony(LATTICE_SPEC), kn.OnOff(amp, 0.0, 20.0),
                      control=control, t_end=40.0)
     factorization = "banded-cholesky"
     if linsolver in ("embedded-ldlt", "embedded-superlu"):
-        import kelvinnet.assembly.factor
-        monkeypatch.setattr(kelvinnet.assembly.factor, "BAND_FILL_LIMIT", 0.0)
-        factorization = "sparse-ldlt"
+        import kelvinnet.assembly.factor as factor
+        monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
+        monkeypatch.setattr(factor, "band_bytes", lambda n, kd: float("inf"))
+        factorization = "compiled-ldlt"
         if linsolver == "embedded-superlu":
-            monkeypatch.setattr(kelvinnet.assembly.factor, "sparse_ldlt", lambda K: None)
+            def refuse(self, data):
+                raise factor.NotPositiveDefinite(0)
+            monkeypatch.setattr(factor.SparseLDLPattern, "factorize", refuse)
             factorization = "superlu"
         linsolver = "embedded"
     sol = kn.solve(scene, rtol=1e-10, t_eval=t_eval, linsolver=linsolver)

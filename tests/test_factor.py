@@ -76,11 +76,15 @@ def test_wide_band_uses_superlu():
     np.testing.assert_allclose(A @ lu.solve(b), b, rtol=0, atol=1e-10)
 
 
-def test_wide_band_spd_takes_the_sparse_ldlt_when_asked():
-    """The random symmetric matrix above, made positive definite: with ``ldlt=True``
-    SuperLU's symmetric factorization is kept as L D L^T (unit L with its diagonal
-    first, positive pivots, P^T A P = L D L^T to round-off), and solves like a dense
-    solve; without it, and for an indefinite matrix, the pivoting LU."""
+def test_wide_band_spd_takes_the_smaller_factorization_when_asked():
+    """The random symmetric matrix above, made positive definite: with ``ldlt=True`` the
+    factorization without pivoting that holds less memory, the band (``n (kd + 1)``
+    numbers, kd after reverse Cuthill-McKee) or the compiled sparse L D L^T (its fill
+    counted here from a dense Cholesky in its order), and it solves like a dense
+    solve; without ``ldlt``, and for an indefinite matrix, the pivoting LU."""
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+    from kelvinnet.assembly.factor import band_bytes, ldl_bytes
+
     rng = np.random.default_rng(4)
     n = 300
     R = sps.random(n, n, density=0.01, random_state=rng)
@@ -88,24 +92,51 @@ def test_wide_band_spd_takes_the_sparse_ldlt_when_asked():
     A.sort_indices()
     assert np.min(np.linalg.eigvalsh(A.toarray())) > 0
     f = DisplacementFactorizer(A.indices, A.indptr, n)
-    assert f(A).kind == "superlu"
+    assert f(A).kind == "superlu" and f.reason is None
     fac = f(A, ldlt=True)
-    assert fac.kind == "sparse-ldlt"
-    L, d, p = fac.L, fac.d, fac.perm
-    assert np.all(d > 0)
-    assert np.array_equal(L.indices[L.indptr[:-1]], np.arange(n))
-    assert np.all(L.data[L.indptr[:-1]] == 1.0)
-    Ld = L.toarray()
-    assert np.allclose(np.triu(Ld, 1), 0.0)
-    Pt_A_P = np.empty((n, n))
-    Pt_A_P[np.ix_(p, p)] = A.toarray()  # row and column i of A go to p[i]
-    assert np.max(np.abs(Ld @ np.diag(d) @ Ld.T - Pt_A_P)) <= 1e-13 * np.max(np.abs(A.data))
+    p = f.ldl_pattern
+    dense = A.toarray()
+    Lref = np.linalg.cholesky(dense[np.ix_(p.perm, p.perm)])
+    assert p.lnnz == np.count_nonzero(np.tril(Lref, -1))
+    rcm = reverse_cuthill_mckee(sps.csr_matrix(A), symmetric_mode=True)
+    inv = np.argsort(rcm)
+    kd = int(np.max(np.abs(inv[A.indices] - inv[np.repeat(np.arange(n), np.diff(A.indptr))])))
+    band, sparse = band_bytes(n, kd), ldl_bytes(p)
+    assert sparse >= 16 * p.lnnz
+    assert fac.kind == ("banded-cholesky" if band <= sparse else "compiled-ldlt")
+    assert f.reason.startswith("banded" if band <= sparse else "compiled sparse")
     b = rng.standard_normal(n)
-    np.testing.assert_allclose(fac.solve(b), np.linalg.solve(A.toarray(), b), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fac.solve(b), np.linalg.solve(dense, b), rtol=0, atol=1e-12)
     indefinite = (A - 12.0 * sps.identity(n)).tocsc()
     indefinite.sort_indices()
     assert np.min(np.linalg.eigvalsh(indefinite.toarray())) < 0
     assert f(indefinite, ldlt=True).kind == "superlu"
+
+
+def test_choice_by_memory_on_lattices(monkeypatch):
+    """A 60 x 60 lattice's band (after RCM) is over the fill limit and larger than its
+    sparse L D L^T: the sparse one, which solves like SuperLU; a narrow 8 x 5 lattice
+    past a fill limit of zero still takes the band, the smaller there; both say why."""
+    import scipy.sparse.linalg as spla
+    import kelvinnet.assembly.factor as factor
+
+    asm, K = lattice_tangent(60, 60)
+    fac = asm.factorize(K, ldlt=True)
+    f = asm._factorizer
+    assert not f.band and fac.kind == "compiled-ldlt"
+    assert factor.ldl_bytes(f.ldl_pattern) < factor.band_bytes(asm.n_free, f.kd)
+    assert "compiled sparse L D L^T, the smaller" in f.reason
+    b = np.random.default_rng(1).standard_normal(asm.n_free)
+    exact = spla.spsolve(K, b)
+    assert np.max(np.abs(fac.solve(b) - exact)) <= 1e-9 * np.max(np.abs(exact))
+    monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
+    asm, K = lattice_tangent(8, 5)
+    fac = asm.factorize(K, ldlt=True)
+    assert not asm._factorizer.band and fac.kind == "banded-cholesky"
+    assert asm._factorizer.reason.startswith("banded Cholesky, the smaller")
+    b = np.random.default_rng(2).standard_normal(asm.n_free)
+    exact = np.linalg.solve(K.toarray(), b)
+    assert np.max(np.abs(fac.solve(b) - exact)) <= 1e-11 * np.max(np.abs(exact))
 
 
 @pytest.mark.parametrize("strain", ["linear", "green"])

@@ -10,22 +10,24 @@ so both the factorization (:func:`kelvinnet.assembly.compiled.band_cholesky`) an
 LAPACK's ``dpbtrs`` solve beat SuperLU's sparse LU on it (timings in
 docs/developer.md, "Performance notes").
 On wide ones the band fills far beyond SuperLU's fill, so :class:`DisplacementFactorizer`
-picks the band only when its storage is within :data:`BAND_FILL_LIMIT` times the
+takes the band at once when its storage is within :data:`BAND_FILL_LIMIT` times the
 matrix's non-zeros, and SuperLU (minimum-degree ordering) otherwise.  A matrix
 that is not positive definite (compression past a limit point) or not symmetric
 to round-off goes to SuperLU too; ``kind`` on the result says which ran.
 
 The constant tangent of affine links, factorized once per solve and applied at every
-Newton iteration, may ask for more (``ldlt=True``): where the band does not apply,
-SuperLU in its symmetric mode without pivoting, kept as ``P^T K P = L D L^T`` when every
-pivot is positive (which proves ``K`` positive definite).  A solve then reads ``L``
-alone, twice, instead of ``L`` and ``U``: half the factor data, so the two passes
-share one working set, and on the large lattices the compiled solve beats SuperLU's
-on both factors.
-Checking the pivots means extracting SuperLU's factors, a cost paid once for a
-factorization kept for the whole solve, and not by the Schur complements
-refactorized at every setup, which do not ask for it.  The timings are in
-docs/developer.md.
+Newton iteration, may ask for more (``ldlt=True``): a factorization without pivoting
+that holds one triangular factor, chosen between the band and the compiled sparse
+``L D L^T`` of :mod:`kelvinnet.assembly.sparse_ldl` by the memory each takes
+(:meth:`DisplacementFactorizer.choose`: the band's ``n (kd + 1)`` numbers against
+the sparse factor's size, which its symbolic analysis knows before any numeric
+work).  Both solves stream their factor twice and are bound by its size, so the
+smaller one is also the faster to apply.  A pivot that is not positive sends the
+matrix to SuperLU.  On ``lattice(500, 500)`` the band would take 4 GB and the sparse
+factor a sixth of that; SuperLU's own symmetric factorization held ``L`` and ``U`` in its
+own storage, and again as the extracted ``L`` (the measurements are in BENCHMARKS.md).
+The choice and its reason are :attr:`DisplacementFactorizer.reason`, which the solvers
+report in ``stats.extra["factorization_choice"]``.
 """
 
 from __future__ import annotations
@@ -37,9 +39,11 @@ from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from .compiled import band_cholesky
+from .sparse_ldl import NotPositiveDefinite, SparseLDLPattern
 
 __all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
-           "BAND_FILL_LIMIT", "SingularMatrix", "weakest_motion", "MECHANISM_RATIO"]
+           "BAND_FILL_LIMIT", "SingularMatrix", "weakest_motion", "MECHANISM_RATIO",
+           "band_bytes", "ldl_bytes"]
 
 #: ``|K v| / (max|K| |v|)`` below which the weakest motion ``v`` counts as a mechanism:
 #: far below the ``1/n^2`` of the softest well-posed networks (a chain of 10^4 links),
@@ -154,47 +158,129 @@ class BandedCholesky:
         return out
 
 
+def band_bytes(n: int, kd: int) -> int:
+    """Bytes of a banded Cholesky of order ``n`` and half-bandwidth ``kd``: the band and
+    its permutation."""
+    return 8 * n * (kd + 1) + 8 * n
+
+
+def ldl_bytes(pattern: SparseLDLPattern) -> int:
+    """Bytes one numeric factorization of ``pattern`` holds with the arrays of the
+    analysis it reads (:attr:`SparseLDLPattern.memory`)."""
+    return int(pattern.memory)
+
+
 class DisplacementFactorizer:
     """Factorizes matrices with one fixed symmetric sparsity pattern (CSC ``indices``,
     ``indptr`` of ``n x n``); the ordering and the scatter into band storage are
-    computed once here."""
+    computed once here, the sparse ``L D L^T``'s symbolic analysis on first use
+    (:attr:`ldl_pattern`).
+
+    Attributes
+    ----------
+    band : bool
+        The band is within :data:`BAND_FILL_LIMIT` times the non-zeros: taken without
+        looking further.
+    reason : str or None
+        Which factorization :meth:`choose` took for a symmetric positive definite
+        matrix, and why (``None`` before it was asked).
+    """
 
     def __init__(self, indices: np.ndarray, indptr: np.ndarray, n: int) -> None:
         self.n = n
         self.indices, self.indptr = indices, indptr
+        self.reason = None
+        self._choice = None
         nnz = int(indptr[-1])
-        cols = np.repeat(np.arange(n), np.diff(indptr))
-        rows = np.asarray(indices, dtype=np.int64)
+        self.nnz = nnz
+        cols = np.repeat(np.arange(n, dtype=np.int32 if n < 2**31 else np.int64),
+                         np.diff(indptr))
+        rows = np.asarray(indices)
         self.band = self.symmetric_pattern = False
         if n == 0 or nnz == 0:
             return
         # Data index of each entry's transpose, for the symmetry check.
-        key = rows * n + cols
+        key = rows.astype(np.int64) * n + cols
         by_key = np.argsort(key)
-        pos = np.minimum(np.searchsorted(key[by_key], cols * n + rows), nnz - 1)
+        tkey = cols.astype(np.int64) * n + rows
+        pos = np.minimum(np.searchsorted(key[by_key], tkey), nnz - 1)
         self._transpose = by_key[pos]
-        if not np.array_equal(key[self._transpose], cols * n + rows):
+        del by_key, pos
+        if not np.array_equal(key[self._transpose], tkey):
             return  # not a symmetric pattern
+        del key, tkey
+        if nnz < 2**31:
+            self._transpose = self._transpose.astype(np.int32)
         self.symmetric_pattern = True
-        pattern = sps.csr_matrix((np.ones(nnz), (rows, cols)), shape=(n, n))
+        pattern = sps.csr_matrix((np.ones(nnz, dtype=np.int8), (rows, cols)), shape=(n, n))
         perm = reverse_cuthill_mckee(pattern, symmetric_mode=True).astype(np.int64)
+        del pattern
         inv = np.empty(n, dtype=np.int64)
         inv[perm] = np.arange(n)
-        pr, pc = inv[rows], inv[cols]
-        self.kd = int(np.max(np.abs(pr - pc)))
+        self.kd = int(np.max(np.abs(inv[rows] - inv[cols])))
+        self._perm = perm
         if n * (self.kd + 1) > BAND_FILL_LIMIT * nnz:
             return
         self.band = True
-        self._perm = perm
+        self._band_scatter()
+
+    def _band_scatter(self) -> None:
+        """Where each upper entry of the pattern goes in band storage (RCM order)."""
+        rows = np.asarray(self.indices, dtype=np.int64)
+        cols = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(self.indptr))
+        inv = np.empty(self.n, dtype=np.int64)
+        inv[self._perm] = np.arange(self.n)
+        pr, pc = inv[rows], inv[cols]
         self._upper = np.flatnonzero(pr <= pc)
         self._flat = pc[self._upper] * (self.kd + 1) + self.kd + pr[self._upper] - pc[self._upper]
 
+    @property
+    def ldl_pattern(self) -> SparseLDLPattern:
+        """The symbolic analysis of the sparse ``L D L^T`` of this pattern, once."""
+        if getattr(self, "_ldl_pattern", None) is None:
+            self._ldl_pattern = SparseLDLPattern(self.indices, self.indptr, self.n)
+        return self._ldl_pattern
+
+    def choose(self) -> str:
+        """``"band"`` or ``"sparse"``: the factorization without pivoting of a symmetric
+        positive definite matrix of this pattern, by the memory each holds: the band
+        where it is within :data:`BAND_FILL_LIMIT` times the non-zeros (no further
+        analysis), else the smaller of the band and the sparse ``L D L^T`` (whose
+        symbolic analysis knows its size).  Sets :attr:`reason`."""
+        if self._choice is not None:
+            return self._choice
+        if not self.symmetric_pattern:
+            raise ValueError("choose: the pattern is not symmetric")
+        band = band_bytes(self.n, self.kd)
+        if self.band:
+            self._choice = "band"
+            self.reason = (f"banded Cholesky: its storage n (kd + 1) = {self.n} x "
+                           f"{self.kd + 1} is within {BAND_FILL_LIMIT:g}x the matrix's "
+                           f"{self.nnz} non-zeros")
+            return self._choice
+        p = self.ldl_pattern
+        sparse = ldl_bytes(p)
+        flops = getattr(p, "flops", None)
+        cost = "" if flops is None else f", {flops:.3g} flops against the band's {self.n * self.kd**2:.3g}"
+        what = (f"the band {band / 2**20:.4g} MiB (n {self.n} x (kd + 1) {self.kd + 1}), the "
+                f"sparse L D L^T {sparse / 2**20:.4g} MiB ({p.lnnz} entries of L{cost})")
+        if band <= sparse:
+            self._choice = "band"
+            self._band_scatter()
+            self.reason = f"banded Cholesky, the smaller: {what}"
+        else:
+            self._choice = "sparse"
+            self.reason = f"compiled sparse L D L^T, the smaller: {what}"
+        return self._choice
+
     def __call__(self, K: sps.csc_matrix, ldlt: bool = False):
         """An exact factorization of ``K`` (same pattern), with ``.solve`` and ``.kind``;
-        ``ldlt``: try :func:`sparse_ldlt` where the band does not apply."""
+        ``ldlt``: the factorization without pivoting that :meth:`choose` picks (band or
+        compiled sparse ``L D L^T``), else the band only where :attr:`band`; SuperLU
+        where neither applies or ``K`` is not positive definite."""
         symmetric = ((self.band or ldlt) and self.symmetric_pattern and self._same_pattern(K)
                      and self._symmetric(K.data))
-        if symmetric and self.band:
+        if symmetric and self.choose() == "band":
             B = np.zeros(self.n * (self.kd + 1))
             B[self._flat] = K.data[self._upper]
             B = B.reshape(self.n, self.kd + 1)
@@ -203,11 +289,9 @@ class DisplacementFactorizer:
             # info > 0: not positive definite; SuperLU factors it (or reports singular).
         elif symmetric and ldlt:
             try:
-                out = sparse_ldlt(K)
-            except RuntimeError:  # singular without pivoting: SuperLU decides below
-                out = None
-            if out is not None:
-                return out
+                return self.ldl_pattern.factorize(K.data)
+            except NotPositiveDefinite:  # SuperLU pivots, or reports singular, below
+                pass
         try:
             return superlu(K)
         except RuntimeError as exc:  # "Factor is exactly singular"

@@ -338,20 +338,66 @@ class Assembly:
     @cached_property
     def _displacement_map(self) -> tuple[sps.csr_matrix, np.ndarray, np.ndarray]:
         """Scatter of per-link ``dim x dim`` blocks into the CSC data of the free
-        displacement system (the sparsity of ``K_xx``), built once."""
-        rows, cols, vidx, coef = [], [], [], []
-        for r, c, v, sgn in self._stiffness_entries():
-            keep = (r >= 0) & (c >= 0)
-            rows.append(r[keep]); cols.append(c[keep]); vidx.append(v[keep])
-            coef.append(np.full(int(keep.sum()), sgn))
-        nf = self.n_free
-        key = np.concatenate(cols) * nf + np.concatenate(rows)
-        uniq, inverse = np.unique(key, return_inverse=True)
-        scatter = sps.csr_matrix((np.concatenate(coef), (inverse, np.concatenate(vidx))),
-                                 shape=(uniq.size, self.dim * self.dim * self.n_links))
-        indices = (uniq % nf).astype(np.int32)
-        indptr = np.searchsorted(uniq // nf, np.arange(nf + 1)).astype(np.int32)
-        return scatter, indices, indptr
+        displacement system (the sparsity of ``K_xx``), built once.
+
+        Built from the links' node pairs, not from the ``4 dim^2`` triplets per link:
+        the node-level pattern (each node with itself and its link neighbours) is
+        sorted once, and every triplet's position in the CSC data follows from its
+        node pair's position there, the free components before it and its column's
+        start, so no array of all the triplets is ever sorted (on ``lattice(500,
+        500)``, 12 million of them).  Rows are sorted within each column, as in
+        :attr:`sparsity`; indices are ``int32``, as IDA and SuperLU take them."""
+        dim, nl, nn, nf = self.dim, self.n_links, self.n_nodes, self.n_free
+        a, b = self.a.astype(np.int64), self.b.astype(np.int64)
+        yof = self.y_of_dof.reshape(nn, dim)
+        free = yof >= 0
+        nfree_node = free.sum(axis=1).astype(np.int64)
+        rank = np.cumsum(free, axis=1) - free  # free components before each one, per node
+        # node-level pattern, CSC over nodes with sorted rows: keys col * nn + row
+        keys = np.unique(np.concatenate([a * nn + a, b * nn + b, a * nn + b, b * nn + a]))
+        rnode, cnode = keys % nn, keys // nn
+        # per node entry: its free row components, and their offset within its column
+        fr = nfree_node[rnode]
+        before = np.cumsum(fr) - fr
+        colcount = np.bincount(cnode, weights=fr, minlength=nn).astype(np.int64)
+        rowstart = np.zeros(nn + 1, dtype=np.int64)  # each node column's first row
+        np.cumsum(colcount, out=rowstart[1:])
+        off = before - rowstart[cnode]
+        rowdofs = yof[rnode][free[rnode]]  # entry by entry, its free components in order
+        del before, fr
+        # free columns in order of y (the order of the free dofs: node, then component);
+        # each column of a node has that node column's rows
+        col_node = self.free_dofs // dim
+        counts = colcount[col_node]
+        indptr = np.zeros(nf + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        nnz = int(indptr[-1])
+        within = np.arange(nnz) - np.repeat(indptr[:-1], counts)
+        indices = rowdofs[within + np.repeat(rowstart[col_node], counts)].astype(np.int32)
+        del within, rowdofs, counts
+        # each triplet (block of link k at node pair (p, q), components i, j)
+        index = np.int32 if max(nnz, dim * dim * nl) < 2**31 else np.int64
+        pos_parts, val_parts, coef_parts = [], [], []
+        k = np.arange(nl)
+        ends = ((a, -1.0), (b, 1.0))
+        for node_p, sp_ in ends:
+            for node_q, sq in ends:
+                e = np.searchsorted(keys, node_q * nn + node_p)  # row p, column q
+                for i in range(dim):
+                    for j in range(dim):
+                        ok = free[node_p, i] & free[node_q, j]
+                        y_col = yof[node_q[ok], j]
+                        pos_parts.append((indptr[y_col] + off[e[ok]]
+                                          + rank[node_p[ok], i]).astype(index))
+                        val_parts.append(((i * dim + j) * nl + k[ok]).astype(index))
+                        coef_parts.append(np.full(int(ok.sum()), sp_ * sq))
+        pos = np.concatenate(pos_parts)
+        del pos_parts
+        val = np.concatenate(val_parts)
+        del val_parts
+        scatter = sps.csr_matrix((np.concatenate(coef_parts), (pos, val)),
+                                 shape=(nnz, dim * dim * nl))
+        return scatter, indices, indptr.astype(np.int32)
 
     def link_jacobian(self, y: np.ndarray, value: float) -> list[np.ndarray]:
         """Kernel outputs ``[dr/dd .., dr/dS .., dsigma/dd ..]`` of all links at ``y``."""

@@ -576,6 +576,16 @@ class _ScikitIDA(Method):
             c.extra["jacobian_nnz"] = drv.asm.nnz
         elif getattr(pre, "lu", None) is not None:  # banded Cholesky or SuperLU (factor.py)
             c.extra["schur_factorization"] = pre.lu.kind
+        _report_choice(drv.asm, c.extra)
+
+
+def _report_choice(asm: Assembly, extra: dict) -> None:
+    """``extra["factorization_choice"]``: which factorization without pivoting the
+    displacement system took and why (by memory, :meth:`DisplacementFactorizer.choose`),
+    where one was chosen."""
+    fac = asm.__dict__.get("_factorizer")
+    if fac is not None and fac.reason is not None:
+        extra["factorization_choice"] = fac.reason
 
 
 class _NotPositiveDefinite(SolverError):
@@ -657,6 +667,7 @@ class _Embedded(Method):
         c.extra.update(totals, linsolver="embedded", preconditioner_setups=setups,
                        restart_newton_iterations=newton.iterations,
                        schur_factorization=self.schur_kind)
+        _report_choice(drv.asm, c.extra)
 
 
 class _Static(Method):

@@ -47,7 +47,6 @@ import numpy as np
 
 from . import binding as sundials
 from ...assembly import Assembly
-from ...assembly.sparse_ldl import SparseLDLPattern
 from ...model.loads import Affine, Harmonic, PiecewiseCubic
 from ..schur import SchurPreconditioner
 
@@ -87,7 +86,8 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
                 f"evaluate {', '.join(f.__name__ for f in _COMPILED)} of "
                 f"kelvinnet.model.loads)")
     if pre.exact_for_any_cj:
-        if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "sparse-ldlt", "superlu"):
+        if getattr(pre.lu, "kind", None) not in ("banded-cholesky", "compiled-ldlt",
+                                                 "sparse-ldlt", "superlu"):
             return "the displacement system has no factorization the callbacks can apply"
     elif not asm._factorizer.symmetric_pattern:
         return ("the links are not affine and the displacement system's pattern is not "
@@ -225,8 +225,11 @@ class EmbeddedIDA:
         self.schur_kind = pre.lu.kind if self.affine else None  # set by _schur_assembly
         nf, N, nl, dim = asm.n_free, asm.N, asm.n_links, asm.dim
 
-        def arr(x, dtype=np.float64, order="C"):
-            a = np.array(x, dtype=dtype, order=order, copy=True)
+        def arr(x, dtype=np.float64, order="C", copy=True):
+            # copy=False: read-only arrays the callbacks share with their owner (the
+            # factorization's, on the large lattices hundreds of MB)
+            a = (np.array(x, dtype=dtype, order=order, copy=True) if copy else
+                 np.require(x, dtype=dtype, requirements=order))
             self._keep.append(a)
             return a.ctypes.data
 
@@ -328,6 +331,15 @@ class EmbeddedIDA:
             P[cb._PERM] = arr(lu._perm, np.int64)
             P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)  # n kd nrhs ldab ldb info
             return
+        if lu.kind == "compiled-ldlt":  # the compiled L D L^T's own arrays, not copied
+            P[cb._KIND] = cb._SPLDL
+            p = lu.pattern
+            P[cb._LP], P[cb._LI], P[cb._LX] = (arr(v, np.int64 if v.dtype.kind == "i" else
+                                                   np.float64, copy=False)
+                                               for v in (p.Lp, lu.Li, lu.Lx))
+            P[cb._LNNZ] = p.lnnz
+            P[cb._PIV], P[cb._PERM] = arr(lu.D, copy=False), arr(p.perm, np.int64, copy=False)
+            return
         if lu.kind == "sparse-ldlt":  # L and the pivots, read by one compiled solve
             P[cb._KIND] = cb._LDL
             L = lu.L
@@ -356,12 +368,13 @@ class EmbeddedIDA:
         its upper triangle, in the factorization's order, is assembled into band
         storage (reverse Cuthill-McKee, where the band is narrow and :data:`PREFER_BAND`)
         or into the CSC data of the sparse ``L D L^T`` (minimum degree), whose symbolic
-        analysis is done here, once (:class:`kelvinnet.assembly.sparse_ldl.SparseLDLPattern`)."""
+        analysis is done once per assembly
+        (:attr:`kelvinnet.assembly.factor.DisplacementFactorizer.ldl_pattern`)."""
         from . import callbacks as cb
 
         asm = self.asm
         fac = asm._factorizer
-        scatter, indices, indptr = asm._displacement_map
+        scatter = asm._displacement_map[0]
         nf = asm.n_free
         P[cb._LOCAL] = arr(np.zeros(asm.dim * asm.dim * asm.n_links))
         P[cb._FDS], P[cb._SIGDD] = (arr(np.zeros(asm.dim * asm.n_links)) for _ in range(2))
@@ -376,7 +389,7 @@ class EmbeddedIDA:
             P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)
         else:
             self.schur_kind = "compiled-ldlt"
-            pattern = SparseLDLPattern(indices, indptr, nf)
+            pattern = fac.ldl_pattern
             upper, flat = pattern.upper, pattern.flat
             P[cb._KIND] = cb._SPLDL
             P[cb._FACTOR] = arr(np.zeros(upper.size))  # the permuted upper triangle's data
