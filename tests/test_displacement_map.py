@@ -65,3 +65,15 @@ def test_displacement_map_matches_the_triplet_construction(name, scene):
     # and so the matrix it builds, to the last bit, from random link blocks
     v = np.random.default_rng(1).standard_normal(scatter.shape[1])
     assert np.array_equal(scatter @ v, M @ v)
+
+
+@pytest.mark.parametrize("net", [kn.lattice(7, 5), kn.lattice3d(3, 3, 2), kn.device()],
+                         ids=["lattice", "lattice3d", "device"])
+def test_gather_is_the_transpose_of_the_link_force_scatter(net):
+    """The gather of relative displacements, built row by row, is the scatter of link
+    forces transposed by scipy (data, indices and pointers alike)."""
+    asm = Assembly(kn.Scene(net, kn.Prony.paper(), kn.Step(0.01), t_end=1.0))
+    G, ref = asm.gather_full, asm.scatter_full.T.tocsr()
+    ref.sort_indices()
+    for name in ("indptr", "indices", "data"):
+        assert np.array_equal(getattr(G, name), getattr(ref, name)), name

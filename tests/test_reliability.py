@@ -280,10 +280,14 @@ def test_available_memory_reads_meminfo():
     assert abs(avail - int(line.split()[1]) * 1024) < 0.2 * avail  # it moves between reads
 
 
-@pytest.mark.parametrize("nx, linsolver", [(40, "auto"), (30, "sparse")])
-def test_memory_estimate_bounds_the_measured_peak(nx, linsolver):
+@pytest.mark.parametrize("nx, linsolver, keep", [(40, "auto", "all"), (30, "sparse", "all"),
+                                                (150, "auto", "response")])
+def test_memory_estimate_bounds_the_measured_peak(nx, linsolver, keep):
     """The estimate is an upper bound of the peak resident memory a solve adds (in a
-    fresh process, after a warm-up solve that compiles the callbacks), within 2x."""
+    fresh process, after a warm-up solve that compiles the callbacks), within 2x; on
+    150 x 150 keeping the response only, the peak is the set-up and the integration
+    with the constant tangent's compiled sparse L D L^T (44k free displacements: the
+    band would be larger), which the estimate counts as that factorization."""
     import subprocess
     import sys
 
@@ -299,13 +303,18 @@ s = kn.Scene(kn.lattice({nx}, {nx}), kn.Prony.paper(), kn.Step(1e-3), t_end=10.0
 with open("/proc/self/clear_refs", "w") as f:
     f.write("5")  # reset the peak (VmHWM) to the current resident size
 base = status("VmRSS:")
-kn.solve(s, linsolver={linsolver!r}, rtol=1e-6)
-print(status("VmHWM:") - base, estimate_solve(s, 401, "ida", {linsolver!r}).total)
+sol = kn.solve(s, linsolver={linsolver!r}, rtol=1e-6, keep={keep!r})
+grew = status("VmHWM:") - base
+kept = kn.model.keep.resolve_keep({keep!r}, s.net, np.linspace(0.0, 10.0, 401), 10.0)
+print(sol.stats.extra.get("schur_factorization"), grew,
+      estimate_solve(s, 401, "ida", {linsolver!r}, kept=kept).total)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300, check=True).stdout.split()
     grew, estimate = float(out[-2]), float(out[-1])
     assert grew <= estimate <= 2.0 * max(grew, 1.0), (grew, estimate)
+    if nx == 150:
+        assert out[-3] == "compiled-ldlt"
 
 
 # -- item 6: failures that say what is wrong in terms of the model -----------------------------

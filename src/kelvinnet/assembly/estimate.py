@@ -35,8 +35,10 @@ GIB = float(1 << 30)
 #: bytes per entry of a sparse factor (value and row index) and of a CSC matrix
 _SPARSE_ENTRY = 12
 #: state-sized vectors IDA holds: 6 history columns, about 10 work vectors, and for the
-#: Krylov paths a basis of 10 + 2 (with the compiled callbacks' own buffers)
-_IDA_VECTORS = {"sparse": 20, "schur": 40, "embedded": 40}
+#: Krylov paths a basis of 10 + 2 (with the compiled callbacks' own buffers); the
+#: embedded driver of affine links has no Krylov basis (measured on lattice(500, 500):
+#: 18 vectors' worth while integrating, and the restarts' temporaries)
+_IDA_VECTORS = {"sparse": 20, "schur": 40, "embedded": 40, "embedded-affine": 24}
 #: bytes per link of the assembly's index maps, scatters and kernel temporaries
 _PER_LINK = 400
 _PER_NODE = 120
@@ -87,6 +89,27 @@ def _factor_entries(c: dict) -> float:
     band = n * (c["kd"] + 1.0)
     superlu = c["nnz_k"] * max(1.0, 0.9 * n**0.22)
     return min(band, superlu)
+
+
+def _constant_factor_bytes(c: dict) -> tuple[float, float]:
+    """Bytes of the one factorization without pivoting of an affine scene's constant
+    tangent, and of what its set-up holds besides for a while: the band (8 bytes an
+    entry) or the compiled sparse ``L D L^T`` (16 bytes an entry of ``L``: row index
+    and value, and its analysis's arrays), whichever is smaller
+    (:meth:`kelvinnet.assembly.factor.DisplacementFactorizer.choose`); the sparse
+    one's ordering is taken from one SuperLU factorization of the pattern, whose
+    factors live during the set-up only.  ``L``'s fill on lattices, measured in
+    minimum-degree order, grew as ``nnz(K) * 0.36 ... 0.44 n^0.22`` (100 x 100 ...
+    500 x 500), here ``0.45 n^0.22``."""
+    n = c["n_free"]
+    if n == 0:
+        return 0.0, 0.0
+    band = 8.0 * n * (c["kd"] + 2.0)
+    fill = c["nnz_k"] * max(1.0, 0.45 * n**0.22)
+    sparse = 16.0 * fill + 8.0 * (5 * n + c["nnz_k"])
+    if band <= sparse:
+        return band, 0.0
+    return sparse, _SPARSE_ENTRY * _factor_entries(c)
 
 
 def _kept_sizes(scene: Scene, n_t: int, kept: Kept | None) -> tuple[float, float, float]:
@@ -149,6 +172,14 @@ def estimate_solve(scene: Scene, n_t: int, method: str = "ida",
         factors = 2 if affine else 3
         for path in paths:
             need = 8 * _IDA_VECTORS[path] * ny + factors * factor
+            if affine and path != "sparse":
+                # the one factorization of the constant tangent that Newton and the
+                # linear solver share, beside IDA's vectors (on the embedded driver no
+                # Krylov basis: the solver is the factorization); the sparse one's
+                # ordering is set-up only, before IDA's vectors exist
+                held, setup = _constant_factor_bytes(c)
+                vectors = _IDA_VECTORS["embedded-affine" if path == "embedded" else path]
+                need = max(8 * vectors * ny, setup) + held
             if path == "sparse":
                 # the whole Jacobian: pattern, scatter map and the index arrays that build
                 # them (about 150 bytes per entry, docs/developer.md), and SuperLU_MT's fill
@@ -215,4 +246,7 @@ def lattice_lower_bound(nx: int, ny: int) -> int:
     n_free = 2 * (n_nodes - nx)  # the bottom row is clamped
     c = {"dim": 2, "n_nodes": n_nodes, "n_links": n_links, "n_free": n_free, "n_q": 0,
          "n_y": n_free, "nnz_k": 4 * (n_nodes + 2 * n_links), "kd": 2 * (nx + 1) + 1}
-    return int(_PER_LINK * n_links + _PER_NODE * n_nodes + _SPARSE_ENTRY * _factor_entries(c))
+    # the smaller of SuperLU's factors and the compiled L D L^T at the lowest fill
+    # coefficient measured (0.36 of the 0.45 that _constant_factor_bytes takes)
+    factor = min(_SPARSE_ENTRY * _factor_entries(c), 0.8 * _constant_factor_bytes(c)[0])
+    return int(_PER_LINK * n_links + _PER_NODE * n_nodes + factor)

@@ -112,17 +112,45 @@ class Assembly:
         # Clamped and prescribed dofs, where sol.reactions reports the internal force.
         self.held_dofs = np.flatnonzero(fixed | prescribed)
 
-        # Link force r (n_links x dim, row-major) -> nodal force on every dof.
+
+    # Link force r (n_links x dim, row-major) -> nodal force on every dof, and its
+    # transpose; built on first use (the compiled paths use neither scatter, and on
+    # lattice(500, 500) each is 70 MB).
+    @cached_property
+    def scatter_full(self) -> sps.csr_matrix:
+        """Link forces ``r`` (``n_links * dim``, link-major) to every nodal dof."""
+        dim, a, b = self.dim, self.a, self.b
         cols = np.arange(self.n_links * dim)
         link_of = cols // dim
         comp = cols % dim
         rows = np.concatenate([b[link_of] * dim + comp, a[link_of] * dim + comp])
-        self.scatter_full = sps.csr_matrix(
+        return sps.csr_matrix(
             (np.concatenate([np.ones(cols.size), -np.ones(cols.size)]),
-             (rows, np.concatenate([cols, cols]))), shape=(n_dofs, cols.size))
-        self.scatter_free = self.scatter_full[self.free_dofs]
-        # Its transpose gathers the link relative displacements d = u_b - u_a.
-        self.gather_full = self.scatter_full.T.tocsr()
+             (rows, np.concatenate([cols, cols]))), shape=(self.n_nodes * dim, cols.size))
+
+    @cached_property
+    def scatter_free(self) -> sps.csr_matrix:
+        """:attr:`scatter_full` on the free dofs."""
+        return self.scatter_full[self.free_dofs]
+
+    @cached_property
+    def gather_full(self) -> sps.csr_matrix:
+        """The transpose of :attr:`scatter_full`, which gathers the link relative
+        displacements ``d = u_b - u_a``: row ``k dim + c`` holds ``-1`` at node ``a_k``'s
+        component ``c`` and ``+1`` at ``b_k``'s, in column order."""
+        dim, nl = self.dim, self.n_links
+        ca = (self.a[:, None] * dim + np.arange(dim)).reshape(-1)
+        cb = (self.b[:, None] * dim + np.arange(dim)).reshape(-1)
+        first = ca < cb
+        indices = np.empty(2 * nl * dim, dtype=np.int32 if self.n_nodes * dim < 2**31
+                           else np.int64)
+        indices[0::2] = np.where(first, ca, cb)
+        indices[1::2] = np.where(first, cb, ca)
+        data = np.empty(2 * nl * dim)
+        data[0::2] = np.where(first, -1.0, 1.0)
+        data[1::2] = -data[0::2]
+        indptr = np.arange(0, 2 * nl * dim + 1, 2, dtype=indices.dtype)
+        return sps.csr_matrix((data, indices, indptr), shape=(nl * dim, self.n_nodes * dim))
 
     def _set_laws(self, scene: Scene) -> None:
         """The link law: arms, kernels and the number of internal variables ``n_q``."""

@@ -254,19 +254,20 @@ class EmbeddedIDA:
         P[cb._NPRE] = asm.prescribed_dofs.size
         P[cb._FORCE] = asm.scene.control == "force"
         P[cb._U] = arr(np.zeros(P[cb._NDOF]))
-        P[cb._FREE] = arr(asm.free_dofs, np.int64)
-        P[cb._PRE] = arr(asm.prescribed_dofs, np.int64)
-        P[cb._A], P[cb._B] = arr(asm.a, np.int64), arr(asm.b, np.int64)
-        P[cb._D] = arr(asm._D)
+        # the assembly's index maps, read and never written by the callbacks: shared
+        P[cb._FREE] = arr(asm.free_dofs, np.int64, copy=False)
+        P[cb._PRE] = arr(asm.prescribed_dofs, np.int64, copy=False)
+        P[cb._A], P[cb._B] = arr(asm.a, np.int64, copy=False), arr(asm.b, np.int64, copy=False)
+        P[cb._D] = arr(asm._D, copy=False)
         P[cb._TAUS], P[cb._GAMMAS] = arr(asm.taus), arr(asm.gammas)
-        P[cb._YOF] = arr(asm.y_of_dof, np.int64)
+        P[cb._YOF] = arr(asm.y_of_dof, np.int64, copy=False)
         P[cb._FVEC] = arr(asm.force_vector if asm.scene.control == "force" else np.zeros(nf))
         P[cb._W], P[cb._RHS] = arr(np.zeros(nl * N)), arr(np.zeros(nf))
         P[cb._INVDQ], P[cb._GINVDQ] = arr(np.zeros(N)), arr(np.zeros(N))
         P[cb._TMP] = arr(np.zeros(nf))
         P[cb._UPLO] = arr(np.frombuffer(b"U\0", dtype=np.uint8), np.uint8)
         if self.affine:
-            P[cb._FDS], P[cb._SIGDD] = arr(pre.f_dS), arr(pre.sig_dd)
+            P[cb._FDS], P[cb._SIGDD] = arr(pre.f_dS, copy=False), arr(pre.sig_dd, copy=False)
             self._constant_factor(P, pre.lu, arr)
         else:
             self._schur_assembly(P, arr)
