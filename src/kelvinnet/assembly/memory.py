@@ -25,7 +25,7 @@ import mmap
 
 import numpy as np
 
-__all__ = ["output_array", "PREFAULT_MIN_BYTES"]
+__all__ = ["output_array", "PREFAULT_MIN_BYTES", "release_free_memory"]
 
 #: arrays from this size up are mapped with ``MAP_POPULATE``.  Below it, a repeated
 #: solve's arrays come warm from glibc's heap, and mapping and populating them afresh
@@ -45,3 +45,24 @@ def output_array(shape: tuple[int, ...]) -> np.ndarray:
     # Anonymous mappings are zero-filled by the kernel.
     buf = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | _POPULATE)
     return np.frombuffer(buf, dtype=np.float64).reshape(shape)
+
+
+def _malloc_trim():
+    try:
+        import ctypes
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+_TRIM = _malloc_trim()
+
+
+def release_free_memory() -> None:
+    """Hand the allocator's free heap pages back to the kernel (glibc's
+    ``malloc_trim(0)``; nothing elsewhere).  A large set-up frees many temporaries of a
+    few MB, which glibc keeps in its heap below live allocations, so they stay
+    resident through the integration: on ``lattice(500, 500)`` several hundred MB.
+    Called once after the set-up; costs a few milliseconds."""
+    if _TRIM is not None:
+        _TRIM(0)

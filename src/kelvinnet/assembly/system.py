@@ -23,7 +23,7 @@ import scipy.sparse as sps
 from .factor import DisplacementFactorizer
 from .loading import GroupMaps
 from .inertia import Inertia
-from .memory import output_array
+from .memory import output_array, release_free_memory
 from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
 
@@ -403,28 +403,35 @@ class Assembly:
         within = np.arange(nnz) - np.repeat(indptr[:-1], counts)
         indices = rowdofs[within + np.repeat(rowstart[col_node], counts)].astype(np.int32)
         del within, rowdofs, counts
-        # each triplet (block of link k at node pair (p, q), components i, j)
+        # each triplet (block of link k at node pair (p, q), components i, j), written
+        # into arrays of the final length: no list of parts to concatenate, whose
+        # pieces would stay in the allocator's heap after they are freed
         index = np.int32 if max(nnz, dim * dim * nl) < 2**31 else np.int64
-        pos_parts, val_parts, coef_parts = [], [], []
         k = np.arange(nl)
         ends = ((a, -1.0), (b, 1.0))
-        for node_p, sp_ in ends:
-            for node_q, sq in ends:
+        oks = {(p, q, i, j): free[node_p, i] & free[node_q, j]
+               for p, (node_p, _) in enumerate(ends) for q, (node_q, _) in enumerate(ends)
+               for i in range(dim) for j in range(dim)}
+        total = int(sum(int(ok.sum()) for ok in oks.values()))
+        pos, val = np.empty(total, dtype=index), np.empty(total, dtype=index)
+        coef = np.empty(total)
+        at = 0
+        for p, (node_p, sp_) in enumerate(ends):
+            for q, (node_q, sq) in enumerate(ends):
                 e = np.searchsorted(keys, node_q * nn + node_p)  # row p, column q
                 for i in range(dim):
                     for j in range(dim):
-                        ok = free[node_p, i] & free[node_q, j]
+                        ok = oks[p, q, i, j]
+                        m = int(ok.sum())
                         y_col = yof[node_q[ok], j]
-                        pos_parts.append((indptr[y_col] + off[e[ok]]
-                                          + rank[node_p[ok], i]).astype(index))
-                        val_parts.append(((i * dim + j) * nl + k[ok]).astype(index))
-                        coef_parts.append(np.full(int(ok.sum()), sp_ * sq))
-        pos = np.concatenate(pos_parts)
-        del pos_parts
-        val = np.concatenate(val_parts)
-        del val_parts
-        scatter = sps.csr_matrix((np.concatenate(coef_parts), (pos, val)),
-                                 shape=(nnz, dim * dim * nl))
+                        pos[at: at + m] = indptr[y_col] + off[e[ok]] + rank[node_p[ok], i]
+                        val[at: at + m] = (i * dim + j) * nl + k[ok]
+                        coef[at: at + m] = sp_ * sq
+                        at += m
+        del oks, e, keys, off
+        scatter = sps.csr_matrix((coef, (pos, val)), shape=(nnz, dim * dim * nl))
+        del pos, val, coef
+        release_free_memory()
         return scatter, indices, indptr.astype(np.int32)
 
     def link_jacobian(self, y: np.ndarray, value: float) -> list[np.ndarray]:

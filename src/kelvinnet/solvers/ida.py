@@ -29,6 +29,7 @@ import warnings
 import sksundae as sun
 
 from ..assembly import Assembly
+from ..assembly.memory import release_free_memory
 from ..errors import FailureReason, SolverError
 from ..model.keep import Kept
 from ..model.loads import Piece
@@ -475,6 +476,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         return drv.run(_Static())
     atol_vec = _atol_vector(asm, rtol, atol)
     path, pre, why_not = _choose_path(asm, linsolver, drv.pieces)
+    release_free_memory()  # the set-up's freed temporaries, before IDA's vectors
     extra = {} if why_not is None else {"embedded_unavailable": why_not}
     if path == "embedded":
         try:
