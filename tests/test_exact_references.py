@@ -353,9 +353,11 @@ def test_every_linear_solver_path_meets_the_lattice_reference(linsolver, control
         monkeypatch.setattr(factor, "band_bytes", lambda n, kd: float("inf"))
         factorization = "compiled-ldlt"
         if linsolver == "embedded-superlu":
+            from kelvinnet.assembly import sparse_ldl
+
             def refuse(self, data):
-                raise factor.NotPositiveDefinite(0)
-            monkeypatch.setattr(factor.SparseLDLPattern, "factorize", refuse)
+                raise sparse_ldl.NotPositiveDefinite(0)
+            monkeypatch.setattr(sparse_ldl.SparseLDLPattern, "factorize", refuse)
             factorization = "superlu"
         linsolver = "embedded"
     sol = kn.solve(scene, rtol=1e-10, t_eval=t_eval, linsolver=linsolver)

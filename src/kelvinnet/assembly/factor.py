@@ -23,9 +23,9 @@ that holds one triangular factor, chosen between the band and the compiled spars
 the sparse factor's size, which its symbolic analysis knows before any numeric
 work).  Both solves stream their factor twice and are bound by its size, so the
 smaller one is also the faster to apply.  A pivot that is not positive sends the
-matrix to SuperLU.  On ``lattice(500, 500)`` the band would take 4 GB and the sparse
-factor a sixth of that; SuperLU's own symmetric factorization held ``L`` and ``U`` in its
-own storage, and again as the extracted ``L`` (the measurements are in BENCHMARKS.md).
+matrix to SuperLU.  On ``lattice(500, 500)`` the band would take 3.7 GiB and the sparse
+factor 0.7 GiB; SuperLU's own symmetric factorization, used here before, held ``L`` and
+``U`` in its own storage and again as the extracted ``L`` (BENCHMARKS.md).
 The choice and its reason are :attr:`DisplacementFactorizer.reason`, which the solvers
 report in ``stats.extra["factorization_choice"]``.
 """
@@ -39,7 +39,6 @@ from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from .compiled import band_cholesky
-from .sparse_ldl import NotPositiveDefinite, SparseLDLPattern
 
 __all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
            "BAND_FILL_LIMIT", "SingularMatrix", "weakest_motion", "MECHANISM_RATIO",
@@ -164,7 +163,7 @@ def band_bytes(n: int, kd: int) -> int:
     return 8 * n * (kd + 1) + 8 * n
 
 
-def ldl_bytes(pattern: SparseLDLPattern) -> int:
+def ldl_bytes(pattern) -> int:
     """Bytes one numeric factorization of ``pattern`` holds with the arrays of the
     analysis it reads (:attr:`SparseLDLPattern.memory`)."""
     return int(pattern.memory)
@@ -235,8 +234,11 @@ class DisplacementFactorizer:
         self._flat = pc[self._upper] * (self.kd + 1) + self.kd + pr[self._upper] - pc[self._upper]
 
     @property
-    def ldl_pattern(self) -> SparseLDLPattern:
-        """The symbolic analysis of the sparse ``L D L^T`` of this pattern, once."""
+    def ldl_pattern(self):
+        """The symbolic analysis of the sparse ``L D L^T`` of this pattern, once
+        (:class:`kelvinnet.assembly.sparse_ldl.SparseLDLPattern`; imported here, where
+        it is first needed)."""
+        from .sparse_ldl import SparseLDLPattern
         if getattr(self, "_ldl_pattern", None) is None:
             self._ldl_pattern = SparseLDLPattern(self.indices, self.indptr, self.n)
         return self._ldl_pattern
@@ -288,6 +290,7 @@ class DisplacementFactorizer:
                 return BandedCholesky(B, self._perm)
             # info > 0: not positive definite; SuperLU factors it (or reports singular).
         elif symmetric and ldlt:
+            from .sparse_ldl import NotPositiveDefinite
             try:
                 return self.ldl_pattern.factorize(K.data)
             except NotPositiveDefinite:  # SuperLU pivots, or reports singular, below
