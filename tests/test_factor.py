@@ -113,10 +113,27 @@ def test_sparse_ldlt_keeps_superlus_symmetric_factorization():
     Pt_A_P[np.ix_(p, p)] = A.toarray()  # row and column i of A go to p[i]
     assert np.max(np.abs(Ld @ np.diag(d) @ Ld.T - Pt_A_P)) <= 1e-13 * np.max(np.abs(A.data))
     b = rng.standard_normal(n)
-    np.testing.assert_allclose(fac.solve(b), np.linalg.solve(A.toarray(), b), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fac.solve(b), np.linalg.solve(dense, b), rtol=0, atol=1e-12)
     indefinite = (A - 12.0 * sps.identity(n)).tocsc()
     indefinite.sort_indices()
     assert sparse_ldlt(indefinite) is None
+
+
+def test_a_large_lattice_takes_the_sparse_cholesky_holding_less_than_the_band():
+    """A 60 x 60 lattice's band (after RCM) is over the fill limit: the supernodal sparse
+    Cholesky, which holds less memory than the band would (the reason the band is not
+    stored), and solves like SuperLU."""
+    import scipy.sparse.linalg as spla
+    import kelvinnet.assembly.factor as factor
+
+    asm, K = lattice_tangent(60, 60)
+    fac = asm.factorize(K, ldlt=True)
+    f = asm._factorizer
+    assert not f.band and fac.kind == "compiled-cholesky"
+    assert factor.ldl_bytes(f.sparse_pattern) < factor.band_bytes(asm.n_free, f.kd)
+    b = np.random.default_rng(1).standard_normal(asm.n_free)
+    exact = spla.spsolve(K, b)
+    assert np.max(np.abs(fac.solve(b) - exact)) <= 1e-9 * np.max(np.abs(exact))
 
 
 @pytest.mark.parametrize("strain", ["linear", "green"])

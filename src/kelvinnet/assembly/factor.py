@@ -9,23 +9,18 @@ band of a few dozen is dense, contiguous work with no index lookups and no pivot
 so both the factorization (:func:`kelvinnet.assembly.compiled.band_cholesky`) and
 LAPACK's ``dpbtrs`` solve beat SuperLU's sparse LU on it (timings in
 docs/developer.md, "Performance notes").
-On wide ones the band fills far beyond SuperLU's fill, so :class:`DisplacementFactorizer`
-picks the band only when its storage is within :data:`BAND_FILL_LIMIT` times the
-matrix's non-zeros, and SuperLU (minimum-degree ordering) otherwise.  A matrix
-that is not positive definite (compression past a limit point) or not symmetric
-to round-off goes to SuperLU too; ``kind`` on the result says which ran.
-
-The constant tangent of affine links, factorized once per solve and applied at every
-Newton iteration, may ask for more (``ldlt=True``): where the band does not apply,
-SuperLU in its symmetric mode without pivoting, kept as ``P^T K P = L D L^T`` when every
-pivot is positive (which proves ``K`` positive definite).  A solve then reads ``L``
-alone, twice, instead of ``L`` and ``U``: half the factor data, so the two passes
-share one working set, and on the large lattices the compiled solve beats SuperLU's
-on both factors.
-Checking the pivots means extracting SuperLU's factors, a cost paid once for a
-factorization kept for the whole solve, and not by the Schur complements
-refactorized at every setup, which do not ask for it.  The timings are in
-docs/developer.md.
+On wide ones the band fills far beyond a sparse factor's fill, so
+:class:`DisplacementFactorizer` takes the band only where its storage is within
+:data:`BAND_FILL_LIMIT` times the matrix's non-zeros, and there only where a cost model
+says it is cheaper (:meth:`DisplacementFactorizer.band_or_sparse`: the band's ``n kd^2``
+flops against the supernodal sparse Cholesky's, which its symbolic analysis counts);
+elsewhere the supernodal sparse Cholesky of :mod:`kelvinnet.assembly.sparse_ldl`
+(nested dissection on the node positions).  The fill limit also bounds the band's
+memory: on ``lattice(500, 500)`` the band would take 3.7 GiB.  A matrix that is not
+positive definite (compression past a limit point) or not symmetric to round-off goes
+to SuperLU (with ``ldlt=True`` first its symmetric ``L D L^T``); ``kind`` on the result
+says which ran, and the solvers report the choice and its reason in
+``stats.extra["factorization_choice"]``.
 """
 
 from __future__ import annotations
@@ -41,7 +36,7 @@ from .sparse_ldl import NotPositiveDefinite, SparseLDLPattern
 
 __all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
            "BAND_FILL_LIMIT", "SingularMatrix", "weakest_motion", "MECHANISM_RATIO",
-           "BAND_ONLY_FLOPS", "BAND_RATE", "SUPERNODAL_RATE"]
+           "BAND_ONLY_FLOPS", "BAND_RATE", "SUPERNODAL_RATE", "band_bytes", "ldl_bytes"]
 
 #: ``|K v| / (max|K| |v|)`` below which the weakest motion ``v`` counts as a mechanism:
 #: far below the ``1/n^2`` of the softest well-posed networks (a chain of 10^4 links),
@@ -165,6 +160,18 @@ class BandedCholesky:
         return out
 
 
+def band_bytes(n: int, kd: int) -> int:
+    """Bytes of a banded Cholesky of order ``n`` and half-bandwidth ``kd``: the band and
+    its permutation."""
+    return 8 * n * (kd + 1) + 8 * n
+
+
+def ldl_bytes(pattern) -> int:
+    """Bytes one numeric factorization of ``pattern`` holds with the arrays of the
+    analysis it reads (:attr:`SparseLDLPattern.memory`)."""
+    return int(pattern.memory)
+
+
 class DisplacementFactorizer:
     """Factorizes matrices with one fixed symmetric sparsity pattern (CSC ``indices``,
     ``indptr`` of ``n x n``); the ordering and the scatter into band storage are
@@ -179,29 +186,45 @@ class DisplacementFactorizer:
         self.kd = None
         self._sparse_pattern = self._choice = None
         nnz = int(indptr[-1])
-        cols = np.repeat(np.arange(n), np.diff(indptr))
-        rows = np.asarray(indices, dtype=np.int64)
+        self.nnz = nnz
+        cols = np.repeat(np.arange(n, dtype=np.int32 if n < 2**31 else np.int64),
+                         np.diff(indptr))
+        rows = np.asarray(indices)
         self.band = self.symmetric_pattern = False
         if n == 0 or nnz == 0:
             return
         # Data index of each entry's transpose, for the symmetry check.
-        key = rows * n + cols
+        key = rows.astype(np.int64) * n + cols
         by_key = np.argsort(key)
-        pos = np.minimum(np.searchsorted(key[by_key], cols * n + rows), nnz - 1)
+        tkey = cols.astype(np.int64) * n + rows
+        pos = np.minimum(np.searchsorted(key[by_key], tkey), nnz - 1)
         self._transpose = by_key[pos]
-        if not np.array_equal(key[self._transpose], cols * n + rows):
+        del by_key, pos
+        if not np.array_equal(key[self._transpose], tkey):
             return  # not a symmetric pattern
+        del key, tkey
+        if nnz < 2**31:
+            self._transpose = self._transpose.astype(np.int32)
         self.symmetric_pattern = True
-        pattern = sps.csr_matrix((np.ones(nnz), (rows, cols)), shape=(n, n))
+        pattern = sps.csr_matrix((np.ones(nnz, dtype=np.int8), (rows, cols)), shape=(n, n))
         perm = reverse_cuthill_mckee(pattern, symmetric_mode=True).astype(np.int64)
+        del pattern
         inv = np.empty(n, dtype=np.int64)
         inv[perm] = np.arange(n)
-        pr, pc = inv[rows], inv[cols]
-        self.kd = int(np.max(np.abs(pr - pc)))
+        self.kd = int(np.max(np.abs(inv[rows] - inv[cols])))
+        self._perm = perm
         if n * (self.kd + 1) > BAND_FILL_LIMIT * nnz:
             return
         self.band = True
-        self._perm = perm
+        self._band_scatter()
+
+    def _band_scatter(self) -> None:
+        """Where each upper entry of the pattern goes in band storage (RCM order)."""
+        rows = np.asarray(self.indices, dtype=np.int64)
+        cols = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(self.indptr))
+        inv = np.empty(self.n, dtype=np.int64)
+        inv[self._perm] = np.arange(self.n)
+        pr, pc = inv[rows], inv[cols]
         self._upper = np.flatnonzero(pr <= pc)
         self._flat = pc[self._upper] * (self.kd + 1) + self.kd + pr[self._upper] - pc[self._upper]
 

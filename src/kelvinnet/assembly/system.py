@@ -23,7 +23,7 @@ import scipy.sparse as sps
 from .factor import DisplacementFactorizer
 from .loading import GroupMaps
 from .inertia import Inertia
-from .memory import output_array
+from .memory import output_array, release_free_memory
 from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
 
@@ -112,17 +112,45 @@ class Assembly:
         # Clamped and prescribed dofs, where sol.reactions reports the internal force.
         self.held_dofs = np.flatnonzero(fixed | prescribed)
 
-        # Link force r (n_links x dim, row-major) -> nodal force on every dof.
+
+    # Link force r (n_links x dim, row-major) -> nodal force on every dof, and its
+    # transpose; built on first use (the compiled paths use neither scatter, and on
+    # lattice(500, 500) each is 70 MB).
+    @cached_property
+    def scatter_full(self) -> sps.csr_matrix:
+        """Link forces ``r`` (``n_links * dim``, link-major) to every nodal dof."""
+        dim, a, b = self.dim, self.a, self.b
         cols = np.arange(self.n_links * dim)
         link_of = cols // dim
         comp = cols % dim
         rows = np.concatenate([b[link_of] * dim + comp, a[link_of] * dim + comp])
-        self.scatter_full = sps.csr_matrix(
+        return sps.csr_matrix(
             (np.concatenate([np.ones(cols.size), -np.ones(cols.size)]),
-             (rows, np.concatenate([cols, cols]))), shape=(n_dofs, cols.size))
-        self.scatter_free = self.scatter_full[self.free_dofs]
-        # Its transpose gathers the link relative displacements d = u_b - u_a.
-        self.gather_full = self.scatter_full.T.tocsr()
+             (rows, np.concatenate([cols, cols]))), shape=(self.n_nodes * dim, cols.size))
+
+    @cached_property
+    def scatter_free(self) -> sps.csr_matrix:
+        """:attr:`scatter_full` on the free dofs."""
+        return self.scatter_full[self.free_dofs]
+
+    @cached_property
+    def gather_full(self) -> sps.csr_matrix:
+        """The transpose of :attr:`scatter_full`, which gathers the link relative
+        displacements ``d = u_b - u_a``: row ``k dim + c`` holds ``-1`` at node ``a_k``'s
+        component ``c`` and ``+1`` at ``b_k``'s, in column order."""
+        dim, nl = self.dim, self.n_links
+        ca = (self.a[:, None] * dim + np.arange(dim)).reshape(-1)
+        cb = (self.b[:, None] * dim + np.arange(dim)).reshape(-1)
+        first = ca < cb
+        indices = np.empty(2 * nl * dim, dtype=np.int32 if self.n_nodes * dim < 2**31
+                           else np.int64)
+        indices[0::2] = np.where(first, ca, cb)
+        indices[1::2] = np.where(first, cb, ca)
+        data = np.empty(2 * nl * dim)
+        data[0::2] = np.where(first, -1.0, 1.0)
+        data[1::2] = -data[0::2]
+        indptr = np.arange(0, 2 * nl * dim + 1, 2, dtype=indices.dtype)
+        return sps.csr_matrix((data, indices, indptr), shape=(nl * dim, self.n_nodes * dim))
 
     def _set_laws(self, scene: Scene) -> None:
         """The link law: arms, kernels and the number of internal variables ``n_q``."""
@@ -338,20 +366,73 @@ class Assembly:
     @cached_property
     def _displacement_map(self) -> tuple[sps.csr_matrix, np.ndarray, np.ndarray]:
         """Scatter of per-link ``dim x dim`` blocks into the CSC data of the free
-        displacement system (the sparsity of ``K_xx``), built once."""
-        rows, cols, vidx, coef = [], [], [], []
-        for r, c, v, sgn in self._stiffness_entries():
-            keep = (r >= 0) & (c >= 0)
-            rows.append(r[keep]); cols.append(c[keep]); vidx.append(v[keep])
-            coef.append(np.full(int(keep.sum()), sgn))
-        nf = self.n_free
-        key = np.concatenate(cols) * nf + np.concatenate(rows)
-        uniq, inverse = np.unique(key, return_inverse=True)
-        scatter = sps.csr_matrix((np.concatenate(coef), (inverse, np.concatenate(vidx))),
-                                 shape=(uniq.size, self.dim * self.dim * self.n_links))
-        indices = (uniq % nf).astype(np.int32)
-        indptr = np.searchsorted(uniq // nf, np.arange(nf + 1)).astype(np.int32)
-        return scatter, indices, indptr
+        displacement system (the sparsity of ``K_xx``), built once.
+
+        Built from the links' node pairs, not from the ``4 dim^2`` triplets per link:
+        the node-level pattern (each node with itself and its link neighbours) is
+        sorted once, and every triplet's position in the CSC data follows from its
+        node pair's position there, the free components before it and its column's
+        start, so no array of all the triplets is ever sorted (on ``lattice(500,
+        500)``, 12 million of them).  Rows are sorted within each column, as in
+        :attr:`sparsity`; indices are ``int32``, as IDA and SuperLU take them."""
+        dim, nl, nn, nf = self.dim, self.n_links, self.n_nodes, self.n_free
+        a, b = self.a.astype(np.int64), self.b.astype(np.int64)
+        yof = self.y_of_dof.reshape(nn, dim)
+        free = yof >= 0
+        nfree_node = free.sum(axis=1).astype(np.int64)
+        rank = np.cumsum(free, axis=1) - free  # free components before each one, per node
+        # node-level pattern, CSC over nodes with sorted rows: keys col * nn + row
+        keys = np.unique(np.concatenate([a * nn + a, b * nn + b, a * nn + b, b * nn + a]))
+        rnode, cnode = keys % nn, keys // nn
+        # per node entry: its free row components, and their offset within its column
+        fr = nfree_node[rnode]
+        before = np.cumsum(fr) - fr
+        colcount = np.bincount(cnode, weights=fr, minlength=nn).astype(np.int64)
+        rowstart = np.zeros(nn + 1, dtype=np.int64)  # each node column's first row
+        np.cumsum(colcount, out=rowstart[1:])
+        off = before - rowstart[cnode]
+        rowdofs = yof[rnode][free[rnode]]  # entry by entry, its free components in order
+        del before, fr
+        # free columns in order of y (the order of the free dofs: node, then component);
+        # each column of a node has that node column's rows
+        col_node = self.free_dofs // dim
+        counts = colcount[col_node]
+        indptr = np.zeros(nf + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        nnz = int(indptr[-1])
+        within = np.arange(nnz) - np.repeat(indptr[:-1], counts)
+        indices = rowdofs[within + np.repeat(rowstart[col_node], counts)].astype(np.int32)
+        del within, rowdofs, counts
+        # each triplet (block of link k at node pair (p, q), components i, j), written
+        # into arrays of the final length: no list of parts to concatenate, whose
+        # pieces would stay in the allocator's heap after they are freed
+        index = np.int32 if max(nnz, dim * dim * nl) < 2**31 else np.int64
+        k = np.arange(nl)
+        ends = ((a, -1.0), (b, 1.0))
+        oks = {(p, q, i, j): free[node_p, i] & free[node_q, j]
+               for p, (node_p, _) in enumerate(ends) for q, (node_q, _) in enumerate(ends)
+               for i in range(dim) for j in range(dim)}
+        total = int(sum(int(ok.sum()) for ok in oks.values()))
+        pos, val = np.empty(total, dtype=index), np.empty(total, dtype=index)
+        coef = np.empty(total)
+        at = 0
+        for p, (node_p, sp_) in enumerate(ends):
+            for q, (node_q, sq) in enumerate(ends):
+                e = np.searchsorted(keys, node_q * nn + node_p)  # row p, column q
+                for i in range(dim):
+                    for j in range(dim):
+                        ok = oks[p, q, i, j]
+                        m = int(ok.sum())
+                        y_col = yof[node_q[ok], j]
+                        pos[at: at + m] = indptr[y_col] + off[e[ok]] + rank[node_p[ok], i]
+                        val[at: at + m] = (i * dim + j) * nl + k[ok]
+                        coef[at: at + m] = sp_ * sq
+                        at += m
+        del oks, e, keys, off
+        scatter = sps.csr_matrix((coef, (pos, val)), shape=(nnz, dim * dim * nl))
+        del pos, val, coef
+        release_free_memory()
+        return scatter, indices, indptr.astype(np.int32)
 
     def link_jacobian(self, y: np.ndarray, value: float) -> list[np.ndarray]:
         """Kernel outputs ``[dr/dd .., dr/dS .., dsigma/dd ..]`` of all links at ``y``."""

@@ -28,6 +28,7 @@ import numpy as np
 import warnings
 
 from ..assembly import Assembly
+from ..assembly.memory import release_free_memory
 from ..errors import FailureReason, SolverError
 from ..model.keep import Kept
 from ..model.loads import Piece
@@ -454,6 +455,7 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         return drv.run(_Static())
     atol_vec = _atol_vector(asm, rtol, atol)
     path, pre, why_not = _choose_path(asm, linsolver, drv.pieces)
+    release_free_memory()  # the set-up's freed temporaries, before IDA's vectors
     extra = {} if why_not is None else {"embedded_unavailable": why_not}
     if path == "embedded":
         try:
@@ -556,6 +558,16 @@ class _ScikitIDA(Method):
             c.extra["jacobian_nnz"] = drv.asm.nnz
         elif getattr(pre, "lu", None) is not None:  # banded Cholesky or SuperLU (factor.py)
             c.extra["schur_factorization"] = pre.lu.kind
+        _report_choice(drv.asm, c.extra)
+
+
+def _report_choice(asm: Assembly, extra: dict) -> None:
+    """``extra["factorization_choice"]``: band or sparse Cholesky for the displacement
+    system, and why (:meth:`DisplacementFactorizer.band_or_sparse`), where it was asked."""
+    fac = asm.__dict__.get("_factorizer")
+    choice = None if fac is None else fac._choice
+    if choice is not None:
+        extra["factorization_choice"] = ("band: " if choice[0] else "sparse: ") + choice[1]
 
 
 class _NotPositiveDefinite(SolverError):
@@ -645,6 +657,7 @@ class _Embedded(Method):
                        schur_factorization=self.schur_kind, vector_ops=self.vector_ops)
         if self.schur_reason is not None:
             c.extra["schur_factorization_reason"] = self.schur_reason
+        _report_choice(drv.asm, c.extra)
 
 
 class _Static(Method):

@@ -60,7 +60,6 @@ import numpy as np
 
 from . import binding as sundials
 from ...assembly import Assembly
-from ...assembly.sparse_ldl import SparseLDLPattern
 from ...model.loads import Affine, Harmonic, PiecewiseCubic
 from ..schur import SchurPreconditioner
 
@@ -376,8 +375,11 @@ class EmbeddedIDA:
         nf, nl, dim = asm.n_free, asm.n_links, asm.dim
         N = asm.N if asm.blocks is None else 0  # several materials: arms per block
 
-        def arr(x, dtype=np.float64, order="C"):
-            a = np.array(x, dtype=dtype, order=order, copy=True)
+        def arr(x, dtype=np.float64, order="C", copy=True):
+            # copy=False: arrays the callbacks share with their owner (the
+            # factorization's, on the large lattices hundreds of MB)
+            a = (np.array(x, dtype=dtype, order=order, copy=True) if copy else
+                 np.require(x, dtype=dtype, requirements=order))
             self._keep.append(a)
             return a.ctypes.data
 
@@ -408,12 +410,13 @@ class EmbeddedIDA:
         P[cb._NPRE] = asm.prescribed_dofs.size
         P[cb._FORCE] = asm.scene.control == "force"
         P[cb._U] = arr(np.zeros(P[cb._NDOF]))
-        P[cb._FREE] = arr(asm.free_dofs, np.int64)
-        P[cb._PRE] = arr(asm.prescribed_dofs, np.int64)
-        P[cb._A], P[cb._B] = arr(asm.a, np.int64), arr(asm.b, np.int64)
-        P[cb._D] = arr(asm._D)
+        # the assembly's index maps, read and never written by the callbacks: shared
+        P[cb._FREE] = arr(asm.free_dofs, np.int64, copy=False)
+        P[cb._PRE] = arr(asm.prescribed_dofs, np.int64, copy=False)
+        P[cb._A], P[cb._B] = arr(asm.a, np.int64, copy=False), arr(asm.b, np.int64, copy=False)
+        P[cb._D] = arr(asm._D, copy=False)
         P[cb._NY], P[cb._NQ] = asm.n_y, asm.n_q
-        P[cb._YOF] = arr(asm.y_of_dof, np.int64)
+        P[cb._YOF] = arr(asm.y_of_dof, np.int64, copy=False)
         if asm.blocks is None:
             P[cb._TAUS], P[cb._GAMMAS] = arr(asm.taus), arr(asm.gammas)
             n_dq = N
@@ -429,7 +432,7 @@ class EmbeddedIDA:
         P[cb._TMP] = arr(np.zeros(nf))
         P[cb._UPLO] = arr(np.frombuffer(b"U\0", dtype=np.uint8), np.uint8)
         if self.affine:
-            P[cb._FDS], P[cb._SIGDD] = arr(pre.f_dS), arr(pre.sig_dd)
+            P[cb._FDS], P[cb._SIGDD] = arr(pre.f_dS, copy=False), arr(pre.sig_dd, copy=False)
             self._constant_factor(P, pre.lu, arr)
         else:
             self._schur_assembly(P, arr)
@@ -566,12 +569,14 @@ class EmbeddedIDA:
             P[cb._PERM] = arr(lu._perm, np.int64)
             P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)  # n kd nrhs ldab ldb info
             return
-        if lu.kind == SparseLDLPattern.kind:  # the supernodal Cholesky's two blocks
+        if lu.kind == SparseLDLPattern.kind:  # the supernodal Cholesky's own two blocks
+            # (not copied: on the large lattices L is hundreds of MB; no solve of the
+            # Python factorization runs while IDA does)
             P[cb._KIND] = cb._SPLDL
-            P[cb._FACTOR] = arr(lu.float_block)
+            P[cb._FACTOR] = arr(lu.float_block, copy=False)
             P[cb._FSIZE] = lu.float_block.size
             P[cb._LNNZ] = lu.pattern.float_entries
-            P[cb._LDLWORK] = arr(lu.int_block, np.int64)
+            P[cb._LDLWORK] = arr(lu.int_block, np.int64, copy=False)
             return
         if lu.kind == "sparse-ldlt":  # L and the pivots, read by one compiled solve
             P[cb._KIND] = cb._LDL
@@ -606,7 +611,7 @@ class EmbeddedIDA:
 
         asm = self.asm
         fac = asm._factorizer
-        scatter, indices, indptr = asm._displacement_map
+        scatter = asm._displacement_map[0]
         nf = asm.n_free
         P[cb._LOCAL] = arr(np.zeros(asm.dim * asm.dim * asm.n_links))
         P[cb._FDS], P[cb._SIGDD] = (arr(np.zeros(asm.dim * asm.n_links)) for _ in range(2))
