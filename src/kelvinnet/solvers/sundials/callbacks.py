@@ -852,14 +852,16 @@ def solve(ls, A, x, b, tol):
     P = _content(ls)
     F = _f64(P[_FLOATS], _NFL)
     ny = P[_NY]
+    # a failure must be a code IDA's linear-solver interface knows (it takes any other,
+    # -1 included, for success): SUNLS_PSOLVE_FAIL_UNREC, as the direct solve returns
     if _call_i_pp(P[_FN_CJ], _voidptr(P[_MEM]), _voidptr(P[_FLOATS] + 8 * _CJOUT)) != 0:
-        return -1
+        return _LS_FAIL
     if F[_CJOUT] != F[_CJ]:
         if P[_NBLK] > 0:
             set_cj_blocks(P, F, F[_CJOUT], F[_RATIO])
         else:
             set_cj(P, F, F[_CJOUT], F[_RATIO])
-    return apply_inverse(P, F, _vec(P, b, ny), _vec(P, x, ny))
+    return _LS_FAIL if apply_inverse(P, F, _vec(P, b, ny), _vec(P, x, ny)) != 0 else 0
 
 
 @numba.cfunc(_PrecSolveFn, nopython=True, cache=True)
