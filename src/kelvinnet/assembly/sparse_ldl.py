@@ -797,20 +797,6 @@ class SparseLDLPattern:
         return (np.searchsorted(c[order], np.arange(n + 1)).astype(np.int64),
                 np.ascontiguousarray(r[order]))
 
-    @property
-    def flops(self) -> float:
-        """Floating-point operations of one numeric factorization (``sum c_j^2`` over the
-        column counts ``c_j`` of ``L``, diagonal included)."""
-        return float(np.sum((np.diff(self.Lp) + 1.0) ** 2))
-
-    @property
-    def memory(self) -> int:
-        """Bytes one numeric factorization holds (``L``'s row indices and values, the
-        pivots) with the arrays of this analysis that it reads (``Lp``, ``parent``,
-        ``perm``, ``Ap``, ``Ai``)."""
-        return 16 * self.lnnz + 8 * self.n + sum(
-            a.nbytes for a in (self.Lp, self.parent, self.perm, self.Ap, self.Ai))
-
     def factorize(self, data: np.ndarray) -> "SparseLDL":
         """``L L^T`` of the matrix with this pattern and CSC ``data``; raises
         :class:`NotPositiveDefinite` with the failing elimination step otherwise."""
