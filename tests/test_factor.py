@@ -113,7 +113,7 @@ def test_sparse_ldlt_keeps_superlus_symmetric_factorization():
     Pt_A_P[np.ix_(p, p)] = A.toarray()  # row and column i of A go to p[i]
     assert np.max(np.abs(Ld @ np.diag(d) @ Ld.T - Pt_A_P)) <= 1e-13 * np.max(np.abs(A.data))
     b = rng.standard_normal(n)
-    np.testing.assert_allclose(fac.solve(b), np.linalg.solve(dense, b), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fac.solve(b), np.linalg.solve(A.toarray(), b), rtol=0, atol=1e-12)
     indefinite = (A - 12.0 * sps.identity(n)).tocsc()
     indefinite.sort_indices()
     assert sparse_ldlt(indefinite) is None
