@@ -105,6 +105,14 @@ def _call_psetup(typingctx, fn, t, yy, yp, rr, cj, ud):
 
 
 @intrinsic
+def _call_jacsetup(typingctx, fn, t, cj, yy, yp, rr, J, ud, t1, t2, t3):
+    """``int IDALsJacFn(double t, double cj, yy, yp, rr, SUNMatrix J, void* ud, x 3)``,
+    the direct solve's setup."""
+    sig = types.int32(types.int64, types.float64, types.float64, *([types.int64] * 8))
+    return sig, _codegen(sig)
+
+
+@intrinsic
 def _call_linsum(typingctx, fn, a, x, b, y, z):
     """``void N_VLinearSum(double a, N_Vector x, double b, N_Vector y, N_Vector z)``."""
     sig = types.none(types.int64, types.float64, types.int64, types.float64, types.int64,
@@ -156,6 +164,14 @@ def _loop_psetup(reps, fn, t, yy, yp, rr, cj, ud):
     s = 0
     for _ in range(reps):
         s += _call_psetup(fn, t, yy, yp, rr, cj, ud)
+    return s
+
+
+@numba.njit
+def _loop_jacsetup(reps, fn, t, cj, yy, yp, rr, ud):
+    s = 0
+    for _ in range(reps):
+        s += _call_jacsetup(fn, t, cj, yy, yp, rr, 0, ud, yy, yy, yy)
     return s
 
 
@@ -269,9 +285,16 @@ class FloorPieces:
         cj = C.c_double()
         lib.ida.IDAGetCurrentCj(drv.mem, C.byref(cj))
         self.cj = cj.value
-        if self.affine:
+        #: the driver's linear solve: "exact" (affine), "direct"/"lagged" (a direct solve
+        #: through IDA's Jacobian callback), or "gmres" (its preconditioner's callbacks)
+        self.mode = drv.linear_solver
+        if self.mode == "exact":
             self.solve_fn = int(cb.LINEAR_SOLVER_OPS["solve"].address)
             self.ls = int(drv.ls)
+        elif self.mode in ("direct", "lagged"):
+            self.solve_fn = int(cb.DIRECT_SOLVER_OPS["solve"].address)
+            self.ls = int(drv.ls)
+            self.jac_fn = int(drv.P[cb._FN_JAC])
         else:
             self.psetup_fn, self.psolve_fn = (int(a) for a in drv._precond)
         self._np = [rng.standard_normal(ny) for _ in range(3)]
@@ -281,8 +304,20 @@ class FloorPieces:
         _loop_res(reps, self.residual, STATE_TIME, self.yy, self.yp, self.rr, self.ud)
 
     def run_solve(self, reps: int) -> None:
-        if self.affine:
+        if self.mode == "exact":
             flag = _loop_solve(reps, self.solve_fn, self.ls, self.x, self.b)
+        elif self.mode in ("direct", "lagged"):
+            from kelvinnet.solvers.sundials import callbacks as cb
+
+            # the same right-hand side at the same time would look like a Newton
+            # iteration that does not contract, and refactorize every call: a solve
+            # alone is timed, without its refresh (counted in the stats apart)
+            P, jac = self.ida.P, self.ida.P[cb._FN_JAC]
+            P[cb._FN_JAC] = 0
+            try:
+                flag = _loop_solve(reps, self.solve_fn, self.ls, self.x, self.b)
+            finally:
+                P[cb._FN_JAC] = jac
         else:
             flag = _loop_psolve(reps, self.psolve_fn, STATE_TIME, self.yy, self.yp, self.rr,
                                 self.b, self.x, self.cj, self.ud)
@@ -291,6 +326,12 @@ class FloorPieces:
 
     def run_setup(self, reps: int) -> None:
         if self.affine:
+            return
+        if self.mode in ("direct", "lagged"):
+            flag = _loop_jacsetup(reps, self.jac_fn, STATE_TIME, self.cj, self.yy, self.yp,
+                                  self.rr, self.ud)
+            if flag != 0:
+                raise RuntimeError(f"the setup returned {flag}")
             return
         flag = _loop_psetup(reps, self.psetup_fn, STATE_TIME, self.yy, self.yp, self.rr,
                             self.cj, self.ud)

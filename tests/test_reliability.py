@@ -314,7 +314,7 @@ print(sol.stats.extra.get("schur_factorization"), grew,
     grew, estimate = float(out[-2]), float(out[-1])
     assert grew <= estimate <= 2.0 * max(grew, 1.0), (grew, estimate)
     if nx == 150:
-        assert out[-3] == "compiled-ldlt"
+        assert out[-3] == "compiled-cholesky"
 
 
 # -- item 6: failures that say what is wrong in terms of the model -----------------------------
