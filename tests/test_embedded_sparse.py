@@ -272,3 +272,47 @@ def test_auto_runs_large_3d_non_affine_scenes_embedded():
     assert not asm._factorizer.band
     path, _, why = ida._choose_path(asm, "auto", scene_pieces(scene))
     assert path == "embedded" and why is None
+
+
+@pytest.mark.parametrize("network, ordering, loops",
+                         [(kn.lattice3d(7, 6, 5), "nd", False), (kn.lattice(9, 7), "mmd", True)],
+                         ids=["lattice3d-7x6x5-nd", "lattice-9x7-mmd"])
+def test_compiled_cholesky_solve_on_relaxed_supernodes(network, ordering, loops):
+    """On relaxed supernodes, where the solve runs the others through ``dtrsv`` and
+    ``dgemv`` and small ones (the 2-D minimum-degree case has some) in loops: several
+    right-hand sides, each solved in place and out of place, match triangular solves
+    with the factor's ``L`` (scipy's, of the permuted system) and a dense solve of
+    ``A``, and repeated solves leave the factor untouched."""
+    import scipy.linalg as sla
+
+    from kelvinnet.assembly.sparse_ldl import _OLPI, supernodal_solve
+
+    indices, indptr, n = _pattern(network)
+    pat = SparseLDLPattern(indices, indptr, n, coords=_coords(network), ordering=ordering)
+    ncol = np.diff(pat.supernodes)
+    ib = pat.int_block
+    Lpi = ib[ib[_OLPI]: ib[_OLPI] + pat.nsuper + 1]  # the row counts
+    nrow = np.diff(Lpi)
+    assert np.any(nrow * ncol <= 32) == loops
+    assert np.any((nrow * ncol > 32) & (nrow > ncol))  # a dgemv below a dtrsv
+    assert np.any(ncol > 1)  # relaxed: several columns per supernode
+    rng = np.random.default_rng(11)
+    data = _random_symmetric(indices, indptr, n, rng, 1e-2)
+    A = sps.csc_matrix((data, indices, indptr), shape=(n, n))
+    f = pat.factorize(data)
+    L = f.L().toarray()
+    B = rng.standard_normal((n, 5))
+    dense = np.linalg.solve(A.toarray(), B)
+    cond = np.linalg.cond(A.toarray())
+    factor = f.float_block[:pat.float_entries].copy()
+    for k in range(B.shape[1]):
+        b = B[:, k].copy()
+        x = f.solve(b)
+        y = sla.solve_triangular(L, b[pat.perm], lower=True)
+        z = np.empty(n)
+        z[pat.perm] = sla.solve_triangular(L.T, y, lower=False)
+        assert np.max(np.abs(x - z)) <= 1e-13 * np.max(np.abs(z))
+        assert np.max(np.abs(x - dense[:, k])) <= 1e-14 * cond * np.max(np.abs(dense[:, k]))
+        supernodal_solve(f.int_block, f.float_block, b, b)  # in place
+        assert np.array_equal(b, x)
+    assert np.array_equal(f.float_block[:pat.float_entries], factor)

@@ -91,6 +91,11 @@ def _call5(typingctx, fn, a1, a2, a3, a4, a5):
 
 
 @intrinsic
+def _call8(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8):
+    return _void_call(8)(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8)
+
+
+@intrinsic
 def _call10(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10):
     return _void_call(10)(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10)
 
@@ -155,14 +160,23 @@ def blas_addresses() -> tuple[int, int, int, int]:
             _capsule_address(cython_lapack, "dpotrf"), _capsule_address(cython_blas, "dtrsm"))
 
 
+def solve_addresses() -> tuple[int, int]:
+    """Addresses of scipy's ``dtrsv`` and ``dgemv`` (the solve's routines)."""
+    from scipy.linalg import cython_blas
+
+    return _capsule_address(cython_blas, "dtrsv"), _capsule_address(cython_blas, "dgemv")
+
+
 # -- the integer block ------------------------------------------------------------------
 # Header slots: total length, n, supernodes, L's float count, update buffer length,
-# the four routines' addresses, OpenBLAS's thread setting (0: none), then the offsets of the arrays in the block.
+# the four routines' addresses, OpenBLAS's thread setting (0: none), the offsets of the
+# arrays in the block, then the solve's two routines' addresses.
 (_TOTAL, _N, _NS, _LNZ, _CSIZE, _DGEMM, _DSYRK, _DPOTRF, _DTRSM, _THREADS, _OSUP, _OLPI, _OLPX,
- _OLS, _OCOLS, _OPERM, _OMAP, _OHEAD, _ONEXT, _OLPOS, _OARGS, _HEADER) = range(22)
+ _OLS, _OCOLS, _OPERM, _OMAP, _OHEAD, _ONEXT, _OLPOS, _OARGS, _DTRSV, _DGEMV, _HEADER) = range(24)
 # The int32 argument slots (two per int64 argument slot of the block): the characters
 # BLAS reads by reference, then the integer arguments.
-_A_L, _A_N, _A_T, _A_R, _A_M, _A_NN, _A_K, _A_LDA, _A_LDB, _A_LDC, _A_INFO, _NARGS = range(12)
+_A_L, _A_N, _A_T, _A_R, _A_M, _A_NN, _A_K, _A_LDA, _A_LDB, _A_LDC, _A_INFO, _A_INC, _NARGS = \
+    range(13)
 
 
 @numba.njit(cache=True)
@@ -482,37 +496,70 @@ def _factor_loop(ib, fb, n, ns, lnz, sup, Lpi, Lpx, Ls, col_sup, Map, Head, Next
 @numba.njit(cache=True)
 def supernodal_solve(ib, fb, b, out):
     """``out = A^-1 b`` from :func:`supernodal_factor`'s ``L`` (``P^T A P = L L^T``):
-    forward and backward by supernodes; the entries of a supernode's rows below its
-    columns are gathered into a contiguous buffer once (the update buffer), so that the
-    loops over each block's columns run on contiguous data.  ``out`` may be ``b``."""
-    n, ns, lnz = ib[_N], ib[_NS], ib[_LNZ]
+    forward and backward by supernodes, each one's diagonal block by ``dtrsv`` and its
+    rows below by one ``dgemv`` (the rectangle read once, contiguously, per direction);
+    their rows' entries of ``x`` scattered from and gathered into a contiguous buffer
+    (the update buffer).  Supernodes of a few entries take plain loops, cheaper than a
+    BLAS call.  ``out`` may be ``b``."""
+    n = ib[_N]
+    perm = ib[ib[_OPERM]: ib[_OPERM] + n]
+    w0 = ib[_LNZ] + ib[_CSIZE] + 3
+    x = fb[w0: w0 + n]
+    for i in range(n):
+        x[i] = b[perm[i]]
+    # one OpenBLAS thread, as in the factorization: dgemv's threads cost more than they
+    # save on these sizes
+    threads = _call_i_i(ib[_THREADS], np.int32(1)) if ib[_THREADS] else 0
+    _solve_loop(ib, fb, x)
+    if ib[_THREADS]:
+        _call_i_i(ib[_THREADS], np.int32(threads))
+    for i in range(n):
+        out[perm[i]] = x[i]
+
+
+@numba.njit(cache=True)
+def _solve_loop(ib, fb, x):
+    ns, lnz, csize = ib[_NS], ib[_LNZ], ib[_CSIZE]
     sup = ib[ib[_OSUP]: ib[_OSUP] + ns + 1]
     Lpi = ib[ib[_OLPI]: ib[_OLPI] + ns + 1]
     Lpx = ib[ib[_OLPX]: ib[_OLPX] + ns + 1]
     Ls = ib[ib[_OLS]: ib[_OLS] + Lpi[ns]]
-    perm = ib[ib[_OPERM]: ib[_OPERM] + n]
-    w0 = lnz + ib[_CSIZE] + 2
-    x = fb[w0: w0 + n]
-    t = fb[lnz: lnz + ib[_CSIZE]]
+    t = fb[lnz: lnz + csize]
     L = fb[:lnz]
-    for i in range(n):
-        x[i] = b[perm[i]]
+    fa = fb.ctypes.data
+    one = fa + 8 * (lnz + csize)  # 1.0, 0.0, -1.0
+    zero, mone = one + 8, one + 16
+    fb[lnz + csize], fb[lnz + csize + 1], fb[lnz + csize + 2] = 1.0, 0.0, -1.0
+    xa = fa + 8 * (lnz + csize + 3)
+    ia = ib.ctypes.data + 8 * ib[_OARGS]
+    args = numba.carray(_voidptr(ia), (_NARGS,), np.int32)
+    args[_A_L], args[_A_N], args[_A_T], args[_A_INC] = 76, 78, 84, 1
+    aL, aN, aT, aINC = ia + 4 * _A_L, ia + 4 * _A_N, ia + 4 * _A_T, ia + 4 * _A_INC
+    aM, aNN, aLDA = ia + 4 * _A_M, ia + 4 * _A_NN, ia + 4 * _A_LDA
     for s in range(ns):
         k1, k2 = sup[s], sup[s + 1]
         nscol = k2 - k1
         psi, nsrow, psx = Lpi[s], Lpi[s + 1] - Lpi[s], Lpx[s]
         nb = nsrow - nscol
-        for i in range(nb):
-            t[i] = 0.0
-        for j in range(nscol):  # L11 y = x1 and t = L21 y, by columns
-            c = psx + j * nsrow
-            yj = x[k1 + j] / L[c + j]
-            x[k1 + j] = yj
-            for i in range(j + 1, nscol):
-                x[k1 + i] -= L[c + i] * yj
-            c += nscol
+        if nsrow * nscol <= 32:
             for i in range(nb):
-                t[i] += L[c + i] * yj
+                t[i] = 0.0
+            for j in range(nscol):  # L11 y = x1 and t = L21 y, by columns
+                c = psx + j * nsrow
+                yj = x[k1 + j] / L[c + j]
+                x[k1 + j] = yj
+                for i in range(j + 1, nscol):
+                    x[k1 + i] -= L[c + i] * yj
+                c += nscol
+                for i in range(nb):
+                    t[i] += L[c + i] * yj
+        else:
+            args[_A_NN], args[_A_LDA] = nscol, nsrow
+            _call8(ib[_DTRSV], aL, aN, aN, aNN, fa + 8 * psx, aLDA, xa + 8 * k1, aINC)
+            if nb > 0:
+                args[_A_M] = nb
+                _call11(ib[_DGEMV], aN, aM, aNN, one, fa + 8 * (psx + nscol), aLDA,
+                        xa + 8 * k1, aINC, zero, fa + 8 * lnz, aINC)
         for i in range(nb):
             x[Ls[psi + nscol + i]] -= t[i]
     for s in range(ns - 1, -1, -1):
@@ -522,16 +569,22 @@ def supernodal_solve(ib, fb, b, out):
         nb = nsrow - nscol
         for i in range(nb):
             t[i] = x[Ls[psi + nscol + i]]
-        for j in range(nscol - 1, -1, -1):  # L^T by dot products with the same columns
-            c = psx + j * nsrow
-            acc = x[k1 + j]
-            for i in range(nb):
-                acc -= L[c + nscol + i] * t[i]
-            for i in range(j + 1, nscol):
-                acc -= L[c + i] * x[k1 + i]
-            x[k1 + j] = acc / L[c + j]
-    for i in range(n):
-        out[perm[i]] = x[i]
+        if nsrow * nscol <= 32:
+            for j in range(nscol - 1, -1, -1):  # L^T by dot products with the same columns
+                c = psx + j * nsrow
+                acc = x[k1 + j]
+                for i in range(nb):
+                    acc -= L[c + nscol + i] * t[i]
+                for i in range(j + 1, nscol):
+                    acc -= L[c + i] * x[k1 + i]
+                x[k1 + j] = acc / L[c + j]
+        else:
+            args[_A_NN], args[_A_LDA] = nscol, nsrow
+            if nb > 0:
+                args[_A_M] = nb
+                _call11(ib[_DGEMV], aT, aM, aNN, mone, fa + 8 * (psx + nscol), aLDA,
+                        fa + 8 * lnz, aINC, one, xa + 8 * k1, aINC)
+            _call8(ib[_DTRSV], aL, aT, aN, aNN, fa + 8 * psx, aLDA, xa + 8 * k1, aINC)
 
 
 # -- ordering -------------------------------------------------------------------------------
@@ -769,11 +822,12 @@ class SparseLDLPattern:
         csize = int(max(1, np.max(below * below))) if ns else 1
         self.upper = np.flatnonzero(pr >= pc).astype(np.int64)
         self.flat = _positions(pr[self.upper], pc[self.upper], first, Lpi, Lpx, Ls, col_sup, n)
-        self.float_size = self.float_entries + csize + 2 + n
+        self.float_size = self.float_entries + csize + 3 + n
         header = np.zeros(_HEADER, np.int64)
         header[_N], header[_NS], header[_LNZ], header[_CSIZE] = n, ns, self.float_entries, csize
         header[_DGEMM: _DTRSM + 1] = blas_addresses()
         header[_THREADS] = _threads_address()
+        header[_DTRSV], header[_DGEMV] = solve_addresses()
         parts = [first, Lpi, Lpx, Ls, col_sup, perm, np.zeros(n, np.int64),
                  np.zeros(ns, np.int64), np.zeros(ns, np.int64), np.zeros(ns, np.int64),
                  np.zeros((_NARGS + 1) // 2, np.int64)]
