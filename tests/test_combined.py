@@ -245,7 +245,7 @@ def test_the_reference_is_not_trivial(ref_mass, ref_massless):
     assert _rel(ref_massless[0], U) > 1e-2
 
 
-@pytest.mark.parametrize("linsolver", ["sparse", "schur"])
+@pytest.mark.parametrize("linsolver", ["sparse", "schur", "embedded"])
 def test_materials_groups_and_mass_match_the_matrix_exponential(t_out, ref_mass, linsolver):
     scene = combined_scene()
     asm = Assembly(scene)
@@ -375,9 +375,7 @@ def test_block_schur_inverts_the_newton_matrix_with_groups_and_mass(strain):
     assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r))
 
 
-# -- the embedded driver says why not, for each combination -----------------------------
-#: what each feature's refusal says (the phrase the embedded driver's reason contains)
-PHRASES = {"materials": "several materials", "groups": "load groups", "mass": "mass or damping"}
+# -- the embedded driver runs every combination ---------------------------------------
 COMBINATIONS = [("materials", "groups", "mass"), ("materials", "mass"), ("groups", "mass")]
 
 
@@ -390,20 +388,22 @@ def _feature_scene(features):
 
 
 @pytest.mark.parametrize("features", COMBINATIONS, ids="+".join)
-def test_auto_falls_back_and_names_a_feature_the_scene_has(features):
+def test_auto_runs_every_combination_with_mass_on_the_embedded_driver(features):
+    """Several materials (GMRES on the compiled elimination, whose setup refactorizes
+    with a beta(cj) per link), load groups and mass together: "auto" takes the embedded
+    driver, which agrees with the "schur" path to the tolerance."""
     scene = _feature_scene(features)
     t = np.linspace(0.0, T_END, 7)
-    sol = kn.solve(scene, rtol=1e-6, t_eval=t)
-    reason = sol.stats.extra["embedded_unavailable"]
-    named = [f for f, phrase in PHRASES.items() if phrase in reason]
-    assert named and set(named) <= set(features), reason
-    # the fallback is the named path, the same numbers as asking for it
-    assert sol.stats.method != "ida/embedded"
-    again = kn.solve(scene, rtol=1e-6, t_eval=t, linsolver=sol.stats.method.split("/")[1])
-    assert np.array_equal(sol.displacement, again.displacement)
-    with pytest.raises(ValueError, match="linsolver 'embedded'") as err:
-        kn.solve(scene, rtol=1e-6, t_eval=t, linsolver="embedded")
-    assert reason in str(err.value)
+    sol = kn.solve(scene, rtol=1e-8, t_eval=t)
+    assert sol.stats.method == "ida/embedded"
+    assert "embedded_unavailable" not in sol.stats.extra
+    expected = "gmres" if "materials" in features else "lagged"
+    assert sol.stats.extra["embedded_linear_solver"] == expected
+    ref = kn.solve(scene, rtol=1e-8, t_eval=t, linsolver="schur")
+    assert _rel(sol.displacement, ref.displacement) < 1e-5
+    has = ~np.isnan(ref.velocity)
+    assert np.array_equal(np.isnan(sol.velocity), ~has)
+    assert _rel(sol.velocity[has], ref.velocity[has]) < 1e-5
 
 
 # -- one material, one load, no mass, given in the new forms: today's scene -----------

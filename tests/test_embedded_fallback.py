@@ -70,14 +70,15 @@ def test_auto_says_why_it_did_not_run_the_embedded_driver():
 
 
 def test_every_reason_the_embedded_driver_cannot_run_is_named():
-    """A scene that misses the embedded driver on several counts (mass, and a load
-    group whose pieces are plain callables) is told each of them, in
-    stats.extra["embedded_unavailable"] (one string, the reasons joined by "; ") and in
-    the error of linsolver="embedded"; its two materials and load groups are no reason
-    (the driver runs them); a scene with one reason gets that one alone."""
+    """A scene that misses the embedded driver on several counts (elastic materials with
+    mass: no internal variables; and a load group whose pieces are plain callables) is
+    told each of them, in stats.extra["embedded_unavailable"] (one string, the reasons
+    joined by "; ") and in the error of linsolver="embedded"; its two materials, load
+    groups and mass are no reason (the driver runs them); a scene with one reason gets
+    that one alone."""
     net = kn.lattice(4, 4)
-    soft = kn.Material(kn.Prony([1.0, 10.0], gamma0=0.5), modulus=0.5)
-    stiff = kn.Material(kn.Prony([2.0], gamma0=0.3), modulus=2.0)
+    soft = kn.Material(kn.Prony([], gamma0=1.0), modulus=0.5)
+    stiff = kn.Material(kn.Prony([], gamma0=1.0), modulus=2.0)
     left = np.flatnonzero(net.positions[net.links].mean(axis=1)[:, 0] < 1.5)
     right = np.setdiff1d(np.arange(net.n_links), left)
     scene = kn.Scene(net, [(left, soft), (right, stiff)],
@@ -88,12 +89,12 @@ def test_every_reason_the_embedded_driver_cannot_run_is_named():
     why = sol.stats.extra["embedded_unavailable"]
     assert isinstance(why, str)
     parts = why.split("; ")
-    for needle in ("mass or damping",
+    for needle in ("no internal variables",
                    "formula the compiled callbacks cannot evaluate (function"):
         assert sum(needle in p for p in parts) == 1, (needle, why)
     assert len(parts) == 2, why
-    with pytest.raises(ValueError, match="(?s)cannot run this scene: .*mass.*formula"):
+    with pytest.raises(ValueError, match="(?s)cannot run this scene: .*internal.*formula"):
         kn.solve(scene, rtol=1e-6, linsolver="embedded")
-    one = kn.Scene(net, kn.Prony.paper(), kn.Step(0.01), t_end=4.0, mass=0.3)
+    one = kn.Scene(net, kn.Prony([], gamma0=1.0), kn.Step(0.01), t_end=4.0, mass=0.3)
     assert kn.solve(one, rtol=1e-6, t_eval=[0.0, 4.0]).stats.extra["embedded_unavailable"] == (
-        "the scene has mass or damping (the embedded driver integrates the overdamped DAE)")
+        "the scene has no internal variables")

@@ -53,7 +53,7 @@ def _lti(A, B, out, segments, t):
 DEVICES = {"underdamped": (1.0, 0.3), "overdamped": (0.05, 3.0), "massless-damped": (0.0, 0.8)}
 
 
-@pytest.mark.parametrize("linsolver", ["sparse", "schur"])
+@pytest.mark.parametrize("linsolver", ["sparse", "schur", "embedded"])
 @pytest.mark.parametrize("case", DEVICES)
 def test_device_with_mass_matches_the_matrix_exponential(case, linsolver):
     m, c = DEVICES[case]
@@ -145,7 +145,7 @@ def lattice_system(nx, ny, mass, damping):
     return A, B, out, float(r[ai] @ X_F)
 
 
-@pytest.mark.parametrize("linsolver", ["sparse", "schur"])
+@pytest.mark.parametrize("linsolver", ["sparse", "schur", "embedded"])
 @pytest.mark.parametrize("massless", [False, True])
 def test_lattice_with_nodal_masses_matches_the_matrix_exponential(linsolver, massless):
     nx, ny = 3, 3
@@ -164,7 +164,7 @@ def test_lattice_with_nodal_masses_matches_the_matrix_exponential(linsolver, mas
     assert np.isnan(sol.velocity[0, 4]).all() == massless
 
 
-@pytest.mark.parametrize("linsolver", ["sparse", "schur"])
+@pytest.mark.parametrize("linsolver", ["sparse", "schur", "embedded"])
 def test_prescribed_displacement_next_to_a_mass_matches_the_matrix_exponential(linsolver):
     """chain(2) under displacement control: node 2 prescribed (no mass), node 1 massed
     and damped.  Linear strain, L = 1: e_1 = x, e_2 = u_p - x, s_k = Kt e_k - S_k,
@@ -356,10 +356,8 @@ def test_methods_of_the_overdamped_model_refuse_mass():
                          ("reduced", {})):
         with pytest.raises(ValueError, match=f"{method}.*mass or damping"):
             kn.solve(scene, method=method, **opts)
-    with pytest.raises(ValueError, match="embedded.*mass or damping"):
-        kn.solve(scene, linsolver="embedded")
-    sol = kn.solve(scene, rtol=1e-6)  # "auto" falls back and says why
-    assert "mass or damping" in sol.stats.extra["embedded_unavailable"]
+    sol = kn.solve(scene, rtol=1e-6)  # "auto": IDA's embedded driver runs it
+    assert sol.stats.method == "ida/embedded"
 
 
 @pytest.mark.parametrize("name", ["mass", "damping"])

@@ -597,13 +597,17 @@ class _Embedded(Method):
         self.vector_ops = self.ida.vector_ops
         self.x = np.zeros(asm.n_free)
         self.Q = asm.q_zeros()
+        self.v = np.zeros(asm.n_v)
 
     def advance(self, drv: Driver, span: Span) -> None:
         asm, ida = drv.asm, self.ida
         t0, t1 = span.start, span.stop
         self.x, y0, yp0, h0 = _restart(asm, self.x, self.Q, span.piece, self.rtol, self.atol,
-                                       self.newton)
-        drv.keep(span.at_start, self.x, asm.arm_sum(self.Q))
+                                       self.newton, self.v)
+        if asm.inertia is None:
+            drv.keep(span.at_start, self.x, asm.arm_sum(self.Q))
+        else:  # with the velocities
+            drv.keep_state(span.at_start, y0)
         if t1 == t0:  # the closing piece: the right limit at t_end only
             return
         times, targets = span.local_times(drv.t_eval)
@@ -634,6 +638,7 @@ class _Embedded(Method):
             self.totals[k] = self.totals.get(k, 0) + v
         self.x = ida.y[: asm.n_free].copy()
         self.Q = asm.split(ida.y)[1].copy()
+        self.v = ida.y[asm.n_free + asm.n_q:].copy()
 
     def close(self) -> None:
         if self.ida is not None:

@@ -44,7 +44,12 @@ install()  # before the first cache=True decorator: the cache lives in the user'
  _FN_DPBTRS, _FN_SOLVE, _FN_DKY, _MAXSTEPS, _FN_CLOCK, _TIMESPEC, _SLICE_NS,
  _FORMULA, _CUBX, _CUBC, _CUBM, _LDLWORK, _FSIZE, _CJFIT, _FN_JAC, _FN_TIME, _FN_Y,
  _PTR, _NY, _NBLK, _BLKTAB, _QSTART, _QCOUNT, _QTAU, _QGAMMA, _NQ, _LBETA, _NG, _GINT,
- _GFLT, _GVAL, _PREGRP, _PRECOEF, _FNNZ, _FROW, _FGRP, _FCOEF, _NP) = range(90)
+ _GFLT, _GVAL, _PREGRP, _PRECOEF, _FNNZ, _FROW, _FGRP, _FCOEF, _NV, _VSTART, _MIDX, _MM,
+ _MC, _MPOS, _NDAMP, _DIDX, _DC, _DPOS, _NP) = range(100)
+# Mass and damping (P[_NV] massed free dofs, P[_NDAMP] massless damped ones;
+# kelvinnet.assembly.inertia): the massed dofs' free indices, masses and dampings, their
+# velocities in y from P[_VSTART]; the damped dofs' free indices and dampings; and for
+# both the position of their diagonal entry in the storage the setup factorizes.
 # Several materials (P[_NBLK] > 0 blocks; kelvinnet.assembly.blocks): each block's
 # arrays by address in the block table P[_BLKTAB], _BW slots a block: its links' ends,
 # reference vectors, arms, the offset of its Q in y, its link and arm counts, its links
@@ -378,6 +383,27 @@ def subtract_load(P, value, out):
 
 
 @numba.njit(cache=True)
+def add_inertia(P, y, ydot, out):
+    """The mass and damping terms of the residual (after the links' forces and the
+    load), as :meth:`kelvinnet.assembly.inertia.Inertia.add_residual` adds them:
+    ``m v' + c v`` on a massed dof's row and its kinematic row ``x' - v``, ``c x'`` on a
+    massless damped dof's row."""
+    nv = P[_NV]
+    if nv > 0:
+        vs = P[_VSTART]
+        idx, m, c = _i64(P[_MIDX], nv), _f64(P[_MM], nv), _f64(P[_MC], nv)
+        for j in range(nv):
+            i = idx[j]
+            out[i] += m[j] * ydot[vs + j] + c[j] * y[vs + j]
+            out[vs + j] = ydot[i] - y[vs + j]
+    nd = P[_NDAMP]
+    if nd > 0:
+        idx, c = _i64(P[_DIDX], nd), _f64(P[_DC], nd)
+        for k in range(nd):
+            out[idx[k]] += c[k] * ydot[idx[k]]
+
+
+@numba.njit(cache=True)
 def nodal(P, F, y, value):
     """Full nodal displacements (prescribed ones from the load) into the block's ``u``."""
     u = _f64(P[_U], P[_NDOF])
@@ -491,6 +517,12 @@ def apply_inverse(P, F, bv, xv):
         block_reduce(bv, nf, qstart, qcount, inv_dq, f_dS, a, b, dim, yof, w, rhs)
     else:
         schur_reduce(bv, nf, N, inv_dq, f_dS, a, b, dim, yof, w, rhs)
+    nv = P[_NV]
+    if nv > 0:  # eliminate v (kinematic rows z_v = cj z_x - r_v): r_x += (cj m + c) r_v
+        vs, cj = P[_VSTART], F[_CJ]
+        midx, mm, mc = _i64(P[_MIDX], nv), _f64(P[_MM], nv), _f64(P[_MC], nv)
+        for j in range(nv):
+            rhs[midx[j]] += (cj * mm[j] + mc[j]) * bv[vs + j]
     tmp = _f64(P[_TMP], nf)
     inv_scale = 1.0 / F[_SCALE]
     if P[_KIND] == _BAND:
@@ -525,6 +557,9 @@ def apply_inverse(P, F, bv, xv):
         block_expand(rhs, nf, qstart, qcount, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
     else:
         schur_expand(rhs, nf, N, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
+    if nv > 0:
+        for j in range(nv):
+            xv[vs + j] = cj * xv[midx[j]] - bv[vs + j]
     return 0
 
 
@@ -565,6 +600,15 @@ def factorize_schur(P, F, t, cj):
         for q in range(sp[e], sp[e + 1]):
             acc += sx[q] * kflat[si[q]]
         target[flat[e]] = acc
+    nv, nd = P[_NV], P[_NDAMP]
+    if nv > 0:  # eliminating v adds cj^2 m + cj c to a massed dof's diagonal
+        mpos, mm, mc = _i64(P[_MPOS], nv), _f64(P[_MM], nv), _f64(P[_MC], nv)
+        for j in range(nv):
+            target[mpos[j]] += cj * (cj * mm[j] + mc[j])
+    if nd > 0:  # and cj c to a massless damped one's
+        dpos, dc = _i64(P[_DPOS], nd), _f64(P[_DC], nd)
+        for k in range(nd):
+            target[dpos[k]] += cj * dc[k]
     if sparse:
         info = supernodal_factor(_int_block(P[_LDLWORK]), _f64(P[_FACTOR], P[_FSIZE]))
     else:
@@ -578,14 +622,15 @@ def factorize_schur(P, F, t, cj):
 
 @numba.njit(cache=True)
 def output_loop(P, mem, times, yy, yp, yout, Xr, Sr, rcols, rlinks, Xf, Sf, fcols, flinks,
-                frow, targets, tret, state):
+                frow, V, vcols, targets, tret, state):
     """IDA in one-step mode up to the stop time ``times[-1]``; after each step, the
     states at the outputs ``times[i]`` it passed (``i < targets.size``) are interpolated
     into ``yout`` and kept as output ``r = targets[i]``: the state columns ``rcols``
     and the arm sums of ``rlinks`` in row ``r`` of ``Xr`` and ``Sr`` (the response
     part), and where ``frow[r] >= 0`` the columns ``fcols`` and links ``flinks`` in
     row ``frow[r]`` of ``Xf`` and ``Sf`` (the field part; every free displacement and
-    arm sum when those are all of them: :mod:`kelvinnet.assembly.outputs`).  (Normal mode,
+    arm sum when those are all of them: :mod:`kelvinnet.assembly.outputs`), and with
+    mass the velocities ``vcols`` (indices into ``v``) in row ``frow[r]`` of ``V``.  (Normal mode,
     one IDASolve per output, also interpolates ``y'``, which is a large share of
     SUNDIALS' vector work when there are more outputs than steps, as on the large
     lattices; docs/developer.md.)  Returns 0 at the
@@ -621,6 +666,9 @@ def output_loop(P, mem, times, yy, yp, yout, Xr, Sr, rcols, rlinks, Xf, Sf, fcol
                 return got
             yv = _vec(P, yout, ny)
             r = targets[i]
+            if frow[r] >= 0:
+                for c in range(vcols.shape[0]):
+                    V[frow[r], c] = yv[P[_VSTART] + vcols[c]]
             if blocks:
                 if response:
                     keep_selected_q(yv, qstart, qcount, rcols, rlinks, Xr[r], Sr[r])
@@ -827,7 +875,7 @@ def compile_output_loop() -> None:
     P, f1, i1 = types.int64[::1], types.float64[::1], types.int64[::1]
     f2 = types.float64[:, ::1]
     output_loop.compile((P, types.int64, f1, types.int64, types.int64, types.int64,
-                         f2, f2, i1, i1, f2, f2, i1, i1, i1, i1, f1, i1))
+                         f2, f2, i1, i1, f2, f2, i1, i1, i1, f2, i1, i1, f1, i1))
 
 
 # -- the callbacks SUNDIALS calls --------------------------------------------------------
@@ -1015,7 +1063,8 @@ DIRECT_SOLVER_OPS = {"gettype": gettype_direct, "solve": solve_lagged, "initiali
 _WRAPPER_IMPORTS = """
 from kelvinnet.solvers.sundials.callbacks import (
     _IDAResFn, _PrecSetupFn, _JacFn, _block, _f64, _i64, _vec, _voidptr, nodal,
-    factorize_schur, fit_ratio, load_value, subtract_load, _FLOATS, _NFL, _NF, _N, _NL, _DIM,
+    factorize_schur, fit_ratio, load_value, subtract_load, add_inertia, _FLOATS, _NFL, _NF,
+    _N, _NL, _DIM,
     _NDOF, _D, _A, _B, _TAUS, _GAMMAS, _YOF, _FORCE, _FVEC, _LOCAL, _FDS, _SIGDD, _CJIDA,
     _TLAST, _NY, _BLKTAB, _BW, _BA, _BB, _BD, _BTAUS, _BGAMMAS, _BQ0, _BNL, _BN, _BLINKS,
     _BLOCAL, _BFDS, _BSIGDD)
@@ -1036,6 +1085,7 @@ def residual(t, yy, yp, rr, ud):
     loop(u, y, ydot, _i64(P[_A], nl), _i64(P[_B], nl), D, _f64(P[_TAUS], N),
          _f64(P[_GAMMAS], N), _i64(P[_YOF], P[_NDOF]), nf, out)
     subtract_load(P, value, out)
+    add_inertia(P, y, ydot, out)
     return 0
 """
 
@@ -1063,6 +1113,7 @@ _BLOCK_RESIDUAL_CALL = """    o = {i} * _BW
           _f64(T[o + _BGAMMAS], N), yof, T[o + _BQ0], out)
 """
 _BLOCK_RESIDUAL_TAIL = """    subtract_load(P, value, out)
+    add_inertia(P, y, ydot, out)
     return 0
 """
 # The setup: each block's derivative loop into its scratch (block link order), copied

@@ -38,6 +38,18 @@ own formula (:func:`set_load`), entering the prescribed dofs and the force rows 
 group, so force and displacement control mix; reactions and responses come after, from
 the kept displacements and arm sums, as on the other paths.
 
+Mass and damping (:mod:`kelvinnet.assembly.inertia`, state ``[x, Q, v]``): the residual
+adds ``m v' + c v`` to a massed dof's row and its kinematic row ``x' - v``, and ``c x'``
+to a massless damped dof's row (:func:`~.callbacks.add_inertia`); the setup adds
+``cj^2 m + cj c`` (``cj c``) to the diagonal of the Schur complement it factorizes, and
+the solve eliminates ``v`` around it (``r_x += (cj m + c) r_v``, then
+``z_v = cj z_x - r_v``), as :class:`~kelvinnet.solvers.schur.SchurPreconditioner`
+does.  That diagonal depends on ``cj`` unlike ``K_xx``, so affine links refactorize too,
+and the linear solve is ``"lagged"`` (IDA's modified Newton, exact at its last setup)
+where it would be ``"direct"``, whose following of ``cj`` by one scale the diagonal
+breaks.  The compiled output loop keeps the velocities of the kept nodes.  The
+restarts at breakpoints are the Python ones of :mod:`kelvinnet.solvers.inertia`.
+
 The callbacks themselves are in :mod:`kelvinnet.solvers.callbacks`; this module owns
 the SUNDIALS objects and the memory the callbacks read.  The integration is the one of :mod:`kelvinnet.solvers.ida`, piece by piece on each
 piece's own clock from the same consistent states and first steps, with the same
@@ -85,9 +97,6 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
     (no reason holds one itself; ``None`` when it can run).  The callbacks are compiled only when nothing else stands
     in the way (a compilation of seconds for a scene that cannot run would be wasted)."""
     why = []
-    if asm.inertia is not None:
-        why.append("the scene has mass or damping (the embedded driver integrates the "
-                   "overdamped DAE)")
     if asm.n_q == 0:
         why.append("the scene has no internal variables")
     unknown = [bad for bad in map(_uncompiled, pieces) if bad is not None]
@@ -285,12 +294,19 @@ def nonaffine_mode(asm: Assembly, pre: SchurPreconditioner, nonaffine: str | Non
     """IDA's linear solve for this scene: ``"exact"`` (affine links), else ``nonaffine``
     (default :data:`NONAFFINE_SOLVER`), except that several materials with non-affine
     links take ``"gmres"``: the direct solve follows ``cj`` with one ``beta(cj)``
-    (:func:`~.callbacks.fit_ratio`), and blocks have a ``beta`` per link."""
+    (:func:`~.callbacks.fit_ratio`), and blocks have a ``beta`` per link; and that with
+    mass or damping ``"direct"`` is ``"lagged"``."""
     if pre.exact_for_any_cj:
         return "exact"
     if asm.blocks is not None:
         return "gmres"
-    return NONAFFINE_SOLVER if nonaffine is None else nonaffine
+    mode = NONAFFINE_SOLVER if nonaffine is None else nonaffine
+    if asm.inertia is not None and mode == "direct":
+        # the direct solve follows cj by a scale of the factorized matrix, which the
+        # diagonal cj^2 m + cj c of mass and damping is not: IDA's own modified Newton
+        # on the matrix of the last setup is exact for it
+        return "lagged"
+    return mode
 
 
 def banded_setup(asm: Assembly) -> bool:
@@ -436,6 +452,8 @@ class EmbeddedIDA:
             self._constant_factor(P, pre.lu, arr)
         else:
             self._schur_assembly(P, arr)
+        if asm.inertia is not None:
+            self._inertia_tables(P, arr)
         self.P = P
         self._callbacks = (residual, psetup, psolve, ops)  # alive while IDA may call them
 
@@ -450,6 +468,34 @@ class EmbeddedIDA:
             P[cb._FN_JAC] = psetup.address
         self._tret = np.zeros(1)
         self._cb = cb
+
+    def _inertia_tables(self, P: np.ndarray, arr) -> None:
+        """Mass and damping (:class:`kelvinnet.assembly.inertia.Inertia`): the massed and
+        the massless damped dofs, their masses and dampings, and where each one's
+        diagonal entry of the displacement system sits in the storage the setup
+        factorizes (it adds ``cj^2 m + cj c``, or ``cj c``, there)."""
+        from . import callbacks as cb
+
+        inr, fac = self.asm.inertia, self.asm._factorizer
+        if self.schur_kind == "banded-cholesky":
+            upper, flat = fac._upper, fac._flat
+        else:
+            upper, flat = fac.sparse_pattern.upper, fac.sparse_pattern.flat
+        rows = np.asarray(fac.indices, dtype=np.int64)
+        cols = np.repeat(np.arange(fac.n, dtype=np.int64), np.diff(fac.indptr))
+        diag = np.full(fac.n, -1, dtype=np.int64)
+        diag[cols[rows == cols]] = np.flatnonzero(rows == cols)
+        e = np.searchsorted(upper, diag)
+        if np.any(diag < 0) or not np.array_equal(upper[np.minimum(e, upper.size - 1)], diag):
+            raise RuntimeError("the displacement system lacks a diagonal entry")
+        where = np.asarray(flat, dtype=np.int64)[e]
+        P[cb._NV], P[cb._VSTART] = inr.n_v, inr.v_start
+        P[cb._MIDX], P[cb._MM], P[cb._MC] = (arr(inr.massed, np.int64), arr(inr.m),
+                                             arr(inr.c_massed))
+        P[cb._MPOS] = arr(where[inr.massed], np.int64)
+        P[cb._NDAMP] = inr.damped.size
+        P[cb._DIDX], P[cb._DC] = arr(inr.damped, np.int64), arr(inr.c_damped)
+        P[cb._DPOS] = arr(where[inr.damped], np.int64)
 
     def _block_table(self, P: np.ndarray, arr) -> None:
         """Several materials: each block's arrays in the block table, and ``Q`` per link
@@ -708,8 +754,10 @@ class EmbeddedIDA:
         if o is None:
             sinks = self._no_sinks()
         else:
+            V, vcols = (self._no_sinks()[-2:] if o.V is None or o.vcols.size == 0
+                        else (np.asarray(o.V), o.vcols))
             sinks = (np.asarray(o.Xr), np.asarray(o.Sr), o.rcols, o.rlinks, np.asarray(o.Xf),
-                     np.asarray(o.Sf), o.fcols, o.flinks, o.frow)
+                     np.asarray(o.Sf), o.fcols, o.flinks, o.frow, V, vcols)
         while flag == cb.PAUSED:  # a KeyboardInterrupt raised here leaves via close()
             flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp,
                                   self.yout, *sinks, targets, self._tret, state)
@@ -774,7 +822,7 @@ class EmbeddedIDA:
         """:func:`~.callbacks.output_loop`'s output arrays when nothing is kept."""
         none = np.zeros(0, dtype=np.int64)
         return (np.empty((1, 0)), np.empty((1, 0)), none, none, np.empty((1, 0)),
-                np.empty((1, 0)), none, none, none)
+                np.empty((1, 0)), none, none, none, np.empty((1, 0)), none)
 
     def close(self) -> None:
         lib = getattr(self, "lib", None)
