@@ -1,6 +1,7 @@
 """IDA against scipy's best peer on a scene with mass (DESIGN.md 9.3, the issue's benchmark).
 
-``python -m benchmarks.inertia [--size 20] [--rtol 1e-8] [--out DIR]``
+``python -m benchmarks.inertia [--size 20] [--rtol 1e-8] [--linsolvers embedded,schur,sparse]
+[--peers RK45,...] [--out DIR]`` (``--peers ""``: IDA only)
 
 The scene: the paper's 20 x 20 lattice, paper spectrum, linear strain, creep-recovery
 (0.02 per loaded node on 0 <= t < 40 s, off until 80 s), and the same mass ``m`` on
@@ -127,6 +128,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--peers", default=",".join(PEERS))
+    ap.add_argument("--linsolvers", default="embedded,schur,sparse",
+                    help="IDA's linear-solver paths to time")
     ap.add_argument("--cap", type=float, default=300.0, help="wall-time cap per peer run (s)")
     ap.add_argument("--no-ida", action="store_true", help="time the peers only")
     ap.add_argument("--out", type=Path, default=None)
@@ -163,20 +166,24 @@ def main(argv=None) -> int:
 
     # IDA at rtol and two tighter ones: BDF's global error on an oscillating system
     # runs above its rtol, so the comparison is also made at matched error
-    for linsolver in (() if args.no_ida else ("schur", "sparse")):
+    linsolvers = [] if args.no_ida else [p for p in args.linsolvers.split(",") if p]
+    for linsolver in linsolvers:
         kn.solve(scene, rtol=1e-3, t_eval=t_eval, linsolver=linsolver)  # warm-up (numba)
-        for rtol in (args.rtol, args.rtol / 10, args.rtol / 100):
-            wall, sol = timed(lambda: kn.solve(scene, rtol=rtol,
-                                                                    t_eval=t_eval,
-                                                                    linsolver=linsolver))
-            rows.append({"method": f"ida/{linsolver}", "rtol": rtol, "time": wall,
+    # the paths alternate at each rtol, so that a change of the machine's load hits all
+    for rtol in ((args.rtol, args.rtol / 10, args.rtol / 100) if linsolvers else ()):
+        for linsolver in linsolvers:
+            wall, sol = timed(lambda: kn.solve(scene, rtol=rtol, t_eval=t_eval,
+                                               linsolver=linsolver))
+            rows.append({"method": sol.stats.method, "rtol": rtol, "time": wall,
                          "error": err(sol.response), "steps": sol.stats.steps,
-                         "unknowns": sol.stats.unknowns})
+                         "factorizations": sol.stats.factorizations,
+                         "unknowns": sol.stats.unknowns,
+                         "linear_solver": sol.stats.extra.get("embedded_linear_solver")})
             print(rows[-1], flush=True)
     # peers' atol: rtol times the typical magnitudes of x, v and Q (from the reference
     # state at t_off, the most loaded instant), the scaling IDA's atol=None applies
     z_scale = np.abs(_state_at(A, b, segments, t_off))
-    for method in args.peers.split(","):
+    for method in [p for p in args.peers.split(",") if p]:
         nv = A.shape[0]
         atol = args.rtol * np.maximum(_block_max(z_scale, n_f, nv), 1e-300)
         try:
