@@ -72,6 +72,7 @@ import numpy as np
 
 from . import binding as sundials
 from ...assembly import Assembly
+from ...assembly.sparse_ldl import SparseLDLPattern
 from ...model.loads import Affine, Harmonic, PiecewiseCubic
 from ..schur import SchurPreconditioner
 
