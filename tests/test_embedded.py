@@ -59,6 +59,33 @@ def invoke_setup_and_solve(ida, cj, rv, zv):
         ida.P[callbacks._CJFIT] = follow
 
 
+def assert_inverts_the_newton_matrix(ida, asm, lib, amp, rng):
+    """At ``cj`` = 0.01, 3 and 400 and a random state (displacements, internal variables
+    and velocities scaled by ``amp``): the setup callback, then the solve of a random
+    right-hand side, against the CSC Newton matrix ``dR/dy + cj dR/dy'`` that the Python
+    assembly builds independently (:meth:`Assembly.jacobian`)."""
+    from kelvinnet.solvers.sundials import callbacks
+
+    n_v = asm.n_y - asm.n_free - asm.n_q
+    rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
+    try:
+        for cj in (0.01, 3.0, 400.0):
+            y = np.concatenate([0.3 * amp * rng.standard_normal(asm.n_free),
+                                0.01 * amp * rng.standard_normal(asm.n_q),
+                                amp * rng.standard_normal(n_v)])
+            ida.y[:] = y
+            ida.floats[callbacks._C0], ida.floats[callbacks._C1] = amp, 0.0
+            r = rng.standard_normal(asm.n_y)
+            ida._view(rv)[:] = r
+            invoke_setup_and_solve(ida, cj, rv, zv)
+            z = ida._view(zv).copy()
+            J = asm.jacobian(y, cj, amp)
+            assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r)), cj
+    finally:
+        lib.core.N_VDestroy(rv)
+        lib.core.N_VDestroy(zv)
+
+
 def test_compiled_ldl_solve_matches_a_dense_solve():
     """The two passes over L of the sparse LDL^T against a dense solve, on a symmetric
     positive definite matrix whose ordering is not the identity."""
@@ -183,10 +210,8 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control, non
     callback applies the inverse of the CSC Newton matrix ``dR/dy + cj dR/dy'`` at that
     state, exactly (the Schur complement assembled in band storage by the callback,
     against the sparse Jacobian assembled independently of it)."""
-    import ctypes as C
-
     from kelvinnet.assembly import Assembly
-    from kelvinnet.solvers.sundials import callbacks, embedded
+    from kelvinnet.solvers.sundials import embedded
     from kelvinnet.solvers.schur import SchurPreconditioner
 
     amp = 0.02 if control == "force" else 0.01
@@ -198,19 +223,4 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix(strain, control, non
     with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8,
                               np.full(asm.n_y, 1e-10), nonaffine=nonaffine) as ida:
         assert ida.linear_solver == nonaffine
-        rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
-        try:
-            for cj in (0.01, 3.0, 400.0):
-                x = 0.3 * amp * rng.standard_normal(asm.n_free)
-                y = np.concatenate([x, 0.01 * amp * rng.standard_normal(asm.n_links * asm.N)])
-                ida.y[:] = y
-                ida.floats[callbacks._C0], ida.floats[callbacks._C1] = amp, 0.0
-                r = rng.standard_normal(asm.n_y)
-                ida._view(rv)[:] = r
-                invoke_setup_and_solve(ida, cj, rv, zv)
-                z = ida._view(zv).copy()
-                J = asm.jacobian(y, cj, amp)
-                assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r)), cj
-        finally:
-            lib.core.N_VDestroy(rv)
-            lib.core.N_VDestroy(zv)
+        assert_inverts_the_newton_matrix(ida, asm, lib, amp, rng)

@@ -14,7 +14,7 @@ from kelvinnet.solvers.sundials import binding as sundials
 from kelvinnet.solvers.sundials import callbacks, embedded
 
 from references import lti_piecewise_constant, onoff_segments, rel_err
-from test_embedded import invoke_setup_and_solve
+from test_embedded import assert_inverts_the_newton_matrix
 from test_inertia import DEVICES, _spec, device_system, lattice_system
 
 
@@ -51,23 +51,7 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix_with_mass(strain, co
     with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8,
                               np.full(asm.n_y, 1e-10), nonaffine=nonaffine) as ida:
         assert ida.linear_solver == nonaffine
-        rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
-        try:
-            for cj in (0.01, 3.0, 400.0):
-                y = np.concatenate([0.3 * amp * rng.standard_normal(asm.n_free),
-                                    0.01 * amp * rng.standard_normal(asm.n_q),
-                                    amp * rng.standard_normal(asm.n_v)])
-                ida.y[:] = y
-                ida.floats[callbacks._C0], ida.floats[callbacks._C1] = amp, 0.0
-                r = rng.standard_normal(asm.n_y)
-                ida._view(rv)[:] = r
-                invoke_setup_and_solve(ida, cj, rv, zv)
-                z = ida._view(zv).copy()
-                J = asm.jacobian(y, cj, amp)
-                assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r)), cj
-        finally:
-            lib.core.N_VDestroy(rv)
-            lib.core.N_VDestroy(zv)
+        assert_inverts_the_newton_matrix(ida, asm, lib, amp, rng)
 
 
 def test_residual_callback_is_the_assemblys_residual_with_mass():

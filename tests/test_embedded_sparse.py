@@ -3,8 +3,6 @@ refactorized in the setup callback by the compiled sparse ``L D L^T``
 (the supernodal Cholesky of :mod:`kelvinnet.assembly.sparse_ldl`), checked against dense and SuperLU solves,
 against the driver's other paths, and at a limit point."""
 
-import ctypes as C
-
 import numpy as np
 import pytest
 import scipy.sparse as sps
@@ -17,7 +15,7 @@ from kelvinnet.solvers.schur import SchurPreconditioner
 from kelvinnet.solvers.sundials import binding as sundials
 from kelvinnet.solvers.sundials import callbacks, embedded
 
-from test_embedded import invoke_setup_and_solve
+from test_embedded import assert_inverts_the_newton_matrix
 
 
 def _pattern(network):
@@ -158,22 +156,7 @@ def test_setup_and_solve_callbacks_invert_the_newton_matrix_off_the_band(sparse_
     with embedded.EmbeddedIDA(asm, SchurPreconditioner(asm), 1e-8,
                               np.full(asm.n_y, 1e-10), nonaffine=nonaffine) as ida:
         assert ida.schur_kind == "compiled-cholesky" and ida.P[callbacks._KIND] == callbacks._SPLDL
-        rv, zv = (lib.nvec.N_VNew_Serial(asm.n_y, ida.ctx) for _ in range(2))
-        try:
-            for cj in (0.01, 3.0, 400.0):
-                x = 0.3 * amp * rng.standard_normal(asm.n_free)
-                y = np.concatenate([x, 0.01 * amp * rng.standard_normal(asm.n_links * asm.N)])
-                ida.y[:] = y
-                ida.floats[callbacks._C0], ida.floats[callbacks._C1] = amp, 0.0
-                r = rng.standard_normal(asm.n_y)
-                ida._view(rv)[:] = r
-                invoke_setup_and_solve(ida, cj, rv, zv)
-                z = ida._view(zv).copy()
-                J = asm.jacobian(y, cj, amp)
-                assert np.max(np.abs(J @ z - r)) <= 1e-10 * np.max(np.abs(r)), cj
-        finally:
-            lib.core.N_VDestroy(rv)
-            lib.core.N_VDestroy(zv)
+        assert_inverts_the_newton_matrix(ida, asm, lib, amp, rng)
 
 
 LIMIT_FORCE = 0.3  # per loaded node: past the softening peak during the creep
