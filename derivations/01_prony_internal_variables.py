@@ -55,6 +55,13 @@ def G(x, taus, gs, g0):
     return Kt * (g0 + sum(g * sp.exp(-x / tau) for g, tau in zip(gs, taus)))
 
 
+# The integrands of (a) hold undefined functions, which no integration algorithm can
+# evaluate: with risch, meijerg, heurisch and manual integration switched off, doit()
+# still does what it can (equal limits, constant factors, the Leibniz rule) and leaves
+# the rest as integrals for simplify to compare, instead of minutes of failed attempts.
+UNDEFINED = dict(risch=False, meijerg=False, heurisch=False, manual=False)
+
+
 def Q_conv(uf, tau, g, var=t):
     """Variation-of-constants solution of tau Q' + Q = g Kt u, Q(0) = 0."""
     return (g * Kt / tau) * sp.Integral(sp.exp(-(var - s) / tau) * uf(s), (s, 0, var))
@@ -65,7 +72,7 @@ tau, g = sp.symbols("tau g", positive=True)
 Qn = Q_conv(u, tau, g)
 check("(a) tau*Q' + Q - g*Kt*u(t) == 0 for Q = (g Kt/tau) int_0^t e^{-(t-s)/tau} u(s) ds",
       tau * sp.diff(Qn, t) + Qn - g * Kt * u(t))
-check("(a) Q(0) == 0", Qn.subs(t, 0).doit())
+check("(a) Q(0) == 0", Qn.subs(t, 0).doit(**UNDEFINED))
 D = sp.Function("D")
 hom = sp.dsolve(sp.Eq(tau * D(t).diff(t) + D(t), 0), D(t), ics={D(0): 0})
 check("(a) uniqueness: tau D' + D = 0, D(0) = 0  =>  D == 0", hom.rhs)
@@ -83,7 +90,7 @@ for N in (1, 2, 3):
         G(t - s, taus, gs, g0) * sp.diff(u(s), s), (s, 0, t))
     internal = Kt * u(t) - sum(Q_conv(u, tau_, g) for g, tau_ in zip(gs, taus))
     check(f"(b) N={N}: hereditary - internal == B + Integral(I, (s,0,t)) (bookkeeping)",
-          sp.expand((hered - internal) - (B + sp.Integral(I, (s, 0, t)))).doit())
+          sp.expand((hered - internal) - (B + sp.Integral(I, (s, 0, t)))).doit(**UNDEFINED))
     P = G(t - s, taus, gs, g0) * u(s)
     check(f"(b) N={N}: dP/ds == I(s) with P = G(t-s) u(s)", sp.diff(P, s) - I)
     check(f"(b) N={N}: B + P(t) - P(0) == 0  =>  hereditary == Kt u - sum Q_n",
@@ -96,9 +103,10 @@ cases = {"u = t**2": t**2, "u = sin(t)": sp.sin(t), "u = u0 + t (jump at 0+)": u
 for label, ut in cases.items():
     us = ut.subs(t, s)
     # hereditary from 0-: the jump u(0+) contributes G(t) u(0+)
+    # (expanded first: sympy integrates the sum term by term far faster than the product)
     hered = G(t, taus, gs, g0) * ut.subs(t, 0) + sp.integrate(
-        G(t - s, taus, gs, g0) * sp.diff(us, s), (s, 0, t))
-    Qs = [(g * Kt / tau_) * sp.integrate(sp.exp(-(t - s) / tau_) * us, (s, 0, t))
+        sp.expand(G(t - s, taus, gs, g0) * sp.diff(us, s)), (s, 0, t))
+    Qs = [(g * Kt / tau_) * sp.integrate(sp.expand(sp.exp(-(t - s) / tau_) * us), (s, 0, t))
           for g, tau_ in zip(gs, taus)]
     for n, (q, g, tau_) in enumerate(zip(Qs, gs, taus), 1):
         check(f"(c) {label}: Q_{n} solves tau Q' + Q = g Kt u",

@@ -51,6 +51,13 @@ def spectrum(N):
     return taus, gs, 1 - sum(gs)
 
 
+# The integrands of (a) hold undefined functions, which no integration algorithm can
+# evaluate: with risch, meijerg, heurisch and manual integration switched off, doit()
+# still does what it can (equal limits, constant factors, the Leibniz rule) and leaves
+# the rest as integrals for simplify to compare, instead of minutes of failed attempts.
+UNDEFINED = dict(risch=False, meijerg=False, heurisch=False, manual=False)
+
+
 def Q_conv(f_of_s, tau, g):
     """Variation-of-constants solution of tau Q' + Q = g f(t), Q(0) = 0."""
     return (g / tau) * sp.Integral(sp.exp(-(t - s) / tau) * f_of_s, (s, 0, t))
@@ -62,7 +69,7 @@ f = sig(e(s))  # sigma_e(e(s)), composition of undefined functions
 Qn = Q_conv(f, tau, g)
 check("(a) tau Q' + Q - g sigma_e(e(t)) == 0 for the convolution Q (general sigma_e, e)",
       tau * sp.diff(Qn, t) + Qn - g * sig(e(t)))
-check("(a) Q(0) == 0", Qn.subs(t, 0).doit())
+check("(a) Q(0) == 0", Qn.subs(t, 0).doit(**UNDEFINED))
 D = sp.Function("D")
 check("(a) uniqueness: tau D' + D = 0, D(0) = 0  =>  D == 0",
       sp.dsolve(sp.Eq(tau * D(t).diff(t) + D(t), 0), D(t), ics={D(0): 0}).rhs)
@@ -77,7 +84,7 @@ for N in (1, 2, 3):
                       - sum((g_ / tau_) * sp.exp(-(t - s) / tau_) * f for tau_, g_ in zip(taus, gs)))
     check(f"(a) N={N}: sigma_e - sum Q_n == hereditary QLV form (integrands identical)",
           diff_integrand)
-    check(f"(a) N={N}: same, as whole expressions", (internal - hered).doit())
+    check(f"(a) N={N}: same, as whole expressions", (internal - hered).doit(**UNDEFINED))
 
 # (b) concrete laws, exact integration, N = 2 symbolic spectrum -------------------
 taus, gs, g0 = spectrum(2)
@@ -89,7 +96,7 @@ laws = {
 for label, (sig_x, et) in laws.items():
     se_t = sig_x.subs(x, et)
     se_s = se_t.subs(t, s)
-    Qs = [(g_ / tau_) * sp.integrate(sp.exp(-(t - s) / tau_) * se_s, (s, 0, t))
+    Qs = [(g_ / tau_) * sp.integrate(sp.expand(sp.exp(-(t - s) / tau_) * se_s), (s, 0, t))
           for tau_, g_ in zip(taus, gs)]
     for n, (q, tau_, g_) in enumerate(zip(Qs, taus, gs), 1):
         check(f"(b) {label}: Q_{n} solves tau Q' + Q = g sigma_e(e)",
