@@ -25,7 +25,7 @@ import mmap
 
 import numpy as np
 
-__all__ = ["output_array", "PREFAULT_MIN_BYTES", "release_free_memory"]
+__all__ = ["output_array", "PREFAULT_MIN_BYTES", "release_free_memory", "TRIM_MIN_BYTES"]
 
 #: arrays from this size up are mapped with ``MAP_POPULATE``.  Below it, a repeated
 #: solve's arrays come warm from glibc's heap, and mapping and populating them afresh
@@ -58,11 +58,20 @@ def _malloc_trim():
 _TRIM = _malloc_trim()
 
 
-def release_free_memory() -> None:
+#: set-ups that free less than this leave it in glibc's heap.  A few MB there cost
+#: nothing, while handing them back costs the trim itself (a walk over the whole heap)
+#: and then a fault on every page that later allocations take again, such as a small
+#: scene's output arrays when it is solved repeatedly.
+TRIM_MIN_BYTES = 32 << 20
+
+
+def release_free_memory(freed_bytes: int | None = None) -> None:
     """Hand the allocator's free heap pages back to the kernel (glibc's
-    ``malloc_trim(0)``; nothing elsewhere).  A large set-up frees many temporaries of a
-    few MB, which glibc keeps in its heap below live allocations, so they stay
-    resident through the integration: on ``lattice(500, 500)`` several hundred MB.
-    Called once after the set-up; costs a few milliseconds."""
-    if _TRIM is not None:
+    ``malloc_trim(0)``; nothing elsewhere) when the caller's set-up freed about
+    ``freed_bytes`` of temporaries, :data:`TRIM_MIN_BYTES` or more (``None``: always).
+    A large set-up frees many temporaries of a few MB, which glibc keeps in its heap
+    below live allocations, so they stay resident through the integration: on
+    ``lattice(500, 500)`` several hundred MB.  Called once after the set-up; costs a
+    few milliseconds."""
+    if _TRIM is not None and (freed_bytes is None or freed_bytes >= TRIM_MIN_BYTES):
         _TRIM(0)

@@ -15,6 +15,8 @@ CSC data array, signs, ``gamma_n`` and ``tau_n`` folded into its entries.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from functools import cached_property
 
 import numpy as np
@@ -27,7 +29,17 @@ from .memory import output_array, release_free_memory
 from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
 
-__all__ = ["Assembly"]
+__all__ = ["Assembly", "SHARED_MAX_UNKNOWNS", "SHARED_SCENES"]
+
+#: scenes of at most this many unknowns keep their assembly for their next solve
+#: (:meth:`Assembly.shared`): on a small scene its set-up (the displacement map, the
+#: analysis and factorization of a constant stiffness, the held links) is a large part
+#: of a solve, and what it holds is small
+SHARED_MAX_UNKNOWNS = 50_000
+#: how many scenes keep theirs (the most recently solved)
+SHARED_SCENES = 4
+_shared: OrderedDict[int, "Assembly"] = OrderedDict()
+_shared_lock = threading.Lock()
 
 
 class Assembly:
@@ -46,6 +58,43 @@ class Assembly:
             from .blocks import BlockAssembly
             cls = BlockAssembly
         return super().__new__(cls)
+
+    @classmethod
+    def shared(cls, scene: Scene) -> Assembly:
+        """``Assembly(scene)``, reusing what an earlier solve of the same scene object
+        built (scenes are immutable, so every index map, the displacement map, the
+        factorizer's analysis and a constant stiffness's factorization are the same).
+
+        The first call returns a new assembly and keeps it, when the scene has at most
+        :data:`SHARED_MAX_UNKNOWNS` unknowns, for the :data:`SHARED_SCENES` scenes
+        solved last; later calls return a shallow copy of the kept one, sharing its
+        arrays and cached properties (so what one solve adds is not seen by another).
+        Counts stay per solve: the copy holds the constant factorization apart, so the
+        first solve of it in a solve counts it (:func:`kelvinnet.solvers.newton.tangent_lu`)
+        without factorizing again.
+        """
+        key = id(scene)
+        with _shared_lock:
+            kept = _shared.get(key)
+            if kept is not None and kept.scene is scene:  # (kept holds scene: id unique)
+                _shared.move_to_end(key)
+                return kept._copy()
+        asm = cls(scene)
+        if asm.n_y <= SHARED_MAX_UNKNOWNS:
+            with _shared_lock:
+                _shared[key] = asm
+                while len(_shared) > SHARED_SCENES:
+                    _shared.popitem(last=False)
+        return asm
+
+    def _copy(self) -> Assembly:
+        new = object.__new__(type(self))
+        state = dict(self.__dict__)
+        lu = state.pop("constant_tangent_lu", None)
+        if lu is not None:
+            state["_kept_constant_tangent_lu"] = lu
+        new.__dict__.update(state)
+        return new
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
@@ -430,8 +479,10 @@ class Assembly:
                         at += m
         del oks, e, keys, off
         scatter = sps.csr_matrix((coef, (pos, val)), shape=(nnz, dim * dim * nl))
+        # the triplets and their conversion's copies, gone by now
+        freed = 2 * (pos.nbytes + val.nbytes + coef.nbytes)
         del pos, val, coef
-        release_free_memory()
+        release_free_memory(freed)
         return scatter, indices, indptr.astype(np.int32)
 
     def link_jacobian(self, y: np.ndarray, value: float) -> list[np.ndarray]:
@@ -479,6 +530,9 @@ class Assembly:
         if not self.kernels.constant_stiffness:
             raise ValueError("constant_tangent_lu needs constant link stiffness (linear "
                              "strain, quadratic energy)")
+        kept = self.__dict__.get("_kept_constant_tangent_lu")
+        if kept is not None:  # made by an earlier solve of this scene (Assembly.shared)
+            return kept
         zero = np.zeros(self.n_y)
         return self.factorize(self.displacement_matrix(self.link_jacobian(zero, 0.0)), ldlt=True)
 

@@ -372,6 +372,10 @@ def _exact_krylov_options(asm: Assembly, pre: SchurPreconditioner) -> tuple[dict
 
 
 
+#: state-sized temporaries the set-up (tolerances, path, preconditioner) frees, about
+_SETUP_STATE_VECTORS = 8
+
+
 def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
     """IDA's absolute tolerance per unknown: ``atol``, or ``rtol`` times the scene's
     own magnitudes (displacements and each arm's ``Q`` separately)."""
@@ -449,13 +453,14 @@ def solve_ida(scene: Scene, t_eval: np.ndarray, rtol: float, atol: float | None,
         default every field.
     """
     wall0 = time.perf_counter()
-    asm = Assembly(scene)
+    asm = Assembly.shared(scene)
     drv = Driver(asm, t_eval, wall0, kept=keep)
     if asm.n_q == 0 and asm.inertia is None:  # with mass: IDA on x and v
         return drv.run(_Static())
     atol_vec = _atol_vector(asm, rtol, atol)
     path, pre, why_not = _choose_path(asm, linsolver, drv.pieces)
-    release_free_memory()  # the set-up's freed temporaries, before IDA's vectors
+    # the set-up's freed temporaries, before IDA's vectors: a few state-sized ones
+    release_free_memory(_SETUP_STATE_VECTORS * 8 * asm.n_y)
     extra = {} if why_not is None else {"embedded_unavailable": why_not}
     if path == "embedded":
         try:

@@ -1,0 +1,87 @@
+"""A scene solved again reuses its assembly (Assembly.shared) with the same results and
+counts as a first solve; small set-ups leave their freed memory in the allocator."""
+
+import numpy as np
+import pytest
+
+import kelvinnet as kn
+from kelvinnet.assembly import Assembly, memory, system
+
+FIELDS = ("response", "displacement", "strain", "stress", "reactions")
+
+
+def small_scene(strain: str, control: str = "force") -> kn.Scene:
+    amp = 0.02 if control == "force" else 0.01
+    return kn.Scene(kn.lattice(5, 4), kn.Prony.paper(), kn.OnOff(amp, 0.0, 20.0),
+                    strain=strain, control=control, t_end=40.0)
+
+
+def counts(sol) -> tuple:
+    st = sol.stats
+    return (st.method, st.steps, st.residual_evals, st.jacobian_evals, st.factorizations,
+            st.restarts, {k: v for k, v in st.extra.items()})
+
+
+@pytest.mark.parametrize("atol", [None, 1e-9])
+@pytest.mark.parametrize("linsolver", ["auto", "schur", "sparse"])
+@pytest.mark.parametrize("strain,control", [("linear", "force"), ("green", "force"),
+                                            ("linear", "displacement")])
+def test_second_solve_equals_a_first_solve_of_an_equal_scene(strain, control, linsolver,
+                                                              atol):
+    """The reference is a first solve of another scene object built the same way (its
+    own new assembly): every field and every counter equal, bit for bit, for the first
+    and the repeated solve of one scene, also after another scene was solved between.
+    (With ``atol`` given, the restart's Newton is the first to use the constant
+    factorization on the sparse path and counts it.)"""
+    t_eval = np.linspace(0.0, 40.0, 81)
+    scene = small_scene(strain, control)
+    opts = dict(rtol=1e-7, atol=atol, t_eval=t_eval, linsolver=linsolver)
+    runs = [kn.solve(scene, **opts)]
+    kn.solve(small_scene("green"), rtol=1e-5, t_eval=t_eval)  # another scene in between
+    runs += [kn.solve(scene, **opts) for _ in range(2)]
+    fresh = kn.solve(small_scene(strain, control), **opts)
+    for sol in runs:
+        assert counts(sol) == counts(fresh)
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(sol, name), getattr(fresh, name))
+
+
+def test_shared_assembly_reuses_the_scene_structure_and_not_across_scenes(monkeypatch):
+    monkeypatch.setattr(system, "_shared", type(system._shared)())
+    scene, other = small_scene("linear"), small_scene("linear")
+    first = Assembly.shared(scene)
+    lu = first.constant_tangent_lu
+    again = Assembly.shared(scene)
+    assert again is not first and again.scene is scene
+    assert again._displacement_map is first._displacement_map
+    assert again._factorizer is first._factorizer
+    # held apart, so a solve's first use of it is counted as in a first solve
+    assert "constant_tangent_lu" not in again.__dict__ and again.constant_tangent_lu is lu
+    assert Assembly.shared(other)._displacement_map is not first._displacement_map
+    # a cached property added to one copy is not seen by the kept one
+    again.__dict__["_probe"] = 1
+    assert "_probe" not in Assembly.shared(scene).__dict__
+
+
+def test_shared_assemblies_are_bounded(monkeypatch):
+    monkeypatch.setattr(system, "_shared", type(system._shared)())
+    scenes = [small_scene("linear") for _ in range(system.SHARED_SCENES + 2)]
+    for s in scenes:
+        Assembly.shared(s)
+    assert len(system._shared) == system.SHARED_SCENES
+    kept = {id(a.scene) for a in system._shared.values()}
+    assert kept == {id(s) for s in scenes[-system.SHARED_SCENES:]}
+    monkeypatch.setattr(system, "SHARED_MAX_UNKNOWNS", 0)  # every scene "large"
+    big = small_scene("linear")
+    Assembly.shared(big)
+    assert id(big) not in system._shared
+
+
+def test_free_memory_released_only_after_a_large_set_up(monkeypatch):
+    calls = []
+    monkeypatch.setattr(memory, "_TRIM", lambda pad: calls.append(pad))
+    memory.release_free_memory(memory.TRIM_MIN_BYTES - 1)
+    assert calls == []
+    memory.release_free_memory(memory.TRIM_MIN_BYTES)
+    memory.release_free_memory()
+    assert calls == [0, 0]
