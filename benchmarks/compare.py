@@ -9,7 +9,8 @@ measurement runs in a fresh process that imports ``kelvinnet`` from one tree's `
 ``--rounds`` rounds, so a change in the machine's load between rounds hits both trees
 alike.  In each process every scene is warmed up once (numba compilation, callbacks),
 untimed, and then solved at every ``rtol`` of the series, best of ``--repeats``.  A
-tree's time at an ``rtol`` is the best over all its rounds.
+tree's time at an ``rtol`` is the best over all its rounds, in wall time and, apart, in
+the process's CPU time (which a loaded machine inflates less).
 
 Writes ``DIR/compare.md`` (a markdown table of times, ratios B/A, steps and errors at
 each ``rtol``, and the times to error 1e-6 and 1e-8) and ``DIR/compare.json``.  Errors
@@ -76,12 +77,14 @@ def _child(task: dict) -> dict:
         kn.solve(sc, "ida", rtol=1e-4, t_eval=t_eval, **opts)  # warm-up: compilation, untimed
         runs = []
         for rtol in task["rtols"]:
-            best = math.inf
+            best = cpu = math.inf
             for _ in range(task["repeats"]):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 sol = kn.solve(sc, "ida", rtol=rtol, t_eval=t_eval, **opts)
                 best = min(best, time.perf_counter() - t0)
-            runs.append({"rtol": rtol, "wall": best, "steps": _stat(sol.stats, "steps"),
+                cpu = min(cpu, time.process_time() - c0)
+            runs.append({"rtol": rtol, "wall": best, "cpu": cpu,
+                         "steps": _stat(sol.stats, "steps"),
                          "linsolver": _stat(sol.stats, "linsolver"),
                          "response": np.asarray(sol.response).tolist()})
         out["scenes"][key] = runs
@@ -164,6 +167,7 @@ def compare(tree_a: Path, tree_b: Path, out: Path, scenes=SCENES, rtols=RTOLS, s
     task = {"scenes": list(scenes), "size": size, "rtols": list(rtols), "repeats": repeats,
             "linsolver": linsolver}
     best = {n: {k: [math.inf] * len(rtols) for k in scenes} for n in trees}
+    best_cpu = {n: {k: [math.inf] * len(rtols) for k in scenes} for n in trees}
     last: dict = {}
     where = {}
     for r in range(rounds):
@@ -173,6 +177,8 @@ def compare(tree_a: Path, tree_b: Path, out: Path, scenes=SCENES, rtols=RTOLS, s
             where[name] = ans["kelvinnet"]
             for key, runs in ans["scenes"].items():
                 best[name][key] = [min(b, x["wall"]) for b, x in zip(best[name][key], runs)]
+                best_cpu[name][key] = [min(b, x["cpu"])
+                                       for b, x in zip(best_cpu[name][key], runs)]
             last[name] = ans["scenes"]
             log(f"round {r + 1}/{rounds} {name}: {time.perf_counter() - t0:.1f} s")
     refs = _references(scenes, size, linsolver, trees["B"], timeout)
@@ -188,7 +194,8 @@ def compare(tree_a: Path, tree_b: Path, out: Path, scenes=SCENES, rtols=RTOLS, s
             row = {"rtol": rtol}
             for n in trees:
                 run = last[n][key][i]
-                row[n] = {"wall": best[n][key][i], "steps": run["steps"],
+                row[n] = {"wall": best[n][key][i], "cpu": best_cpu[n][key][i],
+                          "steps": run["steps"],
                           "linsolver": run["linsolver"], "error": _error(run["response"], ref)}
             row["agreement"] = _error(last["B"][key][i]["response"],
                                       np.asarray(last["A"][key][i]["response"]))
@@ -197,6 +204,9 @@ def compare(tree_a: Path, tree_b: Path, out: Path, scenes=SCENES, rtols=RTOLS, s
         for eps in TARGETS:
             targets[eps] = {n: _time_to([x[n]["error"] for x in rows], [x[n]["wall"] for x in rows],
                                         eps) for n in trees}
+            targets[eps].update({f"{n}_cpu": _time_to([x[n]["error"] for x in rows],
+                                                      [x[n]["cpu"] for x in rows], eps)
+                                 for n in trees})
         result["scenes"][key] = {"reference": ref_text, "rows": rows, "time_to": targets}
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.json").write_text(json.dumps(result, indent=1, default=str) + "\n")
@@ -221,23 +231,28 @@ def markdown(result: dict) -> str:
          f"processes, alternating A, B, A, B over {result['rounds']} rounds; a time is the best "
          f"of {result['rounds']} x {result['repeats']} solves (warm-up excluded). "
          "Ratio B/A: above 1, B is slower. *agree* is the error metric between A's and B's "
-         "responses at the same rtol.", "",
+         "responses at the same rtol. *CPU*: the solving process's CPU time per solve, "
+         "best of the same solves (the reading on a loaded machine).", "",
          f"- A: `{A['path']}` (kelvinnet from `{A['kelvinnet']}`)",
          f"- B: `{B['path']}` (kelvinnet from `{B['kelvinnet']}`)", ""]
     for key, d in result["scenes"].items():
         ran = {n: sorted({str(r[n]["linsolver"]) for r in d["rows"]}) for n in ("A", "B")}
         L += [f"### {key}", "", f"Reference: {d['reference']}. IDA path that ran: "
               f"A {', '.join(ran['A'])}; B {', '.join(ran['B'])}.", "",
-              "| rtol | A (s) | B (s) | B/A | steps A | steps B | error A | error B | agree |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| rtol | A (s) | B (s) | B/A | steps A | steps B | error A | error B | agree "
+              "| A CPU (s) | B CPU (s) | CPU B/A |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in d["rows"]:
             a, b = r["A"], r["B"]
             L.append(f"| {r['rtol']:.0e} | {a['wall']:.4g} | {b['wall']:.4g} | "
                      f"{_ratio(b['wall'], a['wall'])} | {a['steps']} | {b['steps']} | "
-                     f"{a['error']:.2e} | {b['error']:.2e} | {r['agreement']:.1e} |")
-        L += ["", "| time to error | A (s) | B (s) | B/A |", "|---|---|---|---|"]
+                     f"{a['error']:.2e} | {b['error']:.2e} | {r['agreement']:.1e} | "
+                     f"{a['cpu']:.4g} | {b['cpu']:.4g} | {_ratio(b['cpu'], a['cpu'])} |")
+        L += ["", "| time to error | A (s) | B (s) | B/A | A CPU (s) | B CPU (s) | CPU B/A |",
+              "|---|---|---|---|---|---|---|"]
         for eps, t in d["time_to"].items():
-            L.append(f"| {float(eps):g} | {_s(t['A'])} | {_s(t['B'])} | {_ratio(t['B'], t['A'])} |")
+            L.append(f"| {float(eps):g} | {_s(t['A'])} | {_s(t['B'])} | {_ratio(t['B'], t['A'])} "
+                     f"| {_s(t['A_cpu'])} | {_s(t['B_cpu'])} | {_ratio(t['B_cpu'], t['A_cpu'])} |")
         L.append("")
     return "\n".join(L)
 

@@ -143,6 +143,7 @@ def test_compare_tiny_mode_writes_a_side_by_side_table(repo_root, tmp_path):
     for r in rows:
         assert r["A"]["steps"] == r["B"]["steps"] and r["agreement"] == 0.0
         assert 0 < r["A"]["error"] < 10 * r["rtol"] and r["A"]["wall"] > 0
+        assert 0 < r["A"]["cpu"] and 0 < r["B"]["cpu"]
     assert res["trees"]["A"]["kelvinnet"] == str(repo_root / "src" / "kelvinnet")
 
 
