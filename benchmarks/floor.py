@@ -25,8 +25,11 @@ In one process, on M2 (``--size`` x ``--size`` lattice, linear strain, paper spe
 The floor is combined two ways: as the target states it (two solves, 30 vector
 operations and three residuals per step), and with the per-step counts of the timed
 solve (``stats``: residuals, including the difference-quotient products of GMRES, and
-linear solves per step; Green strain also its setups per step), still with 30 vector
-operations.  The ratio step / floor is what the target bounds.
+linear solves per step; Green strain also its setups per step: the GMRES
+preconditioner's, or the direct solve's with its refreshes), still with 30 vector
+operations.  The ratio step / floor is what the target bounds.  A second table takes
+the minima instead of the medians (the fastest solve, each piece's fastest batch): on
+a machine that other jobs load, the least disturbed reading of both.
 
 It imports whichever ``kelvinnet`` the interpreter finds (``PYTHONPATH=TREE/src`` for
 another tree) and prints where from.  Run it alone, with ``nice``; the numbers are only
@@ -206,9 +209,11 @@ def _loop_numpy_linsum(reps, x, y, z):
     return 0
 
 
-def _per_call(run, batch_seconds: float = 0.02, batches: int = 15) -> tuple[float, float]:
-    """Wall and CPU seconds per call of ``run(reps)``: each the median over ``batches``
-    batches of about ``batch_seconds`` (``run(1)`` first, untimed, compiles and warms)."""
+def _per_call(run, batch_seconds: float = 0.02,
+              batches: int = 15) -> tuple[float, float, float, float]:
+    """Wall and CPU seconds per call of ``run(reps)``: the median over ``batches``
+    batches of about ``batch_seconds`` (``run(1)`` first, untimed, compiles and warms),
+    then the minimum over them (wall, CPU)."""
     run(1)
     t0 = time.perf_counter()
     run(10)
@@ -219,7 +224,7 @@ def _per_call(run, batch_seconds: float = 0.02, batches: int = 15) -> tuple[floa
         run(reps)
         walls.append((time.perf_counter() - t0) / reps)
         cpus.append((time.process_time() - c0) / reps)
-    return statistics.median(walls), statistics.median(cpus)
+    return statistics.median(walls), statistics.median(cpus), min(walls), min(cpus)
 
 
 @dataclass
@@ -351,13 +356,13 @@ class FloorPieces:
     def run_numpy_vector_op(self, reps: int) -> None:
         _loop_numpy_linsum(reps, *self._np)
 
-    def time_pieces(self) -> dict[str, tuple[float, float]]:
-        """Wall and CPU seconds per call of each piece."""
+    def time_pieces(self) -> dict[str, tuple[float, float, float, float]]:
+        """Wall and CPU seconds per call of each piece: medians, then minima."""
         out = {"residual": _per_call(self.run_residual), "solve": _per_call(self.run_solve),
                "vector_op": _per_call(self.run_vector_op),
                "numpy_vector_op": _per_call(self.run_numpy_vector_op),
                "norm": _per_call(self.run_norm), "combination": _per_call(self.run_combination)}
-        out["setup"] = (0.0, 0.0) if self.affine else _per_call(self.run_setup, batches=7)
+        out["setup"] = (0.0,) * 4 if self.affine else _per_call(self.run_setup, batches=7)
         return out
 
     def close(self) -> None:
@@ -370,7 +375,8 @@ class FloorPieces:
 
 def measure_steps(scene, rtol: float, repeats: int) -> dict:
     """Wall and CPU time per step of ``kn.solve`` on its default path (medians over
-    ``repeats`` solves after one warm-up) and the per-step counts of its stats."""
+    ``repeats`` solves after one warm-up, and minima: keys ending ``_min``) and the
+    per-step counts of its stats."""
     import kelvinnet as kn
 
     from kelvinnet.solvers.sundials import embedded
@@ -406,21 +412,28 @@ def measure_steps(scene, rtol: float, repeats: int) -> dict:
     ex, steps = st.extra, st.steps
     newton = ex.get("newton_iterations", 0)
     lin = ex.get("linear_iterations", 0)
-    affine = ex.get("preconditioner_setups", 0) == 0 and lin == 0
-    return {"path": ex.get("linsolver"), "steps": steps, "wall": statistics.median(walls) / steps,
+    # the GMRES preconditioner's setups, or the direct solve's (its refreshes included)
+    setups = max(ex.get("preconditioner_setups", 0), ex.get("linear_setups", 0))
+    gmres = lin > 0 or ex.get("preconditioner_setups", 0) > 0
+    return {"path": ex.get("linsolver"), "linear_solver": ex.get("embedded_linear_solver"),
+            "steps": steps, "wall": statistics.median(walls) / steps,
             "cpu": statistics.median(cpus) / steps,
             "loop_wall": statistics.median(w for w, _ in loops) / steps,
             "loop_cpu": statistics.median(c for _, c in loops) / steps,
+            "wall_min": min(walls) / steps, "cpu_min": min(cpus) / steps,
+            "loop_wall_min": min(w for w, _ in loops) / steps,
+            "loop_cpu_min": min(c for _, c in loops) / steps,
             "residuals": (st.residual_evals + ex.get("product_residual_evals", 0)) / steps,
-            # matrix-embedded: one solve per Newton iteration; left-preconditioned GMRES:
-            # one preconditioner solve per Newton iteration and one per GMRES iteration
-            "solves": (newton if affine else newton + lin) / steps,
-            "setups": ex.get("preconditioner_setups", 0) / steps, "response": sol.response}
+            # matrix-embedded or direct: one solve per Newton iteration; left-preconditioned
+            # GMRES: one preconditioner solve per Newton iteration and one per GMRES iteration
+            "solves": (newton + lin if gmres else newton) / steps,
+            "setups": setups / steps, "response": sol.response}
 
 
 def floors(pieces: dict, counts: dict, k: int = 0) -> dict[str, float]:
     """The floor per step, as the target states it and with the measured counts, from
-    the pieces' wall (``k = 0``) or CPU (``k = 1``) times."""
+    the pieces' wall (``k = 0``) or CPU (``k = 1``) times, or their minima (``k = 2``,
+    ``3``)."""
     p = {name: t[k] for name, t in pieces.items()}
     vec = ISSUE_COUNTS["vector_ops"] * p["vector_op"]
     issue = ISSUE_COUNTS["solves"] * p["solve"] + vec + ISSUE_COUNTS["residuals"] * p["residual"]
@@ -454,7 +467,7 @@ def run(rtols, repeats: int, size: int) -> list[dict]:
             fp.close()
         for rtol in rtols:
             counts = measure_steps(scene, rtol, repeats)
-            fl = (floors(pieces, counts, 0), floors(pieces, counts, 1))
+            fl = tuple(floors(pieces, counts, k) for k in range(4))
             rows.append(dict(scene=name, strain=strain, rtol=rtol, ny=fp.ny, pieces=pieces,
                              counts=counts, floor=fl))
     return rows
@@ -500,8 +513,8 @@ def report(rows: list[dict], repeats: int, size: int) -> str:
               "| ratio | compiled loop / floor (counts) |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        c, (fw, fc) = r["counts"], r["floor"]
-        lines.append(f"| {r['scene']} | {r['rtol']:g} | {c['path']} | {c['steps']} | "
+        c, (fw, fc, _, _) = r["counts"], r["floor"]
+        lines.append(f"| {r['scene']} | {r['rtol']:g} | {_path(c)} | {c['steps']} | "
                      f"{us(c['wall'])} / {us(c['cpu'])} | {us(c['loop_wall'])} / "
                      f"{us(c['loop_cpu'])} | {c['residuals']:.2f}, "
                      f"{c['solves']:.2f}, {c['setups']:.2f} | {us(fw['issue'])} / "
@@ -510,7 +523,30 @@ def report(rows: list[dict], repeats: int, size: int) -> str:
                      f"{us(fc['measured'])} | {c['wall'] / fw['measured']:.2f} / "
                      f"{c['cpu'] / fc['measured']:.2f} | {c['loop_wall'] / fw['measured']:.2f} / "
                      f"{c['loop_cpu'] / fc['measured']:.2f} |")
+    lines += ["",
+              "Best (the least disturbed reading on a loaded machine): the minimum time per "
+              f"step over the {repeats} solves against the floor from each piece's minimum "
+              "over its batches (microseconds, wall / CPU):",
+              "",
+              "| scene | rtol | path | time / step | of it in the compiled loop | floor (target) "
+              "| ratio | floor (counts) | ratio | compiled loop / floor (counts) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        c, (_, _, fw, fc) = r["counts"], r["floor"]
+        lines.append(f"| {r['scene']} | {r['rtol']:g} | {_path(c)} | "
+                     f"{us(c['wall_min'])} / {us(c['cpu_min'])} | {us(c['loop_wall_min'])} / "
+                     f"{us(c['loop_cpu_min'])} | {us(fw['issue'])} / {us(fc['issue'])} | "
+                     f"{c['wall_min'] / fw['issue']:.2f} / {c['cpu_min'] / fc['issue']:.2f} | "
+                     f"{us(fw['measured'])} / {us(fc['measured'])} | "
+                     f"{c['wall_min'] / fw['measured']:.2f} / "
+                     f"{c['cpu_min'] / fc['measured']:.2f} | "
+                     f"{c['loop_wall_min'] / fw['measured']:.2f} / "
+                     f"{c['loop_cpu_min'] / fc['measured']:.2f} |")
     return "\n".join(lines)
+
+
+def _path(c: dict) -> str:
+    return c["path"] + (f" ({c['linear_solver']})" if c.get("linear_solver") else "")
 
 
 def main(argv=None) -> int:

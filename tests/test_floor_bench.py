@@ -70,3 +70,13 @@ def test_step_counts_come_from_the_default_path():
     c = floor.measure_steps(floor.build("linear", size=4), 1e-4, repeats=1)
     assert c["path"] == "embedded" and c["steps"] > 0
     assert c["residuals"] >= 1.0 and c["solves"] >= 1.0 and c["setups"] == 0.0
+
+
+def test_direct_solve_setups_are_counted():
+    """Green strain on the embedded driver's direct solve: its setups (and refreshes)
+    per step enter the counted floor, and a solve is one per Newton iteration."""
+    sol = floor.build("green", size=4)
+    c = floor.measure_steps(sol, 1e-4, repeats=1)
+    assert c["path"] == "embedded" and c["linear_solver"] == "direct"
+    assert c["setups"] > 0.0 and c["solves"] >= 1.0
+    assert c["wall_min"] <= c["wall"] and c["cpu_min"] <= c["cpu"]
