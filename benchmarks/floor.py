@@ -1,6 +1,7 @@
 """Time per IDA step on the paper's 20 x 20 scenes against the floor of its own pieces.
 
-``python -m benchmarks.floor [--repeats 7] [--rtols 1e-6,1e-8] [--size 20] [--markdown PATH]``
+``python -m benchmarks.floor [--repeats 7] [--rounds 1] [--rtols 1e-6,1e-8] [--size 20]
+[--markdown PATH]``
 
 In one process, on M2 (``--size`` x ``--size`` lattice, linear strain, paper spectrum,
 ``OnOff(0.02, 0, 40)``, ``t_end`` 80, 401 outputs) and M3 (the same, Green strain):
@@ -456,24 +457,51 @@ def _commit() -> str:
         return "unknown"
 
 
-def run(rtols, repeats: int, size: int) -> list[dict]:
+def _merge_pieces(rounds: list[dict]) -> dict:
+    """Per piece: the median of the rounds' medians and the minimum of their minima."""
+    return {name: (statistics.median(r[name][0] for r in rounds),
+                   statistics.median(r[name][1] for r in rounds),
+                   min(r[name][2] for r in rounds), min(r[name][3] for r in rounds))
+            for name in rounds[0]}
+
+
+def _merge_counts(rounds: list[dict]) -> dict:
+    """The rounds' step timings: medians of their medians, minima of their minima (the
+    counts are the same in every round: the solves take the same steps)."""
+    out = dict(rounds[0])
+    for key in ("wall", "cpu", "loop_wall", "loop_cpu"):
+        out[key] = statistics.median(r[key] for r in rounds)
+        out[key + "_min"] = min(r[key + "_min"] for r in rounds)
+    if any(r["steps"] != out["steps"] for r in rounds):
+        raise RuntimeError("the rounds' solves took other steps")
+    return out
+
+
+def run(rtols, repeats: int, size: int, rounds: int = 1) -> list[dict]:
+    """Per scene, ``rounds`` times in turn: the pieces, then the steps at every rtol, so
+    that a change of the machine's load meets both alike."""
     rows = []
     for name, strain in SCENES:
         scene = build(strain, size)
         fp = FloorPieces(scene)
+        timed, counted = [], {rtol: [] for rtol in rtols}
         try:
-            pieces = fp.time_pieces()
+            for _ in range(rounds):
+                timed.append(fp.time_pieces())
+                for rtol in rtols:
+                    counted[rtol].append(measure_steps(scene, rtol, repeats))
         finally:
             fp.close()
+        pieces = _merge_pieces(timed)
         for rtol in rtols:
-            counts = measure_steps(scene, rtol, repeats)
+            counts = _merge_counts(counted[rtol])
             fl = tuple(floors(pieces, counts, k) for k in range(4))
             rows.append(dict(scene=name, strain=strain, rtol=rtol, ny=fp.ny, pieces=pieces,
                              counts=counts, floor=fl))
     return rows
 
 
-def report(rows: list[dict], repeats: int, size: int) -> str:
+def report(rows: list[dict], repeats: int, size: int, rounds: int = 1) -> str:
     import os
 
     import kelvinnet as kn
@@ -483,8 +511,9 @@ def report(rows: list[dict], repeats: int, size: int) -> str:
     lines = [f"- kelvinnet from `{Path(kn.__file__).resolve().parent}` (commit {_commit()}); "
              f"{platform.machine()}, python {platform.python_version()}; load average "
              f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} at the end; {size} x {size} "
-             f"lattice, {N_OUT} outputs; step times: median of {repeats} solves; "
-             "every cell wall / CPU time",
+             f"lattice, {N_OUT} outputs; step times: median of {repeats} solves"
+             + (f", pieces and steps in turn {rounds} times (medians of the rounds' medians)"
+                if rounds > 1 else "") + "; every cell wall / CPU time",
              "",
              "Pieces (microseconds per call, median over batches in a compiled loop; the "
              "vector op is SUNDIALS' N_VLinearSum on n_y, the numpy column a compiled "
@@ -525,7 +554,7 @@ def report(rows: list[dict], repeats: int, size: int) -> str:
                      f"{c['loop_cpu'] / fc['measured']:.2f} |")
     lines += ["",
               "Best (the least disturbed reading on a loaded machine): the minimum time per "
-              f"step over the {repeats} solves against the floor from each piece's minimum "
+              f"step over the {repeats * rounds} solves against the floor from each piece's minimum "
               "over its batches (microseconds, wall / CPU):",
               "",
               "| scene | rtol | path | time / step | of it in the compiled loop | floor (target) "
@@ -554,6 +583,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--rtols", default="1e-6,1e-8", help="comma-separated")
     ap.add_argument("--size", type=int, default=20)
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="pieces and steps measured in turn this many times per scene")
     ap.add_argument("--markdown", type=Path, help="also write the tables to this file")
     args = ap.parse_args(argv)
     if args.repeats < 1:
@@ -561,8 +592,10 @@ def main(argv=None) -> int:
     if args.size < 2:
         ap.error("--size must be at least 2")
     rtols = [float(s) for s in args.rtols.split(",") if s.strip()]
-    rows = run(rtols, args.repeats, args.size)
-    text = report(rows, args.repeats, args.size)
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
+    rows = run(rtols, args.repeats, args.size, args.rounds)
+    text = report(rows, args.repeats, args.size, args.rounds)
     print(text)
     if args.markdown:
         args.markdown.write_text(text + "\n", encoding="utf-8")

@@ -80,3 +80,16 @@ def test_direct_solve_setups_are_counted():
     assert c["path"] == "embedded" and c["linear_solver"] == "direct"
     assert c["setups"] > 0.0 and c["solves"] >= 1.0
     assert c["wall_min"] <= c["wall"] and c["cpu_min"] <= c["cpu"]
+
+
+def test_rounds_merge_medians_and_minima():
+    a = {"solve": (4.0, 3.0, 2.0, 1.5)}
+    b = {"solve": (6.0, 5.0, 1.0, 2.5)}
+    assert floor._merge_pieces([a, b]) == {"solve": (5.0, 4.0, 1.0, 1.5)}
+    keys = ("wall", "cpu", "loop_wall", "loop_cpu")
+    r1 = {"steps": 7, **{k: 2.0 for k in keys}, **{k + "_min": 1.0 for k in keys}}
+    r2 = {"steps": 7, **{k: 4.0 for k in keys}, **{k + "_min": 0.5 for k in keys}}
+    m = floor._merge_counts([r1, r2])
+    assert m["wall"] == 3.0 and m["cpu_min"] == 0.5 and m["steps"] == 7
+    with pytest.raises(RuntimeError, match="other steps"):
+        floor._merge_counts([r1, {**r2, "steps": 8}])
