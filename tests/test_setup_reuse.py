@@ -85,3 +85,26 @@ def test_free_memory_released_only_after_a_large_set_up(monkeypatch):
     memory.release_free_memory(memory.TRIM_MIN_BYTES)
     memory.release_free_memory()
     assert calls == [0, 0]
+
+
+def test_tangents_at_rest_are_remembered_for_the_next_solve(monkeypatch):
+    """Green strain: the next solve of a scene factorizes none of its first restart's
+    tangents (from rest, the same iterates) and all of the later restart's; its
+    results and counts are those of the first solve (the test above)."""
+    monkeypatch.setattr(system, "_shared", type(system._shared)())
+    made = []
+    real = Assembly.factorize
+    monkeypatch.setattr(Assembly, "factorize",
+                        lambda self, K, ldlt=False: made.append(1) or real(self, K, ldlt))
+    scene = small_scene("green")
+    t_eval = np.linspace(0.0, 40.0, 81)
+    per_solve = []
+    for rtol in (1e-6, 1e-8):  # another tolerance: the same start from rest
+        made.clear()
+        sol = kn.solve(scene, rtol=rtol, t_eval=t_eval, linsolver="schur")
+        per_solve.append(len(made) - sol.stats.extra["preconditioner_setups"])
+    first_restart = 1 + 1  # at least one Newton iterate and the tolerance scales' tangent
+    assert per_solve[1] <= per_solve[0] - first_restart
+    memo = Assembly.shared(scene).tangent_memo
+    assert 0 < len(memo) <= system.TANGENT_MEMO_SIZE
+    assert all(not np.frombuffer(q).any() for _, q, _ in memo._items)

@@ -29,7 +29,8 @@ from .memory import output_array, release_free_memory
 from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
 
-__all__ = ["Assembly", "SHARED_MAX_UNKNOWNS", "SHARED_SCENES"]
+__all__ = ["Assembly", "SHARED_MAX_UNKNOWNS", "SHARED_SCENES", "TANGENT_MEMO_SIZE",
+           "TANGENT_MEMO_MAX_FREE"]
 
 #: scenes of at most this many unknowns keep their assembly for their next solve
 #: (:meth:`Assembly.shared`): on a small scene its set-up (the displacement map, the
@@ -40,6 +41,35 @@ SHARED_MAX_UNKNOWNS = 50_000
 SHARED_SCENES = 4
 _shared: OrderedDict[int, "Assembly"] = OrderedDict()
 _shared_lock = threading.Lock()
+#: tangent factorizations at rest a kept assembly remembers: the tolerance scales' and
+#: the first restart's Newton iterates, six on the 20 x 20 Green lattice
+TANGENT_MEMO_SIZE = 8
+#: ... when it has at most this many free displacements (each factorization a few
+#: hundred kB: the memo holds a few MB)
+TANGENT_MEMO_MAX_FREE = 2000
+
+
+class _Memo:
+    """The last ``size`` values put, by key (thread-safe)."""
+
+    def __init__(self, size: int) -> None:
+        self.size, self._items, self._lock = size, OrderedDict(), threading.Lock()
+
+    def get(self, key):
+        with self._lock:
+            value = self._items.get(key)
+            if value is not None:
+                self._items.move_to_end(key)
+            return value
+
+    def put(self, key, value) -> None:
+        with self._lock:
+            self._items[key] = value
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._items)
 
 
 class Assembly:
@@ -68,9 +98,12 @@ class Assembly:
         The first call returns a new assembly and keeps it, when the scene has at most
         :data:`SHARED_MAX_UNKNOWNS` unknowns, for the :data:`SHARED_SCENES` scenes
         solved last; later calls return a shallow copy of the kept one, sharing its
-        arrays and cached properties (so what one solve adds is not seen by another).
-        Counts stay per solve: the copy holds the constant factorization apart, so the
-        first solve of it in a solve counts it (:func:`kelvinnet.solvers.newton.tangent_lu`)
+        arrays and cached properties (what one solve adds to its copy is not seen by
+        another, but for the non-affine tangents that :mod:`kelvinnet.solvers.newton`
+        remembers in ``tangent_memo``, up to :data:`TANGENT_MEMO_SIZE` of them when the
+        scene has at most :data:`TANGENT_MEMO_MAX_FREE` free displacements).  Counts
+        stay per solve: the copy holds the constant factorization apart, so the first
+        use of it in a solve counts it (:func:`kelvinnet.solvers.newton.tangent_lu`)
         without factorizing again.
         """
         key = id(scene)
@@ -81,6 +114,10 @@ class Assembly:
                 return kept._copy()
         asm = cls(scene)
         if asm.n_y <= SHARED_MAX_UNKNOWNS:
+            if asm.n_free <= TANGENT_MEMO_MAX_FREE:
+                #: non-affine links' tangent factorizations by their inputs (one store
+                #: that every copy shares: solvers.newton)
+                asm.tangent_memo = _Memo(TANGENT_MEMO_SIZE)
             with _shared_lock:
                 _shared[key] = asm
                 while len(_shared) > SHARED_SCENES:

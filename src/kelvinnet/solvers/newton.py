@@ -82,9 +82,31 @@ def _tangent_lu(asm, x, Q, value, counts):
         made = "constant_tangent_lu" not in asm.__dict__
         lu = asm.constant_tangent_lu
     else:
-        made, lu = True, asm.factorize(stiffness(asm, x, Q, value))
+        made, lu = True, _factorized_tangent(asm, x, Q, value)
     if counts is not None and made:
         counts.factorizations += 1
+    return lu
+
+
+def _factorized_tangent(asm, x, Q, value):
+    """``asm.factorize(stiffness(asm, x, Q, value))``.  An assembly kept for the next
+    solve of its scene (:meth:`Assembly.shared`) remembers those at rest (``Q = 0``) by
+    their exact inputs: every solve of a scene starts from rest, so its first restart
+    runs the same Newton iterates whatever the tolerance or the outputs, and the
+    tolerance scales' tangent is its first.  (Tangents at a later restart depend on
+    the solve; they are not kept.)  The count stays the Newton's (a remembered tangent
+    is counted as the solve's factorization, as in a first solve), and the
+    factorization is the same, bit for bit."""
+    memo = asm.__dict__.get("tangent_memo")
+    if memo is None or np.any(Q):
+        return asm.factorize(stiffness(asm, x, Q, value))
+    key = (np.ascontiguousarray(x, dtype=float).tobytes(),
+           np.ascontiguousarray(Q, dtype=float).tobytes(),
+           np.ascontiguousarray(value, dtype=float).tobytes())
+    lu = memo.get(key)
+    if lu is None:
+        lu = asm.factorize(stiffness(asm, x, Q, value))
+        memo.put(key, lu)
     return lu
 
 
