@@ -70,3 +70,26 @@ def test_step_counts_come_from_the_default_path():
     c = floor.measure_steps(floor.build("linear", size=4), 1e-4, repeats=1)
     assert c["path"] == "embedded" and c["steps"] > 0
     assert c["residuals"] >= 1.0 and c["solves"] >= 1.0 and c["setups"] == 0.0
+
+
+def test_direct_solve_setups_are_counted():
+    """Green strain on the embedded driver's direct solve: its setups (and refreshes)
+    per step enter the counted floor, and a solve is one per Newton iteration."""
+    sol = floor.build("green", size=4)
+    c = floor.measure_steps(sol, 1e-4, repeats=1)
+    assert c["path"] == "embedded" and c["linear_solver"] == "direct"
+    assert c["setups"] > 0.0 and c["solves"] >= 1.0
+    assert c["wall_min"] <= c["wall"] and c["cpu_min"] <= c["cpu"]
+
+
+def test_rounds_merge_medians_and_minima():
+    a = {"solve": (4.0, 3.0, 2.0, 1.5)}
+    b = {"solve": (6.0, 5.0, 1.0, 2.5)}
+    assert floor._merge_pieces([a, b]) == {"solve": (5.0, 4.0, 1.0, 1.5)}
+    keys = ("wall", "cpu", "loop_wall", "loop_cpu")
+    r1 = {"steps": 7, **{k: 2.0 for k in keys}, **{k + "_min": 1.0 for k in keys}}
+    r2 = {"steps": 7, **{k: 4.0 for k in keys}, **{k + "_min": 0.5 for k in keys}}
+    m = floor._merge_counts([r1, r2])
+    assert m["wall"] == 3.0 and m["cpu_min"] == 0.5 and m["steps"] == 7
+    with pytest.raises(RuntimeError, match="other steps"):
+        floor._merge_counts([r1, {**r2, "steps": 8}])

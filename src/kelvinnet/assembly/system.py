@@ -15,6 +15,8 @@ CSC data array, signs, ``gamma_n`` and ``tau_n`` folded into its entries.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from functools import cached_property
 
 import numpy as np
@@ -27,7 +29,47 @@ from .memory import output_array, release_free_memory
 from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
 
-__all__ = ["Assembly"]
+__all__ = ["Assembly", "SHARED_MAX_UNKNOWNS", "SHARED_SCENES", "TANGENT_MEMO_SIZE",
+           "TANGENT_MEMO_MAX_FREE"]
+
+#: scenes of at most this many unknowns keep their assembly for their next solve
+#: (:meth:`Assembly.shared`): on a small scene its set-up (the displacement map, the
+#: analysis and factorization of a constant stiffness, the held links) is a large part
+#: of a solve, and what it holds is small
+SHARED_MAX_UNKNOWNS = 50_000
+#: how many scenes keep theirs (the most recently solved)
+SHARED_SCENES = 4
+_shared: OrderedDict[int, "Assembly"] = OrderedDict()
+_shared_lock = threading.Lock()
+#: tangent factorizations at rest a kept assembly remembers: the tolerance scales' and
+#: the first restart's Newton iterates, six on the 20 x 20 Green lattice
+TANGENT_MEMO_SIZE = 8
+#: ... when it has at most this many free displacements (each factorization a few
+#: hundred kB: the memo holds a few MB)
+TANGENT_MEMO_MAX_FREE = 2000
+
+
+class _Memo:
+    """The last ``size`` values put, by key (thread-safe)."""
+
+    def __init__(self, size: int) -> None:
+        self.size, self._items, self._lock = size, OrderedDict(), threading.Lock()
+
+    def get(self, key):
+        with self._lock:
+            value = self._items.get(key)
+            if value is not None:
+                self._items.move_to_end(key)
+            return value
+
+    def put(self, key, value) -> None:
+        with self._lock:
+            self._items[key] = value
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._items)
 
 
 class Assembly:
@@ -46,6 +88,50 @@ class Assembly:
             from .blocks import BlockAssembly
             cls = BlockAssembly
         return super().__new__(cls)
+
+    @classmethod
+    def shared(cls, scene: Scene) -> Assembly:
+        """``Assembly(scene)``, reusing what an earlier solve of the same scene object
+        built (scenes are immutable, so every index map, the displacement map, the
+        factorizer's analysis and a constant stiffness's factorization are the same).
+
+        The first call returns a new assembly and keeps it, when the scene has at most
+        :data:`SHARED_MAX_UNKNOWNS` unknowns, for the :data:`SHARED_SCENES` scenes
+        solved last; later calls return a shallow copy of the kept one, sharing its
+        arrays and cached properties (what one solve adds to its copy is not seen by
+        another, but for the non-affine tangents that :mod:`kelvinnet.solvers.newton`
+        remembers in ``tangent_memo``, up to :data:`TANGENT_MEMO_SIZE` of them when the
+        scene has at most :data:`TANGENT_MEMO_MAX_FREE` free displacements).  Counts
+        stay per solve: the copy holds the constant factorization apart, so the first
+        use of it in a solve counts it (:func:`kelvinnet.solvers.newton.tangent_lu`)
+        without factorizing again.
+        """
+        key = id(scene)
+        with _shared_lock:
+            kept = _shared.get(key)
+            if kept is not None and kept.scene is scene:  # (kept holds scene: id unique)
+                _shared.move_to_end(key)
+                return kept._copy()
+        asm = cls(scene)
+        if asm.n_y <= SHARED_MAX_UNKNOWNS:
+            if asm.n_free <= TANGENT_MEMO_MAX_FREE:
+                #: non-affine links' tangent factorizations by their inputs (one store
+                #: that every copy shares: solvers.newton)
+                asm.tangent_memo = _Memo(TANGENT_MEMO_SIZE)
+            with _shared_lock:
+                _shared[key] = asm
+                while len(_shared) > SHARED_SCENES:
+                    _shared.popitem(last=False)
+        return asm
+
+    def _copy(self) -> Assembly:
+        new = object.__new__(type(self))
+        state = dict(self.__dict__)
+        lu = state.pop("constant_tangent_lu", None)
+        if lu is not None:
+            state["_kept_constant_tangent_lu"] = lu
+        new.__dict__.update(state)
+        return new
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
@@ -430,8 +516,10 @@ class Assembly:
                         at += m
         del oks, e, keys, off
         scatter = sps.csr_matrix((coef, (pos, val)), shape=(nnz, dim * dim * nl))
+        # the triplets and their conversion's copies, gone by now
+        freed = 2 * (pos.nbytes + val.nbytes + coef.nbytes)
         del pos, val, coef
-        release_free_memory()
+        release_free_memory(freed)
         return scatter, indices, indptr.astype(np.int32)
 
     def link_jacobian(self, y: np.ndarray, value: float) -> list[np.ndarray]:
@@ -479,6 +567,9 @@ class Assembly:
         if not self.kernels.constant_stiffness:
             raise ValueError("constant_tangent_lu needs constant link stiffness (linear "
                              "strain, quadratic energy)")
+        kept = self.__dict__.get("_kept_constant_tangent_lu")
+        if kept is not None:  # made by an earlier solve of this scene (Assembly.shared)
+            return kept
         zero = np.zeros(self.n_y)
         return self.factorize(self.displacement_matrix(self.link_jacobian(zero, 0.0)), ldlt=True)
 
