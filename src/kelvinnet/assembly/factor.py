@@ -260,6 +260,17 @@ class DisplacementFactorizer:
         return False, (f"sparse Cholesky estimated {ts * 1e3:.3g} ms against the band's "
                        f"{tb * 1e3:.3g} ms (kd = {self.kd})")
 
+    @property
+    def sparse_cholesky(self) -> bool:
+        """Whether symmetric positive definite matrices of this pattern go to the
+        supernodal sparse Cholesky (:meth:`band_or_sparse`'s choice, made once): a
+        factorization that costs many solves."""
+        if not self.symmetric_pattern:
+            return False
+        if self._choice is None:
+            self._choice = self.band_or_sparse()
+        return not self._choice[0]
+
     def __call__(self, K: sps.csc_matrix, ldlt: bool = False):
         """An exact factorization of ``K`` (same pattern), with ``.solve`` and ``.kind``:
         a symmetric ``K`` by the banded or the supernodal sparse Cholesky, whichever

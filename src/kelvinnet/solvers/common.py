@@ -26,24 +26,38 @@ def rate_at(piece: Piece, t: float):
     return float(v) if np.ndim(v) == 0 else v
 
 
-def linear_response(asm: Assembly, value: float) -> np.ndarray:
-    """Full displacement of the instantaneous linearised response to load ``value``."""
+#: Where :func:`linear_response` leaves ``(value, factorization)`` of the tangent at the
+#: zero state in the assembly's ``__dict__`` when asked to (``keep_tangent``), for the
+#: first restart's Newton, which starts there (:func:`kelvinnet.solvers.ida._restart`
+#: takes it out).
+ZERO_STATE_TANGENT = "_zero_state_tangent"
+
+
+def linear_response(asm: Assembly, value: float, keep_tangent: bool = False) -> np.ndarray:
+    """Full displacement of the instantaneous linearised response to load ``value``;
+    ``keep_tangent`` leaves the tangent's factorization at :data:`ZERO_STATE_TANGENT`."""
     Q = asm.q_zeros()
     x0 = np.zeros(asm.n_free)
     R = asm.equilibrium_residual(x0, Q, value)
-    x = tangent_lu(asm, x0, Q, value).solve(-R) if asm.n_free else x0
+    if not asm.n_free:
+        return asm.displacements(np.concatenate([x0, Q.reshape(-1)]), value)
+    lu = tangent_lu(asm, x0, Q, value)
+    x = lu.solve(-R)
+    if keep_tangent:
+        asm.__dict__[ZERO_STATE_TANGENT] = (value, lu)
     return asm.displacements(np.concatenate([x, Q.reshape(-1)]), value)
 
 
-def tolerance_scales(asm: Assembly) -> tuple[float, np.ndarray]:
+def tolerance_scales(asm: Assembly, keep_tangent: bool = False) -> tuple[float, np.ndarray]:
     """Typical magnitudes ``(displacement, Q per arm)`` for absolute tolerances (``Q``
     per internal variable, ``n_q`` of them, for a multi-material assembly).
 
     Taken from the instantaneous linear response to the load's peak, so that
     ``atol = rtol * scale`` asks for the same relative accuracy whatever the units.
+    ``keep_tangent``: as :func:`linear_response`'s.
     """
     peak = asm.scene.load.peak
-    u = linear_response(asm, peak)
+    u = linear_response(asm, peak, keep_tangent)
     y = np.concatenate([u[asm.free_dofs], np.zeros(asm.n_q)])
     _, Q = asm.split(y)
     (e,) = asm.kernels.strain(*asm.link_args(u, Q))

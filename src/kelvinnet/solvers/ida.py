@@ -34,10 +34,10 @@ from ..model.keep import Kept
 from ..model.loads import Piece
 from ..model.scene import Scene
 from ..solution import Solution
-from .common import load_at, rate_at, step_budget, tolerance_scales
+from .common import ZERO_STATE_TANGENT, load_at, rate_at, step_budget, tolerance_scales
 from .driver import Driver, Method, Span
 from .inertia import dynamic_restart, velocity_scales
-from .newton import NewtonCounts, equilibrium, tangent_lu
+from .newton import NewtonCounts, equilibrium, stiffness, tangent_lu
 from .schur import SchurPreconditioner
 from .sundials.embedded import (EmbeddedIDA, EmbeddedUnavailable, IDAFailure, NotPositiveDefinite,
                                 embedded_unavailable)
@@ -120,9 +120,19 @@ class _StepCounter:
         self._pending = False
 
 
+#: :func:`_consistent_rates` with a kept tangent: refinement steps before it factorizes
+#: the tangent at ``x`` instead, and the relative size of the last correction that ends it.
+RATES_REFINE_STEPS = 12
+RATES_REFINE_TOL = 1e-13
+
+
 def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
-                      t: float) -> np.ndarray:
-    """``y'`` consistent with the equilibrium at ``(t, x, Q)``."""
+                      t: float, lu=None) -> np.ndarray:
+    """``y'`` consistent with the equilibrium at ``(t, x, Q)``.  ``lu``: a factorized
+    tangent near ``x`` (the restart's chord Newton's); the solve with the tangent at
+    ``x`` is then iterative refinement with it (correction below
+    :data:`RATES_REFINE_TOL` of the solution), or a fresh factorization when that does
+    not converge in :data:`RATES_REFINE_STEPS` steps."""
     value = load_at(piece, t)
     y = np.concatenate([x, Q.reshape(-1)])
     (sigma,) = asm.kernels.stress(*asm.link_args(asm.displacements(y, value), Q))
@@ -134,8 +144,25 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     h = 1e-6
     Rp = asm.equilibrium_residual(x, Q + h * Qp, value + h * rate)
     Rm = asm.equilibrium_residual(x, Q - h * Qp, value - h * rate)
-    xp = tangent_lu(asm, x, Q, value, t=t).solve(-(Rp - Rm) / (2 * h))
+    b = -(Rp - Rm) / (2 * h)
+    xp = None if lu is None else _refined_solve(lu, stiffness(asm, x, Q, value), b)
+    if xp is None:
+        xp = tangent_lu(asm, x, Q, value, t=t).solve(b)
     return np.concatenate([xp, Qp.reshape(-1)])
+
+
+def _refined_solve(lu, K, b: np.ndarray) -> np.ndarray | None:
+    """``K^-1 b`` by iterative refinement with ``lu``, a factorization of a matrix near
+    ``K``; ``None`` when it does not converge in :data:`RATES_REFINE_STEPS` steps."""
+    xp = lu.solve(b)
+    for _ in range(RATES_REFINE_STEPS):
+        d = lu.solve(b - K @ xp)
+        if not np.all(np.isfinite(d)):
+            return None
+        xp += d
+        if np.linalg.norm(d, np.inf) <= RATES_REFINE_TOL * np.linalg.norm(xp, np.inf):
+            return xp
+    return None
 
 
 def _first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Piece,
@@ -377,12 +404,28 @@ def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
     own magnitudes (displacements and each arm's ``Q`` separately)."""
     if atol is not None:
         return np.full(asm.n_y, float(atol))
-    u_scale, q_scale = tolerance_scales(asm)
+    u_scale, q_scale = tolerance_scales(asm, keep_tangent=restart_keep(asm) > 0.0)
     per_q = rtol * q_scale if asm.blocks is not None else np.tile(rtol * q_scale, asm.n_links)
     parts = [np.full(asm.n_free, rtol * u_scale), per_q]
     if asm.n_v:  # velocities: the speed of each massed dof (solvers/inertia.py)
         parts.append(rtol * velocity_scales(asm, u_scale))
     return np.concatenate(parts)
+
+
+#: The consistent restart's Newton where the displacement system goes to the supernodal
+#: sparse Cholesky (:attr:`~kelvinnet.assembly.factor.DisplacementFactorizer.sparse_cholesky`),
+#: whose factorization costs tens of solves and residuals: a chord iteration that keeps
+#: its tangent while each update is at most this fraction of the previous one
+#: (:func:`~.newton.damped_newton`'s ``keep``), to the same round-off tolerance.  On the
+#: band, where a factorization costs about a solve, every iteration takes a fresh one.
+RESTART_KEEP = 0.1
+
+
+def restart_keep(asm: Assembly) -> float:
+    """:func:`~.newton.damped_newton`'s ``keep`` for this assembly's restarts."""
+    if asm.kernels.constant_stiffness or asm.n_free == 0:
+        return 0.0
+    return RESTART_KEEP if asm._factorizer.sparse_cholesky else 0.0
 
 
 def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: float,
@@ -391,12 +434,21 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
     ``y'`` from the equations, and the first step; returns ``(x, y0, yp0, h0)``.  With
     mass or damping, velocities ``v`` and the differential displacements are carried
     over too (:func:`~.inertia.dynamic_restart`)."""
+    zero = asm.__dict__.pop(ZERO_STATE_TANGENT, None)  # the tolerance scales' tangent
     if asm.inertia is not None:
         return dynamic_restart(asm, x, Q, v, piece, rtol, atol, counts)
     t0 = piece.start
-    x = equilibrium(asm, x, Q, load_at(piece, t0), t0, counts)
+    keep = restart_keep(asm)
+    value = load_at(piece, t0)
+    lu0 = None
+    if (zero is not None and keep and np.array_equal(zero[0], value) and not np.any(x)
+            and not np.any(Q)):
+        lu0 = zero[1]  # the Newton starts where that tangent was factorized
+    x, lu = equilibrium(asm, x, Q, value, t0, counts, keep=keep, return_tangent=True,
+                        lu0=lu0)
     y0 = np.concatenate([x, Q.reshape(-1)])
-    yp0 = _consistent_rates(asm, x, Q, piece, t0)
+    # on the band (keep 0) a fresh tangent at x, as cheap as the refinement's solves
+    yp0 = _consistent_rates(asm, x, Q, piece, t0, lu=lu if keep else None)
     return x, y0, yp0, _first_step(asm, y0, yp0, piece, rtol, atol)
 
 

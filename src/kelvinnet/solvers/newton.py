@@ -91,7 +91,8 @@ def _tangent_lu(asm, x, Q, value, counts):
 def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable, x0: np.ndarray,
                   t: float, *, tol: float, scale: float, r_ref: float, counts: NewtonCounts,
                   max_iter: int, who: str = "Newton",
-                  diagnose: Callable[[np.ndarray], None] | None = None) -> np.ndarray:
+                  diagnose: Callable[[np.ndarray], None] | None = None,
+                  keep: float = 0.0, return_tangent: bool = False, lu0=None):
     """Solve ``residual(x) = 0`` by Newton with backtracking.
 
     Parameters
@@ -121,36 +122,62 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
     diagnose : callable, optional
         ``x -> None``, called before a non-finite update or non-convergence is raised;
         it may raise a more telling :class:`SolverError` (a mechanism, say).
+    keep : float
+        ``0`` (default): a fresh tangent at every iterate (Newton).  ``0 < keep < 1``:
+        the tangent is kept while it contracts, each update at most ``keep`` times the
+        previous one, and refactorized at the current iterate when an update is larger,
+        not finite, or fails the first (full-step) Armijo test (a chord iteration: for
+        tangents whose factorization costs many solves and residuals).
+    return_tangent : bool
+        Return ``(x, lu)``: also the last factorized tangent (at an iterate before the
+        last update; ``None`` when no iteration ran).
+    lu0 : optional
+        The tangent at ``x0``, already factorized (``factor(x0)``): the first iteration's.
 
     Raises
     ------
     SolverError
         Singular tangent, non-finite update, or no convergence (``reason`` says which).
     """
+    if not 0.0 <= keep < 1.0:
+        raise ValueError(f"keep: expected a number in [0, 1), got {keep!r}")
     x = np.array(x0, dtype=float)
     if x.size == 0:
-        return x
+        return (x, None) if return_tangent else x
     R = residual(x)
     norm = float(np.linalg.norm(R, np.inf))
     r_ref = max(norm, r_ref)
-    prev_step = np.inf
-    for it in range(1, max_iter + 1):
-        if norm == 0.0:
-            it -= 1
-            break
+
+    def tangent(x):
         try:
-            lu = factor(x)
+            return factor(x)
         except SolverError:  # already says what is singular and where
             raise
         except RuntimeError as exc:  # exactly singular tangent
             raise SolverError(f"{who} at t={t:.9g}: singular tangent stiffness ({exc}); "
                               f"residual norm {norm:.3e}", t, FailureReason.SINGULAR) from None
-        dx = lu.solve(-R)
+
+    def finite(dx, x):
         if not np.all(np.isfinite(dx)):
             if diagnose is not None:
                 diagnose(x)
             raise SolverError(f"{who} at t={t:.9g}: non-finite update; residual norm "
                               f"{norm:.3e}", t, FailureReason.NON_FINITE)
+
+    prev_step = np.inf
+    lu, fresh = lu0, lu0 is not None
+    for it in range(1, max_iter + 1):
+        if norm == 0.0:
+            it -= 1
+            break
+        if lu is None:
+            lu, fresh = tangent(x), True
+        dx = lu.solve(-R)
+        if not fresh and not (np.all(np.isfinite(dx))
+                              and float(np.linalg.norm(dx, np.inf)) <= keep * prev_step):
+            lu, fresh = tangent(x), True  # the kept tangent stopped contracting
+            dx = lu.solve(-R)
+        finite(dx, x)
         step = float(np.linalg.norm(dx, np.inf))
         size = max(scale, float(np.linalg.norm(x, np.inf)))
         # Converged, or at the round-off floor (quadratic convergence would shrink the
@@ -168,10 +195,20 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
             norm_new = float(np.linalg.norm(R_new, np.inf))
             if np.isfinite(norm_new) and (norm_new <= (1 - 1e-4 * lam) * norm or lam < 1e-3):
                 break
+            if not fresh:  # a kept tangent's full step does not descend: a fresh one
+                lu, fresh = tangent(x), True
+                dx = lu.solve(-R)
+                finite(dx, x)
+                prev_step = float(np.linalg.norm(dx, np.inf))
+                continue
             lam *= 0.5
         if lam < 1e-3 and norm <= 1e-10 * r_ref:
             break  # no descent left, the residual 1e10 below the load: round-off
         x, R, norm = x_new, R_new, norm_new
+        if keep > 0.0:
+            fresh = False
+        else:
+            lu = None
         if norm <= 1e-15 * r_ref:
             break
     else:
@@ -182,7 +219,7 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
                           f"residual norm {norm:.3e}", t, FailureReason.NEWTON)
     counts.iterations += it
     counts.max_iterations = max(counts.max_iterations, it)
-    return x
+    return (x, lu) if return_tangent else x
 
 
 def raise_if_mechanism(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
@@ -202,9 +239,11 @@ def raise_if_mechanism(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float
 
 
 def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: float,
-                counts: NewtonCounts | None = None, max_iter: int = 50) -> np.ndarray:
+                counts: NewtonCounts | None = None, max_iter: int = 50,
+                keep: float = 0.0, return_tangent: bool = False, lu0=None):
     """The free displacements in equilibrium with ``(Q, value)``, by :func:`damped_newton`
-    from ``x0`` to round-off (update below ``1e-13`` of the displacement scale)."""
+    from ``x0`` to round-off (update below ``1e-13`` of the displacement scale); ``keep``,
+    ``return_tangent`` and ``lu0`` as there."""
     counts = NewtonCounts() if counts is None else counts
 
     def residual(x):
@@ -215,7 +254,8 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
     return damped_newton(residual, lambda x: tangent_lu(asm, x, Q, value, counts, t=t), x0, t,
                          tol=1e-13, scale=max(float(np.linalg.norm(x0, np.inf)), 1e-300),
                          r_ref=r_ref, counts=counts, max_iter=max_iter,
-                         diagnose=lambda x: raise_if_mechanism(asm, x, Q, value, t))
+                         diagnose=lambda x: raise_if_mechanism(asm, x, Q, value, t), keep=keep,
+                         return_tangent=return_tangent, lu0=lu0)
 
 
 class ModifiedNewton:

@@ -1,0 +1,156 @@
+"""The consistent restart where the displacement system goes to the supernodal sparse
+Cholesky: a chord Newton that keeps its tangent while it contracts (against full Newton
+and the equilibrium residual), the consistent rates by iterative refinement with the
+kept tangent (against a fresh factorization, and its fallback), the tolerance scales'
+tangent reused by the first restart, and whole solves on a 3-D lattice on that path
+against the full-Newton restart and IDA at a tight tolerance."""
+
+import numpy as np
+import pytest
+
+import kelvinnet as kn
+from kelvinnet.assembly import Assembly, factor
+from kelvinnet.solvers import ida
+from kelvinnet.solvers.common import ZERO_STATE_TANGENT, tolerance_scales
+from kelvinnet.solvers.newton import (NewtonCounts, damped_newton, equilibrium, stiffness,
+                                      tangent_lu)
+
+
+def _scene(n=5, amp=0.05, strain="green"):
+    return kn.Scene(kn.lattice3d(n, n, n), kn.Prony.paper(), kn.OnOff(amp, 0.0, 40.0),
+                    strain=strain, t_end=80.0)
+
+
+@pytest.mark.parametrize("amp", [0.02, 0.1])
+def test_chord_newton_matches_newton_with_fewer_factorizations(amp):
+    """From the zero state to the loaded equilibrium (a large strain at 0.1): the chord
+    iteration's displacements equal full Newton's to round-off, its residual is at the
+    round-off of the link-force sums, and it factorizes fewer tangents."""
+    asm = Assembly(_scene(amp=amp))
+    Q, x0 = asm.q_zeros(), np.zeros(asm.n_free)
+    full, chord = NewtonCounts(), NewtonCounts()
+    xa = equilibrium(asm, x0, Q, amp, 0.0, full)
+    xb = equilibrium(asm, x0, Q, amp, 0.0, chord, keep=0.1)
+    print(full, chord)
+    assert np.max(np.abs(xb - xa)) <= 1e-12 * np.max(np.abs(xa))
+    R = asm.equilibrium_residual(xb, Q, amp)
+    assert np.max(np.abs(R)) <= 1e-12 * asm.force_scale(amp)
+    assert chord.factorizations < full.factorizations
+    assert chord.iterations >= full.iterations
+
+
+def test_chord_newton_refreshes_a_tangent_that_does_not_contract():
+    """A kept tangent that is far off (the first factorization scaled by 4: updates a
+    quarter of Newton's, contraction 0.75) is refactorized at the current iterate, and
+    the iteration still converges to Newton's solution."""
+    asm = Assembly(_scene(amp=0.05))
+    Q, x0 = asm.q_zeros(), np.zeros(asm.n_free)
+    made = []
+
+    class Off:
+        def __init__(self, lu, scale):
+            self.lu, self.scale = lu, scale
+
+        def solve(self, b):
+            return self.lu.solve(b) * self.scale
+
+    def factor(x):
+        made.append(x.copy())
+        return Off(tangent_lu(asm, x, Q, 0.05), 1.0 if len(made) > 1 else 0.25)
+
+    def residual(x):
+        return asm.equilibrium_residual(x, Q, 0.05)
+
+    xa = equilibrium(asm, x0, Q, 0.05, 0.0)
+    xb = damped_newton(residual, factor, x0, 0.0, tol=1e-13, scale=1e-300,
+                       r_ref=asm.force_scale(0.05), counts=NewtonCounts(), max_iter=50,
+                       keep=0.1)
+    assert len(made) >= 2
+    assert np.max(np.abs(xb - xa)) <= 1e-12 * np.max(np.abs(xa))
+
+
+@pytest.mark.parametrize("keep", [-0.1, 1.0, np.nan])
+def test_keep_out_of_range_is_refused(keep):
+    with pytest.raises(ValueError, match="keep"):
+        damped_newton(lambda x: x, lambda x: None, np.ones(2), 0.0, tol=1e-13, scale=1.0,
+                      r_ref=1.0, counts=NewtonCounts(), max_iter=5, keep=keep)
+
+
+def test_refined_rates_equal_a_fresh_factorization_and_fall_back():
+    """``y'`` at the loaded equilibrium from the zero state's tangent by iterative
+    refinement equals the one from a fresh factorization at ``x`` to round-off; with a
+    tangent too far off to converge in the allowed steps (scaled by 2: contraction 1/2)
+    it factorizes instead, and gives the same."""
+    scene = _scene(amp=0.05)
+    asm = Assembly(scene)
+    piece = scene.load.pieces(scene.t_end)[0]
+    Q = asm.q_zeros()
+    x = equilibrium(asm, np.zeros(asm.n_free), Q, 0.05, 0.0)
+    fresh = ida._consistent_rates(asm, x, Q, piece, 0.0)
+    near = tangent_lu(asm, np.zeros(asm.n_free), Q, 0.05)
+    refined = ida._consistent_rates(asm, x, Q, piece, 0.0, lu=near)
+    scale = np.max(np.abs(fresh[: asm.n_free]))
+    assert scale > 0
+    assert np.max(np.abs(refined - fresh)) <= 1e-11 * scale
+
+    class Half:
+        def solve(self, b):
+            return 0.5 * near.solve(b)
+
+    assert ida._refined_solve(Half(), stiffness(asm, x, Q, 0.05), np.ones(asm.n_free)) is None
+    fallback = ida._consistent_rates(asm, x, Q, piece, 0.0, lu=Half())
+    assert np.max(np.abs(fallback - fresh)) <= 1e-11 * scale
+
+
+def test_restart_keep_only_where_the_sparse_cholesky_factorizes(monkeypatch):
+    """Full Newton on the band (and for affine links, whose tangent is factorized once);
+    the chord iteration where the supernodal sparse Cholesky is chosen."""
+    assert ida.restart_keep(Assembly(_scene(n=4))) == 0.0
+    assert ida.restart_keep(Assembly(_scene(n=4, strain="linear"))) == 0.0
+    monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
+    asm = Assembly(_scene(n=4))
+    assert asm._factorizer.sparse_cholesky
+    assert ida.restart_keep(asm) == ida.RESTART_KEEP > 0.0
+
+
+def test_tolerance_scales_tangent_goes_to_the_first_restart(monkeypatch):
+    """The zero state's factorization kept by the tolerance scales is the first
+    restart's first tangent (one factorization fewer) and is then dropped; the restart's
+    state is the one without it to round-off."""
+    monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
+    scene = _scene(n=4, amp=0.05)
+    piece = scene.load.pieces(scene.t_end)[0]
+    rtol, out = 1e-6, {}
+    for reuse in (False, True):
+        asm = Assembly(scene)
+        tolerance_scales(asm, keep_tangent=reuse)
+        assert (ZERO_STATE_TANGENT in asm.__dict__) == reuse
+        counts = NewtonCounts()
+        x, y0, yp0, h0 = ida._restart(asm, np.zeros(asm.n_free), asm.q_zeros(), piece, rtol,
+                                      np.full(asm.n_y, 1e-9), counts)
+        assert ZERO_STATE_TANGENT not in asm.__dict__
+        out[reuse] = (x, yp0, counts.factorizations)
+    assert out[True][2] == out[False][2] - 1
+    assert np.max(np.abs(out[True][0] - out[False][0])) <= 1e-12 * np.max(np.abs(out[False][0]))
+    assert np.max(np.abs(out[True][1] - out[False][1])) <= 1e-10 * np.max(np.abs(out[False][1]))
+
+
+def test_solve_on_the_sparse_cholesky_with_chord_restarts(monkeypatch):
+    """A 3-D green creep-recovery off the band everywhere: the chord restarts give the
+    full-Newton restarts' solution (IDA's steps from states equal to round-off) and
+    agree with IDA on the whole-system sparse Jacobian at rtol 1e-10."""
+    monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
+    scene = _scene(n=4, amp=0.05)
+    t_eval = np.linspace(0.0, 80.0, 41)
+    chord = kn.solve(scene, rtol=1e-6, t_eval=t_eval, linsolver="embedded")
+    assert chord.stats.extra["schur_factorization"] == "compiled-cholesky"
+    ref = kn.solve(scene, rtol=1e-10, t_eval=t_eval, linsolver="sparse").response
+    monkeypatch.setattr(ida, "RESTART_KEEP", 0.0)
+    newton = kn.solve(scene, rtol=1e-6, t_eval=t_eval, linsolver="embedded")
+    print(chord.stats.steps, newton.stats.steps, chord.stats.factorizations,
+          newton.stats.factorizations)
+    assert chord.stats.factorizations < newton.stats.factorizations
+    assert abs(chord.stats.steps - newton.stats.steps) <= 2
+    scale = np.max(np.abs(ref))
+    assert np.max(np.abs(chord.response - newton.response)) <= 1e-7 * scale
+    assert np.max(np.abs(chord.response - ref)) <= 30 * 1e-6 * scale
