@@ -440,12 +440,13 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
     t0 = piece.start
     keep = restart_keep(asm)
     value = load_at(piece, t0)
-    lu0 = None
+    given = []
     if (zero is not None and keep and np.array_equal(zero[0], value) and not np.any(x)
             and not np.any(Q)):
-        lu0 = zero[1]  # the Newton starts where that tangent was factorized
+        given.append(zero[1])  # the Newton starts where that tangent was factorized
+    del zero  # the Newton's own reference is then the only one (memory)
     x, lu = equilibrium(asm, x, Q, value, t0, counts, keep=keep, return_tangent=True,
-                        lu0=lu0)
+                        given=given)
     y0 = np.concatenate([x, Q.reshape(-1)])
     # on the band (keep 0) a fresh tangent at x, as cheap as the refinement's solves
     yp0 = _consistent_rates(asm, x, Q, piece, t0, lu=lu if keep else None)

@@ -92,7 +92,7 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
                   t: float, *, tol: float, scale: float, r_ref: float, counts: NewtonCounts,
                   max_iter: int, who: str = "Newton",
                   diagnose: Callable[[np.ndarray], None] | None = None,
-                  keep: float = 0.0, return_tangent: bool = False, lu0=None):
+                  keep: float = 0.0, return_tangent: bool = False):
     """Solve ``residual(x) = 0`` by Newton with backtracking.
 
     Parameters
@@ -131,8 +131,6 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
     return_tangent : bool
         Return ``(x, lu)``: also the last factorized tangent (at an iterate before the
         last update; ``None`` when no iteration ran).
-    lu0 : optional
-        The tangent at ``x0``, already factorized (``factor(x0)``): the first iteration's.
 
     Raises
     ------
@@ -165,7 +163,7 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
                               f"{norm:.3e}", t, FailureReason.NON_FINITE)
 
     prev_step = np.inf
-    lu, fresh = lu0, lu0 is not None
+    lu, fresh = None, False
     for it in range(1, max_iter + 1):
         if norm == 0.0:
             it -= 1
@@ -240,10 +238,13 @@ def raise_if_mechanism(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float
 
 def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: float,
                 counts: NewtonCounts | None = None, max_iter: int = 50,
-                keep: float = 0.0, return_tangent: bool = False, lu0=None):
+                keep: float = 0.0, return_tangent: bool = False,
+                given: list | None = None):
     """The free displacements in equilibrium with ``(Q, value)``, by :func:`damped_newton`
-    from ``x0`` to round-off (update below ``1e-13`` of the displacement scale); ``keep``,
-    ``return_tangent`` and ``lu0`` as there."""
+    from ``x0`` to round-off (update below ``1e-13`` of the displacement scale); ``keep``
+    and ``return_tangent`` as there.  ``given``: factorizations of the tangent at ``x0``
+    already made (at most one), taken out of the list for the first iteration, so that
+    no other reference keeps it once the iteration moves on."""
     counts = NewtonCounts() if counts is None else counts
 
     def residual(x):
@@ -251,11 +252,14 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
         return asm.equilibrium_residual(x, Q, value)
 
     r_ref = asm.force_scale(value)
-    return damped_newton(residual, lambda x: tangent_lu(asm, x, Q, value, counts, t=t), x0, t,
+    def factor(x):
+        return given.pop() if given else tangent_lu(asm, x, Q, value, counts, t=t)
+
+    return damped_newton(residual, factor, x0, t,
                          tol=1e-13, scale=max(float(np.linalg.norm(x0, np.inf)), 1e-300),
                          r_ref=r_ref, counts=counts, max_iter=max_iter,
                          diagnose=lambda x: raise_if_mechanism(asm, x, Q, value, t), keep=keep,
-                         return_tangent=return_tangent, lu0=lu0)
+                         return_tangent=return_tangent)
 
 
 class ModifiedNewton:
