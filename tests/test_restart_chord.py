@@ -2,7 +2,7 @@
 Cholesky: a chord Newton that keeps its tangent while it contracts (against full Newton
 and the equilibrium residual), the consistent rates by iterative refinement with the
 kept tangent (against a fresh factorization, and its fallback), the tolerance scales'
-tangent reused by the first restart, and whole solves on a 3-D lattice on that path
+solve reused as the first restart's first update, and whole solves on a 3-D lattice on that path
 against the full-Newton restart and IDA at a tight tolerance."""
 
 import numpy as np
@@ -11,7 +11,7 @@ import pytest
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly, factor
 from kelvinnet.solvers import ida
-from kelvinnet.solvers.common import ZERO_STATE_TANGENT, tolerance_scales
+from kelvinnet.solvers.common import ZERO_STATE_STEP, tolerance_scales
 from kelvinnet.solvers.newton import (NewtonCounts, damped_newton, equilibrium, stiffness,
                                       tangent_lu)
 
@@ -113,22 +113,22 @@ def test_restart_keep_only_where_the_sparse_cholesky_factorizes(monkeypatch):
     assert ida.restart_keep(asm) == ida.RESTART_KEEP > 0.0
 
 
-def test_tolerance_scales_tangent_goes_to_the_first_restart(monkeypatch):
-    """The zero state's factorization kept by the tolerance scales is the first
-    restart's first tangent (one factorization fewer) and is then dropped; the restart's
-    state is the one without it to round-off."""
+def test_tolerance_scales_solve_is_the_first_restarts_first_update(monkeypatch):
+    """The linear response the tolerance scales solve for is the first restart's first
+    Newton update (one factorization fewer), dropped after it; the restart's state is
+    the one without it to round-off."""
     monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
     scene = _scene(n=4, amp=0.05)
     piece = scene.load.pieces(scene.t_end)[0]
     rtol, out = 1e-6, {}
     for reuse in (False, True):
         asm = Assembly(scene)
-        tolerance_scales(asm, keep_tangent=reuse)
-        assert (ZERO_STATE_TANGENT in asm.__dict__) == reuse
+        tolerance_scales(asm, keep_step=reuse)
+        assert (ZERO_STATE_STEP in asm.__dict__) == reuse
         counts = NewtonCounts()
         x, y0, yp0, h0 = ida._restart(asm, np.zeros(asm.n_free), asm.q_zeros(), piece, rtol,
                                       np.full(asm.n_y, 1e-9), counts)
-        assert ZERO_STATE_TANGENT not in asm.__dict__
+        assert ZERO_STATE_STEP not in asm.__dict__
         out[reuse] = (x, yp0, counts.factorizations)
     assert out[True][2] == out[False][2] - 1
     assert np.max(np.abs(out[True][0] - out[False][0])) <= 1e-12 * np.max(np.abs(out[False][0]))

@@ -26,38 +26,38 @@ def rate_at(piece: Piece, t: float):
     return float(v) if np.ndim(v) == 0 else v
 
 
-#: Where :func:`linear_response` leaves ``(value, factorization)`` of the tangent at the
-#: zero state in the assembly's ``__dict__`` when asked to (``keep_tangent``), for the
-#: first restart's Newton, which starts there (:func:`kelvinnet.solvers.ida._restart`
-#: takes it out).
-ZERO_STATE_TANGENT = "_zero_state_tangent"
+#: Where :func:`linear_response` leaves ``(value, dx)`` in the assembly's ``__dict__``
+#: when asked to (``keep_step``): the free displacements it solved for, which are the
+#: first Newton update from the zero state under ``value`` (the tangent there solved with
+#: minus the residual there), for the first restart's Newton, which starts there
+#: (:func:`kelvinnet.solvers.ida._restart` takes it out).
+ZERO_STATE_STEP = "_zero_state_step"
 
 
-def linear_response(asm: Assembly, value: float, keep_tangent: bool = False) -> np.ndarray:
+def linear_response(asm: Assembly, value: float, keep_step: bool = False) -> np.ndarray:
     """Full displacement of the instantaneous linearised response to load ``value``;
-    ``keep_tangent`` leaves the tangent's factorization at :data:`ZERO_STATE_TANGENT`."""
+    ``keep_step`` leaves its free displacements at :data:`ZERO_STATE_STEP`."""
     Q = asm.q_zeros()
     x0 = np.zeros(asm.n_free)
     R = asm.equilibrium_residual(x0, Q, value)
     if not asm.n_free:
         return asm.displacements(np.concatenate([x0, Q.reshape(-1)]), value)
-    lu = tangent_lu(asm, x0, Q, value)
-    x = lu.solve(-R)
-    if keep_tangent:
-        asm.__dict__[ZERO_STATE_TANGENT] = (value, lu)
+    x = tangent_lu(asm, x0, Q, value).solve(-R)
+    if keep_step:
+        asm.__dict__[ZERO_STATE_STEP] = (value, x.copy())
     return asm.displacements(np.concatenate([x, Q.reshape(-1)]), value)
 
 
-def tolerance_scales(asm: Assembly, keep_tangent: bool = False) -> tuple[float, np.ndarray]:
+def tolerance_scales(asm: Assembly, keep_step: bool = False) -> tuple[float, np.ndarray]:
     """Typical magnitudes ``(displacement, Q per arm)`` for absolute tolerances (``Q``
     per internal variable, ``n_q`` of them, for a multi-material assembly).
 
     Taken from the instantaneous linear response to the load's peak, so that
     ``atol = rtol * scale`` asks for the same relative accuracy whatever the units.
-    ``keep_tangent``: as :func:`linear_response`'s.
+    ``keep_step``: as :func:`linear_response`'s.
     """
     peak = asm.scene.load.peak
-    u = linear_response(asm, peak, keep_tangent)
+    u = linear_response(asm, peak, keep_step)
     y = np.concatenate([u[asm.free_dofs], np.zeros(asm.n_q)])
     _, Q = asm.split(y)
     (e,) = asm.kernels.strain(*asm.link_args(u, Q))

@@ -34,7 +34,7 @@ from ..model.keep import Kept
 from ..model.loads import Piece
 from ..model.scene import Scene
 from ..solution import Solution
-from .common import ZERO_STATE_TANGENT, load_at, rate_at, step_budget, tolerance_scales
+from .common import ZERO_STATE_STEP, load_at, rate_at, step_budget, tolerance_scales
 from .driver import Driver, Method, Span
 from .inertia import dynamic_restart, velocity_scales
 from .newton import NewtonCounts, equilibrium, stiffness, tangent_lu
@@ -404,7 +404,7 @@ def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
     own magnitudes (displacements and each arm's ``Q`` separately)."""
     if atol is not None:
         return np.full(asm.n_y, float(atol))
-    u_scale, q_scale = tolerance_scales(asm, keep_tangent=restart_keep(asm) > 0.0)
+    u_scale, q_scale = tolerance_scales(asm, keep_step=restart_keep(asm) > 0.0)
     per_q = rtol * q_scale if asm.blocks is not None else np.tile(rtol * q_scale, asm.n_links)
     parts = [np.full(asm.n_free, rtol * u_scale), per_q]
     if asm.n_v:  # velocities: the speed of each massed dof (solvers/inertia.py)
@@ -434,22 +434,24 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
     ``y'`` from the equations, and the first step; returns ``(x, y0, yp0, h0)``.  With
     mass or damping, velocities ``v`` and the differential displacements are carried
     over too (:func:`~.inertia.dynamic_restart`)."""
-    zero = asm.__dict__.pop(ZERO_STATE_TANGENT, None)  # the tolerance scales' tangent
+    zero = asm.__dict__.pop(ZERO_STATE_STEP, None)  # the tolerance scales' solve
     if asm.inertia is not None:
         return dynamic_restart(asm, x, Q, v, piece, rtol, atol, counts)
     t0 = piece.start
     keep = restart_keep(asm)
     value = load_at(piece, t0)
-    given = []
+    dx0 = None
     if (zero is not None and keep and np.array_equal(zero[0], value) and not np.any(x)
             and not np.any(Q)):
-        given.append(zero[1])  # the Newton starts where that tangent was factorized
-    del zero  # the Newton's own reference is then the only one (memory)
+        dx0 = zero[1]  # the Newton starts where that solve was made: its first update
     x, lu = equilibrium(asm, x, Q, value, t0, counts, keep=keep, return_tangent=True,
-                        given=given)
+                        dx0=dx0)
     y0 = np.concatenate([x, Q.reshape(-1)])
     # on the band (keep 0) a fresh tangent at x, as cheap as the refinement's solves
     yp0 = _consistent_rates(asm, x, Q, piece, t0, lu=lu if keep else None)
+    if keep:  # the freed tangents and their temporaries, tens of MB each: back to the kernel
+        del lu
+        release_free_memory()
     return x, y0, yp0, _first_step(asm, y0, yp0, piece, rtol, atol)
 
 

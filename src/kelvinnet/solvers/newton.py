@@ -92,7 +92,8 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
                   t: float, *, tol: float, scale: float, r_ref: float, counts: NewtonCounts,
                   max_iter: int, who: str = "Newton",
                   diagnose: Callable[[np.ndarray], None] | None = None,
-                  keep: float = 0.0, return_tangent: bool = False):
+                  keep: float = 0.0, return_tangent: bool = False,
+                  dx0: np.ndarray | None = None):
     """Solve ``residual(x) = 0`` by Newton with backtracking.
 
     Parameters
@@ -130,7 +131,10 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
         tangents whose factorization costs many solves and residuals).
     return_tangent : bool
         Return ``(x, lu)``: also the last factorized tangent (at an iterate before the
-        last update; ``None`` when no iteration ran).
+        last update; ``None`` when none was factorized).
+    dx0 : ndarray, optional
+        The first update, already known (the tangent at ``x0`` solved with
+        ``-residual(x0)``): the first iteration factorizes nothing.
 
     Raises
     ------
@@ -168,13 +172,16 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
         if norm == 0.0:
             it -= 1
             break
-        if lu is None:
-            lu, fresh = tangent(x), True
-        dx = lu.solve(-R)
-        if not fresh and not (np.all(np.isfinite(dx))
-                              and float(np.linalg.norm(dx, np.inf)) <= keep * prev_step):
-            lu, fresh = tangent(x), True  # the kept tangent stopped contracting
+        if it == 1 and dx0 is not None:
+            dx, fresh = np.array(dx0, dtype=float), True
+        else:
+            if lu is None:
+                lu, fresh = tangent(x), True
             dx = lu.solve(-R)
+            if not fresh and not (np.all(np.isfinite(dx))
+                                  and float(np.linalg.norm(dx, np.inf)) <= keep * prev_step):
+                lu, fresh = tangent(x), True  # the kept tangent stopped contracting
+                dx = lu.solve(-R)
         finite(dx, x)
         step = float(np.linalg.norm(dx, np.inf))
         size = max(scale, float(np.linalg.norm(x, np.inf)))
@@ -239,12 +246,10 @@ def raise_if_mechanism(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float
 def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: float,
                 counts: NewtonCounts | None = None, max_iter: int = 50,
                 keep: float = 0.0, return_tangent: bool = False,
-                given: list | None = None):
+                dx0: np.ndarray | None = None):
     """The free displacements in equilibrium with ``(Q, value)``, by :func:`damped_newton`
     from ``x0`` to round-off (update below ``1e-13`` of the displacement scale); ``keep``
-    and ``return_tangent`` as there.  ``given``: factorizations of the tangent at ``x0``
-    already made (at most one), taken out of the list for the first iteration, so that
-    no other reference keeps it once the iteration moves on."""
+    ``return_tangent`` and ``dx0`` as there."""
     counts = NewtonCounts() if counts is None else counts
 
     def residual(x):
@@ -252,14 +257,11 @@ def equilibrium(asm: Assembly, x0: np.ndarray, Q: np.ndarray, value: float, t: f
         return asm.equilibrium_residual(x, Q, value)
 
     r_ref = asm.force_scale(value)
-    def factor(x):
-        return given.pop() if given else tangent_lu(asm, x, Q, value, counts, t=t)
-
-    return damped_newton(residual, factor, x0, t,
+    return damped_newton(residual, lambda x: tangent_lu(asm, x, Q, value, counts, t=t), x0, t,
                          tol=1e-13, scale=max(float(np.linalg.norm(x0, np.inf)), 1e-300),
                          r_ref=r_ref, counts=counts, max_iter=max_iter,
                          diagnose=lambda x: raise_if_mechanism(asm, x, Q, value, t), keep=keep,
-                         return_tangent=return_tangent)
+                         return_tangent=return_tangent, dx0=dx0)
 
 
 class ModifiedNewton:
