@@ -299,3 +299,25 @@ def test_compiled_cholesky_solve_on_relaxed_supernodes(network, ordering, loops)
         supernodal_solve(f.int_block, f.float_block, b, b)  # in place
         assert np.array_equal(b, x)
     assert np.array_equal(f.float_block[:pat.float_entries], factor)
+
+
+@pytest.mark.parametrize("network, ordering", [(kn.lattice3d(3, 4, 3), "auto"),
+                                               (kn.lattice3d(3, 4, 3), "mmd"),
+                                               (kn.lattice(6, 5), "auto")])
+def test_post_ordered_tree_and_counts_match_a_dense_symbolic_elimination(network, ordering):
+    """The elimination tree and the fill of the post-ordered matrix (renamed from the
+    first order's, not recomputed) against a boolean dense elimination of the permuted
+    pattern: each column's rows below the diagonal, its parent the first of them."""
+    indices, indptr, n = _pattern(network)
+    coords = _coords(network) if ordering == "auto" else None
+    pat = SparseLDLPattern(indices, indptr, n, coords=coords, ordering=ordering)
+    A = sps.csc_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n)).toarray() != 0
+    F = A[np.ix_(pat.perm, pat.perm)].copy()
+    parent = np.full(n, -1)
+    for j in range(n):  # eliminating j joins its rows below into a clique
+        below = np.flatnonzero(F[j + 1:, j]) + j + 1
+        F[np.ix_(below, below)] = True
+        if below.size:
+            parent[j] = below[0]
+    assert np.array_equal(pat.parent, parent)
+    assert pat.lnnz == int(np.tril(F, -1).sum())

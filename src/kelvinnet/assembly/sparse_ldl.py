@@ -791,8 +791,14 @@ class SparseLDLPattern:
         ldl_symbolic(n, Ap, Ai, parent, lnz, flag)
         post = _postorder(parent) if n else np.zeros(0, np.int64)
         self.perm = perm = perm[post]
-        Ap, Ai = self._upper(rows, cols, perm)
-        ldl_symbolic(n, Ap, Ai, parent, lnz, flag)
+        # A post-order is an equivalent order (the same filled graph, relabelled): the
+        # tree and the column counts of the post-ordered matrix are those above, renamed
+        # (checked again where the supernodes' rows are formed).
+        rank = np.empty(n, dtype=np.int64)
+        rank[post] = np.arange(n)
+        up = parent[post]
+        parent = np.where(up >= 0, rank[np.maximum(up, 0)], -1).astype(np.int64)
+        lnz = lnz[post]
         self.parent = parent
         self.lnnz = int(lnz.sum())
         cc = lnz + 1
