@@ -289,10 +289,10 @@ class FloorPieces:
         #: through IDA's Jacobian callback), or "gmres" (its preconditioner's callbacks)
         self.mode = drv.linear_solver
         if self.mode == "exact":
-            self.solve_fn = int(cb.LINEAR_SOLVER_OPS["solve"].address)
+            self.solve_fn = int(drv.compiled["solve"].address)
             self.ls = int(drv.ls)
         elif self.mode in ("direct", "lagged"):
-            self.solve_fn = int(cb.DIRECT_SOLVER_OPS["solve"].address)
+            self.solve_fn = int(drv.compiled["solve"].address)
             self.ls = int(drv.ls)
             self.jac_fn = int(drv.P[cb._FN_JAC])
         else:

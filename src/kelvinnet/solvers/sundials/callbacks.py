@@ -26,7 +26,7 @@ import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
 
 from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
 from ...assembly.sparse_ldl import supernodal_factor, supernodal_solve
@@ -499,198 +499,244 @@ def block_expand(z_x, nf, qstart, qcount, gamma_inv_dq, sig_dd, a, b, dim, y_of_
             out[nf + q] = w[q] + c * gamma_inv_dq[q]
 
 
-@numba.njit(cache=True)
-def apply_inverse(P, F, bv, xv):
+def apply_inverse(P, F, bv, xv, kind, blocks):
     """``xv = J^-1 bv`` by block elimination, with ``D_q`` and the factorization as
-    last set (:func:`set_cj`; the constant ``K_xx`` or the last setup)."""
-    nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
-    blocks = P[_NBLK] > 0
-    nd = P[_NQ] if blocks else N  # D_q^-1: per internal variable, or per arm
-    inv_dq, g_inv_dq = _f64(P[_INVDQ], nd), _f64(P[_GINVDQ], nd)
-    a, b = _i64(P[_A], nl), _i64(P[_B], nl)
-    yof = _i64(P[_YOF], P[_NDOF])
-    f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
-    sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
-    w, rhs = _f64(P[_W], P[_NY] - nf), _f64(P[_RHS], nf)
-    if blocks:
-        qstart, qcount = _i64(P[_QSTART], nl), _i64(P[_QCOUNT], nl)
-        block_reduce(bv, nf, qstart, qcount, inv_dq, f_dS, a, b, dim, yof, w, rhs)
-    else:
-        schur_reduce(bv, nf, N, inv_dq, f_dS, a, b, dim, yof, w, rhs)
-    nv = P[_NV]
-    if nv > 0:  # eliminate v (kinematic rows z_v = cj z_x - r_v): r_x += (cj m + c) r_v
-        vs, cj = P[_VSTART], F[_CJ]
-        midx, mm, mc = _i64(P[_MIDX], nv), _f64(P[_MM], nv), _f64(P[_MC], nv)
-        for j in range(nv):
-            rhs[midx[j]] += (cj * mm[j] + mc[j]) * bv[vs + j]
-    tmp = _f64(P[_TMP], nf)
-    inv_scale = 1.0 / F[_SCALE]
-    if P[_KIND] == _BAND:
-        perm = _i64(P[_PERM], nf)
-        for i in range(nf):
-            tmp[i] = rhs[perm[i]]
-        lap = P[_LAPI]  # int32 n, kd, nrhs, ldab, ldb, info
-        _call_v_9p(P[_FN_DPBTRS], _voidptr(P[_UPLO]), _voidptr(lap), _voidptr(lap + 4),
-                   _voidptr(lap + 8), _voidptr(P[_FACTOR]), _voidptr(lap + 12),
-                   _voidptr(P[_TMP]), _voidptr(lap + 16), _voidptr(lap + 20))
-        if numba.carray(_voidptr(lap + 20), (1,), np.int32)[0] != 0:
-            return -1
-        for i in range(nf):
-            rhs[perm[i]] = tmp[i] * inv_scale
-    elif P[_KIND] == _SPLDL:
-        supernodal_solve(_int_block(P[_LDLWORK]), _f64(P[_FACTOR], P[_FSIZE]), rhs, rhs)
-        for i in range(nf):
-            rhs[i] *= inv_scale
-    else:
-        lnz = P[_LNNZ]
-        if P[_KIND] == _LDL:
-            ldl_solve(_i32(P[_LP], nf + 1), _i32(P[_LI], lnz), _f64(P[_LX], lnz),
-                      _f64(P[_PIV], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
+    last set (:func:`set_cj`; the constant ``K_xx`` or the last setup).  ``kind`` (how
+    the displacement system is factorized, as ``P[_KIND]``) and ``blocks`` (1 for
+    several materials, ``P[_NBLK] > 0``) are compile-time constants in the caller: each
+    pair compiles to its own code, which holds that factorization's solve and no other
+    (:func:`_apply_inverse_impl`).  Compiled code only."""
+    raise TypeError("apply_inverse runs in compiled code only")
+
+
+@overload(apply_inverse, prefer_literal=True)
+def _apply_inverse_typed(P, F, bv, xv, kind, blocks):
+    if isinstance(kind, types.IntegerLiteral) and isinstance(blocks, types.IntegerLiteral):
+        return _apply_inverse_impl(kind.literal_value, blocks.literal_value)
+    return None
+
+
+@lru_cache(maxsize=None)
+def _apply_inverse_impl(KIND: int, BLOCKS: int):
+    """:func:`apply_inverse` for one kind and layout.  numba prunes the branches on the
+    two closure constants before typing, so the other kinds' solves are not compiled."""
+    def apply_inverse_impl(P, F, bv, xv, kind, blocks):
+        nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
+        nd = P[_NQ] if BLOCKS else N  # D_q^-1: per internal variable, or per arm
+        inv_dq, g_inv_dq = _f64(P[_INVDQ], nd), _f64(P[_GINVDQ], nd)
+        a, b = _i64(P[_A], nl), _i64(P[_B], nl)
+        yof = _i64(P[_YOF], P[_NDOF])
+        f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
+        sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
+        w, rhs = _f64(P[_W], P[_NY] - nf), _f64(P[_RHS], nf)
+        if BLOCKS:
+            qstart, qcount = _i64(P[_QSTART], nl), _i64(P[_QCOUNT], nl)
+            block_reduce(bv, nf, qstart, qcount, inv_dq, f_dS, a, b, dim, yof, w, rhs)
         else:
-            unz = P[_UNNZ]
-            lu_solve(_i64(P[_LP], nf + 1), _i64(P[_LI], lnz), _f64(P[_LX], lnz),
-                     _i64(P[_UP], nf + 1), _i64(P[_UI], unz), _f64(P[_UX], unz),
-                     _i64(P[_PERMR], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
-        for i in range(nf):
-            rhs[i] *= inv_scale
-    if blocks:
-        block_expand(rhs, nf, qstart, qcount, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
-    else:
-        schur_expand(rhs, nf, N, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
-    if nv > 0:
-        for j in range(nv):
-            xv[vs + j] = cj * xv[midx[j]] - bv[vs + j]
-    return 0
+            schur_reduce(bv, nf, N, inv_dq, f_dS, a, b, dim, yof, w, rhs)
+        nv = P[_NV]
+        if nv > 0:  # eliminate v (kinematic rows z_v = cj z_x - r_v): r_x += (cj m + c) r_v
+            vs, cj = P[_VSTART], F[_CJ]
+            midx, mm, mc = _i64(P[_MIDX], nv), _f64(P[_MM], nv), _f64(P[_MC], nv)
+            for j in range(nv):
+                rhs[midx[j]] += (cj * mm[j] + mc[j]) * bv[vs + j]
+        tmp = _f64(P[_TMP], nf)
+        inv_scale = 1.0 / F[_SCALE]
+        if KIND == _BAND:
+            perm = _i64(P[_PERM], nf)
+            for i in range(nf):
+                tmp[i] = rhs[perm[i]]
+            lap = P[_LAPI]  # int32 n, kd, nrhs, ldab, ldb, info
+            _call_v_9p(P[_FN_DPBTRS], _voidptr(P[_UPLO]), _voidptr(lap), _voidptr(lap + 4),
+                       _voidptr(lap + 8), _voidptr(P[_FACTOR]), _voidptr(lap + 12),
+                       _voidptr(P[_TMP]), _voidptr(lap + 16), _voidptr(lap + 20))
+            if numba.carray(_voidptr(lap + 20), (1,), np.int32)[0] != 0:
+                return -1
+            for i in range(nf):
+                rhs[perm[i]] = tmp[i] * inv_scale
+        elif KIND == _SPLDL:
+            supernodal_solve(_int_block(P[_LDLWORK]), _f64(P[_FACTOR], P[_FSIZE]), rhs, rhs)
+            for i in range(nf):
+                rhs[i] *= inv_scale
+        else:
+            lnz = P[_LNNZ]
+            if KIND == _LDL:
+                ldl_solve(_i32(P[_LP], nf + 1), _i32(P[_LI], lnz), _f64(P[_LX], lnz),
+                          _f64(P[_PIV], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
+            else:
+                unz = P[_UNNZ]
+                lu_solve(_i64(P[_LP], nf + 1), _i64(P[_LI], lnz), _f64(P[_LX], lnz),
+                         _i64(P[_UP], nf + 1), _i64(P[_UI], unz), _f64(P[_UX], unz),
+                         _i64(P[_PERMR], nf), _i64(P[_PERMC], nf), rhs, tmp, rhs)
+            for i in range(nf):
+                rhs[i] *= inv_scale
+        if BLOCKS:
+            block_expand(rhs, nf, qstart, qcount, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
+        else:
+            schur_expand(rhs, nf, N, g_inv_dq, sig_dd, a, b, dim, yof, w, xv)
+        if nv > 0:
+            for j in range(nv):
+                xv[vs + j] = cj * xv[midx[j]] - bv[vs + j]
+        return 0
+
+    return apply_inverse_impl
 
 
-@numba.njit(cache=True)
-def factorize_schur(P, F, t, cj):
+def factorize_schur(P, F, t, cj, kind, blocks):
     """Non-affine links, after the per-link derivatives are in the block: the Schur
     complement ``S(y, cj) = K_xx + beta(cj) (dr/dS)(dsigma_e/dd)^T`` assembled (each
     upper entry a fixed combination of per-link entries) into band storage or into the
     supernodes of the sparse Cholesky (zeroed first), and factorized there (the
     symbolic analysis was done once, at set-up).  Returns -1, and records ``t``, where
-    it is not positive definite."""
-    nf, nl, dim = P[_NF], P[_NL], P[_DIM]
-    local = numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64)
-    f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
-    sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
-    if P[_NBLK] > 0:  # several materials: beta(cj) per link
-        set_cj_blocks(P, F, cj, 0.0)
-        lbeta = _f64(P[_LBETA], nl)
-        for i in range(dim):
-            for j in range(dim):
-                for k in range(nl):
-                    local[i, j, k] += lbeta[k] * f_dS[i, k] * sig_dd[j, k]
-    else:
-        beta = set_cj(P, F, cj, 0.0)
-        for i in range(dim):
-            for j in range(dim):
-                for k in range(nl):
-                    local[i, j, k] += beta * f_dS[i, k] * sig_dd[j, k]
-    sparse = P[_KIND] == _SPLDL
-    nup = P[_NUP]
-    target = _f64(P[_FACTOR], P[_LNNZ] if sparse else nf * (P[_KD] + 1))
-    target[:] = 0.0  # the band's padding, the supernodes' fill and explicit zeros
-    flat, sp = _i64(P[_UFLAT], nup), _i64(P[_SCP], nup + 1)
-    si, sx = _i64(P[_SCI], P[_SCNNZ]), _f64(P[_SCX], P[_SCNNZ])
-    kflat = _f64(P[_LOCAL], dim * dim * nl)
-    for e in range(nup):
-        acc = 0.0
-        for q in range(sp[e], sp[e + 1]):
-            acc += sx[q] * kflat[si[q]]
-        target[flat[e]] = acc
-    nv, nd = P[_NV], P[_NDAMP]
-    if nv > 0:  # eliminating v adds cj^2 m + cj c to a massed dof's diagonal
-        mpos, mm, mc = _i64(P[_MPOS], nv), _f64(P[_MM], nv), _f64(P[_MC], nv)
-        for j in range(nv):
-            target[mpos[j]] += cj * (cj * mm[j] + mc[j])
-    if nd > 0:  # and cj c to a massless damped one's
-        dpos, dc = _i64(P[_DPOS], nd), _f64(P[_DC], nd)
-        for k in range(nd):
-            target[dpos[k]] += cj * dc[k]
-    if sparse:
-        info = supernodal_factor(_int_block(P[_LDLWORK]), _f64(P[_FACTOR], P[_FSIZE]))
-    else:
-        info = band_cholesky(numba.carray(_voidptr(P[_FACTOR]), (nf, P[_KD] + 1),
-                                          np.float64), P[_KD])
-    if info != 0:
-        F[_NOTPD] = t
-        return -1
-    return 0
+    it is not positive definite.  ``kind`` (``_BAND`` or ``_SPLDL``) and ``blocks`` are
+    compile-time constants, as for :func:`apply_inverse`.  Compiled code only."""
+    raise TypeError("factorize_schur runs in compiled code only")
 
 
-@numba.njit(cache=True)
-def output_loop(P, mem, times, yy, yp, yout, Xr, Sr, rcols, rlinks, Xf, Sf, fcols, flinks,
-                frow, V, vcols, targets, tret, state):
-    """IDA in one-step mode up to the stop time ``times[-1]``; after each step, the
-    states at the outputs ``times[i]`` it passed (``i < targets.size``) are interpolated
-    into ``yout`` and kept as output ``r = targets[i]``: the state columns ``rcols``
-    and the arm sums of ``rlinks`` in row ``r`` of ``Xr`` and ``Sr`` (the response
-    part), and where ``frow[r] >= 0`` the columns ``fcols`` and links ``flinks`` in
-    row ``frow[r]`` of ``Xf`` and ``Sf`` (the field part; every free displacement and
-    arm sum when those are all of them: :mod:`kelvinnet.assembly.outputs`), and with
-    mass the velocities ``vcols`` (indices into ``v``) in row ``frow[r]`` of ``V``.  (Normal mode,
-    one IDASolve per output, also interpolates ``y'``, which is a large share of
-    SUNDIALS' vector work when there are more outputs than steps, as on the large
-    lattices; docs/developer.md.)  Returns 0 at the
-    stop time, IDA's flag on failure (``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]`` steps
-    in the piece: unlike normal mode's limit, which counts from the last output, this
-    one does not depend on where the outputs are), or :data:`PAUSED` once
-    ``P[_SLICE_NS]`` nanoseconds have passed: ``state`` (next output, steps taken in the
-    piece) lets the next call carry on exactly where this one stopped, and the
-    return lets Python handle a signal (Ctrl-C) in between."""
-    nf, N, nl = P[_NF], P[_N], P[_NL]
-    ny = P[_NY]
-    blocks = P[_NBLK] > 0  # several materials: each link's Q where the block puts it
-    qstart, qcount = _i64(P[_QSTART], nl if blocks else 0), _i64(P[_QCOUNT], nl if blocks else 0)
-    every = fcols.shape[0] == nf and flinks.shape[0] == nl  # sorted, unique: all of them
-    response = rcols.shape[0] > 0 or rlinks.shape[0] > 0
-    tstop = times[-1]
-    i, taken = state[0], state[1]
-    deadline = _now_ns(P) + P[_SLICE_NS]
-    while True:
-        if taken >= P[_MAXSTEPS]:
-            return IDA_TOO_MUCH_WORK
-        taken += 1
-        flag = _call_idasolve(P[_FN_SOLVE], _voidptr(mem), tstop,
-                              _voidptr(tret.ctypes.data), _voidptr(yy), _voidptr(yp),
-                              IDA_ONE_STEP)
-        if flag < 0:
-            return flag
-        t = tret[0]
-        while i < targets.shape[0] and (times[i] <= t or flag == IDA_TSTOP_RETURN):
-            # At the stop time IDA's t is tstop itself; an output there is taken at t.
-            got = _call_getdky(P[_FN_DKY], _voidptr(mem), min(times[i], t), 0, _voidptr(yout))
-            if got < 0:
-                return got
-            yv = _vec(P, yout, ny)
-            r = targets[i]
-            if frow[r] >= 0:
-                for c in range(vcols.shape[0]):
-                    V[frow[r], c] = yv[P[_VSTART] + vcols[c]]
-            if blocks:
-                if response:
-                    keep_selected_q(yv, qstart, qcount, rcols, rlinks, Xr[r], Sr[r])
+@overload(factorize_schur, prefer_literal=True)
+def _factorize_schur_typed(P, F, t, cj, kind, blocks):
+    if isinstance(kind, types.IntegerLiteral) and isinstance(blocks, types.IntegerLiteral):
+        return _factorize_schur_impl(kind.literal_value, blocks.literal_value)
+    return None
+
+
+@lru_cache(maxsize=None)
+def _factorize_schur_impl(KIND: int, BLOCKS: int):
+    """:func:`factorize_schur` for one kind and layout (pruned as
+    :func:`_apply_inverse_impl` is)."""
+    def factorize_schur_impl(P, F, t, cj, kind, blocks):
+        nf, nl, dim = P[_NF], P[_NL], P[_DIM]
+        local = numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64)
+        f_dS = numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64)
+        sig_dd = numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64)
+        if BLOCKS:  # several materials: beta(cj) per link
+            set_cj_blocks(P, F, cj, 0.0)
+            lbeta = _f64(P[_LBETA], nl)
+            for i in range(dim):
+                for j in range(dim):
+                    for k in range(nl):
+                        local[i, j, k] += lbeta[k] * f_dS[i, k] * sig_dd[j, k]
+        else:
+            beta = set_cj(P, F, cj, 0.0)
+            for i in range(dim):
+                for j in range(dim):
+                    for k in range(nl):
+                        local[i, j, k] += beta * f_dS[i, k] * sig_dd[j, k]
+        nup = P[_NUP]
+        target = _f64(P[_FACTOR], P[_LNNZ] if KIND == _SPLDL else nf * (P[_KD] + 1))
+        target[:] = 0.0  # the band's padding, the supernodes' fill and explicit zeros
+        flat, sp = _i64(P[_UFLAT], nup), _i64(P[_SCP], nup + 1)
+        si, sx = _i64(P[_SCI], P[_SCNNZ]), _f64(P[_SCX], P[_SCNNZ])
+        kflat = _f64(P[_LOCAL], dim * dim * nl)
+        for e in range(nup):
+            acc = 0.0
+            for q in range(sp[e], sp[e + 1]):
+                acc += sx[q] * kflat[si[q]]
+            target[flat[e]] = acc
+        nv, nd = P[_NV], P[_NDAMP]
+        if nv > 0:  # eliminating v adds cj^2 m + cj c to a massed dof's diagonal
+            mpos, mm, mc = _i64(P[_MPOS], nv), _f64(P[_MM], nv), _f64(P[_MC], nv)
+            for j in range(nv):
+                target[mpos[j]] += cj * (cj * mm[j] + mc[j])
+        if nd > 0:  # and cj c to a massless damped one's
+            dpos, dc = _i64(P[_DPOS], nd), _f64(P[_DC], nd)
+            for k in range(nd):
+                target[dpos[k]] += cj * dc[k]
+        if KIND == _SPLDL:
+            info = supernodal_factor(_int_block(P[_LDLWORK]), _f64(P[_FACTOR], P[_FSIZE]))
+        else:
+            info = band_cholesky(numba.carray(_voidptr(P[_FACTOR]), (nf, P[_KD] + 1),
+                                              np.float64), P[_KD])
+        if info != 0:
+            F[_NOTPD] = t
+            return -1
+        return 0
+
+    return factorize_schur_impl
+
+
+def output_loop_for(blocks: bool):
+    """:func:`output_loop` for one layout of ``Q`` (``blocks``: several materials, each
+    link's ``Q`` where its block puts it), compiled on first use: a scene compiles the
+    output code of its own layout only."""
+    return _output_loop(int(bool(blocks)))
+
+
+@lru_cache(maxsize=None)
+def _output_loop(BLOCKS: int):
+    @numba.njit(cache=True)
+    def output_loop(P, mem, times, yy, yp, yout, Xr, Sr, rcols, rlinks, Xf, Sf, fcols, flinks,
+                    frow, V, vcols, targets, tret, state):
+        """IDA in one-step mode up to the stop time ``times[-1]``; after each step, the
+        states at the outputs ``times[i]`` it passed (``i < targets.size``) are interpolated
+        into ``yout`` and kept as output ``r = targets[i]``: the state columns ``rcols``
+        and the arm sums of ``rlinks`` in row ``r`` of ``Xr`` and ``Sr`` (the response
+        part), and where ``frow[r] >= 0`` the columns ``fcols`` and links ``flinks`` in
+        row ``frow[r]`` of ``Xf`` and ``Sf`` (the field part; every free displacement and
+        arm sum when those are all of them: :mod:`kelvinnet.assembly.outputs`), and with
+        mass the velocities ``vcols`` (indices into ``v``) in row ``frow[r]`` of ``V``.  (Normal mode,
+        one IDASolve per output, also interpolates ``y'``, which is a large share of
+        SUNDIALS' vector work when there are more outputs than steps, as on the large
+        lattices; docs/developer.md.)  Returns 0 at the
+        stop time, IDA's flag on failure (``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]`` steps
+        in the piece: unlike normal mode's limit, which counts from the last output, this
+        one does not depend on where the outputs are), or :data:`PAUSED` once
+        ``P[_SLICE_NS]`` nanoseconds have passed: ``state`` (next output, steps taken in the
+        piece) lets the next call carry on exactly where this one stopped, and the
+        return lets Python handle a signal (Ctrl-C) in between."""
+        nf, N, nl = P[_NF], P[_N], P[_NL]
+        ny = P[_NY]
+        # several materials (BLOCKS): each link's Q where the block puts it
+        qstart, qcount = _i64(P[_QSTART], nl if BLOCKS else 0), _i64(P[_QCOUNT], nl if BLOCKS else 0)
+        every = fcols.shape[0] == nf and flinks.shape[0] == nl  # sorted, unique: all of them
+        response = rcols.shape[0] > 0 or rlinks.shape[0] > 0
+        tstop = times[-1]
+        i, taken = state[0], state[1]
+        deadline = _now_ns(P) + P[_SLICE_NS]
+        while True:
+            if taken >= P[_MAXSTEPS]:
+                return IDA_TOO_MUCH_WORK
+            taken += 1
+            flag = _call_idasolve(P[_FN_SOLVE], _voidptr(mem), tstop,
+                                  _voidptr(tret.ctypes.data), _voidptr(yy), _voidptr(yp),
+                                  IDA_ONE_STEP)
+            if flag < 0:
+                return flag
+            t = tret[0]
+            while i < targets.shape[0] and (times[i] <= t or flag == IDA_TSTOP_RETURN):
+                # At the stop time IDA's t is tstop itself; an output there is taken at t.
+                got = _call_getdky(P[_FN_DKY], _voidptr(mem), min(times[i], t), 0, _voidptr(yout))
+                if got < 0:
+                    return got
+                yv = _vec(P, yout, ny)
+                r = targets[i]
                 if frow[r] >= 0:
-                    keep_selected_q(yv, qstart, qcount, fcols, flinks, Xf[frow[r]],
-                                    Sf[frow[r]])
+                    for c in range(vcols.shape[0]):
+                        V[frow[r], c] = yv[P[_VSTART] + vcols[c]]
+                if BLOCKS:
+                    if response:
+                        keep_selected_q(yv, qstart, qcount, rcols, rlinks, Xr[r], Sr[r])
+                    if frow[r] >= 0:
+                        keep_selected_q(yv, qstart, qcount, fcols, flinks, Xf[frow[r]],
+                                        Sf[frow[r]])
+                    i += 1
+                    continue
+                if response:
+                    keep_selected(yv, nf, N, rcols, rlinks, Xr[r], Sr[r])
+                fr = frow[r]
+                if fr >= 0:
+                    if every:
+                        keep_output(yv, nf, N, Xf[fr], Sf[fr])
+                    else:
+                        keep_selected(yv, nf, N, fcols, flinks, Xf[fr], Sf[fr])
                 i += 1
-                continue
-            if response:
-                keep_selected(yv, nf, N, rcols, rlinks, Xr[r], Sr[r])
-            fr = frow[r]
-            if fr >= 0:
-                if every:
-                    keep_output(yv, nf, N, Xf[fr], Sf[fr])
-                else:
-                    keep_selected(yv, nf, N, fcols, flinks, Xf[fr], Sf[fr])
-            i += 1
-        if flag == IDA_TSTOP_RETURN:
-            return 0
-        if _now_ns(P) >= deadline:
-            state[0], state[1] = i, taken
-            return PAUSED
+            if flag == IDA_TSTOP_RETURN:
+                return 0
+            if _now_ns(P) >= deadline:
+                state[0], state[1] = i, taken
+                return PAUSED
+
+    return output_loop
 
 
 # -- a fused vector operation IDA calls on the driver's vectors -----------------------
@@ -794,26 +840,24 @@ def combine(c, X, z, wide):
 _LinearCombinationFn = types.int32(types.int32, types.voidptr, types.voidptr, types.voidptr)
 
 
-@numba.cfunc(_LinearCombinationFn, nopython=True, cache=True)
-def linear_combination(nvec, c, X, z):
-    """The vectors' ``nvlinearcombination`` (IDA's predictor, its interpolation
-    ``IDAGetDky`` and the step's completion): :func:`combine`, 32-bit indices."""
-    return combine(numba.carray(c, (nvec,), np.float64), numba.carray(X, (nvec,), np.int64),
-                   _address(z), False)
+@lru_cache(maxsize=None)
+def _linear_combination(WIDE: bool):
+    @numba.cfunc(_LinearCombinationFn, nopython=True, cache=True)
+    def linear_combination(nvec, c, X, z):
+        """The vectors' ``nvlinearcombination`` (IDA's predictor, its interpolation
+        ``IDAGetDky`` and the step's completion): :func:`combine`."""
+        return combine(numba.carray(c, (nvec,), np.float64),
+                       numba.carray(X, (nvec,), np.int64), _address(z), WIDE)
 
-
-@numba.cfunc(_LinearCombinationFn, nopython=True, cache=True)
-def linear_combination_wide(nvec, c, X, z):
-    """:func:`linear_combination` for 64-bit indices."""
-    return combine(numba.carray(c, (nvec,), np.float64), numba.carray(X, (nvec,), np.int64),
-                   _address(z), True)
+    return linear_combination
 
 
 def combination_for(index_t) -> object:
-    """The :func:`linear_combination` cfunc for SUNDIALS' index type (a ctypes type)."""
+    """The linear-combination cfunc (:func:`combine`) for SUNDIALS' index type (a
+    ctypes type), compiled (or loaded) on first use."""
     import ctypes
 
-    return linear_combination if index_t is ctypes.c_int32 else linear_combination_wide
+    return _linear_combination(index_t is not ctypes.c_int32)
 
 
 @numba.njit(cache=True)
@@ -850,31 +894,30 @@ def weighted_rms(x, w, wide):
 _WrmsNormFn = types.float64(types.voidptr, types.voidptr)
 
 
-@numba.cfunc(_WrmsNormFn, nopython=True, cache=True)
-def wrms_norm(x, w):
-    """The vectors' ``nvwrmsnorm``: :func:`weighted_rms`, 32-bit indices."""
-    return weighted_rms(_address(x), _address(w), False)
+@lru_cache(maxsize=None)
+def _wrms_norm(WIDE: bool):
+    @numba.cfunc(_WrmsNormFn, nopython=True, cache=True)
+    def wrms_norm(x, w):
+        """The vectors' ``nvwrmsnorm``: :func:`weighted_rms`."""
+        return weighted_rms(_address(x), _address(w), WIDE)
 
-
-@numba.cfunc(_WrmsNormFn, nopython=True, cache=True)
-def wrms_norm_wide(x, w):
-    """:func:`wrms_norm` for 64-bit indices."""
-    return weighted_rms(_address(x), _address(w), True)
+    return wrms_norm
 
 
 def norm_for(index_t) -> object:
-    """The :func:`wrms_norm` cfunc for SUNDIALS' index type (a ctypes type)."""
+    """The :func:`weighted_rms` cfunc for SUNDIALS' index type (a ctypes type), compiled
+    (or loaded) on first use."""
     import ctypes
 
-    return wrms_norm if index_t is ctypes.c_int32 else wrms_norm_wide
+    return _wrms_norm(index_t is not ctypes.c_int32)
 
 
-def compile_output_loop() -> None:
-    """Compile (or load) :func:`output_loop` for the argument types the driver passes,
-    before a solve rather than at its first piece."""
+def compile_output_loop(blocks: bool = False) -> None:
+    """Compile (or load) the output loop of ``blocks`` (:func:`output_loop_for`) for the
+    argument types the driver passes, before a solve rather than at its first piece."""
     P, f1, i1 = types.int64[::1], types.float64[::1], types.int64[::1]
     f2 = types.float64[:, ::1]
-    output_loop.compile((P, types.int64, f1, types.int64, types.int64, types.int64,
+    output_loop_for(blocks).compile((P, types.int64, f1, types.int64, types.int64, types.int64,
                          f2, f2, i1, i1, f2, f2, i1, i1, i1, f2, i1, i1, f1, i1))
 
 
@@ -894,88 +937,119 @@ _JacFn = types.int32(types.float64, types.float64, types.voidptr, types.voidptr,
                      types.voidptr, types.voidptr)
 
 
-@numba.cfunc(_SolveFn, nopython=True, cache=True)
-def solve(ls, A, x, b, tol):
-    """Affine links: the linear solver's solve, exact at IDA's current ``cj``."""
-    P = _content(ls)
-    F = _f64(P[_FLOATS], _NFL)
-    ny = P[_NY]
-    # a failure must be a code IDA's linear-solver interface knows (it takes any other,
-    # -1 included, for success): SUNLS_PSOLVE_FAIL_UNREC, as the direct solve returns
-    if _call_i_pp(P[_FN_CJ], _voidptr(P[_MEM]), _voidptr(P[_FLOATS] + 8 * _CJOUT)) != 0:
-        return _LS_FAIL
-    if F[_CJOUT] != F[_CJ]:
-        if P[_NBLK] > 0:
-            set_cj_blocks(P, F, F[_CJOUT], F[_RATIO])
-        else:
-            set_cj(P, F, F[_CJOUT], F[_RATIO])
-    return _LS_FAIL if apply_inverse(P, F, _vec(P, b, ny), _vec(P, x, ny)) != 0 else 0
+def solve_callback(mode: str, kind: int, blocks: bool):
+    """The linear solve IDA calls for the linear solver ``mode`` (``"exact"``: affine
+    links, the matrix-embedded solve; ``"direct"`` or ``"lagged"``: the direct solve;
+    ``"gmres"``: the preconditioner solve) with the displacement system factorized as
+    ``kind`` (``_BAND``, ``_LU``, ``_LDL`` or ``_SPLDL``; ``P[_KIND]``) and, with
+    ``blocks``, several materials.  Each combination is its own cfunc, compiled (or
+    loaded from the disk cache) on its first request and holding only its own
+    factorization's solve, so a scene compiles what it calls and nothing else."""
+    if mode not in ("exact", "direct", "lagged", "gmres"):
+        raise ValueError(f"mode: one of 'exact', 'direct', 'lagged', 'gmres', not {mode!r}")
+    if kind not in (_BAND, _LU, _LDL, _SPLDL):
+        raise ValueError(f"kind: one of _BAND, _LU, _LDL, _SPLDL, not {kind!r}")
+    make = {"exact": _exact_solve, "gmres": _preconditioner_solve}.get(mode, _lagged_solve)
+    return make(int(kind), int(bool(blocks)))
 
 
-@numba.cfunc(_PrecSolveFn, nopython=True, cache=True)
-def psolve(t, yy, yp, rr, rvec, zvec, cj, delta, ud):
-    """Non-affine links: GMRES's preconditioner, exact at the last setup."""
-    P = _block(ud)
-    ny = P[_NY]
-    return apply_inverse(P, _f64(P[_FLOATS], _NFL), _vec(P, rvec, ny), _vec(P, zvec, ny))
-
-
-@numba.cfunc(_SolveFn, nopython=True, cache=True)
-def solve_lagged(ls, A, x, b, tol):
-    """Non-affine links, direct (:data:`DIRECT_SOLVER_OPS`): the elimination at the state
-    of the last factorization.  With ``P[_CJFIT]`` 0 (``"lagged"``) at its ``cj`` too,
-    and IDA scales the result by ``2 / (1 + cj/cj_old)``.  Otherwise (``"direct"``) at
-    IDA's current ``cj``: ``D_q`` exact, the factorized Schur complement scaled as
-    :func:`fit_ratio` says, and IDA's scaling undone; and where a later Newton iteration
-    of the same step (same ``t_n``) comes out larger than ``F[_REFRESH]`` times the
-    previous one, the matrix is refactorized at the current iterate (the Jacobian
-    callback at ``P[_FN_JAC]``) and the solve repeated."""
-    P = _content(ls)
-    F = _f64(P[_FLOATS], _NFL)
-    ny = P[_NY]
-    if P[_CJFIT] == 0:
-        return _LS_FAIL if apply_inverse(P, F, _vec(P, b, ny), _vec(P, x, ny)) else 0
-    mem = _voidptr(P[_MEM])
-    if _call_i_pp(P[_FN_CJ], mem, _voidptr(P[_FLOATS] + 8 * _CJOUT)) != 0:
-        return _LS_FAIL
-    if _call_i_pp(P[_FN_TIME], mem, _voidptr(P[_FLOATS] + 8 * _TNOW)) != 0:
-        return _LS_FAIL
-    cj = F[_CJOUT]
-    if cj != F[_CJ]:
-        set_cj(P, F, cj, F[_RATIO])
-        F[_SCALE] /= F[_S0]
-    xv, bv = _vec(P, x, ny), _vec(P, b, ny)
-    flag = apply_inverse(P, F, bv, xv)
-    if flag != 0:
-        return _LS_FAIL
-    norm = 0.0
-    for i in range(ny):
-        norm = max(norm, abs(xv[i]))
-    if F[_TNOW] == F[_TLAST] and norm > F[_REFRESH] * F[_NLAST] and P[_FN_JAC] != 0:
-        # a later Newton iteration of the same step that contracted poorly: the matrix
-        # is stale in the state, so it is refreshed here at the current iterate
-        if _call_i_pp(P[_FN_Y], mem, _voidptr(P[_PTR])) != 0:
+@lru_cache(maxsize=None)
+def _exact_solve(KIND: int, BLOCKS: int):
+    @numba.cfunc(_SolveFn, nopython=True, cache=True)
+    def solve(ls, A, x, b, tol):
+        """Affine links: the linear solver's solve, exact at IDA's current ``cj``."""
+        P = _content(ls)
+        F = _f64(P[_FLOATS], _NFL)
+        ny = P[_NY]
+        # a failure must be a code IDA's linear-solver interface knows (it takes any other,
+        # -1 included, for success): SUNLS_PSOLVE_FAIL_UNREC, as the direct solve returns
+        if _call_i_pp(P[_FN_CJ], _voidptr(P[_MEM]), _voidptr(P[_FLOATS] + 8 * _CJOUT)) != 0:
             return _LS_FAIL
-        yy = _voidptr(_i64(P[_PTR], 1)[0])
-        cjida = F[_CJIDA]
-        flag = _call_jac(P[_FN_JAC], F[_TNOW], cj, yy, yy, yy, A,
-                         _voidptr(numba.carray(ls, (1,), np.int64)[0]),
-                         yy, yy, yy)
-        F[_CJIDA] = cjida
+        if F[_CJOUT] != F[_CJ]:
+            if BLOCKS:
+                set_cj_blocks(P, F, F[_CJOUT], F[_RATIO])
+            else:
+                set_cj(P, F, F[_CJOUT], F[_RATIO])
+        flag = apply_inverse(P, F, _vec(P, b, ny), _vec(P, x, ny), KIND, BLOCKS)
+        return _LS_FAIL if flag != 0 else 0
+
+    return solve
+
+
+@lru_cache(maxsize=None)
+def _preconditioner_solve(KIND: int, BLOCKS: int):
+    @numba.cfunc(_PrecSolveFn, nopython=True, cache=True)
+    def psolve(t, yy, yp, rr, rvec, zvec, cj, delta, ud):
+        """Non-affine links: GMRES's preconditioner, exact at the last setup."""
+        P = _block(ud)
+        ny = P[_NY]
+        return apply_inverse(P, _f64(P[_FLOATS], _NFL), _vec(P, rvec, ny), _vec(P, zvec, ny),
+                             KIND, BLOCKS)
+
+    return psolve
+
+
+@lru_cache(maxsize=None)
+def _lagged_solve(KIND: int, BLOCKS: int):
+    @numba.cfunc(_SolveFn, nopython=True, cache=True)
+    def solve_lagged(ls, A, x, b, tol):
+        """Non-affine links, direct (:func:`linear_solver_ops`): the elimination at the state
+        of the last factorization.  With ``P[_CJFIT]`` 0 (``"lagged"``) at its ``cj`` too,
+        and IDA scales the result by ``2 / (1 + cj/cj_old)``.  Otherwise (``"direct"``) at
+        IDA's current ``cj``: ``D_q`` exact, the factorized Schur complement scaled as
+        :func:`fit_ratio` says, and IDA's scaling undone; and where a later Newton iteration
+        of the same step (same ``t_n``) comes out larger than ``F[_REFRESH]`` times the
+        previous one, the matrix is refactorized at the current iterate (the Jacobian
+        callback at ``P[_FN_JAC]``) and the solve repeated."""
+        P = _content(ls)
+        F = _f64(P[_FLOATS], _NFL)
+        ny = P[_NY]
+        if P[_CJFIT] == 0:
+            flag = apply_inverse(P, F, _vec(P, b, ny), _vec(P, x, ny), KIND, BLOCKS)
+            return _LS_FAIL if flag else 0
+        mem = _voidptr(P[_MEM])
+        if _call_i_pp(P[_FN_CJ], mem, _voidptr(P[_FLOATS] + 8 * _CJOUT)) != 0:
+            return _LS_FAIL
+        if _call_i_pp(P[_FN_TIME], mem, _voidptr(P[_FLOATS] + 8 * _TNOW)) != 0:
+            return _LS_FAIL
+        cj = F[_CJOUT]
+        if cj != F[_CJ]:
+            set_cj(P, F, cj, F[_RATIO])
+            F[_SCALE] /= F[_S0]
+        xv, bv = _vec(P, x, ny), _vec(P, b, ny)
+        flag = apply_inverse(P, F, bv, xv, KIND, BLOCKS)
         if flag != 0:
-            return _LS_FAIL
-        F[_REFRESHES] += 1.0
-        if apply_inverse(P, F, bv, xv) != 0:
             return _LS_FAIL
         norm = 0.0
         for i in range(ny):
             norm = max(norm, abs(xv[i]))
-    F[_TLAST], F[_NLAST] = F[_TNOW], norm
-    undo = 0.5 * (1.0 + cj / F[_CJIDA])  # IDA multiplies by its inverse
-    if undo != 1.0:
-        for i in range(ny):
-            xv[i] *= undo
-    return flag
+        if F[_TNOW] == F[_TLAST] and norm > F[_REFRESH] * F[_NLAST] and P[_FN_JAC] != 0:
+            # a later Newton iteration of the same step that contracted poorly: the matrix
+            # is stale in the state, so it is refreshed here at the current iterate
+            if _call_i_pp(P[_FN_Y], mem, _voidptr(P[_PTR])) != 0:
+                return _LS_FAIL
+            yy = _voidptr(_i64(P[_PTR], 1)[0])
+            cjida = F[_CJIDA]
+            flag = _call_jac(P[_FN_JAC], F[_TNOW], cj, yy, yy, yy, A,
+                             _voidptr(numba.carray(ls, (1,), np.int64)[0]),
+                             yy, yy, yy)
+            F[_CJIDA] = cjida
+            if flag != 0:
+                return _LS_FAIL
+            F[_REFRESHES] += 1.0
+            if apply_inverse(P, F, bv, xv, KIND, BLOCKS) != 0:
+                return _LS_FAIL
+            norm = 0.0
+            for i in range(ny):
+                norm = max(norm, abs(xv[i]))
+        F[_TLAST], F[_NLAST] = F[_TNOW], norm
+        undo = 0.5 * (1.0 + cj / F[_CJIDA])  # IDA multiplies by its inverse
+        if undo != 1.0:
+            for i in range(ny):
+                xv[i] *= undo
+        return flag
+
+    return solve_lagged
 
 
 @numba.njit(cache=True)
@@ -1005,58 +1079,77 @@ def fit_ratio(P, F, cj):
     F[_S0] = 1.0 + c * beta
 
 
-@numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
-def gettype(ls):
-    return MATRIX_EMBEDDED
+@lru_cache(maxsize=1)
+def _trivial_ops() -> dict:
+    """The linear solvers' trivial operations, compiled (or loaded) on first use."""
+    @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
+    def gettype(ls):
+        return MATRIX_EMBEDDED
 
 
-@numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
-def gettype_direct(ls):
-    return DIRECT
+    @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
+    def gettype_direct(ls):
+        return DIRECT
 
 
-@numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
-def _zero(ls):
-    return 0
+    @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
+    def _zero(ls):
+        return 0
 
 
-@numba.cfunc(types.int32(types.voidptr, types.voidptr), nopython=True, cache=True)
-def _zero2(ls, m):
-    return 0
+    @numba.cfunc(types.int32(types.voidptr, types.voidptr), nopython=True, cache=True)
+    def _zero2(ls, m):
+        return 0
 
 
-@numba.cfunc(types.int32(types.voidptr, types.voidptr, types.voidptr), nopython=True,
-             cache=True)
-def _zero3(ls, s1, s2):
-    return 0
+    @numba.cfunc(types.int32(types.voidptr, types.voidptr, types.voidptr), nopython=True,
+                 cache=True)
+    def _zero3(ls, s1, s2):
+        return 0
 
 
-@numba.cfunc(types.int32(types.voidptr, types.int32), nopython=True, cache=True)
-def _zero_flag(ls, onoff):
-    return 0
+    @numba.cfunc(types.int32(types.voidptr, types.int32), nopython=True, cache=True)
+    def _zero_flag(ls, onoff):
+        return 0
 
 
-@numba.cfunc(types.float64(types.voidptr), nopython=True, cache=True)
-def _zero_norm(ls):
-    return 0.0
+    @numba.cfunc(types.float64(types.voidptr), nopython=True, cache=True)
+    def _zero_norm(ls):
+        return 0.0
+
+    return {"gettype": gettype, "gettype_direct": gettype_direct, "initialize": _zero,
+            "setup": _zero2, "setscalingvectors": _zero3, "setzeroguess": _zero_flag,
+            "numiters": _zero, "resnorm": _zero_norm, "lastflag": _zero}
 
 
-#: The affine mode's SUNLinearSolver operations (the rest stay NULL): a solve, and
-#: no-ops where IDA would otherwise do vector work (a scaling-vector setter is present,
-#: so IDA does not compute a weight norm for the tolerance at every solve).
-LINEAR_SOLVER_OPS = {"gettype": gettype, "solve": solve, "initialize": _zero,
-                     "setup": _zero2, "setscalingvectors": _zero3, "setzeroguess": _zero_flag,
-                     "numiters": _zero, "resnorm": _zero_norm, "lastflag": _zero}
+def linear_solver_ops(mode: str, kind: int, blocks: bool) -> dict:
+    """The SUNLinearSolver operations of the embedded driver's own linear solver
+    (``"exact"``, ``"direct"`` or ``"lagged"``; under ``"gmres"`` SUNDIALS' GMRES is the
+    solver), by name, with :func:`solve_callback` as the solve; the rest stay NULL.
 
-#: Non-affine links, direct: IDA's matrix-based interface, so that IDA itself decides
-#: when to refactorize (``cj`` out of 0.6 ... 1.67 times its value at the last setup,
-#: a Newton failure with a stale matrix) and scales each solution by ``2/(1 + cj/cj_old)``
-#: for the change in ``cj`` since, as for its own direct solvers; a matrix-embedded
-#: solver gets neither (IDA never calls its setup).  The work of the setup is done by
-#: the Jacobian callback (:func:`setup_callback`), which IDA calls right before this
-#: solver's (empty) setup with the state and ``cj``; the solve applies the elimination.
-DIRECT_SOLVER_OPS = {"gettype": gettype_direct, "solve": solve_lagged, "initialize": _zero,
-                     "setup": _zero2, "setzeroguess": _zero_flag, "lastflag": _zero}
+    ``"exact"`` (affine links): a matrix-embedded solver, its solve and no-ops where
+    IDA would otherwise do vector work (a scaling-vector setter is present, so IDA does
+    not compute a weight norm for the tolerance at every solve).
+
+    ``"direct"``, ``"lagged"``: IDA's matrix-based interface, so that IDA itself decides
+    when to refactorize (``cj`` out of 0.6 ... 1.67 times its value at the last setup,
+    a Newton failure with a stale matrix) and scales each solution by ``2/(1 + cj/cj_old)``
+    for the change in ``cj`` since, as for its own direct solvers; a matrix-embedded
+    solver gets neither (IDA never calls its setup).  The work of the setup is done by
+    the Jacobian callback (:func:`setup_callback`), which IDA calls right before this
+    solver's (empty) setup with the state and ``cj``; the solve applies the elimination."""
+    t = _trivial_ops()
+    solve = solve_callback(mode, kind, blocks)
+    if mode == "exact":
+        return {"gettype": t["gettype"], "solve": solve, "initialize": t["initialize"],
+                "setup": t["setup"], "setscalingvectors": t["setscalingvectors"],
+                "setzeroguess": t["setzeroguess"], "numiters": t["numiters"],
+                "resnorm": t["resnorm"], "lastflag": t["lastflag"]}
+    if mode in ("direct", "lagged"):
+        return {"gettype": t["gettype_direct"], "solve": solve, "initialize": t["initialize"],
+                "setup": t["setup"], "setzeroguess": t["setzeroguess"],
+                "lastflag": t["lastflag"]}
+    raise ValueError(f"mode: 'exact', 'direct' or 'lagged' (GMRES is SUNDIALS'), not {mode!r}")
 
 
 # The two per-law callbacks, printed with the loop they wrap into one module that
@@ -1087,8 +1180,7 @@ def residual(t, yy, yp, rr, ud):
     loop(u, y, ydot, _i64(P[_A], nl), _i64(P[_B], nl), D, _f64(P[_TAUS], N),
          _f64(P[_GAMMAS], N), _i64(P[_YOF], P[_NDOF]), nf, out)
     subtract_load(P, value, out)
-    add_inertia(P, y, ydot, out)
-    return 0
+{inertia}    return 0
 """
 
 # Several materials: one printed loop per block (loop0, loop1, ..), each over its own
@@ -1115,8 +1207,7 @@ _BLOCK_RESIDUAL_CALL = """    o = {i} * _BW
           _f64(T[o + _BGAMMAS], N), yof, T[o + _BQ0], out)
 """
 _BLOCK_RESIDUAL_TAIL = """    subtract_load(P, value, out)
-    add_inertia(P, y, ydot, out)
-    return 0
+{inertia}    return 0
 """
 # The setup: each block's derivative loop into its scratch (block link order), copied
 # to the network's link order, where factorize_schur assembles the Schur complement.
@@ -1150,7 +1241,7 @@ _BLOCK_PSETUP_CALL = """    o = {i} * _BW
             for j in range(dim):
                 local[i, j, lk] = bl[i, j, k]
 """
-_BLOCK_PSETUP_TAIL = """    return factorize_schur(P, F, t, cj)
+_BLOCK_PSETUP_TAIL = """    return factorize_schur(P, F, t, cj, {kind}, {blocks})
 """
 
 _PSETUP = """
@@ -1166,7 +1257,7 @@ def psetup(t, yy, yp, rr, cj, ud):
          numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),
          numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64),
          numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64))
-    return factorize_schur(P, F, t, cj)
+    return factorize_schur(P, F, t, cj, {kind}, {blocks})
 """
 
 _JACSETUP = """
@@ -1185,33 +1276,46 @@ def jacsetup(t, cj, yy, yp, rr, Jm, ud, t1, t2, t3):
     fit_ratio(P, F, cj)
     F[_CJIDA] = cj
     F[_TLAST] = np.nan
-    return factorize_schur(P, F, t, cj)
+    return factorize_schur(P, F, t, cj, {kind}, {blocks})
 """
 
 _DEPENDS = ("kelvinnet.solvers.sundials.callbacks", "kelvinnet.assembly.compiled",
             "kelvinnet.assembly.sparse_ldl")
 
 
+#: The residual's mass and damping terms (:func:`add_inertia`), printed into the residual
+#: of a scene with inertia only (without, ``P[_NV]`` and ``P[_NDAMP]`` are 0 and it adds
+#: nothing).
+_INERTIA = "    add_inertia(P, y, ydot, out)\n"
+
+
 @lru_cache(maxsize=64)
-def residual_callback(expressions, dim: int):
+def residual_callback(expressions, dim: int, inertia: bool = True):
     """The residual callback for one link law: IDA's residual, the loop printed from
     the law's sympy expressions (:func:`kelvinnet.symbolic.loops.residual_source`)
-    plus the load; compiled once per law and cached on disk."""
-    source = residual_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + _RESIDUAL
+    plus the load, and with ``inertia`` the mass and damping terms; compiled once per law
+    and cached on disk."""
+    source = (residual_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS
+              + _RESIDUAL.replace("{inertia}", _INERTIA if inertia else ""))
     return printed_module(source, "residual_callback", _DEPENDS).residual
 
 
 @lru_cache(maxsize=64)
-def setup_callback(expressions, dim: int, direct: bool = True):
+def setup_callback(expressions, dim: int, direct: bool = True, kind: int = _BAND):
     """The setup callback for one non-affine link law: the per-link derivatives at
     ``y`` (:func:`kelvinnet.symbolic.loops.jacobian_source`), then the Schur complement
     at ``cj`` factorized (:func:`factorize_schur`: banded Cholesky or the compiled
     supernodal sparse Cholesky), which the solves use until IDA asks for the next setup.  With
     ``direct``, IDA's Jacobian callback (``IDALsJacFn``: IDA calls it where it sets its
-    direct solvers up, :data:`DIRECT_SOLVER_OPS`), else GMRES's preconditioner setup
-    (``IDALsPrecSetupFn``).  Compiled once per law and kind, cached on disk."""
+    direct solvers up, :func:`linear_solver_ops`), else GMRES's preconditioner setup
+    (``IDALsPrecSetupFn``).  ``kind``: the factorization, ``_BAND`` or ``_SPLDL``
+    (``P[_KIND]``), the only one compiled in.  Compiled once per law and kinds, cached
+    on disk."""
+    if kind not in (_BAND, _SPLDL):
+        raise ValueError(f"kind: _BAND or _SPLDL, not {kind!r}")
     wrapper, name = (_JACSETUP, "jacsetup") if direct else (_PSETUP, "psetup")
-    source = jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS + wrapper
+    source = (jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS
+              + wrapper.format(kind=int(kind), blocks=0))
     return getattr(printed_module(source, "setup_callback", _DEPENDS), name)
 
 
@@ -1224,25 +1328,27 @@ def _renamed(source: str, i: int) -> str:
 
 
 @lru_cache(maxsize=64)
-def block_residual_callback(expressions: tuple, dim: int):
+def block_residual_callback(expressions: tuple, dim: int, inertia: bool = True):
     """:func:`residual_callback` for several materials: one printed residual loop per
     block law (``expressions`` in block order), called over each block's links."""
     loops = "".join(_renamed(residual_source(ex, dim, zero=False), i)
                     for i, ex in enumerate(expressions))
     body = (_BLOCK_RESIDUAL_HEAD.format(nb=len(expressions))
             + "".join(_BLOCK_RESIDUAL_CALL.format(i=i) for i in range(len(expressions)))
-            + _BLOCK_RESIDUAL_TAIL)
+            + _BLOCK_RESIDUAL_TAIL.replace("{inertia}", _INERTIA if inertia else ""))
     source = "import numba\n" + loops + _WRAPPER_IMPORTS + body
     return printed_module(source, "block_residual_callback", _DEPENDS).residual
 
 
 @lru_cache(maxsize=64)
-def block_setup_callback(expressions: tuple, dim: int):
+def block_setup_callback(expressions: tuple, dim: int, kind: int = _BAND):
     """:func:`setup_callback` for several materials: each block's printed derivative
-    loop, then the Schur complement with ``beta(cj)`` per link factorized."""
+    loop, then the Schur complement with ``beta(cj)`` per link factorized as ``kind``."""
+    if kind not in (_BAND, _SPLDL):
+        raise ValueError(f"kind: _BAND or _SPLDL, not {kind!r}")
     loops = "".join(_renamed(jacobian_source(ex, dim), i) for i, ex in enumerate(expressions))
     body = (_BLOCK_PSETUP_HEAD.format(nb=len(expressions))
             + "".join(_BLOCK_PSETUP_CALL.format(i=i) for i in range(len(expressions)))
-            + _BLOCK_PSETUP_TAIL)
+            + _BLOCK_PSETUP_TAIL.format(kind=int(kind), blocks=1))
     source = "import numba\n" + loops + _WRAPPER_IMPORTS + body
     return printed_module(source, "block_setup_callback", _DEPENDS).psetup

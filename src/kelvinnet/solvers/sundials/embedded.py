@@ -136,29 +136,69 @@ def _uncompiled(piece):
     return None
 
 
-def _law_callbacks(asm: Assembly, mode: str):
+def _law_callbacks(asm: Assembly, mode: str, kind: int):
     """The residual and (non-affine links) setup callbacks of this assembly's law, or
     of its blocks' laws (several materials), for the linear solver ``mode``
-    (:func:`nonaffine_mode`)."""
+    (:func:`nonaffine_mode`) and the factorization ``kind`` (:func:`factor_kind`)."""
     from . import callbacks as cb
 
+    inertia = asm.inertia is not None
     if asm.blocks is None:
         ex = asm.kernels.expressions
-        return (cb.residual_callback(ex, asm.dim),
-                None if mode == "exact" else cb.setup_callback(ex, asm.dim, mode != "gmres"))
+        return (cb.residual_callback(ex, asm.dim, inertia),
+                None if mode == "exact" else cb.setup_callback(ex, asm.dim, mode != "gmres",
+                                                               kind))
     affine = mode == "exact"
     ex = tuple(b.kernels.expressions for b in asm.blocks)
-    return (cb.block_residual_callback(ex, asm.dim),
-            None if affine else cb.block_setup_callback(ex, asm.dim))
+    return (cb.block_residual_callback(ex, asm.dim, inertia),
+            None if affine else cb.block_setup_callback(ex, asm.dim, kind))
+
+
+#: The factorizations of the displacement system the callbacks apply, by the
+#: factorization's ``kind`` (affine links: the one of ``K_xx``).
+_KINDS = {"banded-cholesky": "_BAND", SparseLDLPattern.kind: "_SPLDL", "sparse-ldlt": "_LDL",
+          "superlu": "_LU"}
+
+
+def factor_kind(asm: Assembly, pre: SchurPreconditioner) -> int:
+    """How the callbacks factorize (non-affine links) or apply (affine links) the
+    displacement system, as the parameter block's ``P[_KIND]`` says: the constant the
+    solve and setup callbacks are compiled for, each holding that factorization only."""
+    from . import callbacks as cb
+
+    if pre.exact_for_any_cj:
+        return getattr(cb, _KINDS.get(getattr(pre.lu, "kind", None), "_LU"))
+    return cb._BAND if setup_choice(asm)[0] else cb._SPLDL
+
+
+def _callbacks(asm: Assembly, pre: SchurPreconditioner, index_t, mode: str | None = None
+               ) -> dict:
+    """Every callback this scene's driver calls, compiled (or loaded from the disk
+    cache) for its linear solver, factorization and layout only: the residual and
+    setup (:func:`_law_callbacks`), the linear solve and the linear solver's operations
+    (:func:`~.callbacks.solve_callback`, :func:`~.callbacks.linear_solver_ops`), the
+    output loop, and the vector operations for SUNDIALS' index type ``index_t``; for the
+    linear solver ``mode`` (default :func:`nonaffine_mode`'s)."""
+    from . import callbacks as cb
+
+    mode = nonaffine_mode(asm, pre) if mode is None else mode
+    kind = factor_kind(asm, pre)
+    blocks = asm.blocks is not None
+    residual, setup = _law_callbacks(asm, mode, kind)
+    out = {"mode": mode, "kind": kind, "blocks": blocks, "residual": residual,
+           "setup": setup, "solve": cb.solve_callback(mode, kind, blocks),
+           "ops": None if mode == "gmres" else cb.linear_solver_ops(mode, kind, blocks),
+           "output_loop": cb.output_loop_for(blocks),
+           "combination": cb.combination_for(index_t),
+           "norm": cb.norm_for(index_t) if COMPILED_NORM and pre.exact_for_any_cj else None}
+    cb.compile_output_loop(blocks)
+    return out
 
 
 def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
     """Compile (or load from the disk cache) every callback this scene's driver will
     call, so that no compilation is left for the middle of a solve."""
-    from . import callbacks as cb
-
-    _law_callbacks(asm, nonaffine_mode(asm, pre))
-    cb.compile_output_loop()
+    _callbacks(asm, pre, sundials.load().index_t)
 
 
 #: The formulas the callbacks evaluate besides ``c0 + c1 t``, by exact type: a subclass
@@ -261,7 +301,7 @@ PREFER_BAND = True
 #: Non-affine links: IDA's linear solve.
 #:
 #: - ``"direct"``: modified Newton through IDA's direct-solver interface
-#:   (:data:`kelvinnet.solvers.sundials.callbacks.DIRECT_SOLVER_OPS`) on the exact
+#:   (:func:`kelvinnet.solvers.sundials.callbacks.linear_solver_ops`) on the exact
 #:   elimination at the state of the last factorization, which follows ``cj`` without a
 #:   new one: ``D_q`` at the current ``cj`` and the factorized Schur complement scaled by
 #:   ``(1 + c beta(cj)) / (1 + c beta(cj_0))`` (:func:`~.callbacks.fit_ratio`; exact
@@ -355,7 +395,7 @@ class EmbeddedIDA:
     says which (``"exact"`` for affine links).
 
     IDA runs in one-step mode inside a compiled loop that interpolates ``y`` (not
-    ``y'``) at each output a step passed (:func:`kelvinnet.solvers.callbacks.output_loop`).
+    ``y'``) at each output a step passed (:func:`kelvinnet.solvers.sundials.callbacks.output_loop_for`).
     """
 
     def __init__(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
@@ -380,10 +420,12 @@ class EmbeddedIDA:
 
         self.lib = lib = sundials.load()
         mode = self.linear_solver
-        residual, psetup = _law_callbacks(asm, mode)
+        #: what the callbacks were compiled for (each holds only its own factorization)
+        self.compiled = compiled = _callbacks(asm, pre, lib.index_t, mode)
+        residual, psetup = compiled["residual"], compiled["setup"]
         direct = mode in ("direct", "lagged")
-        psolve, ops = ((cb.solve_lagged, cb.DIRECT_SOLVER_OPS) if direct
-                       else (cb.psolve, cb.LINEAR_SOLVER_OPS))
+        psolve, ops = compiled["solve"], compiled["ops"]
+        self._output_loop = compiled["output_loop"]
         self._keep = []  # arrays whose addresses the callbacks hold
         self.asm = asm
         self.affine = pre.exact_for_any_cj
@@ -453,6 +495,9 @@ class EmbeddedIDA:
             self._constant_factor(P, pre.lu, arr)
         else:
             self._schur_assembly(P, arr)
+        if P[cb._KIND] != compiled["kind"]:
+            raise RuntimeError(f"the callbacks are compiled for the factorization kind "
+                               f"{compiled['kind']}, the block holds {P[cb._KIND]}")
         if asm.inertia is not None:
             self._inertia_tables(P, arr)
         self.P = P
@@ -566,12 +611,13 @@ class EmbeddedIDA:
         # the latency of its additions.  Not under GMRES: its iteration counts follow
         # the norm's last bits at tight tolerances (docs/developer.md).
         self.vector_ops = "sundials"
-        combination = cb.combination_for(lib.index_t).address
+        combination = self.compiled["combination"].address
         if all([lib.replace_vector_op(v, "N_VLinearCombination_Serial", combination)
                 for v in (self.yy, self.yp, self.yout)]):
             self.vector_ops = "compiled-combination"
-        if COMPILED_NORM and self.affine and lib.replace_vector_op(self.yy, "N_VWrmsNorm_Serial",
-                                                   cb.norm_for(lib.index_t).address):
+        norm = self.compiled["norm"]
+        if norm is not None and lib.replace_vector_op(self.yy, "N_VWrmsNorm_Serial",
+                                                      norm.address):
             self.vector_ops += "+norm"
         self.y = self._view(self.yy)
         self.ydot = self._view(self.yp)
@@ -760,7 +806,7 @@ class EmbeddedIDA:
             sinks = (np.asarray(o.Xr), np.asarray(o.Sr), o.rcols, o.rlinks, np.asarray(o.Xf),
                      np.asarray(o.Sf), o.fcols, o.flinks, o.frow, V, vcols)
         while flag == cb.PAUSED:  # a KeyboardInterrupt raised here leaves via close()
-            flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp,
+            flag = self._output_loop(self.P, self.mem.value, times, self.yy, self.yp,
                                   self.yout, *sinks, targets, self._tret, state)
             if flag == cb.PAUSED and o is not None:
                 o.release()
@@ -809,7 +855,7 @@ class EmbeddedIDA:
         state = np.zeros(2, dtype=np.int64)
         flag = cb.PAUSED
         while flag == cb.PAUSED:
-            flag = cb.output_loop(self.P, self.mem.value, times, self.yy, self.yp,
+            flag = self._output_loop(self.P, self.mem.value, times, self.yy, self.yp,
                                   self.yout, *self._no_sinks(), targets, self._tret, state)
         if flag < 0:
             if not np.isnan(self.floats[cb._NOTPD]):
