@@ -13,8 +13,11 @@ setup of non-affine links (:func:`residual_callback`, :func:`setup_callback`), a
 around the link loops of :mod:`kelvinnet.symbolic.loops` into a source file named by
 its hash, and cached the same way.
 
-This module compiles (or loads) its cached callbacks when it is imported; the driver
-imports it on first use.
+Nothing is compiled when this module is imported: each callback is compiled (or
+loaded from the disk cache) on its first request, for one case (:func:`solve_callback`:
+the linear solver, the factorization kind and the layout, constants at compile time),
+so a scene compiles only the code it calls; the driver asks for its callbacks at
+set-up (:func:`kelvinnet.solvers.sundials.embedded.factor_kind`).
 """
 
 from __future__ import annotations
