@@ -29,8 +29,7 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
 
     t0 = time.perf_counter()
-    import numba  # noqa: F401  (what the wrappers need; its import is timed below)
-    from numba.core import caching, ccallback, dispatcher
+    from numba.core import caching, ccallback, dispatcher  # numba's import, timed
     t_numba = time.perf_counter() - t0
 
     stack: list[list] = []  # [name, kind, start, child time]
@@ -87,7 +86,8 @@ def main(argv=None) -> None:
     by_kind: dict[str, float] = defaultdict(float)
     for (kind, _), v in rows:
         by_kind[kind] += v
-    print("by kind (exclusive s): " + ", ".join(f"{k} {v:.3f} ({sum(c for (kk, _), c in counts.items() if kk == k)} calls)"
+    calls = {k: sum(c for (kk, _), c in counts.items() if kk == k) for k in by_kind}
+    print("by kind (exclusive s): " + ", ".join(f"{k} {v:.3f} ({calls[k]} calls)"
                                                for k, v in sorted(by_kind.items())))
     print(f"{'kind':6} {'s':>7} {'calls':>5}  function")
     for (kind, name), v in rows[:args.top]:

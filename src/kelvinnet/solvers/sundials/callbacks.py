@@ -10,8 +10,9 @@ block, never baked into the machine code, so that they are compiled once per mac
 and cached on disk (``cache=True``, in the user's cache directory:
 :mod:`kelvinnet.cache`).  The two that depend on the link law, the residual and the
 setup of non-affine links (:func:`residual_callback`, :func:`setup_callback`), are printed
-around the link loops of :mod:`kelvinnet.symbolic.loops` into a source file named by
-its hash, and cached the same way.
+into a source file named by its hash, and cached the same way, around the link loops of
+:mod:`kelvinnet.symbolic.loops`, which they import from the loops' own printed modules
+(one compiled loop serves the Python side and the callback).
 
 Nothing is compiled when this module is imported: each callback is compiled (or
 loaded from the disk cache) on its first request, for one case (:func:`solve_callback`:
@@ -22,6 +23,7 @@ set-up (:func:`kelvinnet.solvers.sundials.embedded.factor_kind`).
 
 from __future__ import annotations
 
+import sys
 from functools import lru_cache
 
 import numba
@@ -34,7 +36,7 @@ from numba.extending import intrinsic, overload
 from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
 from ...assembly.sparse_ldl import supernodal_factor, supernodal_solve
 from ...cache import install, printed_module
-from ...symbolic.loops import JIT_LOOP, jacobian_source, residual_source
+from ...symbolic.loops import jacobian_loop, residual_loop
 from .binding import DIRECT, IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
 
 install()  # before the first cache=True decorator: the cache lives in the user's cache dir
@@ -671,26 +673,29 @@ def _output_loop(BLOCKS: int):
     def output_loop(P, mem, times, yy, yp, yout, Xr, Sr, rcols, rlinks, Xf, Sf, fcols, flinks,
                     frow, V, vcols, targets, tret, state):
         """IDA in one-step mode up to the stop time ``times[-1]``; after each step, the
-        states at the outputs ``times[i]`` it passed (``i < targets.size``) are interpolated
-        into ``yout`` and kept as output ``r = targets[i]``: the state columns ``rcols``
-        and the arm sums of ``rlinks`` in row ``r`` of ``Xr`` and ``Sr`` (the response
-        part), and where ``frow[r] >= 0`` the columns ``fcols`` and links ``flinks`` in
-        row ``frow[r]`` of ``Xf`` and ``Sf`` (the field part; every free displacement and
-        arm sum when those are all of them: :mod:`kelvinnet.assembly.outputs`), and with
-        mass the velocities ``vcols`` (indices into ``v``) in row ``frow[r]`` of ``V``.  (Normal mode,
-        one IDASolve per output, also interpolates ``y'``, which is a large share of
-        SUNDIALS' vector work when there are more outputs than steps, as on the large
-        lattices; docs/developer.md.)  Returns 0 at the
-        stop time, IDA's flag on failure (``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]`` steps
-        in the piece: unlike normal mode's limit, which counts from the last output, this
-        one does not depend on where the outputs are), or :data:`PAUSED` once
-        ``P[_SLICE_NS]`` nanoseconds have passed: ``state`` (next output, steps taken in the
-        piece) lets the next call carry on exactly where this one stopped, and the
-        return lets Python handle a signal (Ctrl-C) in between."""
+        states at the outputs ``times[i]`` it passed (``i < targets.size``) are
+        interpolated into ``yout`` and kept as output ``r = targets[i]``: the state
+        columns ``rcols`` and the arm sums of ``rlinks`` in row ``r`` of ``Xr`` and
+        ``Sr`` (the response part), and where ``frow[r] >= 0`` the columns ``fcols`` and
+        links ``flinks`` in row ``frow[r]`` of ``Xf`` and ``Sf`` (the field part; every
+        free displacement and arm sum when those are all of them:
+        :mod:`kelvinnet.assembly.outputs`), and with mass the velocities ``vcols``
+        (indices into ``v``) in row ``frow[r]`` of ``V``. (Normal mode, one IDASolve per
+        output, also interpolates ``y'``, which is a large share of SUNDIALS' vector
+        work when there are more outputs than steps, as on the large lattices;
+        docs/developer.md.) Returns 0 at the stop time, IDA's flag on failure
+        (``IDA_TOO_MUCH_WORK`` after ``P[_MAXSTEPS]`` steps in the piece: unlike normal
+        mode's limit, which counts from the last output, this one does not depend on
+        where the outputs are), or :data:`PAUSED` once ``P[_SLICE_NS]`` nanoseconds have
+        passed: ``state`` (next output, steps taken in the piece) lets the next call
+        carry on exactly where this one stopped, and the return lets Python handle a
+        signal (Ctrl-C) in between.
+        """
         nf, N, nl = P[_NF], P[_N], P[_NL]
         ny = P[_NY]
         # several materials (BLOCKS): each link's Q where the block puts it
-        qstart, qcount = _i64(P[_QSTART], nl if BLOCKS else 0), _i64(P[_QCOUNT], nl if BLOCKS else 0)
+        nq = nl if BLOCKS else 0
+        qstart, qcount = _i64(P[_QSTART], nq), _i64(P[_QCOUNT], nq)
         every = fcols.shape[0] == nf and flinks.shape[0] == nl  # sorted, unique: all of them
         response = rcols.shape[0] > 0 or rlinks.shape[0] > 0
         tstop = times[-1]
@@ -1298,7 +1303,7 @@ def residual_callback(expressions, dim: int, inertia: bool = True):
     the law's sympy expressions (:func:`kelvinnet.symbolic.loops.residual_source`)
     plus the load, and with ``inertia`` the mass and damping terms; compiled once per law
     and cached on disk."""
-    source = (residual_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS
+    source = (_loop_import(residual_loop(expressions, dim)) + _WRAPPER_IMPORTS
               + _RESIDUAL.replace("{inertia}", _INERTIA if inertia else ""))
     return printed_module(source, "residual_callback", _DEPENDS).residual
 
@@ -1317,24 +1322,28 @@ def setup_callback(expressions, dim: int, direct: bool = True, kind: int = _BAND
     if kind not in (_BAND, _SPLDL):
         raise ValueError(f"kind: _BAND or _SPLDL, not {kind!r}")
     wrapper, name = (_JACSETUP, "jacsetup") if direct else (_PSETUP, "psetup")
-    source = (jacobian_source(expressions, dim) + JIT_LOOP + _WRAPPER_IMPORTS
+    source = (_loop_import(jacobian_loop(expressions, dim)) + _WRAPPER_IMPORTS
               + wrapper.format(kind=int(kind), blocks=0))
     return getattr(printed_module(source, "setup_callback", _DEPENDS), name)
 
 
-def _renamed(source: str, i: int) -> str:
-    """A printed loop's source with its function ``loop`` named ``loop{i}``."""
-    if source.count("def loop(") != 1:
-        raise RuntimeError("a printed loop's source defines no single function 'loop'")
-    return source.replace("def loop(", f"def loop{i}(") + (
-        f"\nloop{i} = numba.njit(cache=True, fastmath=False)(loop{i})\n")
+def _loop_import(loop, name: str = "loop") -> str:
+    """The import, as ``name``, of a printed loop of :mod:`kelvinnet.symbolic.loops`
+    from its own printed module (imported already: the loop exists), so that the
+    callback and the Python side share one compiled loop instead of each compiling its
+    copy.  The module's name holds the hash of the loop's source, so the callback's
+    source, and with it its disk-cache entry, changes with the loop."""
+    module = loop.py_func.__module__
+    if sys.modules.get(module) is None or getattr(sys.modules[module], "loop", None) is not loop:
+        raise RuntimeError(f"the printed loop's module {module!r} is not imported")
+    return f"import numba\nfrom {module} import loop as {name}\n"
 
 
 @lru_cache(maxsize=64)
 def block_residual_callback(expressions: tuple, dim: int, inertia: bool = True):
     """:func:`residual_callback` for several materials: one printed residual loop per
     block law (``expressions`` in block order), called over each block's links."""
-    loops = "".join(_renamed(residual_source(ex, dim, zero=False), i)
+    loops = "".join(_loop_import(residual_loop(ex, dim, False), f"loop{i}")
                     for i, ex in enumerate(expressions))
     body = (_BLOCK_RESIDUAL_HEAD.format(nb=len(expressions))
             + "".join(_BLOCK_RESIDUAL_CALL.format(i=i) for i in range(len(expressions)))
@@ -1349,7 +1358,8 @@ def block_setup_callback(expressions: tuple, dim: int, kind: int = _BAND):
     loop, then the Schur complement with ``beta(cj)`` per link factorized as ``kind``."""
     if kind not in (_BAND, _SPLDL):
         raise ValueError(f"kind: _BAND or _SPLDL, not {kind!r}")
-    loops = "".join(_renamed(jacobian_source(ex, dim), i) for i, ex in enumerate(expressions))
+    loops = "".join(_loop_import(jacobian_loop(ex, dim), f"loop{i}")
+                    for i, ex in enumerate(expressions))
     body = (_BLOCK_PSETUP_HEAD.format(nb=len(expressions))
             + "".join(_BLOCK_PSETUP_CALL.format(i=i) for i in range(len(expressions)))
             + _BLOCK_PSETUP_TAIL.format(kind=int(kind), blocks=1))

@@ -395,7 +395,8 @@ class EmbeddedIDA:
     says which (``"exact"`` for affine links).
 
     IDA runs in one-step mode inside a compiled loop that interpolates ``y`` (not
-    ``y'``) at each output a step passed (:func:`kelvinnet.solvers.sundials.callbacks.output_loop_for`).
+    ``y'``) at each output a step passed
+    (:func:`kelvinnet.solvers.sundials.callbacks.output_loop_for`).
     """
 
     def __init__(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
