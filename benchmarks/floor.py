@@ -279,11 +279,9 @@ class FloorPieces:
             drv._view(v)[:] = rng.standard_normal(ny)
         ops = getattr(drv, "vector_ops", "sundials")  # the driver's own combination, if any
         if ops != "sundials":
-            from kelvinnet.solvers.sundials import callbacks as cb
             lib.replace_vector_op(self.z, "N_VLinearCombination_Serial",
                                   cb.combination_for(lib.index_t).address)
         if ops.endswith("+norm"):
-            from kelvinnet.solvers.sundials import callbacks as cb
             lib.replace_vector_op(self.x, "N_VWrmsNorm_Serial", cb.norm_for(lib.index_t).address)
         self.vector_ops = ops
         self._comb_ptrs = np.array([int(v) for v in self._comb], dtype=np.int64)
