@@ -284,7 +284,9 @@ def test_available_memory_reads_meminfo():
                                                 (150, "auto", "response")])
 def test_memory_estimate_bounds_the_measured_peak(nx, linsolver, keep):
     """The estimate is an upper bound of the peak resident memory a solve adds (in a
-    fresh process, after a warm-up solve that compiles the callbacks), within 2x; on
+    fresh process, after a short warm-up solve of the same lattice, which compiles the
+    callbacks of its factorization kind (compiling takes memory too) and whose freed memory
+    goes back to the system), within 2x; on
     150 x 150 keeping the response only, the peak is the set-up and the integration
     with the constant tangent's compiled sparse L D L^T (44k free displacements: the
     band would be larger), which the estimate counts as that factorization."""
@@ -297,8 +299,11 @@ from kelvinnet.assembly.estimate import estimate_solve
 def status(key):
     with open("/proc/self/status") as f:
         return next(int(l.split()[1]) * 1024 for l in f if l.startswith(key))
-kn.solve(kn.Scene(kn.lattice(4, 4), kn.Prony.paper(), kn.Step(1e-3), t_end=1.0),
-         linsolver={linsolver!r}, rtol=1e-4)
+kn.solve(kn.Scene(kn.lattice({nx}, {nx}), kn.Prony.paper(), kn.Step(1e-3), t_end=0.05),
+         linsolver={linsolver!r}, rtol=1e-4)  # the same callbacks and factorization kind
+import gc; gc.collect()
+kn.assembly.memory.release_free_memory()  # what it freed back to the system: the solve
+                                          # below allocates afresh, as a first one would
 s = kn.Scene(kn.lattice({nx}, {nx}), kn.Prony.paper(), kn.Step(1e-3), t_end=10.0)
 with open("/proc/self/clear_refs", "w") as f:
     f.write("5")  # reset the peak (VmHWM) to the current resident size
