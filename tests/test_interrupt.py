@@ -81,6 +81,6 @@ def test_ctrl_c_stops_the_embedded_driver_within_half_a_second():
         child.kill()
     assert child.returncode == 0, stderr[-3000:]
     out = json.loads(stdout.strip().splitlines()[-1])
-    assert out["interrupted"] and out["in_loop"]
+    assert out["interrupted"] and out["in_loop"], (out, stderr[-2000:])
     assert out["caught"] - sent < 0.5, out["caught"] - sent
     assert out["after"] == _child(FRESH)["fresh"]
