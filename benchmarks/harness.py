@@ -826,7 +826,8 @@ def write_markdown(path: Path, info: dict, scenes: dict, scaling: dict | None, p
                             for m, v in peers_of(k).items() if m.startswith("casadi")))
     m3 = scenes.get("M3", {}).get("ida_times", {}).get(1e-8, math.nan)
     add("M3 to error 1e-8 in under 0.2 s (IDA)",
-        [(m3 < 0.2 if np.isfinite(m3) else False, f"measured {m3:.3g} s")])
+        [(m3 < 0.2 if np.isfinite(m3) else False, f"measured {m3:.3g} s") if "M3" in scenes
+         else (None, "M3: not run")])
     add("S1 and S2 at error 1e-6: IDA >= 100x faster than every peer that finishes",
         [ratio_line("S1", 1e-6, 100.0), ratio_line("S2", 1e-6, 100.0)],
         vacuous=not any(np.isfinite(v[1e-6][0]) for k in ("S1", "S2") for v in peers_of(k).values()))
