@@ -28,7 +28,12 @@ def small_digest():
 """
 
 INTERRUPTED = SMALL + """
-import json, sys, time, traceback
+import json, signal, sys, time, traceback
+# Python raises KeyboardInterrupt on SIGINT only if SIGINT was not ignored when it
+# started, and a shell without job control starts its background jobs (a CI runner's,
+# say) with SIGINT ignored, which children inherit: install the handler that a
+# terminal's foreground process has.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from kelvinnet.solvers.sundials import embedded
 
 small_digest()  # compiles (or loads) everything first
