@@ -30,11 +30,10 @@ import numba
 import numpy as np
 from llvmlite import ir
 from numba import types
-from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
 from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
-from ...assembly.sparse_ldl import supernodal_factor, supernodal_solve
+from ...assembly.sparse_ldl import _voidptr, supernodal_factor, supernodal_solve
 from ...cache import install, printed_module
 from ...symbolic.loops import jacobian_loop, residual_loop
 from .binding import DIRECT, IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
@@ -99,18 +98,6 @@ CLOCK_MONOTONIC = 1  # Linux's clockid_t for clock_gettime
 
 
 # -- pointers ---------------------------------------------------------------------------
-@intrinsic
-def _voidptr(typingctx, addr):
-    """An integer address as a ``void*``."""
-    if not isinstance(addr, types.Integer):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return builder.inttoptr(args[0], cgutils.voidptr_t)
-
-    return types.voidptr(addr), codegen
-
-
 def _indirect(sig, void=False):
     """Codegen calling the function at address ``args[0]`` with the other arguments."""
     def codegen(context, builder, signature, args):
