@@ -23,6 +23,7 @@ set-up (:func:`kelvinnet.solvers.sundials.embedded.factor_kind`).
 
 from __future__ import annotations
 
+import inspect
 import sys
 from functools import lru_cache
 
@@ -491,6 +492,28 @@ def block_expand(z_x, nf, qstart, qcount, gamma_inv_dq, sig_dd, a, b, dim, y_of_
             out[nf + q] = w[q] + c * gamma_inv_dq[q]
 
 
+def _literal_dispatch(stub):
+    """Register ``make(KIND, BLOCKS)`` (decorated) as the compiled body of ``stub``, a
+    Python stub whose last two arguments are the factorization kind and the layout:
+    numba's ``overload`` with literal typing, so each literal pair compiles to the
+    closure ``make`` returns for it (cached: one function object a pair) and a call
+    with non-literal ones fails to type.  The typing function takes ``stub``'s own
+    signature, which numba checks the closure against."""
+    def register(make):
+        make = lru_cache(maxsize=None)(make)
+
+        def typed(*args):
+            kind, blocks = args[-2:]
+            if isinstance(kind, types.IntegerLiteral) and isinstance(blocks, types.IntegerLiteral):
+                return make(kind.literal_value, blocks.literal_value)
+            return None
+
+        typed.__signature__ = inspect.signature(stub)
+        overload(stub, prefer_literal=True)(typed)
+        return make
+    return register
+
+
 def apply_inverse(P, F, bv, xv, kind, blocks):
     """``xv = J^-1 bv`` by block elimination, with ``D_q`` and the factorization as
     last set (:func:`set_cj`; the constant ``K_xx`` or the last setup).  ``kind`` (how
@@ -501,14 +524,7 @@ def apply_inverse(P, F, bv, xv, kind, blocks):
     raise TypeError("apply_inverse runs in compiled code only")
 
 
-@overload(apply_inverse, prefer_literal=True)
-def _apply_inverse_typed(P, F, bv, xv, kind, blocks):
-    if isinstance(kind, types.IntegerLiteral) and isinstance(blocks, types.IntegerLiteral):
-        return _apply_inverse_impl(kind.literal_value, blocks.literal_value)
-    return None
-
-
-@lru_cache(maxsize=None)
+@_literal_dispatch(apply_inverse)
 def _apply_inverse_impl(KIND: int, BLOCKS: int):
     """:func:`apply_inverse` for one kind and layout.  numba prunes the branches on the
     two closure constants before typing, so the other kinds' solves are not compiled."""
@@ -585,14 +601,7 @@ def factorize_schur(P, F, t, cj, kind, blocks):
     raise TypeError("factorize_schur runs in compiled code only")
 
 
-@overload(factorize_schur, prefer_literal=True)
-def _factorize_schur_typed(P, F, t, cj, kind, blocks):
-    if isinstance(kind, types.IntegerLiteral) and isinstance(blocks, types.IntegerLiteral):
-        return _factorize_schur_impl(kind.literal_value, blocks.literal_value)
-    return None
-
-
-@lru_cache(maxsize=None)
+@_literal_dispatch(factorize_schur)
 def _factorize_schur_impl(KIND: int, BLOCKS: int):
     """:func:`factorize_schur` for one kind and layout (pruned as
     :func:`_apply_inverse_impl` is)."""
