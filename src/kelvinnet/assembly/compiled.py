@@ -14,7 +14,7 @@ from ..cache import install
 
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
-__all__ = ["schur_reduce", "schur_expand", "band_cholesky"]
+__all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky"]
 
 
 @numba.njit(cache=True)
@@ -44,20 +44,34 @@ def schur_reduce(r, nf, N, inv_dq, f_dS, a, b, dim, y_of_dof, w, rhs):
                 rhs[j] += f
 
 
+@numba.njit(cache=True, inline="always")
+def link_coupling(z_x, k, sig_dd, a, b, dim, y_of_dof):
+    """``sum_i dsigma_e/dd_i (z_b - z_a)_i`` over link ``k``'s free dofs: what
+    ``K_qx z_x`` is for each of the link's internal variables, but for ``-gamma``.
+    Inlined into the numba IR of its callers (their machine code is as if written
+    there)."""
+    c = 0.0
+    for i in range(dim):
+        j = y_of_dof[b[k] * dim + i]
+        if j >= 0:
+            c += sig_dd[i, k] * z_x[j]
+        j = y_of_dof[a[k] * dim + i]
+        if j >= 0:
+            c -= sig_dd[i, k] * z_x[j]
+    return c
+
+
 @numba.njit(cache=True)
 def schur_expand(z_x, nf, N, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
     """``out = [z_x, w - D_q^-1 K_qx z_x]`` with ``K_qx = -gamma_n dsigma_e/dx``;
     ``gamma_inv_dq = gamma_n / (1 + cj tau_n)``."""
+    # One material: link k's Q at a fixed stride (nf + k N + n) and one gamma D_q^-1
+    # per arm.  Several materials (callbacks.block_expand) put Q per link and gamma per
+    # variable; one loop for both would read those index arrays here too, so only the
+    # coupling is shared.
     out[:nf] = z_x
     for k in range(a.shape[0]):
-        c = 0.0
-        for i in range(dim):
-            j = y_of_dof[b[k] * dim + i]
-            if j >= 0:
-                c += sig_dd[i, k] * z_x[j]
-            j = y_of_dof[a[k] * dim + i]
-            if j >= 0:
-                c -= sig_dd[i, k] * z_x[j]
+        c = link_coupling(z_x, k, sig_dd, a, b, dim, y_of_dof)
         for n in range(N):
             out[nf + k * N + n] = w[k * N + n] + c * gamma_inv_dq[n]
 

@@ -33,7 +33,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic, overload
 
-from ...assembly.compiled import band_cholesky, schur_expand, schur_reduce
+from ...assembly.compiled import band_cholesky, link_coupling, schur_expand, schur_reduce
 from ...assembly.sparse_ldl import _voidptr, supernodal_factor, supernodal_solve
 from ...cache import install, printed_module
 from ...symbolic.loops import jacobian_loop, residual_loop
@@ -478,16 +478,11 @@ def block_reduce(r, nf, qstart, qcount, inv_dq, f_dS, a, b, dim, y_of_dof, w, rh
 def block_expand(z_x, nf, qstart, qcount, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
     """:func:`~kelvinnet.assembly.compiled.schur_expand` in the layout of
     :func:`block_reduce`."""
+    # Its own loop over Q, not schur_expand's: that one's fixed stride and per-arm gamma
+    # keep index arrays off the one-material path; the coupling is the shared kernel.
     out[:nf] = z_x
     for k in range(a.shape[0]):
-        c = 0.0
-        for i in range(dim):
-            j = y_of_dof[b[k] * dim + i]
-            if j >= 0:
-                c += sig_dd[i, k] * z_x[j]
-            j = y_of_dof[a[k] * dim + i]
-            if j >= 0:
-                c -= sig_dd[i, k] * z_x[j]
+        c = link_coupling(z_x, k, sig_dd, a, b, dim, y_of_dof)
         for q in range(qstart[k] - nf, qstart[k] - nf + qcount[k]):
             out[nf + q] = w[q] + c * gamma_inv_dq[q]
 
