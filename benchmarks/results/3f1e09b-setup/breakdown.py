@@ -4,8 +4,8 @@ import numpy as np
 import kelvinnet as kn
 from kelvinnet.solvers import ida as I, driver as D
 from kelvinnet.solvers.sundials import embedded as E
-from kelvinnet.assembly import system as S, outputs as O, memory as M, factor as F
-from kelvinnet.solvers import schur as SC, newton as NW, common as CM
+from kelvinnet.assembly import system as S, outputs as O
+from kelvinnet.solvers import schur as SC
 strain = sys.argv[1]; rtol = float(sys.argv[2]); n = int(sys.argv[3])
 acc = collections.defaultdict(float)
 def wrap(obj, name, label=None):

@@ -1,5 +1,5 @@
 """CPU per solve of M2/M3 with a new scene object for every solve (no assembly reuse), best of N."""
-import sys, time
+import time
 import numpy as np
 import kelvinnet as kn
 def scene(strain):
