@@ -55,9 +55,20 @@ def _best(f, repeat):
     return best, out
 
 
-def _case(kn, net, label, old, repeat):
+def lattices(kn, squares: str, cubes: str) -> list:
+    """``(label, network)`` for the comma-separated sizes of ``--squares`` and ``--cubes``."""
+    nets = [(f"{m}x{m}", kn.lattice(m, m)) for m in
+            (int(s) for s in squares.split(",") if s.strip())]
+    nets += [(f"{n}^3", kn.lattice3d(n, n, n)) for n in
+             (int(s) for s in cubes.split(",") if s.strip())]
+    return nets
+
+
+def schur_system(kn, net):
+    """The green Schur complement of ``net`` (M2's load) at the reference state with
+    ``beta = 0.5``: its pattern ``(indices, indptr)``, size ``n``, the matrix ``K``, the
+    free dofs' coordinates (for nested dissection) and a seeded right-hand side ``b``."""
     from kelvinnet.assembly import Assembly
-    from kelvinnet.assembly.sparse_ldl import SparseLDLPattern
 
     scene = kn.Scene(net, kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0), strain="green",
                      t_end=80.0)
@@ -67,6 +78,13 @@ def _case(kn, net, label, old, repeat):
     K = asm.displacement_matrix(asm.link_jacobian(np.zeros(asm.n_y), 0.0), beta=0.5)
     coords = net.positions[asm.free_dofs // asm.dim]
     b = np.random.default_rng(0).standard_normal(n)
+    return indices, indptr, n, K, coords, b
+
+
+def _case(kn, net, label, old, repeat):
+    from kelvinnet.assembly.sparse_ldl import SparseLDLPattern
+
+    indices, indptr, n, K, coords, b = schur_system(kn, net)
     rows = []
     for name, ordering in (("supernodal, nested dissection", "nd"),
                            ("supernodal, minimum degree", "mmd")):
@@ -118,12 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     import kelvinnet as kn
 
     old = _baseline(args.baseline) if args.baseline else None
-    nets = [(f"{m}x{m}", kn.lattice(m, m)) for m in
-            (int(s) for s in args.squares.split(",") if s.strip())]
-    nets += [(f"{n}^3", kn.lattice3d(n, n, n)) for n in
-             (int(s) for s in args.cubes.split(",") if s.strip())]
     rows = []
-    for label, net in nets:
+    for label, net in lattices(kn, args.squares, args.cubes):
         got = _case(kn, net, label, old, args.repeat)
         for r in got:
             print(json.dumps(r), flush=True)

@@ -20,23 +20,15 @@ import time
 
 import numpy as np
 
-from .sparse_factor import _baseline
+from .sparse_factor import _baseline, lattices, schur_system
 
 __all__ = ["main"]
 
 
 def _case(kn, net, label, old, repeat):
-    from kelvinnet.assembly import Assembly
     from kelvinnet.assembly.sparse_ldl import SparseLDLPattern
 
-    scene = kn.Scene(net, kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0), strain="green",
-                     t_end=80.0)
-    asm = Assembly(scene)
-    _, indices, indptr = asm._displacement_map
-    n = asm.n_free
-    K = asm.displacement_matrix(asm.link_jacobian(np.zeros(asm.n_y), 0.0), beta=0.5)
-    coords = net.positions[asm.free_dofs // asm.dim]
-    b = np.random.default_rng(0).standard_normal(n)
+    indices, indptr, n, K, coords, b = schur_system(kn, net)
     new = SparseLDLPattern(indices, indptr, n, coords=coords).factorize(K.data)
     base = old.SparseLDLPattern(indices, indptr, n, coords=coords).factorize(K.data)
     xn, xb = new.solve(b), base.solve(b)  # compile / load
@@ -66,10 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     import kelvinnet as kn
 
     old = _baseline(args.baseline)
-    nets = [(f"{m}x{m}", kn.lattice(m, m)) for m in
-            (int(s) for s in args.squares.split(",") if s.strip())]
-    nets += [(f"{n}^3", kn.lattice3d(n, n, n)) for n in
-             (int(s) for s in args.cubes.split(",") if s.strip())]
+    nets = lattices(kn, args.squares, args.cubes)
     print("| lattice | unknowns | L entries | baseline solve (ms) | solve (ms) | speed-up "
           "| difference | residual |\n|---|---|---|---|---|---|---|---|")
     for label, net in nets:
