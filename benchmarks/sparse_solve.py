@@ -51,8 +51,10 @@ def main(argv: list[str] | None = None) -> int:
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--cubes", default="10,15,20")
     p.add_argument("--squares", default="100")
-    p.add_argument("--baseline", default="int3",
-                   help="git revision whose sparse_ldl.py is the baseline")
+    # a fixed commit, not a branch: the solve before dtrsv/dgemv (BENCHMARKS.md's A/B)
+    p.add_argument("--baseline", default="c6b6ede",
+                   help="git revision whose sparse_ldl.py is the baseline (default: c6b6ede, "
+                        "the solve by numba loops)")
     p.add_argument("--repeat", type=int, default=10)
     args = p.parse_args(argv)
     import kelvinnet as kn
