@@ -504,8 +504,7 @@ def report(rows: list[dict], repeats: int, size: int, rounds: int = 1) -> str:
 
     import kelvinnet as kn
 
-    us = lambda s: f"{1e6 * s:.1f}"
-    pair = lambda t: f"{us(t[0])} / {us(t[1])}"
+    pair = lambda t: f"{_us(t[0])} / {_us(t[1])}"
     lines = [f"- kelvinnet from `{Path(kn.__file__).resolve().parent}` (commit {_commit()}); "
              f"{platform.machine()}, python {platform.python_version()}; load average "
              f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} at the end; {size} x {size} "
@@ -541,15 +540,9 @@ def report(rows: list[dict], repeats: int, size: int, rounds: int = 1) -> str:
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         c, (fw, fc, _, _) = r["counts"], r["floor"]
-        lines.append(f"| {r['scene']} | {r['rtol']:g} | {_path(c)} | {c['steps']} | "
-                     f"{us(c['wall'])} / {us(c['cpu'])} | {us(c['loop_wall'])} / "
-                     f"{us(c['loop_cpu'])} | {c['residuals']:.2f}, "
-                     f"{c['solves']:.2f}, {c['setups']:.2f} | {us(fw['issue'])} / "
-                     f"{us(fc['issue'])} | {c['wall'] / fw['issue']:.2f} / "
-                     f"{c['cpu'] / fc['issue']:.2f} | {us(fw['measured'])} / "
-                     f"{us(fc['measured'])} | {c['wall'] / fw['measured']:.2f} / "
-                     f"{c['cpu'] / fc['measured']:.2f} | {c['loop_wall'] / fw['measured']:.2f} / "
-                     f"{c['loop_cpu'] / fc['measured']:.2f} |")
+        times, floors = _against_floor(c, fw, fc, "")
+        lines.append(f"| {r['scene']} | {r['rtol']:g} | {_path(c)} | {c['steps']} | {times} | "
+                     f"{c['residuals']:.2f}, {c['solves']:.2f}, {c['setups']:.2f} | {floors}")
     lines += ["",
               "Best (the least disturbed reading on a loaded machine): the minimum time per "
               f"step over the {repeats * rounds} solves against the floor from each piece's minimum "
@@ -560,16 +553,28 @@ def report(rows: list[dict], repeats: int, size: int, rounds: int = 1) -> str:
               "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         c, (_, _, fw, fc) = r["counts"], r["floor"]
-        lines.append(f"| {r['scene']} | {r['rtol']:g} | {_path(c)} | "
-                     f"{us(c['wall_min'])} / {us(c['cpu_min'])} | {us(c['loop_wall_min'])} / "
-                     f"{us(c['loop_cpu_min'])} | {us(fw['issue'])} / {us(fc['issue'])} | "
-                     f"{c['wall_min'] / fw['issue']:.2f} / {c['cpu_min'] / fc['issue']:.2f} | "
-                     f"{us(fw['measured'])} / {us(fc['measured'])} | "
-                     f"{c['wall_min'] / fw['measured']:.2f} / "
-                     f"{c['cpu_min'] / fc['measured']:.2f} | "
-                     f"{c['loop_wall_min'] / fw['measured']:.2f} / "
-                     f"{c['loop_cpu_min'] / fc['measured']:.2f} |")
+        times, floors = _against_floor(c, fw, fc, "_min")
+        lines.append(f"| {r['scene']} | {r['rtol']:g} | {_path(c)} | {times} | {floors}")
     return "\n".join(lines)
+
+
+def _us(seconds: float) -> str:
+    return f"{1e6 * seconds:.1f}"
+
+
+def _against_floor(c: dict, fw: dict, fc: dict, which: str) -> tuple[str, str]:
+    """A step row's cells (wall / CPU) for the step times ``which`` (``""`` the medians,
+    ``"_min"`` the minima) against the floors ``fw`` and ``fc``: the time per step and
+    its share in the compiled loop; the floor as the target states it, the ratio, the
+    floor from the counts, the ratio and the compiled loop's ratio."""
+    wall, cpu = c["wall" + which], c["cpu" + which]
+    lwall, lcpu = c["loop_wall" + which], c["loop_cpu" + which]
+    times = f"{_us(wall)} / {_us(cpu)} | {_us(lwall)} / {_us(lcpu)}"
+    floors = (f"{_us(fw['issue'])} / {_us(fc['issue'])} | {wall / fw['issue']:.2f} / "
+              f"{cpu / fc['issue']:.2f} | {_us(fw['measured'])} / {_us(fc['measured'])} | "
+              f"{wall / fw['measured']:.2f} / {cpu / fc['measured']:.2f} | "
+              f"{lwall / fw['measured']:.2f} / {lcpu / fc['measured']:.2f} |")
+    return times, floors
 
 
 def _path(c: dict) -> str:
