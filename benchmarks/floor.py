@@ -39,7 +39,6 @@ comparable within one run.
 
 from __future__ import annotations
 
-import argparse
 import ctypes as C
 import platform
 import statistics
@@ -53,6 +52,8 @@ import numba
 import numpy as np
 from numba import types
 from numba.extending import intrinsic
+
+from benchmarks import cli
 
 __all__ = ["SCENES", "build", "FloorPieces", "measure_steps", "floors", "main"]
 
@@ -582,27 +583,19 @@ def _path(c: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=7)
+    ap = cli.parser(__doc__)
     ap.add_argument("--rtols", default="1e-6,1e-8", help="comma-separated")
     ap.add_argument("--size", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=1,
                     help="pieces and steps measured in turn this many times per scene")
-    ap.add_argument("--markdown", type=Path, help="also write the tables to this file")
-    args = ap.parse_args(argv)
-    if args.repeats < 1:
-        ap.error("--repeats must be at least 1")
+    args = cli.parse(ap, argv, "also write the tables to this file")
     if args.size < 2:
         ap.error("--size must be at least 2")
     rtols = [float(s) for s in args.rtols.split(",") if s.strip()]
     if args.rounds < 1:
         ap.error("--rounds must be at least 1")
     rows = run(rtols, args.repeats, args.size, args.rounds)
-    text = report(rows, args.repeats, args.size, args.rounds)
-    print(text)
-    if args.markdown:
-        args.markdown.write_text(text + "\n", encoding="utf-8")
-    return 0
+    return cli.emit(report(rows, args.repeats, args.size, args.rounds), args.markdown)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ export of another commit) and prints the path that actually ran.  Run it alone.
 
 from __future__ import annotations
 
-import argparse
 import platform
 import statistics
 import subprocess
@@ -26,6 +25,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+if not __package__:  # run by path (python benchmarks/per_step.py): the package beside it
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks import cli  # noqa: E402
 
 # (name, network, strain, amplitude): the amplitudes of the paper's scenes M1-M3,
 # halved on Green strain so that the cosine's compressive half stays far from buckling.
@@ -115,19 +118,11 @@ def report(runs: list[dict], rtol: float, repeats: int) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=7)
+    ap = cli.parser(__doc__)
     ap.add_argument("--rtol", type=float, default=1e-8)
-    ap.add_argument("--markdown", type=Path, help="also write the table to this file")
-    args = ap.parse_args(argv)
-    if args.repeats < 1:
-        ap.error("--repeats must be at least 1")
+    args = cli.parse(ap, argv, "also write the table to this file")
     runs = measure(args.repeats, args.rtol)
-    text = report(runs, args.rtol, args.repeats)
-    print(text)
-    if args.markdown:
-        args.markdown.write_text(text + "\n", encoding="utf-8")
-    return 0
+    return cli.emit(report(runs, args.rtol, args.repeats), args.markdown)
 
 
 if __name__ == "__main__":
