@@ -1243,10 +1243,9 @@ _BLOCK_PSETUP_CALL = """    o = {i} * _BW
 _BLOCK_PSETUP_TAIL = """    return factorize_schur(P, F, t, cj, {kind}, {blocks})
 """
 
-_PSETUP = """
-@numba.cfunc(_PrecSetupFn, nopython=True, cache=True)
-def psetup(t, yy, yp, rr, cj, ud):
-    P = _block(ud)
+# The two setups of one law (GMRES's preconditioner setup, IDA's Jacobian callback) start
+# alike: the per-link derivatives at y, into the block.
+_SETUP_DERIVATIVES = """    P = _block(ud)
     F = _f64(P[_FLOATS], _NFL)
     nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
     y = _vec(P, yy, P[_NY])
@@ -1256,23 +1255,18 @@ def psetup(t, yy, yp, rr, cj, ud):
          numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),
          numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64),
          numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64))
-    return factorize_schur(P, F, t, cj, {kind}, {blocks})
+"""
+
+_PSETUP = """
+@numba.cfunc(_PrecSetupFn, nopython=True, cache=True)
+def psetup(t, yy, yp, rr, cj, ud):
+""" + _SETUP_DERIVATIVES + """    return factorize_schur(P, F, t, cj, {kind}, {blocks})
 """
 
 _JACSETUP = """
 @numba.cfunc(_JacFn, nopython=True, cache=True)
 def jacsetup(t, cj, yy, yp, rr, Jm, ud, t1, t2, t3):
-    P = _block(ud)
-    F = _f64(P[_FLOATS], _NFL)
-    nf, N, nl, dim = P[_NF], P[_N], P[_NL], P[_DIM]
-    y = _vec(P, yy, P[_NY])
-    u = nodal(P, F, y, load_value(P, F, t))
-    loop(u, y, _i64(P[_A], nl), _i64(P[_B], nl),
-         numba.carray(_voidptr(P[_D]), (dim, nl), np.float64), nf, N,
-         numba.carray(_voidptr(P[_LOCAL]), (dim, dim, nl), np.float64),
-         numba.carray(_voidptr(P[_FDS]), (dim, nl), np.float64),
-         numba.carray(_voidptr(P[_SIGDD]), (dim, nl), np.float64))
-    fit_ratio(P, F, cj)
+""" + _SETUP_DERIVATIVES + """    fit_ratio(P, F, cj)
     F[_CJIDA] = cj
     F[_TLAST] = np.nan
     return factorize_schur(P, F, t, cj, {kind}, {blocks})
