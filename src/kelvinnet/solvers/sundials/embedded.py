@@ -72,7 +72,7 @@ import numpy as np
 
 from . import binding as sundials
 from ...assembly import Assembly
-from ...assembly.sparse_ldl import SparseLDLPattern
+from ...assembly.sparse_ldl import SparseLDLPattern, _capsule_address
 from ...model.loads import Affine, Harmonic, PiecewiseCubic
 from ..schur import SchurPreconditioner
 
@@ -85,12 +85,7 @@ def _lapack_address(name: str) -> int:
     :class:`kelvinnet.factor.BandedCholesky` calls)."""
     from scipy.linalg import cython_lapack
 
-    capsule = cython_lapack.__pyx_capi__[name]
-    get = C.pythonapi.PyCapsule_GetPointer
-    get.restype, get.argtypes = C.c_void_p, [C.py_object, C.c_char_p]
-    cname = C.pythonapi.PyCapsule_GetName
-    cname.restype, cname.argtypes = C.c_char_p, [C.py_object]
-    return get(capsule, cname(capsule))
+    return _capsule_address(cython_lapack, name)
 
 
 def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str | None:
