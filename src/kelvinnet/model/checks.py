@@ -93,10 +93,10 @@ def check_choice(name: str, value, choices) -> str:
     return value
 
 
-def read_csv_rows(path, what: str) -> tuple[str, list[list[str]]]:
-    """``(label, rows)``: the quoted file name and the non-blank rows of the CSV file
-    ``path``; a ``ValueError`` naming ``what`` and the file when it is missing or
-    unreadable."""
+def read_text(path, what: str) -> tuple[str, str]:
+    """``(label, text)``: the quoted file name and the text of the file ``path`` (UTF-8,
+    a byte-order mark dropped); a ``ValueError`` naming ``what`` and the file when it is
+    missing or unreadable."""
     path = Path(path)
     label = repr(str(path))
     if not path.is_file():
@@ -105,4 +105,12 @@ def read_csv_rows(path, what: str) -> tuple[str, list[list[str]]]:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"{what} {label} cannot be read: {exc}") from None
+    return label, text
+
+
+def read_csv_rows(path, what: str) -> tuple[str, list[list[str]]]:
+    """``(label, rows)``: the quoted file name and the non-blank rows of the CSV file
+    ``path``; a ``ValueError`` naming ``what`` and the file when it is missing or
+    unreadable."""
+    label, text = read_text(path, what)
     return label, [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]

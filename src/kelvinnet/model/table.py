@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import read_text
 from .network import Network, assemble_network
 from .select import resolve
 
@@ -28,13 +29,7 @@ def read_table(table, what: str) -> tuple[dict[str, list], str]:
     """Columns of a CSV/JSON file or a mapping, as lists of raw values, and its label."""
     if isinstance(table, (str, Path)):
         path = Path(table)
-        label = repr(str(path))
-        if not path.is_file():
-            raise ValueError(f"{what} file {label} does not exist")
-        try:
-            text = path.read_text(encoding="utf-8-sig")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{what} file {label} cannot be read: {exc}") from None
+        label, text = read_text(path, f"{what} file")
         if not text.strip():
             raise ValueError(f"{what} file {label} is empty")
         if path.suffix.lower() == ".json":
