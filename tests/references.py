@@ -22,7 +22,8 @@ __all__ = ["rel_err", "prony_relaxation", "onoff_segments", "lti_piecewise_const
            "device_force_system", "device_force_reference", "lattice_geometry",
            "strain_gradient", "network_force_system", "network_displacement_system",
            "DEVICE_GEOM", "static_response", "creep_compliance_by_residues",
-           "creep_recovery", "lti_cosine", "lti_piecewise_polynomial"]
+           "creep_recovery", "lti_cosine", "lti_piecewise_polynomial",
+           "assert_jacobian_matches_fd"]
 
 
 def fd_jacobian(asm, y, yp, cj, value, h=1e-6):
@@ -37,6 +38,21 @@ def fd_jacobian(asm, y, yp, cj, value, h=1e-6):
         asm.residual(y - e, yp - cj * e, value, rm)
         J[:, j] = (rp - rm) / (2 * h)
     return J
+
+
+def assert_jacobian_matches_fd(asm, y, yp, cj, value, h=1e-6):
+    """``asm.jacobian`` at ``(y, cj, value)`` against :func:`fd_jacobian`: within 1e-7 of
+    the largest entry (central differences with ``h = 1e-6`` are accurate to about
+    1e-9 here), and the finite differences below 1e-9 of it wherever the sparsity
+    pattern has no entry (the pattern holds every non-zero the residual produces)."""
+    J = asm.jacobian(y, cj, value).toarray()
+    J_fd = fd_jacobian(asm, y, yp, cj, value, h)
+    scale = np.max(np.abs(J_fd))
+    err = np.max(np.abs(J - J_fd))
+    assert err <= 1e-7 * scale, f"|J - J_fd| = {err:.3g} > 1e-7 x {scale:.3g}"
+    outside = np.abs(J_fd[asm.sparsity.toarray() == 0])
+    assert np.all(outside <= 1e-9 * scale), \
+        f"J_fd = {np.max(outside):.3g} outside the pattern (scale {scale:.3g})"
 
 
 def rel_err(resp, ref):

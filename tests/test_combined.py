@@ -18,7 +18,7 @@ import scipy.linalg as sla
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import fd_jacobian, lattice_geometry, strain_gradient
+from references import assert_jacobian_matches_fd, lattice_geometry, strain_gradient
 
 NX = NY = 4
 T_END = 6.0
@@ -342,11 +342,7 @@ def test_jacobian_with_materials_groups_and_mass_matches_finite_differences(stra
                         0.05 * rng.standard_normal(asm.n_v)])
     yp = rng.standard_normal(asm.n_y)
     cj, value = 3.7, np.array([0.04, 0.02, -0.03])
-    J = asm.jacobian(y, cj, value).toarray()
-    J_fd = fd_jacobian(asm, y, yp, cj, value)
-    scale = np.max(np.abs(J_fd))
-    assert np.max(np.abs(J - J_fd)) <= 1e-7 * scale
-    assert np.all(np.abs(J_fd[asm.sparsity.toarray() == 0]) <= 1e-9 * scale)
+    assert_jacobian_matches_fd(asm, y, yp, cj, value)
     # the printed loops against the numpy kernels, load and inertia rows included
     r1, r2 = np.empty(asm.n_y), np.empty(asm.n_y)
     asm.residual(y, yp, value, r1)

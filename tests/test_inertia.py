@@ -10,8 +10,8 @@ import pytest
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import (fd_jacobian, lattice_geometry, lti_piecewise_constant,
-                        onoff_segments, rel_err, strain_gradient)
+from references import (assert_jacobian_matches_fd, lattice_geometry,
+                        lti_piecewise_constant, onoff_segments, rel_err, strain_gradient)
 
 TAUS, GAMMA0 = np.array([0.7, 4.0]), 0.4
 GAMMAS = np.array([0.35, 0.25])
@@ -219,11 +219,7 @@ def test_jacobian_with_mass_and_damping_matches_finite_differences(strain, energ
     assert inr.n_v > 0 and inr.damped.size > 0 and inr.algebraic.size > 0
     y = 0.05 * rng.standard_normal(asm.n_y)
     yp = 0.05 * rng.standard_normal(asm.n_y)
-    J = asm.jacobian(y, 3.7, 0.2).toarray()
-    J_fd = fd_jacobian(asm, y, yp, 3.7, 0.2)
-    scale = np.max(np.abs(J_fd))
-    assert np.max(np.abs(J - J_fd)) <= 1e-7 * scale
-    assert np.all(np.abs(J_fd[asm.sparsity.toarray() == 0]) <= 1e-9 * scale)
+    assert_jacobian_matches_fd(asm, y, yp, 3.7, 0.2)
     # the compiled residual against the numpy reference, inertia rows included
     r1, r2 = np.empty(asm.n_y), np.empty(asm.n_y)
     asm.residual(y, yp, 0.2, r1)

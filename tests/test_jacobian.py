@@ -6,7 +6,7 @@ import pytest
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import fd_jacobian
+from references import assert_jacobian_matches_fd
 
 SPEC = kn.Prony([0.7, 9.0, 120.0], gamma0=0.2, gammas=[0.3, 0.25, 0.25], modulus=1.7)
 NETS = {"device": kn.device, "chain": lambda: kn.chain(3), "lattice": lambda: kn.lattice(4, 3)}
@@ -27,13 +27,7 @@ def test_jacobian_matches_finite_differences(net, energy, strain, control):
                             0.02 * rng.standard_normal(asm.n_links * asm.N)])
         yp = rng.standard_normal(asm.n_y)
         cj, value = 10 ** rng.uniform(-2, 3), 0.03 * rng.standard_normal()
-        J = asm.jacobian(y, cj, value).toarray()
-        J_fd = fd_jacobian(asm, y, yp, cj, value)
-        scale = np.max(np.abs(J_fd))
-        # central differences with h = 1e-6 are accurate to ~1e-9 here
-        assert np.max(np.abs(J - J_fd)) <= 1e-7 * scale
-        # and the pattern holds every non-zero the residual produces
-        assert np.all(np.abs(J_fd[asm.sparsity.toarray() == 0]) <= 1e-9 * scale)
+        assert_jacobian_matches_fd(asm, y, yp, cj, value)
 
 
 def test_sparsity_is_csc_int32():

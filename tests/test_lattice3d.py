@@ -15,8 +15,8 @@ import scipy.linalg as sla
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import (fd_jacobian, lti_piecewise_constant, network_displacement_system,
-                        onoff_segments)
+from references import (assert_jacobian_matches_fd, lti_piecewise_constant,
+                        network_displacement_system, onoff_segments)
 
 FORWARD = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (0, 1, 1), (1, 0, 1), (1, 1, 1)]
 
@@ -241,11 +241,7 @@ def test_3d_lattice_jacobian_matches_finite_differences(strain, control):
                         0.02 * rng.standard_normal(asm.n_links * asm.N)])
     yp = rng.standard_normal(asm.n_y)
     cj, value, h = 3.7, 0.02, 1e-6
-    J = asm.jacobian(y, cj, value).toarray()
-    J_fd = fd_jacobian(asm, y, yp, cj, value, h)
-    scale = np.max(np.abs(J_fd))
-    assert np.max(np.abs(J - J_fd)) <= 1e-7 * scale
-    assert np.all(np.abs(J_fd[asm.sparsity.toarray() == 0]) <= 1e-9 * scale)
+    assert_jacobian_matches_fd(asm, y, yp, cj, value, h)
 
 
 def test_3d_green_lattice_ida_agrees_with_richardson_volterra():

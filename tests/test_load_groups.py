@@ -16,7 +16,7 @@ import scipy.linalg as sla
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import fd_jacobian, lattice_geometry, strain_gradient
+from references import assert_jacobian_matches_fd, lattice_geometry, strain_gradient
 
 TAUS, GAMMA0, GAMMAS, KT = np.array([0.5, 3.0]), 0.3, np.array([0.4, 0.3]), 1.5
 SPEC = kn.Prony(TAUS, gamma0=GAMMA0, gammas=GAMMAS, modulus=KT)
@@ -291,11 +291,7 @@ def test_jacobian_with_mixed_groups_matches_finite_differences(net, energy, stra
                             0.02 * rng.standard_normal(asm.n_y - asm.n_free)])
         yp = rng.standard_normal(asm.n_y)
         cj, value = 10 ** rng.uniform(-2, 3), 0.03 * rng.standard_normal(3)
-        J = asm.jacobian(y, cj, value).toarray()
-        J_fd = fd_jacobian(asm, y, yp, cj, value)
-        scale = np.max(np.abs(J_fd))
-        assert np.max(np.abs(J - J_fd)) <= 1e-7 * scale
-        assert np.all(np.abs(J_fd[asm.sparsity.toarray() == 0]) <= 1e-9 * scale)
+        assert_jacobian_matches_fd(asm, y, yp, cj, value)
 
 
 # -- bad input ------------------------------------------------------------------------

@@ -11,7 +11,8 @@ import pytest
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import fd_jacobian, lti_piecewise_constant, onoff_segments, strain_gradient
+from references import (assert_jacobian_matches_fd, lti_piecewise_constant, onoff_segments,
+                        strain_gradient)
 
 PAPER = kn.Prony.paper()
 # three arms, the middle one of weight zero: it must carry no internal variable
@@ -169,11 +170,7 @@ def test_two_material_jacobian_matches_finite_differences(net, strain, energy):
                         0.02 * rng.standard_normal(asm.n_q)])
     yp = rng.standard_normal(asm.n_y)
     cj, value = 3.7, 0.02
-    J = asm.jacobian(y, cj, value).toarray()
-    J_fd = fd_jacobian(asm, y, yp, cj, value)
-    scale = np.max(np.abs(J_fd))
-    assert np.max(np.abs(J - J_fd)) <= 1e-7 * scale
-    assert np.all(np.abs(J_fd[asm.sparsity.toarray() == 0]) <= 1e-9 * scale)
+    assert_jacobian_matches_fd(asm, y, yp, cj, value)
     # the compiled residual against the numpy kernels
     r1, r2 = np.empty(asm.n_y), np.empty(asm.n_y)
     asm.residual(y, yp, value, r1)
