@@ -23,7 +23,7 @@ __all__ = ["rel_err", "prony_relaxation", "onoff_segments", "lti_piecewise_const
            "strain_gradient", "network_force_system", "network_displacement_system",
            "DEVICE_GEOM", "static_response", "creep_compliance_by_residues",
            "creep_recovery", "lti_cosine", "lti_piecewise_polynomial",
-           "assert_jacobian_matches_fd"]
+           "assert_jacobian_matches_fd", "group_layout"]
 
 
 def fd_jacobian(asm, y, yp, cj, value, h=1e-6):
@@ -53,6 +53,28 @@ def assert_jacobian_matches_fd(asm, y, yp, cj, value, h=1e-6):
     outside = np.abs(J_fd[asm.sparsity.toarray() == 0])
     assert np.all(outside <= 1e-9 * scale), \
         f"J_fd = {np.max(outside):.3g} outside the pattern (scale {scale:.3g})"
+
+
+def group_layout(layout, n_nodes, dim):
+    """Load groups ``layout[g] = (nodes, vectors, control)`` (a vector per node;
+    ``control`` ``"force"`` or a prescribed displacement) as matrices over the
+    ``n_nodes * dim`` dofs: the applied force ``Fm[:, g]`` and the prescribed
+    displacement ``P[:, g]`` per unit group value, and the ``(n_nodes, dim)`` mask of
+    the prescribed dofs (the nonzero components of a displacement group's vectors)."""
+    n_dofs, n_g = n_nodes * dim, len(layout)
+    Fm = np.zeros((n_dofs, n_g))
+    P = np.zeros((n_dofs, n_g))
+    prescribed = np.zeros((n_nodes, dim), dtype=bool)
+    for g, (nodes, vec, control) in enumerate(layout):
+        for node, v in zip(nodes, vec):
+            for c in range(dim):
+                if v[c] != 0:
+                    if control == "force":
+                        Fm[node * dim + c, g] = v[c]
+                    else:
+                        P[node * dim + c, g] = v[c]
+                        prescribed[node, c] = True
+    return Fm, P, prescribed
 
 
 def rel_err(resp, ref):

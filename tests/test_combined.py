@@ -18,7 +18,8 @@ import scipy.linalg as sla
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import assert_jacobian_matches_fd, lattice_geometry, strain_gradient
+from references import (assert_jacobian_matches_fd, group_layout, lattice_geometry,
+                        strain_gradient)
 
 NX = NY = 4
 T_END = 6.0
@@ -104,18 +105,7 @@ def reference(t_eval, mass, damping, laws_ab=(LAW_A, LAW_B)):
     E = np.zeros((nl, nq))  # S = E Q
     E[var_link, np.arange(nq)] = 1.0
 
-    Fm = np.zeros((n_dofs, n_g))       # applied force per unit group value
-    Pfull = np.zeros((n_dofs, n_g))    # prescribed displacement per unit group value
-    prescribed = np.zeros((n_nodes, dim), dtype=bool)
-    for g, (nodes, vec, control) in enumerate(LAYOUT):
-        for node, v in zip(nodes, vec):
-            for c in range(dim):
-                if v[c] != 0:
-                    if control == "force":
-                        Fm[node * dim + c, g] = v[c]
-                    else:
-                        Pfull[node * dim + c, g] = v[c]
-                        prescribed[node, c] = True
+    Fm, Pfull, prescribed = group_layout(LAYOUT, n_nodes, dim)
     free = ~fixed & ~prescribed
     allidx = np.arange(n_dofs).reshape(n_nodes, dim)
     fidx = -np.ones((n_nodes, dim), dtype=int)

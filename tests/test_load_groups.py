@@ -16,7 +16,8 @@ import scipy.linalg as sla
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly
 
-from references import assert_jacobian_matches_fd, lattice_geometry, strain_gradient
+from references import (assert_jacobian_matches_fd, group_layout, lattice_geometry,
+                        strain_gradient)
 
 TAUS, GAMMA0, GAMMAS, KT = np.array([0.5, 3.0]), 0.3, np.array([0.4, 0.3]), 1.5
 SPEC = kn.Prony(TAUS, gamma0=GAMMA0, gammas=GAMMAS, modulus=KT)
@@ -73,18 +74,7 @@ def reference(t_eval):
     pos, links, fixed, _, _ = lattice_geometry(NX, NY)
     n_nodes, dim = pos.shape
     n_dofs, n_g = n_nodes * dim, len(LAYOUT)
-    Fm = np.zeros((n_dofs, n_g))       # applied force per unit group value
-    Pm_full = np.zeros((n_dofs, n_g))  # prescribed displacement per unit group value
-    prescribed = np.zeros((n_nodes, dim), dtype=bool)
-    for g, (nodes, vec, control) in enumerate(LAYOUT):
-        for node, v in zip(nodes, vec):
-            for c in range(dim):
-                if v[c] != 0:
-                    if control == "force":
-                        Fm[node * dim + c, g] = v[c]
-                    else:
-                        Pm_full[node * dim + c, g] = v[c]
-                        prescribed[node, c] = True
+    Fm, Pm_full, prescribed = group_layout(LAYOUT, n_nodes, dim)
     free = ~fixed & ~prescribed
     fidx = -np.ones((n_nodes, dim), dtype=int)
     fidx[free] = np.arange(int(free.sum()))
