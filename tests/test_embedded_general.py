@@ -306,9 +306,3 @@ def test_stepper_with_load_groups_holds_unnamed_groups_and_refuses_bad_loads(gro
         b = st.advance(0.1, load={2: 0.002})  # the rest hold: no jump, no restart
         assert np.array_equal(b.load, a.load) and st.restarts == 1
         assert "load=[0.05, 0, 0.002, 0]" in repr(b)
-
-
-def test_stepper_still_refuses_mass():
-    import test_combined as tc
-    with pytest.raises(ValueError, match="scene: the Stepper runs overdamped scenes"):
-        kn.Stepper(tc.combined_scene(mass=True))

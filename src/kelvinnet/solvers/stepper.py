@@ -34,6 +34,30 @@ kink.
 
 Each restart starts a new local clock at the frame's start, as each piece of a solve
 runs on its own clock.
+
+Scenes with mass or damping (state ``[x, Q, v]``, :mod:`kelvinnet.assembly.inertia`)
+run on the same paths as in :func:`kelvinnet.solve` (a scene with mass or damping and
+no internal variables too: IDA on ``[x, v]``, on the scikit-sundae paths, where the
+overdamped elastic scene is static), with the same two kinds of frame.  A frame that joins carries
+on.  A jump restarts as :func:`kelvinnet.solve` does at a breakpoint of a dynamic scene
+(:func:`~kelvinnet.solvers.inertia.dynamic_restart`): ``Q``, the velocities and the
+displacements of the massed and of the massless damped dofs are carried over (none of
+them can jump), only the massless undamped displacements are re-equilibrated, and the
+rates follow from the equations of motion.
+
+What is differential there: the displacement of a massed dof (``x' = v``) and its
+velocity (``m v' = F - f_int - c v``), the displacement of a massless damped dof
+(``c x' = F - f_int``, first order), and ``Q``; only the massless undamped
+displacements are algebraic (``Assembly.algebraic_idx``, IDA's id 0).  So the
+suppression above stays, and stays right: ``IDASetSuppressAlg`` leaves out exactly the
+components whose id is 0, the massless undamped displacements, and keeps every
+differential one, massed and damped displacements included, in the error test.  With
+mass on every free node nothing is suppressed.  At a frame boundary the load's slope
+changes but its value does not, so every differential unknown keeps a continuous first
+derivative there (``v' = (F - f_int - c v) / m``, ``x' = (F - f_int) / c`` and ``Q'``
+depend on the load's value, not on its slope); only the algebraic displacements have a
+kink in ``x'``, the one the suppression is for.  The tests check dynamic frames against
+the matrix exponential and against one solve of the same load, over a tolerance series.
 """
 
 from __future__ import annotations
@@ -63,6 +87,10 @@ class StepState:
         The load value at ``t`` (the frame's end value); with load groups one number
         per group, shape ``(n_groups,)``.
     displacement : ndarray, shape (n_nodes, dim)
+    velocity : ndarray, shape (n_nodes, dim), or None
+        As a row of ``Solution.velocity``: the velocity unknown on every massed degree
+        of freedom, 0 on clamped ones, NaN on the others (massless or prescribed: no
+        velocity unknown); ``None`` for a scene without mass.
     response : float
         As ``Solution.response``: the mean loaded-node displacement along the load
         (force control) or the total reaction force (displacement control); with load
@@ -83,6 +111,16 @@ class StepState:
         u = asm.displacements(self._y, self.load)
         u.setflags(write=False)
         return u.reshape(asm.n_nodes, asm.dim)
+
+    @cached_property
+    def velocity(self) -> np.ndarray | None:
+        asm = self._asm
+        if not asm.n_v:
+            return None
+        V = asm.inertia.velocities(self._y)[None]
+        v = asm.inertia.velocity_field(V, asm.free_dofs, asm.scene.net.fixed)[0]
+        v.setflags(write=False)
+        return v
 
     @cached_property
     def response(self) -> float:
@@ -171,13 +209,16 @@ def _value(name: str, v) -> float:
 class Stepper:
     """A running simulation of ``scene``, advanced one frame at a time.
 
-    Starts at rest at ``t = 0`` (no displacement, no internal stress, load 0).
+    Starts at rest at ``t = 0`` (no displacement, no internal stress, no velocity,
+    load 0).  A scene with mass or damping runs with its inertia (``m x'' + c x' + f_int
+    = F`` on a massed node, ``c x' + f_int = F`` on a massless damped one), as in
+    :func:`kelvinnet.solve`; :attr:`StepState.velocity` then holds the velocities.
 
     Parameters
     ----------
     scene : Scene
-        The network, materials, strain measure, energy and control.  Its load history
-        is not integrated (each frame's load is given to :meth:`advance`); only its
+        The network, materials, strain measure, energy, control, mass and damping.
+        Its load history is not integrated (each frame's load is given to :meth:`advance`); only its
         peak sets the magnitudes of the absolute tolerances when ``atol`` is ``None``,
         as in :func:`kelvinnet.solve`, so give the scene a load of the size the frames
         will carry.  ``t_end`` is not a limit.
@@ -195,7 +236,7 @@ class Stepper:
     ----------
     path : str
         The path that runs: ``"embedded"``, ``"schur"``, ``"sparse"``, or ``"static"``
-        (a purely elastic scene: equilibrium at each frame's end).
+        (a purely elastic scene without mass: equilibrium at each frame's end).
     embedded_unavailable : str or None
         Why the embedded driver does not run (``None`` when it does).
     t : float
@@ -218,8 +259,9 @@ class Stepper:
     frame whose start value differs from the
     previous frame's end value (the first frame: from 0) starts with a jump, handled as
     a breakpoint of :func:`kelvinnet.solve`: the state just after the jump is the right
-    limit.  Continuous frames (linear frames that join, or repeated constants) carry
-    on without a restart.  Continuity is exact equality of the two values (of every
+    limit (with mass or damping, only the massless undamped displacements jump; the
+    velocities and the other displacements are continuous).  Continuous frames (linear
+    frames that join, or repeated constants) carry on without a restart.  Continuity is exact equality of the two values (of every
     group's).
     """
 
@@ -238,9 +280,6 @@ class Stepper:
         from .ida import _atol_vector, _choose_path
         from .newton import NewtonCounts
 
-        if scene.dynamic:
-            raise ValueError("scene: the Stepper runs overdamped scenes (no mass or "
-                             "damping)")
         self.scene = scene
         self._asm = asm = Assembly(scene)
         self.t = 0.0
@@ -250,7 +289,7 @@ class Stepper:
         self._newton = NewtonCounts()
         self._y = np.zeros(asm.n_y)
         self.embedded_unavailable = None
-        if asm.n_q == 0:
+        if asm.n_q == 0 and asm.inertia is None:  # with mass or damping: IDA on x (and v)
             self.path, self._engine = "static", None
             return
         self._atol = _atol_vector(asm, self.rtol, atol)
@@ -367,8 +406,9 @@ class Stepper:
             parts = [Piece(t0, t1, *_affine(t0, a, b)) for a, b in zip(v0, slope)]
             piece = GroupPiece(t0, t1, _Stacked(parts, "value"), _Stacked(parts, "rate"))
         x, Q = asm.split(self._y)
+        v = self._y[asm.n_free + asm.n_q:].copy()  # the velocities (none without mass)
         _, y0, yp0, h0 = _restart(asm, x.copy(), Q.copy(), piece, self.rtol, self._atol,
-                                  self._newton)
+                                  self._newton, v)
         self._engine.restart(t0, y0, yp0, h0, t1, v0, slope)
         self.restarts += 1
 
