@@ -16,6 +16,12 @@ the same rtol and at rtol 1e-10 (``--no-check`` skips those solves).
 
     python benchmarks/stepper.py [--frames 600] [--size 20] [--rtol 1e-6] [--json PATH]
                                  [--no-check] [--x-in-error-test]
+                                 [--mass M] [--damping C] [--nonaffine MODE]
+
+``--mass`` and ``--damping`` (per node, every node; default 0) make it the dynamic
+scene: IDA on ``[x, Q, v]``, the embedded driver's lagged linear solve.
+``--nonaffine direct`` runs the stepper with ``kn.solve``'s linear solve for non-affine
+links instead of its own (``kelvinnet.solvers.stepper.NONAFFINE``), for the comparison.
 
 Run it alone on the machine: other processes show up in the times.
 """
@@ -55,9 +61,14 @@ def _cpu() -> str:
 
 
 def run(frames: int, size: int, rtol: float, amplitude: float, frequency: float,
-        check: bool, x_in_error_test: bool = False) -> dict:
+        check: bool, x_in_error_test: bool = False, mass: float = 0.0,
+        damping: float = 0.0, nonaffine: str | None = None) -> dict:
     import kelvinnet as kn
+    from kelvinnet.solvers import stepper as stepper_module
     from kelvinnet.solvers.sundials import embedded
+
+    if nonaffine is not None:
+        stepper_module.NONAFFINE = nonaffine
 
     if x_in_error_test:  # the comparison: what the stepper would cost without it
         embedded.EmbeddedIDA.suppress_algebraic_error_test = lambda self: None
@@ -66,7 +77,8 @@ def run(frames: int, size: int, rtol: float, amplitude: float, frequency: float,
     tk = np.arange(frames + 1) * dt
     fk = amplitude * 0.5 * (1.0 - np.cos(2 * np.pi * frequency * tk))
     net, spec = kn.lattice(size, size), kn.Prony.paper()
-    scene = kn.Scene(net, spec, kn.Step(amplitude), strain="green")
+    inertia = dict(mass=mass, damping=damping)
+    scene = kn.Scene(net, spec, kn.Step(amplitude), strain="green", **inertia)
 
     warm = kn.Stepper(scene, rtol=rtol)  # compiles (or loads) the callbacks
     for k in range(5):
@@ -107,11 +119,15 @@ def run(frames: int, size: int, rtol: float, amplitude: float, frequency: float,
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "commit": _commit(), "cpu": _cpu(), "cores": os.cpu_count(),
         "python": platform.python_version(),
-        "scene": f"lattice({size}, {size}), Prony.paper(), green, force control",
+        "scene": f"lattice({size}, {size}), Prony.paper(), green, force control"
+                 + (f", mass {mass:g}, damping {damping:g} per node" if mass or damping
+                    else ""),
         "load": f"{amplitude:g} (1 - cos(2 pi {frequency:g} t)) / 2 per top node, "
                 "linear over each frame",
         "frames": frames, "dt": dt, "rtol": rtol, "path": stepper.path,
         "x_in_error_test": x_in_error_test,
+        "linear_solver": stepper._engine.ida.linear_solver if stepper.path == "embedded"
+        else None,
         "setup_s": t_setup,
         "median_ms": 1e3 * float(np.median(wall)),
         "mean_ms": 1e3 * float(np.mean(wall)),
@@ -134,7 +150,8 @@ def run(frames: int, size: int, rtol: float, amplitude: float, frequency: float,
     }
     stepper.close()
     if check:
-        table = kn.Scene(net, spec, kn.Table(tk, fk), strain="green", t_end=tk[-1])
+        table = kn.Scene(net, spec, kn.Table(tk, fk), strain="green", t_end=tk[-1],
+                         **inertia)
         ref = kn.solve(table, rtol=1e-10, t_eval=tk[1:]).response
         same = kn.solve(table, rtol=rtol, t_eval=tk[1:])
         scale = np.max(np.abs(ref))
@@ -155,10 +172,14 @@ def main(argv=None) -> int:
     p.add_argument("--x-in-error-test", action="store_true",
                    help="keep the displacements in IDA's error test (as kn.solve does), "
                         "to measure what leaving them out saves")
+    p.add_argument("--mass", type=float, default=0.0, help="mass per node")
+    p.add_argument("--damping", type=float, default=0.0, help="damping per node")
+    p.add_argument("--nonaffine", choices=("lagged", "direct", "gmres"), default=None,
+                   help="the embedded driver's linear solve for non-affine links")
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     out = run(a.frames, a.size, a.rtol, a.amplitude, a.frequency, not a.no_check,
-              a.x_in_error_test)
+              a.x_in_error_test, a.mass, a.damping, a.nonaffine)
     text = json.dumps(out, indent=2)
     print(text)
     if a.json is not None:

@@ -281,3 +281,23 @@ def test_a_solver_failure_names_the_time(monkeypatch, path):
     assert 0.25 < info.value.t < 0.5 and info.value.reason is kn.FailureReason.STEP_LIMIT
     with pytest.raises(RuntimeError, match="failed at t=0.2"):
         stepper.advance(0.25, load=0.05)
+
+
+def test_the_real_time_target_scene_is_as_accurate_as_solve():
+    """The real-time target scene (20 x 20 Green, the paper spectrum, rtol 1e-6, a
+    smooth load linear over each frame), 160 frames: the stepped response within three
+    times the error of one solve of the same Table at the same rtol (reference: that
+    solve at rtol 1e-10).  With the algebraic displacements out of the error test and
+    kn.solve's "direct" linear solve, an error alternating in sign doubled from frame to
+    frame near t = 2.5 s, to 6.7e-5 (solve: 1.1e-5)."""
+    tk = np.arange(161) * DT
+    fk = 0.01 * (1.0 - np.cos(np.pi * tk))
+    net, spec = kn.lattice(20, 20), kn.Prony.paper()
+    table = kn.Scene(net, spec, kn.Table(tk, fk), strain="green", t_end=tk[-1])
+    ref = kn.solve(table, rtol=1e-10, t_eval=tk[1:]).response
+    err_solve = rel_err(kn.solve(table, rtol=1e-6, t_eval=tk[1:]).response, ref)
+    with kn.Stepper(kn.Scene(net, spec, kn.Step(0.02), strain="green"), rtol=1e-6) as st:
+        assert st.path == "embedded" and st._engine.ida.linear_solver == "lagged"
+        resp = [st.advance(DT, load=(fk[k], fk[k + 1])).response for k in range(160)]
+    err = rel_err(resp, ref)
+    assert err <= 3 * err_solve, (err, err_solve)

@@ -14,7 +14,7 @@ import scipy.linalg as sla
 
 import kelvinnet as kn
 from references import rel_err
-from test_stepper import DT, FAST, _Frames, _mixed_frames
+from test_stepper import DT, FAST, _Frames, _mixed_frames, _smooth_frames
 
 TAUS, GAMMA0, GAMMAS, MODULUS = np.array([0.7, 4.0]), 0.4, np.array([0.35, 0.25]), 2.0
 # Underdamped (c^2 < 4 m k0, k0 = gamma0 K~ the long-time stiffness), overdamped
@@ -190,6 +190,38 @@ def _jumping_frames(n, amplitude):
     g = lambda t: -0.5 * amplitude + 0.8 * amplitude * np.sin(2.0 * (t - tk[half + 1]))  # noqa: E731
     frames += [(g(tk[k]), g(tk[k + 1])) for k in range(half + 1, n)]
     return frames
+
+
+def test_lattice_with_mass_linear_frames_equal_one_solve_of_the_table():
+    """Green 5 x 5 lattice with massed, massless damped and algebraic nodes, 120 linear
+    frames that join (no restart after the first): the stepped response and velocities
+    against one solve of the same piecewise-linear Table (which restarts at every
+    sample) at rtol 1e-11, as accurate as that solve at the same rtol, over a
+    tolerance series."""
+    tk, fk, frames = _smooth_frames(120)
+    net, spec = kn.lattice(5, 5), kn.Prony(**FAST)
+    mass, damping = _lattice_inertia(net.n_nodes)
+    kw = dict(strain="green", mass=mass, damping=damping)
+    table_scene = kn.Scene(net, spec, kn.Table(tk, fk), t_end=tk[-1], **kw)
+    full = kn.solve(table_scene, rtol=1e-11, t_eval=tk[1:])
+    has = ~np.isnan(full.velocity[0])
+    V_ref = full.velocity[:, has]
+    scene = kn.Scene(net, spec, kn.Step(0.1), **kw)
+    errors = []
+    for rtol in (1e-5, 1e-7, 1e-9):
+        with kn.Stepper(scene, rtol=rtol) as st:
+            assert st.path == "embedded"
+            states = [st.advance(DT, load=f) for f in frames]
+            assert st.restarts == 1  # the first frame only: every later one joins
+        np.testing.assert_allclose([s.t for s in states], tk[1:], rtol=1e-14)
+        sol = kn.solve(table_scene, rtol=rtol, t_eval=tk[1:])
+        err = max(rel_err([s.response for s in states], full.response),
+                  rel_err(np.array([s.velocity[has] for s in states]), V_ref))
+        err_solve = max(rel_err(sol.response, full.response),
+                        rel_err(sol.velocity[:, has], V_ref))
+        assert err <= 10 * max(err_solve, rtol), (rtol, err, err_solve)
+        errors.append(err)
+    assert errors[0] > 10 * errors[1] and errors[1] > 3 * errors[2], errors
 
 
 @pytest.mark.parametrize("control, amplitude", [("force", 0.05), ("displacement", 0.02)])

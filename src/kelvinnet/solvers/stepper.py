@@ -32,6 +32,20 @@ trajectory against ``kn.solve`` and against exact references over a tolerance se
 scikit-sundae has no such option: on its paths (the fallback) every frame pays for the
 kink.
 
+That argument needs ``x`` converged by IDA's Newton at every step, and the error test
+no longer backs up the convergence test on ``x``.  ``kn.solve``'s linear solve for
+non-affine links on the embedded driver, ``"direct"``, follows ``cj`` by a scale of the
+last factorization and refactorizes rarely; IDA resets its convergence-rate estimate
+only at its setups, so a stale, optimistic estimate accepted corrections too early.  On
+the real-time target scene (20 x 20 Green, 600 frames, rtol 1e-6) an error in ``x``
+then alternated in sign and doubled from frame to frame for a few frames at a time, to
+6.0e-5 of the peak response (``kn.solve`` at the same rtol: 1.0e-5); a tighter
+convergence coefficient (``IDASetNonlinConvCoef`` 0.01) only brought it to 1.7e-5.  So
+the stepper takes ``"lagged"`` (:data:`NONAFFINE`), IDA's modified Newton with its own
+setups and rate resets: the same 639 steps, error 5.6e-6, about 1.4 times the time per
+frame (0.40 against 0.29 ms; BENCHMARKS.md).  Scenes with mass or damping take
+``"lagged"`` in ``kn.solve`` too.
+
 Each restart starts a new local clock at the frame's start, as each piece of a solve
 runs on its own clock.
 
@@ -74,6 +88,15 @@ __all__ = ["Stepper", "StepState", "PATHS"]
 
 #: What ``Stepper(linsolver=...)`` accepts: the paths of :func:`kelvinnet.solve`'s IDA.
 PATHS = ("auto", "embedded", "schur", "sparse")
+#: The embedded driver's linear solve for non-affine links
+#: (:data:`kelvinnet.solvers.sundials.embedded.NONAFFINE_SOLVER`): IDA's modified Newton
+#: with its own setups, not ``kn.solve``'s ``"direct"`` solve, which follows ``cj`` by a
+#: scale between rare refactorizations.  With the algebraic displacements out of the
+#: error test nothing checks their Newton convergence but the convergence test, and
+#: under ``"direct"`` that test, on a rate estimate IDA resets only at its setups, let
+#: an error in ``x`` alternate in sign and double from frame to frame (the module
+#: docstring has the measurements).
+NONAFFINE = "lagged"
 
 
 class StepState:
@@ -430,7 +453,7 @@ class _EmbeddedEngine:
 
         from .sundials.embedded import EmbeddedUnavailable
 
-        self.ida = EmbeddedIDA(asm, pre, rtol, atol)
+        self.ida = EmbeddedIDA(asm, pre, rtol, atol, nonaffine=NONAFFINE)
         try:
             self.ida.suppress_algebraic_error_test()
         except Exception as exc:  # ctypes or SUNDIALS: nothing has run yet
