@@ -6,6 +6,12 @@ model with the load affine on each frame (the device, and one mass on a spring a
 dashpot without internal variables); for load groups with mass the matrix-exponential
 reference of ``test_combined.py``; on Green lattices, one ``kn.solve`` of the same
 piecewise load at a tight tolerance.  None comes from the package's assembly.
+
+The bound is the stepper's semantics, that of ``kn.solve``: within ten times the error
+of one solve of the same load at the same rtol (or of rtol), against the same
+reference, and falling with rtol.  Not ten times rtol itself: IDA controls the local
+error, and a ringing mass carries its global error over its periods (``kn.solve``'s
+own error reaches 20-50 rtol on the lightly damped cases here).
 """
 
 import numpy as np
@@ -337,7 +343,7 @@ def test_load_groups_with_mass_reach_the_matrix_exponential(linsolver):
                     continue
                 err_u = max(err_u, np.max(np.abs(s.displacement.reshape(-1) - U[i])))
                 err_v = max(err_v, np.max(np.abs(s.velocity.reshape(-1)[has] - V[i, has])))
-            assert st.restarts >= 3  # the first frame and the jumps at 2.5 and 3
+            assert st.restarts == 3  # the first frame and the jumps at 2.5 and 3
         errs.append(max(err_u / scale_u, err_v / scale_v))
         assert errs[-1] <= 10 * max(err_solve, rtol), (rtol, errs[-1], err_solve)
     assert errs[0] > errs[1] > errs[2], errs
