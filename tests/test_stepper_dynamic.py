@@ -11,7 +11,8 @@ The bound is the stepper's semantics, that of ``kn.solve``: within ten times the
 of one solve of the same load at the same rtol (or of rtol), against the same
 reference, and falling with rtol.  Not ten times rtol itself: IDA controls the local
 error, and a ringing mass carries its global error over its periods (``kn.solve``'s
-own error reaches 20-50 rtol on the lightly damped cases here).
+own error reaches 20-50 rtol on the displacement of the lightly damped cases here, more
+on a small velocity).
 """
 
 import numpy as np
