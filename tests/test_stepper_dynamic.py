@@ -194,7 +194,8 @@ def _jumping_frames(n, amplitude):
     half = n // 2
     frames = [(f(tk[k]), f(tk[k + 1])) for k in range(half)]
     frames.append((-0.5 * amplitude, -0.5 * amplitude))
-    g = lambda t: -0.5 * amplitude + 0.8 * amplitude * np.sin(2.0 * (t - tk[half + 1]))  # noqa: E731
+    t_jump = tk[half + 1]
+    g = lambda t: -0.5 * amplitude + 0.8 * amplitude * np.sin(2.0 * (t - t_jump))  # noqa: E731
     frames += [(g(tk[k]), g(tk[k + 1])) for k in range(half + 1, n)]
     return frames
 

@@ -279,13 +279,13 @@ class Stepper:
     group; a scene has one load, group 0).  A scene with load groups takes the dict
     ``{group: number or pair}``, keyed by group index (the order of the scene's
     groups); a group the dict does not name holds its last value over the frame.  A
-    frame whose start value differs from the
-    previous frame's end value (the first frame: from 0) starts with a jump, handled as
-    a breakpoint of :func:`kelvinnet.solve`: the state just after the jump is the right
-    limit (with mass or damping, only the massless undamped displacements jump; the
-    velocities and the other displacements are continuous).  Continuous frames (linear
-    frames that join, or repeated constants) carry on without a restart.  Continuity is exact equality of the two values (of every
-    group's).
+    frame whose start value differs from the previous frame's end value (the first
+    frame: from 0) starts with a jump, handled as a breakpoint of
+    :func:`kelvinnet.solve`: the state just after the jump is the right limit (with mass
+    or damping, only the massless undamped displacements jump; the velocities and the
+    other displacements are continuous).  Continuous frames (linear frames that join,
+    or repeated constants) carry on without a restart.  Continuity is exact equality of
+    the two values (of every group's).
     """
 
     def __init__(self, scene, rtol: float = 1e-6, atol: float | None = None,
