@@ -1,5 +1,7 @@
-"""What a fresh process needs before its first solve: the connected components without
-scipy's graph module, the printed link-law code kept on disk (no sympy when it is
+"""What a fresh process needs before its first solve: the connected components and the
+reverse Cuthill-McKee order without scipy's graph module, a package import that loads
+neither scipy nor numba (every public name still there), a banded solve without
+scipy.sparse.linalg, the printed link-law code kept on disk (no sympy when it is
 there, invalidated when its key or the symbolic sources change, harmless when the
 cache cannot be written), the SUNDIALS binding without scikit-sundae's Python layer."""
 
@@ -11,11 +13,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse as sps
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components as csgraph_components
+from scipy.sparse.csgraph import reverse_cuthill_mckee as scipy_rcm
 
 import kelvinnet as kn
 from kelvinnet import cache
+from kelvinnet.assembly import ordering
+from kelvinnet.assembly.ordering import reverse_cuthill_mckee
 from kelvinnet.model.network import connected_components
 
 
@@ -58,6 +64,93 @@ def test_network_components_and_floating_parts():
                      links=[[0, 1], [3, 2]], fixed=fixed, loaded=[1], direction=[1.0, 0.0])
     assert two.components().tolist() == [0, 0, 1, 1]
     assert two.floating_nodes(fixed.any(axis=1)).tolist() == [2, 3]
+
+
+def _symmetric_pattern(rng, n, diagonal):
+    m = int(rng.integers(0, 4 * n))
+    r, c = rng.integers(0, n, m), rng.integers(0, n, m)
+    A = sps.csr_matrix((np.ones(m, dtype=np.int8), (r, c)), shape=(n, n))
+    A = ((A + A.T) != 0).astype(np.int8)
+    if diagonal:
+        A = A + sps.identity(n, dtype=np.int8, format="csr")
+    return sps.csr_matrix(A)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_reverse_cuthill_mckee_is_scipys_permutation(seed):
+    # Random symmetric patterns: several components, isolated nodes, many equal
+    # degrees (the order among them is where an implementation could differ).
+    rng = np.random.default_rng(seed)
+    A = _symmetric_pattern(rng, int(rng.integers(1, 300)), diagonal=seed % 2 == 0)
+    perm = reverse_cuthill_mckee(A.indices, A.indptr, A.shape[0])
+    assert perm.dtype == np.int64
+    np.testing.assert_array_equal(perm, scipy_rcm(A, symmetric_mode=True))
+
+
+@pytest.mark.parametrize("net", [kn.lattice(20, 20), kn.lattice(7, 13), kn.chain(300),
+                                 kn.lattice3d(5, 4, 3)], ids=["20x20", "7x13", "chain", "3d"])
+def test_reverse_cuthill_mckee_of_displacement_systems_is_scipys(net):
+    from kelvinnet.assembly import Assembly
+    scene = kn.Scene(net, kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0), strain="green",
+                     t_end=80.0)
+    f = Assembly(scene)._factorizer
+    cols = np.repeat(np.arange(f.n), np.diff(f.indptr))
+    A = sps.csr_matrix((np.ones(f.nnz, dtype=np.int8), (np.asarray(f.indices), cols)),
+                       shape=(f.n, f.n))
+    ref = scipy_rcm(A, symmetric_mode=True)
+    np.testing.assert_array_equal(reverse_cuthill_mckee(A.indices, A.indptr, f.n), ref)
+    np.testing.assert_array_equal(f._perm, ref)  # what the banded Cholesky uses
+
+
+def test_reverse_cuthill_mckee_above_the_python_limit_is_scipys(monkeypatch):
+    A = _symmetric_pattern(np.random.default_rng(7), 200, diagonal=True)
+    monkeypatch.setattr(ordering, "PYTHON_MAX_NONZEROS", A.nnz - 1)
+    np.testing.assert_array_equal(reverse_cuthill_mckee(A.indices, A.indptr, 200),
+                                  scipy_rcm(A, symmetric_mode=True))
+    assert reverse_cuthill_mckee(np.zeros(0, np.int32), np.zeros(1, np.int32), 0).size == 0
+
+
+# -- what importing the package and a first banded solve load ------------------------------
+def _fresh(code: str) -> str:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["PYTHONPATH"] = str(Path(kn.__file__).resolve().parent.parent)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600, env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout.strip().splitlines()[-1]
+
+
+def test_importing_kelvinnet_loads_neither_scipy_nor_numba_nor_sympy():
+    line = _fresh("import sys, json\nimport kelvinnet\n"
+                  "print(json.dumps([kelvinnet.__file__] + sorted({m.split('.')[0] for m in "
+                  "sys.modules if m.split('.')[0] in ('scipy', 'numba', 'sympy', "
+                  "'llvmlite', 'sksundae')})))")
+    where, *heavy = json.loads(line)
+    assert Path(where).resolve() == Path(kn.__file__).resolve()
+    assert heavy == []
+
+
+def test_every_public_name_resolves():
+    for name in kn.__all__:
+        assert getattr(kn, name) is not None, name
+    assert set(kn.__all__) <= set(dir(kn))
+
+
+def test_a_banded_solve_loads_no_sparse_linalg_and_no_graph_module():
+    line = _fresh("""
+import sys, json
+import kelvinnet as kn
+sc = kn.Scene(kn.lattice(5, 4), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0), strain="green",
+              t_end=80.0)
+sol = kn.solve(sc, rtol=1e-6)
+print(json.dumps([sol.stats.extra.get("linsolver"),
+                  sol.stats.extra.get("schur_factorization"),
+                  sorted(m for m in sys.modules if m.startswith(("scipy.sparse.linalg",
+                                                                 "scipy.sparse.csgraph")))]))
+""")
+    path, factorization, loaded = json.loads(line)
+    assert (path, factorization) == ("embedded", "banded-cholesky")
+    assert loaded == []
 
 
 # -- the disk cache of derived (printed) code ------------------------------------------

@@ -27,11 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sps
-import scipy.sparse.linalg as spla
 from scipy.linalg import lapack
-from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from .compiled import band_cholesky
+from .ordering import reverse_cuthill_mckee
 from .sparse_ldl import NotPositiveDefinite, SparseLDLPattern
 
 __all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
@@ -58,6 +57,8 @@ def weakest_motion(K: sps.spmatrix, iterations: int = 3) -> tuple[float, np.ndar
     iteration on ``K + delta I`` (``delta = 1e-9 max|K|`` keeps a singular ``K``
     factorizable), and ``ratio = |K v| / max|K|``: about round-off for a mechanism,
     ``lambda_min / lambda_max`` otherwise."""
+    import scipy.sparse.linalg as spla  # here: the banded path never needs it (import time)
+
     K = sps.csc_matrix(K)
     n = K.shape[0]
     scale = float(abs(K).max()) if K.nnz else 0.0
@@ -93,6 +94,8 @@ def superlu(K: sps.csc_matrix):
     ``K_xx``), so a minimum-degree ordering on ``K + K^T`` gives less fill than the
     default COLAMD, and so a faster factorization and faster solves (figures for the
     20 x 20 lattice in docs/developer.md)."""
+    import scipy.sparse.linalg as spla  # here: the banded path never needs it (import time)
+
     return _SuperLU(spla.splu(K, permc_spec="MMD_AT_PLUS_A"))
 
 
@@ -100,6 +103,8 @@ def sparse_ldlt(K: sps.csc_matrix) -> "SparseLDLT | None":
     """``P^T K P = L D L^T`` by SuperLU in symmetric mode with diagonal pivots (same
     ordering as :func:`superlu`), or ``None`` if a pivot is not positive (``K`` is not
     positive definite) or SuperLU pivoted off the diagonal after all."""
+    import scipy.sparse.linalg as spla  # here: the banded path never needs it (import time)
+
     lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                    options={"SymmetricMode": True})
     if not np.array_equal(lu.perm_r, lu.perm_c):
@@ -207,7 +212,7 @@ class DisplacementFactorizer:
             self._transpose = self._transpose.astype(np.int32)
         self.symmetric_pattern = True
         pattern = sps.csr_matrix((np.ones(nnz, dtype=np.int8), (rows, cols)), shape=(n, n))
-        perm = reverse_cuthill_mckee(pattern, symmetric_mode=True).astype(np.int64)
+        perm = reverse_cuthill_mckee(pattern.indices, pattern.indptr, n)
         del pattern
         inv = np.empty(n, dtype=np.int64)
         inv[perm] = np.arange(n)

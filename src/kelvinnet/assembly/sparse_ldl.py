@@ -42,7 +42,6 @@ import ctypes as C
 import numba
 import numpy as np
 import scipy.sparse as sps
-import scipy.sparse.linalg as spla
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
@@ -595,6 +594,8 @@ def _minimum_degree(indices: np.ndarray, indptr: np.ndarray, n: int) -> np.ndarr
     pattern.data[:] = -1.0
     degree = np.asarray(abs(pattern).sum(axis=0)).ravel()
     A = (pattern + sps.diags(degree + 1.0)).tocsc()  # diagonally dominant: no pivoting
+    import scipy.sparse.linalg as spla  # here: the banded path never needs it (import time)
+
     lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                    options={"SymmetricMode": True})
     # perm_c[i] is the position of unknown i; the order is its inverse

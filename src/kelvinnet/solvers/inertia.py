@@ -15,7 +15,6 @@ algebraic dofs from the differentiated equilibrium with the others' rates given.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse.linalg as spla
 
 from ..assembly import Assembly
 from ..model.loads import Piece
@@ -28,6 +27,8 @@ __all__ = ["dynamic_restart", "dynamic_rates", "dynamic_first_step", "velocity_s
 def _algebraic_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
     """LU of the tangent restricted to the algebraic dofs (the others held)."""
     alg = asm.inertia.algebraic
+    import scipy.sparse.linalg as spla  # here: scenes without mass never need it (import time)
+
     K = stiffness(asm, x, Q, value).tocsc()[alg][:, alg].tocsc()
     return spla.splu(K)
 
