@@ -1074,47 +1074,59 @@ def fit_ratio(P, F, cj):
     F[_S0] = 1.0 + c * beta
 
 
-@lru_cache(maxsize=1)
-def _trivial_ops() -> dict:
-    """The linear solvers' trivial operations, compiled (or loaded) on first use."""
-    @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
-    def gettype(ls):
-        return MATRIX_EMBEDDED
+@lru_cache(maxsize=None)
+def _trivial(name: str):
+    """The linear solvers' trivial operation ``name``, compiled (or loaded) on first use:
+    each mode loads only those it uses (a load from the disk cache costs a few ms)."""
+    if name == "gettype":
+        @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
+        def gettype(ls):
+            return MATRIX_EMBEDDED
+        return gettype
+    if name == "gettype_direct":
+        @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
+        def gettype_direct(ls):
+            return DIRECT
+        return gettype_direct
+    if name == "zero":
+        @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
+        def _zero(ls):
+            return 0
+        return _zero
+    if name == "zero2":
+        @numba.cfunc(types.int32(types.voidptr, types.voidptr), nopython=True, cache=True)
+        def _zero2(ls, m):
+            return 0
+        return _zero2
+    if name == "zero3":
+        @numba.cfunc(types.int32(types.voidptr, types.voidptr, types.voidptr), nopython=True,
+                     cache=True)
+        def _zero3(ls, s1, s2):
+            return 0
+        return _zero3
+    if name == "zero_flag":
+        @numba.cfunc(types.int32(types.voidptr, types.int32), nopython=True, cache=True)
+        def _zero_flag(ls, onoff):
+            return 0
+        return _zero_flag
+    if name == "zero_norm":
+        @numba.cfunc(types.float64(types.voidptr), nopython=True, cache=True)
+        def _zero_norm(ls):
+            return 0.0
+        return _zero_norm
+    raise ValueError(f"name: no trivial operation {name!r}")
 
 
-    @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
-    def gettype_direct(ls):
-        return DIRECT
-
-
-    @numba.cfunc(types.int32(types.voidptr), nopython=True, cache=True)
-    def _zero(ls):
-        return 0
-
-
-    @numba.cfunc(types.int32(types.voidptr, types.voidptr), nopython=True, cache=True)
-    def _zero2(ls, m):
-        return 0
-
-
-    @numba.cfunc(types.int32(types.voidptr, types.voidptr, types.voidptr), nopython=True,
-                 cache=True)
-    def _zero3(ls, s1, s2):
-        return 0
-
-
-    @numba.cfunc(types.int32(types.voidptr, types.int32), nopython=True, cache=True)
-    def _zero_flag(ls, onoff):
-        return 0
-
-
-    @numba.cfunc(types.float64(types.voidptr), nopython=True, cache=True)
-    def _zero_norm(ls):
-        return 0.0
-
-    return {"gettype": gettype, "gettype_direct": gettype_direct, "initialize": _zero,
-            "setup": _zero2, "setscalingvectors": _zero3, "setzeroguess": _zero_flag,
-            "numiters": _zero, "resnorm": _zero_norm, "lastflag": _zero}
+#: The trivial operations of each mode's linear solver (:func:`linear_solver_ops`): the
+#: SUNLinearSolver operation, then which of :func:`_trivial` implements it.
+_TRIVIAL = {
+    "exact": {"gettype": "gettype", "initialize": "zero", "setup": "zero2",
+              "setscalingvectors": "zero3", "setzeroguess": "zero_flag", "numiters": "zero",
+              "resnorm": "zero_norm", "lastflag": "zero"},
+    "direct": {"gettype": "gettype_direct", "initialize": "zero", "setup": "zero2",
+               "setzeroguess": "zero_flag", "lastflag": "zero"},
+}
+_TRIVIAL["lagged"] = _TRIVIAL["direct"]
 
 
 def linear_solver_ops(mode: str, kind: int, blocks: bool) -> dict:
@@ -1133,17 +1145,9 @@ def linear_solver_ops(mode: str, kind: int, blocks: bool) -> dict:
     solver gets neither (IDA never calls its setup).  The work of the setup is done by
     the Jacobian callback (:func:`setup_callback`), which IDA calls right before this
     solver's (empty) setup with the state and ``cj``; the solve applies the elimination."""
-    t = _trivial_ops()
-    solve = solve_callback(mode, kind, blocks)
-    if mode == "exact":
-        return {"gettype": t["gettype"], "solve": solve, "initialize": t["initialize"],
-                "setup": t["setup"], "setscalingvectors": t["setscalingvectors"],
-                "setzeroguess": t["setzeroguess"], "numiters": t["numiters"],
-                "resnorm": t["resnorm"], "lastflag": t["lastflag"]}
-    if mode in ("direct", "lagged"):
-        return {"gettype": t["gettype_direct"], "solve": solve, "initialize": t["initialize"],
-                "setup": t["setup"], "setzeroguess": t["setzeroguess"],
-                "lastflag": t["lastflag"]}
+    if mode in _TRIVIAL:
+        ops = {op: _trivial(name) for op, name in _TRIVIAL[mode].items()}
+        return {**ops, "solve": solve_callback(mode, kind, blocks)}
     raise ValueError(f"mode: 'exact', 'direct' or 'lagged' (GMRES is SUNDIALS'), not {mode!r}")
 
 
