@@ -74,7 +74,10 @@ def _printed_dir() -> Path:
     return _root() / "printed"
 
 
+@lru_cache(maxsize=None)
 def _ours(py_file: str) -> bool:
+    # Once per file and process: numba asks for every decorated function (dozens at
+    # import), and resolving the path costs a few stat calls each time.
     try:
         path = Path(py_file).resolve()
     except OSError:
@@ -95,6 +98,14 @@ def _compiled_sources_stamp() -> str:
         if b"numba" in text:
             digest.update(path.relative_to(_PACKAGE).as_posix().encode() + b"\0" + text)
     return digest.hexdigest()
+
+
+@lru_cache(maxsize=None)
+def _ensure_writable(path: str) -> None:
+    """numba's check that a cache folder can be written (it raises ``OSError`` if
+    not), once per folder and process rather than once per decorated function."""
+    os.makedirs(path, exist_ok=True)
+    tempfile.TemporaryFile(dir=path).close()
 
 
 @lru_cache(maxsize=1)
@@ -122,6 +133,9 @@ def install() -> bool:
 
         def get_source_stamp(self):
             return (super().get_source_stamp(), _compiled_sources_stamp())
+
+        def ensure_cache_path(self):
+            _ensure_writable(self._cache_path)
 
         @classmethod
         def from_function(cls, py_func, py_file):
