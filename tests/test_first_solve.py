@@ -120,20 +120,32 @@ def _fresh(code: str) -> str:
     return out.stdout.strip().splitlines()[-1]
 
 
+LAZY_MODULES = ("kelvinnet.analysis.crosscheck", "kelvinnet.model.kernels",
+                "kelvinnet.model.measured", "kelvinnet.solvers.stepper")
+
+
 def test_importing_kelvinnet_loads_neither_scipy_nor_numba_nor_sympy():
     line = _fresh("import sys, json\nimport kelvinnet\n"
-                  "print(json.dumps([kelvinnet.__file__] + sorted({m.split('.')[0] for m in "
+                  "print(json.dumps([kelvinnet.__file__, sorted({m.split('.')[0] for m in "
                   "sys.modules if m.split('.')[0] in ('scipy', 'numba', 'sympy', "
-                  "'llvmlite', 'sksundae')})))")
-    where, *heavy = json.loads(line)
+                  f"'llvmlite', 'sksundae')}}), [m for m in {LAZY_MODULES!r} "
+                  "if m in sys.modules]]))")
+    where, heavy, lazy = json.loads(line)
     assert Path(where).resolve() == Path(kn.__file__).resolve()
     assert heavy == []
+    assert lazy == []  # imported on first use of their names
 
 
-def test_every_public_name_resolves():
+def test_every_public_name_resolves_to_its_modules_object():
+    import importlib
     for name in kn.__all__:
         assert getattr(kn, name) is not None, name
     assert set(kn.__all__) <= set(dir(kn))
+    for name, module in kn._LAZY.items():
+        assert name in kn.__all__
+        assert getattr(kn, name) is getattr(importlib.import_module(module, "kelvinnet"), name)
+    with pytest.raises(AttributeError, match="no attribute 'not_a_name'"):
+        kn.not_a_name
 
 
 def test_a_banded_solve_loads_no_sparse_linalg_and_no_graph_module():

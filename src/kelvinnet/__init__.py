@@ -5,9 +5,10 @@ network becomes a sparse semi-explicit index-1 DAE, integrated by SUNDIALS IDA w
 sympy-generated sparse Jacobian.
 """
 
-from .analysis.crosscheck import CrossCheck, crosscheck
+from importlib import import_module as _import_module
+from typing import TYPE_CHECKING
+
 from .model.elastic import ElasticLaw, Energy, Fung, Quadratic
-from .model.kernels import BoxSpectrum, PronyKernel, fit_prony
 from .model.material import Material
 from .model.groups import LoadGroup
 from .model.loads import Cosine, Load, OnOff, Step, Table, Triangle
@@ -18,9 +19,21 @@ from .model import select
 from .errors import FailureReason, InsufficientMemory, SolverError
 from .solution import Solution, SolveStats
 from .solve import METHODS, solve
-from .solvers.stepper import StepState, Stepper
 from .model.spectrum import Prony
-from .model.measured import MasterCurve, example_path
+
+if TYPE_CHECKING:
+    from .analysis.crosscheck import CrossCheck, crosscheck
+    from .model.kernels import BoxSpectrum, PronyKernel, fit_prony
+    from .model.measured import MasterCurve, example_path
+    from .solvers.stepper import StepState, Stepper
+
+#: Public names whose modules are imported on first use, not with the package: a
+#: script that only solves never needs them (a fresh process's import time).
+_LAZY = {"CrossCheck": ".analysis.crosscheck", "crosscheck": ".analysis.crosscheck",
+         "BoxSpectrum": ".model.kernels", "PronyKernel": ".model.kernels",
+         "fit_prony": ".model.kernels", "MasterCurve": ".model.measured",
+         "example_path": ".model.measured", "Stepper": ".solvers.stepper",
+         "StepState": ".solvers.stepper"}
 
 __all__ = [
     "Prony", "MasterCurve", "example_path", "ElasticLaw", "Quadratic", "Fung", "Energy",
@@ -31,3 +44,16 @@ __all__ = [
     "BoxSpectrum", "PronyKernel", "fit_prony", "crosscheck", "CrossCheck",
 ]
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'kelvinnet' has no attribute {name!r}")
+    value = getattr(_import_module(module, __name__), name)
+    globals()[name] = value  # found directly from now on
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
