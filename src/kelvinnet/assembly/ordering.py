@@ -18,8 +18,8 @@ import numpy as np
 
 __all__ = ["reverse_cuthill_mckee", "PYTHON_MAX_NONZEROS"]
 
-#: patterns with at most this many stored entries are ordered in Python (about 1 ms per
-#: 10^4 entries); larger ones by scipy, whose import is then a small part of the work
+#: patterns with at most this many stored entries are ordered in Python (1-1.5 ms per
+#: 10^4 entries, under the import it saves up to this size); larger ones by scipy
 PYTHON_MAX_NONZEROS = 100_000
 
 
