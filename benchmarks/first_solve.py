@@ -1,6 +1,6 @@
 """The first solve in a fresh process: import, scene and solve, warm and empty disk cache.
 
-    python -m benchmarks.first_solve [TREE ...] [--runs 5] [--size 20] [--out FILE]
+    python -m benchmarks.first_solve [TREE ...] [--runs 5] [--size 20] [--warm-only] [--out FILE]
 
 The scene is M3 (the 20 x 20 lattice, the paper's spectrum, green strain, creep-recovery
 ``OnOff(0.02, 0, 40)`` to ``t_end = 80``, rtol 1e-6).  Each measurement is one fresh
@@ -16,7 +16,8 @@ wall times do).
   has filled; every timed process reuses it.  Bytecode is written and reused as in a
   user's interpreter (``PYTHONDONTWRITEBYTECODE`` is dropped from the child's
   environment), so the untimed process also leaves the tree's ``__pycache__`` warm.
-- **empty**: ``KELVINNET_CACHE_DIR`` a new, empty directory for every process.
+- **empty**: ``KELVINNET_CACHE_DIR`` a new, empty directory for every process
+  (skipped with ``--warm-only``: more warm processes in the same time).
 
 With several trees the processes alternate tree by tree within each run, so a change
 of the machine's load hits every tree alike.  Prints, per tree and cache state, the
@@ -114,8 +115,8 @@ def run_once(tree: Path, size: int, cache: Path) -> dict:
     return result
 
 
-def measure(trees: list[Path], runs: int, size: int, work: Path) -> dict:
-    results = {str(t): {"warm": [], "empty": []} for t in trees}
+def measure(trees: list[Path], runs: int, size: int, work: Path, empty: bool = True) -> dict:
+    results = {str(t): {"warm": [], "empty": []} if empty else {"warm": []} for t in trees}
     warm = {}
     for i, tree in enumerate(trees):
         warm[tree] = work / f"warm-{i}"
@@ -123,7 +124,9 @@ def measure(trees: list[Path], runs: int, size: int, work: Path) -> dict:
     for r in range(runs):
         for i, tree in enumerate(trees):
             results[str(tree)]["warm"].append(run_once(tree, size, warm[tree]))
-            results[str(tree)]["empty"].append(run_once(tree, size, work / f"empty-{i}-{r}"))
+            if empty:
+                results[str(tree)]["empty"].append(run_once(tree, size,
+                                                            work / f"empty-{i}-{r}"))
     return results
 
 
@@ -153,6 +156,8 @@ def main(argv=None) -> None:
                    default=[Path(__file__).resolve().parent.parent])
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--size", type=int, default=20)
+    p.add_argument("--warm-only", action="store_true",
+                   help="only the warm cache (no empty-cache processes)")
     p.add_argument("--out", type=Path, help="also write the raw results (JSON) here")
     p.add_argument("--paper-check", action="store_true",
                    help="instead: M2 and M3 at rtol 1e-6 and 1e-8 in each tree, steps and "
@@ -162,7 +167,8 @@ def main(argv=None) -> None:
         print(paper_check([t.resolve() for t in args.trees]))
         return
     with tempfile.TemporaryDirectory(prefix="kn-first-solve-") as work:
-        results = measure([t.resolve() for t in args.trees], args.runs, args.size, Path(work))
+        results = measure([t.resolve() for t in args.trees], args.runs, args.size, Path(work),
+                          empty=not args.warm_only)
     if args.out:
         args.out.write_text(json.dumps(results, indent=1))
     print(summary(results))
