@@ -30,8 +30,16 @@ def test_lagged_solve_takes_the_sparse_paths_steps(monkeypatch, strain, energy, 
     IDA's own refactorization rule and ``cj`` scaling) is what IDA does on "sparse" with
     the whole CSC Jacobian: the same steps, Newton iterations and setups up to round-off in two different exact
     solves flipping IDA's discrete decisions (measured: within 1.5 % in steps, 5 % in
-    iterations, 3 setups), and the same fields to the tolerance."""
+    iterations, 3 setups), and the same fields to the tolerance.
+
+    The counts follow the first restart's round-off: on green-fung-displacement,
+    displacements perturbed by 1e-13 (relative) there moved the steps to 295-300
+    (lagged) and 271-275 (sparse), and the chord restart's last bits to 335 and 297
+    (two error-test failures more).  Both paths start from the same restart, which is
+    not what this compares, so it is pinned to full Newton (272 and 276 steps)."""
     monkeypatch.setattr(embedded, "NONAFFINE_SOLVER", "lagged")
+    from kelvinnet.solvers import ida
+    monkeypatch.setattr(ida, "RESTART_KEEP", 0.0)
     amp = 0.02 if control == "force" else 0.01
     scene = kn.Scene(kn.lattice(12, 12), kn.Prony.paper(), kn.OnOff(amp, 0.0, 40.0),
                      control=control, strain=strain, energy=energy, t_end=80.0)

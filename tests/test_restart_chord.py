@@ -1,9 +1,10 @@
-"""The consistent restart where the displacement system goes to the supernodal sparse
-Cholesky: a chord Newton that keeps its tangent while it contracts (against full Newton
-and the equilibrium residual), the consistent rates by iterative refinement with the
-kept tangent (against a fresh factorization, and its fallback), the tolerance scales'
-solve reused as the first restart's first update, and whole solves on a 3-D lattice on that path
-against the full-Newton restart and IDA at a tight tolerance."""
+"""The consistent restart for links whose tangent changes with the state: a chord Newton
+that keeps its tangent while it contracts (against full Newton and the equilibrium
+residual), the consistent rates by iterative refinement with the kept tangent (against a
+fresh factorization, and its fallback), the tolerance scales' solve reused as the first
+restart's first update, on the supernodal sparse Cholesky (3-D) and on the band (the
+paper's 20 x 20 Green scene, M3), and whole solves on both against the full-Newton
+restarts and against IDA at a tight tolerance."""
 
 import numpy as np
 import pytest
@@ -102,15 +103,94 @@ def test_refined_rates_equal_a_fresh_factorization_and_fall_back():
     assert np.max(np.abs(fallback - fresh)) <= 1e-11 * scale
 
 
-def test_restart_keep_only_where_the_sparse_cholesky_factorizes(monkeypatch):
-    """Full Newton on the band (and for affine links, whose tangent is factorized once);
-    the chord iteration where the supernodal sparse Cholesky is chosen."""
-    assert ida.restart_keep(Assembly(_scene(n=4))) == 0.0
+def test_restart_keep_wherever_the_tangent_changes(monkeypatch):
+    """The chord iteration for Green strain on the band and on the sparse Cholesky;
+    Newton for affine links, whose one tangent is factorized once."""
+    asm = Assembly(_scene(n=4))
+    assert not asm._factorizer.sparse_cholesky
+    assert ida.restart_keep(asm) == ida.RESTART_KEEP > 0.0
     assert ida.restart_keep(Assembly(_scene(n=4, strain="linear"))) == 0.0
     monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
     asm = Assembly(_scene(n=4))
     assert asm._factorizer.sparse_cholesky
-    assert ida.restart_keep(asm) == ida.RESTART_KEEP > 0.0
+    assert ida.restart_keep(asm) == ida.RESTART_KEEP
+    assert ida.restart_keep(Assembly(_scene(n=4, strain="linear"))) == 0.0
+
+
+def _m3():
+    """The paper's 20 x 20 Green scene (``python -m benchmarks``' M3)."""
+    return kn.Scene(kn.lattice(20, 20), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
+                    strain="green", t_end=80.0)
+
+
+@pytest.fixture(scope="module")
+def m3_unloading_state():
+    """M3's state where the load comes off (``t = 40``), as IDA reached it at rtol 1e-6:
+    ``(scene, piece, x, Q)``."""
+    scene, seen = _m3(), {}
+    real = ida._restart
+
+    def spy(asm, x, Q, piece, *args, **kwargs):
+        if piece.start == 40.0:
+            seen["state"] = (piece, x.copy(), Q.copy())
+        return real(asm, x, Q, piece, *args, **kwargs)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(ida, "_restart", spy)
+    try:
+        sol = kn.solve(scene, rtol=1e-6, t_eval=np.linspace(0.0, 80.0, 81))
+    finally:
+        mp.undo()
+    assert sol.stats.extra["schur_factorization"] == "banded-cholesky"
+    return (scene, *seen["state"])
+
+
+def test_band_chord_restart_where_the_load_comes_off_matches_newton(m3_unloading_state):
+    """On the band (M3 at t = 40, from the loaded state to the unloaded one): the chord
+    iteration's displacements equal full Newton's to round-off, its residual is at the
+    round-off of the link-force sums, it factorizes fewer tangents, and the rates refined
+    with its tangent equal those from a fresh factorization at the converged state."""
+    scene, piece, x0, Q = m3_unloading_state
+    asm = Assembly(scene)
+    assert not asm._factorizer.sparse_cholesky
+    value = ida.load_at(piece, 40.0)
+    full, chord = NewtonCounts(), NewtonCounts()
+    xa = equilibrium(asm, x0, Q, value, 40.0, full)
+    xb, lu = equilibrium(asm, x0, Q, value, 40.0, chord, keep=ida.RESTART_KEEP,
+                         return_tangent=True)
+    print(full, chord)
+    scale = np.max(np.abs(xa))
+    assert np.max(np.abs(xb - x0)) > 0.1 * scale  # a large step: not a trivial restart
+    assert np.max(np.abs(xb - xa)) <= 1e-12 * scale
+    R = asm.equilibrium_residual(xb, Q, value)
+    assert np.max(np.abs(R)) <= 1e-12 * asm.force_scale(0.02)  # the load that came off
+    assert chord.factorizations < full.factorizations
+    fresh = ida._consistent_rates(asm, xa, Q, piece, 40.0)
+    refined = ida._consistent_rates(asm, xb, Q, piece, 40.0, lu=lu)
+    rate_scale = np.max(np.abs(fresh[: asm.n_free]))
+    assert rate_scale > 0
+    assert np.max(np.abs(refined - fresh)) <= 1e-10 * rate_scale
+
+
+@pytest.mark.parametrize("rtol", [1e-6, 1e-8])
+def test_m3_with_chord_restarts_takes_newtons_steps(monkeypatch, rtol):
+    """M3 (the band) with chord restarts against the full-Newton restarts: the same
+    steps and the same response to round-off (the restart states differ in their last
+    bits), fewer factorizations, and within the tolerance of IDA with full-Newton
+    restarts at rtol 1e-10."""
+    t_eval = np.linspace(0.0, 80.0, 161)
+    chord = kn.solve(_m3(), rtol=rtol, t_eval=t_eval)
+    assert chord.stats.extra["schur_factorization"] == "banded-cholesky"
+    monkeypatch.setattr(ida, "RESTART_KEEP", 0.0)
+    newton = kn.solve(_m3(), rtol=rtol, t_eval=t_eval)
+    ref = kn.solve(_m3(), rtol=1e-10, t_eval=t_eval).response
+    print(chord.stats.steps, newton.stats.steps, chord.stats.factorizations,
+          newton.stats.factorizations)
+    assert chord.stats.steps == newton.stats.steps
+    assert chord.stats.factorizations < newton.stats.factorizations
+    scale = np.max(np.abs(ref))
+    assert np.max(np.abs(chord.response - newton.response)) <= 1e-12 * scale
+    assert np.max(np.abs(chord.response - ref)) <= 3 * rtol * scale  # 0.64-0.67 rtol
 
 
 def test_tolerance_scales_solve_is_the_first_restarts_first_update(monkeypatch):

@@ -108,3 +108,48 @@ def test_tangents_at_rest_are_remembered_for_the_next_solve(monkeypatch):
     memo = Assembly.shared(scene).tangent_memo
     assert 0 < len(memo) <= system.TANGENT_MEMO_SIZE
     assert all(not np.frombuffer(q).any() for _, q, _ in memo._items)
+
+
+def test_restart_from_rest_is_remembered_for_the_next_solve(monkeypatch):
+    """Green strain: the next solve of a scene takes its first restart (from rest) from
+    the kept assembly, evaluating no equilibrium residual there, and its state equals
+    one computed afresh on a new assembly bit for bit (counts and fields: the test
+    above).  Affine links remember none (their one factorization is counted where a
+    solve first uses it)."""
+    monkeypatch.setattr(system, "_shared", type(system._shared)())
+    from kelvinnet.solvers import ida
+
+    starts, evaluated = [], []
+    real_restart, real_residual = ida._restart, Assembly.equilibrium_residual
+
+    def restart(asm, x, Q, piece, *args, **kwargs):
+        before = len(evaluated)
+        out = real_restart(asm, x, Q, piece, *args, **kwargs)
+        starts.append((piece.start, len(evaluated) - before, out))
+        return out
+
+    monkeypatch.setattr(ida, "_restart", restart)
+    monkeypatch.setattr(Assembly, "equilibrium_residual",
+                        lambda self, *a: evaluated.append(1) or real_residual(self, *a))
+    t_eval = np.linspace(0.0, 40.0, 81)
+    scene = small_scene("green")
+    for rtol in (1e-6, 1e-8):  # another tolerance: the same start from rest
+        kn.solve(scene, rtol=rtol, t_eval=t_eval)
+    (t0, n0, first), (t1, n1, _), (t2, n2, again), (t3, n3, _) = starts
+    assert t0 == t2 == 0.0 and t1 == t3 == 20.0
+    assert n0 > 0 and n2 == 0 and n3 > 0
+    np.testing.assert_array_equal(again[0], first[0])
+    np.testing.assert_array_equal(again[2], first[2])
+    assert len(Assembly.shared(scene).restart_memo) == 1
+    # a new assembly (no memo) computes the same state
+    asm = Assembly(scene)
+    piece = scene.load.pieces(scene.t_end)[0]
+    atol = ida._atol_vector(asm, 1e-6, None)
+    x, _, yp0, _ = real_restart(asm, np.zeros(asm.n_free), asm.q_zeros(), piece, 1e-6, atol,
+                                ida.NewtonCounts())
+    np.testing.assert_array_equal(x, first[0])
+    np.testing.assert_array_equal(yp0, first[2])
+    linear = small_scene("linear")
+    kn.solve(linear, rtol=1e-6, t_eval=t_eval)
+    kn.solve(linear, rtol=1e-6, t_eval=t_eval)
+    assert len(Assembly.shared(linear).restart_memo) == 0

@@ -30,7 +30,7 @@ from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
 
 __all__ = ["Assembly", "SHARED_MAX_UNKNOWNS", "SHARED_SCENES", "TANGENT_MEMO_SIZE",
-           "TANGENT_MEMO_MAX_FREE"]
+           "TANGENT_MEMO_MAX_FREE", "RESTART_MEMO_SIZE"]
 
 #: scenes of at most this many unknowns keep their assembly for their next solve
 #: (:meth:`Assembly.shared`): on a small scene its set-up (the displacement map, the
@@ -42,11 +42,16 @@ SHARED_SCENES = 4
 _shared: OrderedDict[int, "Assembly"] = OrderedDict()
 _shared_lock = threading.Lock()
 #: tangent factorizations at rest a kept assembly remembers: the tolerance scales' and
-#: the first restart's Newton iterates, six on the 20 x 20 Green lattice
+#: the first restart's Newton iterates (two on the 20 x 20 Green lattice; a first
+#: restart that the ``restart_memo`` answers factorizes none)
 TANGENT_MEMO_SIZE = 8
 #: ... when it has at most this many free displacements (each factorization a few
 #: hundred kB: the memo holds a few MB)
 TANGENT_MEMO_MAX_FREE = 2000
+#: consistent states from rest a kept assembly remembers (``restart_memo``; each
+#: ``n_free + n_y`` numbers, a few MB at most), one per load value and rate that a piece
+#: starts from rest at: every solve of a scene starts from rest
+RESTART_MEMO_SIZE = 4
 
 
 class _Memo:
@@ -101,7 +106,9 @@ class Assembly:
         arrays and cached properties (what one solve adds to its copy is not seen by
         another, but for the non-affine tangents that :mod:`kelvinnet.solvers.newton`
         remembers in ``tangent_memo``, up to :data:`TANGENT_MEMO_SIZE` of them when the
-        scene has at most :data:`TANGENT_MEMO_MAX_FREE` free displacements).  Counts
+        scene has at most :data:`TANGENT_MEMO_MAX_FREE` free displacements, and the
+        consistent states from rest that :func:`kelvinnet.solvers.ida._restart`
+        remembers in ``restart_memo``, up to :data:`RESTART_MEMO_SIZE` of them).  Counts
         stay per solve: the copy holds the constant factorization apart, so the first
         use of it in a solve counts it (:func:`kelvinnet.solvers.newton.tangent_lu`)
         without factorizing again.
@@ -118,6 +125,8 @@ class Assembly:
                 #: non-affine links' tangent factorizations by their inputs (one store
                 #: that every copy shares: solvers.newton)
                 asm.tangent_memo = _Memo(TANGENT_MEMO_SIZE)
+            #: consistent restarts from rest by their load (solvers.ida)
+            asm.restart_memo = _Memo(RESTART_MEMO_SIZE)
             with _shared_lock:
                 _shared[key] = asm
                 while len(_shared) > SHARED_SCENES:

@@ -416,20 +416,25 @@ def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
     return np.concatenate(parts)
 
 
-#: The consistent restart's Newton where the displacement system goes to the supernodal
-#: sparse Cholesky (:attr:`~kelvinnet.assembly.factor.DisplacementFactorizer.sparse_cholesky`),
-#: whose factorization costs tens of solves and residuals: a chord iteration that keeps
-#: its tangent while each update is at most this fraction of the previous one
-#: (:func:`~.newton.damped_newton`'s ``keep``), to the same round-off tolerance.  On the
-#: band, where a factorization costs about a solve, every iteration takes a fresh one.
+#: The consistent restart's Newton for links whose tangent changes with the state: a
+#: chord iteration that keeps its tangent while each update is at most this fraction of
+#: the previous one (:func:`~.newton.damped_newton`'s ``keep``), to the same round-off
+#: tolerance, and ``y'`` by iterative refinement with that tangent.  A factorization
+#: costs tens of solves and residuals on the supernodal sparse Cholesky (0.33 s against
+#: 13 ms and 11 ms at 20^3) and about fifteen on the band (M3: 0.9 ms and 0.2 ms more to
+#: assemble the tangent, against 58 us and 24 us), while a chord iteration that
+#: contracts a hundredfold costs one residual and one solve: on M3's restart from the
+#: loaded state 2 factorizations and 9 iterations against Newton's 5 and 5.
 RESTART_KEEP = 0.1
 
 
 def restart_keep(asm: Assembly) -> float:
-    """:func:`~.newton.damped_newton`'s ``keep`` for this assembly's restarts."""
+    """:func:`~.newton.damped_newton`'s ``keep`` for this assembly's restarts: ``0``
+    (Newton) where the tangent is constant (factorized once) or there is nothing to
+    solve, else :data:`RESTART_KEEP`."""
     if asm.kernels.constant_stiffness or asm.n_free == 0:
         return 0.0
-    return RESTART_KEEP if asm._factorizer.sparse_cholesky else 0.0
+    return RESTART_KEEP
 
 
 def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: float,
@@ -437,26 +442,57 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
     """The consistent state at a piece's start: ``Q`` carried over, ``x(t+)`` by Newton,
     ``y'`` from the equations, and the first step; returns ``(x, y0, yp0, h0)``.  With
     mass or damping, velocities ``v`` and the differential displacements are carried
-    over too (:func:`~.inertia.dynamic_restart`)."""
+    over too (:func:`~.inertia.dynamic_restart`).
+
+    From rest (``x = 0``, ``Q = 0``: every solve's first piece), an assembly kept for
+    the next solve of its scene (:meth:`Assembly.shared`) remembers ``(x, y')`` and the
+    Newton's counts by the load's value and rate there: a later solve starts from the
+    same state whatever its tolerance, so it takes them, bit for bit, and counts what
+    the first solve did.  (Not for constant stiffness: there the Newton's one solve is
+    also where a solve first uses, and counts, the constant factorization.)"""
     zero = asm.__dict__.pop(ZERO_STATE_STEP, None)  # the tolerance scales' solve
     if asm.inertia is not None:
         return dynamic_restart(asm, x, Q, v, piece, rtol, atol, counts)
     t0 = piece.start
     keep = restart_keep(asm)
     value = load_at(piece, t0)
+    at_rest = not np.any(x) and not np.any(Q)
     dx0 = None
-    if (zero is not None and keep and np.array_equal(zero[0], value) and not np.any(x)
-            and not np.any(Q)):
+    if zero is not None and keep and at_rest and np.array_equal(zero[0], value):
         dx0 = zero[1]  # the Newton starts where that solve was made: its first update
+    memo = asm.__dict__.get("restart_memo") if keep and at_rest else None
+    if memo is None:
+        x, yp0 = _equilibrium_and_rates(asm, x, Q, piece, value, keep, dx0, counts)
+    else:
+        key = (np.asarray(value, dtype=float).tobytes(),
+               np.asarray(rate_at(piece, t0), dtype=float).tobytes(), dx0 is not None)
+        kept = memo.get(key)
+        if kept is None:
+            own = NewtonCounts()
+            x, yp0 = _equilibrium_and_rates(asm, x, Q, piece, value, keep, dx0, own)
+            kept = (x.copy(), yp0.copy(), own)
+            memo.put(key, kept)
+        x, yp0 = kept[0].copy(), kept[1].copy()
+        counts.add(kept[2])
+    y0 = np.concatenate([x, Q.reshape(-1)])
+    return x, y0, yp0, _first_step(asm, y0, yp0, piece, rtol, atol)
+
+
+def _equilibrium_and_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
+                           value, keep: float, dx0: np.ndarray | None,
+                           counts: NewtonCounts) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_restart`'s ``x(t+)`` (the Newton from ``x`` with ``keep`` and ``dx0``)
+    and ``y'``."""
+    t0 = piece.start
     x, lu = equilibrium(asm, x, Q, value, t0, counts, keep=keep, return_tangent=True,
                         dx0=dx0)
-    y0 = np.concatenate([x, Q.reshape(-1)])
-    # on the band (keep 0) a fresh tangent at x, as cheap as the refinement's solves
+    # keep 0: constant stiffness, whose one factorization is exact everywhere
     yp0 = _consistent_rates(asm, x, Q, piece, t0, lu=lu if keep else None)
-    if keep:  # the freed tangents and their temporaries, tens of MB each: back to the kernel
+    if keep and asm._factorizer.sparse_cholesky:
+        # the freed tangents and their temporaries, tens of MB each: back to the kernel
         del lu
         release_free_memory()
-    return x, y0, yp0, _first_step(asm, y0, yp0, piece, rtol, atol)
+    return x, yp0
 
 
 def _choose_path(asm: Assembly, linsolver: str, pieces) -> tuple[str, SchurPreconditioner | None,

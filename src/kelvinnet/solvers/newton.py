@@ -1,9 +1,11 @@
 """Newton solvers for the nodal equilibrium ``R_x(x; Q, value) = 0``.
 
-One damped Newton (:func:`damped_newton`: a full Newton step from a fresh tangent,
-then Armijo backtracking, which keeps large load jumps on stiffening laws in range)
-serves the consistent restart of IDA at every breakpoint (:func:`equilibrium`) and
-each step of the Volterra reference; its counters are one :class:`NewtonCounts`.
+One damped Newton (:func:`damped_newton`: a full Newton step from a fresh tangent, or
+with ``keep`` a chord step with a kept one, then Armijo backtracking, which keeps large
+load jumps on stiffening laws in range) serves the consistent restart of IDA at every
+breakpoint (:func:`equilibrium`; the chord iteration where the tangent changes with the
+state, :func:`kelvinnet.solvers.ida.restart_keep`) and each step of the Volterra
+reference; its counters are one :class:`NewtonCounts`.
 
 The peers use :class:`ModifiedNewton` instead: FE codes (FEBio, Abaqus) keep a
 factorized tangent across iterations and steps and refactor only when the iteration
@@ -35,6 +37,13 @@ class NewtonCounts:
     max_iterations: int = 0  #: most iterations one solve took
     factorizations: int = 0
     residual_evals: int = 0
+
+    def add(self, other: NewtonCounts) -> None:
+        """Count what ``other`` counted, as if those solves had counted here."""
+        self.iterations += other.iterations
+        self.max_iterations = max(self.max_iterations, other.max_iterations)
+        self.factorizations += other.factorizations
+        self.residual_evals += other.residual_evals
 
 
 def stiffness(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
@@ -91,10 +100,11 @@ def _tangent_lu(asm, x, Q, value, counts):
 def _factorized_tangent(asm, x, Q, value):
     """``asm.factorize(stiffness(asm, x, Q, value))``.  An assembly kept for the next
     solve of its scene (:meth:`Assembly.shared`) remembers those at rest (``Q = 0``) by
-    their exact inputs: every solve of a scene starts from rest, so its first restart
-    runs the same Newton iterates whatever the tolerance or the outputs, and the
-    tolerance scales' tangent is its first.  (Tangents at a later restart depend on
-    the solve; they are not kept.)  The count stays the Newton's (a remembered tangent
+    their exact inputs: every solve of a scene starts from rest, so its tolerance
+    scales factorize the same tangent whatever the tolerance or the outputs, and so
+    does its first restart where IDA does not remember that restart's state
+    (``restart_memo``: :func:`kelvinnet.solvers.ida._restart`).  (Tangents at a later
+    restart depend on the solve; they are not kept.)  The count stays the Newton's (a remembered tangent
     is counted as the solve's factorization, as in a first solve), and the
     factorization is the same, bit for bit."""
     memo = asm.__dict__.get("tangent_memo")
