@@ -1,7 +1,7 @@
 """Time per IDA step on the paper's 20 x 20 scenes against the floor of its own pieces.
 
 ``python -m benchmarks.floor [--repeats 7] [--rounds 1] [--rtols 1e-6,1e-8] [--size 20]
-[--markdown PATH]``
+[--markdown PATH] [--trees TREE_A,TREE_B]``
 
 In one process, on M2 (``--size`` x ``--size`` lattice, linear strain, paper spectrum,
 ``OnOff(0.02, 0, 40)``, ``t_end`` 80, 401 outputs) and M3 (the same, Green strain):
@@ -35,16 +35,25 @@ a machine that other jobs load, the least disturbed reading of both.
 It imports whichever ``kelvinnet`` the interpreter finds (``PYTHONPATH=TREE/src`` for
 another tree) and prints where from.  Run it alone, with ``nice``; the numbers are only
 comparable within one run.
+
+``--trees TREE_A,TREE_B`` compares two source trees (each with ``src/kelvinnet``) in one
+run: each round measures every scene once in a fresh process per tree (this file, with
+``PYTHONPATH=TREE/src``), the trees alternating A, B, A, B, ..., so that a change of
+the machine's load meets both alike; the tables are each tree's over all its rounds
+(merged as ``--rounds`` merges them), with the ratios step / floor side by side.
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes as C
+import json
+import os
 import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,7 +63,8 @@ import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["SCENES", "build", "FloorPieces", "measure_steps", "floors", "main"]
+__all__ = ["SCENES", "build", "FloorPieces", "measure_steps", "floors", "compare_trees",
+           "main"]
 
 SCENES = (("M2", "linear"), ("M3", "green"))
 T_END, N_OUT = 80.0, 401
@@ -576,6 +586,77 @@ def _path(c: dict) -> str:
     return c["path"] + (f" ({c['linear_solver']})" if c.get("linear_solver") else "")
 
 
+def _rows_json(rows: list[dict]) -> list[dict]:
+    """``run``'s rows without the responses, for a parent process (:func:`compare_trees`)."""
+    out = []
+    for r in rows:
+        counts = {k: v for k, v in r["counts"].items() if k != "response"}
+        out.append(dict(r, counts=counts, pieces={k: list(v) for k, v in r["pieces"].items()},
+                        floor=list(r["floor"])))
+    return out
+
+
+def compare_trees(trees: list[str], rtols, repeats: int, size: int, rounds: int) -> str:
+    """Each tree's pieces and steps, measured in fresh processes alternating between the
+    trees for ``rounds`` rounds; markdown: per tree the best and median ratios step /
+    floor (the target's), and the steps."""
+    runs = {tree: [] for tree in trees}
+    loads = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(rounds):
+            for i, tree in enumerate(trees):
+                src = Path(tree).resolve() / "src"
+                if not (src / "kelvinnet").is_dir():
+                    raise SystemExit(f"--trees: {tree} has no src/kelvinnet")
+                out = Path(tmp) / f"{i}-{k}.json"
+                env = dict(os.environ, PYTHONPATH=str(src))
+                subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child-json",
+                                str(out), "--repeats", str(repeats), "--size", str(size),
+                                "--rtols", ",".join(f"{r:g}" for r in rtols)],
+                               env=env, check=True)
+                child = json.loads(out.read_text(encoding="utf-8"))
+                if Path(child["kelvinnet"]).resolve() != (src / "kelvinnet").resolve():
+                    raise SystemExit(f"--trees: the child imported {child['kelvinnet']}, "
+                                     f"not {src / 'kelvinnet'}")
+                runs[tree].append(child)
+                loads.append(os.getloadavg()[0])
+    merged = {}
+    for tree, children in runs.items():
+        for j, row in enumerate(children[0]["rows"]):
+            pieces = _merge_pieces([{n: tuple(v) for n, v in c["rows"][j]["pieces"].items()}
+                                    for c in children])
+            counts = _merge_counts([c["rows"][j]["counts"] for c in children])
+            fl = tuple(floors(pieces, counts, k) for k in range(4))
+            merged[(tree, row["scene"], row["rtol"])] = dict(row, pieces=pieces, counts=counts,
+                                                             floor=fl)
+    us = lambda s: f"{1e6 * s:.1f}"
+    commits = ", ".join(f"{t} ({runs[t][0]['commit']})" for t in trees)
+    lines = [f"- trees {commits}; {platform.machine()}, python {platform.python_version()}; "
+             f"{rounds} rounds, each tree's processes in turn; load average (1 min) after each "
+             f"process {', '.join(f'{x:.2f}' for x in loads)}; {size} x {size} lattice, "
+             f"{N_OUT} outputs; step times per process: median (and minimum) of {repeats} "
+             "solves; pieces and steps merged over the rounds as ``--rounds`` merges them",
+             "",
+             "Time per step over the floor as the target states it (2 solves + 30 vector ops "
+             "+ 3 residuals), CPU: the best ratio (the fastest solve against each piece's "
+             "fastest batch, both in microseconds per step here) and the median one:",
+             "",
+             "| scene | rtol | tree | steps | time / step, best | floor, best | ratio, best | "
+             "ratio, median | compiled loop / floor, best |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    keys = sorted({(scene, rtol) for _, scene, rtol in merged},
+                  key=lambda k: ([name for name, _ in SCENES].index(k[0]), -k[1]))
+    for scene, rtol in keys:
+        for tree in trees:
+            r = merged[(tree, scene, rtol)]
+            c, f = r["counts"], r["floor"]
+            lines.append(f"| {scene} | {rtol:g} | {tree} | {c['steps']} | {us(c['cpu_min'])} | "
+                         f"{us(f[3]['issue'])} | {c['cpu_min'] / f[3]['issue']:.2f} | "
+                         f"{c['cpu'] / f[1]['issue']:.2f} | "
+                         f"{c['loop_cpu_min'] / f[3]['issue']:.2f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
@@ -584,6 +665,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=1,
                     help="pieces and steps measured in turn this many times per scene")
     ap.add_argument("--markdown", type=Path, help="also write the tables to this file")
+    ap.add_argument("--trees", help="TREE_A,TREE_B: compare two source trees in one run")
+    ap.add_argument("--child-json", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error("--repeats must be at least 1")
@@ -592,6 +675,23 @@ def main(argv=None) -> int:
     rtols = [float(s) for s in args.rtols.split(",") if s.strip()]
     if args.rounds < 1:
         ap.error("--rounds must be at least 1")
+    if args.child_json is not None:  # one round of one tree, for compare_trees
+        import kelvinnet as kn
+
+        rows = run(rtols, args.repeats, args.size, 1)
+        args.child_json.write_text(json.dumps(
+            {"kelvinnet": str(Path(kn.__file__).resolve().parent), "commit": _commit(),
+             "rows": _rows_json(rows)}), encoding="utf-8")
+        return 0
+    if args.trees is not None:
+        trees = [t for t in args.trees.split(",") if t.strip()]
+        if len(trees) < 2:
+            ap.error("--trees needs two or more trees, comma-separated")
+        text = compare_trees(trees, rtols, args.repeats, args.size, args.rounds)
+        print(text)
+        if args.markdown:
+            args.markdown.write_text(text + "\n", encoding="utf-8")
+        return 0
     rows = run(rtols, args.repeats, args.size, args.rounds)
     text = report(rows, args.repeats, args.size, args.rounds)
     print(text)

@@ -93,3 +93,18 @@ def test_rounds_merge_medians_and_minima():
     assert m["wall"] == 3.0 and m["cpu_min"] == 0.5 and m["steps"] == 7
     with pytest.raises(RuntimeError, match="other steps"):
         floor._merge_counts([r1, {**r2, "steps": 8}])
+
+
+def test_two_trees_compared_in_one_run():
+    """``--trees``: each tree measured in its own processes (this tree twice here), one
+    row per scene, rtol and tree, with the steps its solves took."""
+    from pathlib import Path
+
+    tree = str(Path(floor.__file__).resolve().parents[1])
+    text = floor.compare_trees([tree, tree], [1e-6], repeats=1, size=3, rounds=1)
+    rows = [line.split("|")[1:-1] for line in text.splitlines() if line.startswith("| M")]
+    assert [(r[0].strip(), r[2].strip()) for r in rows] == [("M2", tree), ("M2", tree),
+                                                            ("M3", tree), ("M3", tree)]
+    for r in rows:
+        assert r[1].strip() == "1e-06" and int(r[3]) > 0 and float(r[6]) > 0
+    assert rows[0][3] == rows[1][3] and rows[2][3] == rows[3][3]  # the same solves
