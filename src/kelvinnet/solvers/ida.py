@@ -446,7 +446,8 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
 
     From rest (``x = 0``, ``Q = 0``: every solve's first piece), an assembly kept for
     the next solve of its scene (:meth:`Assembly.shared`) remembers ``(x, y')`` and the
-    Newton's counts by the load's value and rate there: a later solve starts from the
+    Newton's counts by the load's value and rate there (and how the Newton ran: ``keep``
+    and whether it had the tolerance scales' first update): a later solve starts from the
     same state whatever its tolerance, so it takes them, bit for bit, and counts what
     the first solve did.  (Not for constant stiffness: there the Newton's one solve is
     also where a solve first uses, and counts, the constant factorization.)"""
@@ -465,7 +466,7 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
         x, yp0 = _equilibrium_and_rates(asm, x, Q, piece, value, keep, dx0, counts)
     else:
         key = (np.asarray(value, dtype=float).tobytes(),
-               np.asarray(rate_at(piece, t0), dtype=float).tobytes(), dx0 is not None)
+               np.asarray(rate_at(piece, t0), dtype=float).tobytes(), keep, dx0 is not None)
         kept = memo.get(key)
         if kept is None:
             own = NewtonCounts()
