@@ -421,8 +421,8 @@ def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
 #: the previous one (:func:`~.newton.damped_newton`'s ``keep``), to the same round-off
 #: tolerance, and ``y'`` by iterative refinement with that tangent.  A factorization
 #: costs tens of solves and residuals on the supernodal sparse Cholesky (0.33 s against
-#: 13 ms and 11 ms at 20^3) and about fifteen on the band (M3: 0.9 ms and 0.2 ms more to
-#: assemble the tangent, against 58 us and 24 us), while a chord iteration that
+#: 13 ms and 11 ms at 20^3) and about a dozen on the band (M3: 0.9 ms and 0.2 ms more
+#: to assemble the tangent, against 58 us and 24 us), while a chord iteration that
 #: contracts a hundredfold costs one residual and one solve: on M3's restart from the
 #: loaded state 2 factorizations and 9 iterations against Newton's 5 and 5.
 RESTART_KEEP = 0.1

@@ -104,9 +104,9 @@ def _factorized_tangent(asm, x, Q, value):
     scales factorize the same tangent whatever the tolerance or the outputs, and so
     does its first restart where IDA does not remember that restart's state
     (``restart_memo``: :func:`kelvinnet.solvers.ida._restart`).  (Tangents at a later
-    restart depend on the solve; they are not kept.)  The count stays the Newton's (a remembered tangent
-    is counted as the solve's factorization, as in a first solve), and the
-    factorization is the same, bit for bit."""
+    restart depend on the solve; they are not kept.)  The count stays the Newton's (a
+    remembered tangent is counted as the solve's factorization, as in a first solve),
+    and the factorization is the same, bit for bit."""
     memo = asm.__dict__.get("tangent_memo")
     if memo is None or np.any(Q):
         return asm.factorize(stiffness(asm, x, Q, value))
