@@ -45,6 +45,7 @@ the machine's load meets both alike; the tables are each tree's over all its rou
 
 from __future__ import annotations
 
+import argparse
 import ctypes as C
 import json
 import os
