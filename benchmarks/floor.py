@@ -616,8 +616,10 @@ def compare_trees(trees: list[str], rtols, repeats: int, size: int, rounds: int)
                 if not (src / "kelvinnet").is_dir():
                     raise SystemExit(f"--trees: {tree} has no src/kelvinnet")
                 out = Path(tmp) / f"{i}-{k}.json"
-                env = dict(os.environ, PYTHONPATH=str(src))
-                subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child-json",
+                # the tree's kelvinnet first; this checkout's benchmarks package after it
+                env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+                    [str(src), str(Path(__file__).resolve().parent.parent)]))
+                subprocess.run([sys.executable, "-m", "benchmarks.floor", "--child-json",
                                 str(out), "--repeats", str(repeats), "--size", str(size),
                                 "--rtols", ",".join(f"{r:g}" for r in rtols)],
                                env=env, check=True)
