@@ -396,3 +396,54 @@ def test_scene_file_mass_and_damping_build_the_same_scene(tmp_path):
     (tmp_path / "bad.toml").write_text(text.replace("damping = 0.1", "damping = -1.0"))
     with pytest.raises(SceneFileError, match="damping"):
         read_scene_file(tmp_path / "bad.toml")
+
+
+def _pchip_device_reference(A, B, out, tk, fk):
+    """The device's response at ``tk[1:]`` under scipy's pchip through ``(tk, fk)``:
+    on each interval the cubic's ``[F, F', F'', F''']`` joins the state, driven by a
+    chain (``F'''`` constant there), and ``exp(M h)`` carries it across."""
+    from scipy.interpolate import PchipInterpolator
+    from scipy.linalg import expm
+
+    P, n = PchipInterpolator(tk, fk), A.shape[0]
+    M = np.zeros((n + 4, n + 4))
+    M[:n, :n], M[:n, n] = A, B
+    M[n, n + 1] = M[n + 1, n + 2] = M[n + 2, n + 3] = 1.0
+    z, rows = np.zeros(n), []
+    for t0, t1 in zip(tk[:-1], tk[1:]):
+        z = (expm(M * (t1 - t0)) @ np.concatenate([z, [P(t0, d) for d in range(4)]]))[:n]
+        rows.append(z)
+    return np.array(rows) @ out, np.array(rows)
+
+
+@pytest.mark.parametrize("case", DEVICES)
+def test_pchip_table_with_mass_matches_the_matrix_exponential_in_linear_steps(case):
+    """120 pchip pieces of 1/60 s (the samples of ``(1 - cos(pi t)) / 2``): the
+    response and velocity against the matrix exponential of the device with the cubic
+    load, falling with rtol, in about the steps of the linear Table through the same
+    samples.  Each piece's first step is sized by the load's part of the local error
+    (``h^3/6 ||y'''||``), not by ``sqrt(rtol)`` times the piece's time scale, which
+    cost twice the steps (1800 against 936 at rtol 1e-6 on the lightly damped
+    device).  The bound on the error is the global error of a ringing device
+    restarted at every sample: 30-190 rtol measured here on the response."""
+    m, c = DEVICES[case]
+    tk = np.arange(121) / 60.0
+    fk = 0.5 * (1.0 - np.cos(np.pi * tk))
+    A, B, out = device_system(m, c)
+    ref, states = _pchip_device_reference(A, B, out, tk, fk)
+    errors = []
+    for rtol in (1e-6, 1e-8):
+        steps = {}
+        for kind in ("pchip", "linear"):
+            scene = kn.Scene(kn.device(), _spec(), kn.Table(tk, fk, kind=kind),
+                             t_end=tk[-1], mass=m, damping=c)
+            sol = kn.solve(scene, rtol=rtol, t_eval=tk[1:])
+            steps[kind] = sol.stats.steps
+            if kind == "pchip":
+                err = rel_err(sol.response, ref)
+                if m:
+                    err = max(err, rel_err(sol.velocity[:, 1, 0], states[:, 1]))
+        assert err < 300 * rtol, (rtol, err)
+        assert steps["pchip"] < 1.25 * steps["linear"], (rtol, steps)
+        errors.append(err)
+    assert errors[0] > 10 * errors[1], errors

@@ -107,7 +107,18 @@ def dynamic_first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Pi
     differential unknowns (``Q``, the massed and damped displacements, ``v``), as
     :func:`kelvinnet.solvers.ida._first_step` does for ``Q`` alone.  ``y''`` follows
     from differentiating the rate equations along ``(x', Q', value')`` by central
-    differences: step sizing needs a few digits, and IDA still controls every step."""
+    differences: step sizing needs a few digits, and IDA still controls every step.
+
+    A load that is not affine (a cosine, a pchip piece) drives the differential rows
+    through ``value`` itself, not through its curvature: ``value'`` already enters
+    ``y''`` (a mass's ``v''``), and ``value''`` only ``y'''``.  Its part of the first
+    step's local error, ``h^3/6 ||y'''||`` (:func:`_load_jerk`), bounds the step by
+    ``0.5 (6 / ||y'''||)^(1/3)``.  Not by ``sqrt(rtol)`` times the load's time scale
+    as without mass, where ``x`` follows ``value`` and ``value''`` enters ``x''``: on
+    a pchip piece (time scale its interval over ``2 pi``) that cap started every
+    sample interval at about ``1e-4`` of it at rtol 1e-6, and IDA spent ten steps per
+    interval growing back to the step its error test allows.  The cap remains for a
+    piece where both derivatives vanish at its start."""
     inr, nf, nq = asm.inertia, asm.n_free, asm.n_q
     x, xp = y0[:nf], yp0[:nf]
     Q, Qp = asm.split(y0)[1], asm.split(yp0)[1]
@@ -130,11 +141,40 @@ def dynamic_first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Pi
     weights = 1.0 / (rtol * np.abs(y0) + atol)
     curvature = float(np.max(np.abs(ypp) * weights, initial=0.0))
     cap = 0.1 * (piece.stop - piece.start)
+    h0 = 0.5 * np.sqrt(2.0 / curvature) if np.isfinite(curvature) and curvature else np.inf
     if np.isfinite(piece.time_scale):
-        cap = min(cap, np.sqrt(rtol) * piece.time_scale)
-    if not np.isfinite(curvature) or curvature == 0.0:
-        return cap if np.isfinite(piece.time_scale) else 0.0
-    return min(0.5 * np.sqrt(2.0 / curvature), cap)
+        jerk = _load_jerk(asm, y0, piece, weights)
+        if np.isfinite(jerk) and jerk > 0.0:
+            h0 = min(h0, 0.5 * (6.0 / jerk) ** (1.0 / 3.0))
+        elif not np.isfinite(h0):  # nothing to size it by: within the load's time scale
+            return min(cap, np.sqrt(rtol) * piece.time_scale)
+    return min(h0, cap) if np.isfinite(h0) else 0.0
+
+
+def _load_jerk(asm: Assembly, y0: np.ndarray, piece: Piece, weights: np.ndarray) -> float:
+    """``||y'''||`` in IDA's weighted norm for the part the load's curvature drives:
+    ``-dR/dvalue value''`` over ``m`` on a massed velocity, over ``c`` on a massless
+    damped displacement (``value''`` by a central difference of the rate on the load's
+    time scale, ``dR/dvalue`` by one along ``value''``: a few digits size a step)."""
+    inr, nf, nq = asm.inertia, asm.n_free, asm.n_q
+    t0, d = piece.start, 1e-4 * piece.time_scale
+    accel = (np.asarray(rate_at(piece, t0 + d), dtype=float)
+             - np.asarray(rate_at(piece, t0 - d), dtype=float)) / (2 * d)
+    if not np.any(accel):
+        return 0.0
+    value = np.asarray(load_at(piece, t0), dtype=float)
+    scale = max(float(np.max(np.abs(value))), float(np.max(asm.scene.load.peak)),
+                np.finfo(float).tiny)
+    s = 1e-6 * scale / float(np.max(np.abs(accel)))
+    x, Q = y0[:nf], asm.split(y0)[1]
+    if value.ndim == 0:
+        value, accel = float(value), float(accel)
+    dR = (asm.equilibrium_residual(x, Q, value + s * accel)
+          - asm.equilibrium_residual(x, Q, value - s * accel)) / (2 * s)
+    yppp = np.zeros_like(y0)
+    yppp[nf + nq:] = -dR[inr.massed] / inr.m
+    yppp[inr.damped] = -dR[inr.damped] / inr.c_damped
+    return float(np.max(np.abs(yppp) * weights, initial=0.0))
 
 
 def velocity_scales(asm: Assembly, u_scale: float) -> np.ndarray:
