@@ -116,9 +116,9 @@ def dynamic_first_step(asm: Assembly, y0: np.ndarray, yp0: np.ndarray, piece: Pi
     ``0.5 (6 / ||y'''||)^(1/3)``.  Not by ``sqrt(rtol)`` times the load's time scale
     as without mass, where ``x`` follows ``value`` and ``value''`` enters ``x''``: on
     a pchip piece (time scale its interval over ``2 pi``) that cap started every
-    sample interval at about ``1e-4`` of it at rtol 1e-6, and IDA spent ten steps per
-    interval growing back to the step its error test allows.  The cap remains for a
-    piece where both derivatives vanish at its start."""
+    sample interval at 1.6e-4 of it at rtol 1e-6, and IDA spent some seven more steps
+    per interval (15 against 8) growing back to the step its error test allows.  The
+    cap remains for a piece where both derivatives vanish at its start."""
     inr, nf, nq = asm.inertia, asm.n_free, asm.n_q
     x, xp = y0[:nf], yp0[:nf]
     Q, Qp = asm.split(y0)[1], asm.split(yp0)[1]
