@@ -130,6 +130,22 @@ def lti_piecewise_constant(A, B, c, d, segments, t_eval):
     return out
 
 
+def lti_affine_frames(A, B, frames, dt):
+    """The state of ``z' = A z + B F`` at each frame's end, from rest, under a load
+    affine on each frame (from ``v0`` to ``v1`` over ``dt``) and continuous in ``z`` at
+    every frame boundary: ``exp(M dt)`` on ``[z; F; F']`` with
+    ``M = [[A, B, 0], [0, 0, 1], [0, 0, 0]]``; rows ``(n_frames, n)``."""
+    n = A.shape[0]
+    M = np.zeros((n + 2, n + 2))
+    M[:n, :n], M[:n, n], M[n, n + 1] = A, B, 1.0
+    E = sla.expm(M * dt)
+    z, out = np.zeros(n), []
+    for v0, v1 in frames:
+        z = (E @ np.concatenate([z, [v0, (v1 - v0) / dt]]))[:n]
+        out.append(z)
+    return np.array(out)
+
+
 def device_force_system(taus, gamma0, gammas, modulus):
     """Device, force control, x eliminated: u = (F + sum Q)/Kt,
     Q_n' = (gamma_n Kt u - Q_n)/tau_n = (gamma_n (F + sum Q) - Q_n)/tau_n."""

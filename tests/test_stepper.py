@@ -10,12 +10,11 @@ model in ``references.py``, with the load affine on each frame).
 
 import numpy as np
 import pytest
-import scipy.linalg as sla
 
 import kelvinnet as kn
 from kelvinnet.model.loads import _affine
 from kelvinnet.solvers.sundials import embedded
-from references import device_force_system, rel_err
+from references import device_force_system, lti_affine_frames, rel_err
 
 FAST = dict(taus=[0.05, 0.5, 5.0], gamma0=0.25)  # relaxes within a few frames of 1/60 s
 DT = 1.0 / 60.0
@@ -108,18 +107,11 @@ def test_constant_frames_that_jump_equal_one_solve_of_the_same_steps(control, am
 
 
 def _device_exact(spec, frames, dt):
-    """Response at each frame's end: [Q; F; F'] with F' constant on the frame,
-    exp(M dt) with M = [[A, B, 0], [0, 0, 1], [0, 0, 0]]; u = c.Q + d F."""
+    """Response at each frame's end: the device's ``[Q]`` under the affine frames
+    (:func:`references.lti_affine_frames`), ``u = c.Q + d F``."""
     A, B, c, d = device_force_system(spec.taus, spec.gamma0, spec.gammas, spec.modulus)
-    n = A.shape[0]
-    M = np.zeros((n + 2, n + 2))
-    M[:n, :n], M[:n, n], M[n, n + 1] = A, B, 1.0
-    E = sla.expm(M * dt)
-    Q, out = np.zeros(n), []
-    for v0, v1 in frames:
-        Q = (E @ np.concatenate([Q, [v0, (v1 - v0) / dt]]))[:n]
-        out.append(c @ Q + d * v1)
-    return np.array(out)
+    Q = lti_affine_frames(A, B, frames, dt)
+    return Q @ c + d * np.array([v1 for _, v1 in frames])
 
 
 def _mixed_frames(n, rng):

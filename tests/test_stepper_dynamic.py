@@ -17,10 +17,9 @@ on a small velocity).
 
 import numpy as np
 import pytest
-import scipy.linalg as sla
 
 import kelvinnet as kn
-from references import rel_err
+from references import lti_affine_frames, rel_err
 from test_stepper import DT, FAST, _Frames, _mixed_frames, _smooth_frames
 
 TAUS, GAMMA0, GAMMAS, MODULUS = np.array([0.7, 4.0]), 0.4, np.array([0.35, 0.25]), 2.0
@@ -53,21 +52,6 @@ def _device_system(m, c, taus=TAUS, gammas=GAMMAS, k=MODULUS):
     return A, B
 
 
-def _exact_frames(A, B, frames, dt):
-    """The state at each frame's end under a load affine on each frame (from ``v0`` to
-    ``v1``), the state continuous at every frame boundary: ``exp(M dt)`` on
-    ``[z; F; F']`` with ``M = [[A, B, 0], [0, 0, 1], [0, 0, 0]]``."""
-    n = A.shape[0]
-    M = np.zeros((n + 2, n + 2))
-    M[:n, :n], M[:n, n], M[n, n + 1] = A, B, 1.0
-    E = sla.expm(M * dt)
-    z, out = np.zeros(n), []
-    for v0, v1 in frames:
-        z = (E @ np.concatenate([z, [v0, (v1 - v0) / dt]]))[:n]
-        out.append(z)
-    return np.array(out)
-
-
 def _step_device(scene, frames, dt, rtol, linsolver="auto"):
     with kn.Stepper(scene, rtol=rtol, linsolver=linsolver) as st:
         states = [st.advance(dt, load=f) for f in frames]
@@ -89,7 +73,7 @@ def test_device_with_mass_against_the_exact_solution_over_a_tolerance_series(cas
     m, c = DEVICES[case]
     dt = 0.25
     frames = _mixed_frames(40, np.random.default_rng(1))
-    z = _exact_frames(*_device_system(m, c), frames, dt)
+    z = lti_affine_frames(*_device_system(m, c), frames, dt)
     scene = kn.Scene(kn.device(), _spec(), kn.Step(1.0), mass=m, damping=c)
     same = kn.Scene(kn.device(), _spec(), _Frames(dt, frames), t_end=40 * dt, mass=m,
                     damping=c)
@@ -129,7 +113,7 @@ def test_a_mass_on_a_spring_and_a_dashpot_against_the_closed_form(load, m, c):
         frames = [(0.7, 0.7)] * n
     else:
         frames = [(0.05 * k * dt, 0.05 * (k + 1) * dt) for k in range(n)]
-    z = _exact_frames(*_device_system(m, c, taus=[], gammas=[], k=3.0), frames, dt)
+    z = lti_affine_frames(*_device_system(m, c, taus=[], gammas=[], k=3.0), frames, dt)
     scene = kn.Scene(kn.device(), spec, kn.Step(0.7 if load == "step" else 0.5),
                      mass=m, damping=c)
     tk = np.arange(n + 1) * dt
@@ -313,19 +297,13 @@ def test_load_groups_with_mass_reach_the_matrix_exponential(linsolver):
     against the matrix exponential, as accurate as one solve of the scene's own
     histories at the same rtol, over a tolerance series."""
     import test_combined as tc
+    from test_embedded_general import _group_frames
 
     t = np.linspace(0.0, tc.T_END, 61)
     U, V, _, _ = tc.reference(t, tc.MASS, tc.DAMPING)
     has = ~np.isnan(V[0])
     tt = np.round(t, 12)
-    frames = []
-    for i in range(t.size - 1):
-        s0, s1 = tt[i], tt[i + 1]
-        load = {}
-        for g, h in enumerate(tc.HISTORIES):
-            start, v, slope = [p for p in h if p[0] <= s0][-1]
-            load[g] = (v + slope * (s0 - start), v + slope * (s1 - start))
-        frames.append((s1 - s0, load))
+    frames = [(dt, load) for _, dt, load in _group_frames(tc, t)]
     jumps = {3.0, 2.5}  # a frame ends on the left limit; the reference is the right one
     rows = [i for i in range(1, t.size) if tt[i] not in jumps]
     scale_u, scale_v = np.max(np.abs(U)), np.max(np.abs(V[:, has]))
