@@ -7,7 +7,6 @@ not kept are absent (``None``), exports write what exists, and a bad ``keep`` is
 ``ValueError`` naming it before any work starts.
 """
 
-import warnings
 import xml.etree.ElementTree as ET
 
 import numpy as np

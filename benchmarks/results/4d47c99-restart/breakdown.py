@@ -4,7 +4,7 @@ import numpy as np
 import kelvinnet as kn
 from kelvinnet.solvers import ida as I, driver as D
 from kelvinnet.solvers.sundials import embedded as E
-from kelvinnet.assembly import system as S, outputs as O, memory as M, factor as F
+from kelvinnet.assembly import system as S, outputs as O
 from kelvinnet.solvers import schur as SC, newton as NW, common as CM
 strain = sys.argv[1]; rtol = float(sys.argv[2]); n = int(sys.argv[3])
 acc = collections.defaultdict(float)
@@ -39,7 +39,7 @@ wrap(I, "restart_keep"); wrap(I, "Driver", "Driver(ida)")
 wrap(E.EmbeddedIDA, "_setup") if hasattr(E.EmbeddedIDA, "_setup") else None
 wrap(D.Driver, "run")
 from kelvinnet.model import scene as MS
-from kelvinnet import solution as SOL
+
 wrap(MS.Scene, "summary"); wrap(I._Embedded, "finish"); wrap(I._Embedded, "advance"); wrap(O.OutputPlan, "release")
 wrap(D.Span, "local_times"); wrap(I._Embedded, "begin"); wrap(I._Embedded, "close")
 wrap(D, "Solution", "Solution(driver)")

@@ -28,7 +28,6 @@ most one piece's worth of them.
 from __future__ import annotations
 
 import mmap
-from pathlib import Path
 
 import numpy as np
 
