@@ -79,12 +79,15 @@ class Span:
 @dataclass
 class Tally:
     """The counters of :class:`~kelvinnet.solution.SolveStats` while a solve runs;
-    a method adds to them, the driver fills in restarts and wall time."""
+    a method adds to them, the driver fills in restarts (the boundaries between pieces
+    less those the method ``joined``) and wall time."""
 
     steps: int = 0
     residual_evals: int = 0
     jacobian_evals: int = 0
     factorizations: int = 0
+    #: load boundaries a method integrated across without a restart (continuous load)
+    joined: int = 0
     extra: dict = field(default_factory=dict)
 
 
@@ -198,7 +201,7 @@ class Driver:
         stats = SolveStats(method=method.label or method.name, unknowns=method.unknowns(self),
                            steps=c.steps, residual_evals=c.residual_evals,
                            jacobian_evals=c.jacobian_evals, factorizations=c.factorizations,
-                           restarts=len(self.pieces) - 1,
+                           restarts=len(self.pieces) - 1 - c.joined,
                            wall_time=time.perf_counter() - self.wall0, extra=dict(c.extra))
         return Solution(t=self.t_eval.copy(), stats=stats, method=method.name,
                         scene_summary=self.scene.summary(), network=self.scene.net,

@@ -9,6 +9,10 @@ is a fresh solve on its own clock (``t - piece.start``) from a consistent state:
 ``Q`` carried over (it cannot jump), ``x(t+)`` from a Newton solve of the equilibrium
 under the new piece's load, ``Q'`` from its ODE, ``x'`` from the differentiated
 equilibrium, and a first step from the curvature of ``Q`` (:func:`_first_step`).
+One exception, on the embedded driver only: a dynamic scene with a mass or a damping on
+every free dof has no algebraic unknown, and where its load is continuous between two
+pieces IDA carries on across the boundary instead (:class:`_Embedded`,
+:func:`~.inertia.join_unavailable`); the scikit-sundae paths restart there too.
 
 Within a piece IDA runs in normal mode with the stop time at the piece's end and
 fills each output from its own interpolant, with no Python per step: all outputs in
@@ -36,7 +40,7 @@ from ..model.scene import Scene
 from ..solution import Solution
 from .common import ZERO_STATE_STEP, load_at, rate_at, step_budget, tolerance_scales
 from .driver import Driver, Method, Span
-from .inertia import dynamic_restart, velocity_scales
+from .inertia import dynamic_restart, join_unavailable, joins, velocity_scales
 from .newton import NewtonCounts, equilibrium, stiffness, tangent_lu
 from .schur import SchurPreconditioner
 from .sundials.embedded import (EmbeddedIDA, EmbeddedUnavailable, IDAFailure, NotPositiveDefinite,
@@ -672,10 +676,39 @@ class _NotPositiveDefinite(SolverError):
     cannot factorize; "auto" reruns the scene on the Krylov path (recorded in the stats)."""
 
 
+#: Whether the embedded driver carries IDA on across the continuous load boundaries of
+#: a dynamic scene that :func:`~.inertia.join_unavailable` admits (``False``: a restart
+#: at every piece, as on the scikit-sundae paths and before; for comparisons).
+JOIN_CONTINUOUS = True
+#: ... where the next piece is short: at most this many steps at the mean step size IDA
+#: took over the previous piece.  A restart costs a roughly fixed number of steps (the
+#: climb back from order one and a small first step), which dominates a piece of a few
+#: steps; across a kink of the load's rate IDA's history is not smooth, and over pieces
+#: of many steps the restart was the more accurate (the device under 0.25 s pieces,
+#: about 20-35 steps each: 5.8e-7 joined against 1.1e-7 restarting at rtol 1e-8, in
+#: the same steps; under 1/60 s pieces, 4-16 steps each, joining took fewer steps for a
+#: smaller error at every rtol from 1e-5 to 1e-9, but the heavily damped device at 1e-8
+#: and 1e-9, 24-33 steps per piece, where it was less accurate; BENCHMARKS.md).  The
+#: previous piece's steps include a restart's climb, so this errs towards restarting.
+JOIN_MAX_STEPS = 24
+
+
 class _Embedded(Method):
     """IDA on the embedded driver (:mod:`kelvinnet.solvers.sundials.embedded`): the same
     pieces, consistent states and first steps as :class:`_ScikitIDA`; IDA's own
-    counters.  Python runs once per piece."""
+    counters.  Python runs once per piece.
+
+    On a dynamic scene that :func:`~.inertia.join_unavailable` admits (mass or damping
+    on every free dof), a piece whose load starts from the value the previous one ended
+    at (:func:`~.inertia.joins`) and that is short (:data:`JOIN_MAX_STEPS`) does not
+    restart IDA: it carries on, with its order,
+    step size and history, under the new piece's formula to the new stop time
+    (:meth:`EmbeddedIDA.continue_piece`), on the clock of the last restart, as
+    :class:`kelvinnet.Stepper` carries on across continuous frames.  ``stats.extra``
+    counts those boundaries (``"joined"``; ``stats.restarts`` the others) and says why
+    a dynamic scene joins none (``"join_unavailable"``).  Scenes without mass or
+    damping restart at every piece, as before.
+    """
 
     name, label = "ida", "ida/embedded"
 
@@ -695,16 +728,38 @@ class _Embedded(Method):
         self.x = np.zeros(asm.n_free)
         self.Q = asm.q_zeros()
         self.v = np.zeros(asm.n_v)
+        # joining continuous pieces (dynamic scenes only; None: never)
+        self.join_off = None if asm.inertia is None else join_unavailable(asm)
+        self.joined = 0
+        self.previous = None   # the last piece integrated (None: nothing to join)
+        self.origin = 0.0      # the global time of IDA's local zero (its last restart)
+        self.since_init: dict[str, int] = {}  # IDA's counters at the last piece's end
+        self.previous_steps = 0  # the steps IDA took over the last piece
+
+    def _joins(self, drv: Driver, piece) -> bool:
+        prev = self.previous
+        if not (JOIN_CONTINUOUS and self.join_off is None and drv.asm.inertia is not None
+                and prev is not None and piece.stop > piece.start):
+            return False
+        # the steps the piece would take at the previous piece's mean step size
+        expected = (piece.stop - piece.start) * self.previous_steps / (prev.stop - prev.start)
+        return expected <= JOIN_MAX_STEPS and joins(prev, piece, drv.asm.scene.load.peak)
 
     def advance(self, drv: Driver, span: Span) -> None:
         asm, ida = drv.asm, self.ida
         t0, t1 = span.start, span.stop
-        self.x, y0, yp0, h0 = _restart(asm, self.x, self.Q, span.piece, self.rtol, self.atol,
-                                       self.newton, self.v)
-        if asm.inertia is None:
-            drv.keep(span.at_start, self.x, asm.arm_sum(self.Q))
-        else:  # with the velocities
-            drv.keep_state(span.at_start, y0)
+        join = self._joins(drv, span.piece)
+        if join:  # the state IDA ended the last piece at: nothing jumps
+            drv.keep_state(span.at_start, ida.y.copy())
+            origin = self.origin
+        else:
+            self.x, y0, yp0, h0 = _restart(asm, self.x, self.Q, span.piece, self.rtol,
+                                           self.atol, self.newton, self.v)
+            if asm.inertia is None:
+                drv.keep(span.at_start, self.x, asm.arm_sum(self.Q))
+            else:  # with the velocities
+                drv.keep_state(span.at_start, y0)
+            origin = t0
         if t1 == t0:  # the closing piece: the right limit at t_end only
             return
         times, targets = span.local_times(drv.t_eval)
@@ -712,11 +767,19 @@ class _Embedded(Method):
         load0, slope = affine if affine is not None else (0.0, 0.0)
         budget = step_budget(span.piece, MAX_NUM_STEPS)
         try:
-            counts = ida.run_piece(y0, yp0, h0, times, load0, slope, drv.outputs, targets,
-                                   max_steps=budget,
-                                   piece=None if affine is not None else span.piece)
+            if join:
+                # on the last restart's clock, t - origin (the old stop time is t0 - origin)
+                times = np.append(drv.t_eval[span.inner] - origin, t1 - origin)
+                counts = ida.continue_piece(times, load0 - slope * (t0 - origin), slope,
+                                            drv.outputs, targets, max_steps=budget,
+                                            origin=origin,
+                                            piece=None if affine is not None else span.piece)
+            else:
+                counts = ida.run_piece(y0, yp0, h0, times, load0, slope, drv.outputs,
+                                       targets, max_steps=budget,
+                                       piece=None if affine is not None else span.piece)
         except IDAFailure as exc:
-            t_fail = t0 + exc.t_local
+            t_fail = origin + exc.t_local
             too_much = exc.flag_name == "IDA_TOO_MUCH_WORK"
             raise SolverError(f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): "
                               f"{exc.flag_name}"
@@ -724,15 +787,23 @@ class _Embedded(Method):
                                  if too_much else ""), t_fail,
                               failure_reason(exc.flag_name)) from None
         except NotPositiveDefinite as exc:
-            t_fail = t0 + exc.t_local
+            t_fail = origin + exc.t_local
             raise _NotPositiveDefinite(
                 f"IDA failed at t={t_fail:.9g} (piece {t0:g}..{t1:g}): the displacement "
                 "system is no longer positive definite (a limit point or loss of "
                 "stability), which the embedded driver's Cholesky factorizations (no "
                 "pivoting) cannot factorize; linsolver='schur' factorizes it by SuperLU", t_fail,
                 FailureReason.NOT_POSITIVE_DEFINITE) from None
-        for k, v in counts.items():
-            self.totals[k] = self.totals.get(k, 0) + v
+        if join:
+            self.joined += 1
+            base = self.since_init
+        else:
+            base = {}
+        for k, v in counts.items():  # IDA counts from its last (re-)initialization
+            self.totals[k] = self.totals.get(k, 0) + v - base.get(k, 0)
+        self.previous_steps = counts["steps"] - base.get("steps", 0)
+        self.since_init = counts
+        self.previous, self.origin = span.piece, origin
         self.x = ida.y[: asm.n_free].copy()
         self.Q = asm.split(ida.y)[1].copy()
         self.v = ida.y[asm.n_free + asm.n_q:].copy()
@@ -759,6 +830,11 @@ class _Embedded(Method):
                        schur_factorization=self.schur_kind, vector_ops=self.vector_ops)
         if self.schur_reason is not None:
             c.extra["schur_factorization_reason"] = self.schur_reason
+        if drv.asm.inertia is not None:
+            c.joined = self.joined
+            c.extra["joined"] = self.joined
+            if self.join_off is not None:
+                c.extra["join_unavailable"] = self.join_off
         _report_choice(drv.asm, c.extra)
 
 

@@ -21,7 +21,70 @@ from ..model.loads import Piece
 from .common import load_at, rate_at
 from .newton import NewtonCounts, damped_newton, stiffness
 
-__all__ = ["dynamic_restart", "dynamic_rates", "dynamic_first_step", "velocity_scales"]
+__all__ = ["dynamic_restart", "dynamic_rates", "dynamic_first_step", "velocity_scales",
+           "join_unavailable", "joins", "JOIN_TOLERANCE", "JOIN_KINK"]
+
+#: :func:`joins`: the largest difference between a boundary's two load values, relative
+#: to the load's peak, that is no jump (the round-off of evaluating one linear table
+#: interval's formula at the next sample, a few ulps; a jump that small moves nothing
+#: an error test at any rtol sees).
+JOIN_TOLERANCE = 64 * float(np.finfo(float).eps)
+
+
+def join_unavailable(asm: Assembly) -> str | None:
+    """Why :func:`kelvinnet.solve` on the embedded driver restarts IDA at every load
+    piece of this dynamic scene, even where the load is continuous (``None``: it carries
+    on across those boundaries, :func:`joins`).
+
+    Across a boundary where the load's value is continuous (its slope or curvature may
+    change), ``Q`` and every differential unknown keep a continuous first derivative:
+    ``v' = (F - f_int - c v)/m``, ``x' = (F - f_int)/c`` on a massless damped dof and
+    ``Q'`` depend on the load's value, not on its rate.  IDA can step on, with its
+    order and step size, where a restart begins again at order one from a small first
+    step at every sample (on a 600-sample linear table that restart cost 2.7 times the
+    steps and ten times the error, BENCHMARKS.md).  Only the algebraic (massless
+    undamped) displacements, which follow the load, have a kink in ``x'`` there, and
+    ``kn.solve`` keeps them in IDA's error test (the :class:`kelvinnet.Stepper` leaves
+    them out and can join anyway): with them in, IDA would resolve the kink by small
+    steps and failed error tests, what the restart is for.  So a scene joins only when
+    no free dof is algebraic: mass or damping on every free dof.  Only the embedded
+    driver joins; the scikit-sundae paths restart at every piece."""
+    alg = asm.inertia.algebraic.size
+    if alg:
+        return (f"{alg} free degree(s) of freedom without mass or damping (algebraic, in "
+                "the error test: their x' has a kink at every boundary)")
+    return None
+
+
+#: :func:`joins`: the largest kink IDA steps across, as the change of the load's rate
+#: there times the next piece's length, relative to the load's peak: a history sampled
+#: finely enough to be smooth (a kink of ``F'' dt^2``, some 1e-3 of the peak on a cosine
+#: sampled 120 times per period), not a ramp that starts from a constant.  Across a
+#: large kink BDF's history is far from the solution's and the error test lets part of
+#: that through: the device with a ramp of the size of its peak after a constant, both
+#: 0.25 s long, came out five times less accurate at rtol 1e-8 (5.8e-7 against 1.1e-7).
+JOIN_KINK = 0.05
+
+
+def joins(previous: Piece, piece: Piece, peak) -> bool:
+    """Whether ``piece`` starts from the value ``previous`` ended at (every group's,
+    under load groups), to :data:`JOIN_TOLERANCE` times the load's ``peak``, with a
+    small kink (:data:`JOIN_KINK`): a finely sampled linear table, a pchip table's
+    pieces, not a jump (an :class:`OnOff`'s switch, a staircase's step) nor a coarse
+    protocol's corner."""
+    t = piece.start
+    if previous.stop != t:
+        return False
+    left = np.asarray(previous.value(t), dtype=float)
+    right = np.asarray(piece.value(t), dtype=float)
+    # per group: a force and a displacement group have their own units
+    top = np.maximum(np.maximum(np.abs(np.asarray(peak, dtype=float)), np.abs(left)),
+                     np.maximum(np.abs(right), np.finfo(float).tiny))
+    if not np.all(np.abs(left - right) <= JOIN_TOLERANCE * top):
+        return False
+    kink = np.abs(np.asarray(piece.rate(t), dtype=float)
+                  - np.asarray(previous.rate(t), dtype=float))
+    return bool(np.all(kink * (piece.stop - piece.start) <= JOIN_KINK * top))
 
 
 def _algebraic_lu(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):

@@ -12,8 +12,10 @@ start (the frame starts from the value the previous one ended at), IDA is not
 restarted.  The new affine coefficients are set and IDA carries on, with its step
 history, to the frame's end as its stop time; on the embedded driver no Python runs
 inside the frame.  (``kn.solve`` on the same piecewise-linear history restarts at
-every sample, since a :class:`~kelvinnet.Table` makes every sample a breakpoint; the
-two agree to the tolerance, which the tests check.  A kink inside IDA's history costs
+every sample, since a :class:`~kelvinnet.Table` makes every sample a breakpoint, except
+on a dynamic scene with no algebraic unknown, where the embedded driver carries on
+there too (:func:`kelvinnet.solvers.inertia.join_unavailable`); the two agree to the
+tolerance, which the tests check.  A kink inside IDA's history costs
 it at most a smaller step or two, not a cascade: the algebraic displacements stay
 continuous.)  Where the load *jumps* between frames (it always does at the first
 frame unless that starts from 0), the frame starts as at a breakpoint: ``Q`` carried

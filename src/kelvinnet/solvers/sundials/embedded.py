@@ -201,25 +201,28 @@ def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
 _COMPILED = (Affine, Harmonic, PiecewiseCubic)
 
 
-def set_load(P: np.ndarray, F: np.ndarray, piece, load0, slope) -> list:
+def set_load(P: np.ndarray, F: np.ndarray, piece, load0, slope,
+             origin: float | None = None) -> list:
     """Write the piece's load into the parameter block ``P`` and the float block ``F``,
     as :func:`kelvinnet.solvers.sundials.callbacks.load_value` reads it: ``load0 + slope
     t`` on the local clock when ``piece`` is ``None``, else the piece's formula
     (:attr:`~kelvinnet.model.loads.Piece.formula`, not affine) on the global clock
-    ``piece.start + t``.  Under load groups (``P[_NG] > 0``) ``load0`` and ``slope`` are
-    arrays, one number per group, and a piece's formula is each group's own
-    (:func:`_set_group_load`).  Returns the arrays whose addresses ``P`` now holds (the
-    caller keeps them alive while the callbacks may run)."""
+    ``origin + t``, ``origin`` the global time of the local clock's zero (default
+    ``piece.start``; an earlier time when IDA carries on across a continuous boundary).
+    Under load groups (``P[_NG] > 0``) ``load0`` and ``slope`` are arrays, one number
+    per group, and a piece's formula is each group's own (:func:`_set_group_load`).
+    Returns the arrays whose addresses ``P`` now holds (the caller keeps them alive
+    while the callbacks may run)."""
     from . import callbacks as cb
 
     if P[cb._NG] > 0:
-        return _set_group_load(P, piece, load0, slope)
+        return _set_group_load(P, piece, load0, slope, origin)
     if piece is None:
         P[cb._FORMULA] = cb._AFFINE
         F[cb._C0], F[cb._C1] = load0, slope
         return []
     f = piece.formula
-    F[cb._T0] = piece.start
+    F[cb._T0] = piece.start if origin is None else origin
     if type(f) is Harmonic:
         P[cb._FORMULA] = cb._HARMONIC
         F[cb._HA], F[cb._HW], F[cb._HP], F[cb._HC] = f.amplitude, f.omega, f.phase, f.offset
@@ -234,11 +237,11 @@ def set_load(P: np.ndarray, F: np.ndarray, piece, load0, slope) -> list:
                      f"{piece.value!r}")
 
 
-def _set_group_load(P: np.ndarray, piece, load0, slope) -> list:
+def _set_group_load(P: np.ndarray, piece, load0, slope, origin: float | None = None) -> list:
     """:func:`set_load` under load groups: each group's formula into its rows of the
     group tables (:func:`kelvinnet.solvers.sundials.callbacks.group_values`): an affine
-    one as its value at the piece's start plus its slope times local time, the others on
-    the global clock ``piece.start + t``."""
+    one as its value at the local clock's zero (``origin``, default the piece's start)
+    plus its slope times local time, the others on the global clock ``origin + t``."""
     from . import callbacks as cb
 
     ng = int(P[cb._NG])
@@ -252,13 +255,16 @@ def _set_group_load(P: np.ndarray, piece, load0, slope) -> list:
         gf[:, cb._GC1] = np.broadcast_to(slope, (ng,))
         return []
     keep = []
+    t0 = piece.start if origin is None else origin
     for g, part in enumerate(piece.value.parts):
         if part.affine is not None:
             gi[g, 0] = cb._AFFINE
-            gf[g, cb._GC0], gf[g, cb._GC1] = float(part.value(piece.start)), part.value.slope
+            slope_g = part.value.slope
+            gf[g, cb._GC0] = float(part.value(piece.start)) - slope_g * (piece.start - t0)
+            gf[g, cb._GC1] = slope_g
             continue
         f = part.formula
-        gf[g, cb._GT0] = piece.start
+        gf[g, cb._GT0] = t0
         if type(f) is Harmonic:
             gi[g, 0] = cb._HARMONIC
             gf[g, cb._GHA], gf[g, cb._GHW], gf[g, cb._GHP], gf[g, cb._GHC] = (
@@ -790,6 +796,27 @@ class EmbeddedIDA:
         else:
             self._check(ida.IDAReInit(self.mem, 0.0, self.yy, self.yp), "IDAReInit")
         self._check(ida.IDASetInitStep(self.mem, float(first_step)), "IDASetInitStep")
+        return self._run_outputs(times, outputs, targets)
+
+    def continue_piece(self, times: np.ndarray, load0, slope, outputs, targets: np.ndarray,
+                       max_steps: int, origin: float, piece=None) -> dict:
+        """Carry on from where the last integration stopped, without re-initializing
+        IDA (its step history, order and step size are kept), through ``times`` on the
+        same local clock (the last one is the new stop time) under the load ``load0 +
+        slope t`` on that clock, or ``piece``'s formula on the global clock ``origin +
+        t`` (:func:`set_load`): for a load continuous at the old stop time, whose
+        formula may change there.  Outputs, budget and failures as in
+        :meth:`run_piece`; returns IDA's counters since its last initialization (they
+        add up over the pieces it carried on across)."""
+        if not self._initialized:
+            raise RuntimeError("continue_piece needs a first run_piece")
+        self._load_arrays = set_load(self.P, self.floats, piece, load0, slope, origin)
+        self.P[self._cb._MAXSTEPS] = int(max_steps)
+        return self._run_outputs(times, outputs, targets)
+
+    def _run_outputs(self, times: np.ndarray, outputs, targets: np.ndarray) -> dict:
+        """The compiled output loop to the stop time ``times[-1]`` (:meth:`run_piece`)."""
+        ida, cb = self.lib.ida, self._cb
         self._check(ida.IDASetStopTime(self.mem, float(times[-1])), "IDASetStopTime")
         state = np.zeros(2, dtype=np.int64)  # carried between the slices of the loop
         flag = cb.PAUSED
