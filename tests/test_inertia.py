@@ -417,7 +417,8 @@ def _pchip_device_reference(A, B, out, tk, fk):
 
 
 @pytest.mark.parametrize("case", DEVICES)
-def test_pchip_table_with_mass_matches_the_matrix_exponential_in_linear_steps(case):
+def test_pchip_table_with_mass_matches_the_matrix_exponential_in_linear_steps(case,
+                                                                              monkeypatch):
     """120 pchip pieces of 1/60 s (the samples of ``(1 - cos(pi t)) / 2``): the
     response and velocity against the matrix exponential of the device with the cubic
     load, falling with rtol, in about the steps of the linear Table through the same
@@ -425,7 +426,12 @@ def test_pchip_table_with_mass_matches_the_matrix_exponential_in_linear_steps(ca
     (``h^3/6 ||y'''||``), not by ``sqrt(rtol)`` times the piece's time scale, which
     cost twice the steps (1800 against 936 at rtol 1e-6 on the lightly damped
     device).  The bound on the error is the global error of a ringing device
-    restarted at every sample: 30-190 rtol measured here on the response."""
+    restarted at every sample: 30-190 rtol measured here on the response.  The
+    restart at every sample is what this checks (the embedded driver would otherwise
+    carry on across these samples: ``test_solve_join.py``)."""
+    from kelvinnet.solvers import ida
+
+    monkeypatch.setattr(ida, "JOIN_CONTINUOUS", False)
     m, c = DEVICES[case]
     tk = np.arange(121) / 60.0
     fk = 0.5 * (1.0 - np.cos(np.pi * tk))

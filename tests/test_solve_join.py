@@ -16,7 +16,7 @@ import pytest
 import kelvinnet as kn
 from kelvinnet.solvers import ida
 from references import rel_err
-from test_inertia import lattice_system
+from test_inertia import _pchip_device_reference, device_system, lattice_system
 from test_stepper_dynamic import DEVICES, _device_system, _exact_frames, _spec
 
 DT = 1.0 / 60.0
@@ -246,3 +246,33 @@ def test_load_groups_with_mass_on_every_node_join_where_every_group_is_smooth(mo
     tc.check_fields(sol, ref, 1e-5)
     disp = lambda s: tc._rel(s.displacement.reshape(t.size, -1), ref[0])  # noqa: E731
     assert disp(sol) <= 2 * disp(restarting), (disp(sol), disp(restarting))
+
+
+@pytest.mark.parametrize("case", DEVICES)
+def test_pchip_table_joins_and_beats_the_restarting_solve(case):
+    """120 pchip pieces of 1/60 s (a continuous rate: no kink): every sample joined,
+    against the matrix exponential of the device with the cubic load, falling with
+    rtol, in fewer steps than the restarting solve and at least as accurate (measured:
+    2-8 rtol at 1e-6 against 31-112 restarting)."""
+    m, c = DEVICES[case]
+    tk = np.arange(121) / 60.0
+    fk = 0.5 * (1.0 - np.cos(np.pi * tk))
+    A, B, out = device_system(m, c)
+    ref, states = _pchip_device_reference(A, B, out, tk, fk)
+    scene = kn.Scene(kn.device(), _spec(), kn.Table(tk, fk, kind="pchip"), t_end=tk[-1],
+                     mass=m, damping=c)
+
+    def error(sol):
+        err = rel_err(sol.response, ref)
+        return max(err, rel_err(sol.velocity[:, 1, 0], states[:, 1])) if m else err
+
+    errors = []
+    for rtol in (1e-6, 1e-8):
+        sol, restarting = _solve(scene, rtol, tk[1:]), _solve(scene, rtol, tk[1:], False)
+        assert sol.stats.extra["joined"] == 119 and sol.stats.restarts == 0
+        assert sol.stats.steps < restarting.stats.steps, rtol
+        assert error(sol) <= error(restarting), rtol
+        assert error(sol) < 100 * rtol, (rtol, error(sol))
+        errors.append(error(sol))
+    errors.append(error(_solve(scene, 1e-9, tk[1:])))
+    assert errors[0] > errors[1] > errors[2] and errors[0] > 30 * errors[2], errors

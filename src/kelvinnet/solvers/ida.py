@@ -683,12 +683,11 @@ JOIN_CONTINUOUS = True
 #: ... where the next piece is short: at most this many steps at the mean step size IDA
 #: took over the previous piece.  A restart costs a roughly fixed number of steps (the
 #: climb back from order one and a small first step), which dominates a piece of a few
-#: steps; across a kink of the load's rate IDA's history is not smooth, and over pieces
-#: of many steps the restart was the more accurate (the device under 0.25 s pieces,
-#: about 20-35 steps each: 5.8e-7 joined against 1.1e-7 restarting at rtol 1e-8, in
-#: the same steps; under 1/60 s pieces, 4-16 steps each, joining took fewer steps for a
-#: smaller error at every rtol from 1e-5 to 1e-9, but the heavily damped device at 1e-8
-#: and 1e-9, 24-33 steps per piece, where it was less accurate; BENCHMARKS.md).  The
+#: steps; over a piece of many steps it costs little, and across a kink of the load's
+#: rate IDA's history is not smooth.  The device under 240 linear samples of 1/60 s:
+#: where its pieces took 1-16 steps, joining took 12-80 % fewer steps, mostly for a
+#: smaller error; the heavily damped device at rtol 1e-8 and 1e-9, 24-33 steps per
+#: piece, took about as many and was 1.5-2.3 times less accurate (BENCHMARKS.md).  The
 #: previous piece's steps include a restart's climb, so this errs towards restarting.
 JOIN_MAX_STEPS = 24
 

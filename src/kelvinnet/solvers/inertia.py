@@ -41,13 +41,16 @@ def join_unavailable(asm: Assembly) -> str | None:
     ``v' = (F - f_int - c v)/m``, ``x' = (F - f_int)/c`` on a massless damped dof and
     ``Q'`` depend on the load's value, not on its rate.  IDA can step on, with its
     order and step size, where a restart begins again at order one from a small first
-    step at every sample (on a 600-sample linear table that restart cost 2.7 times the
-    steps and ten times the error, BENCHMARKS.md).  Only the algebraic (massless
+    step at every sample (on the 20 x 20 lattice under a 600-sample linear table at rtol
+    1e-6, 2.8 times the steps and nine times the error, BENCHMARKS.md).  Only the algebraic (massless
     undamped) displacements, which follow the load, have a kink in ``x'`` there, and
     ``kn.solve`` keeps them in IDA's error test (the :class:`kelvinnet.Stepper` leaves
     them out and can join anyway): with them in, IDA would resolve the kink by small
-    steps and failed error tests, what the restart is for.  So a scene joins only when
-    no free dof is algebraic: mass or damping on every free dof.  Only the embedded
+    steps and failed error tests, what the restart is for.  Measured with joining
+    forced on a 5 x 5 lattice with algebraic, massed and damped nodes: fewer steps at
+    rtol 1e-5 and 1e-6 only, from 1e-7 on 13-15 % more (330-480 error-test failures
+    against 17-29) and a larger error.  So a scene joins only when no free dof is
+    algebraic: mass or damping on every free dof.  Only the embedded
     driver joins; the scikit-sundae paths restart at every piece."""
     alg = asm.inertia.algebraic.size
     if alg:
