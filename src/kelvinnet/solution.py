@@ -40,7 +40,9 @@ class SolveStats:
         Every factorization of a Newton, iteration or displacement matrix in the solve,
         the restarts' included.
     restarts : int
-        Load breakpoints crossed (each a restart from a consistent state).
+        Load breakpoints crossed with a restart from a consistent state (those the
+        embedded driver carries IDA on across, on a dynamic scene, are
+        ``extra["joined"]``).
     wall_time : float
         Seconds of wall time for the whole solve, assembly included.
     extra : dict

@@ -350,7 +350,9 @@ class Table(Load):
 
     ``kind="linear"``: linear between samples, one affine piece per sample interval, so
     every sample is a breakpoint (an integrator restarts there and never steps across
-    a kink).  ``kind="pchip"``: scipy's
+    a kink; but :func:`kelvinnet.solve` on a scene with mass or damping on every node
+    carries IDA on across the small kinks of a finely sampled table:
+    ``kelvinnet.solvers.inertia.join_unavailable``).  ``kind="pchip"``: scipy's
     monotone cubic :class:`~scipy.interpolate.PchipInterpolator` through the samples
     (no overshoot, ``C^1``), one cubic piece per sample interval, so that here too
     every sample is a breakpoint: the curvature jumps there, and an integrator that

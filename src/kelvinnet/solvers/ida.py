@@ -11,7 +11,7 @@ under the new piece's load, ``Q'`` from its ODE, ``x'`` from the differentiated
 equilibrium, and a first step from the curvature of ``Q`` (:func:`_first_step`).
 One exception, on the embedded driver only: a dynamic scene with a mass or a damping on
 every free dof has no algebraic unknown, and where its load is continuous between two
-pieces IDA carries on across the boundary instead (:class:`_Embedded`,
+short pieces with a small kink IDA carries on across the boundary instead (:class:`_Embedded`,
 :func:`~.inertia.join_unavailable`); the scikit-sundae paths restart there too.
 
 Within a piece IDA runs in normal mode with the stop time at the piece's end and
@@ -699,9 +699,9 @@ class _Embedded(Method):
 
     On a dynamic scene that :func:`~.inertia.join_unavailable` admits (mass or damping
     on every free dof), a piece whose load starts from the value the previous one ended
-    at (:func:`~.inertia.joins`) and that is short (:data:`JOIN_MAX_STEPS`) does not
-    restart IDA: it carries on, with its order,
-    step size and history, under the new piece's formula to the new stop time
+    at with a small kink (:func:`~.inertia.joins`) and that is short
+    (:data:`JOIN_MAX_STEPS`) does not restart IDA: it carries on, with its order, step
+    size and history, under the new piece's formula to the new stop time
     (:meth:`EmbeddedIDA.continue_piece`), on the clock of the last restart, as
     :class:`kelvinnet.Stepper` carries on across continuous frames.  ``stats.extra``
     counts those boundaries (``"joined"``; ``stats.restarts`` the others) and says why
