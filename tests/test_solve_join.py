@@ -15,9 +15,9 @@ import pytest
 
 import kelvinnet as kn
 from kelvinnet.solvers import ida
-from references import rel_err
+from references import lti_affine_frames, rel_err
 from test_inertia import _pchip_device_reference, device_system, lattice_system
-from test_stepper_dynamic import DEVICES, _device_system, _exact_frames, _spec
+from test_stepper_dynamic import DEVICES, _device_system, _spec
 
 DT = 1.0 / 60.0
 
@@ -54,7 +54,7 @@ def test_device_under_a_linear_table_joins_and_matches_the_matrix_exponential(ca
     tighter tolerances)."""
     m, c = DEVICES[case]
     tk, fk = _samples(240)
-    z = _exact_frames(*_device_system(m, c), list(zip(fk[:-1], fk[1:])), DT)
+    z = lti_affine_frames(*_device_system(m, c), list(zip(fk[:-1], fk[1:])), DT)
     scene = kn.Scene(kn.device(), _spec(), kn.Table(tk, fk), t_end=tk[-1], mass=m,
                      damping=c)
     errors = []
@@ -87,7 +87,7 @@ def test_lightly_damped_device_joined_is_more_accurate_in_fewer_steps():
     2401 against 3571 at 1e-8; errors 2-5 times smaller)."""
     m, c = DEVICES["underdamped"]
     tk, fk = _samples(240)
-    z = _exact_frames(*_device_system(m, c), list(zip(fk[:-1], fk[1:])), DT)
+    z = lti_affine_frames(*_device_system(m, c), list(zip(fk[:-1], fk[1:])), DT)
     scene = kn.Scene(kn.device(), _spec(), kn.Table(tk, fk), t_end=tk[-1], mass=m,
                      damping=c)
     for rtol in (1e-5, 1e-6, 1e-7, 1e-8):
@@ -108,7 +108,7 @@ def test_lattice_with_mass_on_every_node_under_a_linear_table():
     fk = 0.8 * fk
     A, B, out, d = lattice_system(nx, ny, mass, damping)
     assert d == 0.0  # nothing algebraic: the response is the state's
-    states = _exact_frames(A, B, list(zip(fk[:-1], fk[1:])), DT)
+    states = lti_affine_frames(A, B, list(zip(fk[:-1], fk[1:])), DT)
     ref = states @ out
     scene = kn.Scene(kn.lattice(nx, ny), _spec(), kn.Table(tk, fk), t_end=tk[-1],
                      mass=mass, damping=damping)
@@ -133,7 +133,7 @@ def test_a_table_with_jumps_restarts_at_the_jumps_only():
     dt = 0.05  # short pieces: a few steps each (JOIN_MAX_STEPS)
     tk = np.arange(fk.size) * dt
     frames = [(f, f) for f in fk[:-1]] + [(fk[-1], fk[-1])] * 4
-    z = _exact_frames(*_device_system(m, c), frames, dt)
+    z = lti_affine_frames(*_device_system(m, c), frames, dt)
     t_end = tk[-1] + 4 * dt
     scene = kn.Scene(kn.device(), _spec(), kn.Table(tk, fk, kind="previous"), t_end=t_end,
                      mass=m, damping=c)
@@ -162,7 +162,7 @@ def test_a_linear_table_starting_with_a_jump_restarts_there():
     scene = kn.Scene(kn.device(), _spec(), kn.Table(tk, fk), t_end=tk[-1], mass=m,
                      damping=c)
     # at rest under zero load until t0, then from rest there
-    z = _exact_frames(*_device_system(m, c), list(zip(fk[:-1], fk[1:])), DT)
+    z = lti_affine_frames(*_device_system(m, c), list(zip(fk[:-1], fk[1:])), DT)
     sol = _solve(scene, 1e-6, tk[1:])
     assert sol.stats.restarts == 1 and sol.stats.extra["joined"] == 59
     assert _device_error(sol, z, m) < 100 * 1e-6
