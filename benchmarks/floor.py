@@ -638,7 +638,6 @@ def compare_trees(trees: list[str], rtols, repeats: int, size: int, rounds: int)
             fl = tuple(floors(pieces, counts, k) for k in range(4))
             merged[(tree, row["scene"], row["rtol"])] = dict(row, pieces=pieces, counts=counts,
                                                              floor=fl)
-    us = lambda s: f"{1e6 * s:.1f}"
     commits = ", ".join(f"{t} ({runs[t][0]['commit']})" for t in trees)
     lines = [f"- trees {commits}; {platform.machine()}, python {platform.python_version()}; "
              f"{rounds} rounds, each tree's processes in turn; load average (1 min) after each "
@@ -659,8 +658,8 @@ def compare_trees(trees: list[str], rtols, repeats: int, size: int, rounds: int)
         for tree in trees:
             r = merged[(tree, scene, rtol)]
             c, f = r["counts"], r["floor"]
-            lines.append(f"| {scene} | {rtol:g} | {tree} | {c['steps']} | {us(c['cpu_min'])} | "
-                         f"{us(f[3]['issue'])} | {c['cpu_min'] / f[3]['issue']:.2f} | "
+            lines.append(f"| {scene} | {rtol:g} | {tree} | {c['steps']} | {_us(c['cpu_min'])} | "
+                         f"{_us(f[3]['issue'])} | {c['cpu_min'] / f[3]['issue']:.2f} | "
                          f"{c['cpu'] / f[1]['issue']:.2f} | "
                          f"{c['loop_cpu_min'] / f[3]['issue']:.2f} |")
     return "\n".join(lines)

@@ -796,7 +796,8 @@ class EmbeddedIDA:
         else:
             self._check(ida.IDAReInit(self.mem, 0.0, self.yy, self.yp), "IDAReInit")
         self._check(ida.IDASetInitStep(self.mem, float(first_step)), "IDASetInitStep")
-        return self._run_outputs(times, outputs, targets)
+        self._run_outputs(times, outputs, targets)
+        return self._counters()
 
     def continue_piece(self, times: np.ndarray, load0, slope, outputs, targets: np.ndarray,
                        max_steps: int, origin: float, piece=None) -> dict:
@@ -808,14 +809,21 @@ class EmbeddedIDA:
         formula may change there.  Outputs, budget and failures as in
         :meth:`run_piece`; returns IDA's counters since its last initialization (they
         add up over the pieces it carried on across)."""
+        self._carry_on("continue_piece", load0, slope, max_steps, piece, origin)
+        self._run_outputs(times, outputs, targets)
+        return self._counters()
+
+    def _carry_on(self, caller: str, load0, slope, max_steps: int, piece=None,
+                  origin: float | None = None) -> None:
+        """The next stretch's load and step budget, IDA left as it stopped."""
         if not self._initialized:
-            raise RuntimeError("continue_piece needs a first run_piece")
+            raise RuntimeError(f"{caller} needs a first run_piece")
         self._load_arrays = set_load(self.P, self.floats, piece, load0, slope, origin)
         self.P[self._cb._MAXSTEPS] = int(max_steps)
-        return self._run_outputs(times, outputs, targets)
 
-    def _run_outputs(self, times: np.ndarray, outputs, targets: np.ndarray) -> dict:
-        """The compiled output loop to the stop time ``times[-1]`` (:meth:`run_piece`)."""
+    def _run_outputs(self, times: np.ndarray, outputs, targets: np.ndarray) -> None:
+        """The compiled output loop to the stop time ``times[-1]`` (:meth:`run_piece`);
+        a failure raises :class:`IDAFailure` or :class:`NotPositiveDefinite`."""
         ida, cb = self.lib.ida, self._cb
         self._check(ida.IDASetStopTime(self.mem, float(times[-1])), "IDASetStopTime")
         state = np.zeros(2, dtype=np.int64)  # carried between the slices of the loop
@@ -840,6 +848,10 @@ class EmbeddedIDA:
             ida.IDAGetCurrentTime(self.mem, C.byref(reached))
             name = ida.IDAGetReturnFlagName(flag).decode()
             raise IDAFailure(reached.value, name)
+
+    def _counters(self) -> dict:
+        """IDA's counters since its last initialization."""
+        ida, cb = self.lib.ida, self._cb
         return {"steps": self._counter(ida.IDAGetNumSteps),
                 "preconditioner_setups": self._counter(ida.IDAGetNumPrecEvals),
                 "linear_setups": self._counter(ida.IDAGetNumLinSolvSetups),
@@ -867,25 +879,8 @@ class EmbeddedIDA:
         whose slope may change there (:class:`kelvinnet.solvers.stepper.Stepper`).  The
         state at ``tstop`` is then in :attr:`y`; at most ``max_steps`` steps; a failure
         raises as in :meth:`run_piece`."""
-        ida, cb = self.lib.ida, self._cb
-        if not self._initialized:
-            raise RuntimeError("continue_to needs a first run_piece")
-        targets = np.empty(0, dtype=np.int64)
-        self._load_arrays = set_load(self.P, self.floats, None, load0, slope)
-        self.P[cb._MAXSTEPS] = int(max_steps)
-        times = np.array([float(tstop)])
-        self._check(ida.IDASetStopTime(self.mem, times[0]), "IDASetStopTime")
-        state = np.zeros(2, dtype=np.int64)
-        flag = cb.PAUSED
-        while flag == cb.PAUSED:
-            flag = self._output_loop(self.P, self.mem.value, times, self.yy, self.yp,
-                                  self.yout, *self._no_sinks(), targets, self._tret, state)
-        if flag < 0:
-            if not np.isnan(self.floats[cb._NOTPD]):
-                raise NotPositiveDefinite(float(self.floats[cb._NOTPD]))
-            reached = C.c_double()
-            ida.IDAGetCurrentTime(self.mem, C.byref(reached))
-            raise IDAFailure(reached.value, ida.IDAGetReturnFlagName(flag).decode())
+        self._carry_on("continue_to", load0, slope, max_steps)
+        self._run_outputs(np.array([float(tstop)]), None, np.empty(0, dtype=np.int64))
 
     @staticmethod
     def _no_sinks() -> tuple:
