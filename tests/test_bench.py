@@ -2,6 +2,7 @@
 references against the tests' own, and its outputs staying under --out."""
 
 import csv
+import json
 import re
 import subprocess
 import sys
@@ -152,3 +153,15 @@ def test_compare_refuses_a_tree_without_the_package(tmp_path, capsys):
     assert compare_main([str(tmp_path), str(tmp_path), "--out", str(tmp_path / "o"),
                          "--quick"]) == 2
     assert "holds no src/kelvinnet" in capsys.readouterr().err
+
+
+def test_compile_floor_measures_both_technologies(tmp_path):
+    """benchmarks/compile_floor.py: one fresh process per technology, both rows reported
+    with a time, and the JSON beside them."""
+    from benchmarks.compile_floor import main as floor_main
+    out = tmp_path / "floor.json"
+    assert floor_main(["--runs", "1", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert set(result["runs"]) == {"numba", "C"}
+    for rows in result["runs"].values():
+        assert len(rows) == 1 and rows[0]["wall"] > 0.0 and rows[0]["cpu"] > 0.0
