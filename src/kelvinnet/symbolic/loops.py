@@ -104,9 +104,9 @@ def residual_source(ex: LinkExpressions, dim: int, zero: bool = True) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _printed(ex: LinkExpressions, exprs) -> list[str]:
-    """Assignments computing ``exprs`` (common subexpressions first) in the loop's
-    names: ``d0..``, ``D0..``, ``S``; the results are ``v0, v1, ..``."""
+def _cse(ex: LinkExpressions, exprs):
+    """``exprs`` in the loop's names (``d0..``, ``D0..``, ``S``), common subexpressions
+    eliminated: ``(subs, reduced, printer)`` as :func:`sympy.cse` returns them."""
     import sympy as sp
     names = {s: f"d{i}" for i, s in enumerate(ex.d)}
     names.update({s: f"D{i}" for i, s in enumerate(ex.D)})
@@ -114,26 +114,81 @@ def _printed(ex: LinkExpressions, exprs) -> list[str]:
     exprs = [sp.sympify(e).xreplace({k: sp.Symbol(v) for k, v in names.items()})
              for e in exprs]
     subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("c"))
-    p = _printer_class()({"fully_qualified_modules": True})
+    return subs, reduced, _printer_class()({"fully_qualified_modules": True})
+
+
+def _printed(ex: LinkExpressions, exprs) -> list[str]:
+    """Assignments computing ``exprs`` (common subexpressions first) in the loop's
+    names: ``d0..``, ``D0..``, ``S``; the results are ``v0, v1, ..``."""
+    subs, reduced, p = _cse(ex, exprs)
     return ([f"{s} = {p.doprint(e)}" for s, e in subs]
             + [f"v{i} = {p.doprint(e)}" for i, e in enumerate(reduced)])
 
 
+def _printed_parts(ex: LinkExpressions, exprs, n_first: int):
+    """:func:`_printed` of ``exprs`` in three parts, the same assignments (one
+    elimination of common subexpressions over all of ``exprs``, so every value is
+    computed by the same operations as there):
+
+    - ``constants``: ``(name, expression)`` of the subexpressions of ``D`` alone (the
+      link's geometry), which a loop over times computes once per link;
+    - ``first``: the other assignments that the first ``n_first`` results
+      (``v0 .. v{n_first - 1}``) need, and those results;
+    - ``rest``: the assignments only the other results need, and those results.
+    """
+    import sympy as sp
+    subs, reduced, p = _cse(ex, exprs)
+    geometry = {sp.Symbol(f"D{i}") for i in range(len(ex.D))}
+    constant = set()
+    for s, e in subs:
+        if e.free_symbols <= geometry | constant:
+            constant.add(s)
+    need = set().union(*(sp.sympify(e).free_symbols for e in reduced[:n_first]))
+    for s, e in reversed(subs):  # subs are in order of use: one pass closes ``need``
+        if s in need:
+            need |= e.free_symbols
+    constants = [(str(s), p.doprint(e)) for s, e in subs if s in constant]
+    first = [f"{s} = {p.doprint(e)}" for s, e in subs if s in need and s not in constant]
+    rest = [f"{s} = {p.doprint(e)}" for s, e in subs if s not in need and s not in constant]
+    first += [f"v{i} = {p.doprint(e)}" for i, e in enumerate(reduced[:n_first])]
+    rest += [f"v{i} = {p.doprint(e)}" for i, e in enumerate(reduced) if i >= n_first]
+    return constants, first, rest
+
+
 @_kept("fields_source")
 def _fields_source(ex: LinkExpressions, dim: int) -> str:
+    # Over every output time and link.  What depends on the link's geometry alone
+    # (1 / |D|^2, say) is computed once per link before the loop over times, by the
+    # same operations, and the nodal force only for links with a reaction weight: the
+    # others add exactly zero to the reaction (``acc + r * 0.0 == acc`` for finite
+    # ``r``), so every number is the one a loop computing everything gives.
+    constants, first, rest = _printed_parts(ex, (ex.strain, ex.sigma, *ex.force), 2)
     ind = " " * 12
     lines = ["import math",
+             "import numpy as np",
              "def loop(U, S_all, a, b, D, reaction_weights, strain, stress, reaction):",
-             "    for t in range(U.shape[0]):",
-             "        acc = 0.0",
-             "        for k in range(a.shape[0]):"]
+             "    n = a.shape[0]",
+             f"    C = np.empty(({len(constants)}, n))",
+             "    react = np.empty(n, dtype=np.bool_)",
+             "    for k in range(n):"]
+    lines += [f"        D{i} = D[{i}, k]" for i in range(dim)]
+    lines += [f"        {name} = {expr}" for name, expr in constants]
+    lines += [f"        C[{m}, k] = {name}" for m, (name, _) in enumerate(constants)]
+    lines += ["        react[k] = " + " or ".join(f"reaction_weights[{i}, k] != 0.0"
+                                                  for i in range(dim))]
+    lines += ["    for t in range(U.shape[0]):",
+              "        acc = 0.0",
+              "        for k in range(n):"]
     lines += [f"{ind}d{i} = U[t, b[k] * {dim} + {i}] - U[t, a[k] * {dim} + {i}]"
               for i in range(dim)]
     lines += [f"{ind}D{i} = D[{i}, k]" for i in range(dim)]
     lines += [f"{ind}S = S_all[t, k]"]
-    lines += [ind + line for line in _printed(ex, (ex.strain, ex.sigma, *ex.force))]
-    lines += [f"{ind}strain[t, k] = v0", f"{ind}stress[t, k] = v1 - S"]
-    lines += [f"{ind}acc += v{2 + i} * reaction_weights[{i}, k]" for i in range(dim)]
+    lines += [f"{ind}{name} = C[{m}, k]" for m, (name, _) in enumerate(constants)]
+    lines += [ind + line for line in first]
+    lines += [f"{ind}strain[t, k] = v0", f"{ind}stress[t, k] = v1 - S",
+              f"{ind}if react[k]:"]
+    lines += [ind + "    " + line for line in rest]
+    lines += [f"{ind}    acc += v{2 + i} * reaction_weights[{i}, k]" for i in range(dim)]
     lines += ["        reaction[t] = acc"]
     return "\n".join(lines) + "\n"
 
