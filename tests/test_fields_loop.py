@@ -103,3 +103,21 @@ def test_displacement_controlled_response_is_the_loaded_nodes_reaction(dim, stra
             nodal[a] -= force
         expect = np.sum(nodal[net.loaded] @ net.direction)
         assert out["response"][t] == pytest.approx(expect, rel=1e-12, abs=1e-15)
+
+
+@pytest.mark.parametrize("runs_max", [0, 64])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_fields_displacement_is_the_state_row_by_row(dim, runs_max, monkeypatch):
+    """The full displacements of ``Assembly.fields`` (the free ones placed by slices of
+    consecutive dofs, or through the index array when the free dofs come in too many
+    runs) equal :meth:`Assembly.displacements` of each row, bit for bit."""
+    from kelvinnet.assembly import system
+    monkeypatch.setattr(system, "FREE_RUNS_MAX", runs_max)
+    asm = Assembly(_scene(dim, "green", 1, control="force"))
+    assert (asm._free_runs is None) == (runs_max == 0)
+    rng = np.random.default_rng(8)
+    Y = rng.standard_normal((3, asm.n_y))
+    values = rng.standard_normal(3)
+    out = asm.fields(Y, values)["displacement"].reshape(3, -1)
+    for t in range(3):
+        np.testing.assert_array_equal(out[t], asm.displacements(Y[t], values[t]))

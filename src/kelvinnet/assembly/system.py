@@ -52,6 +52,9 @@ TANGENT_MEMO_MAX_FREE = 2000
 #: ``n_free + n_y`` numbers, a few MB at most), one per load value and rate that a piece
 #: starts from rest at: every solve of a scene starts from rest
 RESTART_MEMO_SIZE = 4
+#: the fields place the free displacements into the full ones by slices when the free
+#: dofs come in fewer runs of consecutive dofs than this (a lattice's: a few)
+FREE_RUNS_MAX = 64
 
 
 class _Memo:
@@ -625,7 +628,7 @@ class Assembly:
         evaluation."""
         n_t, dim = X.shape[0], self.dim
         U = output_array((n_t, self.n_nodes * dim))
-        U[:, self.free_dofs] = X
+        self._put_free(U, X)
         if self.prescribed_dofs.size:
             values = np.asarray(values)
             U[:, self.prescribed_dofs] = self.prescribed_values(
@@ -644,6 +647,33 @@ class Assembly:
         return {"displacement": U.reshape(n_t, self.n_nodes, dim), "strain": strain,
                 "stress": stress, "response": response, "responses": responses,
                 "reactions": reactions, "reaction_dofs": self.reaction_dofs}
+
+    @cached_property
+    def _free_runs(self) -> np.ndarray | None:
+        """Rows ``(start, stop)``: :attr:`free_dofs` ``[start:stop]`` are consecutive
+        dofs; ``None`` when there are :data:`FREE_RUNS_MAX` runs or more (a general
+        mesh's numbering)."""
+        f = self.free_dofs
+        if f.size == 0:
+            return np.zeros((0, 2), dtype=np.int64)
+        breaks = np.flatnonzero(np.diff(f) != 1) + 1
+        if breaks.size >= FREE_RUNS_MAX:
+            return None
+        starts = np.concatenate([[0], breaks])
+        stops = np.concatenate([breaks, [f.size]])
+        return np.column_stack([starts, stops])
+
+    def _put_free(self, U: np.ndarray, X: np.ndarray) -> None:
+        """``U[:, free_dofs] = X``, by slices where the free dofs come in a few runs
+        (a copy either way; numpy's assignment through an index array along the second
+        axis costs several times the copy)."""
+        runs = self._free_runs
+        if runs is None:
+            U[:, self.free_dofs] = X
+            return
+        f = self.free_dofs
+        for lo, hi in runs:
+            U[:, f[lo]: f[lo] + hi - lo] = X[:, lo:hi]
 
     # -- reactions and per-group responses ------------------------------------------
     @property
@@ -693,10 +723,13 @@ class Assembly:
         step = max(1, 200_000 // links.size)
         for lo in range(0, n_t, step):
             rows = slice(lo, min(lo + step, n_t))
-            d = Un[rows, b] - Un[rows, a]
+            # np.take: the same gather as Un[rows, b], without fancy indexing's cost
+            d = np.take(Un[rows], b, axis=1) - np.take(Un[rows], a, axis=1)
             _, *force = self.residual_on(links, *np.moveaxis(d, -1, 0), *D,
                                          np.asarray(S[rows], dtype=float))
-            r = np.stack(np.broadcast_arrays(*force), axis=-1).reshape(d.shape[0], -1)
+            if len({np.shape(f) for f in force}) > 1:
+                force = np.broadcast_arrays(*force)
+            r = np.stack(force, axis=-1).reshape(d.shape[0], -1)
             out[rows] = (scatter @ r.T).T
         return out
 
