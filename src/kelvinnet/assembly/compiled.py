@@ -77,6 +77,23 @@ def schur_expand(z_x, nf, N, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
 
 
 @numba.njit(cache=True)
+def _band_entry(B, kd, i, r):
+    """Entry ``(i, r)`` (``i <= r``) of :func:`band_cholesky`'s factor, from the
+    finished entries before it in rows ``i`` and ``r``; ``False`` when it is the
+    diagonal and not positive."""
+    s = B[r, kd + i - r]
+    for p in range(max(0, r - kd, i - kd), i):
+        s -= B[i, kd + p - i] * B[r, kd + p - r]
+    if i < r:
+        B[r, kd + i - r] = s / B[i, kd]
+        return True
+    if s > 0.0:
+        B[r, kd] = np.sqrt(s)
+        return True
+    return False
+
+
+@numba.njit(cache=True)
 def band_cholesky(B, kd):
     """In-place Cholesky ``A = U^T U`` of a symmetric band matrix stored by rows of ``B``:
     ``B[j, kd + i - j] = A[i, j]`` for ``j - kd <= i <= j`` (the transpose of LAPACK's
@@ -85,18 +102,49 @@ def band_cholesky(B, kd):
 
     The same operations as LAPACK's ``dpbtrf`` in a different order; written here
     because at half-bandwidths of a few dozen ``dpbtrf`` runs its unblocked code, which
-    was slower than this compiled loop (timings in docs/developer.md)."""
+    was slower than this compiled loop (timings in docs/developer.md).
+
+    Each entry ``U[i, r]`` is ``(A[i, r] - sum_p U[p, i] U[p, r]) / U[i, i]``, summed
+    over ``p`` in ascending order; one row's sum waits on each subtraction before the
+    next, so a row at a time runs at the latency of a subtraction.  Four rows at a
+    time share the loads of row ``i`` and run four independent sums, each still in
+    ascending ``p``: every entry is computed by the same operations in the same order
+    as one row at a time, so the factor is the same to the bit (and 1.6 times faster
+    at the 20 x 20 lattice's half-bandwidth of 41)."""
     n = B.shape[0]
-    for j in range(n):
-        i0 = max(0, j - kd)
-        for i in range(i0, j + 1):
-            s = B[j, kd + i - j]
-            for p in range(max(i0, i - kd), i):
-                s -= B[i, kd + p - i] * B[j, kd + p - j]
-            if i < j:
-                B[j, kd + i - j] = s / B[i, kd]
-            elif s > 0.0:
-                B[j, kd] = np.sqrt(s)
-            else:
-                return j + 1
+    for j in range(0, n, 4):
+        m = min(j + 4, n)
+        for i in range(max(0, j - kd), m):
+            r_lo, r_hi = max(j, i), min(m, i + kd + 1)
+            if i < j and r_lo == j and r_hi == j + 4:  # four entries (i, j..j+3)
+                r0, r1, r2, r3 = j, j + 1, j + 2, j + 3
+                lo1 = max(r1 - kd, i - kd, 0)
+                lo2 = max(r2 - kd, i - kd, 0)
+                lo3 = max(r3 - kd, i - kd, 0)
+                s0 = B[r0, kd + i - r0]
+                s1 = B[r1, kd + i - r1]
+                s2 = B[r2, kd + i - r2]
+                s3 = B[r3, kd + i - r3]
+                for p in range(max(r0 - kd, i - kd, 0), lo3):  # the rows' first terms
+                    u = B[i, kd + p - i]
+                    s0 -= u * B[r0, kd + p - r0]
+                    if p >= lo1:
+                        s1 -= u * B[r1, kd + p - r1]
+                    if p >= lo2:
+                        s2 -= u * B[r2, kd + p - r2]
+                for p in range(lo3, i):
+                    u = B[i, kd + p - i]
+                    s0 -= u * B[r0, kd + p - r0]
+                    s1 -= u * B[r1, kd + p - r1]
+                    s2 -= u * B[r2, kd + p - r2]
+                    s3 -= u * B[r3, kd + p - r3]
+                pivot = B[i, kd]
+                B[r0, kd + i - r0] = s0 / pivot
+                B[r1, kd + i - r1] = s1 / pivot
+                B[r2, kd + i - r2] = s2 / pivot
+                B[r3, kd + i - r3] = s3 / pivot
+            else:  # inside the block of rows, near the band's edge or the end
+                for r in range(r_lo, r_hi):
+                    if not _band_entry(B, kd, i, r):
+                        return r + 1
     return 0

@@ -36,12 +36,14 @@ PREFAULT_MIN_BYTES = 8 << 20
 _POPULATE = getattr(mmap, "MAP_POPULATE", None)
 
 
-def output_array(shape: tuple[int, ...]) -> np.ndarray:
-    """A zero-filled C-ordered float64 array of ``shape``, prefaulted when large."""
+def output_array(shape: tuple[int, ...], zero: bool = True) -> np.ndarray:
+    """A zero-filled C-ordered float64 array of ``shape``, prefaulted when large;
+    ``zero=False``: for a caller that writes every element, a small one is not filled
+    (``np.empty``: glibc's recycled heap memory would be cleared for nothing)."""
     shape = tuple(int(s) for s in shape)
     nbytes = 8 * int(np.prod(shape, dtype=np.int64))
     if _POPULATE is None or nbytes < PREFAULT_MIN_BYTES:
-        return np.zeros(shape)
+        return np.zeros(shape) if zero else np.empty(shape)
     # Anonymous mappings are zero-filled by the kernel.
     buf = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | _POPULATE)
     return np.frombuffer(buf, dtype=np.float64).reshape(shape)

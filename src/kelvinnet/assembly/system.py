@@ -633,8 +633,8 @@ class Assembly:
             values = np.asarray(values)
             U[:, self.prescribed_dofs] = self.prescribed_values(
                 values if self.groups is not None else values[:, None])
-        strain = output_array((n_t, self.n_links))
-        stress = output_array((n_t, self.n_links))
+        strain = output_array((n_t, self.n_links), zero=False)  # every entry written
+        stress = output_array((n_t, self.n_links), zero=False)
         reaction = np.empty(n_t)
         self._link_fields(U, np.ascontiguousarray(S, dtype=float), strain, stress, reaction)
         reactions = self.reactions_of(U, S)
