@@ -321,3 +321,60 @@ def test_post_ordered_tree_and_counts_match_a_dense_symbolic_elimination(network
             parent[j] = below[0]
     assert np.array_equal(pat.parent, parent)
     assert pat.lnnz == int(np.tril(F, -1).sum())
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_linear_time_sorts_of_the_analysis_match_numpy_and_scipy(seed):
+    """The symbolic analysis's counting sorts against the library routines they stand
+    for: the CSC of an entry list against ``lexsort`` (duplicates, empty columns and
+    int32 input included), the distinct positions against ``np.unique(axis=0)`` (ties
+    in the first coordinates, a negative zero), and the node graph against scipy's
+    symmetrized pattern without its diagonal."""
+    from kelvinnet.assembly.sparse_ldl import _csc_sorted, _graph, _unique_rows
+
+    rng = np.random.default_rng(seed)
+    n = 40 + 17 * seed
+    r = rng.integers(0, n, 5 * n)
+    c = rng.integers(0, n - 5, 5 * n)  # the last columns stay empty
+    indptr, indices = _csc_sorted(r.astype(np.int32), c.astype(np.int32), n)
+    order = np.lexsort((r, c))
+    assert np.array_equal(indptr, np.searchsorted(c[order], np.arange(n + 1)))
+    assert np.array_equal(indices, r[order])
+
+    X = rng.integers(0, 3, (n, 3)).astype(float)
+    X[rng.integers(0, n)] = [-0.0, 0.0, 1.0]
+    U, node = _unique_rows(X)
+    U_ref, node_ref = np.unique(X, axis=0, return_inverse=True)
+    assert np.array_equal(U, U_ref) and np.array_equal(node, node_ref.ravel())
+    assert np.array_equal(U[node], X)
+
+    m = 25
+    a, b = rng.integers(0, m, 60), rng.integers(0, m, 60)
+    gp, gi = _graph(a, b, m)
+    G = sps.csr_matrix((np.ones(a.size), (a, b)), shape=(m, m))
+    G = (G + G.T).tocsr()
+    G.setdiag(0)
+    G.eliminate_zeros()
+    G.sort_indices()
+    assert np.array_equal(gp, G.indptr) and np.array_equal(gi, G.indices)
+
+
+#: the 7 x 6 x 5 lattice's analysis as the sort-based code made it (entries of L below
+#: the diagonal, supernodes, stored entries, and a digest of its integer arrays)
+EXPECTED_7x6x5 = (29367, 28, 42462, "d09923a9b6f7b919")
+
+
+def test_the_3d_lattice_analysis_keeps_its_order_and_fill():
+    """The 7 x 6 x 5 lattice's nested dissection, tree and supernodes as the sort-based
+    analysis (``np.unique``, ``lexsort``, scipy's graph) made them: a digest of the
+    integer arrays, which any change of order, fill or storage changes."""
+    import hashlib
+
+    network = kn.lattice3d(7, 6, 5)
+    indices, indptr, n = _pattern(network)
+    pat = SparseLDLPattern(indices, indptr, n, coords=_coords(network))
+    h = hashlib.sha256()
+    for a in (pat.perm, pat.parent, pat.supernodes, pat.upper, pat.flat):
+        h.update(np.ascontiguousarray(a, dtype=np.int64).tobytes())
+    assert (pat.lnnz, pat.nsuper, pat.float_entries) == EXPECTED_7x6x5[:3]
+    assert h.hexdigest()[:16] == EXPECTED_7x6x5[3]

@@ -198,6 +198,36 @@ def ldl_symbolic(n, Ap, Ai, parent, lnz, flag):
 
 
 @numba.njit(cache=True)
+def _csc_sorted(r, c, n):
+    """The CSC ``(indptr, indices)`` of the ``n x n`` pattern with entries
+    ``(r[e], c[e])``: by column, rows increasing within each column (``lexsort((r, c))``
+    as two stable counting sorts, by row and then by column: linear in the entries,
+    where the sort is ``n log n`` and the slowest step of the analysis)."""
+    m = r.shape[0]
+    start = np.zeros(n + 1, np.int64)
+    for e in range(m):
+        start[r[e] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    by_row = np.empty(m, np.int64)
+    for e in range(m):
+        by_row[start[r[e]]] = e
+        start[r[e]] += 1
+    indptr = np.zeros(n + 1, np.int64)
+    for e in range(m):
+        indptr[c[e] + 1] += 1
+    for j in range(n):
+        indptr[j + 1] += indptr[j]
+    fill = indptr[:n].copy()
+    indices = np.empty(m, np.int64)
+    for k in range(m):
+        e = by_row[k]
+        indices[fill[c[e]]] = r[e]
+        fill[c[e]] += 1
+    return indptr, indices
+
+
+@numba.njit(cache=True)
 def _postorder(parent):
     """A post-order of the forest ``parent`` (children in increasing order)."""
     n = parent.shape[0]
@@ -364,7 +394,17 @@ def _positions(rows, cols, first, Lpi, Lpx, Ls, col_sup, n):
     (``rows >= cols``) of the permuted matrix."""
     out = np.empty(rows.shape[0], np.int64)
     where = np.empty(n, np.int64)
-    order = np.argsort(cols)
+    # the entries grouped by column (a counting sort; their order within a column does
+    # not matter)
+    start = np.zeros(n + 1, np.int64)
+    for e in range(cols.shape[0]):
+        start[cols[e] + 1] += 1
+    for j in range(n):
+        start[j + 1] += start[j]
+    order = np.empty(cols.shape[0], np.int64)
+    for e in range(cols.shape[0]):
+        order[start[cols[e]]] = e
+        start[cols[e]] += 1
     s_prev = -1
     for t in range(order.shape[0]):
         e = order[t]
@@ -703,20 +743,58 @@ def nested_dissection(gp: np.ndarray, gi: np.ndarray, X: np.ndarray,
     return out
 
 
+def _unique_rows(coords):
+    """``np.unique(coords, axis=0, return_inverse=True)`` (the distinct rows in
+    lexicographic order, and each row's index among them), by one ``lexsort`` of the
+    columns: ``unique`` sorts the rows as records, several times slower."""
+    X = np.asarray(coords, dtype=float)
+    if X.ndim != 2 or X.shape[0] == 0:
+        X, node = np.unique(X, axis=0, return_inverse=True)
+        return X, node.ravel().astype(np.int64)
+    order = np.lexsort(X.T[::-1])
+    Xs = X[order]
+    new = np.ones(X.shape[0], dtype=bool)
+    new[1:] = np.any(Xs[1:] != Xs[:-1], axis=1)
+    node = np.empty(X.shape[0], dtype=np.int64)
+    node[order] = np.cumsum(new) - 1
+    return Xs[new], node
+
+
+@numba.njit(cache=True)
+def _graph(r, c, m):
+    """The adjacency (CSR, columns increasing, no loops, each edge once per direction)
+    of the ``m``-vertex graph with edges ``(r[e], c[e])`` in both directions."""
+    k = r.shape[0]
+    rr = np.empty(2 * k, np.int64)
+    cc = np.empty(2 * k, np.int64)
+    rr[:k], rr[k:] = r, c
+    cc[:k], cc[k:] = c, r
+    # transposed: indices are the columns of each row
+    indptr, indices = _csc_sorted(cc, rr, m)
+    gp = np.zeros(m + 1, np.int64)
+    gi = np.empty(indices.shape[0], np.int64)
+    q = 0
+    for i in range(m):
+        last = -1
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if j != i and j != last:
+                gi[q] = j
+                q += 1
+            last = j
+        gp[i + 1] = q
+    return gp, gi[:q].copy()
+
+
 def _node_order(indices, indptr, n, coords, leaf=8):
     """Nested dissection on the graph of the distinct positions of ``coords`` (the
     unknowns of one node together, in their original order)."""
-    X, node = np.unique(np.asarray(coords, dtype=float), axis=0, return_inverse=True)
-    node = node.ravel().astype(np.int64)
+    X, node = _unique_rows(coords)
     m = X.shape[0]
     cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
     rows = np.asarray(indices, dtype=np.int64)
-    G = sps.csr_matrix((np.ones(rows.size), (node[rows], node[cols])), shape=(m, m))
-    G = (G + G.T).tocsr()
-    G.setdiag(0)
-    G.eliminate_zeros()
-    G.sort_indices()
-    order = nested_dissection(G.indptr.astype(np.int64), G.indices.astype(np.int64), X, leaf)
+    gp, gi = _graph(node[rows], node[cols], m)
+    order = nested_dissection(gp, gi, X, leaf)
     rank = np.empty(m, dtype=np.int64)
     rank[order] = np.arange(m)
     return np.lexsort((np.arange(n), rank[node])).astype(np.int64)
@@ -811,10 +889,8 @@ class SparseLDLPattern:
         inv = np.empty(n, dtype=np.int64)
         inv[perm] = np.arange(n)
         pr, pc = inv[rows], inv[cols]
-        low = np.flatnonzero(pr > pc)
-        order = np.lexsort((pr[low], pc[low]))
-        Lp = np.searchsorted(pc[low][order], np.arange(n + 1)).astype(np.int64)
-        Li = np.ascontiguousarray(pr[low][order])
+        low = pr > pc
+        Lp, Li = _csc_sorted(pr[low], pc[low], n)
         Lpi, Ls, col_sup, bad = _row_structure(n, first, nrows, Lp, Li, parent)
         if bad:
             raise RuntimeError(f"supernode {bad - 1}: row structure disagrees with its count")
@@ -853,10 +929,7 @@ class SparseLDLPattern:
         inv[perm] = np.arange(n)
         pr, pc = inv[rows], inv[cols]
         keep = pr <= pc
-        r, c = pr[keep], pc[keep]
-        order = np.lexsort((r, c))
-        return (np.searchsorted(c[order], np.arange(n + 1)).astype(np.int64),
-                np.ascontiguousarray(r[order]))
+        return _csc_sorted(pr[keep], pc[keep], n)
 
     def factorize(self, data: np.ndarray) -> "SparseLDL":
         """``L L^T`` of the matrix with this pattern and CSC ``data``; raises
