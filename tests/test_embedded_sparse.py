@@ -378,3 +378,78 @@ def test_the_3d_lattice_analysis_keeps_its_order_and_fill():
         h.update(np.ascontiguousarray(a, dtype=np.int64).tobytes())
     assert (pat.lnnz, pat.nsuper, pat.float_entries) == EXPECTED_7x6x5[:3]
     assert h.hexdigest()[:16] == EXPECTED_7x6x5[3]
+
+
+def test_a_dropped_factorization_leaves_its_block_to_the_next():
+    """The float block of a dropped factorization is the next one's (memory already
+    faulted in), zeroed where ``L`` goes, so the next factorization is the same to the
+    bit as one in a new block; a block that anything still holds (a view, the array
+    itself) is never handed on."""
+    network = kn.lattice3d(4, 3, 3)
+    indices, indptr, n = _pattern(network)
+    pat = SparseLDLPattern(indices, indptr, n, coords=_coords(network))
+    rng = np.random.default_rng(7)
+    d1, d2 = (_random_symmetric(indices, indptr, n, rng, 1.0) for _ in range(2))
+    b = rng.standard_normal(n)
+    fresh = pat.factorize(d2)
+    x_fresh, L_fresh = fresh.solve(b), fresh.float_block.copy()
+    del fresh
+    pat.drop_spare()
+    f = pat.factorize(d1)
+    addr = f.float_block.ctypes.data
+    del f  # nothing else holds it: kept
+    g = pat.factorize(d2)
+    assert g.float_block.ctypes.data == addr
+    assert np.array_equal(g.float_block[: pat.float_entries], L_fresh[: pat.float_entries])
+    assert np.array_equal(g.solve(b), x_fresh)
+    view = g.float_block[:5]
+    del g  # a view still reads it: not handed on
+    h = pat.factorize(d1)
+    assert h.float_block.ctypes.data != addr and view.base is not None
+    held = h.float_block
+    del h
+    assert pat.factorize(d2).float_block is not held
+
+
+def test_recycled_blocks_leave_a_3d_solve_unchanged(monkeypatch):
+    """A 3-D green creep-recovery on the sparse Cholesky (restarts at 0 and 40 s, whose
+    tangents and the embedded driver pass their float blocks on): the same steps, the
+    same counts and the same response, bit for bit, as with a new block for every
+    factorization; and the pattern keeps no block after the solve."""
+    from kelvinnet.assembly import factor, sparse_ldl, system
+
+    monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
+    # as on the large lattices: no tangent kept between solves (a kept one keeps its block)
+    monkeypatch.setattr(system, "TANGENT_MEMO_MAX_FREE", 0)
+    spec, load = kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0)
+    t_eval = np.linspace(0.0, 80.0, 41)
+    taken = []
+    take = sparse_ldl.SparseLDLPattern.take_block
+
+    def counted(self):
+        with self._spare_lock:
+            taken.append(self._spare is not None)
+        return take(self)
+
+    monkeypatch.setattr(sparse_ldl.SparseLDLPattern, "take_block", counted)
+    scene = kn.Scene(kn.lattice3d(4, 4, 3), spec, load, strain="green", t_end=80.0)
+    reused = kn.solve(scene, rtol=1e-6, t_eval=t_eval)
+    assert reused.stats.extra["schur_factorization"] == "compiled-cholesky"
+    # the driver takes the tolerance scales' block, the restart at 40 s the first
+    # restart's, and its refreshed tangent its first tangent's
+    assert sum(taken) >= 3, taken
+    pattern = Assembly.shared(scene)._factorizer.sparse_pattern
+    assert pattern._spare is None
+
+    def fresh(self):
+        return np.zeros(self.float_size)
+
+    monkeypatch.setattr(sparse_ldl.SparseLDLPattern, "take_block", fresh)
+    scene = kn.Scene(kn.lattice3d(4, 4, 3), spec, load, strain="green", t_end=80.0)
+    new = kn.solve(scene, rtol=1e-6, t_eval=t_eval)
+    assert reused.stats.steps == new.stats.steps
+    assert reused.stats.factorizations == new.stats.factorizations
+    assert reused.stats.extra == new.stats.extra
+    assert np.array_equal(reused.response, new.response)
+    assert np.array_equal(reused.displacement, new.displacement)
+    assert np.array_equal(reused.stress, new.stress)

@@ -38,6 +38,9 @@ the workspace; :data:`_HEADER` slots then the arrays) and a float64 *float block
 from __future__ import annotations
 
 import ctypes as C
+import sys
+import threading
+import weakref
 
 import numba
 import numpy as np
@@ -921,6 +924,8 @@ class SparseLDLPattern:
         header[_TOTAL] = offset
         self.int_block = np.concatenate([header] + [np.asarray(p, np.int64) for p in parts])
         self.memory = 8 * (self.float_size + self.int_block.size)
+        self._spare: np.ndarray | None = None
+        self._spare_lock = threading.Lock()
 
     @staticmethod
     def _upper(rows, cols, perm):
@@ -934,13 +939,63 @@ class SparseLDLPattern:
     def factorize(self, data: np.ndarray) -> "SparseLDL":
         """``L L^T`` of the matrix with this pattern and CSC ``data``; raises
         :class:`NotPositiveDefinite` with the failing elimination step otherwise."""
-        fb = np.zeros(self.float_size)
+        fb = self.take_block()
         fb[self.flat] = data[self.upper]
         ib = self.int_block.copy()  # its workspace is written
         info = supernodal_factor(ib, fb)
         if info:
+            self._give_back(fb)
             raise NotPositiveDefinite(info - 1)
         return SparseLDL(self, ib, fb)
+
+    def take_block(self) -> np.ndarray:
+        """A float block of :attr:`float_size`, zero in ``L``'s storage (the first
+        :attr:`float_entries`): the one a dropped factorization of this pattern left,
+        else a new one.
+
+        A new block of a large pattern is fresh memory, whose every page faults on its
+        first write (a factorization writes all of ``L``), and the kernel zeroes each
+        page then: on the 20^3 lattice (108 MB) about a fifth of a factorization's time
+        in a solve, against a few milliseconds to zero a warm block.  A solve's
+        restarts and its embedded driver factorize one tangent after another, so each
+        takes the block the last one left (:meth:`drop_spare` frees it)."""
+        with self._spare_lock:
+            fb, self._spare = self._spare, None
+        if fb is None:
+            return np.zeros(self.float_size)
+        fb[: self.float_entries] = 0.0
+        return fb
+
+    def _give_back(self, fb: np.ndarray) -> None:
+        """Keep ``fb``, which nothing else holds, for the next :meth:`take_block`
+        (unless one is kept already)."""
+        with self._spare_lock:
+            if self._spare is None:
+                self._spare = fb
+
+    def drop_spare(self) -> None:
+        """Free the kept block (:meth:`take_block`), for the memory between solves."""
+        with self._spare_lock:
+            self._spare = None
+
+
+def _refs_alone() -> int:
+    """What :func:`sys.getrefcount` says of an array that only a local variable holds,
+    in the shape of :func:`_recycle` (the count depends on the interpreter)."""
+    box = [np.empty(0)]
+    fb = box.pop()
+    return sys.getrefcount(fb)
+
+
+_REFS_ALONE = _refs_alone()
+
+
+def _recycle(pattern: SparseLDLPattern, box: list) -> None:
+    """A dropped factorization's float block back to its pattern, unless anything else
+    still holds it (a view of it, or a caller that kept the array)."""
+    fb = box.pop()
+    if sys.getrefcount(fb) == _REFS_ALONE:
+        pattern._give_back(fb)
 
 
 class NotPositiveDefinite(ArithmeticError):
@@ -958,7 +1013,18 @@ class SparseLDL:
     kind = "compiled-cholesky"
 
     def __init__(self, pattern: SparseLDLPattern, ib: np.ndarray, fb: np.ndarray) -> None:
-        self.pattern, self.int_block, self.float_block = pattern, ib, fb
+        self.pattern, self.int_block = pattern, ib
+        # When this factorization is dropped, its float block goes back to the pattern
+        # for the next one (SparseLDLPattern.take_block), if nothing else holds it; the
+        # box, which the finalizer empties, is the factorization's only reference to it.
+        self._box = [fb]
+        fin = weakref.finalize(self, _recycle, pattern, self._box)
+        fin.atexit = False
+
+    @property
+    def float_block(self) -> np.ndarray:
+        """``L``'s supernodes and the solve's workspace (:func:`supernodal_factor`)."""
+        return self._box[0]
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         b = np.ascontiguousarray(b, dtype=float)

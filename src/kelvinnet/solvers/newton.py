@@ -212,7 +212,10 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
             dx = lu.solve(-R)
             if not fresh and not (np.all(np.isfinite(dx))
                                   and float(np.linalg.norm(dx, np.inf)) <= keep * prev_step):
-                lu, fresh = tangent(x), True  # the kept tangent stopped contracting
+                # the kept tangent stopped contracting; dropped first, so that a sparse
+                # Cholesky refactorizes into its memory (SparseLDLPattern.take_block)
+                lu = None
+                lu, fresh = tangent(x), True
                 dx = lu.solve(-R)
         finite(dx, x)
         step = float(np.linalg.norm(dx, np.inf))
@@ -233,6 +236,7 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
             if np.isfinite(norm_new) and (norm_new <= (1 - 1e-4 * lam) * norm or lam < 1e-3):
                 break
             if not fresh:  # a kept tangent's full step does not descend: a fresh one
+                lu = None
                 lu, fresh = tangent(x), True
                 dx = lu.solve(-R)
                 finite(dx, x)

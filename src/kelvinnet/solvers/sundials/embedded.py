@@ -727,7 +727,9 @@ class EmbeddedIDA:
             P[cb._KIND] = cb._SPLDL
             # the float block (L's supernodes first: factorize_schur zeroes and fills
             # them) and the integer block (symbolic analysis, BLAS addresses, workspace)
-            P[cb._FACTOR] = arr(np.zeros(pattern.float_size))
+            # (a block an earlier factorization of the pattern left, when there is one:
+            # memory already faulted in)
+            P[cb._FACTOR] = arr(pattern.take_block(), copy=False)
             P[cb._FSIZE] = pattern.float_size
             P[cb._LNNZ] = pattern.float_entries
             P[cb._LDLWORK] = arr(pattern.int_block, np.int64)
@@ -890,6 +892,10 @@ class EmbeddedIDA:
                 np.empty((1, 0)), none, none, none, np.empty((1, 0)), none)
 
     def close(self) -> None:
+        if getattr(self, "schur_kind", None) == SparseLDLPattern.kind:
+            # the float block a restart's factorization left for the next one: none
+            # comes after the integration (a kept assembly would hold it between solves)
+            self.asm._factorizer.sparse_pattern.drop_spare()
         lib = getattr(self, "lib", None)
         if lib is None:
             return
