@@ -435,9 +435,9 @@ def test_recycled_blocks_leave_a_3d_solve_unchanged(monkeypatch):
     scene = kn.Scene(kn.lattice3d(4, 4, 3), spec, load, strain="green", t_end=80.0)
     reused = kn.solve(scene, rtol=1e-6, t_eval=t_eval)
     assert reused.stats.extra["schur_factorization"] == "compiled-cholesky"
-    # the driver takes the tolerance scales' block, the restart at 40 s the first
-    # restart's, and its refreshed tangent its first tangent's
-    assert sum(taken) >= 3, taken
+    # the driver takes the tolerance scales' block, and the restart at 40 s the first
+    # restart's
+    assert taken == [False, True, False, True], taken
     pattern = Assembly.shared(scene)._factorizer.sparse_pattern
     assert pattern._spare is None
 

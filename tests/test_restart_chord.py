@@ -234,3 +234,63 @@ def test_solve_on_the_sparse_cholesky_with_chord_restarts(monkeypatch):
     scale = np.max(np.abs(ref))
     assert np.max(np.abs(chord.response - newton.response)) <= 1e-7 * scale
     assert np.max(np.abs(chord.response - ref)) <= 30 * 1e-6 * scale
+
+
+class _LinearResidual:
+    """``R(x; value) = K x - f value`` for a random positive definite ``K``: the
+    instantaneous response to a jump in ``value`` is ``K^-1 f`` times the jump, whatever
+    the state."""
+
+    def __init__(self, n, rng):
+        A = rng.standard_normal((n, n))
+        self.K, self.f = A @ A.T + n * np.eye(n), rng.standard_normal(n)
+
+    def equilibrium_residual(self, x, Q, value):
+        return self.K @ x - self.f * value
+
+
+def test_jump_guess_is_superposition_and_is_refused_when_it_does_not_help():
+    """On a linear residual the guess from the last jump (0 -> 0.3 from rest) is the
+    exact equilibrium after the next one (0.3 -> -0.5 from the state it reached), to
+    round-off; a recorded jump that raises the residual is not taken; and a restart
+    with nothing recorded starts where it is and records its residual."""
+    rng = np.random.default_rng(11)
+    asm = _LinearResidual(30, rng)
+    exact = lambda v: np.linalg.solve(asm.K, asm.f * v)  # noqa: E731
+    x1 = exact(0.3)
+    jumps = {}
+    assert ida._jump_guess(asm, np.zeros(30), None, 0.3, jumps) is not None
+    assert "start" in jumps and "dx" not in jumps
+    jumps["R0"], jumps["dx"] = jumps.pop("start"), x1  # what _restart records
+    guess = ida._jump_guess(asm, x1, None, -0.5, jumps)
+    assert np.max(np.abs(guess - exact(-0.5))) <= 1e-12 * np.max(np.abs(exact(-0.5)))
+    jumps.pop("start")
+    jumps["dx"] = -50.0 * x1  # a wrong jump: its start is worse than staying
+    x = ida._jump_guess(asm, x1, None, -0.5, jumps)
+    assert np.array_equal(x, x1)
+    assert np.array_equal(ida._jump_guess(asm, x1, None, -0.5, jumps, guess=False), x1)
+
+
+def test_jump_guess_keeps_a_3d_solves_steps_with_one_factorization_less(monkeypatch):
+    """A 3-D green creep-recovery on the sparse Cholesky: the unloading restart started
+    from the loading restart's jump takes the same IDA steps and gives the response to
+    round-off of the restart started from the state before the jump, with fewer
+    factorizations (the tangent factorized at the guess is kept to convergence)."""
+    monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
+    t_eval = np.linspace(0.0, 80.0, 41)
+    guessed = kn.solve(_scene(n=5, amp=0.05), rtol=1e-6, t_eval=t_eval, linsolver="embedded")
+    assert guessed.stats.extra["schur_factorization"] == "compiled-cholesky"
+    seen = []
+
+    def no_guess(asm, x, Q, value, jumps, guess=True, counts=None):
+        seen.append(guess)
+        return x
+
+    monkeypatch.setattr(ida, "_jump_guess", no_guess)
+    plain = kn.solve(_scene(n=5, amp=0.05), rtol=1e-6, t_eval=t_eval, linsolver="embedded")
+    assert seen == [False, True]  # from rest: recorded only; at 40 s: guessed
+    print(guessed.stats.factorizations, plain.stats.factorizations)
+    assert guessed.stats.steps == plain.stats.steps
+    assert guessed.stats.factorizations < plain.stats.factorizations
+    scale = np.max(np.abs(plain.response))
+    assert np.max(np.abs(guessed.response - plain.response)) <= 1e-12 * scale

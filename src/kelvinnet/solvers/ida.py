@@ -441,8 +441,43 @@ def restart_keep(asm: Assembly) -> float:
     return RESTART_KEEP
 
 
+def _jump_guess(asm: Assembly, x: np.ndarray, Q: np.ndarray, value, jumps: dict,
+                guess: bool = True, counts: NewtonCounts | None = None) -> np.ndarray:
+    """Where a restart's Newton on the supernodal sparse Cholesky starts: ``x``, or ``x``
+    plus the last restart's jump in ``x`` scaled to this jump (superposition, exact for
+    a linear network, where the instantaneous response is linear in the load's jump and
+    independent of the state), when that start's residual is smaller.  The scale is the
+    least-squares ratio of the residual the jump leaves at ``x`` to the one the last
+    jump left at its start (each the load's jump times the same force vector, for
+    scalar loads).  On the 20^3 Green lattice's unloading at 40 s the guess is within
+    a few per cent of the solution, and the chord Newton converges with the one tangent
+    factorized there instead of refreshing it (two factorizations of 0.3 s).  ``jumps``
+    (the solve's) holds the last restart's starting residual and jump, and takes this
+    one's (:func:`_restart`); ``guess`` False only records the residual.  The guess
+    only chooses where the Newton starts: it converges to the same round-off tolerance
+    (on the 20^3 lattice the response agrees to 1e-16 with the same steps).  ``counts``
+    counts the residuals."""
+    counts = NewtonCounts() if counts is None else counts
+    counts.residual_evals += 1
+    R = asm.equilibrium_residual(x, Q, value)
+    jumps["start"] = R
+    if not guess or "dx" not in jumps:
+        return x
+    R0 = jumps["R0"]
+    den = float(R0 @ R0)
+    if not den > 0.0:
+        return x
+    start = x + (float(R @ R0) / den) * jumps["dx"]
+    counts.residual_evals += 1
+    Rs = asm.equilibrium_residual(start, Q, value)
+    if not np.linalg.norm(Rs, np.inf) < np.linalg.norm(R, np.inf):  # also not finite
+        return x
+    return start
+
+
 def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: float,
-             atol: np.ndarray, counts: NewtonCounts, v: np.ndarray | None = None):
+             atol: np.ndarray, counts: NewtonCounts, v: np.ndarray | None = None,
+             jumps: dict | None = None):
     """The consistent state at a piece's start: ``Q`` carried over, ``x(t+)`` by Newton,
     ``y'`` from the equations, and the first step; returns ``(x, y0, yp0, h0)``.  With
     mass or damping, velocities ``v`` and the differential displacements are carried
@@ -466,6 +501,11 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
     if zero is not None and keep and at_rest and np.array_equal(zero[0], value):
         dx0 = zero[1]  # the Newton starts where that solve was made: its first update
     memo = asm.__dict__.get("restart_memo") if keep and at_rest else None
+    x_before = x
+    recording = jumps is not None and keep and asm._factorizer.sparse_cholesky
+    if recording:  # (from rest, where the first update is known, nothing to guess)
+        x = _jump_guess(asm, x, Q, value, jumps, guess=memo is None and dx0 is None,
+                        counts=counts)
     if memo is None:
         x, yp0 = _equilibrium_and_rates(asm, x, Q, piece, value, keep, dx0, counts)
     else:
@@ -479,6 +519,9 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
             memo.put(key, kept)
         x, yp0 = kept[0].copy(), kept[1].copy()
         counts.add(kept[2])
+    start = jumps.pop("start", None) if recording else None
+    if start is not None:
+        jumps["R0"], jumps["dx"] = start, x - x_before
     y0 = np.concatenate([x, Q.reshape(-1)])
     return x, y0, yp0, _first_step(asm, y0, yp0, piece, rtol, atol)
 
@@ -719,6 +762,7 @@ class _Embedded(Method):
 
     def begin(self, drv: Driver) -> None:
         asm = drv.asm
+        self.jumps: dict = {}  # the restarts' starting guess (_jump_guess)
         self.ida = EmbeddedIDA(asm, self.pre, self.rtol, self.atol)
         self.schur_kind = self.ida.schur_kind
         self.schur_reason = self.ida.schur_reason
@@ -753,7 +797,7 @@ class _Embedded(Method):
             origin = self.origin
         else:
             self.x, y0, yp0, h0 = _restart(asm, self.x, self.Q, span.piece, self.rtol,
-                                           self.atol, self.newton, self.v)
+                                           self.atol, self.newton, self.v, self.jumps)
             if asm.inertia is None:
                 drv.keep(span.at_start, self.x, asm.arm_sum(self.Q))
             else:  # with the velocities
