@@ -449,9 +449,9 @@ def _jump_guess(asm: Assembly, x: np.ndarray, Q: np.ndarray, value, jumps: dict,
     independent of the state), when that start's residual is smaller.  The scale is the
     least-squares ratio of the residual the jump leaves at ``x`` to the one the last
     jump left at its start (each the load's jump times the same force vector, for
-    scalar loads).  On the 20^3 Green lattice's unloading at 40 s the guess is within
-    a few per cent of the solution, and the chord Newton converges with the one tangent
-    factorized there instead of refreshing it (two factorizations of 0.3 s).  ``jumps``
+    scalar loads).  On the 20^3 Green lattice's unloading at 40 s the first correction
+    from the guess is 6 % of the jump, and the chord Newton converges with the one
+    tangent factorized there instead of refreshing it (two factorizations of 0.3 s).  ``jumps``
     (the solve's) holds the last restart's starting residual and jump, and takes this
     one's (:func:`_restart`); ``guess`` False only records the residual.  The guess
     only chooses where the Newton starts: it converges to the same round-off tolerance
