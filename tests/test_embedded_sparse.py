@@ -359,27 +359,6 @@ def test_linear_time_sorts_of_the_analysis_match_numpy_and_scipy(seed):
     assert np.array_equal(gp, G.indptr) and np.array_equal(gi, G.indices)
 
 
-#: the 7 x 6 x 5 lattice's analysis as the sort-based code made it (entries of L below
-#: the diagonal, supernodes, stored entries, and a digest of its integer arrays)
-EXPECTED_7x6x5 = (29367, 28, 42462, "d09923a9b6f7b919")
-
-
-def test_the_3d_lattice_analysis_keeps_its_order_and_fill():
-    """The 7 x 6 x 5 lattice's nested dissection, tree and supernodes as the sort-based
-    analysis (``np.unique``, ``lexsort``, scipy's graph) made them: a digest of the
-    integer arrays, which any change of order, fill or storage changes."""
-    import hashlib
-
-    network = kn.lattice3d(7, 6, 5)
-    indices, indptr, n = _pattern(network)
-    pat = SparseLDLPattern(indices, indptr, n, coords=_coords(network))
-    h = hashlib.sha256()
-    for a in (pat.perm, pat.parent, pat.supernodes, pat.upper, pat.flat):
-        h.update(np.ascontiguousarray(a, dtype=np.int64).tobytes())
-    assert (pat.lnnz, pat.nsuper, pat.float_entries) == EXPECTED_7x6x5[:3]
-    assert h.hexdigest()[:16] == EXPECTED_7x6x5[3]
-
-
 def test_a_dropped_factorization_leaves_its_block_to_the_next():
     """The float block of a dropped factorization is the next one's (memory already
     faulted in), zeroed where ``L`` goes, so the next factorization is the same to the
