@@ -165,3 +165,24 @@ def test_compile_floor_measures_both_technologies(tmp_path):
     assert set(result["runs"]) == {"numba", "C"}
     for rows in result["runs"].values():
         assert len(rows) == 1 and rows[0]["wall"] > 0.0 and rows[0]["cpu"] > 0.0
+
+
+def test_stepper_steps_study_traces_the_steppers_own_steps():
+    """benchmarks/stepper_steps.py replaces the compiled frame loop by the same IDA calls
+    in Python to read IDA after every step: on a few frames it must take exactly the
+    compiled stepper's steps (else its breakdown describes another integration), and put
+    the original loop back."""
+    import warnings
+
+    from benchmarks.stepper_steps import by_kink, traced
+    from kelvinnet.solvers.sundials.embedded import EmbeddedIDA
+
+    original = EmbeddedIDA.continue_to
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the means of empty kink bins
+        trace = traced(frames=6)
+        compiled = by_kink(frames=6)
+    assert EmbeddedIDA.continue_to is original
+    assert trace["steps"] == compiled["steps"] > 6
+    assert sum(trace["steps_per_frame_histogram"]) == 5  # frames 1 .. 5 (the first restarts)
+    assert sum(trace["order_histogram"]) <= trace["steps"]
