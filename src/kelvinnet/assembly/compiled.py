@@ -68,8 +68,11 @@ def schur_expand(z_x, nf, N, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
     # One material: link k's Q at a fixed stride (nf + k N + n) and one gamma D_q^-1
     # per arm.  Several materials (callbacks.block_expand) put Q per link and gamma per
     # variable; one loop for both would read those index arrays here too, so only the
-    # coupling is shared.
-    out[:nf] = z_x
+    # coupling is shared.  The copy is a loop: a slice assignment compiles numba's
+    # shape-mismatch error, whose message formatting cost about 3 s of an empty-cache
+    # first solve (docs/developer.md).
+    for i in range(nf):
+        out[i] = z_x[i]
     for k in range(a.shape[0]):
         c = link_coupling(z_x, k, sig_dd, a, b, dim, y_of_dof)
         for n in range(N):

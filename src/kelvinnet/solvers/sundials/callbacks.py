@@ -252,7 +252,8 @@ def ldl_solve(Lp, Li, Lx, d, perm, b, work, out):
 def keep_output(y, nf, N, x_row, s_row):
     """What the output fields need from a state: the free displacements and the arm
     sums."""
-    x_row[:] = y[:nf]
+    for i in range(nf):  # a loop, not a slice copy: as in compiled.schur_expand
+        x_row[i] = y[i]
     for k in range(s_row.shape[0]):
         acc = 0.0
         for n in range(N):
@@ -459,7 +460,8 @@ def set_cj_blocks(P, F, cj, ratio):
 def block_reduce(r, nf, qstart, qcount, inv_dq, f_dS, a, b, dim, y_of_dof, w, rhs):
     """:func:`~kelvinnet.assembly.compiled.schur_reduce` with each link's internal
     variables at ``y[qstart[k]: qstart[k] + qcount[k]]`` and ``D_q^-1`` per variable."""
-    rhs[:] = r[:nf]
+    for i in range(nf):  # loops, not slice copies: as in compiled.schur_expand
+        rhs[i] = r[i]
     for k in range(a.shape[0]):
         t = 0.0
         for q in range(qstart[k] - nf, qstart[k] - nf + qcount[k]):
@@ -480,7 +482,8 @@ def block_expand(z_x, nf, qstart, qcount, gamma_inv_dq, sig_dd, a, b, dim, y_of_
     :func:`block_reduce`."""
     # Its own loop over Q, not schur_expand's: that one's fixed stride and per-arm gamma
     # keep index arrays off the one-material path; the coupling is the shared kernel.
-    out[:nf] = z_x
+    for i in range(nf):
+        out[i] = z_x[i]
     for k in range(a.shape[0]):
         c = link_coupling(z_x, k, sig_dd, a, b, dim, y_of_dof)
         for q in range(qstart[k] - nf, qstart[k] - nf + qcount[k]):
