@@ -8,9 +8,13 @@ wanted): it wraps numba's ``Dispatcher.compile``, ``CFunc.compile`` and the disk
 load, then imports ``kelvinnet`` and solves the scene once (rtol 1e-6, the scene of
 :mod:`benchmarks.first_solve`).  Each entry's time excludes the compiles and loads
 nested in it (a caller's compile that triggers a callee's is split between them);
-``load`` is the time spent reading a function from the disk cache.  Prints the
-largest entries, the sums by kind, and the import time of the modules the run
-imported (a fresh ``-X importtime`` is the finer tool for those).
+``load`` is the time spent reading a function from the disk cache.  ``calls``
+counts the calls of ``compile``, most of which find the signature compiled already
+(numba asks again at every call site it types); ``new`` counts the signatures
+actually compiled.  Prints the largest entries, the sums by kind, and the import time
+of the modules the run imported (a fresh ``-X importtime`` is the finer tool for
+those).  ``--signatures`` also prints every njit function with more than one
+dispatcher or signature, and each signature it was compiled for.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ def main(argv=None) -> None:
     p.add_argument("--scene", default="M3", choices=("M2", "M3"))
     p.add_argument("--size", type=int, default=20)
     p.add_argument("--top", type=int, default=25)
+    p.add_argument("--signatures", action="store_true",
+                   help="list the functions compiled for several signatures or dispatchers")
     args = p.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -35,11 +41,14 @@ def main(argv=None) -> None:
     stack: list[list] = []  # [name, kind, start, child time]
     totals: dict[tuple[str, str], float] = defaultdict(float)
     counts: dict[tuple[str, str], int] = defaultdict(int)
+    new: dict[tuple[str, str], int] = defaultdict(int)
+    sigs: dict[str, set] = defaultdict(set)  # njit: (dispatcher id, signature)
 
     def timed(kind, name_of):
         def wrap(fn):
             def inner(self, *a, **k):
                 name = name_of(self)
+                before = len(getattr(self, "overloads", ()))
                 stack.append([name, kind, time.perf_counter(), 0.0])
                 try:
                     return fn(self, *a, **k)
@@ -48,6 +57,11 @@ def main(argv=None) -> None:
                     spent = time.perf_counter() - start
                     totals[(kd, nm)] += spent - child
                     counts[(kd, nm)] += 1
+                    if kd == "njit":
+                        new[(kd, nm)] += len(self.overloads) - before
+                        sigs[nm].add((id(self), str(a[0]) if a else "?"))
+                    else:
+                        new[(kd, nm)] += 1
                     if stack:
                         stack[-1][3] += spent
             return inner
@@ -89,9 +103,20 @@ def main(argv=None) -> None:
     calls = {k: sum(c for (kk, _), c in counts.items() if kk == k) for k in by_kind}
     print("by kind (exclusive s): " + ", ".join(f"{k} {v:.3f} ({calls[k]} calls)"
                                                for k, v in sorted(by_kind.items())))
-    print(f"{'kind':6} {'s':>7} {'calls':>5}  function")
+    print(f"{'kind':6} {'s':>7} {'calls':>5} {'new':>4}  function")
     for (kind, name), v in rows[:args.top]:
-        print(f"{kind:6} {v:7.3f} {counts[(kind, name)]:5d}  {name}")
+        print(f"{kind:6} {v:7.3f} {counts[(kind, name)]:5d} {new[(kind, name)]:4d}  {name}")
+    print(f"signatures compiled: {sum(new[k] for k in new if k[0] == 'njit')} njit, "
+          f"{sum(new[k] for k in new if k[0] == 'cfunc')} cfunc")
+    if args.signatures:
+        many = {nm: s for nm, s in sigs.items()
+                if len({d for d, _ in s}) > 1 or len({g for _, g in s}) > 1}
+        print(f"njit functions with several dispatchers or signatures: {len(many)} of {len(sigs)}")
+        for nm, s in sorted(many.items()):
+            print(f"  {nm}: {len({d for d, _ in s})} dispatchers, "
+                  f"{len({g for _, g in s})} signatures")
+            for g in sorted({g for _, g in s}):
+                print(f"    {g}")
     heavy = sorted(m for m in set(sys.modules) - before
                    if m.split(".")[0] in ("scipy", "sympy", "tqdm", "matplotlib", "pandas"))
     tops = sorted({m.split(".")[0] + (("." + m.split(".")[1]) if m.count(".") else "")

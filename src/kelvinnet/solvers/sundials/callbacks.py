@@ -848,8 +848,11 @@ def _linear_combination(WIDE: bool):
     def linear_combination(nvec, c, X, z):
         """The vectors' ``nvlinearcombination`` (IDA's predictor, its interpolation
         ``IDAGetDky`` and the step's completion): :func:`combine`."""
-        return combine(numba.carray(c, (nvec,), np.float64),
-                       numba.carray(X, (nvec,), np.int64), _address(z), WIDE)
+        # the length as int64, as every other carray in the callbacks has it: an int32
+        # shape would compile numba's carray twice more
+        m = np.int64(nvec)
+        return combine(numba.carray(c, (m,), np.float64),
+                       numba.carray(X, (m,), np.int64), _address(z), WIDE)
 
     return linear_combination
 
