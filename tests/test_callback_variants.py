@@ -118,3 +118,6 @@ def test_the_compile_profile_runs_and_reports_per_function(tmp_path):
     assert lines[0].startswith("numba import") and "linsolver embedded" in lines[0]
     rows = [ln for ln in lines if ln.split()[:1] and ln.split()[0] in ("njit", "cfunc", "load")]
     assert 1 <= len(rows) <= 5
+    # each row: kind, seconds, calls of compile, signatures compiled by them (<= calls)
+    assert all(0 <= int(r.split()[3]) <= int(r.split()[2]) for r in rows)
+    assert any(ln.startswith("signatures compiled:") for ln in lines)
