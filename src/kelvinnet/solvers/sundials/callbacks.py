@@ -50,7 +50,7 @@ install()  # before the first cache=True decorator: the cache lives in the user'
  _FORMULA, _CUBX, _CUBC, _CUBM, _LDLWORK, _FSIZE, _CJFIT, _FN_JAC, _FN_TIME, _FN_Y,
  _PTR, _NY, _NBLK, _BLKTAB, _QSTART, _QCOUNT, _QTAU, _QGAMMA, _NQ, _LBETA, _NG, _GINT,
  _GFLT, _GVAL, _PREGRP, _PRECOEF, _FNNZ, _FROW, _FGRP, _FCOEF, _NV, _VSTART, _MIDX, _MM,
- _MC, _MPOS, _NDAMP, _DIDX, _DC, _DPOS, _NP) = range(100)
+ _MC, _MPOS, _NDAMP, _DIDX, _DC, _DPOS, _FN_LOAD, _NP) = range(101)
 # Mass and damping (P[_NV] massed free dofs, P[_NDAMP] massless damped ones;
 # kelvinnet.assembly.inertia): the massed dofs' free indices, masses and dampings, their
 # velocities in y from P[_VSTART]; the damped dofs' free indices and dampings; and for
@@ -149,6 +149,13 @@ def _call_idasolve(typingctx, fn, mem, tout, tret, yy, yp, itask):
 def _call_getdky(typingctx, fn, mem, t, k, dky):
     """``int IDAGetDky(void* mem, double t, int k, N_Vector dky)``."""
     sig = types.int32(types.int64, types.voidptr, types.float64, types.int32, types.voidptr)
+    return sig, _indirect(sig)
+
+
+@intrinsic
+def _call_d_ppd(typingctx, fn, a, b, t):
+    """``double fn(void*, void*, double)`` (:func:`other_load`)."""
+    sig = types.float64(types.int64, types.voidptr, types.voidptr, types.float64)
     return sig, _indirect(sig)
 
 
@@ -321,8 +328,22 @@ def cubic_value(x, c, s):
 @numba.njit(cache=True)
 def load_value(P, F, t):
     """The piece's load at IDA's (local) time ``t``: ``c0 + c1 t`` for an affine piece,
-    as it always was; the other formulas on the global clock, ``start + t``, with the
-    arithmetic of their numpy evaluation (:mod:`kelvinnet.model.loads`)."""
+    as it always was; the other formulas, and load groups, by :func:`other_load`, called
+    through its address ``P[_FN_LOAD]`` (:func:`other_load_address`): compiled in, its
+    groups, harmonic and cubic arms would be compiled and optimized again inside every
+    residual and setup callback, scenes with affine loads only included."""
+    if P[_NG] == 0 and P[_FORMULA] == _AFFINE:
+        return F[_C0] + F[_C1] * t
+    if P[_FN_LOAD] == 0:  # not set: a NaN residual IDA reports, not a call to address 0
+        return np.nan
+    return _call_d_ppd(P[_FN_LOAD], _voidptr(P.ctypes.data), _voidptr(F.ctypes.data), t)
+
+
+@numba.njit(cache=True)
+def _other_load(P, F, t):
+    """:func:`load_value` for load groups (each group's value into ``P[_GVAL]``; returns
+    0) and for the formulas other than ``c0 + c1 t``, on the global clock ``start + t``,
+    with the arithmetic of their numpy evaluation (:mod:`kelvinnet.model.loads`)."""
     if P[_NG] > 0:
         group_values(P, t)
         return 0.0
@@ -357,6 +378,28 @@ def group_values(P, t):
             m = gi[g, 3]
             out[g] = cubic_value(_f64(gi[g, 1], m + 1),
                                  numba.carray(_voidptr(gi[g, 2]), (4, m), np.float64), s)
+
+
+_OtherLoadFn = types.float64(types.voidptr, types.voidptr, types.float64)
+
+
+@lru_cache(maxsize=None)
+def _other_load_cfunc():
+    @numba.cfunc(_OtherLoadFn, nopython=True, cache=True)
+    def other_load(p, f, t):
+        """The loads :func:`load_value` does not evaluate itself (:func:`_other_load`),
+        for the parameter block at ``p`` and the float block at ``f``."""
+        return _other_load(numba.carray(p, (_NP,), np.int64),
+                           numba.carray(f, (_NFL,), np.float64), t)
+
+    return other_load
+
+
+def other_load_address() -> int:
+    """The address of the compiled :func:`_other_load` (compiled, or loaded from the
+    disk cache, on first request), for ``P[_FN_LOAD]``: asked for by the driver only for
+    a scene whose loads need it."""
+    return _other_load_cfunc().address
 
 
 @numba.njit(cache=True)

@@ -223,6 +223,8 @@ def set_load(P: np.ndarray, F: np.ndarray, piece, load0, slope,
         return []
     f = piece.formula
     F[cb._T0] = piece.start if origin is None else origin
+    if type(f) in (Harmonic, PiecewiseCubic):  # load_value evaluates them by other_load
+        P[cb._FN_LOAD] = cb.other_load_address()
     if type(f) is Harmonic:
         P[cb._FORMULA] = cb._HARMONIC
         F[cb._HA], F[cb._HW], F[cb._HP], F[cb._HC] = f.amplitude, f.omega, f.phase, f.offset
@@ -581,6 +583,7 @@ class EmbeddedIDA:
         asm = self.asm
         ng = len(asm.groups)
         P[cb._NG] = ng
+        P[cb._FN_LOAD] = cb.other_load_address()  # load_value evaluates groups by it
         P[cb._GINT] = arr(np.zeros((ng, cb._GIW), dtype=np.int64), np.int64)
         P[cb._GFLT] = arr(np.zeros((ng, cb._GFW)))
         P[cb._GVAL] = arr(np.zeros(ng))
