@@ -308,3 +308,44 @@ def test_embedded_takes_the_schur_paths_steps_and_agrees_with_sparse(monkeypatch
     for name in ("response", "displacement", "strain", "stress"):
         assert rel_err(getattr(emb, name), getattr(schur, name)) <= 10 * rtol, name
     assert rel_err(emb.response, sols["sparse"].response) <= 100 * rtol
+
+
+@dataclass(frozen=True)
+class _CosineFromOne(Load):
+    """Zero up to t = 1, then a harmonic: the first piece the loads' own cfunc evaluates
+    comes after an affine one."""
+
+    amplitude: float = 0.02
+
+    @property
+    def time_scale(self) -> float:
+        return 0.5
+
+    def _pieces(self, t_end):
+        return [(0.0, *_constant(0.0)), (1.0, *_formula(Harmonic(self.amplitude, 2.0)))]
+
+
+def test_the_loads_cfunc_is_requested_at_set_up_and_only_by_a_scene_that_needs_it(monkeypatch):
+    """Affine loads never ask for the loads' own cfunc (its compile is what they save);
+    a scene with a harmonic piece asks for it before IDA integrates its first piece,
+    even when that piece is affine, so that no compile falls between two pieces."""
+    from kelvinnet.solvers.sundials import embedded
+
+    events = []
+    address, run_piece = cb.other_load_address, embedded.EmbeddedIDA.run_piece
+    monkeypatch.setattr(cb, "other_load_address", lambda: events.append("load") or address())
+
+    def running(self, *args, **kwargs):
+        events.append("run")
+        return run_piece(self, *args, **kwargs)
+
+    monkeypatch.setattr(embedded.EmbeddedIDA, "run_piece", running)
+    net = kn.lattice(3, 3)
+    affine = kn.solve(kn.Scene(net, kn.Prony.paper(), kn.OnOff(0.02, 0.0, 1.0), t_end=2.0),
+                      rtol=1e-6)
+    assert affine.stats.extra["linsolver"] == "embedded"
+    assert "run" in events and "load" not in events
+    events.clear()
+    late = kn.solve(kn.Scene(net, kn.Prony.paper(), _CosineFromOne(), t_end=2.0), rtol=1e-6)
+    assert late.stats.extra["linsolver"] == "embedded"
+    assert events[0] == "load" and "run" in events

@@ -115,7 +115,7 @@ def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str
         why.append(str(exc))
     if not why:
         try:
-            _compile_callbacks(asm, pre)
+            _compile_callbacks(asm, pre, other_loads=any(map(_other_load_needed, pieces)))
         except Exception as exc:  # numba, llvmlite or ctypes: any failure to build them
             why.append(f"the embedded callbacks failed to compile: {type(exc).__name__}: {exc}")
     return "; ".join(why) or None
@@ -190,10 +190,25 @@ def _callbacks(asm: Assembly, pre: SchurPreconditioner, index_t, mode: str | Non
     return out
 
 
-def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner) -> None:
+def _other_load_needed(piece) -> bool:
+    """Whether ``load_value`` evaluates the piece by the loads' own cfunc
+    (``callbacks.other_load_address``): load groups, a harmonic or a piecewise cubic."""
+    parts = getattr(piece.value, "parts", None)
+    return parts is not None or (piece.affine is None
+                                 and type(piece.formula) in (Harmonic, PiecewiseCubic))
+
+
+def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner,
+                       other_loads: bool = False) -> None:
     """Compile (or load from the disk cache) every callback this scene's driver will
-    call, so that no compilation is left for the middle of a solve."""
+    call, so that no compilation is left for the middle of a solve: with
+    ``other_loads``, also the loads' own cfunc (a scene whose first such piece follows
+    an affine one would otherwise compile it between the two)."""
+    from . import callbacks as cb
+
     _callbacks(asm, pre, sundials.load().index_t)
+    if other_loads:
+        cb.other_load_address()
 
 
 #: The formulas the callbacks evaluate besides ``c0 + c1 t``, by exact type: a subclass
