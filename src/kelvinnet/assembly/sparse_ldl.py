@@ -201,32 +201,35 @@ def ldl_symbolic(n, Ap, Ai, parent, lnz, flag):
 
 
 @numba.njit(cache=True)
+def _counting_sort(keys, n, order):
+    """``order`` (entry numbers) stably sorted by ``keys[order]`` (each in ``0..n-1``),
+    and where each key's run starts (``n + 1`` offsets): a counting sort, linear in
+    the entries."""
+    start = np.zeros(n + 1, np.int64)
+    for t in range(order.shape[0]):
+        start[keys[order[t]] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:n].copy()
+    out = np.empty(order.shape[0], np.int64)
+    for t in range(order.shape[0]):
+        e = order[t]
+        out[fill[keys[e]]] = e
+        fill[keys[e]] += 1
+    return out, start
+
+
+@numba.njit(cache=True)
 def _csc_sorted(r, c, n):
     """The CSC ``(indptr, indices)`` of the ``n x n`` pattern with entries
     ``(r[e], c[e])``: by column, rows increasing within each column (``lexsort((r, c))``
     as two stable counting sorts, by row and then by column: linear in the entries,
     where the sort is ``n log n`` and the slowest step of the analysis)."""
-    m = r.shape[0]
-    start = np.zeros(n + 1, np.int64)
-    for e in range(m):
-        start[r[e] + 1] += 1
-    for i in range(n):
-        start[i + 1] += start[i]
-    by_row = np.empty(m, np.int64)
-    for e in range(m):
-        by_row[start[r[e]]] = e
-        start[r[e]] += 1
-    indptr = np.zeros(n + 1, np.int64)
-    for e in range(m):
-        indptr[c[e] + 1] += 1
-    for j in range(n):
-        indptr[j + 1] += indptr[j]
-    fill = indptr[:n].copy()
-    indices = np.empty(m, np.int64)
-    for k in range(m):
-        e = by_row[k]
-        indices[fill[c[e]]] = r[e]
-        fill[c[e]] += 1
+    by_row, _ = _counting_sort(r, n, np.arange(r.shape[0]))
+    by_col, indptr = _counting_sort(c, n, by_row)
+    indices = np.empty(by_col.shape[0], np.int64)
+    for k in range(by_col.shape[0]):
+        indices[k] = r[by_col[k]]
     return indptr, indices
 
 
@@ -387,7 +390,9 @@ def _row_structure(n, first, nrows, Lp, Li, parent):
         for j in range(f, l):
             Ls[q] = j
             q += 1
-        Ls[q: q + cnt] = np.sort(buf[:cnt])
+        for i in np.sort(buf[:cnt]):  # a loop, not a slice copy, as in _graph
+            Ls[q] = i
+            q += 1
     return Lpi, Ls, col_sup, 0
 
 
@@ -397,17 +402,7 @@ def _positions(rows, cols, first, Lpi, Lpx, Ls, col_sup, n):
     (``rows >= cols``) of the permuted matrix."""
     out = np.empty(rows.shape[0], np.int64)
     where = np.empty(n, np.int64)
-    # the entries grouped by column (a counting sort; their order within a column does
-    # not matter)
-    start = np.zeros(n + 1, np.int64)
-    for e in range(cols.shape[0]):
-        start[cols[e] + 1] += 1
-    for j in range(n):
-        start[j + 1] += start[j]
-    order = np.empty(cols.shape[0], np.int64)
-    for e in range(cols.shape[0]):
-        order[start[cols[e]]] = e
-        start[cols[e]] += 1
+    order, _ = _counting_sort(cols, n, np.arange(cols.shape[0]))  # grouped by column
     s_prev = -1
     for t in range(order.shape[0]):
         e = order[t]
@@ -770,8 +765,9 @@ def _graph(r, c, m):
     k = r.shape[0]
     rr = np.empty(2 * k, np.int64)
     cc = np.empty(2 * k, np.int64)
-    rr[:k], rr[k:] = r, c
-    cc[:k], cc[k:] = c, r
+    for e in range(k):  # loops, not slice copies (numba compiles a slice copy's error)
+        rr[e], rr[k + e] = r[e], c[e]
+        cc[e], cc[k + e] = c[e], r[e]
     # transposed: indices are the columns of each row
     indptr, indices = _csc_sorted(cc, rr, m)
     gp = np.zeros(m + 1, np.int64)

@@ -195,7 +195,7 @@ def _other_load_needed(piece) -> bool:
     (``callbacks.other_load_address``): load groups, a harmonic or a piecewise cubic."""
     parts = getattr(piece.value, "parts", None)
     return parts is not None or (piece.affine is None
-                                 and type(piece.formula) in (Harmonic, PiecewiseCubic))
+                                 and type(piece.formula) in _BY_OTHER_LOAD)
 
 
 def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner,
@@ -214,6 +214,8 @@ def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner,
 #: The formulas the callbacks evaluate besides ``c0 + c1 t``, by exact type: a subclass
 #: may compute something else.
 _COMPILED = (Affine, Harmonic, PiecewiseCubic)
+#: Those of them that ``load_value`` evaluates by the loads' own cfunc.
+_BY_OTHER_LOAD = (Harmonic, PiecewiseCubic)
 
 
 def set_load(P: np.ndarray, F: np.ndarray, piece, load0, slope,
@@ -238,7 +240,7 @@ def set_load(P: np.ndarray, F: np.ndarray, piece, load0, slope,
         return []
     f = piece.formula
     F[cb._T0] = piece.start if origin is None else origin
-    if type(f) in (Harmonic, PiecewiseCubic):  # load_value evaluates them by other_load
+    if type(f) in _BY_OTHER_LOAD:
         P[cb._FN_LOAD] = cb.other_load_address()
     if type(f) is Harmonic:
         P[cb._FORMULA] = cb._HARMONIC
