@@ -1,0 +1,419 @@
+"""Compiled code kept as shared libraries, so that a process whose code is cached loads
+it without numba.
+
+numba compiles kelvinnet's callbacks and kernels, and its disk cache spares a fresh
+process the compile but not numba itself: importing it and setting up its CPU target
+cost more than the whole solve of a small scene (``benchmarks/compile_floor.py``).  So
+each compiled entry point is also written out once as a shared library, from the very
+LLVM module numba built (the same optimized code, emitted position-independent and
+linked by the system's C compiler), under :func:`kelvinnet.cache.cache_dir`; a later
+process finds it by a key computed without numba and opens it with :mod:`ctypes`.
+
+A library's key covers what its code depends on: the caller's key (which kernel, its
+compile-time constants, the printed source of a link law), every kelvinnet source that
+uses numba (:func:`kelvinnet.cache._compiled_sources_stamp`), numba's and llvmlite's
+releases, the Python ABI and this machine's CPU (the code uses its instruction set).
+
+Where no library can be made (no C compiler, a link that fails, or
+``KELVINNET_NATIVE=0``) numba's own compiled code is used as before, and
+:func:`unavailable` says why; results are the same either way (the same machine code
+from the same module, which the tests check bit for bit).
+
+Two kinds of entry points:
+
+- :func:`cfunc`: a numba ``cfunc`` SUNDIALS calls by address;
+- :func:`kernel`: an ``njit`` function Python calls, through a cfunc that takes its
+  arguments from one int64 block (arrays as address and shape).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib.util import find_spec
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .cache import _compiled_sources_stamp, _root
+
+__all__ = ["cfunc", "kernel", "unavailable", "Compiled", "Kernel", "NativeKernelError"]
+
+#: The environment variable that turns the shared libraries off (``0``).
+NATIVE_ENV = "KELVINNET_NATIVE"
+#: The C compiler that links them (default: ``cc``).
+CC_ENV = "KELVINNET_CC"
+#: Every library's exported entry point, whatever numba named the function.
+ENTRY = "kelvinnet_entry"
+
+
+class NativeKernelError(RuntimeError):
+    """Compiled code raised an exception (as numba's would, for example a division by
+    zero in integer arithmetic)."""
+
+
+# What numba's compiled code calls besides the Python C API, which its own runtime
+# provides when numba is imported.  kelvinnet's kernels report failures by return flags
+# and allocate nothing, so these run only on an exception path: there they hand the
+# exception to Python as numba does (the GIL, then the exception object unpickled and
+# set), and record it for the caller to raise.  A library whose code needs any other
+# runtime function (an allocation, say) fails to load, and numba's code is used.
+_SHIM = r"""
+#include <stdlib.h>
+#include <string.h>
+typedef struct _object PyObject;
+typedef int PyGILState_STATE;
+extern PyGILState_STATE PyGILState_Ensure(void);
+extern void PyGILState_Release(PyGILState_STATE);
+extern PyObject *PyImport_ImportModule(const char *);
+extern PyObject *PyObject_CallMethod(PyObject *, const char *, const char *, ...);
+extern PyObject *PyTuple_GetItem(PyObject *, long);
+extern long PyTuple_Size(PyObject *);
+extern void PyErr_SetObject(PyObject *, PyObject *);
+extern void PyErr_SetString(PyObject *, const char *);
+extern void Py_IncRef(PyObject *);
+extern void Py_DecRef(PyObject *);
+extern PyObject *PyExc_RuntimeError;
+
+int kelvinnet_raised = 0;
+
+void numba_gil_ensure(PyGILState_STATE *s) { *s = PyGILState_Ensure(); }
+void numba_gil_release(PyGILState_STATE *s) { PyGILState_Release(*s); }
+
+PyObject *numba_unpickle(const char *data, int n, const char *hashed) {
+    PyObject *pickle = PyImport_ImportModule("pickle");
+    PyObject *out = NULL;
+    (void)hashed;
+    if (pickle != NULL) {
+        out = PyObject_CallMethod(pickle, "loads", "y#", data, (long)n);
+        Py_DecRef(pickle);
+    }
+    return out;
+}
+
+int numba_do_raise(PyObject *packed) {
+    kelvinnet_raised += 1;
+    if (packed != NULL && PyTuple_Size(packed) >= 2) {
+        PyErr_SetObject(PyTuple_GetItem(packed, 0), PyTuple_GetItem(packed, 1));
+    } else {
+        PyErr_SetString(PyExc_RuntimeError, "compiled kelvinnet code raised an exception");
+    }
+    return 0;
+}
+
+PyObject *numba_runtime_build_excinfo_struct(PyObject *gv, PyObject *args) {
+    (void)gv; (void)args;
+    kelvinnet_raised += 1;
+    PyErr_SetString(PyExc_RuntimeError, "compiled kelvinnet code raised an exception");
+    return NULL;
+}
+
+void NRT_Free(void *p) { free(p); }
+void NRT_MemInfo_call_dtor(void *mi) { (void)mi; }
+"""
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """A compiled entry point: its ``address``, and ``origin``, ``"native"`` (a shared
+    library) or ``"numba"``; ``keep`` holds what must stay alive while it may be
+    called (the library, or numba's cfunc)."""
+
+    address: int
+    origin: str
+    keep: object
+
+
+@lru_cache(maxsize=1)
+def _machine() -> str:
+    """This machine's instruction set as the compiled code depends on it: the CPU's
+    model and flags (Linux), else what :mod:`platform` says."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            lines = [ln for ln in fh.read().split("\n\n")[0].splitlines()
+                     if ln.split(":")[0].strip() in ("vendor_id", "model name", "flags",
+                                                     "Features", "CPU part")]
+        if lines:
+            return platform.machine() + "\n" + "\n".join(lines)
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor()}"
+
+
+def _release(package: str) -> str:
+    """A package's release, from its version file, found and not imported."""
+    spec = find_spec(package)
+    if spec is None or not spec.submodule_search_locations:
+        return "?"
+    path = Path(list(spec.submodule_search_locations)[0]) / "_version.py"
+    return path.read_text() if path.exists() else "?"
+
+
+@lru_cache(maxsize=1)
+def _stamp() -> str:
+    """Everything a library depends on besides its own key."""
+    parts = (_compiled_sources_stamp(), _release("numba"), _release("llvmlite"),
+             sys.version, sys.platform, _machine())
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()
+
+
+def _path(kind: str, key: tuple) -> Path:
+    digest = hashlib.sha256(f"{kind}\0{key!r}\0{_stamp()}".encode()).hexdigest()[:32]
+    return _root() / "native" / f"{kind}-{digest}.so"
+
+
+_REASON: list[str] = []  # why a library could not be made, the first time
+
+
+def unavailable() -> str | None:
+    """Why numba's own code is used rather than shared libraries (``None`` when every
+    entry point this process asked for came from one)."""
+    if os.environ.get(NATIVE_ENV, "1") == "0":
+        return f"{NATIVE_ENV}=0"
+    return _REASON[0] if _REASON else None
+
+
+def _load(path: Path) -> tuple[ctypes.CDLL, int] | None:
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError:
+        return None
+    return lib, ctypes.cast(getattr(lib, ENTRY), ctypes.c_void_p).value
+
+
+@lru_cache(maxsize=1)
+def _target_machine():
+    import llvmlite.binding as llvm
+
+    llvm.initialize_native_target()
+    llvm.initialize_native_asmprinter()
+    target = llvm.Target.from_default_triple()
+    # numba's own settings (numba.core.codegen), but position-independent code, which
+    # a shared library needs
+    from numba.core import config
+    return target.create_target_machine(
+        cpu=config.CPU_NAME or llvm.get_host_cpu_name(),
+        features=config.CPU_FEATURES or llvm.get_host_cpu_features().flatten(),
+        opt=config.OPT if isinstance(config.OPT, int) else 3, reloc="pic",
+        codemodel="default")
+
+
+def _module_ir(cf) -> str:
+    """The LLVM module numba built for the cfunc ``cf``: compiled again when numba
+    loaded ``cf`` from its disk cache (the cache holds machine code only)."""
+    if cf.cache_hits:
+        return cf._compile_uncached().library.get_llvm_str()
+    return cf.inspect_llvm()
+
+
+def _write_library(path: Path, cf) -> None:
+    """``cf``'s module as a shared library at ``path``: its entry point renamed
+    :data:`ENTRY`, everything else local to the library."""
+    import llvmlite.binding as llvm
+
+    module = llvm.parse_assembly(_module_ir(cf))
+    entry = module.get_function(cf.native_name)
+    for fn in module.functions:
+        if not fn.is_declaration and fn.name != entry.name:
+            fn.linkage = "internal"
+    for gv in module.global_variables:
+        if not gv.is_declaration:
+            gv.linkage = "internal"
+    entry.name = ENTRY
+    obj = _target_machine().emit_object(module)
+    cc = os.environ.get(CC_ENV) or "cc"
+    if shutil.which(cc) is None:
+        raise OSError(f"no C compiler {cc!r} on the PATH (set {CC_ENV})")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
+        (Path(tmp) / "entry.o").write_bytes(obj)
+        (Path(tmp) / "shim.c").write_text(_SHIM)
+        out = Path(tmp) / "lib.so"
+        run = subprocess.run([cc, "-shared", "-fPIC", "-O2", "-o", str(out), "entry.o",
+                              "shim.c"], cwd=tmp, capture_output=True, text=True)
+        if run.returncode != 0:
+            raise OSError(f"{cc} failed to link a compiled kernel: {run.stderr.strip()[:400]}")
+        # renamed into place: a concurrent process never opens half a library
+        os.replace(out, path)
+
+
+def cfunc(kind: str, key: tuple, build: Callable[[], object]) -> Compiled:
+    """The entry point ``build()`` compiles (a numba ``cfunc``), from its shared library
+    when one exists for ``(kind, key)``; else compiled by numba and, where it can be,
+    written as that library for the next process.  ``key`` (its ``repr``) must name
+    everything the code depends on that :func:`_stamp` does not cover."""
+    return _cached(kind, key, build)
+
+
+_MEMO: dict[tuple, Compiled] = {}
+
+
+def _cached(kind: str, key: tuple, build: Callable[[], object]) -> Compiled:
+    memo = (kind, key)
+    hit = _MEMO.get(memo)
+    if hit is not None:
+        return hit
+    if os.environ.get(NATIVE_ENV, "1") == "0":
+        cf = build()
+        out = Compiled(cf.address, "numba", cf)
+    else:
+        path = _path(kind, key)
+        found = _load(path) if path.exists() else None
+        if found is None:
+            cf = build()
+            try:
+                _write_library(path, cf)
+                found = _load(path)
+                if found is None:
+                    raise OSError(f"the library for {kind} does not load")
+            except Exception as exc:  # no compiler, a failed link: numba's code it is
+                if not _REASON:
+                    _REASON.append(f"{type(exc).__name__}: {exc}")
+                found = None
+            out = (Compiled(found[1], "native", found[0]) if found is not None
+                   else Compiled(cf.address, "numba", cf))
+        else:
+            out = Compiled(found[1], "native", found[0])
+    _MEMO[memo] = out
+    return out
+
+
+# -- kernels Python calls ----------------------------------------------------------------
+_DTYPES = {"f8": np.float64, "i8": np.int64, "i4": np.int32, "u1": np.uint8,
+           "b1": np.bool_}
+
+
+def _parse(spec: str) -> list[tuple[str, int]]:
+    """``"f8[:,:] i8 f8"``: each argument's dtype and dimension (0 for a scalar)."""
+    out = []
+    for item in spec.split():
+        dtype, _, dims = item.partition("[")
+        if dtype not in _DTYPES:
+            raise ValueError(f"spec: unknown dtype {dtype!r} in {spec!r}")
+        out.append((dtype, dims.count(":") if dims else 0))
+    return out
+
+
+def _trampoline_source(args: list[tuple[str, int]], returns: str) -> str:
+    """A cfunc taking ``args`` from one int64 block (an array as its address then its
+    shape; an integer as itself; a float by its bits) and returning ``fn``'s result."""
+    lines = ["def make(fn, numba, np, types, voidptr):",
+             "    @numba.cfunc(types.{}(types.voidptr), nopython=True)".format(
+                 "float64" if returns == "f8" else "int64"),
+             "    def entry(blk):",
+             f"        B = numba.carray(blk, ({_block_size(args)},), np.int64)",
+             f"        F = numba.carray(blk, ({_block_size(args)},), np.float64)"]
+    names, slot = [], 0
+    for i, (dtype, ndim) in enumerate(args):
+        if ndim:
+            shape = ", ".join(f"B[{slot + 1 + d}]" for d in range(ndim))
+            lines.append(f"        a{i} = numba.carray(voidptr(B[{slot}]), ({shape},), "
+                         f"np.{np.dtype(_DTYPES[dtype]).name})")
+            slot += 1 + ndim
+        else:
+            lines.append(f"        a{i} = F[{slot}]" if dtype == "f8" else f"        a{i} = B[{slot}]")
+            slot += 1
+        names.append(f"a{i}")
+    call = f"fn({', '.join(names)})"
+    lines += ([f"        {call}", "        return 0"] if returns == "none"
+              else [f"        return {call}"])
+    lines.append("    return entry")
+    return "\n".join(lines) + "\n"
+
+
+def _block_size(args) -> int:
+    return max(1, sum(1 + ndim if ndim else 1 for _, ndim in args))
+
+
+class Kernel:
+    """A compiled function Python calls with numpy arrays and numbers, as declared by
+    its ``spec`` (every array C-contiguous, of the declared dtype and dimension:
+    anything else is a :class:`TypeError`, never a copy the kernel would write into)."""
+
+    def __init__(self, kind: str, key: tuple, spec: str, returns: str,
+                 build: Callable[[], object]):
+        self._args = _parse(spec)
+        self._returns = returns
+        self._n = _block_size(self._args)
+        self._lib = None
+        self._fn = None
+        self._njit = None
+        self.origin = None
+        self._kind, self._key, self._build = kind, key, build
+
+    def _ready(self):
+        if self.origin is not None:
+            return
+        src = _trampoline_source(self._args, self._returns)
+
+        def build():
+            import numba
+            from numba import types
+
+            from .assembly.sparse_ldl import _voidptr
+            ns: dict = {}
+            exec(compile(src, f"<kelvinnet kernel {self._kind}>", "exec"), ns)
+            self._njit = self._build()
+            return ns["make"](self._njit, numba, np, types, _voidptr)
+
+        compiled = cfunc(self._kind, (self._key, src), build)
+        if compiled.origin == "native":
+            restype = ctypes.c_double if self._returns == "f8" else ctypes.c_int64
+            self._fn = ctypes.CFUNCTYPE(restype, ctypes.c_void_p)(compiled.address)
+            self._lib = compiled.keep
+            self._raised = ctypes.c_int.in_dll(self._lib, "kelvinnet_raised")
+        else:
+            self._njit = self._njit if self._njit is not None else self._build()
+        self.origin = compiled.origin
+
+    def __call__(self, *values):
+        self._ready()
+        if self._fn is None:
+            return self._njit(*values)
+        if len(values) != len(self._args):
+            raise TypeError(f"{self._kind}: {len(self._args)} arguments, not {len(values)}")
+        blk = np.empty(self._n, dtype=np.int64)
+        flt = blk.view(np.float64)
+        slot = 0
+        for i, ((dtype, ndim), v) in enumerate(zip(self._args, values)):
+            if ndim:
+                if (not isinstance(v, np.ndarray) or v.dtype != _DTYPES[dtype]
+                        or v.ndim != ndim or not v.flags.c_contiguous):
+                    raise TypeError(f"{self._kind}: argument {i} must be a C-contiguous "
+                                    f"{np.dtype(_DTYPES[dtype]).name} array of {ndim} "
+                                    "dimension(s)")
+                blk[slot] = v.ctypes.data
+                blk[slot + 1: slot + 1 + ndim] = v.shape
+                slot += 1 + ndim
+            else:
+                if dtype == "f8":
+                    flt[slot] = v
+                else:
+                    blk[slot] = v
+                slot += 1
+        before = self._raised.value
+        out = self._fn(blk.ctypes.data)
+        if self._raised.value != before:
+            raise NativeKernelError(f"the compiled kernel {self._kind} raised an exception "
+                                    "(its message was printed above)")
+        return None if self._returns == "none" else out
+
+
+def kernel(kind: str, key: tuple, spec: str, returns: str,
+           build: Callable[[], object]) -> Kernel:
+    """A :class:`Kernel` for the njit function ``build()`` returns, called with the
+    arguments ``spec`` declares (``"f8[:,:] i8"``) and returning ``returns`` (``"i8"``,
+    ``"f8"`` or ``"none"``); ``(kind, key)`` as for :func:`cfunc`.  Nothing is compiled
+    or loaded before its first call."""
+    if returns not in ("i8", "f8", "none"):
+        raise ValueError(f"returns: 'i8', 'f8' or 'none', not {returns!r}")
+    return Kernel(kind, key, spec, returns, build)
