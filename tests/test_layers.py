@@ -10,7 +10,7 @@ import kelvinnet
 ROOT = Path(kelvinnet.__file__).parent
 
 #: lower number = lower layer; a module may import only its own layer or lower ones.
-RANK = {"solution": 0, "errors": 0, "export": 0, "cache": 0, "model": 1, "symbolic": 2,
+RANK = {"solution": 0, "errors": 0, "export": 0, "cache": 0, "native": 0, "model": 1, "symbolic": 2,
         "assembly": 3, "solvers": 4,
         "solve": 5, "analysis": 6, "app": 7}
 

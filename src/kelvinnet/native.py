@@ -330,6 +330,26 @@ def _trampoline_source(args: list[tuple[str, int]], returns: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+@lru_cache(maxsize=1)
+def _voidptr():
+    """numba's intrinsic for an integer address as a ``void*``."""
+    from numba import types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def voidptr(typingctx, addr):
+        if not isinstance(addr, types.Integer):
+            return None
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], cgutils.voidptr_t)
+
+        return types.voidptr(addr), codegen
+
+    return voidptr
+
+
 def _block_size(args) -> int:
     return max(1, sum(1 + ndim if ndim else 1 for _, ndim in args))
 
@@ -359,11 +379,10 @@ class Kernel:
             import numba
             from numba import types
 
-            from .assembly.sparse_ldl import _voidptr
             ns: dict = {}
             exec(compile(src, f"<kelvinnet kernel {self._kind}>", "exec"), ns)
             self._njit = self._build()
-            return ns["make"](self._njit, numba, np, types, _voidptr)
+            return ns["make"](self._njit, numba, np, types, _voidptr())
 
         compiled = cfunc(self._kind, (self._key, src), build)
         if compiled.origin == "native":
