@@ -17,7 +17,7 @@ from kelvinnet.assembly import Assembly
 from kelvinnet.solvers.schur import SchurPreconditioner
 from kelvinnet.solvers.sundials import binding as sundials
 from kelvinnet.solvers.sundials import callbacks as cb
-from kelvinnet.solvers.sundials import embedded
+from kelvinnet.solvers.sundials import embedded, entry
 
 SRC = Path(__file__).resolve().parent.parent / "src"
 
@@ -69,14 +69,14 @@ def test_the_driver_asks_for_its_own_factorization_kind(monkeypatch):
         assert ida.linear_solver == "direct"
         assert ida.compiled["kind"] == cb._BAND == ida.P[cb._KIND]
         band = ida.compiled["solve"]
-        assert band is cb.solve_callback("direct", cb._BAND, False)
+        assert band is entry.solve_callback("direct", cb._BAND, False)
         assert ida.compiled["norm"] is None  # the compiled norm is for affine links only
-        assert ida.compiled["combination"] is cb.combination_for(lib.index_t)
+        assert ida.compiled["combination"] is entry.combination_for(lib.index_t)
     monkeypatch.setattr(embedded, "PREFER_BAND", False)
     asm, ida = _driver("green")
     with ida:
         assert ida.compiled["kind"] == cb._SPLDL == ida.P[cb._KIND]
-        assert ida.compiled["solve"] is cb.solve_callback("direct", cb._SPLDL, False)
+        assert ida.compiled["solve"] is entry.solve_callback("direct", cb._SPLDL, False)
         assert ida.compiled["solve"] is not band
 
 
@@ -89,7 +89,7 @@ def test_affine_links_ask_for_the_constant_factorizations_kind():
         kind = {"banded-cholesky": cb._BAND, "compiled-cholesky": cb._SPLDL,
                 "sparse-ldlt": cb._LDL, "superlu": cb._LU}[ida.schur_kind]
         assert ida.compiled["kind"] == kind == ida.P[cb._KIND]
-        assert ida.compiled["solve"] is cb.solve_callback("exact", kind, False)
+        assert ida.compiled["solve"] is entry.solve_callback("exact", kind, False)
         assert ida.compiled["ops"]["solve"] is ida.compiled["solve"]
         assert ida.compiled["norm"] is not None
 

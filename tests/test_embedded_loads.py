@@ -329,11 +329,11 @@ def test_the_loads_cfunc_is_requested_at_set_up_and_only_by_a_scene_that_needs_i
     """Affine loads never ask for the loads' own cfunc (its compile is what they save);
     a scene with a harmonic piece asks for it before IDA integrates its first piece,
     even when that piece is affine, so that no compile falls between two pieces."""
-    from kelvinnet.solvers.sundials import embedded
+    from kelvinnet.solvers.sundials import embedded, entry
 
     events = []
-    address, run_piece = cb.other_load_address, embedded.EmbeddedIDA.run_piece
-    monkeypatch.setattr(cb, "other_load_address", lambda: events.append("load") or address())
+    address, run_piece = entry.other_load_address, embedded.EmbeddedIDA.run_piece
+    monkeypatch.setattr(entry, "other_load_address", lambda: events.append("load") or address())
 
     def running(self, *args, **kwargs):
         events.append("run")

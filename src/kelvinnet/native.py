@@ -77,6 +77,7 @@ extern void PyGILState_Release(PyGILState_STATE);
 extern PyObject *PyImport_ImportModule(const char *);
 extern PyObject *PyObject_CallMethod(PyObject *, const char *, const char *, ...);
 extern PyObject *PyTuple_GetItem(PyObject *, long);
+extern PyObject *PyBytes_FromStringAndSize(const char *, long);
 extern long PyTuple_Size(PyObject *);
 extern void PyErr_SetObject(PyObject *, PyObject *);
 extern void PyErr_SetString(PyObject *, const char *);
@@ -93,10 +94,12 @@ PyObject *numba_unpickle(const char *data, int n, const char *hashed) {
     PyObject *pickle = PyImport_ImportModule("pickle");
     PyObject *out = NULL;
     (void)hashed;
-    if (pickle != NULL) {
-        out = PyObject_CallMethod(pickle, "loads", "y#", data, (long)n);
-        Py_DecRef(pickle);
+    PyObject *bytes = PyBytes_FromStringAndSize(data, (long)n);
+    if (pickle != NULL && bytes != NULL) {
+        out = PyObject_CallMethod(pickle, "loads", "O", bytes);
     }
+    if (bytes != NULL) Py_DecRef(bytes);
+    if (pickle != NULL) Py_DecRef(pickle);
     return out;
 }
 
@@ -207,21 +210,24 @@ def _target_machine():
         codemodel="default")
 
 
-def _module_ir(cf) -> str:
-    """The LLVM module numba built for the cfunc ``cf``: compiled again when numba
-    loaded ``cf`` from its disk cache (the cache holds machine code only)."""
+def _module_ir(cf) -> tuple[str, str]:
+    """The LLVM module numba built for the cfunc ``cf`` and its entry point's name:
+    compiled again when numba loaded ``cf`` from its disk cache (the cache holds
+    machine code only)."""
     if cf.cache_hits:
-        return cf._compile_uncached().library.get_llvm_str()
-    return cf.inspect_llvm()
+        cres = cf._compile_uncached()
+        return cres.library.get_llvm_str(), cres.fndesc.llvm_cfunc_wrapper_name
+    return cf.inspect_llvm(), cf.native_name
 
 
-def _write_library(path: Path, cf) -> None:
+def _write_library(path: Path, cf, cc: str) -> None:
     """``cf``'s module as a shared library at ``path``: its entry point renamed
     :data:`ENTRY`, everything else local to the library."""
     import llvmlite.binding as llvm
 
-    module = llvm.parse_assembly(_module_ir(cf))
-    entry = module.get_function(cf.native_name)
+    text, name = _module_ir(cf)
+    module = llvm.parse_assembly(text)
+    entry = module.get_function(name)
     for fn in module.functions:
         if not fn.is_declaration and fn.name != entry.name:
             fn.linkage = "internal"
@@ -230,9 +236,6 @@ def _write_library(path: Path, cf) -> None:
             gv.linkage = "internal"
     entry.name = ENTRY
     obj = _target_machine().emit_object(module)
-    cc = os.environ.get(CC_ENV) or "cc"
-    if shutil.which(cc) is None:
-        raise OSError(f"no C compiler {cc!r} on the PATH (set {CC_ENV})")
     path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
         (Path(tmp) / "entry.o").write_bytes(obj)
@@ -244,6 +247,21 @@ def _write_library(path: Path, cf) -> None:
             raise OSError(f"{cc} failed to link a compiled kernel: {run.stderr.strip()[:400]}")
         # renamed into place: a concurrent process never opens half a library
         os.replace(out, path)
+
+
+_NO_COMPILER: list[str] = []
+
+
+def _compiler() -> str:
+    """The C compiler that links the libraries; an :class:`OSError` without one (then
+    asked once per process: every later library would fail the same way)."""
+    if _NO_COMPILER:
+        raise OSError(_NO_COMPILER[0])
+    cc = os.environ.get(CC_ENV) or "cc"
+    if shutil.which(cc) is None:
+        _NO_COMPILER.append(f"no C compiler {cc!r} on the PATH (set {CC_ENV})")
+        raise OSError(_NO_COMPILER[0])
+    return cc
 
 
 def cfunc(kind: str, key: tuple, build: Callable[[], object]) -> Compiled:
@@ -262,27 +280,26 @@ def _cached(kind: str, key: tuple, build: Callable[[], object]) -> Compiled:
     hit = _MEMO.get(memo)
     if hit is not None:
         return hit
-    if os.environ.get(NATIVE_ENV, "1") == "0":
-        cf = build()
-        out = Compiled(cf.address, "numba", cf)
-    else:
+    found = None
+    if os.environ.get(NATIVE_ENV, "1") != "0":
         path = _path(kind, key)
         found = _load(path) if path.exists() else None
-        if found is None:
-            cf = build()
+    if found is not None:
+        out = Compiled(found[1], "native", found[0])
+    else:
+        cf = build()
+        if os.environ.get(NATIVE_ENV, "1") != "0":
             try:
-                _write_library(path, cf)
+                _write_library(path, cf, _compiler())
                 found = _load(path)
                 if found is None:
                     raise OSError(f"the library for {kind} does not load")
             except Exception as exc:  # no compiler, a failed link: numba's code it is
                 if not _REASON:
-                    _REASON.append(f"{type(exc).__name__}: {exc}")
-                found = None
-            out = (Compiled(found[1], "native", found[0]) if found is not None
-                   else Compiled(cf.address, "numba", cf))
-        else:
-            out = Compiled(found[1], "native", found[0])
+                    _REASON.append(f"OSError: {exc}" if isinstance(exc, OSError)
+                                   else f"{type(exc).__name__}: {exc}")
+        out = (Compiled(found[1], "native", found[0]) if found is not None
+               else Compiled(cf.address, "numba", cf))
     _MEMO[memo] = out
     return out
 
@@ -370,8 +387,12 @@ class Kernel:
         self.origin = None
         self._kind, self._key, self._build = kind, key, build
 
-    def _ready(self):
+    def prepare(self) -> None:
+        """Load (or compile) the kernel now rather than at its first call."""
         if self.origin is not None:
+            return
+        if os.environ.get(NATIVE_ENV, "1") == "0":
+            self._njit, self.origin = self._build(), "numba"
             return
         src = _trampoline_source(self._args, self._returns)
 
@@ -395,7 +416,7 @@ class Kernel:
         self.origin = compiled.origin
 
     def __call__(self, *values):
-        self._ready()
+        self.prepare()
         if self._fn is None:
             return self._njit(*values)
         if len(values) != len(self._args):

@@ -768,6 +768,7 @@ class _Embedded(Method):
         self.schur_reason = self.ida.schur_reason
         self.linear_solver = self.ida.linear_solver
         self.vector_ops = self.ida.vector_ops
+        self.compiled_code = self.ida.compiled_code
         self.x = np.zeros(asm.n_free)
         self.Q = asm.q_zeros()
         self.v = np.zeros(asm.n_v)
@@ -870,7 +871,8 @@ class _Embedded(Method):
         c.extra.update(totals, linsolver="embedded", linear_setups=setups,
                        embedded_linear_solver=self.linear_solver,
                        restart_newton_iterations=newton.iterations,
-                       schur_factorization=self.schur_kind, vector_ops=self.vector_ops)
+                       schur_factorization=self.schur_kind, vector_ops=self.vector_ops,
+                       compiled_code=self.compiled_code)
         if self.schur_reason is not None:
             c.extra["schur_factorization_reason"] = self.schur_reason
         if drv.asm.inertia is not None:

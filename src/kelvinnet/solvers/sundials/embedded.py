@@ -71,8 +71,8 @@ import ctypes as C
 import numpy as np
 
 from . import binding as sundials
+from ... import native
 from ...assembly import Assembly
-from ...assembly.sparse_ldl import SparseLDLPattern, _capsule_address
 from ...model.loads import Affine, Harmonic, PiecewiseCubic
 from ..schur import SchurPreconditioner
 
@@ -80,11 +80,17 @@ __all__ = ["embedded_unavailable", "set_load", "EmbeddedIDA", "EmbeddedUnavailab
            "IDAFailure", "NotPositiveDefinite"]
 
 
+#: The supernodal sparse Cholesky's ``kind`` (``kelvinnet.assembly.sparse_ldl``, which
+#: imports numba: the banded path never needs it).
+SUPERNODAL = "compiled-cholesky"
+
+
 def _lapack_address(name: str) -> int:
     """The address of a LAPACK routine in scipy's own LAPACK (the one
     :class:`kelvinnet.factor.BandedCholesky` calls)."""
     from scipy.linalg import cython_lapack
 
+    from ...assembly.sparse_ldl import _capsule_address
     return _capsule_address(cython_lapack, name)
 
 
@@ -135,7 +141,7 @@ def _law_callbacks(asm: Assembly, mode: str, kind: int):
     """The residual and (non-affine links) setup callbacks of this assembly's law, or
     of its blocks' laws (several materials), for the linear solver ``mode``
     (:func:`nonaffine_mode`) and the factorization ``kind`` (:func:`factor_kind`)."""
-    from . import callbacks as cb
+    from . import entry as cb
 
     inertia = asm.inertia is not None
     if asm.blocks is None:
@@ -151,7 +157,7 @@ def _law_callbacks(asm: Assembly, mode: str, kind: int):
 
 #: The factorizations of the displacement system the callbacks apply, by the
 #: factorization's ``kind`` (affine links: the one of ``K_xx``).
-_KINDS = {"banded-cholesky": "_BAND", SparseLDLPattern.kind: "_SPLDL", "sparse-ldlt": "_LDL",
+_KINDS = {"banded-cholesky": "_BAND", SUPERNODAL: "_SPLDL", "sparse-ldlt": "_LDL",
           "superlu": "_LU"}
 
 
@@ -159,7 +165,7 @@ def factor_kind(asm: Assembly, pre: SchurPreconditioner) -> int:
     """How the callbacks factorize (non-affine links) or apply (affine links) the
     displacement system, as the parameter block's ``P[_KIND]`` says: the constant the
     solve and setup callbacks are compiled for, each holding that factorization only."""
-    from . import callbacks as cb
+    from . import entry as cb
 
     if pre.exact_for_any_cj:
         return getattr(cb, _KINDS.get(getattr(pre.lu, "kind", None), "_LU"))
@@ -174,7 +180,7 @@ def _callbacks(asm: Assembly, pre: SchurPreconditioner, index_t, mode: str | Non
     (:func:`~.callbacks.solve_callback`, :func:`~.callbacks.linear_solver_ops`), the
     output loop, and the vector operations for SUNDIALS' index type ``index_t``; for the
     linear solver ``mode`` (default :func:`nonaffine_mode`'s)."""
-    from . import callbacks as cb
+    from . import entry as cb
 
     mode = nonaffine_mode(asm, pre) if mode is None else mode
     kind = factor_kind(asm, pre)
@@ -188,6 +194,17 @@ def _callbacks(asm: Assembly, pre: SchurPreconditioner, index_t, mode: str | Non
            "norm": cb.norm_for(index_t) if COMPILED_NORM and pre.exact_for_any_cj else None}
     cb.compile_output_loop(blocks)
     return out
+
+
+def _origin(compiled: dict) -> str:
+    """``"native"`` when every entry point of ``compiled`` (:func:`_callbacks`) came
+    from a shared library, else ``"numba"`` and why."""
+    points = [v for k, v in compiled.items() if k not in ("mode", "kind", "blocks", "ops")
+              and v is not None]
+    points += list((compiled["ops"] or {}).values())
+    if all(p.origin == "native" for p in points):
+        return "native"
+    return f"numba ({native.unavailable() or 'not every entry point has a library'})"
 
 
 def _other_load_needed(piece) -> bool:
@@ -204,7 +221,7 @@ def _compile_callbacks(asm: Assembly, pre: SchurPreconditioner,
     call, so that no compilation is left for the middle of a solve: with
     ``other_loads``, also the loads' own cfunc (a scene whose first such piece follows
     an affine one would otherwise compile it between the two)."""
-    from . import callbacks as cb
+    from . import entry as cb
 
     _callbacks(asm, pre, sundials.load().index_t)
     if other_loads:
@@ -230,7 +247,7 @@ def set_load(P: np.ndarray, F: np.ndarray, piece, load0, slope,
     per group, and a piece's formula is each group's own (:func:`_set_group_load`).
     Returns the arrays whose addresses ``P`` now holds (the caller keeps them alive
     while the callbacks may run)."""
-    from . import callbacks as cb
+    from . import entry as cb
 
     if P[cb._NG] > 0:
         return _set_group_load(P, piece, load0, slope, origin)
@@ -261,7 +278,7 @@ def _set_group_load(P: np.ndarray, piece, load0, slope, origin: float | None = N
     group tables (:func:`kelvinnet.solvers.sundials.callbacks.group_values`): an affine
     one as its value at the local clock's zero (``origin``, default the piece's start)
     plus its slope times local time, the others on the global clock ``origin + t``."""
-    from . import callbacks as cb
+    from . import entry as cb
 
     ng = int(P[cb._NG])
     gi = np.ctypeslib.as_array(C.cast(int(P[cb._GINT]), C.POINTER(C.c_int64)), (ng, cb._GIW))
@@ -437,7 +454,7 @@ class EmbeddedIDA:
 
     def _setup(self, asm: Assembly, pre: SchurPreconditioner, rtol: float,
                atol: np.ndarray) -> None:
-        from . import callbacks as cb  # compiles or loads the cached callbacks
+        from . import entry as cb  # loads the cached callbacks, or compiles them
 
         self.lib = lib = sundials.load()
         mode = self.linear_solver
@@ -447,6 +464,9 @@ class EmbeddedIDA:
         direct = mode in ("direct", "lagged")
         psolve, ops = compiled["solve"], compiled["ops"]
         self._output_loop = compiled["output_loop"]
+        #: where the compiled code came from: ``"native"`` (shared libraries,
+        #: :mod:`kelvinnet.native`) or numba's, with the reason
+        self.compiled_code = _origin(compiled)
         self._keep = []  # arrays whose addresses the callbacks hold
         self.asm = asm
         self.affine = pre.exact_for_any_cj
@@ -541,7 +561,7 @@ class EmbeddedIDA:
         the massless damped dofs, their masses and dampings, and where each one's
         diagonal entry of the displacement system sits in the storage the setup
         factorizes (it adds ``cj^2 m + cj c``, or ``cj c``, there)."""
-        from . import callbacks as cb
+        from . import entry as cb
 
         inr, fac = self.asm.inertia, self.asm._factorizer
         if self.schur_kind == "banded-cholesky":
@@ -567,7 +587,7 @@ class EmbeddedIDA:
     def _block_table(self, P: np.ndarray, arr) -> None:
         """Several materials: each block's arrays in the block table, and ``Q`` per link
         (first entry in ``y``, arm count) and per variable (``tau``, ``gamma``)."""
-        from . import callbacks as cb
+        from . import entry as cb
 
         asm, dim = self.asm, self.asm.dim
         T = np.zeros(len(asm.blocks) * cb._BW, dtype=np.int64)
@@ -595,7 +615,7 @@ class EmbeddedIDA:
     def _group_tables(self, P: np.ndarray, arr) -> None:
         """Load groups: the formula tables :func:`set_load` fills, the group of each
         prescribed dof and its coefficient, and the force matrix's nonzeros."""
-        from . import callbacks as cb
+        from . import entry as cb
 
         asm = self.asm
         ng = len(asm.groups)
@@ -614,7 +634,7 @@ class EmbeddedIDA:
 
     def _create_sundials_objects(self, lib, P: np.ndarray, atol: np.ndarray, ops) -> None:
         """Context, vectors (fused operations on), linear solver and IDA memory."""
-        from . import callbacks as cb
+        from . import entry as cb
 
         asm = self.asm
         self._check(lib.core.SUNContext_Create(0, C.byref(self.ctx)), "SUNContext_Create")
@@ -672,7 +692,7 @@ class EmbeddedIDA:
     @staticmethod
     def _constant_factor(P: np.ndarray, lu, arr) -> None:
         """The one factorization of ``K_xx`` (affine links), as the solve applies it."""
-        from . import callbacks as cb
+        from . import entry as cb
 
         nf = int(P[cb._NF])
         if lu.kind == "banded-cholesky":
@@ -684,7 +704,7 @@ class EmbeddedIDA:
             P[cb._PERM] = arr(lu._perm, np.int64)
             P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)  # n kd nrhs ldab ldb info
             return
-        if lu.kind == SparseLDLPattern.kind:  # the supernodal Cholesky's own two blocks
+        if lu.kind == SUPERNODAL:  # the supernodal Cholesky's own two blocks
             # (not copied: on the large lattices L is hundreds of MB; no solve of the
             # Python factorization runs while IDA does)
             P[cb._KIND] = cb._SPLDL
@@ -722,7 +742,7 @@ class EmbeddedIDA:
         storage (reverse Cuthill-McKee, where the band is narrow and :data:`PREFER_BAND`)
         or into the supernodes of the sparse Cholesky (nested dissection), whose symbolic
         analysis is done here, once (:class:`kelvinnet.assembly.sparse_ldl.SparseLDLPattern`)."""
-        from . import callbacks as cb
+        from . import entry as cb
 
         asm = self.asm
         fac = asm._factorizer
@@ -741,7 +761,7 @@ class EmbeddedIDA:
             P[cb._PERM] = arr(fac._perm, np.int64)
             P[cb._LAPI] = arr([nf, kd, 1, kd + 1, nf, 0], np.int32)
         else:
-            self.schur_kind = SparseLDLPattern.kind
+            self.schur_kind = SUPERNODAL
             pattern = fac.sparse_pattern
             upper, flat = pattern.upper, pattern.flat
             P[cb._KIND] = cb._SPLDL
@@ -912,7 +932,7 @@ class EmbeddedIDA:
                 np.empty((1, 0)), none, none, none, np.empty((1, 0)), none)
 
     def close(self) -> None:
-        if getattr(self, "schur_kind", None) == SparseLDLPattern.kind:
+        if getattr(self, "schur_kind", None) == SUPERNODAL:
             # the float block a restart's factorization left for the next one: none
             # comes after the integration (a kept assembly would hold it between solves)
             self.asm._factorizer.sparse_pattern.drop_spare()

@@ -1,0 +1,134 @@
+"""The embedded driver's compiled entry points, by address, without importing numba
+when they are cached.
+
+Each function here names one entry point of :mod:`.callbacks` (the same name and
+arguments) and returns a :class:`kelvinnet.native.Compiled` (``.address``), or for
+the output loop Python calls a :class:`kelvinnet.native.Kernel`: from its shared
+library where one was written before (:mod:`kelvinnet.native`), else compiled by
+numba, which :mod:`.callbacks` imports.  The key of a law's callbacks is the printed
+source of its loops (from :func:`kelvinnet.cache.derived`, without sympy), which with
+the package's numba sources decides the printed callback.  The parameter block's
+slots are re-exported from :mod:`.layout`, so the driver needs this module only.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+from ... import native
+from ...symbolic.loops import jacobian_source, residual_source
+from .layout import *  # noqa: F401,F403  (the driver reads the slots from here)
+from .layout import __all__ as _slots
+
+__all__ = ["residual_callback", "setup_callback", "block_residual_callback",
+           "block_setup_callback", "solve_callback", "linear_solver_ops", "output_loop_for",
+           "compile_output_loop", "combination_for", "norm_for", "other_load_address",
+           *_slots]
+
+
+def _cb():
+    from . import callbacks  # numba: only where an entry point is not cached
+
+    return callbacks
+
+
+def residual_callback(expressions, dim: int, inertia: bool = True) -> native.Compiled:
+    """:func:`.callbacks.residual_callback`."""
+    key = (residual_source(expressions, dim), dim, bool(inertia))
+    return native.cfunc("residual", key,
+                        lambda: _cb().residual_callback(expressions, dim, inertia))
+
+
+def setup_callback(expressions, dim: int, direct: bool = True, kind: int = 0
+                   ) -> native.Compiled:
+    """:func:`.callbacks.setup_callback`."""
+    key = (jacobian_source(expressions, dim), dim, bool(direct), int(kind))
+    return native.cfunc("setup", key,
+                        lambda: _cb().setup_callback(expressions, dim, direct, kind))
+
+
+def block_residual_callback(expressions: tuple, dim: int, inertia: bool = True
+                            ) -> native.Compiled:
+    """:func:`.callbacks.block_residual_callback`."""
+    key = (tuple(residual_source(ex, dim, False) for ex in expressions), dim, bool(inertia))
+    return native.cfunc("block_residual", key,
+                        lambda: _cb().block_residual_callback(expressions, dim, inertia))
+
+
+def block_setup_callback(expressions: tuple, dim: int, kind: int = 0) -> native.Compiled:
+    """:func:`.callbacks.block_setup_callback`."""
+    key = (tuple(jacobian_source(ex, dim) for ex in expressions), dim, int(kind))
+    return native.cfunc("block_setup", key,
+                        lambda: _cb().block_setup_callback(expressions, dim, kind))
+
+
+def solve_callback(mode: str, kind: int, blocks: bool) -> native.Compiled:
+    """:func:`.callbacks.solve_callback`."""
+    if mode not in ("exact", "direct", "lagged", "gmres"):
+        raise ValueError(f"mode: one of 'exact', 'direct', 'lagged', 'gmres', not {mode!r}")
+    return native.cfunc("solve", (mode, int(kind), bool(blocks)),
+                        lambda: _cb().solve_callback(mode, kind, blocks))
+
+
+#: The trivial operations of each mode's linear solver, as in :mod:`.callbacks`.
+def linear_solver_ops(mode: str, kind: int, blocks: bool) -> dict:
+    """:func:`.callbacks.linear_solver_ops`: the operations by name."""
+    trivial = _trivial_names(mode)
+    ops = {op: native.cfunc("trivial", (name,), lambda name=name: _cb()._trivial(name))
+           for op, name in trivial.items()}
+    return {**ops, "solve": solve_callback(mode, kind, blocks)}
+
+
+def _trivial_names(mode: str) -> dict:
+    # the table lives with the cfuncs it names; it is small and fixed, so it is
+    # repeated here rather than imported with numba
+    exact = {"gettype": "gettype", "initialize": "zero", "setup": "zero2",
+             "setscalingvectors": "zero3", "setzeroguess": "zero_flag", "numiters": "zero",
+             "resnorm": "zero_norm", "lastflag": "zero"}
+    direct = {"gettype": "gettype_direct", "initialize": "zero", "setup": "zero2",
+              "setzeroguess": "zero_flag", "lastflag": "zero"}
+    table = {"exact": exact, "direct": direct, "lagged": direct}
+    if mode not in table:
+        raise ValueError(f"mode: 'exact', 'direct' or 'lagged' (GMRES is SUNDIALS'), "
+                         f"not {mode!r}")
+    return table[mode]
+
+
+def combination_for(index_t) -> native.Compiled:
+    """:func:`.callbacks.combination_for`."""
+    wide = index_t is not ctypes.c_int32
+    return native.cfunc("combination", (wide,), lambda: _cb()._linear_combination(wide))
+
+
+def norm_for(index_t) -> native.Compiled:
+    """:func:`.callbacks.norm_for`."""
+    wide = index_t is not ctypes.c_int32
+    return native.cfunc("norm", (wide,), lambda: _cb()._wrms_norm(wide))
+
+
+def other_load_address() -> int:
+    """:func:`.callbacks.other_load_address`."""
+    return native.cfunc("other_load", (), lambda: _cb()._other_load_cfunc()).address
+
+
+#: The output loop's arguments (:func:`.callbacks.output_loop_for`): the parameter
+#: block, IDA's memory, the output times, the three vectors, the response and field
+#: sinks and their index arrays, the velocities', the targets, IDA's time, the state.
+_OUTPUT_LOOP_SPEC = ("i8[:] i8 f8[:] i8 i8 i8 f8[:,:] f8[:,:] i8[:] i8[:] f8[:,:] f8[:,:] "
+                     "i8[:] i8[:] i8[:] f8[:,:] i8[:] i8[:] f8[:] i8[:]")
+_OUTPUT_LOOPS: dict = {}
+
+
+def output_loop_for(blocks: bool) -> native.Kernel:
+    """:func:`.callbacks.output_loop_for`, called from Python."""
+    blocks = bool(blocks)
+    if blocks not in _OUTPUT_LOOPS:
+        _OUTPUT_LOOPS[blocks] = native.kernel(
+            "output_loop", (blocks,), _OUTPUT_LOOP_SPEC, "i8",
+            lambda: _cb().output_loop_for(blocks))
+    return _OUTPUT_LOOPS[blocks]
+
+
+def compile_output_loop(blocks: bool = False) -> None:
+    """Compile or load the output loop before a solve rather than at its first piece."""
+    output_loop_for(blocks).prepare()

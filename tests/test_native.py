@@ -1,0 +1,179 @@
+"""Compiled code as shared libraries (:mod:`kelvinnet.native`): the same results as
+numba's own code, bit for bit; a process whose libraries exist loads them without
+compiling (and, on the paper's green scene, without importing numba); numba's code
+where no library can be made, with the reason; an exception in compiled code raised
+in Python, not lost."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kelvinnet import native
+from kelvinnet.solvers.sundials import embedded
+
+SRC = Path(__file__).resolve().parent.parent / "src"
+
+CHILD = textwrap.dedent(r"""
+    import json, sys
+    sys.path.insert(0, sys.argv[1])
+    import kelvinnet as kn
+    scenes = {
+        "green": kn.Scene(kn.lattice(5, 5), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 4.0),
+                          strain="green", t_end=8.0),
+        "linear": kn.Scene(kn.lattice(5, 5), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 4.0),
+                           t_end=8.0),
+        "cosine": kn.Scene(kn.lattice(4, 4), kn.Prony.paper(), kn.Cosine(0.01, 1.0),
+                           strain="green", t_end=3.0),
+        "lattice3d": kn.Scene(kn.lattice3d(3, 3, 3), kn.Prony.paper(), kn.Step(0.01),
+                              strain="green", t_end=2.0),
+    }
+    out = {}
+    for name in sys.argv[2].split(","):
+        sol = kn.solve(scenes[name], rtol=1e-7)
+        out[name] = {"steps": int(sol.stats.steps),
+                     "linsolver": sol.stats.extra["linsolver"],
+                     "compiled": sol.stats.extra.get("compiled_code"),
+                     "response": [float(v).hex() for v in sol.response],
+                     "strain": [float(v).hex() for v in sol.strain[-1]]}
+    out["numba imported"] = "numba" in sys.modules
+    print(json.dumps(out))
+""")
+
+
+def _child(scenes: str, cache: Path, **env) -> dict:
+    run = subprocess.run([sys.executable, "-c", CHILD, str(SRC), scenes], capture_output=True,
+                         text=True, env=dict(os.environ, KELVINNET_CACHE_DIR=str(cache), **env))
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    """One cache for this module's processes (numba's code and the libraries)."""
+    return tmp_path_factory.mktemp("native-cache")
+
+
+def test_libraries_give_numbas_results_bit_for_bit_and_a_warm_process_imports_no_numba(cache):
+    """The first process compiles with numba and writes the libraries; a second loads
+    them; a third runs numba's own code (``KELVINNET_NATIVE=0``).  Every scene takes
+    the same steps with the same response and fields to the last bit, on the band
+    (2-D) and the supernodal Cholesky (3-D), affine and Green links, and a load the
+    callbacks evaluate by their own cfunc (a cosine)."""
+    names = "green,linear,cosine,lattice3d"
+    first = _child(names, cache)
+    second = _child(names, cache)
+    numba_only = _child(names, cache, KELVINNET_NATIVE="0")
+    for name in names.split(","):
+        assert first[name]["linsolver"] == "embedded", name
+        assert first[name]["compiled"] == "native" == second[name]["compiled"], name
+        assert numba_only[name]["compiled"] == "numba (KELVINNET_NATIVE=0)", name
+        for key in ("steps", "response", "strain"):
+            assert first[name][key] == second[name][key] == numba_only[name][key], (name, key)
+    green = _child("green", cache)
+    assert green["green"]["compiled"] == "native" and green["numba imported"] is False
+
+
+def test_a_process_without_a_c_compiler_runs_numbas_code_and_says_why(cache):
+    """No compiler (``KELVINNET_CC`` names none), and no library for this scene yet
+    (``KELVINNET_NATIVE`` off in the first process keeps the cache free of them):
+    numba's code, the same result, and the reason in the stats."""
+    fresh = cache.parent / "no-cc-cache"
+    first = _child("linear", fresh, KELVINNET_NATIVE="0")
+    run = _child("linear", fresh, KELVINNET_CC="/nonexistent/cc")
+    assert run["linear"]["compiled"].startswith("numba (OSError: no C compiler")
+    assert run["linear"]["response"] == first["linear"]["response"]
+    assert not list((fresh / "native").glob("*.so")) if (fresh / "native").exists() else True
+
+
+def _kernel(kind, spec, returns, fn_source):
+    def build():
+        import numba
+        ns = {}
+        exec(fn_source, ns)
+        return numba.njit(ns["f"])
+    return native.kernel(kind, (fn_source,), spec, returns, build)
+
+
+def test_a_kernel_takes_arrays_and_numbers_and_returns_its_value():
+    """Every argument kind through the block: 1-D and 2-D arrays (written in place),
+    integers and floats; an integer and a float result."""
+    k = _kernel("test_axpy", "f8[:,:] f8[:] i8 f8", "f8", textwrap.dedent("""
+        def f(A, x, j, a):
+            s = 0.0
+            for i in range(x.shape[0]):
+                A[j, i] += a * x[i]
+                s += A[j, i]
+            return s
+    """))
+    A, x = np.arange(6.0).reshape(2, 3), np.array([1.0, 2.0, 3.0])
+    got = k(A, x, 1, 0.5)
+    assert np.array_equal(A, [[0.0, 1.0, 2.0], [3.5, 5.0, 6.5]]) and got == 15.0
+    n = _kernel("test_count", "i8[:] i8", "i8", "def f(v, t):\n    return (v > t).sum()\n")
+    assert n(np.array([1, 5, 7, 2], dtype=np.int64), 3) == 2
+
+
+def test_a_kernel_refuses_arrays_it_would_not_write_into():
+    """A wrong dtype, a view that is not contiguous, a wrong dimension or count: a
+    TypeError naming the kernel, never a copy the kernel would write into instead."""
+    k = _kernel("test_fill", "f8[:]", "none", "def f(v):\n    v[:] = 1.0\n")
+    v = np.zeros(6)
+    k(v)
+    assert np.array_equal(v, np.ones(6))
+    for bad in (np.zeros(6, dtype=np.float32), np.zeros(12)[::2], np.zeros((2, 3))):
+        with pytest.raises(TypeError, match="test_fill"):
+            k(bad)
+    with pytest.raises(TypeError, match="test_fill"):
+        k(v, v)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_an_exception_in_compiled_code_is_raised_in_python():
+    """Integer division by zero raises ZeroDivisionError in numba's code; through a
+    library it is a NativeKernelError (when the library exists; else numba's own),
+    after the message numba's cfunc wrapper prints as an unraisable exception."""
+    k = _kernel("test_divide", "i8 i8", "i8", "def f(a, b):\n    return a // b\n")
+    assert k(7, 2) == 3
+    with pytest.raises((native.NativeKernelError, ZeroDivisionError)):
+        k(1, 0)
+    if k.origin == "native":
+        with pytest.raises(native.NativeKernelError, match="test_divide"):
+            k(1, 0)
+    assert k(9, 3) == 3  # and it still works afterwards
+
+
+def test_an_existing_library_is_loaded_without_building():
+    """A second request in a fresh memo (as a new process has) finds the library by its
+    key and never calls ``build``; another key does."""
+    def build():
+        from kelvinnet.solvers.sundials import callbacks as cb
+        return cb._trivial("zero")
+
+    first = native.cfunc("trivial", ("zero",), build)
+    if first.origin != "native":
+        pytest.skip(f"no shared libraries here: {native.unavailable()}")
+    memo = dict(native._MEMO)
+    try:
+        native._MEMO.clear()
+
+        def refuse():
+            raise AssertionError("build called although the library exists")
+
+        again = native.cfunc("trivial", ("zero",), refuse)
+        assert again.origin == "native"
+        with pytest.raises(AssertionError, match="build called"):
+            native.cfunc("trivial", ("zero", "another key"), refuse)
+    finally:
+        native._MEMO.clear()
+        native._MEMO.update(memo)
+
+
+def test_the_drivers_name_for_the_supernodal_kind_is_the_factorizations():
+    from kelvinnet.assembly.sparse_ldl import SparseLDLPattern
+
+    assert embedded.SUPERNODAL == SparseLDLPattern.kind
