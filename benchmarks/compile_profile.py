@@ -97,6 +97,8 @@ def main(argv=None) -> None:
     print(f"numba import {t_numba:.3f} s, kelvinnet import {t_import:.3f} s, "
           f"scene + solve {t_solve:.3f} s, cpu {time.process_time():.3f} s; "
           f"steps {sol.stats.steps}, linsolver {sol.stats.extra.get('linsolver')}")
+    if sol.stats.extra.get('embedded_unavailable'):
+        print('embedded unavailable:', sol.stats.extra['embedded_unavailable'])
     by_kind: dict[str, float] = defaultdict(float)
     for (kind, _), v in rows:
         by_kind[kind] += v

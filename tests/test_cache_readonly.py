@@ -1,7 +1,8 @@
 """With the installed package read-only (a system or container install), a solve runs
 on the compiled path and a second process reuses every compiled callback from the
 user's cache directory (``KELVINNET_CACHE_DIR``): it compiles nothing, rewrites no
-cache file, and does not import sympy (the printed link-law code is kept there too).
+cache file, and imports neither sympy (the printed link-law code is kept there too)
+nor numba (the compiled code is kept as shared libraries).
 
 The package, and the site-packages holding numba and scikit-sundae, are made
 read-only for the child processes by read-only bind mounts in a private mount
@@ -27,8 +28,6 @@ CHILD = r"""
 import json, sys
 from pathlib import Path
 import kelvinnet as kn
-from numba.core.ccallback import CFunc
-from numba.core.registry import CPUDispatcher
 
 pkg = Path(kn.__file__).parent
 try:
@@ -39,6 +38,9 @@ except OSError:
 scene = kn.Scene(kn.lattice(6, 6), kn.Prony.paper(), kn.OnOff(0.01, 0.0, 20.0),
                  strain="green", t_end=40.0)
 sol = kn.solve(scene, rtol=1e-6)
+numba_imported = "numba" in sys.modules
+from numba.core.ccallback import CFunc
+from numba.core.registry import CPUDispatcher
 compiled = hits = 0
 for name, mod in list(sys.modules.items()):
     if not name.startswith("kelvinnet"):
@@ -53,7 +55,8 @@ for name, mod in list(sys.modules.items()):
 print(json.dumps({"linsolver": sol.stats.extra["linsolver"], "writable": writable,
                   "fallback": sol.stats.extra.get("embedded_unavailable"),
                   "compiled": compiled, "hits": hits, "response": sol.response.tolist(),
-                  "sympy": "sympy" in sys.modules}))
+                  "sympy": "sympy" in sys.modules, "numba": numba_imported,
+                  "compiled_code": sol.stats.extra.get("compiled_code")}))
 """
 
 
@@ -100,10 +103,12 @@ def test_read_only_install_solves_and_reuses_its_compiled_callbacks(tmp_path):
     assert first["linsolver"] == "embedded", first["fallback"]
     assert first["compiled"] > 0  # an empty cache: the first process compiles
     files = _snapshot(cache)
-    assert any(p.endswith(".nbc") for p in files)
+    assert any(p.endswith(".nbc") for p in files) and any(p.endswith(".so") for p in files)
     second = run()
     assert second["linsolver"] == "embedded"
-    assert second["compiled"] == 0 and second["hits"] > 0
+    # the compiled code from its shared libraries (kelvinnet.native): no numba at all
+    assert second["compiled_code"] == "native" and not second["numba"]
+    assert second["compiled"] == 0
     assert first["sympy"] and not second["sympy"]  # the printed code came from the cache
     assert _snapshot(cache) == files  # nothing recompiled, nothing rewritten
     assert second["response"] == first["response"]

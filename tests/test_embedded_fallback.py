@@ -11,7 +11,7 @@ from numba.core.errors import TypingError
 
 import kelvinnet as kn
 from plain_load import PlainCosine
-from kelvinnet.solvers.sundials import callbacks, embedded
+from kelvinnet.solvers.sundials import callbacks, embedded, entry
 
 
 def _scene():
@@ -32,7 +32,7 @@ def test_a_compile_failure_falls_back_under_auto(monkeypatch, where, patch):
     scene = _scene()
     ref = kn.solve(scene, rtol=1e-7, linsolver="schur")
     assert kn.solve(scene, rtol=1e-7).stats.extra["linsolver"] == "embedded"  # unpatched
-    monkeypatch.setattr(callbacks, where, patch)
+    monkeypatch.setattr(entry, where, patch)  # where the driver asks for its code
     sol = kn.solve(scene, rtol=1e-7)
     assert sol.stats.extra["linsolver"] == "schur"
     assert "TypingError" in sol.stats.extra["embedded_unavailable"]

@@ -94,7 +94,7 @@ def test_a_process_without_a_c_compiler_runs_numbas_code_and_says_why(cache):
 def _kernel(kind, spec, returns, fn_source):
     def build():
         import numba
-        ns = {}
+        ns = {"__name__": "test_native_kernels"}
         exec(fn_source, ns)
         return numba.njit(ns["f"])
     return native.kernel(kind, (fn_source,), spec, returns, build)
@@ -177,3 +177,19 @@ def test_the_drivers_name_for_the_supernodal_kind_is_the_factorizations():
     from kelvinnet.assembly.sparse_ldl import SparseLDLPattern
 
     assert embedded.SUPERNODAL == SparseLDLPattern.kind
+
+
+def test_the_entry_module_shadows_no_slot_of_the_parameter_block():
+    """The driver reads the slots through ``entry`` (re-exported from ``layout``): a
+    name of its own with a slot's name would silently move a slot."""
+    import ast
+
+    from kelvinnet.solvers.sundials import entry, layout
+
+    tree = ast.parse(Path(entry.__file__).read_text())
+    own = {t.id for n in ast.walk(tree) if isinstance(n, (ast.Assign, ast.FunctionDef))
+           for t in ([n] if isinstance(n, ast.FunctionDef) else ast.walk(n))
+           if isinstance(t, ast.Name)} | {n.name for n in ast.walk(tree)
+                                           if isinstance(n, ast.FunctionDef)}
+    assert not own & set(layout.__all__)
+    assert all(getattr(entry, name) is getattr(layout, name) for name in layout.__all__)

@@ -11,8 +11,9 @@ process finds it by a key computed without numba and opens it with :mod:`ctypes`
 
 A library's key covers what its code depends on: the caller's key (which kernel, its
 compile-time constants, the printed source of a link law), every kelvinnet source that
-uses numba (:func:`kelvinnet.cache._compiled_sources_stamp`), numba's and llvmlite's
-releases, the Python ABI and this machine's CPU (the code uses its instruction set).
+uses numba (:func:`kelvinnet.cache._compiled_sources_stamp`), numba's, llvmlite's and
+numpy's releases and numba's settings (``NUMBA_*``), the Python ABI and this machine's
+CPU (the code uses its instruction set).
 
 Where no library can be made (no C compiler, a link that fails, or
 ``KELVINNET_NATIVE=0``) numba's own compiled code is used as before, and
@@ -36,7 +37,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from importlib.util import find_spec
 from pathlib import Path
@@ -134,6 +135,16 @@ class Compiled:
     address: int
     origin: str
     keep: object
+    #: its C prototype (a :func:`ctypes.CFUNCTYPE`), where the caller gave one
+    prototype: object = None
+
+    @property
+    def ctypes(self):
+        """The entry point as a ctypes function (as numba's ``cfunc.ctypes``), for
+        calling it from Python in tests and diagnostics."""
+        if self.prototype is None:
+            raise TypeError("this entry point was requested without its C prototype")
+        return self.prototype(self.address)
 
 
 @lru_cache(maxsize=1)
@@ -164,8 +175,9 @@ def _release(package: str) -> str:
 @lru_cache(maxsize=1)
 def _stamp() -> str:
     """Everything a library depends on besides its own key."""
+    numba_env = sorted((k, v) for k, v in os.environ.items() if k.startswith("NUMBA_"))
     parts = (_compiled_sources_stamp(), _release("numba"), _release("llvmlite"),
-             sys.version, sys.platform, _machine())
+             np.__version__, repr(numba_env), sys.version, sys.platform, _machine())
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()
 
 
@@ -264,18 +276,19 @@ def _compiler() -> str:
     return cc
 
 
-def cfunc(kind: str, key: tuple, build: Callable[[], object]) -> Compiled:
+def cfunc(kind: str, key: tuple, build: Callable[[], object], prototype=None) -> Compiled:
     """The entry point ``build()`` compiles (a numba ``cfunc``), from its shared library
     when one exists for ``(kind, key)``; else compiled by numba and, where it can be,
     written as that library for the next process.  ``key`` (its ``repr``) must name
-    everything the code depends on that :func:`_stamp` does not cover."""
-    return _cached(kind, key, build)
+    everything the code depends on that :func:`_stamp` does not cover; ``prototype``
+    (a :func:`ctypes.CFUNCTYPE`) gives the result its ``.ctypes``."""
+    return _cached(kind, key, build, prototype)
 
 
 _MEMO: dict[tuple, Compiled] = {}
 
 
-def _cached(kind: str, key: tuple, build: Callable[[], object]) -> Compiled:
+def _cached(kind: str, key: tuple, build: Callable[[], object], prototype=None) -> Compiled:
     memo = (kind, key)
     hit = _MEMO.get(memo)
     if hit is not None:
@@ -300,6 +313,7 @@ def _cached(kind: str, key: tuple, build: Callable[[], object]) -> Compiled:
                                    else f"{type(exc).__name__}: {exc}")
         out = (Compiled(found[1], "native", found[0]) if found is not None
                else Compiled(cf.address, "numba", cf))
+    out = replace(out, prototype=prototype)
     _MEMO[memo] = out
     return out
 
@@ -400,7 +414,7 @@ class Kernel:
             import numba
             from numba import types
 
-            ns: dict = {}
+            ns: dict = {"__name__": f"kelvinnet.native.{self._kind}"}
             exec(compile(src, f"<kelvinnet kernel {self._kind}>", "exec"), ns)
             self._njit = self._build()
             return ns["make"](self._njit, numba, np, types, _voidptr())

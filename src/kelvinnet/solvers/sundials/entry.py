@@ -26,6 +26,16 @@ __all__ = ["residual_callback", "setup_callback", "block_residual_callback",
            *_slots]
 
 
+# The C prototypes of the callbacks (SUNDIALS' IDAResFn, IDALsPrecSetupFn, IDALsJacFn,
+# IDALsPrecSolveFn and SUNLinSolSolveFn), for their ``.ctypes``.
+_VP, _DBL, _I32 = ctypes.c_void_p, ctypes.c_double, ctypes.c_int32
+_RESIDUAL = ctypes.CFUNCTYPE(_I32, _DBL, _VP, _VP, _VP, _VP)
+_PSETUP = ctypes.CFUNCTYPE(_I32, _DBL, _VP, _VP, _VP, _DBL, _VP)
+_JAC = ctypes.CFUNCTYPE(_I32, _DBL, _DBL, *([_VP] * 8))
+_PSOLVE = ctypes.CFUNCTYPE(_I32, _DBL, _VP, _VP, _VP, _VP, _VP, _DBL, _DBL, _VP)
+_SOLVE = ctypes.CFUNCTYPE(_I32, _VP, _VP, _VP, _VP, _DBL)
+
+
 def _cb():
     from . import callbacks  # numba: only where an entry point is not cached
 
@@ -36,7 +46,7 @@ def residual_callback(expressions, dim: int, inertia: bool = True) -> native.Com
     """:func:`.callbacks.residual_callback`."""
     key = (residual_source(expressions, dim), dim, bool(inertia))
     return native.cfunc("residual", key,
-                        lambda: _cb().residual_callback(expressions, dim, inertia))
+                        lambda: _cb().residual_callback(expressions, dim, inertia), _RESIDUAL)
 
 
 def setup_callback(expressions, dim: int, direct: bool = True, kind: int = 0
@@ -44,7 +54,8 @@ def setup_callback(expressions, dim: int, direct: bool = True, kind: int = 0
     """:func:`.callbacks.setup_callback`."""
     key = (jacobian_source(expressions, dim), dim, bool(direct), int(kind))
     return native.cfunc("setup", key,
-                        lambda: _cb().setup_callback(expressions, dim, direct, kind))
+                        lambda: _cb().setup_callback(expressions, dim, direct, kind),
+                        _JAC if direct else _PSETUP)
 
 
 def block_residual_callback(expressions: tuple, dim: int, inertia: bool = True
@@ -52,14 +63,15 @@ def block_residual_callback(expressions: tuple, dim: int, inertia: bool = True
     """:func:`.callbacks.block_residual_callback`."""
     key = (tuple(residual_source(ex, dim, False) for ex in expressions), dim, bool(inertia))
     return native.cfunc("block_residual", key,
-                        lambda: _cb().block_residual_callback(expressions, dim, inertia))
+                        lambda: _cb().block_residual_callback(expressions, dim, inertia),
+                        _RESIDUAL)
 
 
 def block_setup_callback(expressions: tuple, dim: int, kind: int = 0) -> native.Compiled:
     """:func:`.callbacks.block_setup_callback`."""
     key = (tuple(jacobian_source(ex, dim) for ex in expressions), dim, int(kind))
     return native.cfunc("block_setup", key,
-                        lambda: _cb().block_setup_callback(expressions, dim, kind))
+                        lambda: _cb().block_setup_callback(expressions, dim, kind), _PSETUP)
 
 
 def solve_callback(mode: str, kind: int, blocks: bool) -> native.Compiled:
@@ -67,7 +79,8 @@ def solve_callback(mode: str, kind: int, blocks: bool) -> native.Compiled:
     if mode not in ("exact", "direct", "lagged", "gmres"):
         raise ValueError(f"mode: one of 'exact', 'direct', 'lagged', 'gmres', not {mode!r}")
     return native.cfunc("solve", (mode, int(kind), bool(blocks)),
-                        lambda: _cb().solve_callback(mode, kind, blocks))
+                        lambda: _cb().solve_callback(mode, kind, blocks),
+                        _PSOLVE if mode == "gmres" else _SOLVE)
 
 
 #: The trivial operations of each mode's linear solver, as in :mod:`.callbacks`.
