@@ -175,8 +175,8 @@ class BlockAssembly(Assembly):
     # -- residual ----------------------------------------------------------------------
     @cached_property
     def _block_loops(self):
-        from ..symbolic.loops import residual_loop
-        return [residual_loop(b.kernels.expressions, self.dim, zero=False) for b in self.blocks]
+        from ..symbolic.loops import residual_kernel
+        return [residual_kernel(b.kernels.expressions, self.dim, zero=False) for b in self.blocks]
 
     def residual(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
         """:meth:`Assembly.residual`, one printed loop per block (each adds its links'
@@ -235,8 +235,8 @@ class BlockAssembly(Assembly):
     # -- fields ------------------------------------------------------------------------
     @cached_property
     def _block_fields(self):
-        from ..symbolic.loops import fields_loop
-        return [fields_loop(b.kernels.expressions, self.dim) for b in self.blocks]
+        from ..symbolic.loops import fields_kernel
+        return [fields_kernel(b.kernels.expressions, self.dim) for b in self.blocks]
 
     def residual_on(self, links: np.ndarray, *values) -> list[np.ndarray]:
         """:meth:`Assembly.residual_on` block by block."""
@@ -265,7 +265,8 @@ class BlockAssembly(Assembly):
             e, s = np.empty((n_t, pick.size)), np.empty((n_t, pick.size))
             loop(U, np.ascontiguousarray(S[:, pick]), np.ascontiguousarray(a[pick]),
                  np.ascontiguousarray(b[pick]), np.ascontiguousarray(self._D[:, links[pick]]),
-                 np.ascontiguousarray(weights[:, pick]), e, s, part)
+                 np.ascontiguousarray(weights[:, pick]), e, s, part,
+                 *self._fields_scratch(pick.size, blk.kernels.expressions))
             strain[:, pick] = e
             stress[:, pick] = s
             reaction += part
@@ -278,7 +279,8 @@ class BlockAssembly(Assembly):
             n = blk.links.size
             e, s = np.empty((n_t, n)), np.empty((n_t, n))
             loop(U, np.ascontiguousarray(S[:, blk.links]), blk.a, blk.b, blk.D,
-                 np.ascontiguousarray(self._reaction_weights[:, blk.links]), e, s, part)
+                 np.ascontiguousarray(self._reaction_weights[:, blk.links]), e, s, part,
+                 *self._fields_scratch(n, blk.kernels.expressions))
             strain[:, blk.links] = e
             stress[:, blk.links] = s
             reaction += part

@@ -25,13 +25,17 @@ says which ran, and the solvers report the choice and its reason in
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sps
 from scipy.linalg import lapack
 
-from .compiled import band_cholesky
+from .. import native
 from .ordering import reverse_cuthill_mckee
-from .sparse_ldl import NotPositiveDefinite, SparseLDLPattern
+
+if TYPE_CHECKING:
+    from .sparse_ldl import SparseLDLPattern
 
 __all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
            "BAND_FILL_LIMIT", "SingularMatrix", "weakest_motion", "MECHANISM_RATIO",
@@ -87,6 +91,16 @@ BAND_ONLY_FLOPS = 1e7
 #: one core, as measured on 2-D lattices from 10 x 10 to 100 x 100 (BENCHMARKS.md):
 #: the cost model of :meth:`DisplacementFactorizer.band_or_sparse`.
 BAND_RATE, SUPERNODAL_RATE = 0.7e9, 3.0e9
+
+
+def _compiled_band_cholesky():
+    from .compiled import band_cholesky  # here: its module imports numba (import time)
+    return band_cholesky
+
+
+#: :func:`kelvinnet.assembly.compiled.band_cholesky` from its shared library when one is
+#: cached (:mod:`kelvinnet.native`), so that a process with its code cached needs no numba.
+band_cholesky = native.kernel("band_cholesky", (), "f8[:,:] i8", "i8", _compiled_band_cholesky)
 
 
 def superlu(K: sps.csc_matrix):
@@ -171,6 +185,12 @@ def band_bytes(n: int, kd: int) -> int:
     return 8 * n * (kd + 1) + 8 * n
 
 
+def _sparse_ldl():
+    # here: the banded path never needs the sparse Cholesky, whose module imports numba
+    from . import sparse_ldl
+    return sparse_ldl
+
+
 def ldl_bytes(pattern) -> int:
     """Bytes one numeric factorization of ``pattern`` holds with the arrays of the
     analysis it reads (:attr:`SparseLDLPattern.memory`)."""
@@ -238,8 +258,8 @@ class DisplacementFactorizer:
         """The symbolic analysis of the supernodal sparse Cholesky of this pattern
         (:class:`kelvinnet.assembly.sparse_ldl.SparseLDLPattern`), made on first use."""
         if self._sparse_pattern is None:
-            self._sparse_pattern = SparseLDLPattern(self.indices, self.indptr, self.n,
-                                                    coords=self.coords)
+            self._sparse_pattern = _sparse_ldl().SparseLDLPattern(
+                self.indices, self.indptr, self.n, coords=self.coords)
         return self._sparse_pattern
 
     def band_or_sparse(self) -> tuple[bool, str]:
@@ -296,7 +316,7 @@ class DisplacementFactorizer:
         elif symmetric:
             try:
                 return self.sparse_pattern.factorize(np.ascontiguousarray(K.data, dtype=float))
-            except NotPositiveDefinite:
+            except _sparse_ldl().NotPositiveDefinite:
                 pass  # SuperLU factors it (or reports singular)
             if ldlt:
                 try:

@@ -348,8 +348,8 @@ class Assembly:
 
     @cached_property
     def _residual_loop(self):
-        from ..symbolic.loops import residual_loop
-        return residual_loop(self.kernels.expressions, self.dim)
+        from ..symbolic.loops import residual_kernel
+        return residual_kernel(self.kernels.expressions, self.dim)
 
     def residual_numpy(self, y: np.ndarray, yp: np.ndarray, value: float, out: np.ndarray) -> None:
         """:meth:`residual` from the numpy kernels and sparse scatters: the reference
@@ -755,7 +755,7 @@ class Assembly:
     def _link_fields(self, U, S, strain, stress, reaction) -> None:
         """Fill per-link ``strain``, ``stress`` and the ``reaction`` per output."""
         self._fields_loop(U, S, self.a, self.b, self._D, self._reaction_weights, strain,
-                          stress, reaction)
+                          stress, reaction, *self._fields_scratch(self.n_links))
 
     def link_fields_subset(self, links, U, S, a, b, weights, strain, stress, reaction) -> None:
         """:meth:`_link_fields` on the network's links ``links`` alone, from compact
@@ -764,7 +764,7 @@ class Assembly:
         links.size``); fills ``strain``, ``stress`` (``n_t x links.size``) and
         ``reaction`` (a kept subset: :mod:`kelvinnet.assembly.outputs`)."""
         self._fields_loop(U, S, a, b, np.ascontiguousarray(self._D[:, links]), weights,
-                          strain, stress, reaction)
+                          strain, stress, reaction, *self._fields_scratch(links.size))
 
     def force_response(self, U: np.ndarray) -> np.ndarray:
         """Force control: the response at each row of the nodal displacements ``U``
@@ -775,8 +775,15 @@ class Assembly:
 
     @cached_property
     def _fields_loop(self):
-        from ..symbolic.loops import fields_loop
-        return fields_loop(self.kernels.expressions, self.dim)
+        from ..symbolic.loops import fields_kernel
+        return fields_kernel(self.kernels.expressions, self.dim)
+
+    def _fields_scratch(self, n_links: int, expressions=None) -> tuple[np.ndarray, np.ndarray]:
+        """The fields loop's scratch arrays for ``n_links`` links (of ``expressions``'
+        law, by default the network's)."""
+        from ..symbolic.loops import fields_scratch
+        return fields_scratch(self.kernels.expressions if expressions is None else expressions,
+                              self.dim, n_links)
 
     @cached_property
     def _reaction_weights(self) -> np.ndarray:

@@ -37,11 +37,27 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sps
 
+from .. import native
 from ..assembly import Assembly
-from ..assembly.compiled import schur_expand, schur_reduce
 from .newton import tangent_lu
 
 __all__ = ["SchurPreconditioner"]
+
+
+def _compiled(name: str):
+    def build():
+        from ..assembly import compiled  # here: it imports numba (import time)
+        return getattr(compiled, name)
+    return build
+
+
+# The two elimination passes of :mod:`kelvinnet.assembly.compiled`, from their shared
+# libraries when cached (:mod:`kelvinnet.native`): no numba in a process with its code
+# cached.
+schur_reduce = native.kernel("schur_reduce", (), "f8[:] i8 i8 f8[:] f8[:,:] i8[:] i8[:] i8 "
+                             "i8[:] f8[:] f8[:]", "none", _compiled("schur_reduce"))
+schur_expand = native.kernel("schur_expand", (), "f8[:] i8 i8 f8[:] f8[:,:] i8[:] i8[:] i8 "
+                             "i8[:] f8[:] f8[:]", "none", _compiled("schur_expand"))
 
 
 class SchurPreconditioner:

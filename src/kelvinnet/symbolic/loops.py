@@ -24,13 +24,18 @@ from __future__ import annotations
 
 import functools
 import inspect
+import re
 from functools import lru_cache
 
+import numpy as np
+
+from .. import native
 from ..cache import derived, printed_module
 from .expressions import LinkExpressions
 
 __all__ = ["residual_loop", "fields_loop", "jacobian_loop", "residual_source",
-           "jacobian_source", "JIT_LOOP"]
+           "jacobian_source", "JIT_LOOP", "residual_kernel", "fields_kernel",
+           "fields_scratch", "RESIDUAL_SPEC", "FIELDS_SPEC"]
 
 #: Appended to a printed loop's source: ``loop`` compiled, cached on disk by numba in
 #: the file :func:`kelvinnet.cache.printed_module` names by the source's hash.
@@ -164,12 +169,13 @@ def _fields_source(ex: LinkExpressions, dim: int) -> str:
     # ``r``), so every number is the one a loop computing everything gives.
     constants, first, rest = _printed_parts(ex, (ex.strain, ex.sigma, *ex.force), 2)
     ind = " " * 12
+    # The scratch arrays C (the per-link constants) and react (whether a link has a
+    # reaction weight) come from the caller (:func:`fields_scratch`): a loop that
+    # allocates needs numba's runtime, which a shared library of it lacks.
     lines = ["import math",
-             "import numpy as np",
-             "def loop(U, S_all, a, b, D, reaction_weights, strain, stress, reaction):",
+             f"N_CONSTANTS = {len(constants)}",
+             "def loop(U, S_all, a, b, D, reaction_weights, strain, stress, reaction, C, react):",
              "    n = a.shape[0]",
-             f"    C = np.empty(({len(constants)}, n))",
-             "    react = np.empty(n, dtype=np.bool_)",
              "    for k in range(n):"]
     lines += [f"        D{i} = D[{i}, k]" for i in range(dim)]
     lines += [f"        {name} = {expr}" for name, expr in constants]
@@ -227,12 +233,44 @@ def _jit(source: str, kind: str):
 @lru_cache(maxsize=64)
 def fields_loop(ex: LinkExpressions, dim: int):
     """The compiled output fields for one link law:
-    ``loop(U, S, a, b, D, reaction_weights, strain, stress, reaction)`` fills
+    ``loop(U, S, a, b, D, reaction_weights, strain, stress, reaction, C, react)`` fills
     ``strain`` and ``stress = sigma_e - S`` (``n_t x n_links``) and
     ``reaction[t] = sum_k r_k . reaction_weights[:, k]`` from the full nodal
     displacements ``U`` (``n_t x n_dofs``) and arm sums ``S`` (``n_t x n_links``);
-    printed from the same sympy expressions as the residual."""
+    ``C`` and ``react`` are scratch (:func:`fields_scratch`).  Printed from the same
+    sympy expressions as the residual."""
     return _jit(_fields_source(ex, dim), "fields_loop")
+
+
+def fields_scratch(ex: LinkExpressions, dim: int, n_links: int) -> tuple[np.ndarray, np.ndarray]:
+    """The scratch arrays the fields loop of ``n_links`` links takes last: ``C``
+    (float64, one row per constant of a link's geometry) and ``react`` (bool)."""
+    rows = int(re.search(r"^N_CONSTANTS = (\d+)$", _fields_source(ex, dim), re.M).group(1))
+    return np.empty((rows, n_links)), np.empty(n_links, dtype=np.bool_)
+
+
+#: The argument types of the residual loop (:func:`residual_loop`) as a kernel takes them.
+RESIDUAL_SPEC = "f8[:] f8[:] f8[:] i8[:] i8[:] f8[:,:] f8[:] f8[:] i8[:] i8 f8[:]"
+#: The argument types of the fields loop (:func:`fields_loop`) as a kernel takes them.
+FIELDS_SPEC = "f8[:,:] f8[:,:] i8[:] i8[:] f8[:,:] f8[:,:] f8[:,:] f8[:,:] f8[:] f8[:,:] b1[:]"
+
+
+@lru_cache(maxsize=64)
+def residual_kernel(ex: LinkExpressions, dim: int, zero: bool = True) -> native.Kernel:
+    """:func:`residual_loop` as a :class:`kelvinnet.native.Kernel` (arguments as
+    :data:`RESIDUAL_SPEC`), keyed by its printed source: from its shared library where
+    one is cached, so that neither sympy nor numba is imported."""
+    return native.kernel("residual_loop", (residual_source(ex, dim, zero),), RESIDUAL_SPEC,
+                         "none", lambda: residual_loop(ex, dim, zero))
+
+
+@lru_cache(maxsize=64)
+def fields_kernel(ex: LinkExpressions, dim: int) -> native.Kernel:
+    """:func:`fields_loop` as a :class:`kelvinnet.native.Kernel` (arguments as
+    :data:`FIELDS_SPEC`, the scratch from :func:`fields_scratch`), keyed by its printed
+    source."""
+    return native.kernel("fields_loop", (_fields_source(ex, dim),), FIELDS_SPEC, "none",
+                         lambda: fields_loop(ex, dim))
 
 
 @lru_cache(maxsize=64)
