@@ -245,8 +245,12 @@ def fields_loop(ex: LinkExpressions, dim: int):
 def fields_scratch(ex: LinkExpressions, dim: int, n_links: int) -> tuple[np.ndarray, np.ndarray]:
     """The scratch arrays the fields loop of ``n_links`` links takes last: ``C``
     (float64, one row per constant of a link's geometry) and ``react`` (bool)."""
-    rows = int(re.search(r"^N_CONSTANTS = (\d+)$", _fields_source(ex, dim), re.M).group(1))
-    return np.empty((rows, n_links)), np.empty(n_links, dtype=np.bool_)
+    return np.empty((_fields_constants(ex, dim), n_links)), np.empty(n_links, dtype=np.bool_)
+
+
+@lru_cache(maxsize=64)
+def _fields_constants(ex: LinkExpressions, dim: int) -> int:
+    return int(re.search(r"^N_CONSTANTS = (\d+)$", _fields_source(ex, dim), re.M).group(1))
 
 
 #: The argument types of the residual loop (:func:`residual_loop`) as a kernel takes them.
