@@ -193,3 +193,58 @@ def test_native_off_gives_numbas_code_and_the_same_numbers(monkeypatch):
     assert native.unavailable() == f"{native.NATIVE_ENV}=0"
     assert all(np.array_equal(g, w) for g, w in zip(got, want))
     assert np.all(want[3] != 0.0)  # the reaction, from links with weights
+
+
+_WARM = r"""
+import json, sys
+import numpy as np
+import kelvinnet as kn
+from kelvinnet.assembly import Assembly, factor
+from kelvinnet.solvers import schur
+asm = Assembly(kn.Scene(kn.lattice(4, 3), kn.Prony([0.5, 5.0], gamma0=0.4, gammas=[0.35, 0.25]),
+                        kn.Step(0.05), strain="green", t_end=1.0))
+after_import = "numba" in sys.modules
+y = np.full(asm.n_y, 0.01)
+out = np.empty(asm.n_y)
+asm.residual(y, y, 0.02, out)
+fields = asm.fields(np.stack([y, 2.0 * y]), np.array([0.02, 0.04]))
+B = np.zeros((5, 2))
+B[:, 1] = 2.0
+B[1:, 0] = 0.5
+info = factor.band_cholesky(B, 1)
+nf, N = asm.n_free, asm.N
+schur.schur_reduce(y, nf, N, np.ones(N), np.ones((2, asm.n_links)), asm.a, asm.b, 2,
+                   asm.y_of_dof, np.empty(asm.n_q), np.empty(nf))
+schur.schur_expand(y[:nf].copy(), nf, N, np.ones(N), np.ones((2, asm.n_links)), asm.a, asm.b,
+                   2, asm.y_of_dof, np.zeros(asm.n_q), np.empty(asm.n_y))
+print(json.dumps({"after import": after_import, "numba": "numba" in sys.modules,
+                  "info": int(info), "out": out.tolist(), "strain": fields["strain"].tolist(),
+                  "origins": [asm._residual_loop.origin, asm._fields_loop.origin,
+                              factor.band_cholesky.origin, schur.schur_reduce.origin,
+                              schur.schur_expand.origin]}))
+"""
+
+
+def _run(code):
+    import json
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def test_a_process_with_the_libraries_cached_runs_the_kernels_without_numba():
+    """The first process may compile (numba) and writes the libraries; the next, with
+    the same cache, imports the assembly and the Schur passes, evaluates the residual,
+    the fields, a band Cholesky and both passes from the libraries, and never imports
+    numba; the numbers are the first process's."""
+    first = _run(_WARM)
+    second = _run(_WARM)
+    assert first["after import"] is False  # importing the modules never needs numba
+    assert second["origins"] == ["native"] * 5
+    assert second["numba"] is False
+    assert second["info"] == 0
+    for key in ("out", "strain"):
+        assert second[key] == first[key]
