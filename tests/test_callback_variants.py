@@ -108,8 +108,10 @@ def test_compiled_only_helpers_refuse_python_calls():
 
 def test_the_compile_profile_runs_and_reports_per_function(tmp_path):
     """benchmarks/compile_profile.py in a fresh process (it wraps numba's classes, so
-    not in this one): a small scene, a line per compiled or loaded function."""
-    env = dict(os.environ, PYTHONPATH=str(SRC))
+    not in this one): a small scene, a line per compiled or loaded function.  Numba's
+    own code (``KELVINNET_NATIVE=0``): with a warm cache the shared libraries of
+    :mod:`kelvinnet.native` leave numba nothing to compile or load."""
+    env = dict(os.environ, PYTHONPATH=str(SRC), KELVINNET_NATIVE="0")
     out = subprocess.run([sys.executable, "-m", "benchmarks.compile_profile", "--size", "3",
                           "--top", "5"], capture_output=True, text=True, env=env,
                          cwd=SRC.parent)
