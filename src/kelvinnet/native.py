@@ -47,7 +47,8 @@ import numpy as np
 
 from .cache import _compiled_sources_stamp, _root
 
-__all__ = ["cfunc", "kernel", "unavailable", "Compiled", "Kernel", "NativeKernelError"]
+__all__ = ["cfunc", "kernel", "unavailable", "capsule_address", "Compiled", "Kernel",
+           "NativeKernelError"]
 
 #: The environment variable that turns the shared libraries off (``0``).
 NATIVE_ENV = "KELVINNET_NATIVE"
@@ -316,6 +317,17 @@ def _cached(kind: str, key: tuple, build: Callable[[], object], prototype=None) 
     out = replace(out, prototype=prototype)
     _MEMO[memo] = out
     return out
+
+
+def capsule_address(module, name: str) -> int:
+    """The address of the C function ``name`` a Cython module exports (its
+    ``__pyx_capi__``: scipy's ``cython_blas`` and ``cython_lapack``)."""
+    capsule = module.__pyx_capi__[name]
+    get = ctypes.pythonapi.PyCapsule_GetPointer
+    get.restype, get.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
+    cname = ctypes.pythonapi.PyCapsule_GetName
+    cname.restype, cname.argtypes = ctypes.c_char_p, [ctypes.py_object]
+    return get(capsule, cname(capsule))
 
 
 # -- kernels Python calls ----------------------------------------------------------------

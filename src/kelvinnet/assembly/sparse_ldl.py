@@ -51,6 +51,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ..cache import install
+from ..native import capsule_address as _capsule_address
 
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
@@ -143,15 +144,6 @@ def _threads_address() -> int:
         except (OSError, AttributeError):
             continue
     return 0
-
-
-def _capsule_address(module, name: str) -> int:
-    capsule = module.__pyx_capi__[name]
-    get = C.pythonapi.PyCapsule_GetPointer
-    get.restype, get.argtypes = C.c_void_p, [C.py_object, C.c_char_p]
-    cname = C.pythonapi.PyCapsule_GetName
-    cname.restype, cname.argtypes = C.c_char_p, [C.py_object]
-    return get(capsule, cname(capsule))
 
 
 def blas_addresses() -> tuple[int, int, int, int]:

@@ -90,8 +90,7 @@ def _lapack_address(name: str) -> int:
     :class:`kelvinnet.factor.BandedCholesky` calls)."""
     from scipy.linalg import cython_lapack
 
-    from ...assembly.sparse_ldl import _capsule_address
-    return _capsule_address(cython_lapack, name)
+    return native.capsule_address(cython_lapack, name)
 
 
 def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str | None:
