@@ -223,23 +223,42 @@ def _target_machine():
         codemodel="default")
 
 
-def _module_ir(cf) -> tuple[str, str]:
-    """The LLVM module numba built for the cfunc ``cf`` and its entry point's name:
-    compiled again when numba loaded ``cf`` from its disk cache (the cache holds
-    machine code only)."""
+def _module(cf):
+    """A copy of the LLVM module numba built for the cfunc ``cf``, and its entry
+    point's name: compiled again when numba loaded ``cf`` from its disk cache (the
+    cache holds machine code only)."""
     if cf.cache_hits:
         cres = cf._compile_uncached()
-        return cres.library.get_llvm_str(), cres.fndesc.llvm_cfunc_wrapper_name
-    return cf.inspect_llvm(), cf.native_name
+        return cres.library._final_module.clone(), cres.fndesc.llvm_cfunc_wrapper_name
+    return cf._library._final_module.clone(), cf.native_name
+
+
+def _shim_object(cc: str, folder: Path) -> Path:
+    """:data:`_SHIM` compiled once (position-independent), for every library's link."""
+    digest = hashlib.sha256((_SHIM + cc + _machine()).encode()).hexdigest()[:16]
+    path = folder / f"shim-{digest}.o"
+    if not path.exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            (Path(tmp) / "shim.c").write_text(_SHIM)
+            _run([cc, "-c", "-fPIC", "-O2", "-o", "shim.o", "shim.c"], tmp)
+            os.replace(Path(tmp) / "shim.o", path)
+    return path
+
+
+def _run(command: list[str], cwd: str) -> None:
+    run = subprocess.run(command, cwd=cwd, capture_output=True, text=True)
+    if run.returncode != 0:
+        raise OSError(f"{command[0]} failed to build a compiled kernel's library: "
+                      f"{run.stderr.strip()[:400]}")
 
 
 def _write_library(path: Path, cf, cc: str) -> None:
     """``cf``'s module as a shared library at ``path``: its entry point renamed
-    :data:`ENTRY`, everything else local to the library."""
-    import llvmlite.binding as llvm
-
-    text, name = _module_ir(cf)
-    module = llvm.parse_assembly(text)
+    :data:`ENTRY`, everything else local to the library, and the library's own
+    references bound to itself (``-Bsymbolic``: never to a same-named symbol another
+    library in the process exports)."""
+    module, name = _module(cf)
     entry = module.get_function(name)
     for fn in module.functions:
         if not fn.is_declaration and fn.name != entry.name:
@@ -249,17 +268,12 @@ def _write_library(path: Path, cf, cc: str) -> None:
             gv.linkage = "internal"
     entry.name = ENTRY
     obj = _target_machine().emit_object(module)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    shim = _shim_object(cc, path.parent)
     with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
         (Path(tmp) / "entry.o").write_bytes(obj)
-        (Path(tmp) / "shim.c").write_text(_SHIM)
-        out = Path(tmp) / "lib.so"
-        run = subprocess.run([cc, "-shared", "-fPIC", "-O2", "-o", str(out), "entry.o",
-                              "shim.c"], cwd=tmp, capture_output=True, text=True)
-        if run.returncode != 0:
-            raise OSError(f"{cc} failed to link a compiled kernel: {run.stderr.strip()[:400]}")
+        _run([cc, "-shared", "-Wl,-Bsymbolic", "-o", "lib.so", "entry.o", str(shim)], tmp)
         # renamed into place: a concurrent process never opens half a library
-        os.replace(out, path)
+        os.replace(Path(tmp) / "lib.so", path)
 
 
 _NO_COMPILER: list[str] = []
