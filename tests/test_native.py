@@ -193,3 +193,38 @@ def test_the_entry_module_shadows_no_slot_of_the_parameter_block():
                                            if isinstance(n, ast.FunctionDef)}
     assert not own & set(layout.__all__)
     assert all(getattr(entry, name) is getattr(layout, name) for name in layout.__all__)
+
+
+@pytest.mark.parametrize("nrhs", [None, 3])
+def test_the_band_solve_calls_lapacks_dpbtrs_by_address(nrhs):
+    """BandedCholesky.solve calls scipy's dpbtrs through its address (no scipy.linalg
+    import): the same numbers as scipy's own wrapper of it, to the bit, for one and
+    several right-hand sides, and the solution of the dense system."""
+    from scipy.linalg import lapack
+
+    from kelvinnet.assembly.factor import BandedCholesky
+
+    rng = np.random.default_rng(7)
+    n, kd = 40, 5
+    A = np.zeros((n, n))
+    for k in range(1, kd + 1):
+        v = rng.standard_normal(n - k)
+        A += np.diag(v, k) + np.diag(v, -k)
+    A += np.diag(np.abs(A).sum(axis=1) + 1.0)
+    ab = np.zeros((kd + 1, n))
+    for j in range(n):
+        for i in range(max(0, j - kd), j + 1):
+            ab[kd + i - j, j] = A[i, j]
+    c, info = lapack.dpbtrf(ab, lower=0)
+    assert info == 0
+    perm = rng.permutation(n)
+    chol = BandedCholesky(np.ascontiguousarray(c.T), perm)
+    b = rng.standard_normal(n if nrhs is None else (n, nrhs))
+    got = chol.solve(b)
+    x, info = lapack.dpbtrs(c, b[perm], lower=0)
+    ref = np.empty_like(x)
+    ref[perm] = x
+    assert info == 0 and np.array_equal(got, ref)
+    inv = np.argsort(perm)
+    K = A[np.ix_(inv, inv)]  # the system whose permuted band was factorized
+    assert np.allclose(K @ got, b, rtol=0, atol=1e-12)

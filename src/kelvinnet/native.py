@@ -47,7 +47,8 @@ import numpy as np
 
 from .cache import _compiled_sources_stamp, _root
 
-__all__ = ["cfunc", "kernel", "unavailable", "capsule_address", "Compiled", "Kernel",
+__all__ = ["cfunc", "kernel", "unavailable", "capsule_address", "lapack_address", "Compiled",
+           "Kernel",
            "NativeKernelError"]
 
 #: The environment variable that turns the shared libraries off (``0``).
@@ -342,6 +343,27 @@ def capsule_address(module, name: str) -> int:
     cname = ctypes.pythonapi.PyCapsule_GetName
     cname.restype, cname.argtypes = ctypes.c_char_p, [ctypes.py_object]
     return get(capsule, cname(capsule))
+
+
+@lru_cache(maxsize=None)
+def lapack_address(name: str) -> int:
+    """The address of scipy's LAPACK routine ``name`` (``"dpbtrs"``): from the OpenBLAS
+    that scipy's wheel bundles (its symbols are named ``scipy_<name>_``), opened by
+    path so that a process needs no ``scipy.linalg`` (a tenth of a second to import);
+    where that library or symbol is not there, from ``scipy.linalg.cython_lapack``,
+    which calls the same routine."""
+    spec = find_spec("scipy")
+    if spec is not None and spec.submodule_search_locations:
+        libs = Path(list(spec.submodule_search_locations)[0]).parent / "scipy.libs"
+        for path in sorted(libs.glob("libscipy_openblas*.so*")):
+            try:
+                fn = getattr(ctypes.CDLL(str(path)), f"scipy_{name}_")
+            except (OSError, AttributeError):
+                continue
+            return ctypes.cast(fn, ctypes.c_void_p).value
+    from scipy.linalg import cython_lapack
+
+    return capsule_address(cython_lapack, name)
 
 
 # -- kernels Python calls ----------------------------------------------------------------

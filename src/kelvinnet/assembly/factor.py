@@ -25,11 +25,12 @@ says which ran, and the solvers report the choice and its reason in
 
 from __future__ import annotations
 
+import ctypes
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sps
-from scipy.linalg import lapack
 
 from .. import native
 from .ordering import reverse_cuthill_mckee
@@ -159,6 +160,15 @@ class _SuperLU:
         self.solve = lu.solve
 
 
+_UPPER = ctypes.c_char_p(b"U")
+
+
+@lru_cache(maxsize=1)
+def _dpbtrs():
+    """LAPACK's ``dpbtrs`` (:func:`kelvinnet.native.lapack_address`) as a ctypes function."""
+    return ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * 9))(native.lapack_address("dpbtrs"))
+
+
 class BandedCholesky:
     """``P K P^T = U^T U`` with ``U`` in band storage (``factor.T`` is LAPACK's upper band
     layout); :meth:`solve` takes a vector or a matrix of right-hand sides (rows are
@@ -171,10 +181,18 @@ class BandedCholesky:
         self._perm = perm
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        x, info = lapack.dpbtrs(self._factor, np.asarray(b, dtype=float)[self._perm], lower=0)
-        if info != 0:
-            raise RuntimeError(f"dpbtrs: illegal argument {-info}")
-        out = np.empty_like(x)
+        # LAPACK's dpbtrs by address (every argument by reference), the routine the
+        # compiled callbacks call too: no scipy.linalg to import for it
+        x = np.array(np.asarray(b, dtype=float)[self._perm], order="F")
+        n, kd1 = self._factor.shape[1], self._factor.shape[0]
+        ints = np.array([n, kd1 - 1, 1 if x.ndim == 1 else x.shape[1], kd1, n, 0],
+                        dtype=np.int32)
+        at = ints.ctypes.data
+        _dpbtrs()(_UPPER, at, at + 4, at + 8, self._factor.ctypes.data, at + 12,
+                  x.ctypes.data, at + 16, at + 20)
+        if ints[5] != 0:
+            raise RuntimeError(f"dpbtrs: illegal argument {-int(ints[5])}")
+        out = np.empty_like(x, order="C")
         out[self._perm] = x
         return out
 

@@ -87,10 +87,8 @@ SUPERNODAL = "compiled-cholesky"
 
 def _lapack_address(name: str) -> int:
     """The address of a LAPACK routine in scipy's own LAPACK (the one
-    :class:`kelvinnet.factor.BandedCholesky` calls)."""
-    from scipy.linalg import cython_lapack
-
-    return native.capsule_address(cython_lapack, name)
+    :class:`kelvinnet.factor.BandedCholesky` calls): :func:`kelvinnet.native.lapack_address`."""
+    return native.lapack_address(name)
 
 
 def embedded_unavailable(asm: Assembly, pre: SchurPreconditioner, pieces) -> str | None:
