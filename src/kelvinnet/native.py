@@ -125,6 +125,147 @@ PyObject *numba_runtime_build_excinfo_struct(PyObject *gv, PyObject *args) {
 
 void NRT_Free(void *p) { free(p); }
 void NRT_MemInfo_call_dtor(void *mi) { (void)mi; }
+
+/* A kernel's call from Python (Kernel.__call__): its arguments packed into the entry
+   point's int64 block here, through the buffer protocol, at a fraction of what the
+   same checks cost in Python.  spec: two characters per argument, the buffer format
+   ('d' float64, 'l' int64, 'i' int32, 'B' uint8, '?' bool) and the dimension ('0': a
+   number).  Holds the GIL, as numba's njit functions do. */
+typedef struct {
+    void *buf; PyObject *obj; long len; long itemsize; int readonly; int ndim;
+    char *format; long *shape; long *strides; long *suboffsets; void *internal;
+} kn_buffer;
+extern int PyObject_GetBuffer(PyObject *, kn_buffer *, int);
+extern void PyBuffer_Release(kn_buffer *);
+extern int PyBuffer_IsContiguous(const kn_buffer *, char);
+extern long long PyLong_AsLongLong(PyObject *);
+extern double PyFloat_AsDouble(PyObject *);
+extern PyObject *PyErr_Occurred(void);
+extern void PyErr_Clear(void);
+extern PyObject *PyErr_Format(PyObject *, const char *, ...);
+extern PyObject *PyLong_FromLongLong(long long);
+extern PyObject *PyFloat_FromDouble(double);
+extern PyObject *PyExc_TypeError;
+extern long long kelvinnet_entry(void *);
+extern struct _object _Py_NoneStruct;
+
+#define KN_SLOTS 64
+#define KN_ARGS 32
+#define KN_BUF_FORMAT_STRIDES 0x001c  /* PyBUF_FORMAT | PyBUF_STRIDES */
+
+static const char *kn_name(char c) {
+    switch (c) {
+    case 'd': return "float64"; case 'l': return "int64"; case 'i': return "int32";
+    case 'B': return "uint8"; default: return "bool";
+    }
+}
+
+static long kn_itemsize(char c) {
+    return c == 'd' || c == 'l' ? 8 : c == 'i' ? 4 : 1;
+}
+
+static PyObject *kn_call(PyObject *args, const char *spec, const char *kind, int returns) {
+    long long blk[KN_SLOTS];
+    kn_buffer views[KN_ARGS];
+    int held = 0, slot = 0, i, d;
+    long n = PyTuple_Size(args);
+    long want = (long)(strlen(spec) / 2);
+    PyObject *out = NULL;
+    if (n != want) {
+        return PyErr_Format(PyExc_TypeError, "%s: %ld arguments, not %ld", kind, want, n);
+    }
+    for (i = 0; i < n; i++) {
+        PyObject *v = PyTuple_GetItem(args, i);
+        char c = spec[2 * i];
+        int ndim = spec[2 * i + 1] - '0';
+        if (ndim == 0) {
+            if (c == 'd') {
+                double x = PyFloat_AsDouble(v);
+                memcpy(&blk[slot], &x, sizeof x);
+            } else {
+                blk[slot] = PyLong_AsLongLong(v);
+            }
+            if (PyErr_Occurred() != NULL) {
+                PyErr_Clear();
+                PyErr_Format(PyExc_TypeError, "%s: argument %d must be a number (%s)", kind,
+                             i, c == 'd' ? "float" : "integer");
+                goto done;
+            }
+            slot += 1;
+            continue;
+        }
+        kn_buffer *view = &views[held];
+        if (PyObject_GetBuffer(v, view, KN_BUF_FORMAT_STRIDES) != 0) {
+            PyErr_Clear();
+            goto wrong;
+        }
+        held += 1;
+        {
+            const char *f = view->format;
+            int same = f != NULL && (f[0] == c || (c == 'l' && f[0] == 'q')) && f[1] == 0;
+            if (!same || view->itemsize != kn_itemsize(c) || view->ndim != ndim
+                    || !PyBuffer_IsContiguous(view, 'C')) {
+                goto wrong;
+            }
+        }
+        blk[slot] = (long long)view->buf;
+        for (d = 0; d < ndim; d++) {
+            blk[slot + 1 + d] = view->shape[d];
+        }
+        slot += 1 + ndim;
+        continue;
+    wrong:
+        PyErr_Format(PyExc_TypeError, "%s: argument %d must be a C-contiguous %s array of "
+                     "%d dimension(s)", kind, i, kn_name(c), ndim);
+        goto done;
+    }
+    {
+        int before = kelvinnet_raised;
+        if (returns == 2) {
+            double r = ((double (*)(void *))kelvinnet_entry)(blk);
+            out = kelvinnet_raised != before ? NULL : PyFloat_FromDouble(r);
+        } else {
+            long long r = kelvinnet_entry(blk);
+            if (kelvinnet_raised != before) {
+                out = NULL;
+            } else if (returns == 0) {
+                out = (PyObject *)&_Py_NoneStruct;
+                Py_IncRef(out);
+            } else {
+                out = PyLong_FromLongLong(r);
+            }
+        }
+        if (out == NULL && PyErr_Occurred() == NULL) {
+            PyErr_Format(PyExc_RuntimeError, "compiled kelvinnet code raised an exception");
+        }
+    }
+done:
+    while (held > 0) {
+        PyBuffer_Release(&views[--held]);
+    }
+    return out;
+}
+
+/* The kernel as a Python builtin function (no ctypes between Python and kn_call): its
+   self is the tuple (spec, kind, returns). */
+typedef struct {
+    const char *name; PyObject *(*meth)(PyObject *, PyObject *); int flags; const char *doc;
+} kn_methoddef;
+extern PyObject *PyCFunction_NewEx(kn_methoddef *, PyObject *, PyObject *);
+extern char *PyBytes_AsString(PyObject *);
+extern long PyLong_AsLong(PyObject *);
+
+static PyObject *kn_builtin(PyObject *self, PyObject *args) {
+    return kn_call(args, PyBytes_AsString(PyTuple_GetItem(self, 0)),
+                   PyBytes_AsString(PyTuple_GetItem(self, 1)),
+                   (int)PyLong_AsLong(PyTuple_GetItem(self, 2)));
+}
+
+static kn_methoddef kn_def = {"kelvinnet_kernel", kn_builtin, 0x0001 /* METH_VARARGS */, NULL};
+
+PyObject *kelvinnet_function(PyObject *self) {
+    return PyCFunction_NewEx(&kn_def, self, NULL);
+}
 """
 
 
@@ -443,6 +584,8 @@ class Kernel:
         self._args = _parse(spec)
         self._returns = returns
         self._n = _block_size(self._args)
+        if len(self._args) > 32 or self._n > 64:  # kelvinnet_call's fixed arrays
+            raise ValueError(f"spec: at most 32 arguments in 64 slots, not {spec!r}")
         self._lib = None
         self._fn = None
         self._njit = None
@@ -469,45 +612,32 @@ class Kernel:
 
         compiled = cfunc(self._kind, (self._key, src), build)
         if compiled.origin == "native":
-            restype = ctypes.c_double if self._returns == "f8" else ctypes.c_int64
-            self._fn = ctypes.CFUNCTYPE(restype, ctypes.c_void_p)(compiled.address)
             self._lib = compiled.keep
             self._raised = ctypes.c_int.in_dll(self._lib, "kelvinnet_raised")
+            # the same library again, as one whose functions hold the GIL; its
+            # kelvinnet_function makes the builtin function that calls the kernel
+            make = ctypes.PyDLL(self._lib._name, handle=self._lib._handle).kelvinnet_function
+            make.argtypes, make.restype = (ctypes.py_object,), ctypes.py_object
+            spec = "".join({"f8": "d", "i8": "l", "i4": "i", "u1": "B", "b1": "?"}[dtype]
+                           + str(ndim) for dtype, ndim in self._args)
+            self._fn = make((spec.encode(), self._kind.encode(),
+                             {"none": 0, "i8": 1, "f8": 2}[self._returns]))
         else:
             self._njit = self._njit if self._njit is not None else self._build()
         self.origin = compiled.origin
 
     def __call__(self, *values):
-        self.prepare()
         if self._fn is None:
-            return self._njit(*values)
-        if len(values) != len(self._args):
-            raise TypeError(f"{self._kind}: {len(self._args)} arguments, not {len(values)}")
-        blk = np.empty(self._n, dtype=np.int64)
-        flt = blk.view(np.float64)
-        slot = 0
-        for i, ((dtype, ndim), v) in enumerate(zip(self._args, values)):
-            if ndim:
-                if (not isinstance(v, np.ndarray) or v.dtype != _DTYPES[dtype]
-                        or v.ndim != ndim or not v.flags.c_contiguous):
-                    raise TypeError(f"{self._kind}: argument {i} must be a C-contiguous "
-                                    f"{np.dtype(_DTYPES[dtype]).name} array of {ndim} "
-                                    "dimension(s)")
-                blk[slot] = v.ctypes.data
-                blk[slot + 1: slot + 1 + ndim] = v.shape
-                slot += 1 + ndim
-            else:
-                if dtype == "f8":
-                    flt[slot] = v
-                else:
-                    blk[slot] = v
-                slot += 1
-        before = self._raised.value
-        out = self._fn(blk.ctypes.data)
-        if self._raised.value != before:
-            raise NativeKernelError(f"the compiled kernel {self._kind} raised an exception "
-                                    "(its message was printed above)")
-        return None if self._returns == "none" else out
+            self.prepare()
+            if self._fn is None:
+                return self._njit(*values)
+        try:
+            return self._fn(*values)
+        except TypeError:  # an argument's type or layout (kn_call's check)
+            raise
+        except Exception as exc:  # what the compiled code raised
+            raise NativeKernelError(f"the compiled kernel {self._kind} raised an exception: "
+                                    f"{exc}") from exc
 
 
 def kernel(kind: str, key: tuple, spec: str, returns: str,
