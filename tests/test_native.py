@@ -228,3 +228,31 @@ def test_the_band_solve_calls_lapacks_dpbtrs_by_address(nrhs):
     inv = np.argsort(perm)
     K = A[np.ix_(inv, inv)]  # the system whose permuted band was factorized
     assert np.allclose(K @ got, b, rtol=0, atol=1e-12)
+
+
+def test_a_kernel_takes_native_order_however_spelled_and_refuses_the_other():
+    """An array numpy made from a ctypes buffer exports its format as ``'<d'`` (the
+    driver's views of SUNDIALS' vectors are such arrays): the same float64; an array
+    in the other byte order is refused."""
+    import ctypes
+
+    k = _kernel("test_double", "f8[:]", "none",
+                "def f(v):\n    for i in range(v.shape[0]):\n        v[i] = 2.0 * v[i]\n")
+    v = np.ctypeslib.as_array((ctypes.c_double * 4)(1.0, 2.0, 3.0, 4.0))
+    assert memoryview(v).format in ("<d", "d")
+    k(v)
+    assert np.array_equal(v, [2.0, 4.0, 6.0, 8.0]) and k.origin == "native"
+    other = ">" if sys.byteorder == "little" else "<"
+    with pytest.raises(TypeError, match="test_double"):
+        k(np.zeros(4, dtype=f"{other}f8"))
+
+
+def test_a_kernel_that_allocates_runs_numbas_code_and_says_why(monkeypatch):
+    """A library has none of numba's runtime: one whose code allocates (an array
+    temporary) does not load, and numba's own code runs instead, with the reason."""
+    monkeypatch.setattr(native, "_REASON", [])
+    k = _kernel("test_alloc", "f8[:]", "none", "def f(v):\n    v[:] = 2.0 * v\n")
+    v = np.arange(4.0)
+    k(v)
+    assert np.array_equal(v, [0.0, 2.0, 4.0, 6.0]) and k.origin == "numba"
+    assert "does not load" in native.unavailable() and "NRT_" in native.unavailable()
