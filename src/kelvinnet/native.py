@@ -47,9 +47,8 @@ import numpy as np
 
 from .cache import _compiled_sources_stamp, _root
 
-__all__ = ["cfunc", "kernel", "unavailable", "capsule_address", "lapack_address", "Compiled",
-           "Kernel",
-           "NativeKernelError"]
+__all__ = ["cfunc", "kernel", "unavailable", "capsule_address", "lapack_address", "voidptr",
+           "Compiled", "Kernel", "NativeKernelError"]
 
 #: The environment variable that turns the shared libraries off (``0``).
 NATIVE_ENV = "KELVINNET_NATIVE"
@@ -358,8 +357,9 @@ def _trampoline_source(args: list[tuple[str, int]], returns: str) -> str:
 
 
 @lru_cache(maxsize=1)
-def _voidptr():
-    """numba's intrinsic for an integer address as a ``void*``."""
+def voidptr():
+    """A numba intrinsic: an integer address as a ``void*`` (imports numba; one object
+    for every module whose compiled code takes arrays by address)."""
     from numba import types
     from numba.core import cgutils
     from numba.extending import intrinsic
@@ -415,12 +415,11 @@ class Kernel:
             ns: dict = {"__name__": f"kelvinnet.native.{self._kind}"}
             exec(compile(src, f"<kelvinnet kernel {self._kind}>", "exec"), ns)
             self._njit = self._build()
-            return ns["make"](self._njit, numba, np, types, _voidptr())
+            return ns["make"](self._njit, numba, np, types, voidptr())
 
         compiled = cfunc(self._kind, (self._key, src), build)
         if compiled.origin == "native":
             self._lib = compiled.keep
-            self._raised = ctypes.c_int.in_dll(self._lib, "kelvinnet_raised")
             # the same library again, as one whose functions hold the GIL; its
             # kelvinnet_function makes the builtin function that calls the kernel
             make = ctypes.PyDLL(self._lib._name, handle=self._lib._handle).kelvinnet_function

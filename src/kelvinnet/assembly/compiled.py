@@ -8,13 +8,14 @@ Nothing here depends on the link law; the law-specific loops are printed from sy
 from __future__ import annotations
 
 import numba
+import numba.extending
 import numpy as np
 
 from ..cache import install
 
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
-__all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky"]
+__all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky", "band_solve"]
 
 
 @numba.njit(cache=True)
@@ -151,3 +152,31 @@ def band_cholesky(B, kd):
                     if not _band_entry(B, kd, i, r):
                         return r + 1
     return 0
+
+
+@numba.extending.intrinsic
+def _call9(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9):
+    """``void fn(void* x 9)`` at an address, every argument an address."""
+    from .sparse_ldl import _void_call
+
+    return _void_call(9)(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9)
+
+
+@numba.njit(cache=True)
+def band_solve(fn, factor, perm, ints, uplo, b, x, out):
+    """``out = K^-1 b`` from ``P K P^T = U^T U`` (``factor``: ``U`` as an ``(n, kd + 1)``
+    C-ordered array, LAPACK's upper band layout transposed; ``perm``: ``P``) by LAPACK's
+    ``dpbtrs`` at the address ``fn``, every argument by reference (``ints``: int32
+    ``n, kd, 1, kd + 1, n, info``; ``uplo``: ``"U"``); ``x`` is scratch.  Returns
+    ``info``."""
+    n = perm.shape[0]
+    for i in range(n):
+        x[i] = b[perm[i]]
+    ints[5] = 0
+    at = ints.ctypes.data
+    _call9(fn, uplo.ctypes.data, at, at + 4, at + 8, factor.ctypes.data, at + 12,
+           x.ctypes.data, at + 16, at + 20)
+    for i in range(n):
+        out[perm[i]] = x[i]
+    return ints[5]
+

@@ -104,6 +104,19 @@ def _compiled_band_cholesky():
 band_cholesky = native.kernel("band_cholesky", (), "f8[:,:] i8", "i8", _compiled_band_cholesky)
 
 
+def _compiled_band_solve():
+    from .compiled import band_solve
+    return band_solve
+
+
+#: One right-hand side by LAPACK's dpbtrs, called from compiled code: the Krylov paths
+#: call it once per preconditioner application, where a ctypes call costs 2-3 times
+#: scipy's own wrapper.
+band_solve = native.kernel("band_solve", (), "i8 f8[:,:] i8[:] i4[:] u1[:] f8[:] f8[:] f8[:]",
+                           "i8", _compiled_band_solve)
+_UPLO = np.frombuffer(b"U", dtype=np.uint8).copy()
+
+
 def superlu(K: sps.csc_matrix):
     """SuperLU of a displacement-system matrix.  Its pattern is symmetric (that of
     ``K_xx``), so a minimum-degree ordering on ``K + K^T`` gives less fill than the
@@ -164,9 +177,14 @@ _UPPER = ctypes.c_char_p(b"U")
 
 
 @lru_cache(maxsize=1)
+def _dpbtrs_address() -> int:
+    return native.lapack_address("dpbtrs")
+
+
+@lru_cache(maxsize=1)
 def _dpbtrs():
     """LAPACK's ``dpbtrs`` (:func:`kelvinnet.native.lapack_address`) as a ctypes function."""
-    return ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * 9))(native.lapack_address("dpbtrs"))
+    return ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * 9))(_dpbtrs_address())
 
 
 class BandedCholesky:
@@ -177,19 +195,33 @@ class BandedCholesky:
     kind = "banded-cholesky"
 
     def __init__(self, factor: np.ndarray, perm: np.ndarray) -> None:
-        self._factor = factor.T  # Fortran-ordered for dpbtrs: no copy per solve
-        self._perm = perm
+        self._band = np.ascontiguousarray(factor)
+        self._factor = self._band.T  # Fortran-ordered for dpbtrs: no copy per solve
+        self._perm = np.ascontiguousarray(perm, dtype=np.int64)
+        self._x = np.empty(self._perm.size)  # the one-vector solve's scratch
+        kd1, n = self._factor.shape
+        # dpbtrs' integers (n, kd, nrhs, ldab, ldb, info), by reference: the solve
+        # is called once per preconditioner application on the Krylov paths
+        self._ints = np.array([n, kd1 - 1, 1, kd1, n, 0], dtype=np.int32)
+        at = self._ints.ctypes.data
+        self._refs = (at, at + 4, at + 8, self._factor.ctypes.data, at + 12)
+        self._tail = (at + 16, at + 20)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         # LAPACK's dpbtrs by address (every argument by reference), the routine the
         # compiled callbacks call too: no scipy.linalg to import for it
-        x = np.array(np.asarray(b, dtype=float)[self._perm], order="F")
-        n, kd1 = self._factor.shape[1], self._factor.shape[0]
-        ints = np.array([n, kd1 - 1, 1 if x.ndim == 1 else x.shape[1], kd1, n, 0],
-                        dtype=np.int32)
-        at = ints.ctypes.data
-        _dpbtrs()(_UPPER, at, at + 4, at + 8, self._factor.ctypes.data, at + 12,
-                  x.ctypes.data, at + 16, at + 20)
+        b = np.asarray(b, dtype=float)
+        if b.ndim == 1:
+            out = np.empty(b.size)
+            info = band_solve(_dpbtrs_address(), self._band, self._perm, self._ints, _UPLO,
+                              np.ascontiguousarray(b), self._x, out)
+            if info != 0:
+                raise RuntimeError(f"dpbtrs: illegal argument {-int(info)}")
+            return out
+        x = np.asfortranarray(b[self._perm])
+        ints = self._ints
+        ints[2], ints[5] = 1 if x.ndim == 1 else x.shape[1], 0
+        _dpbtrs()(_UPPER, *self._refs, x.ctypes.data, *self._tail)
         if ints[5] != 0:
             raise RuntimeError(f"dpbtrs: illegal argument {-int(ints[5])}")
         out = np.empty_like(x, order="C")

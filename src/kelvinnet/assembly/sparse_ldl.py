@@ -52,6 +52,7 @@ from numba.extending import intrinsic
 
 from ..cache import install
 from ..native import capsule_address as _capsule_address
+from ..native import voidptr
 
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
@@ -60,16 +61,7 @@ __all__ = ["SparseLDLPattern", "SparseLDL", "NotPositiveDefinite", "supernodal_f
 
 
 # -- foreign calls by address ---------------------------------------------------------
-@intrinsic
-def _voidptr(typingctx, addr):
-    """An integer address as a ``void*``."""
-    if not isinstance(addr, types.Integer):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return builder.inttoptr(args[0], cgutils.voidptr_t)
-
-    return types.voidptr(addr), codegen
+_voidptr = voidptr()  # an integer address as a ``void*`` (numba intrinsic)
 
 
 def _void_call(nargs):
