@@ -228,6 +228,14 @@ def test_the_band_solve_calls_lapacks_dpbtrs_by_address(nrhs):
     inv = np.argsort(perm)
     K = A[np.ix_(inv, inv)]  # the system whose permuted band was factorized
     assert np.allclose(K @ got, b, rtol=0, atol=1e-12)
+    # A several-vector solve leaves the one-vector solve's integers saying one vector:
+    # with four, dpbtrs would read and write past its scratch vector, and the first
+    # column, the only one returned, would still be right.
+    v = rng.standard_normal(n)
+    chol.solve(rng.standard_normal((n, 4)))
+    assert chol._ints[2] == 1
+    assert np.allclose(K @ chol.solve(v), v, rtol=0, atol=1e-12)
+    assert np.allclose(K @ chol.solve(b), b, rtol=0, atol=1e-12)
 
 
 def test_a_kernel_takes_native_order_however_spelled_and_refuses_the_other():

@@ -199,13 +199,13 @@ class BandedCholesky:
         self._factor = self._band.T  # Fortran-ordered for dpbtrs: no copy per solve
         self._perm = np.ascontiguousarray(perm, dtype=np.int64)
         self._x = np.empty(self._perm.size)  # the one-vector solve's scratch
+        # dpbtrs' integers (n, kd, nrhs = 1, ldab, ldb, info) for the one-vector solve,
+        # made once: it runs once per preconditioner application on the Krylov paths
+        self._ints = self._integers(1)
+
+    def _integers(self, nrhs: int) -> np.ndarray:
         kd1, n = self._factor.shape
-        # dpbtrs' integers (n, kd, nrhs, ldab, ldb, info), by reference: the solve
-        # is called once per preconditioner application on the Krylov paths
-        self._ints = np.array([n, kd1 - 1, 1, kd1, n, 0], dtype=np.int32)
-        at = self._ints.ctypes.data
-        self._refs = (at, at + 4, at + 8, self._factor.ctypes.data, at + 12)
-        self._tail = (at + 16, at + 20)
+        return np.array([n, kd1 - 1, nrhs, kd1, n, 0], dtype=np.int32)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         # LAPACK's dpbtrs by address (every argument by reference), the routine the
@@ -219,9 +219,10 @@ class BandedCholesky:
                 raise RuntimeError(f"dpbtrs: illegal argument {-int(info)}")
             return out
         x = np.asfortranarray(b[self._perm])
-        ints = self._ints
-        ints[2], ints[5] = 1 if x.ndim == 1 else x.shape[1], 0
-        _dpbtrs()(_UPPER, *self._refs, x.ctypes.data, *self._tail)
+        ints = self._integers(x.shape[1])
+        at = ints.ctypes.data
+        _dpbtrs()(_UPPER, at, at + 4, at + 8, self._factor.ctypes.data, at + 12,
+                  x.ctypes.data, at + 16, at + 20)
         if ints[5] != 0:
             raise RuntimeError(f"dpbtrs: illegal argument {-int(ints[5])}")
         out = np.empty_like(x, order="C")
