@@ -24,7 +24,12 @@ Two kinds of entry points:
 
 - :func:`cfunc`: a numba ``cfunc`` SUNDIALS calls by address;
 - :func:`kernel`: an ``njit`` function Python calls, through a cfunc that takes its
-  arguments from one int64 block (arrays as address and shape).
+  arguments from one int64 block (arrays as address and shape), which the C side of
+  the library (``native_shim.c``) fills from the Python arguments.
+
+What this takes from numba beyond its public API: a cfunc's linked LLVM module
+(``cfunc._library._final_module``, the module ``inspect_llvm()`` prints) and, for a
+cfunc numba loaded from its own cache, ``_compile_uncached()`` to build it again.
 """
 
 from __future__ import annotations
