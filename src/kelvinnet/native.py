@@ -351,7 +351,8 @@ def _trampoline_source(args: list[tuple[str, int]], returns: str) -> str:
                          f"np.{np.dtype(_DTYPES[dtype]).name})")
             slot += 1 + ndim
         else:
-            lines.append(f"        a{i} = F[{slot}]" if dtype == "f8" else f"        a{i} = B[{slot}]")
+            block = "F" if dtype == "f8" else "B"  # a float by its bits
+            lines.append(f"        a{i} = {block}[{slot}]")
             slot += 1
         names.append(f"a{i}")
     call = f"fn({', '.join(names)})"

@@ -54,7 +54,7 @@ from .layout import (  # noqa: F401 (the printed callbacks import them from here
     _GIW, _GC0, _GC1, _GT0, _GHA, _GHW, _GHP, _GHC, _GFW, _C0, _C1, _SIGN, _RATIO, _CJ,
     _SCALE, _CJOUT, _NOTPD, _T0, _HA, _HW, _HP, _HC, _CJ0, _S0, _CJIDA, _TLAST, _NLAST,
     _REFRESH, _TNOW, _REFRESHES, _NFL, _BAND, _LU, _LDL, _SPLDL, _AFFINE, _HARMONIC,
-    _CUBIC, _LS_FAIL, PAUSED, CLOCK_MONOTONIC)
+    _CUBIC, _LS_FAIL, PAUSED, CLOCK_MONOTONIC, _TRIVIAL)
 
 install()  # before the first cache=True decorator: the cache lives in the user's cache dir
 
@@ -1129,18 +1129,6 @@ def _trivial(name: str):
             return 0.0
         return _zero_norm
     raise ValueError(f"name: no trivial operation {name!r}")
-
-
-#: The trivial operations of each mode's linear solver (:func:`linear_solver_ops`): the
-#: SUNLinearSolver operation, then which of :func:`_trivial` implements it.
-_TRIVIAL = {
-    "exact": {"gettype": "gettype", "initialize": "zero", "setup": "zero2",
-              "setscalingvectors": "zero3", "setzeroguess": "zero_flag", "numiters": "zero",
-              "resnorm": "zero_norm", "lastflag": "zero"},
-    "direct": {"gettype": "gettype_direct", "initialize": "zero", "setup": "zero2",
-               "setzeroguess": "zero_flag", "lastflag": "zero"},
-}
-_TRIVIAL["lagged"] = _TRIVIAL["direct"]
 
 
 def linear_solver_ops(mode: str, kind: int, blocks: bool) -> dict:

@@ -19,6 +19,7 @@ from ... import native
 from ...symbolic.loops import jacobian_source, residual_source
 from .layout import *  # noqa: F401,F403  (the driver reads the slots from here)
 from .layout import __all__ as _slots
+from .layout import _TRIVIAL
 
 __all__ = ["residual_callback", "setup_callback", "block_residual_callback",
            "block_setup_callback", "solve_callback", "linear_solver_ops", "output_loop_for",
@@ -83,7 +84,6 @@ def solve_callback(mode: str, kind: int, blocks: bool) -> native.Compiled:
                         _PSOLVE if mode == "gmres" else _SOLVE)
 
 
-#: The trivial operations of each mode's linear solver, as in :mod:`.callbacks`.
 def linear_solver_ops(mode: str, kind: int, blocks: bool) -> dict:
     """:func:`.callbacks.linear_solver_ops`: the operations by name."""
     trivial = _trivial_names(mode)
@@ -93,18 +93,10 @@ def linear_solver_ops(mode: str, kind: int, blocks: bool) -> dict:
 
 
 def _trivial_names(mode: str) -> dict:
-    # the table lives with the cfuncs it names; it is small and fixed, so it is
-    # repeated here rather than imported with numba
-    exact = {"gettype": "gettype", "initialize": "zero", "setup": "zero2",
-             "setscalingvectors": "zero3", "setzeroguess": "zero_flag", "numiters": "zero",
-             "resnorm": "zero_norm", "lastflag": "zero"}
-    direct = {"gettype": "gettype_direct", "initialize": "zero", "setup": "zero2",
-              "setzeroguess": "zero_flag", "lastflag": "zero"}
-    table = {"exact": exact, "direct": direct, "lagged": direct}
-    if mode not in table:
+    if mode not in _TRIVIAL:
         raise ValueError(f"mode: 'exact', 'direct' or 'lagged' (GMRES is SUNDIALS'), "
                          f"not {mode!r}")
-    return table[mode]
+    return _TRIVIAL[mode]
 
 
 def combination_for(index_t) -> native.Compiled:

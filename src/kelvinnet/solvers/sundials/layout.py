@@ -25,7 +25,7 @@ __all__ = [
     '_C1', '_SIGN', '_RATIO', '_CJ', '_SCALE', '_CJOUT', '_NOTPD', '_T0', '_HA', '_HW',
     '_HP', '_HC', '_CJ0', '_S0', '_CJIDA', '_TLAST', '_NLAST', '_REFRESH', '_TNOW',
     '_REFRESHES', '_NFL', '_BAND', '_LU', '_LDL', '_SPLDL', '_AFFINE', '_HARMONIC',
-    '_CUBIC', '_LS_FAIL', 'PAUSED', 'CLOCK_MONOTONIC']
+    '_CUBIC', '_LS_FAIL', 'PAUSED', 'CLOCK_MONOTONIC', '_TRIVIAL']
 
 # -- the parameter block ---------------------------------------------------------------
 (_MEM, _FLOATS, _NF, _N, _NL, _DIM, _NDOF, _NPRE, _KD, _FORCE, _U, _FREE, _PRE, _A, _B,
@@ -82,3 +82,15 @@ _LS_FAIL = -808
 #: the stop time: not an IDA flag (those are <= 99).
 PAUSED = 1000
 CLOCK_MONOTONIC = 1  # Linux's clockid_t for clock_gettime
+
+#: The trivial operations of each mode's linear solver
+#: (:func:`.callbacks.linear_solver_ops`): the SUNLinearSolver operation, then which of
+#: ``callbacks._trivial`` implements it.
+_TRIVIAL = {
+    "exact": {"gettype": "gettype", "initialize": "zero", "setup": "zero2",
+              "setscalingvectors": "zero3", "setzeroguess": "zero_flag", "numiters": "zero",
+              "resnorm": "zero_norm", "lastflag": "zero"},
+    "direct": {"gettype": "gettype_direct", "initialize": "zero", "setup": "zero2",
+               "setzeroguess": "zero_flag", "lastflag": "zero"},
+}
+_TRIVIAL["lagged"] = _TRIVIAL["direct"]
