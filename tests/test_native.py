@@ -6,6 +6,7 @@ in Python, not lost."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -81,9 +82,10 @@ def test_libraries_give_numbas_results_bit_for_bit_and_a_warm_process_imports_no
 
 def test_a_process_without_a_c_compiler_runs_numbas_code_and_says_why(cache):
     """No compiler (``KELVINNET_CC`` names none), and no library for this scene yet
-    (``KELVINNET_NATIVE`` off in the first process keeps the cache free of them):
-    numba's code, the same result, and the reason in the stats."""
+    (the module's cache copied without its libraries, so numba's own cache spares the
+    compile): numba's code, numba's result, and the reason in the stats."""
     fresh = cache.parent / "no-cc-cache"
+    shutil.copytree(cache, fresh, ignore=shutil.ignore_patterns("native"), dirs_exist_ok=True)
     first = _child("linear", fresh, KELVINNET_NATIVE="0")
     run = _child("linear", fresh, KELVINNET_CC="/nonexistent/cc")
     assert run["linear"]["compiled"].startswith("numba (OSError: no C compiler")
