@@ -189,10 +189,9 @@ def test_the_entry_module_shadows_no_slot_of_the_parameter_block():
     from kelvinnet.solvers.sundials import entry, layout
 
     tree = ast.parse(Path(entry.__file__).read_text())
-    own = {t.id for n in ast.walk(tree) if isinstance(n, (ast.Assign, ast.FunctionDef))
-           for t in ([n] if isinstance(n, ast.FunctionDef) else ast.walk(n))
-           if isinstance(t, ast.Name)} | {n.name for n in ast.walk(tree)
-                                           if isinstance(n, ast.FunctionDef)}
+    own = {t.id for n in ast.walk(tree) if isinstance(n, ast.Assign)
+           for target in n.targets for t in ast.walk(target) if isinstance(t, ast.Name)}
+    own |= {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
     assert not own & set(layout.__all__)
     assert all(getattr(entry, name) is getattr(layout, name) for name in layout.__all__)
 

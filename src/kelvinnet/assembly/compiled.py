@@ -8,10 +8,10 @@ Nothing here depends on the link law; the law-specific loops are printed from sy
 from __future__ import annotations
 
 import numba
-import numba.extending
 import numpy as np
 
 from ..cache import install
+from .sparse_ldl import _call9  # void fn(void* x 9) at an address (Fortran LAPACK)
 
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
@@ -152,14 +152,6 @@ def band_cholesky(B, kd):
                     if not _band_entry(B, kd, i, r):
                         return r + 1
     return 0
-
-
-@numba.extending.intrinsic
-def _call9(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9):
-    """``void fn(void* x 9)`` at an address, every argument an address."""
-    from .sparse_ldl import _void_call
-
-    return _void_call(9)(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9)
 
 
 @numba.njit(cache=True)

@@ -91,6 +91,11 @@ def _call8(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8):
 
 
 @intrinsic
+def _call9(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9):
+    return _void_call(9)(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9)
+
+
+@intrinsic
 def _call10(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10):
     return _void_call(10)(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10)
 

@@ -34,7 +34,7 @@ from numba import types
 from numba.extending import intrinsic, overload
 
 from ...assembly.compiled import band_cholesky, link_coupling, schur_expand, schur_reduce
-from ...assembly.sparse_ldl import _voidptr, supernodal_factor, supernodal_solve
+from ...assembly.sparse_ldl import _call9, _voidptr, supernodal_factor, supernodal_solve
 from ...cache import install, printed_module
 from ...symbolic.loops import jacobian_loop, residual_loop
 from .binding import DIRECT, IDA_ONE_STEP, IDA_TOO_MUCH_WORK, IDA_TSTOP_RETURN, MATRIX_EMBEDDED
@@ -54,7 +54,7 @@ from .layout import (  # noqa: F401 (the printed callbacks import them from here
     _GIW, _GC0, _GC1, _GT0, _GHA, _GHW, _GHP, _GHC, _GFW, _C0, _C1, _SIGN, _RATIO, _CJ,
     _SCALE, _CJOUT, _NOTPD, _T0, _HA, _HW, _HP, _HC, _CJ0, _S0, _CJIDA, _TLAST, _NLAST,
     _REFRESH, _TNOW, _REFRESHES, _NFL, _BAND, _LU, _LDL, _SPLDL, _AFFINE, _HARMONIC,
-    _CUBIC, _LS_FAIL, PAUSED, CLOCK_MONOTONIC, _TRIVIAL)
+    _CUBIC, _LS_FAIL, PAUSED, CLOCK_MONOTONIC)
 
 install()  # before the first cache=True decorator: the cache lives in the user's cache dir
 
@@ -89,13 +89,6 @@ def _call_jac(typingctx, fn, t, cj, y, yp, r, J, ud, t1, t2, t3):
     """``int IDALsJacFn(double t, double cj, N_Vector y, yp, r, SUNMatrix, void*, N_Vector x 3)``."""
     sig = types.int32(types.int64, types.float64, types.float64, *([types.voidptr] * 8))
     return sig, _indirect(sig)
-
-
-@intrinsic
-def _call_v_9p(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8, a9):
-    """``void fn(void* x 9)`` (LAPACK's dpbtrs, every argument by reference)."""
-    sig = types.none(types.int64, *([types.voidptr] * 9))
-    return sig, _indirect(sig, void=True)
 
 
 @intrinsic
@@ -290,7 +283,7 @@ def cubic_value(x, c, s):
 def load_value(P, F, t):
     """The piece's load at IDA's (local) time ``t``: ``c0 + c1 t`` for an affine piece,
     as it always was; the other formulas, and load groups, by :func:`other_load`, called
-    through its address ``P[_FN_LOAD]`` (:func:`other_load_address`): compiled in, its
+    through its address ``P[_FN_LOAD]`` (:func:`other_load_cfunc`): compiled in, its
     groups, harmonic and cubic arms would be compiled and optimized again inside every
     residual and setup callback, scenes with affine loads only included."""
     if P[_NG] == 0 and P[_FORMULA] == _AFFINE:
@@ -345,7 +338,7 @@ _OtherLoadFn = types.float64(types.voidptr, types.voidptr, types.float64)
 
 
 @lru_cache(maxsize=None)
-def _other_load_cfunc():
+def other_load_cfunc():
     @numba.cfunc(_OtherLoadFn, nopython=True, cache=True)
     def other_load(p, f, t):
         """The loads :func:`load_value` does not evaluate itself (:func:`_other_load`),
@@ -354,13 +347,6 @@ def _other_load_cfunc():
                            numba.carray(f, (_NFL,), np.float64), t)
 
     return other_load
-
-
-def other_load_address() -> int:
-    """The address of the compiled :func:`_other_load` (compiled, or loaded from the
-    disk cache, on first request), for ``P[_FN_LOAD]``: asked for by the driver only for
-    a scene whose loads need it."""
-    return _other_load_cfunc().address
 
 
 @numba.njit(cache=True)
@@ -557,9 +543,8 @@ def _apply_inverse_impl(KIND: int, BLOCKS: int):
             for i in range(nf):
                 tmp[i] = rhs[perm[i]]
             lap = P[_LAPI]  # int32 n, kd, nrhs, ldab, ldb, info
-            _call_v_9p(P[_FN_DPBTRS], _voidptr(P[_UPLO]), _voidptr(lap), _voidptr(lap + 4),
-                       _voidptr(lap + 8), _voidptr(P[_FACTOR]), _voidptr(lap + 12),
-                       _voidptr(P[_TMP]), _voidptr(lap + 16), _voidptr(lap + 20))
+            _call9(P[_FN_DPBTRS], P[_UPLO], lap, lap + 4, lap + 8, P[_FACTOR], lap + 12,
+                   P[_TMP], lap + 16, lap + 20)  # dpbtrs, every argument by reference
             if numba.carray(_voidptr(lap + 20), (1,), np.int32)[0] != 0:
                 return -1
             for i in range(nf):
@@ -1002,7 +987,7 @@ def _preconditioner_solve(KIND: int, BLOCKS: int):
 def _lagged_solve(KIND: int, BLOCKS: int):
     @numba.cfunc(_SolveFn, nopython=True, cache=True)
     def solve_lagged(ls, A, x, b, tol):
-        """Non-affine links, direct (:func:`linear_solver_ops`): the elimination at the state
+        """Non-affine links, direct (:func:`.entry.linear_solver_ops`): the elimination at the state
         of the last factorization.  With ``P[_CJFIT]`` 0 (``"lagged"``) at its ``cj`` too,
         and IDA scales the result by ``2 / (1 + cj/cj_old)``.  Otherwise (``"direct"``) at
         IDA's current ``cj``: ``D_q`` exact, the factorized Schur complement scaled as
@@ -1129,28 +1114,6 @@ def _trivial(name: str):
             return 0.0
         return _zero_norm
     raise ValueError(f"name: no trivial operation {name!r}")
-
-
-def linear_solver_ops(mode: str, kind: int, blocks: bool) -> dict:
-    """The SUNLinearSolver operations of the embedded driver's own linear solver
-    (``"exact"``, ``"direct"`` or ``"lagged"``; under ``"gmres"`` SUNDIALS' GMRES is the
-    solver), by name, with :func:`solve_callback` as the solve; the rest stay NULL.
-
-    ``"exact"`` (affine links): a matrix-embedded solver, its solve and no-ops where
-    IDA would otherwise do vector work (a scaling-vector setter is present, so IDA does
-    not compute a weight norm for the tolerance at every solve).
-
-    ``"direct"``, ``"lagged"``: IDA's matrix-based interface, so that IDA itself decides
-    when to refactorize (``cj`` out of 0.6 ... 1.67 times its value at the last setup,
-    a Newton failure with a stale matrix) and scales each solution by ``2/(1 + cj/cj_old)``
-    for the change in ``cj`` since, as for its own direct solvers; a matrix-embedded
-    solver gets neither (IDA never calls its setup).  The work of the setup is done by
-    the Jacobian callback (:func:`setup_callback`), which IDA calls right before this
-    solver's (empty) setup with the state and ``cj``; the solve applies the elimination."""
-    if mode in _TRIVIAL:
-        ops = {op: _trivial(name) for op, name in _TRIVIAL[mode].items()}
-        return {**ops, "solve": solve_callback(mode, kind, blocks)}
-    raise ValueError(f"mode: 'exact', 'direct' or 'lagged' (GMRES is SUNDIALS'), not {mode!r}")
 
 
 # The two per-law callbacks, printed with the loop they wrap into one module that
@@ -1302,7 +1265,7 @@ def setup_callback(expressions, dim: int, direct: bool = True, kind: int = _BAND
     at ``cj`` factorized (:func:`factorize_schur`: banded Cholesky or the compiled
     supernodal sparse Cholesky), which the solves use until IDA asks for the next setup.  With
     ``direct``, IDA's Jacobian callback (``IDALsJacFn``: IDA calls it where it sets its
-    direct solvers up, :func:`linear_solver_ops`), else GMRES's preconditioner setup
+    direct solvers up, :func:`.entry.linear_solver_ops`), else GMRES's preconditioner setup
     (``IDALsPrecSetupFn``).  ``kind``: the factorization, ``_BAND`` or ``_SPLDL``
     (``P[_KIND]``), the only one compiled in.  Compiled once per law and kinds, cached
     on disk."""

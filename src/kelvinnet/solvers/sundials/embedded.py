@@ -174,7 +174,7 @@ def _callbacks(asm: Assembly, pre: SchurPreconditioner, index_t, mode: str | Non
     """Every callback this scene's driver calls, compiled (or loaded from the disk
     cache) for its linear solver, factorization and layout only: the residual and
     setup (:func:`_law_callbacks`), the linear solve and the linear solver's operations
-    (:func:`~.callbacks.solve_callback`, :func:`~.callbacks.linear_solver_ops`), the
+    (:func:`~.callbacks.solve_callback`, :func:`~.entry.linear_solver_ops`), the
     output loop, and the vector operations for SUNDIALS' index type ``index_t``; for the
     linear solver ``mode`` (default :func:`nonaffine_mode`'s)."""
     from . import entry as cb
@@ -206,7 +206,7 @@ def _origin(compiled: dict) -> str:
 
 def _other_load_needed(piece) -> bool:
     """Whether ``load_value`` evaluates the piece by the loads' own cfunc
-    (``callbacks.other_load_address``): load groups, a harmonic or a piecewise cubic."""
+    (``entry.other_load_address``): load groups, a harmonic or a piecewise cubic."""
     parts = getattr(piece.value, "parts", None)
     return parts is not None or (piece.affine is None
                                  and type(piece.formula) in _BY_OTHER_LOAD)
@@ -335,7 +335,7 @@ PREFER_BAND = True
 #: Non-affine links: IDA's linear solve.
 #:
 #: - ``"direct"``: modified Newton through IDA's direct-solver interface
-#:   (:func:`kelvinnet.solvers.sundials.callbacks.linear_solver_ops`) on the exact
+#:   (:func:`kelvinnet.solvers.sundials.entry.linear_solver_ops`) on the exact
 #:   elimination at the state of the last factorization, which follows ``cj`` without a
 #:   new one: ``D_q`` at the current ``cj`` and the factorized Schur complement scaled by
 #:   ``(1 + c beta(cj)) / (1 + c beta(cj_0))`` (:func:`~.callbacks.fit_ratio`; exact

@@ -85,35 +85,44 @@ def solve_callback(mode: str, kind: int, blocks: bool) -> native.Compiled:
 
 
 def linear_solver_ops(mode: str, kind: int, blocks: bool) -> dict:
-    """:func:`.callbacks.linear_solver_ops`: the operations by name."""
-    trivial = _trivial_names(mode)
-    ops = {op: native.cfunc("trivial", (name,), lambda name=name: _cb()._trivial(name))
-           for op, name in trivial.items()}
-    return {**ops, "solve": solve_callback(mode, kind, blocks)}
+    """The SUNLinearSolver operations of the embedded driver's own linear solver
+    (``"exact"``, ``"direct"`` or ``"lagged"``; under ``"gmres"`` SUNDIALS' GMRES is the
+    solver), by name, with :func:`solve_callback` as the solve; the rest stay NULL.
 
+    ``"exact"`` (affine links): a matrix-embedded solver, its solve and no-ops where
+    IDA would otherwise do vector work (a scaling-vector setter is present, so IDA does
+    not compute a weight norm for the tolerance at every solve).
 
-def _trivial_names(mode: str) -> dict:
+    ``"direct"``, ``"lagged"``: IDA's matrix-based interface, so that IDA itself decides
+    when to refactorize (``cj`` out of 0.6 ... 1.67 times its value at the last setup,
+    a Newton failure with a stale matrix) and scales each solution by ``2/(1 + cj/cj_old)``
+    for the change in ``cj`` since, as for its own direct solvers; a matrix-embedded
+    solver gets neither (IDA never calls its setup).  The work of the setup is done by
+    the Jacobian callback (:func:`setup_callback`), which IDA calls right before this
+    solver's (empty) setup with the state and ``cj``; the solve applies the elimination."""
     if mode not in _TRIVIAL:
         raise ValueError(f"mode: 'exact', 'direct' or 'lagged' (GMRES is SUNDIALS'), "
                          f"not {mode!r}")
-    return _TRIVIAL[mode]
+    ops = {op: native.cfunc("trivial", (name,), lambda name=name: _cb()._trivial(name))
+           for op, name in _TRIVIAL[mode].items()}
+    return {**ops, "solve": solve_callback(mode, kind, blocks)}
 
 
 def combination_for(index_t) -> native.Compiled:
     """:func:`.callbacks.combination_for`."""
-    wide = index_t is not ctypes.c_int32
-    return native.cfunc("combination", (wide,), lambda: _cb()._linear_combination(wide))
+    return native.cfunc("combination", (ctypes.sizeof(index_t),),
+                        lambda: _cb().combination_for(index_t))
 
 
 def norm_for(index_t) -> native.Compiled:
     """:func:`.callbacks.norm_for`."""
-    wide = index_t is not ctypes.c_int32
-    return native.cfunc("norm", (wide,), lambda: _cb()._wrms_norm(wide))
+    return native.cfunc("norm", (ctypes.sizeof(index_t),), lambda: _cb().norm_for(index_t))
 
 
 def other_load_address() -> int:
-    """:func:`.callbacks.other_load_address`."""
-    return native.cfunc("other_load", (), lambda: _cb()._other_load_cfunc()).address
+    """The address of :func:`.callbacks.other_load`, for ``P[_FN_LOAD]``: asked for by
+    the driver only for a scene whose loads need it."""
+    return native.cfunc("other_load", (), lambda: _cb().other_load_cfunc()).address
 
 
 #: The output loop's arguments (:func:`.callbacks.output_loop_for`): the parameter
@@ -135,5 +144,9 @@ def output_loop_for(blocks: bool) -> native.Kernel:
 
 
 def compile_output_loop(blocks: bool = False) -> None:
-    """Compile or load the output loop before a solve rather than at its first piece."""
-    output_loop_for(blocks).prepare()
+    """Compile or load the output loop before a solve rather than at its first piece
+    (numba's own code, where it runs, for the argument types the driver passes)."""
+    loop = output_loop_for(blocks)
+    loop.prepare()
+    if loop.origin == "numba":
+        _cb().compile_output_loop(blocks)

@@ -84,7 +84,7 @@ PAUSED = 1000
 CLOCK_MONOTONIC = 1  # Linux's clockid_t for clock_gettime
 
 #: The trivial operations of each mode's linear solver
-#: (:func:`.callbacks.linear_solver_ops`): the SUNLinearSolver operation, then which of
+#: (:func:`.entry.linear_solver_ops`): the SUNLinearSolver operation, then which of
 #: ``callbacks._trivial`` implements it.
 _TRIVIAL = {
     "exact": {"gettype": "gettype", "initialize": "zero", "setup": "zero2",
