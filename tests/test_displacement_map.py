@@ -61,10 +61,19 @@ def test_displacement_map_matches_the_triplet_construction(name, scene):
     assert indices.dtype == np.int32 and indptr.dtype == np.int32
     assert np.array_equal(indptr, pattern.indptr) and np.array_equal(indices, pattern.indices)
     assert scatter.shape == M.shape
-    assert (scatter != M).nnz == 0
+    assert (scatter.to_scipy() != M).nnz == 0
+    # in scipy's canonical form, so that its product sums as scipy's does
+    M.sort_indices()
+    for name in ("indptr", "indices", "data"):
+        assert np.array_equal(getattr(scatter, name), getattr(M, name)), name
     # and so the matrix it builds, to the last bit, from random link blocks
     v = np.random.default_rng(1).standard_normal(scatter.shape[1])
     assert np.array_equal(scatter @ v, M @ v)
+    K = asm.displacement_operator([p for p in v.reshape(asm.dim * asm.dim, -1)]
+                                  + [np.zeros(asm.n_links)] * (2 * asm.dim))
+    x = np.random.default_rng(2).standard_normal(asm.n_free)
+    ref = sps.csc_matrix((M @ v, pattern.indices, pattern.indptr), shape=pattern.shape)
+    assert np.array_equal(K @ x, ref @ x)
 
 
 @pytest.mark.parametrize("net", [kn.lattice(7, 5), kn.lattice3d(3, 3, 2), kn.device()],

@@ -43,6 +43,7 @@ CHILD = textwrap.dedent(r"""
                      "response": [float(v).hex() for v in sol.response],
                      "strain": [float(v).hex() for v in sol.strain[-1]]}
     out["numba imported"] = "numba" in sys.modules
+    out["scipy.sparse imported"] = "scipy.sparse" in sys.modules
     print(json.dumps(out))
 """)
 
@@ -78,6 +79,8 @@ def test_libraries_give_numbas_results_bit_for_bit_and_a_warm_process_imports_no
             assert first[name][key] == second[name][key] == numba_only[name][key], (name, key)
     green = _child("green", cache)
     assert green["green"]["compiled"] == "native" and green["numba imported"] is False
+    # nor scipy.sparse, on the band's path (the banded assembly's matrices are numpy's)
+    assert green["green"]["linsolver"] == "embedded" and green["scipy.sparse imported"] is False
 
 
 def test_a_process_without_a_c_compiler_runs_numbas_code_and_says_why(cache):

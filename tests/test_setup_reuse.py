@@ -93,9 +93,10 @@ def test_tangents_at_rest_are_remembered_for_the_next_solve(monkeypatch):
     results and counts are those of the first solve (the test above)."""
     monkeypatch.setattr(system, "_shared", type(system._shared)())
     made = []
-    real = Assembly.factorize
-    monkeypatch.setattr(Assembly, "factorize",
-                        lambda self, K, ldlt=False: made.append(1) or real(self, K, ldlt))
+    for name in ("factorize", "factorize_data"):  # of a scipy matrix, or of its data
+        real = getattr(Assembly, name)
+        monkeypatch.setattr(Assembly, name, lambda self, K, ldlt=False, real=real:
+                            made.append(1) or real(self, K, ldlt))
     scene = small_scene("green")
     t_eval = np.linspace(0.0, 40.0, 81)
     per_solve = []

@@ -30,12 +30,14 @@ from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sps
 
 from .. import native
+from .csr import scipy_sparse
 from .ordering import reverse_cuthill_mckee
 
 if TYPE_CHECKING:
+    import scipy.sparse as sps
+
     from .sparse_ldl import SparseLDLPattern
 
 __all__ = ["DisplacementFactorizer", "BandedCholesky", "SparseLDLT", "superlu", "sparse_ldlt",
@@ -64,6 +66,7 @@ def weakest_motion(K: sps.spmatrix, iterations: int = 3) -> tuple[float, np.ndar
     ``lambda_min / lambda_max`` otherwise."""
     import scipy.sparse.linalg as spla  # here: the banded path never needs it (import time)
 
+    sps = scipy_sparse()
     K = sps.csc_matrix(K)
     n = K.shape[0]
     scale = float(abs(K).max()) if K.nnz else 0.0
@@ -282,9 +285,16 @@ class DisplacementFactorizer:
         if nnz < 2**31:
             self._transpose = self._transpose.astype(np.int32)
         self.symmetric_pattern = True
-        pattern = sps.csr_matrix((np.ones(nnz, dtype=np.int8), (rows, cols)), shape=(n, n))
-        perm = reverse_cuthill_mckee(pattern.indices, pattern.indptr, n)
-        del pattern
+        # A symmetric pattern's rows are its columns: with the rows sorted in each
+        # column, its CSC arrays are its CSR arrays.
+        starts = indptr[:-1]
+        ascending = np.diff(rows) > 0
+        ascending[starts[(starts > 0) & (starts < nnz)] - 1] = True  # a column's first row
+        if ascending.all():
+            perm = reverse_cuthill_mckee(rows, indptr, n)
+        else:
+            order = np.lexsort((rows, cols))
+            perm = reverse_cuthill_mckee(rows[order], indptr, n)
         inv = np.empty(n, dtype=np.int64)
         inv[perm] = np.arange(n)
         self.kd = int(np.max(np.abs(inv[rows] - inv[cols])))
@@ -353,34 +363,48 @@ class DisplacementFactorizer:
         :meth:`band_or_sparse` picks; where that finds ``K`` not positive definite, and
         for an unsymmetric ``K``, SuperLU (with ``ldlt``, first its symmetric
         ``L D L^T``: :func:`sparse_ldlt`)."""
-        symmetric = (self.symmetric_pattern and self._same_pattern(K)
-                     and self._symmetric(K.data))
+        if not self._same_pattern(K):
+            return self._unsymmetric(K)
+        return self.factorize_data(K.data, ldlt)
+
+    def factorize_data(self, data: np.ndarray, ldlt: bool = False):
+        """:meth:`__call__` of the matrix of this pattern with CSC data ``data``: no
+        scipy matrix is made unless SuperLU factorizes it."""
+        symmetric = self.symmetric_pattern and self._symmetric(data)
         if symmetric and self._choice is None:
             self._choice = self.band_or_sparse()
         if symmetric and self._choice[0]:
             B = np.zeros(self.n * (self.kd + 1))
-            B[self._flat] = K.data[self._upper]
+            B[self._flat] = data[self._upper]
             B = B.reshape(self.n, self.kd + 1)
             if band_cholesky(B, self.kd) == 0:
                 return BandedCholesky(B, self._perm)
             # info > 0: not positive definite; SuperLU factors it (or reports singular).
         elif symmetric:
             try:
-                return self.sparse_pattern.factorize(np.ascontiguousarray(K.data, dtype=float))
+                return self.sparse_pattern.factorize(np.ascontiguousarray(data, dtype=float))
             except _sparse_ldl().NotPositiveDefinite:
                 pass  # SuperLU factors it (or reports singular)
             if ldlt:
                 try:
-                    out = sparse_ldlt(K)
+                    out = sparse_ldlt(self.matrix(data))
                 except RuntimeError:  # singular without pivoting: SuperLU decides below
                     out = None
                 if out is not None:
                     return out
+        return self._unsymmetric(self.matrix(data))
+
+    def _unsymmetric(self, K):
+        """SuperLU's factorization of ``K``, or :class:`SingularMatrix`."""
         try:
             return superlu(K)
         except RuntimeError as exc:  # "Factor is exactly singular"
             ratio, motion = weakest_motion(K)
             raise SingularMatrix(str(exc), motion, ratio) from None
+
+    def matrix(self, data: np.ndarray) -> sps.csc_matrix:
+        """The scipy CSC matrix of this pattern with data ``data``."""
+        return scipy_sparse().csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
     def _same_pattern(self, K) -> bool:
         if K.shape != (self.n, self.n):

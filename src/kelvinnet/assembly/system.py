@@ -19,15 +19,20 @@ import threading
 from collections import OrderedDict
 from functools import cached_property
 
-import numpy as np
-import scipy.sparse as sps
+from typing import TYPE_CHECKING
 
+import numpy as np
+
+from .csr import CSC, CSR, scipy_sparse
 from .factor import DisplacementFactorizer
 from .loading import GroupMaps
 from .inertia import Inertia
 from .memory import output_array, release_free_memory
 from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
+
+if TYPE_CHECKING:
+    import scipy.sparse as sps
 
 __all__ = ["Assembly", "SHARED_MAX_UNKNOWNS", "SHARED_SCENES", "TANGENT_MEMO_SIZE",
            "TANGENT_MEMO_MAX_FREE", "RESTART_MEMO_SIZE"]
@@ -222,7 +227,7 @@ class Assembly:
         link_of = cols // dim
         comp = cols % dim
         rows = np.concatenate([b[link_of] * dim + comp, a[link_of] * dim + comp])
-        return sps.csr_matrix(
+        return scipy_sparse().csr_matrix(
             (np.concatenate([np.ones(cols.size), -np.ones(cols.size)]),
              (rows, np.concatenate([cols, cols]))), shape=(self.n_nodes * dim, cols.size))
 
@@ -248,7 +253,8 @@ class Assembly:
         data[0::2] = np.where(first, -1.0, 1.0)
         data[1::2] = -data[0::2]
         indptr = np.arange(0, 2 * nl * dim + 1, 2, dtype=indices.dtype)
-        return sps.csr_matrix((data, indices, indptr), shape=(nl * dim, self.n_nodes * dim))
+        return scipy_sparse().csr_matrix((data, indices, indptr),
+                                         shape=(nl * dim, self.n_nodes * dim))
 
     def _set_laws(self, scene: Scene) -> None:
         """The link law: arms, kernels and the number of internal variables ``n_q``."""
@@ -310,8 +316,10 @@ class Assembly:
         return float(np.max(np.abs(self.force_matrix) @ np.abs(value), initial=0.0))
 
     def link_args(self, u: np.ndarray, Q: np.ndarray) -> list[np.ndarray]:
-        """Kernel arguments ``(*d, *D, S)`` for all links."""
-        d = (self.gather_full @ u).reshape(self.n_links, self.dim)
+        """Kernel arguments ``(*d, *D, S)`` for all links: ``d = u_b - u_a``, the
+        product :attr:`gather_full` ``@ u`` (the same bits: two terms, one of each sign)."""
+        un = u.reshape(self.n_nodes, self.dim)
+        d = np.take(un, self.b, axis=0) - np.take(un, self.a, axis=0)
         return [*d.T, *self.D, self.arm_sum(Q)]
 
     def arm_sum(self, Q: np.ndarray) -> np.ndarray:
@@ -420,6 +428,7 @@ class Assembly:
         key = cols * self.n_y + rows
         uniq, inverse = np.unique(key, return_inverse=True)
         nnz = int(uniq.size)
+        sps = scipy_sparse()
         scatter = sps.csr_matrix((coef, (inverse, vidx)), shape=(nnz, cj_idx + 1))
         pattern = sps.csc_matrix(
             (np.ones(nnz), ((uniq % self.n_y), (uniq // self.n_y))),
@@ -462,7 +471,7 @@ class Assembly:
                         yield row, self.y_of_dof[node_q * dim + j], (i * dim + j) * nl + k, sp_ * sq
 
     @cached_property
-    def _displacement_map(self) -> tuple[sps.csr_matrix, np.ndarray, np.ndarray]:
+    def _displacement_map(self) -> tuple[CSR, np.ndarray, np.ndarray]:
         """Scatter of per-link ``dim x dim`` blocks into the CSC data of the free
         displacement system (the sparsity of ``K_xx``), built once.
 
@@ -527,7 +536,7 @@ class Assembly:
                         coef[at: at + m] = sp_ * sq
                         at += m
         del oks, e, keys, off
-        scatter = sps.csr_matrix((coef, (pos, val)), shape=(nnz, dim * dim * nl))
+        scatter = CSR.from_triplets(pos, val, coef, (nnz, dim * dim * nl), index_dtype=index)
         # the triplets and their conversion's copies, gone by now
         freed = 2 * (pos.nbytes + val.nbytes + coef.nbytes)
         del pos, val, coef
@@ -546,8 +555,9 @@ class Assembly:
         local = np.array(parts[: dim * dim]).reshape(dim, dim, -1)
         return local, np.array(parts[dim * dim: dim * dim + dim]), np.array(parts[dim * dim + dim:])
 
-    def displacement_matrix(self, parts: list[np.ndarray], beta: float = 0.0) -> sps.csc_matrix:
-        """``K_xx + beta (dr/dS)(dsigma/dd)^T`` per link, on the free displacements.
+    def displacement_data(self, parts: list[np.ndarray], beta: float = 0.0) -> np.ndarray:
+        """The CSC data of ``K_xx + beta (dr/dS)(dsigma/dd)^T`` per link, on the free
+        displacements, in the pattern of :attr:`_displacement_map`.
 
         ``beta = 0`` is the tangent stiffness at fixed ``Q`` (Newton); ``beta(cj)`` gives
         the Schur complement of the ``Q`` block (:mod:`kelvinnet.solvers.schur`); one
@@ -556,9 +566,18 @@ class Assembly:
         local, f_dS, sig_dd = self.split_link_jacobian(parts)
         if np.any(beta):
             local = local + beta * f_dS[:, None, :] * sig_dd[None, :, :]
-        scatter, indices, indptr = self._displacement_map
+        return self._displacement_map[0] @ local.reshape(-1)
+
+    def displacement_matrix(self, parts: list[np.ndarray], beta: float = 0.0) -> sps.csc_matrix:
+        """:meth:`displacement_data` as a scipy CSC matrix."""
+        return self.displacement_operator(parts, beta).to_scipy()
+
+    def displacement_operator(self, parts: list[np.ndarray], beta: float = 0.0) -> CSC:
+        """:meth:`displacement_matrix` for products with vectors alone (the same bits),
+        without scipy."""
+        _, indices, indptr = self._displacement_map
         nf = self.n_free
-        return sps.csc_matrix((scatter @ local.reshape(-1), indices, indptr), shape=(nf, nf))
+        return CSC(self.displacement_data(parts, beta), indices, indptr, (nf, nf))
 
     @cached_property
     def _factorizer(self) -> DisplacementFactorizer:
@@ -572,6 +591,10 @@ class Assembly:
         SuperLU: :mod:`kelvinnet.assembly.factor`); ``.solve(b)`` and ``.kind``."""
         return self._factorizer(K, ldlt)
 
+    def factorize_data(self, data: np.ndarray, ldlt: bool = False):
+        """:meth:`factorize` of the matrix whose CSC data :meth:`displacement_data` gave."""
+        return self._factorizer.factorize_data(data, ldlt)
+
     @cached_property
     def constant_tangent_lu(self):
         """Affine links only: the factorized constant tangent ``K_xx``, factorized once
@@ -583,7 +606,7 @@ class Assembly:
         if kept is not None:  # made by an earlier solve of this scene (Assembly.shared)
             return kept
         zero = np.zeros(self.n_y)
-        return self.factorize(self.displacement_matrix(self.link_jacobian(zero, 0.0)), ldlt=True)
+        return self.factorize_data(self.displacement_data(self.link_jacobian(zero, 0.0)), ldlt=True)
 
     def _kernel_vector(self, u: np.ndarray, Q: np.ndarray, cj: float) -> np.ndarray:
         parts = self.kernels.jacobian(*self.link_args(u, Q))
@@ -606,7 +629,7 @@ class Assembly:
     def jacobian(self, y: np.ndarray, cj: float, value: float) -> sps.csc_matrix:
         """The Jacobian as a scipy CSC matrix (for Newton solves and tests)."""
         p = self.sparsity
-        return sps.csc_matrix((self.jacobian_data(y, cj, value), p.indices.copy(),
+        return scipy_sparse().csc_matrix((self.jacobian_data(y, cj, value), p.indices.copy(),
                                p.indptr.copy()), shape=(self.n_y, self.n_y))
 
     # -- derived fields ---------------------------------------------------------------
@@ -683,13 +706,27 @@ class Assembly:
         return np.column_stack([self.held_dofs // self.dim, self.held_dofs % self.dim])
 
     @cached_property
-    def _held_links(self) -> tuple[np.ndarray, sps.csr_matrix]:
-        """The links at a held dof and the scatter of their forces onto the held dofs."""
-        rows = self.scatter_full[self.held_dofs].tocsc()
-        cols = np.flatnonzero(np.diff(rows.indptr))
-        links = np.unique(cols // self.dim)
-        take = (links[:, None] * self.dim + np.arange(self.dim)).reshape(-1)
-        return links, rows[:, take].tocsr()
+    def _held_links(self) -> tuple[np.ndarray, CSR]:
+        """The links at a held dof and the scatter of their forces (``n_held_links *
+        dim``, link-major) onto the held dofs: :attr:`held_scatter` on those links'
+        columns."""
+        dim = self.dim
+        held_row = np.full(self.n_nodes * dim, -1, dtype=np.int64)
+        held_row[self.held_dofs] = np.arange(self.held_dofs.size)
+        ends = ((self.b, 1.0), (self.a, -1.0))
+        at_held = np.zeros(self.n_links, dtype=bool)
+        for node, _ in ends:
+            at_held |= np.any(held_row[node[:, None] * dim + np.arange(dim)] >= 0, axis=1)
+        links = np.flatnonzero(at_held)
+        rows, cols, values = [], [], []
+        for node, sign in ends:
+            row = held_row[node[links][:, None] * dim + np.arange(dim)]
+            col = np.arange(links.size)[:, None] * dim + np.arange(dim)
+            ok = row >= 0
+            rows.append(row[ok]); cols.append(col[ok]); values.append(np.full(ok.sum(), sign))
+        scatter = CSR.from_triplets(np.concatenate(rows), np.concatenate(cols),
+                                    np.concatenate(values), (self.held_dofs.size, links.size * dim))
+        return links, scatter
 
     @cached_property
     def held_scatter(self) -> sps.csr_matrix:

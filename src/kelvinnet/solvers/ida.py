@@ -41,7 +41,7 @@ from ..solution import Solution
 from .common import ZERO_STATE_STEP, load_at, rate_at, step_budget, tolerance_scales
 from .driver import Driver, Method, Span
 from .inertia import dynamic_restart, join_unavailable, joins, velocity_scales
-from .newton import NewtonCounts, equilibrium, stiffness, tangent_lu
+from .newton import NewtonCounts, equilibrium, tangent_lu, tangent_parts
 from .schur import SchurPreconditioner
 from .sundials.embedded import (EmbeddedIDA, EmbeddedUnavailable, IDAFailure, NotPositiveDefinite,
                                 embedded_unavailable)
@@ -149,7 +149,8 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     Rp = asm.equilibrium_residual(x, Q + h * Qp, value + h * rate)
     Rm = asm.equilibrium_residual(x, Q - h * Qp, value - h * rate)
     b = -(Rp - Rm) / (2 * h)
-    xp = None if lu is None else _refined_solve(lu, stiffness(asm, x, Q, value), b)
+    xp = None if lu is None else _refined_solve(
+        lu, asm.displacement_operator(tangent_parts(asm, x, Q, value)), b)
     if xp is None:
         xp = tangent_lu(asm, x, Q, value, t=t).solve(b)
     return np.concatenate([xp, Qp.reshape(-1)])

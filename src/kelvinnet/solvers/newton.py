@@ -48,7 +48,17 @@ class NewtonCounts:
 
 def stiffness(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
     """Tangent stiffness ``dR_x/dx`` (CSC) at ``(x, Q)``."""
-    return asm.displacement_matrix(asm.link_jacobian(np.concatenate([x, Q.reshape(-1)]), value))
+    return asm.displacement_matrix(tangent_parts(asm, x, Q, value))
+
+
+def tangent_parts(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float) -> list[np.ndarray]:
+    """The link Jacobian (:meth:`Assembly.link_jacobian`) that :func:`stiffness` assembles."""
+    return asm.link_jacobian(np.concatenate([x, Q.reshape(-1)]), value)
+
+
+def _factorize_tangent(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float):
+    """``asm.factorize(stiffness(asm, x, Q, value))``, from the matrix's data alone."""
+    return asm.factorize_data(asm.displacement_data(tangent_parts(asm, x, Q, value)))
 
 
 def mechanism_hint(asm: Assembly, motion: np.ndarray, limit: int = 6) -> str:
@@ -109,13 +119,13 @@ def _factorized_tangent(asm, x, Q, value):
     and the factorization is the same, bit for bit."""
     memo = asm.__dict__.get("tangent_memo")
     if memo is None or np.any(Q):
-        return asm.factorize(stiffness(asm, x, Q, value))
+        return _factorize_tangent(asm, x, Q, value)
     key = (np.ascontiguousarray(x, dtype=float).tobytes(),
            np.ascontiguousarray(Q, dtype=float).tobytes(),
            np.ascontiguousarray(value, dtype=float).tobytes())
     lu = memo.get(key)
     if lu is None:
-        lu = asm.factorize(stiffness(asm, x, Q, value))
+        lu = _factorize_tangent(asm, x, Q, value)
         memo.put(key, lu)
     return lu
 

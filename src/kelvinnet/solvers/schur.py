@@ -34,12 +34,16 @@ does not apply and every setup refactorizes.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.sparse as sps
 
 from .. import native
 from ..assembly import Assembly
 from .newton import tangent_lu
+
+if TYPE_CHECKING:
+    import scipy.sparse as sps
 
 __all__ = ["SchurPreconditioner"]
 

@@ -770,8 +770,7 @@ class EmbeddedIDA:
             P[cb._FSIZE] = pattern.float_size
             P[cb._LNNZ] = pattern.float_entries
             P[cb._LDLWORK] = arr(pattern.int_block, np.int64)
-        rows = scatter[upper].tocsr()
-        rows.sort_indices()
+        rows = scatter.take_rows(upper)
         P[cb._NUP] = rows.shape[0]
         P[cb._UFLAT] = arr(flat, np.int64)
         P[cb._SCP], P[cb._SCI], P[cb._SCX] = (arr(rows.indptr, np.int64), arr(rows.indices, np.int64),

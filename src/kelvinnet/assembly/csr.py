@@ -1,0 +1,122 @@
+"""A compressed-sparse-row matrix held as numpy arrays, with the few operations the
+banded path needs: building from triplets, row selection, and products with vectors
+and matrices.
+
+The banded path uses it so that a process with its compiled code cached imports no
+``scipy.sparse``: that import takes 0.13-0.23 s, as long as the rest of a small scene's
+first solve (docs/developer.md, "The first solve and the compile technology").  The
+formats are scipy's canonical ones (rows in order, columns sorted within each row,
+no duplicates), so :meth:`CSR.to_scipy` shares the arrays, and the products sum each
+row in column order starting from zero, as scipy's ``csr_matvec`` does, which gives
+the same bits (``tests/test_csr.py`` checks both against scipy).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["CSR", "CSC", "scipy_sparse"]
+
+
+def scipy_sparse():
+    """``scipy.sparse``, imported where a scipy matrix is asked for: the banded path
+    never asks (import time)."""
+    import scipy.sparse
+    return scipy.sparse
+
+
+@dataclass(frozen=True, eq=False)
+class CSR:
+    """An ``shape[0] x shape[1]`` matrix in canonical CSR form: ``data``, ``indices``
+    (sorted within each row, no duplicates) and ``indptr``."""
+
+    data: np.ndarray
+    indices: np.ndarray
+    indptr: np.ndarray
+    shape: tuple[int, int]
+
+    @classmethod
+    def from_triplets(cls, rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
+                      shape: tuple[int, int], index_dtype=np.int32) -> CSR:
+        """The matrix with ``values[k]`` at ``(rows[k], cols[k])``.  The positions must
+        be distinct: the callers' triplets are (a sum of duplicates would depend on
+        their order, which scipy and this code need not share)."""
+        n_rows, n_cols = shape
+        key = np.asarray(rows, dtype=np.int64) * n_cols + np.asarray(cols, dtype=np.int64)
+        order = np.argsort(key)
+        key = key[order]
+        if key.size > 1 and not np.all(key[1:] != key[:-1]):
+            raise ValueError("CSR.from_triplets: repeated positions")
+        counts = np.bincount(key // n_cols, minlength=n_rows) if key.size else np.zeros(
+            n_rows, dtype=np.int64)
+        indptr = np.zeros(n_rows + 1, dtype=index_dtype)
+        np.cumsum(counts, out=indptr[1:])
+        indices = (key % n_cols).astype(index_dtype)
+        del key
+        return cls(np.asarray(values, dtype=float)[order], indices, indptr, (n_rows, n_cols))
+
+    @property
+    def nnz(self) -> int:
+        return int(self.indptr[-1])
+
+    def row_of_entries(self) -> np.ndarray:
+        """The row of every stored entry, in storage order."""
+        return np.repeat(np.arange(self.shape[0]), np.diff(self.indptr))
+
+    def take_rows(self, rows: np.ndarray) -> CSR:
+        """The matrix of the rows ``rows`` (in that order)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        start = self.indptr[rows].astype(np.int64)
+        counts = self.indptr[rows + 1] - start
+        indptr = np.zeros(rows.size + 1, dtype=self.indptr.dtype)
+        np.cumsum(counts, out=indptr[1:])
+        # entry e of the result: its row's start in self, plus its place within the row
+        take = np.arange(int(indptr[-1])) + np.repeat(start - indptr[:-1], counts)
+        return CSR(self.data[take], self.indices[take], indptr, (rows.size, self.shape[1]))
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        """``A @ x`` for a vector or a matrix ``x`` (``shape[1]`` rows)."""
+        x = np.asarray(x, dtype=float)
+        if x.shape[0] != self.shape[1] or x.ndim not in (1, 2):
+            raise ValueError(f"CSR @ x: x has shape {x.shape}, the matrix {self.shape}")
+        # np.bincount adds its weights in their order into zeros: each row's entries
+        # in column order, as scipy's product does.
+        if x.ndim == 1:
+            return np.bincount(self.row_of_entries(), weights=self.data * x[self.indices],
+                               minlength=self.shape[0])
+        m = x.shape[1]
+        where = self.row_of_entries()[:, None] * m + np.arange(m)
+        out = np.bincount(where.reshape(-1), weights=(self.data[:, None] * x[self.indices]).reshape(-1),
+                          minlength=self.shape[0] * m)
+        return out.reshape(self.shape[0], m)
+
+    def to_scipy(self):
+        """The same matrix as a ``scipy.sparse.csr_matrix`` (sharing the arrays)."""
+        return scipy_sparse().csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
+
+
+@dataclass(frozen=True, eq=False)
+class CSC:
+    """An ``n x m`` matrix in CSC form (``indices`` the rows of each column's
+    entries), for its products with vectors alone."""
+
+    data: np.ndarray
+    indices: np.ndarray
+    indptr: np.ndarray
+    shape: tuple[int, int]
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        """``A @ x`` for a vector ``x``."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.shape[1],):
+            raise ValueError(f"CSC @ x: x has shape {x.shape}, the matrix {self.shape}")
+        # each entry added into zeros in storage order (column by column), as scipy's
+        # csc_matvec does
+        col = np.repeat(np.arange(self.shape[1]), np.diff(self.indptr))
+        return np.bincount(self.indices, weights=self.data * x[col], minlength=self.shape[0])
+
+    def to_scipy(self):
+        """The same matrix as a ``scipy.sparse.csc_matrix`` (sharing the arrays)."""
+        return scipy_sparse().csc_matrix((self.data, self.indices, self.indptr), shape=self.shape)

@@ -1,0 +1,65 @@
+"""The numpy CSR and CSC matrices of the banded path (kelvinnet.assembly.csr) against
+scipy.sparse: the same canonical arrays from the same triplets, the same rows, and
+products with the same bits (each row summed in column order from zero)."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sps
+
+from kelvinnet.assembly.csr import CSC, CSR
+
+
+def _triplets(rng, n_rows, n_cols, nnz):
+    """Distinct positions in random order, with values of mixed magnitude (so that the
+    order of a row's sum shows in its last bits)."""
+    flat = rng.choice(n_rows * n_cols, size=nnz, replace=False)
+    values = rng.standard_normal(nnz) * 10.0 ** rng.integers(-8, 8, nnz)
+    return flat // n_cols, flat % n_cols, values
+
+
+@pytest.mark.parametrize("shape,nnz", [((7, 5), 0), ((1, 1), 1), ((40, 30), 300),
+                                       ((200, 500), 5000), ((50, 3), 150)])
+def test_triplets_give_scipys_canonical_arrays_and_products(shape, nnz):
+    rng = np.random.default_rng(nnz)
+    rows, cols, values = _triplets(rng, *shape, nnz)
+    A = CSR.from_triplets(rows, cols, values, shape)
+    ref = sps.csr_matrix((values, (rows, cols)), shape=shape)
+    ref.sort_indices()
+    assert A.nnz == ref.nnz and A.shape == ref.shape
+    for name in ("indptr", "indices", "data"):
+        assert np.array_equal(getattr(A, name), getattr(ref, name)), name
+    x = rng.standard_normal(shape[1]) * 10.0 ** rng.integers(-8, 8, shape[1])
+    assert np.array_equal(A @ x, ref @ x)
+    X = rng.standard_normal((shape[1], 4))
+    assert np.array_equal(A @ X, ref @ X)
+    assert (A.to_scipy() != ref).nnz == 0
+
+
+def test_repeated_positions_are_refused():
+    with pytest.raises(ValueError, match="repeated positions"):
+        CSR.from_triplets(np.array([1, 0, 1]), np.array([2, 0, 2]), np.ones(3), (2, 3))
+
+
+def test_rows_taken_as_scipy_takes_them():
+    rng = np.random.default_rng(3)
+    rows, cols, values = _triplets(rng, 60, 40, 700)
+    A = CSR.from_triplets(rows, cols, values, (60, 40))
+    ref = sps.csr_matrix((values, (rows, cols)), shape=(60, 40))
+    for take in (np.array([5, 0, 59, 5, 17]), np.arange(60)[::-3], np.array([], dtype=int)):
+        part, expect = A.take_rows(take), ref[take].tocsr()
+        expect.sort_indices()
+        assert part.shape == expect.shape
+        for name in ("indptr", "indices", "data"):
+            assert np.array_equal(getattr(part, name), getattr(expect, name)), name
+
+
+def test_csc_product_has_scipys_bits():
+    rng = np.random.default_rng(4)
+    rows, cols, values = _triplets(rng, 80, 70, 1500)
+    ref = sps.csc_matrix((values, (rows, cols)), shape=(80, 70))
+    ref.sort_indices()
+    A = CSC(ref.data, ref.indices, ref.indptr, ref.shape)
+    x = rng.standard_normal(70) * 10.0 ** rng.integers(-8, 8, 70)
+    assert np.array_equal(A @ x, ref @ x)
+    with pytest.raises(ValueError, match="x has shape"):
+        A @ np.ones(71)
