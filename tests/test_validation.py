@@ -24,6 +24,7 @@ def scene(**kw):
     (dict(taus=[1.0, np.nan]), "taus"),
     (dict(taus=[1.0, np.inf]), "taus"),
     (dict(taus=[2.0, 2.0]), "taus"),
+    (dict(taus=[3.0, 1.0, 3.0]), "taus must be distinct"),
     (dict(taus=[1.0], gamma0=1.5), "gamma0"),
     (dict(taus=[1.0], gamma0=-0.1), "gamma0"),
     (dict(taus=[1.0, 2.0], gammas=[-0.1, 0.85]), "gammas"),

@@ -46,7 +46,7 @@ def _python_rcm(indices: np.ndarray, indptr: np.ndarray, n: int) -> np.ndarray:
     # A node's degree counts its diagonal entry twice (scipy's convention), in the
     # indices' own integer type: argsort's order among equal degrees is then scipy's.
     degree = np.diff(indptr).astype(indices.dtype)
-    degree[np.unique(rows[indices == rows])] += 1
+    degree[rows[indices == rows]] += 1  # a repeated index adds once
     seeds = np.argsort(degree).tolist()
     ind, ptr, deg = indices.tolist(), indptr.tolist(), degree.tolist()
     visited = [False] * n

@@ -28,6 +28,7 @@ from .factor import DisplacementFactorizer
 from .loading import GroupMaps
 from .inertia import Inertia
 from .memory import output_array, release_free_memory
+from ..model.arrays import unique_sorted
 from ..model.scene import Scene
 from ..symbolic.expressions import link_kernels
 
@@ -489,7 +490,7 @@ class Assembly:
         nfree_node = free.sum(axis=1).astype(np.int64)
         rank = np.cumsum(free, axis=1) - free  # free components before each one, per node
         # node-level pattern, CSC over nodes with sorted rows: keys col * nn + row
-        keys = np.unique(np.concatenate([a * nn + a, b * nn + b, a * nn + b, b * nn + a]))
+        keys = unique_sorted(np.concatenate([a * nn + a, b * nn + b, a * nn + b, b * nn + a]))
         rnode, cnode = keys % nn, keys // nn
         # per node entry: its free row components, and their offset within its column
         fr = nfree_node[rnode]

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import unique_sorted
 from .checks import check_finite_array
 
 __all__ = ["Network", "device", "chain", "lattice", "lattice3d", "connected_components"]
@@ -85,7 +86,7 @@ class Network:
         loaded = np.atleast_1d(np.asarray(self.loaded))
         if loaded.size and not np.issubdtype(loaded.dtype, np.integer):
             raise ValueError(f"loaded must hold integer node indices, got {self.loaded!r}")
-        loaded = np.unique(loaded.astype(np.int64))
+        loaded = unique_sorted(loaded.astype(np.int64))
         if loaded.size == 0 or loaded.min() < 0 or loaded.max() >= n:
             raise ValueError("loaded must list at least one node index of the network")
         direction = check_finite_array("direction", self.direction).reshape(-1)

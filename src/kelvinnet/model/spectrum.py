@@ -52,7 +52,7 @@ class Prony:
         if np.any(taus < MIN_TIME):
             raise ValueError(f"taus must be at least {MIN_TIME:g} (the smallest resolvable "
                              f"time), got {taus.min()!r}; rescale the time unit")
-        if np.unique(taus).size != taus.size:
+        if np.any(np.diff(np.sort(taus)) == 0.0):
             raise ValueError(f"taus must be distinct, got duplicates in {taus.tolist()}")
         gamma0 = check_finite("gamma0", self.gamma0)
         if not 0.0 <= gamma0 <= 1.0:
