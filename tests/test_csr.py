@@ -63,3 +63,31 @@ def test_csc_product_has_scipys_bits():
     assert np.array_equal(A @ x, ref @ x)
     with pytest.raises(ValueError, match="x has shape"):
         A @ np.ones(71)
+
+
+def test_arrays_the_compiled_products_cannot_take_are_refused():
+    ok = dict(data=np.ones(2), indices=np.array([0, 1], np.int32),
+              indptr=np.array([0, 1, 2], np.int32), shape=(2, 2))
+    CSR(**ok), CSC(**ok)
+    for bad, match in ((dict(indices=np.array([0, 1], np.int16)), "indices and indptr"),
+                       (dict(indptr=np.array([0, 1, 2], np.int64)), "indices and indptr"),
+                       (dict(data=np.ones(2, np.float32)), "data: float64"),
+                       (dict(shape=(3, 2)), "indptr: 4 pointers")):
+        for cls in (CSR, CSC):
+            if cls is CSC and "shape" in bad:
+                bad = dict(shape=(2, 3))
+            with pytest.raises(ValueError, match=match):
+                cls(**dict(ok, **bad))
+
+
+@pytest.mark.parametrize("index", [np.int32, np.int64])
+def test_both_index_types_give_scipys_bits(index):
+    rng = np.random.default_rng(5)
+    rows, cols, values = _triplets(rng, 30, 20, 200)
+    A = CSR.from_triplets(rows, cols, values, (30, 20), index_dtype=index)
+    ref = sps.csr_matrix((values, (rows, cols)), shape=(30, 20))
+    x = rng.standard_normal(20) * 10.0 ** rng.integers(-8, 8, 20)
+    assert A.indices.dtype == index and np.array_equal(A @ x, ref @ x)
+    C = CSC(A.data, A.indices, A.indptr, (20, 30))  # the transpose, read as CSC
+    y = rng.standard_normal(30)
+    assert np.array_equal(C @ y, ref.T.tocsc() @ y)

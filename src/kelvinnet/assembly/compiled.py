@@ -1,5 +1,6 @@
 """Compiled (numba) linear algebra on the per-link derivatives: the block elimination of
-the internal variables (Schur reduce/expand) and an in-place band Cholesky.
+the internal variables (Schur reduce/expand), an in-place band Cholesky, and the sparse
+products of :mod:`kelvinnet.assembly.csr`.
 
 Nothing here depends on the link law; the law-specific loops are printed from sympy in
 :mod:`kelvinnet.symbolic.loops`.
@@ -15,7 +16,8 @@ from .sparse_ldl import _call9  # void fn(void* x 9) at an address (Fortran LAPA
 
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
-__all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky", "band_solve"]
+__all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky", "band_solve",
+           "csr_matvec", "csc_matvec"]
 
 
 @numba.njit(cache=True)
@@ -172,3 +174,26 @@ def band_solve(fn, factor, perm, ints, uplo, b, x, out):
         out[perm[i]] = x[i]
     return ints[5]
 
+
+
+@numba.njit(cache=True)
+def csr_matvec(data, indices, indptr, x, out):
+    """``out = A x`` for ``A`` in CSR form: each row summed in storage order from
+    zero, as scipy's ``csr_matvec`` does (the same bits)."""
+    for i in range(indptr.shape[0] - 1):
+        s = 0.0
+        for jj in range(indptr[i], indptr[i + 1]):
+            s += data[jj] * x[indices[jj]]
+        out[i] = s
+
+
+@numba.njit(cache=True)
+def csc_matvec(data, indices, indptr, x, out):
+    """``out = A x`` for ``A`` in CSC form: column by column into zeros, as scipy's
+    ``csc_matvec`` does (the same bits)."""
+    for i in range(out.shape[0]):
+        out[i] = 0.0
+    for j in range(indptr.shape[0] - 1):
+        xj = x[j]
+        for ii in range(indptr[j], indptr[j + 1]):
+            out[indices[ii]] += data[ii] * xj

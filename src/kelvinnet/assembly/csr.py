@@ -1,14 +1,14 @@
-"""A compressed-sparse-row matrix held as numpy arrays, with the few operations the
-banded path needs: building from triplets, row selection, and products with vectors
-and matrices.
+"""Sparse matrices held as numpy arrays, with the few operations the banded path needs:
+building from triplets, row selection, and products with vectors and matrices.
 
-The banded path uses it so that a process with its compiled code cached imports no
+The banded path uses them so that a process with its compiled code cached imports no
 ``scipy.sparse``: that import takes 0.13-0.23 s, as long as the rest of a small scene's
 first solve (docs/developer.md, "The first solve and the compile technology").  The
 formats are scipy's canonical ones (rows in order, columns sorted within each row,
-no duplicates), so :meth:`CSR.to_scipy` shares the arrays, and the products sum each
-row in column order starting from zero, as scipy's ``csr_matvec`` does, which gives
-the same bits (``tests/test_csr.py`` checks both against scipy).
+no duplicates), so ``to_scipy`` shares the arrays, and the products add in scipy's
+order (a vector's by compiled loops, :mod:`kelvinnet.assembly.compiled`, as fast as
+scipy's; a matrix's by ``np.bincount``), which gives the same bits
+(``tests/test_csr.py`` checks both against scipy).
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from .. import native
 
 __all__ = ["CSR", "CSC", "scipy_sparse"]
 
@@ -27,6 +29,38 @@ def scipy_sparse():
     return scipy.sparse
 
 
+def _products(name: str) -> dict:
+    """The compiled product ``name`` for ``int32`` and for ``int64`` indices."""
+    def build():
+        from . import compiled  # here: it imports numba (import time)
+        return getattr(compiled, name)
+    return {np.dtype(t): native.kernel(f"{name}_{t}", (), f"f8[:] {t}[:] {t}[:] f8[:] f8[:]",
+                                       "none", build) for t in ("i4", "i8")}
+
+
+_CSR_MATVEC, _CSC_MATVEC = _products("csr_matvec"), _products("csc_matvec")
+
+
+def _matvec(kernels: dict, A, x: np.ndarray, n_out: int) -> np.ndarray:
+    out = np.empty(n_out)
+    kernels[A.indices.dtype](A.data, A.indices, A.indptr, np.ascontiguousarray(x, dtype=float),
+                             out)
+    return out
+
+
+def _check_arrays(A, n_pointers: int) -> None:
+    """The arrays the compiled products take: ``float64`` data, ``int32`` or ``int64``
+    indices and pointers alike, one pointer per row (CSR) or column (CSC) and one."""
+    if A.indices.dtype not in _CSR_MATVEC or A.indptr.dtype != A.indices.dtype:
+        raise ValueError(f"indices and indptr: both int32 or both int64, not "
+                         f"{A.indices.dtype} and {A.indptr.dtype}")
+    if A.data.dtype != np.float64:
+        raise ValueError(f"data: float64, not {A.data.dtype}")
+    if A.indptr.shape != (n_pointers + 1,):
+        raise ValueError(f"indptr: {n_pointers + 1} pointers for shape {A.shape}, "
+                         f"not {A.indptr.shape}")
+
+
 @dataclass(frozen=True, eq=False)
 class CSR:
     """An ``shape[0] x shape[1]`` matrix in canonical CSR form: ``data``, ``indices``
@@ -36,6 +70,9 @@ class CSR:
     indices: np.ndarray
     indptr: np.ndarray
     shape: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        _check_arrays(self, self.shape[0])
 
     @classmethod
     def from_triplets(cls, rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
@@ -81,11 +118,10 @@ class CSR:
         x = np.asarray(x, dtype=float)
         if x.shape[0] != self.shape[1] or x.ndim not in (1, 2):
             raise ValueError(f"CSR @ x: x has shape {x.shape}, the matrix {self.shape}")
+        if x.ndim == 1:
+            return _matvec(_CSR_MATVEC, self, x, self.shape[0])
         # np.bincount adds its weights in their order into zeros: each row's entries
         # in column order, as scipy's product does.
-        if x.ndim == 1:
-            return np.bincount(self.row_of_entries(), weights=self.data * x[self.indices],
-                               minlength=self.shape[0])
         m = x.shape[1]
         where = self.row_of_entries()[:, None] * m + np.arange(m)
         out = np.bincount(where.reshape(-1), weights=(self.data[:, None] * x[self.indices]).reshape(-1),
@@ -107,15 +143,14 @@ class CSC:
     indptr: np.ndarray
     shape: tuple[int, int]
 
+    def __post_init__(self) -> None:
+        _check_arrays(self, self.shape[1])
+
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
         """``A @ x`` for a vector ``x``."""
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.shape[1],):
-            raise ValueError(f"CSC @ x: x has shape {x.shape}, the matrix {self.shape}")
-        # each entry added into zeros in storage order (column by column), as scipy's
-        # csc_matvec does
-        col = np.repeat(np.arange(self.shape[1]), np.diff(self.indptr))
-        return np.bincount(self.indices, weights=self.data * x[col], minlength=self.shape[0])
+        if np.shape(x) != (self.shape[1],):
+            raise ValueError(f"CSC @ x: x has shape {np.shape(x)}, the matrix {self.shape}")
+        return _matvec(_CSC_MATVEC, self, x, self.shape[0])
 
     def to_scipy(self):
         """The same matrix as a ``scipy.sparse.csc_matrix`` (sharing the arrays)."""
