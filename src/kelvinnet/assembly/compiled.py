@@ -17,7 +17,7 @@ from .sparse_ldl import _call9  # void fn(void* x 9) at an address (Fortran LAPA
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
 __all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky", "band_solve",
-           "csr_matvec", "csc_matvec"]
+           "csr_matvec", "csr_matmat", "csc_matvec"]
 
 
 @numba.njit(cache=True)
@@ -197,3 +197,17 @@ def csc_matvec(data, indices, indptr, x, out):
         xj = x[j]
         for ii in range(indptr[j], indptr[j + 1]):
             out[indices[ii]] += data[ii] * xj
+
+
+@numba.njit(cache=True)
+def csr_matmat(data, indices, indptr, x, out):
+    """``out = A x`` for ``A`` in CSR form and a matrix ``x``: each row's entries in
+    storage order into zeros, as scipy's ``csr_matvecs`` does (the same bits)."""
+    m = x.shape[1]
+    for i in range(indptr.shape[0] - 1):
+        for k in range(m):
+            out[i, k] = 0.0
+        for jj in range(indptr[i], indptr[i + 1]):
+            a, j = data[jj], indices[jj]
+            for k in range(m):
+                out[i, k] += a * x[j, k]

@@ -5,10 +5,9 @@ The banded path uses them so that a process with its compiled code cached import
 ``scipy.sparse``: that import takes 0.13-0.23 s, as long as the rest of a small scene's
 first solve (docs/developer.md, "The first solve and the compile technology").  The
 formats are scipy's canonical ones (rows in order, columns sorted within each row,
-no duplicates), so ``to_scipy`` shares the arrays, and the products add in scipy's
-order (a vector's by compiled loops, :mod:`kelvinnet.assembly.compiled`, as fast as
-scipy's; a matrix's by ``np.bincount``), which gives the same bits
-(``tests/test_csr.py`` checks both against scipy).
+no duplicates), so ``to_scipy`` shares the arrays, and the products (compiled loops,
+:mod:`kelvinnet.assembly.compiled`, as fast as scipy's) add in scipy's order, which
+gives the same bits (``tests/test_csr.py`` checks both against scipy).
 """
 
 from __future__ import annotations
@@ -29,20 +28,23 @@ def scipy_sparse():
     return scipy.sparse
 
 
-def _products(name: str) -> dict:
-    """The compiled product ``name`` for ``int32`` and for ``int64`` indices."""
+def _products(name: str, vectors: str) -> dict:
+    """The compiled product ``name`` for ``int32`` and for ``int64`` indices; ``vectors``
+    the type of its ``x`` and ``out`` (``"f8[:]"`` or ``"f8[:,:]"``)."""
     def build():
         from . import compiled  # here: it imports numba (import time)
         return getattr(compiled, name)
-    return {np.dtype(t): native.kernel(f"{name}_{t}", (), f"f8[:] {t}[:] {t}[:] f8[:] f8[:]",
-                                       "none", build) for t in ("i4", "i8")}
+    return {np.dtype(t): native.kernel(f"{name}_{t}", (),
+                                       f"f8[:] {t}[:] {t}[:] {vectors} {vectors}", "none", build)
+            for t in ("i4", "i8")}
 
 
-_CSR_MATVEC, _CSC_MATVEC = _products("csr_matvec"), _products("csc_matvec")
+_CSR_MATVEC, _CSR_MATMAT = _products("csr_matvec", "f8[:]"), _products("csr_matmat", "f8[:,:]")
+_CSC_MATVEC = _products("csc_matvec", "f8[:]")
 
 
-def _matvec(kernels: dict, A, x: np.ndarray, n_out: int) -> np.ndarray:
-    out = np.empty(n_out)
+def _product(kernels: dict, A, x: np.ndarray, out_shape: tuple) -> np.ndarray:
+    out = np.empty(out_shape)
     kernels[A.indices.dtype](A.data, A.indices, A.indptr, np.ascontiguousarray(x, dtype=float),
                              out)
     return out
@@ -98,10 +100,6 @@ class CSR:
     def nnz(self) -> int:
         return int(self.indptr[-1])
 
-    def row_of_entries(self) -> np.ndarray:
-        """The row of every stored entry, in storage order."""
-        return np.repeat(np.arange(self.shape[0]), np.diff(self.indptr))
-
     def take_rows(self, rows: np.ndarray) -> CSR:
         """The matrix of the rows ``rows`` (in that order)."""
         rows = np.asarray(rows, dtype=np.int64)
@@ -119,14 +117,8 @@ class CSR:
         if x.shape[0] != self.shape[1] or x.ndim not in (1, 2):
             raise ValueError(f"CSR @ x: x has shape {x.shape}, the matrix {self.shape}")
         if x.ndim == 1:
-            return _matvec(_CSR_MATVEC, self, x, self.shape[0])
-        # np.bincount adds its weights in their order into zeros: each row's entries
-        # in column order, as scipy's product does.
-        m = x.shape[1]
-        where = self.row_of_entries()[:, None] * m + np.arange(m)
-        out = np.bincount(where.reshape(-1), weights=(self.data[:, None] * x[self.indices]).reshape(-1),
-                          minlength=self.shape[0] * m)
-        return out.reshape(self.shape[0], m)
+            return _product(_CSR_MATVEC, self, x, (self.shape[0],))
+        return _product(_CSR_MATMAT, self, x, (self.shape[0], x.shape[1]))
 
     def to_scipy(self):
         """The same matrix as a ``scipy.sparse.csr_matrix`` (sharing the arrays)."""
@@ -150,7 +142,7 @@ class CSC:
         """``A @ x`` for a vector ``x``."""
         if np.shape(x) != (self.shape[1],):
             raise ValueError(f"CSC @ x: x has shape {np.shape(x)}, the matrix {self.shape}")
-        return _matvec(_CSC_MATVEC, self, x, self.shape[0])
+        return _product(_CSC_MATVEC, self, x, (self.shape[0],))
 
     def to_scipy(self):
         """The same matrix as a ``scipy.sparse.csc_matrix`` (sharing the arrays)."""
