@@ -83,17 +83,18 @@ class CSR:
         be distinct: the callers' triplets are (a sum of duplicates would depend on
         their order, which scipy and this code need not share)."""
         n_rows, n_cols = shape
-        key = np.asarray(rows, dtype=np.int64) * n_cols + np.asarray(cols, dtype=np.int64)
-        order = np.argsort(key)
-        key = key[order]
-        if key.size > 1 and not np.all(key[1:] != key[:-1]):
-            raise ValueError("CSR.from_triplets: repeated positions")
-        counts = np.bincount(key // n_cols, minlength=n_rows) if key.size else np.zeros(
-            n_rows, dtype=np.int64)
+        rows, cols = np.asarray(rows), np.asarray(cols)
+        # (the fewest temporaries of the triplets' size: lattice(500, 500) has 12 million)
+        order = np.argsort(rows.astype(np.int64) * n_cols + cols)
+        indices = cols[order].astype(index_dtype)
         indptr = np.zeros(n_rows + 1, dtype=index_dtype)
-        np.cumsum(counts, out=indptr[1:])
-        indices = (key % n_cols).astype(index_dtype)
-        del key
+        np.cumsum(np.bincount(rows, minlength=n_rows), out=indptr[1:])
+        # sorted within each row: a repeated position is a column not above its left
+        # neighbour's in the same row
+        same_row = np.ones(max(indices.size - 1, 0), dtype=bool)
+        same_row[indptr[1:-1][(indptr[1:-1] > 0) & (indptr[1:-1] < indices.size)] - 1] = False
+        if np.any(same_row & (indices[1:] <= indices[:-1])):
+            raise ValueError("CSR.from_triplets: repeated positions")
         return cls(np.asarray(values, dtype=float)[order], indices, indptr, (n_rows, n_cols))
 
     @property
