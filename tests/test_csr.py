@@ -61,6 +61,8 @@ def test_csc_product_has_scipys_bits():
     A = CSC(ref.data, ref.indices, ref.indptr, ref.shape)
     x = rng.standard_normal(70) * 10.0 ** rng.integers(-8, 8, 70)
     assert np.array_equal(A @ x, ref @ x)
+    X = rng.standard_normal((70, 3)) * 10.0 ** rng.integers(-8, 8, (70, 3))
+    assert np.array_equal(A @ X, ref @ X)
     with pytest.raises(ValueError, match="x has shape"):
         A @ np.ones(71)
 
@@ -91,3 +93,13 @@ def test_both_index_types_give_scipys_bits(index):
     C = CSC(A.data, A.indices, A.indptr, (20, 30))  # the transpose, read as CSC
     y = rng.standard_normal(30)
     assert np.array_equal(C @ y, ref.T.tocsc() @ y)
+
+
+def test_empty_shapes():
+    A = CSR.from_triplets(np.array([], int), np.array([], int), np.array([]), (3, 0))
+    assert np.array_equal(A @ np.ones(0), np.zeros(3))
+    assert (A @ np.ones((0, 4))).shape == (3, 4)
+    B = CSR.from_triplets(np.array([0]), np.array([1]), np.array([2.0]), (2, 3))
+    assert (B @ np.ones((3, 0))).shape == (2, 0)
+    with pytest.raises(ValueError, match="x has shape"):
+        B @ np.float64(1.0)

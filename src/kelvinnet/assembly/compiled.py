@@ -17,7 +17,7 @@ from .sparse_ldl import _call9  # void fn(void* x 9) at an address (Fortran LAPA
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
 __all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky", "band_solve",
-           "csr_matvec", "csr_matmat", "csc_matvec"]
+           "sparse_product"]
 
 
 @numba.njit(cache=True)
@@ -176,38 +176,41 @@ def band_solve(fn, factor, perm, ints, uplo, b, x, out):
 
 
 
-@numba.njit(cache=True)
-def csr_matvec(data, indices, indptr, x, out):
-    """``out = A x`` for ``A`` in CSR form: each row summed in storage order from
-    zero, as scipy's ``csr_matvec`` does (the same bits)."""
-    for i in range(indptr.shape[0] - 1):
-        s = 0.0
-        for jj in range(indptr[i], indptr[i + 1]):
-            s += data[jj] * x[indices[jj]]
-        out[i] = s
-
 
 @numba.njit(cache=True)
-def csc_matvec(data, indices, indptr, x, out):
-    """``out = A x`` for ``A`` in CSC form: column by column into zeros, as scipy's
-    ``csc_matvec`` does (the same bits)."""
-    for i in range(out.shape[0]):
-        out[i] = 0.0
-    for j in range(indptr.shape[0] - 1):
-        xj = x[j]
-        for ii in range(indptr[j], indptr[j + 1]):
-            out[indices[ii]] += data[ii] * xj
-
-
-@numba.njit(cache=True)
-def csr_matmat(data, indices, indptr, x, out):
-    """``out = A x`` for ``A`` in CSR form and a matrix ``x``: each row's entries in
-    storage order into zeros, as scipy's ``csr_matvecs`` does (the same bits)."""
+def sparse_product(columns, data, indices, indptr, x, out):
+    """``out = A x`` for a matrix ``x`` (a vector as one column), ``A`` in CSR form
+    (``columns`` false) or CSC form (true).  Each output entry is summed from zero in
+    storage order, as scipy's ``csr_matvec(s)`` and ``csc_matvec(s)`` do (the same
+    bits).  One kernel for all four cases: each compiled kernel costs about half a
+    second of an empty cache's first solve."""
     m = x.shape[1]
-    for i in range(indptr.shape[0] - 1):
-        for k in range(m):
-            out[i, k] = 0.0
-        for jj in range(indptr[i], indptr[i + 1]):
-            a, j = data[jj], indices[jj]
+    if columns:
+        for i in range(out.shape[0]):
             for k in range(m):
-                out[i, k] += a * x[j, k]
+                out[i, k] = 0.0
+        if m == 1:
+            for j in range(indptr.shape[0] - 1):
+                xj = x[j, 0]
+                for ii in range(indptr[j], indptr[j + 1]):
+                    out[indices[ii], 0] += data[ii] * xj
+            return
+        for j in range(indptr.shape[0] - 1):
+            for ii in range(indptr[j], indptr[j + 1]):
+                a, i = data[ii], indices[ii]
+                for k in range(m):
+                    out[i, k] += a * x[j, k]
+    elif m == 1:
+        for i in range(indptr.shape[0] - 1):
+            s = 0.0
+            for jj in range(indptr[i], indptr[i + 1]):
+                s += data[jj] * x[indices[jj], 0]
+            out[i, 0] = s
+    else:
+        for i in range(indptr.shape[0] - 1):
+            for k in range(m):
+                out[i, k] = 0.0
+            for jj in range(indptr[i], indptr[i + 1]):
+                a, j = data[jj], indices[jj]
+                for k in range(m):
+                    out[i, k] += a * x[j, k]

@@ -28,32 +28,30 @@ def scipy_sparse():
     return scipy.sparse
 
 
-def _products(name: str, vectors: str) -> dict:
-    """The compiled product ``name`` for ``int32`` and for ``int64`` indices; ``vectors``
-    the type of its ``x`` and ``out`` (``"f8[:]"`` or ``"f8[:,:]"``)."""
-    def build():
-        from . import compiled  # here: it imports numba (import time)
-        return getattr(compiled, name)
-    return {np.dtype(t): native.kernel(f"{name}_{t}", (),
-                                       f"f8[:] {t}[:] {t}[:] {vectors} {vectors}", "none", build)
-            for t in ("i4", "i8")}
+def _build_product():
+    from .compiled import sparse_product  # here: its module imports numba (import time)
+    return sparse_product
 
 
-_CSR_MATVEC, _CSR_MATMAT = _products("csr_matvec", "f8[:]"), _products("csr_matmat", "f8[:,:]")
-_CSC_MATVEC = _products("csc_matvec", "f8[:]")
+#: :func:`kelvinnet.assembly.compiled.sparse_product` by index type
+_PRODUCT = {np.dtype(t): native.kernel(f"sparse_product_{t}", (),
+                                       f"b1 f8[:] {t}[:] {t}[:] f8[:,:] f8[:,:]", "none",
+                                       _build_product) for t in ("i4", "i8")}
 
 
-def _product(kernels: dict, A, x: np.ndarray, out_shape: tuple) -> np.ndarray:
-    out = np.empty(out_shape)
-    kernels[A.indices.dtype](A.data, A.indices, A.indptr, np.ascontiguousarray(x, dtype=float),
-                             out)
-    return out
+def _product(A, columns: bool, x: np.ndarray, n_out: int) -> np.ndarray:
+    """``A @ x`` (``x`` a vector or a matrix) by the compiled product."""
+    x = np.asarray(x, dtype=float)
+    x2 = np.ascontiguousarray(x.reshape(x.shape[0], 1 if x.ndim == 1 else x.shape[1]))
+    out = np.empty((n_out, x2.shape[1]))
+    _PRODUCT[A.indices.dtype](columns, A.data, A.indices, A.indptr, x2, out)
+    return out.reshape((n_out,) + x.shape[1:])
 
 
 def _check_arrays(A, n_pointers: int) -> None:
     """The arrays the compiled products take: ``float64`` data, ``int32`` or ``int64``
     indices and pointers alike, one pointer per row (CSR) or column (CSC) and one."""
-    if A.indices.dtype not in _CSR_MATVEC or A.indptr.dtype != A.indices.dtype:
+    if A.indices.dtype not in _PRODUCT or A.indptr.dtype != A.indices.dtype:
         raise ValueError(f"indices and indptr: both int32 or both int64, not "
                          f"{A.indices.dtype} and {A.indptr.dtype}")
     if A.data.dtype != np.float64:
@@ -115,11 +113,9 @@ class CSR:
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
         """``A @ x`` for a vector or a matrix ``x`` (``shape[1]`` rows)."""
         x = np.asarray(x, dtype=float)
-        if x.shape[0] != self.shape[1] or x.ndim not in (1, 2):
+        if x.ndim not in (1, 2) or x.shape[0] != self.shape[1]:
             raise ValueError(f"CSR @ x: x has shape {x.shape}, the matrix {self.shape}")
-        if x.ndim == 1:
-            return _product(_CSR_MATVEC, self, x, (self.shape[0],))
-        return _product(_CSR_MATMAT, self, x, (self.shape[0], x.shape[1]))
+        return _product(self, False, x, self.shape[0])
 
     def to_scipy(self):
         """The same matrix as a ``scipy.sparse.csr_matrix`` (sharing the arrays)."""
@@ -129,7 +125,7 @@ class CSR:
 @dataclass(frozen=True, eq=False)
 class CSC:
     """An ``n x m`` matrix in CSC form (``indices`` the rows of each column's
-    entries), for its products with vectors alone."""
+    entries), for its products."""
 
     data: np.ndarray
     indices: np.ndarray
@@ -140,10 +136,11 @@ class CSC:
         _check_arrays(self, self.shape[1])
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
-        """``A @ x`` for a vector ``x``."""
-        if np.shape(x) != (self.shape[1],):
-            raise ValueError(f"CSC @ x: x has shape {np.shape(x)}, the matrix {self.shape}")
-        return _product(_CSC_MATVEC, self, x, (self.shape[0],))
+        """``A @ x`` for a vector or a matrix ``x`` (``shape[1]`` rows)."""
+        x = np.asarray(x, dtype=float)
+        if x.ndim not in (1, 2) or x.shape[0] != self.shape[1]:
+            raise ValueError(f"CSC @ x: x has shape {x.shape}, the matrix {self.shape}")
+        return _product(self, True, x, self.shape[0])
 
     def to_scipy(self):
         """The same matrix as a ``scipy.sparse.csc_matrix`` (sharing the arrays)."""
