@@ -18,8 +18,8 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-import scipy.sparse as sps
 
+from .csr import CSR
 from .system import Assembly
 from ..model.material import Material
 from ..model.scene import Scene
@@ -148,10 +148,10 @@ class BlockAssembly(Assembly):
         return S[self.q_link] / np.maximum(self.link_arms, 1)[self.q_link]
 
     @cached_property
-    def _sum_matrix(self) -> sps.csr_matrix:
+    def _sum_matrix(self) -> CSR:
         """``S = M Q``: the arm sum of each link (``n_links x n_q``)."""
-        return sps.csr_matrix((np.ones(self.n_q), (self.q_link, np.arange(self.n_q))),
-                              shape=(self.n_links, self.n_q))
+        return CSR.from_triplets(self.q_link, np.arange(self.n_q), np.ones(self.n_q),
+                                 (self.n_links, self.n_q))
 
     def arm_sum(self, Q: np.ndarray) -> np.ndarray:
         """Per-link arm sums of a flat ``Q`` (``n_q``), or of per-link columns
