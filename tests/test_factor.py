@@ -142,3 +142,26 @@ def test_ida_reports_the_schur_factorization(strain):
     sol = kn.solve(scene, "ida", rtol=1e-6, t_eval=[0.0, 1.0, 2.0])
     assert sol.stats.extra["linsolver"] == "embedded"
     assert sol.stats.extra["schur_factorization"] == "banded-cholesky"
+
+
+def test_the_band_order_does_not_depend_on_the_row_order_within_columns():
+    """The reverse Cuthill-McKee order reads the pattern's CSC arrays as its CSR ones
+    (a symmetric pattern's rows are its columns) when each column's rows ascend, and
+    sorts them first when they do not: the same order, and a factorization that solves
+    like a dense solve, from a pattern with every column's rows reversed."""
+    asm, K = lattice_tangent(7, 4)
+    K.sort_indices()
+    rev = K.copy()
+    for j in range(K.shape[0]):
+        lo, hi = K.indptr[j], K.indptr[j + 1]
+        rev.indices[lo:hi] = K.indices[lo:hi][::-1]
+        rev.data[lo:hi] = K.data[lo:hi][::-1]
+    assert (rev != K).nnz == 0 and not rev.has_sorted_indices
+    sorted_f = DisplacementFactorizer(K.indices, K.indptr, K.shape[0])
+    reversed_f = DisplacementFactorizer(rev.indices, rev.indptr, rev.shape[0])
+    assert sorted_f.band and reversed_f.band
+    assert np.array_equal(sorted_f._perm, reversed_f._perm) and sorted_f.kd == reversed_f.kd
+    b = np.random.default_rng(3).standard_normal(K.shape[0])
+    x = reversed_f(rev).solve(b)
+    np.testing.assert_allclose(x, np.linalg.solve(K.toarray(), b), rtol=0,
+                               atol=1e-12 * np.max(np.abs(x)))

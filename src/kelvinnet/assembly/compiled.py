@@ -175,15 +175,13 @@ def band_solve(fn, factor, perm, ints, uplo, b, x, out):
     return ints[5]
 
 
-
-
 @numba.njit(cache=True)
 def sparse_product(columns, data, indices, indptr, x, out):
     """``out = A x`` for a matrix ``x`` (a vector as one column), ``A`` in CSR form
     (``columns`` false) or CSC form (true).  Each output entry is summed from zero in
     storage order, as scipy's ``csr_matvec(s)`` and ``csc_matvec(s)`` do (the same
-    bits).  One kernel for all four cases: each compiled kernel costs about half a
-    second of an empty cache's first solve."""
+    bits).  One kernel for all four cases, since every kernel is a compile of its own
+    in an empty cache's first solve."""
     m = x.shape[1]
     if columns:
         for i in range(out.shape[0]):

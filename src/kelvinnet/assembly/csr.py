@@ -2,8 +2,8 @@
 building from triplets, row selection, and products with vectors and matrices.
 
 The banded path uses them so that a process with its compiled code cached imports no
-``scipy.sparse``: that import takes 0.13-0.23 s, as long as the rest of a small scene's
-first solve (docs/developer.md, "The first solve and the compile technology").  The
+``scipy.sparse``, whose import took as long as the rest of a small scene's first solve
+(docs/developer.md, "The first solve and the compile technology").  The
 formats are scipy's canonical ones (rows in order, columns sorted within each row,
 no duplicates), so ``to_scipy`` shares the arrays, and the products (compiled loops,
 :mod:`kelvinnet.assembly.compiled`, as fast as scipy's) add in scipy's order, which

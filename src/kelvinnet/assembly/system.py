@@ -18,7 +18,6 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from functools import cached_property
-
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -631,7 +630,7 @@ class Assembly:
         """The Jacobian as a scipy CSC matrix (for Newton solves and tests)."""
         p = self.sparsity
         return scipy_sparse().csc_matrix((self.jacobian_data(y, cj, value), p.indices.copy(),
-                               p.indptr.copy()), shape=(self.n_y, self.n_y))
+                                          p.indptr.copy()), shape=(self.n_y, self.n_y))
 
     # -- derived fields ---------------------------------------------------------------
     def fields(self, Y: np.ndarray, values: np.ndarray) -> dict[str, np.ndarray]:

@@ -9,8 +9,8 @@ __all__ = ["unique_sorted"]
 
 def unique_sorted(values: np.ndarray) -> np.ndarray:
     """``np.unique(values)`` for integers: the sorted distinct values.  numpy 2.4's own
-    imports ``numpy.ma`` on its first call (16-20 ms, a twentieth of a small scene's
-    first solve in a fresh process)."""
+    imports ``numpy.ma`` on its first call, a noticeable part of a small scene's first
+    solve in a fresh process (docs/developer.md)."""
     v = np.sort(np.ravel(values))
     if v.size == 0:
         return v
