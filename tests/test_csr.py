@@ -103,3 +103,17 @@ def test_empty_shapes():
     assert (B @ np.ones((3, 0))).shape == (2, 0)
     with pytest.raises(ValueError, match="x has shape"):
         B @ np.float64(1.0)
+
+
+def test_large_matrices_keep_no_entry_index(monkeypatch):
+    from kelvinnet.assembly import csr
+    rng = np.random.default_rng(6)
+    rows, cols, values = _triplets(rng, 30, 20, 200)
+    ref = sps.csr_matrix((values, (rows, cols)), shape=(30, 20))
+    x = rng.standard_normal(20)
+    small = CSR.from_triplets(rows, cols, values, (30, 20))
+    assert np.array_equal(small @ x, ref @ x) and "_entry_index" in small.__dict__
+    monkeypatch.setattr(csr, "KEEP_ENTRY_INDEX", 199)
+    large = CSR.from_triplets(rows, cols, values, (30, 20))
+    for _ in range(2):
+        assert np.array_equal(large @ x, ref @ x) and "_entry_index" not in large.__dict__

@@ -1,6 +1,5 @@
 """Compiled (numba) linear algebra on the per-link derivatives: the block elimination of
-the internal variables (Schur reduce/expand), an in-place band Cholesky, and the sparse
-products of :mod:`kelvinnet.assembly.csr`.
+the internal variables (Schur reduce/expand) and an in-place band Cholesky.
 
 Nothing here depends on the link law; the law-specific loops are printed from sympy in
 :mod:`kelvinnet.symbolic.loops`.
@@ -16,8 +15,7 @@ from .sparse_ldl import _call9  # void fn(void* x 9) at an address (Fortran LAPA
 
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
-__all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky", "band_solve",
-           "sparse_product"]
+__all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky", "band_solve"]
 
 
 @numba.njit(cache=True)
@@ -174,41 +172,3 @@ def band_solve(fn, factor, perm, ints, uplo, b, x, out):
         out[perm[i]] = x[i]
     return ints[5]
 
-
-@numba.njit(cache=True)
-def sparse_product(columns, data, indices, indptr, x, out):
-    """``out = A x`` for a matrix ``x`` (a vector as one column), ``A`` in CSR form
-    (``columns`` false) or CSC form (true).  Each output entry is summed from zero in
-    storage order, as scipy's ``csr_matvec(s)`` and ``csc_matvec(s)`` do (the same
-    bits).  One kernel for all four cases, since every kernel is a compile of its own
-    in an empty cache's first solve."""
-    m = x.shape[1]
-    if columns:
-        for i in range(out.shape[0]):
-            for k in range(m):
-                out[i, k] = 0.0
-        if m == 1:
-            for j in range(indptr.shape[0] - 1):
-                xj = x[j, 0]
-                for ii in range(indptr[j], indptr[j + 1]):
-                    out[indices[ii], 0] += data[ii] * xj
-            return
-        for j in range(indptr.shape[0] - 1):
-            for ii in range(indptr[j], indptr[j + 1]):
-                a, i = data[ii], indices[ii]
-                for k in range(m):
-                    out[i, k] += a * x[j, k]
-    elif m == 1:
-        for i in range(indptr.shape[0] - 1):
-            s = 0.0
-            for jj in range(indptr[i], indptr[i + 1]):
-                s += data[jj] * x[indices[jj], 0]
-            out[i, 0] = s
-    else:
-        for i in range(indptr.shape[0] - 1):
-            for k in range(m):
-                out[i, k] = 0.0
-            for jj in range(indptr[i], indptr[i + 1]):
-                a, j = data[jj], indices[jj]
-                for k in range(m):
-                    out[i, k] += a * x[j, k]

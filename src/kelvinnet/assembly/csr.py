@@ -5,9 +5,10 @@ The banded path uses them so that a process with its compiled code cached import
 ``scipy.sparse``, whose import took as long as the rest of a small scene's first solve
 (docs/developer.md, "The first solve and the compile technology").  The
 formats are scipy's canonical ones (rows in order, columns sorted within each row,
-no duplicates), so ``to_scipy`` shares the arrays, and the products (compiled loops,
-:mod:`kelvinnet.assembly.compiled`, as fast as scipy's) add in scipy's order, which
-gives the same bits (``tests/test_csr.py`` checks both against scipy).
+no duplicates), so ``to_scipy`` shares the arrays, and the products add in scipy's
+order, which gives the same bits (``tests/test_csr.py`` checks both against scipy).
+They take about twice scipy's time (``np.bincount``); a compiled loop was no faster
+through its call and cost a compile in an empty cache's first solve.
 """
 
 from __future__ import annotations
@@ -15,8 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from .. import native
 
 __all__ = ["CSR", "CSC", "scipy_sparse"]
 
@@ -28,30 +27,43 @@ def scipy_sparse():
     return scipy.sparse
 
 
-def _build_product():
-    from .compiled import sparse_product  # here: its module imports numba (import time)
-    return sparse_product
+#: Matrices of up to this many entries keep the row (CSR) or column (CSC) of every entry
+#: for their products; larger ones, whose products are rare (once per solve), make it
+#: for each product instead of holding 8 bytes per entry.
+KEEP_ENTRY_INDEX = 2**20
 
 
-#: :func:`kelvinnet.assembly.compiled.sparse_product` by index type
-_PRODUCT = {np.dtype(t): native.kernel(f"sparse_product_{t}", (),
-                                       f"b1 f8[:] {t}[:] {t}[:] f8[:,:] f8[:,:]", "none",
-                                       _build_product) for t in ("i4", "i8")}
-
-
-def _product(A, columns: bool, x: np.ndarray, n_out: int) -> np.ndarray:
-    """``A @ x`` (``x`` a vector or a matrix) by the compiled product."""
+def _product(A, out_index: np.ndarray, in_index: np.ndarray, x: np.ndarray,
+             n_out: int) -> np.ndarray:
+    """``A @ x``: entry ``e`` adds ``data[e] x[in_index[e]]`` to ``out[out_index[e]]``.
+    np.bincount adds its weights in their order into zeros, so each output entry is
+    summed in storage order from zero, as scipy's ``csr_matvec(s)`` and
+    ``csc_matvec(s)`` do (the same bits)."""
     x = np.asarray(x, dtype=float)
-    x2 = np.ascontiguousarray(x.reshape(x.shape[0], 1 if x.ndim == 1 else x.shape[1]))
-    out = np.empty((n_out, x2.shape[1]))
-    _PRODUCT[A.indices.dtype](columns, A.data, A.indices, A.indptr, x2, out)
-    return out.reshape((n_out,) + x.shape[1:])
+    if x.ndim == 1:
+        return np.bincount(out_index, weights=A.data * x.take(in_index), minlength=n_out)
+    m = x.shape[1]
+    where = (out_index[:, None] * m + np.arange(m)).reshape(-1)
+    out = np.bincount(where, weights=(A.data[:, None] * x.take(in_index, axis=0)).reshape(-1),
+                      minlength=n_out * m)
+    return out.reshape(n_out, m)
+
+
+def _entry_index(A, n_pointers: int) -> np.ndarray:
+    """The row (CSR) or column (CSC) of every stored entry, kept on ``A`` when small."""
+    kept = A.__dict__.get("_entry_index")
+    if kept is not None:
+        return kept
+    index = np.repeat(np.arange(n_pointers, dtype=np.intp), np.diff(A.indptr))
+    if index.size <= KEEP_ENTRY_INDEX:
+        object.__setattr__(A, "_entry_index", index)  # a cache: A's value is unchanged
+    return index
 
 
 def _check_arrays(A, n_pointers: int) -> None:
-    """The arrays the compiled products take: ``float64`` data, ``int32`` or ``int64``
-    indices and pointers alike, one pointer per row (CSR) or column (CSC) and one."""
-    if A.indices.dtype not in _PRODUCT or A.indptr.dtype != A.indices.dtype:
+    """``float64`` data, ``int32`` or ``int64`` indices and pointers alike, one pointer
+    per row (CSR) or column (CSC) and one."""
+    if A.indices.dtype not in (np.int32, np.int64) or A.indptr.dtype != A.indices.dtype:
         raise ValueError(f"indices and indptr: both int32 or both int64, not "
                          f"{A.indices.dtype} and {A.indptr.dtype}")
     if A.data.dtype != np.float64:
@@ -115,7 +127,8 @@ class CSR:
         x = np.asarray(x, dtype=float)
         if x.ndim not in (1, 2) or x.shape[0] != self.shape[1]:
             raise ValueError(f"CSR @ x: x has shape {x.shape}, the matrix {self.shape}")
-        return _product(self, False, x, self.shape[0])
+        return _product(self, _entry_index(self, self.shape[0]), self.indices, x,
+                        self.shape[0])
 
     def to_scipy(self):
         """The same matrix as a ``scipy.sparse.csr_matrix`` (sharing the arrays)."""
@@ -140,7 +153,8 @@ class CSC:
         x = np.asarray(x, dtype=float)
         if x.ndim not in (1, 2) or x.shape[0] != self.shape[1]:
             raise ValueError(f"CSC @ x: x has shape {x.shape}, the matrix {self.shape}")
-        return _product(self, True, x, self.shape[0])
+        return _product(self, self.indices, _entry_index(self, self.shape[1]), x,
+                        self.shape[0])
 
     def to_scipy(self):
         """The same matrix as a ``scipy.sparse.csc_matrix`` (sharing the arrays)."""
