@@ -61,8 +61,6 @@ def test_csc_product_has_scipys_bits():
     A = CSC(ref.data, ref.indices, ref.indptr, ref.shape)
     x = rng.standard_normal(70) * 10.0 ** rng.integers(-8, 8, 70)
     assert np.array_equal(A @ x, ref @ x)
-    X = rng.standard_normal((70, 3)) * 10.0 ** rng.integers(-8, 8, (70, 3))
-    assert np.array_equal(A @ X, ref @ X)
     with pytest.raises(ValueError, match="x has shape"):
         A @ np.ones(71)
 

@@ -1,5 +1,6 @@
 """Compiled (numba) linear algebra on the per-link derivatives: the block elimination of
-the internal variables (Schur reduce/expand) and an in-place band Cholesky.
+the internal variables (Schur reduce/expand), an in-place band Cholesky, and the product
+of :class:`kelvinnet.assembly.csr.CSR` with a matrix.
 
 Nothing here depends on the link law; the law-specific loops are printed from sympy in
 :mod:`kelvinnet.symbolic.loops`.
@@ -15,7 +16,8 @@ from .sparse_ldl import _call9  # void fn(void* x 9) at an address (Fortran LAPA
 
 install()  # numba caches these under the user's cache directory (kelvinnet.cache)
 
-__all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky", "band_solve"]
+__all__ = ["schur_reduce", "schur_expand", "link_coupling", "band_cholesky", "band_solve",
+           "csr_matmat"]
 
 
 @numba.njit(cache=True)
@@ -172,3 +174,17 @@ def band_solve(fn, factor, perm, ints, uplo, b, x, out):
         out[perm[i]] = x[i]
     return ints[5]
 
+
+@numba.njit(cache=True)
+def csr_matmat(data, indices, indptr, x, out):
+    """``out = A x`` for ``A`` in CSR form and a matrix ``x``: each row's entries in
+    storage order into zeros, as scipy's ``csr_matvecs`` does (the same bits), with no
+    temporary of entries x columns."""
+    m = x.shape[1]
+    for i in range(indptr.shape[0] - 1):
+        for k in range(m):
+            out[i, k] = 0.0
+        for jj in range(indptr[i], indptr[i + 1]):
+            a, j = data[jj], indices[jj]
+            for k in range(m):
+                out[i, k] += a * x[j, k]

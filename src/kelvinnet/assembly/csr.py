@@ -7,8 +7,11 @@ The banded path uses them so that a process with its compiled code cached import
 formats are scipy's canonical ones (rows in order, columns sorted within each row,
 no duplicates), so ``to_scipy`` shares the arrays, and the products add in scipy's
 order, which gives the same bits (``tests/test_csr.py`` checks both against scipy).
-They take about twice scipy's time (``np.bincount``); a compiled loop was no faster
-through its call and cost a compile in an empty cache's first solve.
+A product with a vector takes about twice scipy's time (``np.bincount``: a compiled
+loop was no faster through its call, and each compiled kernel costs a compile in an
+empty cache's first solve); one with a matrix is a compiled loop
+(:func:`kelvinnet.assembly.compiled.csr_matmat`), which needs no temporary of entries
+x columns.
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from .. import native
 
 __all__ = ["CSR", "CSC", "scipy_sparse"]
 
@@ -28,34 +33,46 @@ def scipy_sparse():
 
 
 #: Matrices of up to this many entries keep the row (CSR) or column (CSC) of every entry
-#: for their products; larger ones, whose products are rare (once per solve), make it
-#: for each product instead of holding 8 bytes per entry.
+#: and their indices as ``intp`` for their products; larger ones, whose products are
+#: rare (once per solve), make them for each product instead of holding 16 bytes per
+#: entry.
 KEEP_ENTRY_INDEX = 2**20
 
 
-def _product(A, out_index: np.ndarray, in_index: np.ndarray, x: np.ndarray,
-             n_out: int) -> np.ndarray:
-    """``A @ x``: entry ``e`` adds ``data[e] x[in_index[e]]`` to ``out[out_index[e]]``.
-    np.bincount adds its weights in their order into zeros, so each output entry is
-    summed in storage order from zero, as scipy's ``csr_matvec(s)`` and
-    ``csc_matvec(s)`` do (the same bits)."""
-    x = np.asarray(x, dtype=float)
-    if x.ndim == 1:
-        return np.bincount(out_index, weights=A.data * x.take(in_index), minlength=n_out)
-    m = x.shape[1]
-    where = (out_index[:, None] * m + np.arange(m)).reshape(-1)
-    out = np.bincount(where, weights=(A.data[:, None] * x.take(in_index, axis=0)).reshape(-1),
-                      minlength=n_out * m)
-    return out.reshape(n_out, m)
+def _vector_product(A, out_index: np.ndarray, in_index: np.ndarray, x: np.ndarray,
+                    n_out: int) -> np.ndarray:
+    """``A @ x`` for a vector ``x``: entry ``e`` adds ``data[e] x[in_index[e]]`` to
+    ``out[out_index[e]]``.  np.bincount adds its weights in their order into zeros, so
+    each output entry is summed in storage order from zero, as scipy's ``csr_matvec``
+    and ``csc_matvec`` do (the same bits).  One temporary of the entries' size."""
+    w = x.take(in_index)
+    w *= A.data
+    return np.bincount(out_index, weights=w, minlength=n_out)
 
 
-def _entry_index(A, n_pointers: int) -> np.ndarray:
-    """The row (CSR) or column (CSC) of every stored entry, kept on ``A`` when small."""
+def _build_matmat():
+    from .compiled import csr_matmat  # here: its module imports numba (import time)
+    return csr_matmat
+
+
+#: :func:`kelvinnet.assembly.compiled.csr_matmat` by index type: with a matrix, the
+#: weights of np.bincount would be a temporary of entries x columns (each fresh page of
+#: it faulted in: 5-20 times scipy's time in one test on this VM)
+_MATMAT = {np.dtype(t): native.kernel(f"csr_matmat_{t}", (),
+                                      f"f8[:] {t}[:] {t}[:] f8[:,:] f8[:,:]", "none",
+                                      _build_matmat) for t in ("i4", "i8")}
+
+
+def _entry_index(A, n_pointers: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(pointer, indices)``: the row (CSR) or column (CSC) of every stored entry, and
+    ``indices``, both as ``intp`` (what np.take and np.bincount would convert them to at
+    every call); kept on ``A`` when small."""
     kept = A.__dict__.get("_entry_index")
     if kept is not None:
         return kept
-    index = np.repeat(np.arange(n_pointers, dtype=np.intp), np.diff(A.indptr))
-    if index.size <= KEEP_ENTRY_INDEX:
+    index = (np.repeat(np.arange(n_pointers, dtype=np.intp), np.diff(A.indptr)),
+             A.indices.astype(np.intp))
+    if A.indices.size <= KEEP_ENTRY_INDEX:
         object.__setattr__(A, "_entry_index", index)  # a cache: A's value is unchanged
     return index
 
@@ -127,8 +144,13 @@ class CSR:
         x = np.asarray(x, dtype=float)
         if x.ndim not in (1, 2) or x.shape[0] != self.shape[1]:
             raise ValueError(f"CSR @ x: x has shape {x.shape}, the matrix {self.shape}")
-        return _product(self, _entry_index(self, self.shape[0]), self.indices, x,
-                        self.shape[0])
+        if x.ndim == 1:
+            rows, cols = _entry_index(self, self.shape[0])
+            return _vector_product(self, rows, cols, x, self.shape[0])
+        out = np.empty((self.shape[0], x.shape[1]))
+        _MATMAT[self.indices.dtype](self.data, self.indices, self.indptr,
+                                    np.ascontiguousarray(x), out)
+        return out
 
     def to_scipy(self):
         """The same matrix as a ``scipy.sparse.csr_matrix`` (sharing the arrays)."""
@@ -138,7 +160,7 @@ class CSR:
 @dataclass(frozen=True, eq=False)
 class CSC:
     """An ``n x m`` matrix in CSC form (``indices`` the rows of each column's
-    entries), for its products."""
+    entries), for its products with vectors."""
 
     data: np.ndarray
     indices: np.ndarray
@@ -149,12 +171,12 @@ class CSC:
         _check_arrays(self, self.shape[1])
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
-        """``A @ x`` for a vector or a matrix ``x`` (``shape[1]`` rows)."""
+        """``A @ x`` for a vector ``x``."""
         x = np.asarray(x, dtype=float)
-        if x.ndim not in (1, 2) or x.shape[0] != self.shape[1]:
+        if x.shape != (self.shape[1],):
             raise ValueError(f"CSC @ x: x has shape {x.shape}, the matrix {self.shape}")
-        return _product(self, self.indices, _entry_index(self, self.shape[1]), x,
-                        self.shape[0])
+        cols, rows = _entry_index(self, self.shape[1])
+        return _vector_product(self, rows, cols, x, self.shape[0])
 
     def to_scipy(self):
         """The same matrix as a ``scipy.sparse.csc_matrix`` (sharing the arrays)."""
