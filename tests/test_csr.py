@@ -94,9 +94,16 @@ def test_both_index_types_give_scipys_bits(index):
 
 
 def test_empty_shapes():
+    """Products of matrices without entries are float zeros (np.bincount of no entries
+    gives integers)."""
     A = CSR.from_triplets(np.array([], int), np.array([], int), np.array([]), (3, 0))
-    assert np.array_equal(A @ np.ones(0), np.zeros(3))
+    for got in (A @ np.ones(0), A @ np.ones((0, 4))):
+        assert got.dtype == np.float64 and not got.any()
     assert (A @ np.ones((0, 4))).shape == (3, 4)
+    C = CSC(np.zeros(0), np.zeros(0, np.int32), np.zeros(3, np.int32), (4, 2))
+    assert (C @ np.ones(2)).dtype == np.float64 and np.array_equal(C @ np.ones(2), np.zeros(4))
+    E = CSR.from_triplets(np.array([], int), np.array([], int), np.array([]), (0, 0))
+    assert (E @ np.ones(0)).dtype == np.float64
     B = CSR.from_triplets(np.array([0]), np.array([1]), np.array([2.0]), (2, 3))
     assert (B @ np.ones((3, 0))).shape == (2, 0)
     with pytest.raises(ValueError, match="x has shape"):

@@ -47,7 +47,8 @@ def _vector_product(A, out_index: np.ndarray, in_index: np.ndarray, x: np.ndarra
     and ``csc_matvec`` do (the same bits).  One temporary of the entries' size."""
     w = x.take(in_index)
     w *= A.data
-    return np.bincount(out_index, weights=w, minlength=n_out)
+    # (np.bincount of no entries gives integers, whatever its weights)
+    return np.bincount(out_index, weights=w, minlength=n_out).astype(float, copy=False)
 
 
 def _build_matmat():
