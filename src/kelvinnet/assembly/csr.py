@@ -57,8 +57,8 @@ def _build_matmat():
 
 
 #: :func:`kelvinnet.assembly.compiled.csr_matmat` by index type: with a matrix, the
-#: weights of np.bincount would be a temporary of entries x columns (each fresh page of
-#: it faulted in: 5-20 times scipy's time in one test on this VM)
+#: weights of np.bincount would be a temporary of entries x columns, fresh memory at
+#: every call, whose pages are slow to fault in (docs/developer.md, "Page faults")
 _MATMAT = {np.dtype(t): native.kernel(f"csr_matmat_{t}", (),
                                       f"f8[:] {t}[:] {t}[:] f8[:,:] f8[:,:]", "none",
                                       _build_matmat) for t in ("i4", "i8")}
