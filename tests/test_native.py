@@ -268,3 +268,15 @@ def test_a_kernel_that_allocates_runs_numbas_code_and_says_why(monkeypatch):
     k(v)
     assert np.array_equal(v, [0.0, 2.0, 4.0, 6.0]) and k.origin == "numba"
     assert "does not load" in native.unavailable() and "NRT_" in native.unavailable()
+    # a later process (this one without its memo) runs numba's code without making the
+    # library again, for the same reason
+    monkeypatch.setattr(native, "_REASON", [])
+    monkeypatch.setattr(native, "_MEMO", {})
+
+    def rebuilt(*args):
+        raise AssertionError("the library was made again")
+    monkeypatch.setattr(native, "_write_library", rebuilt)
+    again = _kernel("test_alloc", "f8[:]", "none", "def f(v):\n    v[:] = 2.0 * v\n")
+    again(v)
+    assert np.array_equal(v, [0.0, 4.0, 8.0, 12.0]) and again.origin == "numba"
+    assert "does not load" in native.unavailable() and "NRT_" in native.unavailable()

@@ -255,6 +255,27 @@ def cfunc(kind: str, key: tuple, build: Callable[[], object], prototype=None) ->
 _MEMO: dict[tuple, Compiled] = {}
 
 
+def _write_loadable(path: Path, cf, kind: str) -> None:
+    """``cf``'s library at ``path``, or an :class:`OSError`.  A library that is made but
+    does not load (its code needs numba's runtime: an allocation) would not load the
+    next time either, so a marker beside it says so, and later processes run numba's
+    code without making it again; a missing compiler or a failed link leaves none (the
+    machine may have a compiler next time)."""
+    failed = path.with_suffix(".failed")
+    if failed.exists():
+        raise OSError(failed.read_text())
+    _write_library(path, cf, _compiler())
+    try:
+        _load(path)
+    except OSError as exc:
+        message = f"the library for {kind} does not load: {exc}"
+        try:
+            failed.write_text(message)
+        except OSError:
+            pass  # a read-only cache: this process's reason all the same
+        raise OSError(message) from exc
+
+
 def _cached(kind: str, key: tuple, build: Callable[[], object], prototype=None) -> Compiled:
     memo = (kind, key)
     hit = _MEMO.get(memo)
@@ -270,11 +291,8 @@ def _cached(kind: str, key: tuple, build: Callable[[], object], prototype=None) 
         cf = build()
         if os.environ.get(NATIVE_ENV, "1") != "0":
             try:
-                _write_library(path, cf, _compiler())
-                try:
-                    found = _load(path)
-                except OSError as exc:
-                    raise OSError(f"the library for {kind} does not load: {exc}") from exc
+                _write_loadable(path, cf, kind)
+                found = _load(path)
             except Exception as exc:  # no compiler, a failed link: numba's code it is
                 if not _REASON:
                     _REASON.append(f"OSError: {exc}" if isinstance(exc, OSError)
