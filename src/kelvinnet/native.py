@@ -255,18 +255,19 @@ def cfunc(kind: str, key: tuple, build: Callable[[], object], prototype=None) ->
 _MEMO: dict[tuple, Compiled] = {}
 
 
-def _write_loadable(path: Path, cf, kind: str) -> None:
-    """``cf``'s library at ``path``, or an :class:`OSError`.  A library that is made but
-    does not load (its code needs numba's runtime: an allocation) would not load the
-    next time either, so a marker beside it says so, and later processes run numba's
-    code without making it again; a missing compiler or a failed link leaves none (the
-    machine may have a compiler next time)."""
+def _make_library(path: Path, cf, kind: str) -> tuple[ctypes.CDLL, int]:
+    """``cf``'s library written at ``path`` and loaded (as :func:`_load`), or an
+    :class:`OSError`.  A library that is made but does not load (its code needs numba's
+    runtime: an allocation) would not load the next time either, so a marker beside it
+    says so, and later processes run numba's code without making it again; a missing
+    compiler or a failed link leaves none (the machine may have a compiler next
+    time)."""
     failed = path.with_suffix(".failed")
     if failed.exists():
         raise OSError(failed.read_text())
     _write_library(path, cf, _compiler())
     try:
-        _load(path)
+        return _load(path)
     except OSError as exc:
         message = f"the library for {kind} does not load: {exc}"
         try:
@@ -291,8 +292,7 @@ def _cached(kind: str, key: tuple, build: Callable[[], object], prototype=None) 
         cf = build()
         if os.environ.get(NATIVE_ENV, "1") != "0":
             try:
-                _write_loadable(path, cf, kind)
-                found = _load(path)
+                found = _make_library(path, cf, kind)
             except Exception as exc:  # no compiler, a failed link: numba's code it is
                 if not _REASON:
                     _REASON.append(f"OSError: {exc}" if isinstance(exc, OSError)
