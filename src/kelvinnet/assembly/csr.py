@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import native
 
-__all__ = ["CSR", "CSC", "scipy_sparse"]
+__all__ = ["CSR", "CSC", "scipy_sparse", "ascending_within"]
 
 
 def scipy_sparse():
@@ -64,45 +64,68 @@ _MATMAT = {np.dtype(t): native.kernel(f"csr_matmat_{t}", (),
                                       _build_matmat) for t in ("i4", "i8")}
 
 
-def _entry_index(A, n_pointers: int) -> tuple[np.ndarray, np.ndarray]:
+def _entry_index(A) -> tuple[np.ndarray, np.ndarray]:
     """``(pointer, indices)``: the row (CSR) or column (CSC) of every stored entry, and
     ``indices``, both as ``intp`` (what np.take and np.bincount would convert them to at
     every call); kept on ``A`` when small."""
     kept = A.__dict__.get("_entry_index")
     if kept is not None:
         return kept
-    index = (np.repeat(np.arange(n_pointers, dtype=np.intp), np.diff(A.indptr)),
+    index = (np.repeat(np.arange(A.indptr.size - 1, dtype=np.intp), np.diff(A.indptr)),
              A.indices.astype(np.intp))
     if A.indices.size <= KEEP_ENTRY_INDEX:
         object.__setattr__(A, "_entry_index", index)  # a cache: A's value is unchanged
     return index
 
 
-def _check_arrays(A, n_pointers: int) -> None:
-    """``float64`` data, ``int32`` or ``int64`` indices and pointers alike, one pointer
-    per row (CSR) or column (CSC) and one."""
-    if A.indices.dtype not in (np.int32, np.int64) or A.indptr.dtype != A.indices.dtype:
-        raise ValueError(f"indices and indptr: both int32 or both int64, not "
-                         f"{A.indices.dtype} and {A.indptr.dtype}")
-    if A.data.dtype != np.float64:
-        raise ValueError(f"data: float64, not {A.data.dtype}")
-    if A.indptr.shape != (n_pointers + 1,):
-        raise ValueError(f"indptr: {n_pointers + 1} pointers for shape {A.shape}, "
-                         f"not {A.indptr.shape}")
+def ascending_within(indices: np.ndarray, indptr: np.ndarray) -> bool:
+    """Whether ``indices`` strictly ascend within each segment ``indptr[k]:indptr[k + 1]``
+    (each row of a CSR, each column of a CSC): sorted, and no index twice."""
+    if indices.size < 2:
+        return True
+    rising = indices[1:] > indices[:-1]
+    starts = indptr[1:-1]
+    rising[starts[(starts > 0) & (starts < indices.size)] - 1] = True  # a segment's first
+    return bool(rising.all())
 
 
 @dataclass(frozen=True, eq=False)
-class CSR:
-    """An ``shape[0] x shape[1]`` matrix in canonical CSR form: ``data``, ``indices``
-    (sorted within each row, no duplicates) and ``indptr``."""
+class _Compressed:
+    """``data``, ``indices`` and ``indptr`` of an ``shape[0] x shape[1]`` matrix,
+    compressed along axis :attr:`_AXIS` (0: rows, CSR; 1: columns, CSC); checked on
+    construction: ``float64`` data, ``int32`` or ``int64`` indices and pointers alike,
+    one pointer per row (CSR) or column (CSC) and one."""
 
     data: np.ndarray
     indices: np.ndarray
     indptr: np.ndarray
     shape: tuple[int, int]
 
+    _AXIS = 0
+    _SCIPY = "csr_matrix"
+
     def __post_init__(self) -> None:
-        _check_arrays(self, self.shape[0])
+        index = self.indices.dtype
+        if index not in (np.int32, np.int64) or self.indptr.dtype != index:
+            raise ValueError(f"indices and indptr: both int32 or both int64, not "
+                             f"{self.indices.dtype} and {self.indptr.dtype}")
+        if self.data.dtype != np.float64:
+            raise ValueError(f"data: float64, not {self.data.dtype}")
+        n_pointers = self.shape[self._AXIS]
+        if self.indptr.shape != (n_pointers + 1,):
+            raise ValueError(f"indptr: {n_pointers + 1} pointers for shape {self.shape}, "
+                             f"not {self.indptr.shape}")
+
+    def to_scipy(self):
+        """The same matrix as a scipy sparse matrix of this format (sharing the arrays)."""
+        return getattr(scipy_sparse(), self._SCIPY)((self.data, self.indices, self.indptr),
+                                                    shape=self.shape)
+
+
+@dataclass(frozen=True, eq=False)
+class CSR(_Compressed):
+    """An ``shape[0] x shape[1]`` matrix in canonical CSR form: ``data``, ``indices``
+    (sorted within each row, no duplicates) and ``indptr``."""
 
     @classmethod
     def from_triplets(cls, rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
@@ -119,9 +142,7 @@ class CSR:
         np.cumsum(np.bincount(rows, minlength=n_rows), out=indptr[1:])
         # sorted within each row: a repeated position is a column not above its left
         # neighbour's in the same row
-        same_row = np.ones(max(indices.size - 1, 0), dtype=bool)
-        same_row[indptr[1:-1][(indptr[1:-1] > 0) & (indptr[1:-1] < indices.size)] - 1] = False
-        if np.any(same_row & (indices[1:] <= indices[:-1])):
+        if not ascending_within(indices, indptr):
             raise ValueError("CSR.from_triplets: repeated positions")
         return cls(np.asarray(values, dtype=float)[order], indices, indptr, (n_rows, n_cols))
 
@@ -146,39 +167,26 @@ class CSR:
         if x.ndim not in (1, 2) or x.shape[0] != self.shape[1]:
             raise ValueError(f"CSR @ x: x has shape {x.shape}, the matrix {self.shape}")
         if x.ndim == 1:
-            rows, cols = _entry_index(self, self.shape[0])
+            rows, cols = _entry_index(self)
             return _vector_product(self, rows, cols, x, self.shape[0])
         out = np.empty((self.shape[0], x.shape[1]))
         _MATMAT[self.indices.dtype](self.data, self.indices, self.indptr,
                                     np.ascontiguousarray(x), out)
         return out
 
-    def to_scipy(self):
-        """The same matrix as a ``scipy.sparse.csr_matrix`` (sharing the arrays)."""
-        return scipy_sparse().csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
-
 
 @dataclass(frozen=True, eq=False)
-class CSC:
+class CSC(_Compressed):
     """An ``n x m`` matrix in CSC form (``indices`` the rows of each column's
     entries), for its products with vectors."""
 
-    data: np.ndarray
-    indices: np.ndarray
-    indptr: np.ndarray
-    shape: tuple[int, int]
-
-    def __post_init__(self) -> None:
-        _check_arrays(self, self.shape[1])
+    _AXIS = 1
+    _SCIPY = "csc_matrix"
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
         """``A @ x`` for a vector ``x``."""
         x = np.asarray(x, dtype=float)
         if x.shape != (self.shape[1],):
             raise ValueError(f"CSC @ x: x has shape {x.shape}, the matrix {self.shape}")
-        cols, rows = _entry_index(self, self.shape[1])
+        cols, rows = _entry_index(self)
         return _vector_product(self, rows, cols, x, self.shape[0])
-
-    def to_scipy(self):
-        """The same matrix as a ``scipy.sparse.csc_matrix`` (sharing the arrays)."""
-        return scipy_sparse().csc_matrix((self.data, self.indices, self.indptr), shape=self.shape)

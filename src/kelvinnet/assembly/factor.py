@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import native
-from .csr import scipy_sparse
+from .csr import ascending_within, scipy_sparse
 from .ordering import reverse_cuthill_mckee
 
 if TYPE_CHECKING:
@@ -287,10 +287,7 @@ class DisplacementFactorizer:
         self.symmetric_pattern = True
         # A symmetric pattern's rows are its columns: with the rows sorted in each
         # column, its CSC arrays are its CSR arrays.
-        starts = indptr[:-1]
-        ascending = np.diff(rows) > 0
-        ascending[starts[(starts > 0) & (starts < nnz)] - 1] = True  # a column's first row
-        if ascending.all():
+        if ascending_within(rows, indptr):
             perm = reverse_cuthill_mckee(rows, indptr, n)
         else:
             order = np.lexsort((rows, cols))
