@@ -82,19 +82,26 @@ def schur_expand(z_x, nf, N, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
             out[nf + k * N + n] = w[k * N + n] + c * gamma_inv_dq[n]
 
 
+# Indices of the band loops as unsigned integers: numba checks a signed index for a
+# negative value and wraps it at every access, which kept the loops from running at the
+# speed of their loads (1.7 times slower at kd = 41, docs/developer.md).  Each index is
+# computed as a signed number and is never negative where it is read.
+_u = numba.uint64
+
+
 @numba.njit(cache=True)
 def _band_entry(B, kd, i, r):
     """Entry ``(i, r)`` (``i <= r``) of :func:`band_cholesky`'s factor, from the
     finished entries before it in rows ``i`` and ``r``; ``False`` when it is the
     diagonal and not positive."""
-    s = B[r, kd + i - r]
+    s = B[_u(r), _u(kd + i - r)]
     for p in range(max(0, r - kd, i - kd), i):
-        s -= B[i, kd + p - i] * B[r, kd + p - r]
+        s -= B[_u(i), _u(kd + p - i)] * B[_u(r), _u(kd + p - r)]
     if i < r:
-        B[r, kd + i - r] = s / B[i, kd]
+        B[_u(r), _u(kd + i - r)] = s / B[_u(i), _u(kd)]
         return True
     if s > 0.0:
-        B[r, kd] = np.sqrt(s)
+        B[_u(r), _u(kd)] = np.sqrt(s)
         return True
     return False
 
@@ -127,28 +134,28 @@ def band_cholesky(B, kd):
                 lo1 = max(r1 - kd, i - kd, 0)
                 lo2 = max(r2 - kd, i - kd, 0)
                 lo3 = max(r3 - kd, i - kd, 0)
-                s0 = B[r0, kd + i - r0]
-                s1 = B[r1, kd + i - r1]
-                s2 = B[r2, kd + i - r2]
-                s3 = B[r3, kd + i - r3]
+                s0 = B[_u(r0), _u(kd + i - r0)]
+                s1 = B[_u(r1), _u(kd + i - r1)]
+                s2 = B[_u(r2), _u(kd + i - r2)]
+                s3 = B[_u(r3), _u(kd + i - r3)]
                 for p in range(max(r0 - kd, i - kd, 0), lo3):  # the rows' first terms
-                    u = B[i, kd + p - i]
-                    s0 -= u * B[r0, kd + p - r0]
+                    u = B[_u(i), _u(kd + p - i)]
+                    s0 -= u * B[_u(r0), _u(kd + p - r0)]
                     if p >= lo1:
-                        s1 -= u * B[r1, kd + p - r1]
+                        s1 -= u * B[_u(r1), _u(kd + p - r1)]
                     if p >= lo2:
-                        s2 -= u * B[r2, kd + p - r2]
+                        s2 -= u * B[_u(r2), _u(kd + p - r2)]
                 for p in range(lo3, i):
-                    u = B[i, kd + p - i]
-                    s0 -= u * B[r0, kd + p - r0]
-                    s1 -= u * B[r1, kd + p - r1]
-                    s2 -= u * B[r2, kd + p - r2]
-                    s3 -= u * B[r3, kd + p - r3]
-                pivot = B[i, kd]
-                B[r0, kd + i - r0] = s0 / pivot
-                B[r1, kd + i - r1] = s1 / pivot
-                B[r2, kd + i - r2] = s2 / pivot
-                B[r3, kd + i - r3] = s3 / pivot
+                    u = B[_u(i), _u(kd + p - i)]
+                    s0 -= u * B[_u(r0), _u(kd + p - r0)]
+                    s1 -= u * B[_u(r1), _u(kd + p - r1)]
+                    s2 -= u * B[_u(r2), _u(kd + p - r2)]
+                    s3 -= u * B[_u(r3), _u(kd + p - r3)]
+                pivot = B[_u(i), _u(kd)]
+                B[_u(r0), _u(kd + i - r0)] = s0 / pivot
+                B[_u(r1), _u(kd + i - r1)] = s1 / pivot
+                B[_u(r2), _u(kd + i - r2)] = s2 / pivot
+                B[_u(r3), _u(kd + i - r3)] = s3 / pivot
             else:  # inside the block of rows, near the band's edge or the end
                 for r in range(r_lo, r_hi):
                     if not _band_entry(B, kd, i, r):
