@@ -352,3 +352,24 @@ def test_a_kernel_that_cannot_be_kept_is_lambdified_and_not_stored(fresh_cache, 
         assert len(got) == len(expected[name])
         for g, e in zip(got, expected[name]):
             np.testing.assert_array_equal(g, e)
+
+
+def test_a_printed_source_is_read_from_the_disk_once_per_process(monkeypatch):
+    """Every solve names its callbacks' compiled code by their printed sources: after
+    the first time, a process has them without reading the disk cache again."""
+    from kelvinnet.assembly import Assembly
+    from kelvinnet.symbolic import loops
+
+    scene = kn.Scene(kn.lattice(3, 3), kn.Prony.paper(), kn.OnOff(0.02, 0.0, 40.0),
+                     strain="green", t_end=80.0)
+    ex = Assembly(scene).kernels.expressions
+    monkeypatch.setattr(loops, "_PRINTED", {})
+    reads = []
+    real = loops.derived
+    monkeypatch.setattr(loops, "derived", lambda *a: reads.append(a[0]) or real(*a))
+    first = [loops.residual_source(ex, 2), loops.jacobian_source(ex, 2)]
+    again = [loops.residual_source(ex, 2), loops.jacobian_source(ex, 2)]
+    assert again == first
+    assert reads == ["residual_source", "jacobian_source"]
+    assert loops.residual_source(ex, 2, False) != first[0]  # another key: its own source
+    assert reads[-1] == "residual_source"

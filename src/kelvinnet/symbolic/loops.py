@@ -58,6 +58,12 @@ def _printer_class():
     return _Printer
 
 
+#: The printed sources this process has read or printed, by kind and key: the disk
+#: file is read once per process (every solve asks for its callbacks' sources, to name
+#: their compiled code).
+_PRINTED: dict[tuple[str, str], str] = {}
+
+
 def _kept(kind: str):
     """A printed source, kept on disk (:func:`kelvinnet.cache.derived`) under the link
     law's key and the other arguments: printed once, without sympy afterwards."""
@@ -69,7 +75,11 @@ def _kept(kind: str):
             bound = signature.bind(ex, *args, **kwargs)
             bound.apply_defaults()
             key = repr((ex.key, *list(bound.arguments.values())[1:]))
-            return derived(kind, key, lambda: fn(*bound.args, **bound.kwargs))
+            source = _PRINTED.get((kind, key))
+            if source is None:
+                source = derived(kind, key, lambda: fn(*bound.args, **bound.kwargs))
+                _PRINTED[kind, key] = source
+            return source
         return kept
     return wrap
 
