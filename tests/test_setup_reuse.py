@@ -154,3 +154,28 @@ def test_restart_from_rest_is_remembered_for_the_next_solve(monkeypatch):
     kn.solve(linear, rtol=1e-6, t_eval=t_eval)
     kn.solve(linear, rtol=1e-6, t_eval=t_eval)
     assert len(Assembly.shared(linear).restart_memo) == 0
+
+
+def test_tolerance_scales_are_remembered_with_the_zero_states_step(monkeypatch):
+    """The next solve of a scene takes its tolerance scales, and the zero state's step
+    that its first restart starts from, from the kept assembly without solving for them
+    again; they equal those of a new assembly bit for bit."""
+    monkeypatch.setattr(system, "_shared", type(system._shared)())
+    from kelvinnet.solvers import common
+
+    made = []
+    real = common._tolerance_scales
+    monkeypatch.setattr(common, "_tolerance_scales", lambda *a: made.append(1) or real(*a))
+    scene = small_scene("green")
+    for _ in range(2):
+        asm = Assembly.shared(scene)
+        u, q = common.tolerance_scales(asm, keep_step=True)
+        step = asm.__dict__.pop(common.ZERO_STATE_STEP)
+    assert len(made) == 1
+    fresh = Assembly(scene)
+    u0, q0 = real(fresh, True)
+    step0 = fresh.__dict__[common.ZERO_STATE_STEP]
+    assert u == u0
+    np.testing.assert_array_equal(q, q0)
+    assert step[0] == step0[0]
+    np.testing.assert_array_equal(step[1], step0[1])

@@ -116,7 +116,8 @@ class Assembly:
         remembers in ``tangent_memo``, up to :data:`TANGENT_MEMO_SIZE` of them when the
         scene has at most :data:`TANGENT_MEMO_MAX_FREE` free displacements, and the
         consistent states from rest that :func:`kelvinnet.solvers.ida._restart`
-        remembers in ``restart_memo``, up to :data:`RESTART_MEMO_SIZE` of them).  Counts
+        remembers in ``restart_memo``, up to :data:`RESTART_MEMO_SIZE` of them, and the
+        tolerance scales, ``scales_memo``: :func:`kelvinnet.solvers.common.tolerance_scales`).  Counts
         stay per solve: the copy holds the constant factorization apart, so the first
         use of it in a solve counts it (:func:`kelvinnet.solvers.newton.tangent_lu`)
         without factorizing again.
@@ -135,6 +136,8 @@ class Assembly:
                 asm.tangent_memo = _Memo(TANGENT_MEMO_SIZE)
             #: consistent restarts from rest by their load (solvers.ida)
             asm.restart_memo = _Memo(RESTART_MEMO_SIZE)
+            #: the tolerance scales and the zero state's step (solvers.common)
+            asm.scales_memo = _Memo(2)
             with _shared_lock:
                 _shared[key] = asm
                 while len(_shared) > SHARED_SCENES:

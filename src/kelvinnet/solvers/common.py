@@ -55,7 +55,30 @@ def tolerance_scales(asm: Assembly, keep_step: bool = False) -> tuple[float, np.
     Taken from the instantaneous linear response to the load's peak, so that
     ``atol = rtol * scale`` asks for the same relative accuracy whatever the units.
     ``keep_step``: as :func:`linear_response`'s.
-    """
+
+    They depend on the scene alone: an assembly kept for the next solve of its scene
+    (:meth:`Assembly.shared`, ``scales_memo``) remembers them, with the zero state's
+    step, and a later solve takes the same numbers (and leaves the same step)."""
+    memo = asm.__dict__.get("scales_memo")
+    if memo is None:
+        return _tolerance_scales(asm, keep_step)
+    kept = memo.get(keep_step)
+    if kept is None:
+        u_scale, q_scale = _tolerance_scales(asm, keep_step)
+        step = asm.__dict__.get(ZERO_STATE_STEP) if keep_step else None
+        kept = (u_scale, q_scale.copy(), None if step is None else (step[0], step[1].copy()))
+        memo.put(keep_step, kept)
+    elif asm.kernels.constant_stiffness and asm.n_free:
+        # as the linear response would: take the constant factorization into this
+        # solve's assembly here, so that the solve counts it where a first solve does
+        asm.constant_tangent_lu
+    u_scale, q_scale, step = kept
+    if step is not None:
+        asm.__dict__[ZERO_STATE_STEP] = (step[0], step[1].copy())
+    return u_scale, q_scale.copy()
+
+
+def _tolerance_scales(asm: Assembly, keep_step: bool) -> tuple[float, np.ndarray]:
     peak = asm.scene.load.peak
     u = linear_response(asm, peak, keep_step)
     y = np.concatenate([u[asm.free_dofs], np.zeros(asm.n_q)])
