@@ -294,3 +294,47 @@ def test_jump_guess_keeps_a_3d_solves_steps_with_one_factorization_less(monkeypa
     assert guessed.stats.factorizations < plain.stats.factorizations
     scale = np.max(np.abs(plain.response))
     assert np.max(np.abs(guessed.response - plain.response)) <= 1e-12 * scale
+
+
+def test_jump_guess_on_the_band_keeps_m3s_steps_with_one_factorization_less(monkeypatch):
+    """M3 (the band): the unloading restart started from the loading restart's jump takes
+    the same IDA steps and gives the response to round-off of the restart started from
+    the state before the jump, with one factorization fewer (the tangent factorized at
+    the guess is kept to convergence)."""
+    t_eval = np.linspace(0.0, 80.0, 81)
+    guessed = kn.solve(_m3(), rtol=1e-6, t_eval=t_eval)
+    assert guessed.stats.extra["schur_factorization"] == "banded-cholesky"
+    seen = []
+
+    def no_guess(asm, x, Q, value, jumps, guess=True, counts=None):
+        seen.append(guess)
+        return x
+
+    monkeypatch.setattr(ida, "_jump_guess", no_guess)
+    plain = kn.solve(_m3(), rtol=1e-6, t_eval=t_eval)
+    assert seen == [False, True]  # from rest: recorded only; at 40 s: guessed
+    print(guessed.stats.factorizations, plain.stats.factorizations)
+    assert guessed.stats.steps == plain.stats.steps
+    assert guessed.stats.factorizations == plain.stats.factorizations - 1
+    scale = np.max(np.abs(plain.response))
+    assert np.max(np.abs(guessed.response - plain.response)) <= 1e-12 * scale
+
+
+@pytest.mark.parametrize("band", [True, False])
+def test_rates_are_refined_off_the_band_and_factorized_on_it(monkeypatch, band):
+    """The consistent rates after a chord restart: iterative refinement with the kept
+    tangent where a factorization costs many solves (the supernodal Cholesky, 3-D), a
+    tangent factorized at the converged state on the band (M3), where that costs less
+    than the refinement; the two agree to round-off (the tests above), and the band's
+    factorization is counted."""
+    if not band:
+        monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
+    refined = []
+    real = ida._refined_solve
+    monkeypatch.setattr(ida, "_refined_solve",
+                        lambda *a: refined.append(1) or real(*a))
+    scene = _m3() if band else _scene(n=4, amp=0.05)
+    sol = kn.solve(scene, rtol=1e-6, t_eval=np.linspace(0.0, 80.0, 41), linsolver="embedded")
+    kind = sol.stats.extra["schur_factorization"]
+    assert kind == ("banded-cholesky" if band else "compiled-cholesky")
+    assert len(refined) == (0 if band else 2)  # both restarts (from rest and at 40 s)

@@ -32,6 +32,7 @@ import numpy as np
 import warnings
 
 from ..assembly import Assembly
+from ..assembly.factor import BandedCholesky
 from ..assembly.memory import release_free_memory
 from ..errors import FailureReason, SolverError
 from ..model.keep import Kept
@@ -131,12 +132,13 @@ RATES_REFINE_TOL = 1e-13
 
 
 def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
-                      t: float, lu=None) -> np.ndarray:
+                      t: float, lu=None, counts: NewtonCounts | None = None) -> np.ndarray:
     """``y'`` consistent with the equilibrium at ``(t, x, Q)``.  ``lu``: a factorized
     tangent near ``x`` (the restart's chord Newton's); the solve with the tangent at
     ``x`` is then iterative refinement with it (correction below
     :data:`RATES_REFINE_TOL` of the solution), or a fresh factorization when that does
-    not converge in :data:`RATES_REFINE_STEPS` steps."""
+    not converge in :data:`RATES_REFINE_STEPS` steps.  ``counts`` counts a fresh
+    factorization."""
     value = load_at(piece, t)
     y = np.concatenate([x, Q.reshape(-1)])
     (sigma,) = asm.kernels.stress(*asm.link_args(asm.displacements(y, value), Q))
@@ -152,7 +154,7 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     xp = None if lu is None else _refined_solve(
         lu, asm.displacement_operator(tangent_parts(asm, x, Q, value)), b)
     if xp is None:
-        xp = tangent_lu(asm, x, Q, value, t=t).solve(b)
+        xp = tangent_lu(asm, x, Q, value, counts, t=t).solve(b)
     return np.concatenate([xp, Qp.reshape(-1)])
 
 
@@ -424,12 +426,15 @@ def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
 #: The consistent restart's Newton for links whose tangent changes with the state: a
 #: chord iteration that keeps its tangent while each update is at most this fraction of
 #: the previous one (:func:`~.newton.damped_newton`'s ``keep``), to the same round-off
-#: tolerance, and ``y'`` by iterative refinement with that tangent.  A factorization
-#: costs tens of solves and residuals on the supernodal sparse Cholesky (0.33 s against
-#: 13 ms and 11 ms at 20^3) and about a dozen on the band (M3: 0.9 ms and 0.2 ms more
-#: to assemble the tangent, against 58 us and 24 us), while a chord iteration that
-#: contracts a hundredfold costs one residual and one solve: on M3's restart from the
-#: loaded state 2 factorizations and 9 iterations against Newton's 5 and 5.
+#: tolerance, and ``y'`` by iterative refinement with that tangent off the band.  A
+#: factorization costs tens of solves and residuals on the supernodal sparse Cholesky
+#: (0.33 s against 13 ms and 11 ms at 20^3) and several on the band (M3: 0.3 ms and
+#: 0.3 ms more to assemble the tangent, against 40 us and 50 us), while a chord
+#: iteration that contracts a hundredfold costs one residual and one solve: on M3's
+#: restart from the loaded state 2 factorizations and 9 iterations against Newton's 5
+#: and 5 (1 and 7 from :func:`_jump_guess`'s start).  The refinement of ``y'`` takes
+#: 6-8 steps, more than one band factorization costs, so the band factorizes the
+#: tangent at the converged state for it (:func:`_equilibrium_and_rates`).
 RESTART_KEEP = 0.1
 
 
@@ -444,7 +449,7 @@ def restart_keep(asm: Assembly) -> float:
 
 def _jump_guess(asm: Assembly, x: np.ndarray, Q: np.ndarray, value, jumps: dict,
                 guess: bool = True, counts: NewtonCounts | None = None) -> np.ndarray:
-    """Where a restart's Newton on the supernodal sparse Cholesky starts: ``x``, or ``x``
+    """Where a restart's chord Newton starts (links whose tangent changes): ``x``, or ``x``
     plus the last restart's jump in ``x`` scaled to this jump (superposition, exact for
     a linear network, where the instantaneous response is linear in the load's jump and
     independent of the state), when that start's residual is smaller.  The scale is the
@@ -452,12 +457,13 @@ def _jump_guess(asm: Assembly, x: np.ndarray, Q: np.ndarray, value, jumps: dict,
     jump left at its start (each the load's jump times the same force vector, for
     scalar loads).  On the 20^3 Green lattice's unloading at 40 s the first correction
     from the guess is 6 % of the jump, and the chord Newton converges with the one
-    tangent factorized there instead of refreshing it (two factorizations of 0.3 s).  ``jumps``
-    (the solve's) holds the last restart's starting residual and jump, and takes this
-    one's (:func:`_restart`); ``guess`` False only records the residual.  The guess
-    only chooses where the Newton starts: it converges to the same round-off tolerance
-    (on the 20^3 lattice the response agrees to 1e-16 with the same steps).  ``counts``
-    counts the residuals."""
+    tangent factorized there instead of refreshing it (two factorizations of 0.3 s); on
+    M3's (the 20 x 20 lattice, band Cholesky) it takes one factorization and 7
+    iterations instead of 2 and 9.  ``jumps`` (the solve's) holds the last restart's
+    starting residual and jump, and takes this one's (:func:`_restart`); ``guess``
+    False only records the residual.  The guess only chooses where the Newton starts:
+    it converges to the same round-off tolerance (on the 20^3 lattice the response
+    agrees to 1e-16 with the same steps).  ``counts`` counts the residuals."""
     counts = NewtonCounts() if counts is None else counts
     counts.residual_evals += 1
     R = asm.equilibrium_residual(x, Q, value)
@@ -485,8 +491,9 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
     over too (:func:`~.inertia.dynamic_restart`).
 
     From rest (``x = 0``, ``Q = 0``: every solve's first piece), an assembly kept for
-    the next solve of its scene (:meth:`Assembly.shared`) remembers ``(x, y')`` and the
-    Newton's counts by the load's value and rate there (and how the Newton ran: ``keep``
+    the next solve of its scene (:meth:`Assembly.shared`) remembers ``(x, y')``, the
+    residual it started from (:func:`_jump_guess`'s) and the Newton's counts by the
+    load's value and rate there (and how the Newton ran: ``keep``
     and whether it had the tolerance scales' first update): a later solve starts from the
     same state whatever its tolerance, so it takes them, bit for bit, and counts what
     the first solve did.  (Not for constant stiffness: there the Newton's one solve is
@@ -503,23 +510,26 @@ def _restart(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece, rtol: fl
         dx0 = zero[1]  # the Newton starts where that solve was made: its first update
     memo = asm.__dict__.get("restart_memo") if keep and at_rest else None
     x_before = x
-    recording = jumps is not None and keep and asm._factorizer.sparse_cholesky
-    if recording:  # (from rest, where the first update is known, nothing to guess)
-        x = _jump_guess(asm, x, Q, value, jumps, guess=memo is None and dx0 is None,
-                        counts=counts)
+    recording = jumps is not None and keep
     if memo is None:
+        if recording:  # (where the first update is known, nothing to guess)
+            x = _jump_guess(asm, x, Q, value, jumps, guess=dx0 is None, counts=counts)
         x, yp0 = _equilibrium_and_rates(asm, x, Q, piece, value, keep, dx0, counts)
     else:
         key = (np.asarray(value, dtype=float).tobytes(),
                np.asarray(rate_at(piece, t0), dtype=float).tobytes(), keep, dx0 is not None)
         kept = memo.get(key)
         if kept is None:
-            own = NewtonCounts()
+            own, start = NewtonCounts(), {}
+            # the starting residual too, for the next restart's guess (_jump_guess)
+            _jump_guess(asm, x, Q, value, start, guess=False, counts=own)
             x, yp0 = _equilibrium_and_rates(asm, x, Q, piece, value, keep, dx0, own)
-            kept = (x.copy(), yp0.copy(), own)
+            kept = (x.copy(), yp0.copy(), own, start.get("start"))
             memo.put(key, kept)
         x, yp0 = kept[0].copy(), kept[1].copy()
         counts.add(kept[2])
+        if recording and kept[3] is not None:
+            jumps["start"] = kept[3].copy()
     start = jumps.pop("start", None) if recording else None
     if start is not None:
         jumps["R0"], jumps["dx"] = start, x - x_before
@@ -535,8 +545,12 @@ def _equilibrium_and_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: P
     t0 = piece.start
     x, lu = equilibrium(asm, x, Q, value, t0, counts, keep=keep, return_tangent=True,
                         dx0=dx0)
-    # keep 0: constant stiffness, whose one factorization is exact everywhere
-    yp0 = _consistent_rates(asm, x, Q, piece, t0, lu=lu if keep else None)
+    # keep 0: constant stiffness, whose one factorization is exact everywhere.  A kept
+    # tangent refines y' where a factorization costs more than the refinement's 6-8
+    # solves and products (the supernodal Cholesky, SuperLU); the band factorizes the
+    # tangent at x instead, for less (RESTART_KEEP).
+    refine = keep and lu is not None and lu.kind != BandedCholesky.kind
+    yp0 = _consistent_rates(asm, x, Q, piece, t0, lu=lu if refine else None, counts=counts)
     if keep and asm._factorizer.sparse_cholesky:
         # the freed tangents and their temporaries, tens of MB each: back to the kernel
         del lu
