@@ -168,8 +168,9 @@ class OutputPlan:
             Xr = np.zeros((self.n_t, self.rcols.size))
             Sr = np.zeros((self.n_t, self.rlinks.size))
             if self.path is None:
-                Xf = output_array((n_f, self.fcols.size))
-                Sf = output_array((n_f, self.flinks.size))
+                # every row is written (the driver keeps every output time it owns)
+                Xf = output_array((n_f, self.fcols.size), zero=False)
+                Sf = output_array((n_f, self.flinks.size), zero=False)
             else:
                 self.path.mkdir(parents=True, exist_ok=True)
                 Xf = self._file(_BUFFER_FILES[0], (n_f, self.fcols.size))

@@ -653,8 +653,11 @@ class Assembly:
         a big solve, docs/developer.md).  The tests check it against a link-by-link
         evaluation."""
         n_t, dim = X.shape[0], self.dim
-        U = output_array((n_t, self.n_nodes * dim))
+        # every dof is free or held: the free ones are written, the held ones zeroed
+        # (and the prescribed of them set below)
+        U = output_array((n_t, self.n_nodes * dim), zero=False)
         self._put_free(U, X)
+        U[:, self.held_dofs] = 0.0
         if self.prescribed_dofs.size:
             values = np.asarray(values)
             U[:, self.prescribed_dofs] = self.prescribed_values(
