@@ -474,6 +474,19 @@ class Assembly:
                         yield row, self.y_of_dof[node_q * dim + j], (i * dim + j) * nl + k, sp_ * sq
 
     @cached_property
+    def band_scatter(self) -> CSR:
+        """The rows of the displacement map (:attr:`_displacement_map`) for the upper
+        triangle in the band Cholesky's order: the compiled setup assembles the band
+        from them (:mod:`kelvinnet.solvers.sundials.embedded`).  Made once per scene,
+        by its first solve."""
+        return self._displacement_map[0].take_rows(self._factorizer._upper)
+
+    @cached_property
+    def supernodal_scatter(self) -> CSR:
+        """:attr:`band_scatter` for the supernodal sparse Cholesky's order."""
+        return self._displacement_map[0].take_rows(self._factorizer.sparse_pattern.upper)
+
+    @cached_property
     def _displacement_map(self) -> tuple[CSR, np.ndarray, np.ndarray]:
         """Scatter of per-link ``dim x dim`` blocks into the CSC data of the free
         displacement system (the sparsity of ``K_xx``), built once.

@@ -67,6 +67,7 @@ every :data:`SLICE_SECONDS`, so a Ctrl-C is handled within one slice.
 from __future__ import annotations
 
 import ctypes as C
+from functools import lru_cache
 
 import numpy as np
 
@@ -167,6 +168,12 @@ def factor_kind(asm: Assembly, pre: SchurPreconditioner) -> int:
     if pre.exact_for_any_cj:
         return getattr(cb, _KINDS.get(getattr(pre.lu, "kind", None), "_LU"))
     return cb._BAND if setup_choice(asm)[0] else cb._SPLDL
+
+
+@lru_cache(maxsize=1)
+def _clock_address() -> int:
+    """``clock_gettime``'s address (the output loop's time slices)."""
+    return C.cast(C.CDLL(None).clock_gettime, C.c_void_p).value
 
 
 def _callbacks(asm: Assembly, pre: SchurPreconditioner, index_t, mode: str | None = None
@@ -499,7 +506,7 @@ class EmbeddedIDA:
         P[cb._FN_SOLVE] = lib.address(lib.ida, "IDASolve")
         P[cb._FN_DKY] = lib.address(lib.ida, "IDAGetDky")
         P[cb._FN_DPBTRS] = _lapack_address("dpbtrs")
-        P[cb._FN_CLOCK] = C.cast(C.CDLL(None).clock_gettime, C.c_void_p).value
+        P[cb._FN_CLOCK] = _clock_address()
         P[cb._TIMESPEC] = arr(np.zeros(2, dtype=np.int64), np.int64)
         P[cb._SLICE_NS] = int(SLICE_SECONDS * 1e9)
         P[cb._NF], P[cb._N], P[cb._NL], P[cb._DIM] = nf, N, nl, dim
@@ -743,14 +750,13 @@ class EmbeddedIDA:
 
         asm = self.asm
         fac = asm._factorizer
-        scatter = asm._displacement_map[0]
         nf = asm.n_free
         P[cb._LOCAL] = arr(np.zeros(asm.dim * asm.dim * asm.n_links))
         P[cb._FDS], P[cb._SIGDD] = (arr(np.zeros(asm.dim * asm.n_links)) for _ in range(2))
         band, self.schur_reason = setup_choice(asm)
         if band:
             self.schur_kind = "banded-cholesky"
-            upper, flat = fac._upper, fac._flat
+            flat = fac._flat
             kd = fac.kd
             P[cb._KIND] = cb._BAND
             P[cb._KD] = kd
@@ -760,7 +766,7 @@ class EmbeddedIDA:
         else:
             self.schur_kind = SUPERNODAL
             pattern = fac.sparse_pattern
-            upper, flat = pattern.upper, pattern.flat
+            flat = pattern.flat
             P[cb._KIND] = cb._SPLDL
             # the float block (L's supernodes first: factorize_schur zeroes and fills
             # them) and the integer block (symbolic analysis, BLAS addresses, workspace)
@@ -770,11 +776,12 @@ class EmbeddedIDA:
             P[cb._FSIZE] = pattern.float_size
             P[cb._LNNZ] = pattern.float_entries
             P[cb._LDLWORK] = arr(pattern.int_block, np.int64)
-        rows = scatter.take_rows(upper)
+        rows = asm.band_scatter if band else asm.supernodal_scatter  # read, never written
         P[cb._NUP] = rows.shape[0]
-        P[cb._UFLAT] = arr(flat, np.int64)
-        P[cb._SCP], P[cb._SCI], P[cb._SCX] = (arr(rows.indptr, np.int64), arr(rows.indices, np.int64),
-                                              arr(rows.data))
+        P[cb._UFLAT] = arr(flat, np.int64, copy=False)
+        P[cb._SCP], P[cb._SCI], P[cb._SCX] = (arr(rows.indptr, np.int64, copy=False),
+                                              arr(rows.indices, np.int64, copy=False),
+                                              arr(rows.data, copy=False))
         P[cb._SCNNZ] = rows.nnz
 
     # -- helpers ----------------------------------------------------------------------
