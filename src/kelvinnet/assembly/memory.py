@@ -17,15 +17,27 @@ its heap without faults.  Either way the caller gets a writable, zero-filled, C-
 float64 array that owns its memory (the mapping is released with the last view of
 it); only the speed differs.  Where ``MAP_POPULATE`` does not exist (not Linux) every
 array is an ordinary one.
+
+The smaller arrays come warm from the heap only while glibc keeps them there.  Its
+adaptive rule takes an allocation from the heap once one of its size has been freed,
+but hands the heap's free top back to the kernel as soon as that exceeds twice the
+largest such size: a scene solved over and over with the last result alive (``sol =
+kn.solve(...)`` in a loop) frees all of a result's arrays at once, and every other
+solve then faulted its outputs in afresh (M3: 2.7k faults, 51 ms against 44 ms).  So
+when it is first imported this module sets glibc's two thresholds to the largest values its own
+rule reaches (:data:`MMAP_THRESHOLD`, :data:`TRIM_THRESHOLD`), for the process; with
+``KELVINNET_MALLOPT=0`` in the environment it leaves them alone.
 """
 
 from __future__ import annotations
 
 import mmap
+import os
 
 import numpy as np
 
-__all__ = ["output_array", "PREFAULT_MIN_BYTES", "release_free_memory", "TRIM_MIN_BYTES"]
+__all__ = ["output_array", "PREFAULT_MIN_BYTES", "release_free_memory", "TRIM_MIN_BYTES",
+           "MMAP_THRESHOLD", "TRIM_THRESHOLD", "MALLOPT_ENV", "malloc_tuned"]
 
 #: arrays from this size up are mapped with ``MAP_POPULATE``.  Below it, a repeated
 #: solve's arrays come warm from glibc's heap, and mapping and populating them afresh
@@ -58,6 +70,35 @@ def _malloc_trim():
 
 
 _TRIM = _malloc_trim()
+
+#: glibc's ``M_MMAP_THRESHOLD``: allocations below it come from the heap (its adaptive
+#: rule's ceiling, ``DEFAULT_MMAP_THRESHOLD_MAX`` on 64-bit machines)
+MMAP_THRESHOLD = 32 << 20
+#: glibc's ``M_TRIM_THRESHOLD``: free memory at the heap's top kept up to this (twice
+#: the above, as the adaptive rule sets it)
+TRIM_THRESHOLD = 64 << 20
+#: ``KELVINNET_MALLOPT=0``: leave glibc's thresholds as they are
+MALLOPT_ENV = "KELVINNET_MALLOPT"
+
+
+def _tune_malloc() -> bool:
+    """Set :data:`MMAP_THRESHOLD` and :data:`TRIM_THRESHOLD` (glibc's ``mallopt``);
+    ``False`` where that is not glibc or :data:`MALLOPT_ENV` is ``0``.  Setting either
+    one ends glibc's adaptive rule, so both are set."""
+    if os.environ.get(MALLOPT_ENV, "1") == "0":
+        return False
+    try:
+        import ctypes
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):  # not glibc
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
+    return bool(mallopt(m_mmap_threshold, MMAP_THRESHOLD)
+                and mallopt(m_trim_threshold, TRIM_THRESHOLD))
+
+
+#: whether this process runs with the thresholds above
+malloc_tuned = _tune_malloc()
 
 
 #: set-ups that free less than this leave it in glibc's heap.  A few MB there cost
