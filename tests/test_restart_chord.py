@@ -6,11 +6,14 @@ restart's first update, on the supernodal sparse Cholesky (3-D) and on the band 
 paper's 20 x 20 Green scene, M3), and whole solves on both against the full-Newton
 restarts and against IDA at a tight tolerance."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 import kelvinnet as kn
 from kelvinnet.assembly import Assembly, factor
+from kelvinnet.model.loads import Affine
 from kelvinnet.solvers import ida
 from kelvinnet.solvers.common import ZERO_STATE_STEP, tolerance_scales
 from kelvinnet.solvers.newton import (NewtonCounts, damped_newton, equilibrium, stiffness,
@@ -156,8 +159,8 @@ def test_band_chord_restart_where_the_load_comes_off_matches_newton(m3_unloading
     value = ida.load_at(piece, 40.0)
     full, chord = NewtonCounts(), NewtonCounts()
     xa = equilibrium(asm, x0, Q, value, 40.0, full)
-    xb, lu = equilibrium(asm, x0, Q, value, 40.0, chord, keep=ida.RESTART_KEEP,
-                         return_tangent=True)
+    xb, lu, contraction = equilibrium(asm, x0, Q, value, 40.0, chord, keep=ida.RESTART_KEEP,
+                                      return_tangent=True)
     print(full, chord)
     scale = np.max(np.abs(xa))
     assert np.max(np.abs(xb - x0)) > 0.1 * scale  # a large step: not a trivial restart
@@ -170,6 +173,9 @@ def test_band_chord_restart_where_the_load_comes_off_matches_newton(m3_unloading
     rate_scale = np.max(np.abs(fresh[: asm.n_free]))
     assert rate_scale > 0
     assert np.max(np.abs(refined - fresh)) <= 1e-10 * rate_scale
+    # the chord contracts by about 0.02 a step: refining y' would take about 8 steps
+    assert 0.005 < contraction < 0.05
+    assert not ida._refinement_pays(lu, contraction)
 
 
 @pytest.mark.parametrize("rtol", [1e-6, 1e-8])
@@ -338,3 +344,25 @@ def test_rates_are_refined_off_the_band_and_factorized_on_it(monkeypatch, band):
     kind = sol.stats.extra["schur_factorization"]
     assert kind == ("banded-cholesky" if band else "compiled-cholesky")
     assert len(refined) == (0 if band else 2)  # both restarts (from rest and at 40 s)
+
+
+def test_a_small_jump_on_the_band_refines_the_rates(m3_unloading_state, monkeypatch):
+    """M3's loaded state, the load lowered by 1 % instead of taken off: the chord's
+    kept tangent is close, the refinement of ``y'`` pays (fewer steps than one band
+    factorization costs) and gives the rates of a fresh factorization to round-off."""
+    scene, piece, x0, Q = m3_unloading_state
+    asm = Assembly(scene)
+    lowered = Affine(40.0, 0.0198, 0.0)
+    small = dataclasses.replace(piece, value=lowered, rate=lowered.rate)
+    value = ida.load_at(small, 40.0)
+    assert value == 0.0198
+    refined = []
+    real = ida._refined_solve
+    monkeypatch.setattr(ida, "_refined_solve", lambda *a: refined.append(1) or real(*a))
+    counts = NewtonCounts()
+    x, yp = ida._equilibrium_and_rates(asm, x0, Q, small, value, ida.RESTART_KEEP, None,
+                                       counts)
+    assert refined == [1]
+    fresh = ida._consistent_rates(asm, x, Q, small, 40.0)
+    scale = np.max(np.abs(fresh[: asm.n_free]))
+    assert np.max(np.abs(yp - fresh)) <= 1e-10 * scale

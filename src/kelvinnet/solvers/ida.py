@@ -158,6 +158,29 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
     return np.concatenate([xp, Qp.reshape(-1)])
 
 
+#: Refinement steps (a solve and a product each) that cost about as much as one band
+#: factorization with its tangent (M3: 0.6 ms against 0.12 ms).
+RATES_BAND_STEPS = 5
+
+
+def _refinement_pays(lu, contraction: float) -> bool:
+    """Whether ``y'`` by iterative refinement with the chord Newton's kept tangent
+    ``lu`` costs less than factorizing the tangent at the converged state.  Off the
+    band a factorization costs more than the refinement's limit
+    (:data:`RATES_REFINE_STEPS`).  On the band the chord's last ``contraction`` (the
+    ratio of its last two updates) predicts the steps, ``log(tol) / log(contraction)``:
+    M3's unloading contracts by 0.02 a step, 8 steps against the
+    :data:`RATES_BAND_STEPS` one factorization costs, while a small jump's tangent is
+    close enough for two or three."""
+    if lu.kind != BandedCholesky.kind or not np.isfinite(contraction):
+        return True  # factorized at the last iterate, one converged update from x
+    if contraction <= 0.0:
+        return True
+    if contraction >= 1.0:
+        return False
+    return np.log(RATES_REFINE_TOL) / np.log(contraction) <= RATES_BAND_STEPS
+
+
 def _refined_solve(lu, K, b: np.ndarray) -> np.ndarray | None:
     """``K^-1 b`` by iterative refinement with ``lu``, a factorization of a matrix near
     ``K``; ``None`` when it does not converge in :data:`RATES_REFINE_STEPS` steps."""
@@ -432,9 +455,10 @@ def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
 #: 0.3 ms more to assemble the tangent, against 40 us and 50 us), while a chord
 #: iteration that contracts a hundredfold costs one residual and one solve: on M3's
 #: restart from the loaded state 2 factorizations and 9 iterations against Newton's 5
-#: and 5 (1 and 7 from :func:`_jump_guess`'s start).  The refinement of ``y'`` takes
-#: 6-8 steps, more than one band factorization costs, so the band factorizes the
-#: tangent at the converged state for it (:func:`_equilibrium_and_rates`).
+#: and 5 (1 and 7 from :func:`_jump_guess`'s start).  There the refinement of ``y'``
+#: would take about 8 steps, more than one band factorization costs, so the band
+#: factorizes the tangent at the converged state for it instead
+#: (:func:`_refinement_pays`).
 RESTART_KEEP = 0.1
 
 
@@ -543,13 +567,10 @@ def _equilibrium_and_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: P
     """:func:`_restart`'s ``x(t+)`` (the Newton from ``x`` with ``keep`` and ``dx0``)
     and ``y'``."""
     t0 = piece.start
-    x, lu = equilibrium(asm, x, Q, value, t0, counts, keep=keep, return_tangent=True,
-                        dx0=dx0)
-    # keep 0: constant stiffness, whose one factorization is exact everywhere.  A kept
-    # tangent refines y' where a factorization costs more than the refinement's 6-8
-    # solves and products (the supernodal Cholesky, SuperLU); the band factorizes the
-    # tangent at x instead, for less (RESTART_KEEP).
-    refine = keep and lu is not None and lu.kind != BandedCholesky.kind
+    x, lu, contraction = equilibrium(asm, x, Q, value, t0, counts, keep=keep,
+                                     return_tangent=True, dx0=dx0)
+    # keep 0: constant stiffness, whose one factorization is exact everywhere
+    refine = keep and lu is not None and _refinement_pays(lu, contraction)
     yp0 = _consistent_rates(asm, x, Q, piece, t0, lu=lu if refine else None, counts=counts)
     if keep and asm._factorizer.sparse_cholesky:
         # the freed tangents and their temporaries, tens of MB each: back to the kernel

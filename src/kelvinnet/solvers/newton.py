@@ -172,8 +172,10 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
         not finite, or fails the first (full-step) Armijo test (a chord iteration: for
         tangents whose factorization costs many solves and residuals).
     return_tangent : bool
-        Return ``(x, lu)``: also the last factorized tangent (at an iterate before the
-        last update; ``None`` when none was factorized).
+        Return ``(x, lu, contraction)``: also the last factorized tangent (at an iterate
+        before the last update; ``None`` when none was factorized) and the ratio of the
+        last update to the one before, both made with it (how fast a solve with it
+        refines; ``nan`` when the last update came from a fresh tangent).
     dx0 : ndarray, optional
         The first update, already known (the tangent at ``x0`` solved with
         ``-residual(x0)``): the first iteration factorizes nothing.
@@ -187,7 +189,7 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
         raise ValueError(f"keep: expected a number in [0, 1), got {keep!r}")
     x = np.array(x0, dtype=float)
     if x.size == 0:
-        return (x, None) if return_tangent else x
+        return (x, None, np.nan) if return_tangent else x
     R = residual(x)
     norm = float(np.linalg.norm(R, np.inf))
     r_ref = max(norm, r_ref)
@@ -208,7 +210,7 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
             raise SolverError(f"{who} at t={t:.9g}: non-finite update; residual norm "
                               f"{norm:.3e}", t, FailureReason.NON_FINITE)
 
-    prev_step = np.inf
+    prev_step, contraction = np.inf, np.nan
     lu, fresh = None, False
     for it in range(1, max_iter + 1):
         if norm == 0.0:
@@ -229,6 +231,7 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
                 dx = lu.solve(-R)
         finite(dx, x)
         step = float(np.linalg.norm(dx, np.inf))
+        contraction = np.nan if fresh else step / prev_step
         size = max(scale, float(np.linalg.norm(x, np.inf)))
         # Converged, or at the round-off floor (quadratic convergence would shrink the
         # update far more than twofold), where the residual cannot fall by the Armijo
@@ -250,7 +253,7 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
                 lu, fresh = tangent(x), True
                 dx = lu.solve(-R)
                 finite(dx, x)
-                prev_step = float(np.linalg.norm(dx, np.inf))
+                prev_step, contraction = float(np.linalg.norm(dx, np.inf)), np.nan
                 continue
             lam *= 0.5
         if lam < 1e-3 and norm <= 1e-10 * r_ref:
@@ -270,7 +273,7 @@ def damped_newton(residual: Callable[[np.ndarray], np.ndarray], factor: Callable
                           f"residual norm {norm:.3e}", t, FailureReason.NEWTON)
     counts.iterations += it
     counts.max_iterations = max(counts.max_iterations, it)
-    return (x, lu) if return_tangent else x
+    return (x, lu, contraction) if return_tangent else x
 
 
 def raise_if_mechanism(asm: Assembly, x: np.ndarray, Q: np.ndarray, value: float,
