@@ -172,10 +172,10 @@ def _refinement_pays(lu, contraction: float) -> bool:
     M3's unloading contracts by 0.02 a step, 8 steps against the
     :data:`RATES_BAND_STEPS` one factorization costs, while a small jump's tangent is
     close enough for two or three."""
-    if lu.kind != BandedCholesky.kind or not np.isfinite(contraction):
-        return True  # factorized at the last iterate, one converged update from x
-    if contraction <= 0.0:
+    if lu.kind != BandedCholesky.kind:
         return True
+    if not np.isfinite(contraction) or contraction <= 0.0:
+        return True  # nan: factorized at the last iterate, one converged update from x
     if contraction >= 1.0:
         return False
     return np.log(RATES_REFINE_TOL) / np.log(contraction) <= RATES_BAND_STEPS
