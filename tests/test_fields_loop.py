@@ -121,3 +121,38 @@ def test_fields_displacement_is_the_state_row_by_row(dim, runs_max, monkeypatch)
     out = asm.fields(Y, values)["displacement"].reshape(3, -1)
     for t in range(3):
         np.testing.assert_array_equal(out[t], asm.displacements(Y[t], values[t]))
+
+
+@pytest.mark.parametrize("control", ["force", "displacement"])
+@pytest.mark.parametrize("materials", [1, 2])
+@pytest.mark.parametrize("strain", ["linear", "green"])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_reactions_are_the_link_forces_summed_onto_the_held_dofs(dim, strain, materials,
+                                                                  control):
+    """``Assembly.fields``' reactions (added in the fields loop) against each link's
+    force from the numpy kernels, summed onto its ends one link at a time and read at
+    the clamped and prescribed dofs."""
+    scene = _scene(dim, strain, materials, control=control)
+    asm = Assembly(scene)
+    net = scene.net
+    rng = np.random.default_rng(5)
+    Y = 0.03 * rng.standard_normal((4, asm.n_y))
+    values = 0.02 * rng.standard_normal(4)
+    out = asm.fields(Y, values)
+    node, axis = out["reaction_dofs"].T
+    assert out["reactions"].shape == (4, node.size) and node.size > 0
+    for t in range(Y.shape[0]):
+        u = asm.displacements(Y[t], values[t]).reshape(net.n_nodes, dim)
+        S = asm.state_sums(Y[t][None])[0]
+        nodal = np.zeros_like(u)
+        for j, (a, b) in enumerate(net.links):
+            _, *force = (float(np.asarray(v).reshape(-1)[0]) for v in asm.residual_on(
+                np.array([j]), *(np.array([v]) for v in u[b] - u[a]),
+                *(np.array([v]) for v in net.positions[b] - net.positions[a]),
+                np.array([S[j]])))
+            nodal[b] += force
+            nodal[a] -= force
+        expect = nodal[node, axis]
+        scale = np.max(np.abs(expect))
+        assert scale > 0
+        np.testing.assert_allclose(out["reactions"][t], expect, rtol=1e-12, atol=1e-13 * scale)

@@ -253,9 +253,14 @@ class BlockAssembly(Assembly):
                 o[..., pick] = r
         return outs
 
-    def link_fields_subset(self, links, U, S, a, b, weights, strain, stress, reaction) -> None:
-        """:meth:`Assembly.link_fields_subset` block by block."""
+    def link_fields_subset(self, links, U, S, a, b, weights, strain, stress, reaction,
+                           held_row=None, reactions=None) -> None:
+        """:meth:`Assembly.link_fields_subset` block by block (the reactions added in
+        the blocks' order, as :meth:`_link_fields` adds them)."""
         n_t = U.shape[0]
+        if held_row is None:
+            held_row = np.full(U.shape[1], -1, dtype=np.int64)
+            reactions = np.zeros((n_t, 0))
         reaction[:] = 0.0
         part = np.empty(n_t)
         for blk, loop in zip(self.blocks, self._block_fields):
@@ -265,13 +270,13 @@ class BlockAssembly(Assembly):
             e, s = np.empty((n_t, pick.size)), np.empty((n_t, pick.size))
             loop(U, np.ascontiguousarray(S[:, pick]), np.ascontiguousarray(a[pick]),
                  np.ascontiguousarray(b[pick]), np.ascontiguousarray(self._D[:, links[pick]]),
-                 np.ascontiguousarray(weights[:, pick]), e, s, part,
+                 np.ascontiguousarray(weights[:, pick]), held_row, e, s, part, reactions,
                  *self._fields_scratch(pick.size, blk.kernels.expressions))
             strain[:, pick] = e
             stress[:, pick] = s
             reaction += part
 
-    def _link_fields(self, U, S, strain, stress, reaction) -> None:
+    def _link_fields(self, U, S, strain, stress, reaction, reactions) -> None:
         n_t = U.shape[0]
         reaction[:] = 0.0
         part = np.empty(n_t)
@@ -279,8 +284,8 @@ class BlockAssembly(Assembly):
             n = blk.links.size
             e, s = np.empty((n_t, n)), np.empty((n_t, n))
             loop(U, np.ascontiguousarray(S[:, blk.links]), blk.a, blk.b, blk.D,
-                 np.ascontiguousarray(self._reaction_weights[:, blk.links]), e, s, part,
-                 *self._fields_scratch(n, blk.kernels.expressions))
+                 np.ascontiguousarray(self._reaction_weights[:, blk.links]), self._held_row,
+                 e, s, part, reactions, *self._fields_scratch(n, blk.kernels.expressions))
             strain[:, blk.links] = e
             stress[:, blk.links] = s
             reaction += part

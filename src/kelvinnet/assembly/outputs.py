@@ -354,10 +354,16 @@ class OutputPlan:
         links, _ = asm._held_links
         nodes = self.held_nodes
         c = _Compact(asm, nodes, self.rcols)
-        Un = c.displacements(self.Xr, values).reshape(n_t, nodes.size, asm.dim)
-        S = self.Sr[:, np.searchsorted(self.rlinks, links)]
-        reactions = asm.reactions_at(Un, np.searchsorted(nodes, asm.a[links]),
-                                     np.searchsorted(nodes, asm.b[links]), S)
+        U = c.displacements(self.Xr, values)
+        S = np.ascontiguousarray(self.Sr[:, np.searchsorted(self.rlinks, links)])
+        # the fields loop over the held links alone: their forces added in the order
+        # the full fields add them (link order), so the reactions are the same numbers
+        held_row = asm._held_row[(nodes[:, None] * asm.dim + np.arange(asm.dim)).reshape(-1)]
+        reactions = np.zeros((n_t, asm.held_dofs.size))
+        asm.link_fields_subset(links, U, S, np.searchsorted(nodes, asm.a[links]).astype(np.int64),
+                               np.searchsorted(nodes, asm.b[links]).astype(np.int64),
+                               np.zeros((asm.dim, links.size)), np.empty((n_t, links.size)),
+                               np.empty((n_t, links.size)), np.empty(n_t), held_row, reactions)
         out = {"reactions": reactions, "reaction_dofs": asm.reaction_dofs}
         if asm.groups is None:  # the one response: the caller's
             return out

@@ -678,8 +678,9 @@ class Assembly:
         strain = output_array((n_t, self.n_links), zero=False)  # every entry written
         stress = output_array((n_t, self.n_links), zero=False)
         reaction = np.empty(n_t)
-        self._link_fields(U, np.ascontiguousarray(S, dtype=float), strain, stress, reaction)
-        reactions = self.reactions_of(U, S)
+        reactions = np.zeros((n_t, self.held_dofs.size))
+        self._link_fields(U, np.ascontiguousarray(S, dtype=float), strain, stress, reaction,
+                          reactions)
         if self.groups is None:
             response = self.force_response(U) if self.scene.control == "force" else reaction
             responses = response[:, None]
@@ -752,43 +753,6 @@ class Assembly:
         """Link forces ``r`` (``n_links * dim``, link-major) to the held dofs."""
         return self.scatter_full[self.held_dofs].tocsr()
 
-    def reactions_of(self, U: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """The internal force (sum of link forces ``s de/dx``) at every held dof, per
-        row of ``U`` (full displacements, ``n_t x n_dofs``) and ``S`` (arm sums,
-        ``n_t x n_links``): the force the supports (or the prescribed motion) apply,
-        shape ``(n_t, n_held)``.  Only the links at a held dof are evaluated."""
-        links, _ = self._held_links
-        n_t = U.shape[0]
-        return self.reactions_at(U.reshape(n_t, self.n_nodes, self.dim), self.a[links],
-                                 self.b[links], np.asarray(S)[:, links] if links.size else S)
-
-    def reactions_at(self, Un: np.ndarray, a: np.ndarray, b: np.ndarray,
-                     S: np.ndarray) -> np.ndarray:
-        """:meth:`reactions_of` from nodal displacements ``Un`` (``n_t x nodes x dim``)
-        of any set of nodes holding the held links' ends: ``a``, ``b`` the held links'
-        end nodes as indices into ``Un``'s nodes and ``S`` their arm sums (``n_t x
-        n_held_links``).  One code for the full and the kept outputs
-        (:mod:`kelvinnet.assembly.outputs`), so their reactions agree bit for bit."""
-        n_t = Un.shape[0]
-        links, scatter = self._held_links
-        if links.size == 0 or n_t == 0:
-            return np.zeros((n_t, self.held_dofs.size))
-        D = [c[links] for c in self.D]
-        out = np.empty((n_t, self.held_dofs.size))
-        # in slices of output times: the kernels' temporaries stay a few MB at any size
-        step = max(1, 200_000 // links.size)
-        for lo in range(0, n_t, step):
-            rows = slice(lo, min(lo + step, n_t))
-            # np.take: the same gather as Un[rows, b], without fancy indexing's cost
-            d = np.take(Un[rows], b, axis=1) - np.take(Un[rows], a, axis=1)
-            _, *force = self.residual_on(links, *np.moveaxis(d, -1, 0), *D,
-                                         np.asarray(S[rows], dtype=float))
-            if len({np.shape(f) for f in force}) > 1:
-                force = np.broadcast_arrays(*force)
-            r = np.stack(force, axis=-1).reshape(d.shape[0], -1)
-            out[rows] = (scatter @ r.T).T
-        return out
-
     def residual_on(self, links: np.ndarray, *values) -> list[np.ndarray]:
         """The numpy residual kernels ``[sigma, r_0, ..]`` on the network's links
         ``links`` alone (``values``: ``(*d, *D, S)`` over those links, last axis)."""
@@ -808,19 +772,37 @@ class Assembly:
         only them (:mod:`kelvinnet.assembly.outputs`) computes the same numbers."""
         return np.flatnonzero(np.any(self.response_matrix != 0.0, axis=1))
 
-    def _link_fields(self, U, S, strain, stress, reaction) -> None:
-        """Fill per-link ``strain``, ``stress`` and the ``reaction`` per output."""
-        self._fields_loop(U, S, self.a, self.b, self._D, self._reaction_weights, strain,
-                          stress, reaction, *self._fields_scratch(self.n_links))
+    def _link_fields(self, U, S, strain, stress, reaction, reactions) -> None:
+        """Fill per-link ``strain``, ``stress``, the ``reaction`` per output, and add the
+        link forces at every held dof to ``reactions`` (``n_t x n_held``, zeroed by the
+        caller): the internal force the supports or the prescribed motion apply."""
+        self._fields_loop(U, S, self.a, self.b, self._D, self._reaction_weights,
+                          self._held_row, strain, stress, reaction, reactions,
+                          *self._fields_scratch(self.n_links))
 
-    def link_fields_subset(self, links, U, S, a, b, weights, strain, stress, reaction) -> None:
+    def link_fields_subset(self, links, U, S, a, b, weights, strain, stress, reaction,
+                           held_row=None, reactions=None) -> None:
         """:meth:`_link_fields` on the network's links ``links`` alone, from compact
         nodal displacements ``U`` (``a``, ``b``: the links' end nodes as indices into
         ``U``'s nodes), their arm sums ``S`` and reaction ``weights`` (``dim x
         links.size``); fills ``strain``, ``stress`` (``n_t x links.size``) and
-        ``reaction`` (a kept subset: :mod:`kelvinnet.assembly.outputs`)."""
+        ``reaction``, and with ``held_row`` (per column of ``U``: its column of
+        ``reactions``, or -1) adds those links' forces to ``reactions`` (a kept subset:
+        :mod:`kelvinnet.assembly.outputs`)."""
+        if held_row is None:
+            held_row = np.full(U.shape[1], -1, dtype=np.int64)
+            reactions = np.zeros((U.shape[0], 0))
         self._fields_loop(U, S, a, b, np.ascontiguousarray(self._D[:, links]), weights,
-                          strain, stress, reaction, *self._fields_scratch(links.size))
+                          held_row, strain, stress, reaction, reactions,
+                          *self._fields_scratch(links.size))
+
+    @cached_property
+    def _held_row(self) -> np.ndarray:
+        """Per dof: its row among :attr:`held_dofs`, or -1 (the fields loop's map to the
+        reactions)."""
+        row = np.full(self.n_nodes * self.dim, -1, dtype=np.int64)
+        row[self.held_dofs] = np.arange(self.held_dofs.size)
+        return row
 
     def force_response(self, U: np.ndarray) -> np.ndarray:
         """Force control: the response at each row of the nodal displacements ``U``

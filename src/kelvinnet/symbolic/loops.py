@@ -180,18 +180,23 @@ def _fields_source(ex: LinkExpressions, dim: int) -> str:
     constants, first, rest = _printed_parts(ex, (ex.strain, ex.sigma, *ex.force), 2)
     ind = " " * 12
     # The scratch arrays C (the per-link constants) and react (whether a link has a
-    # reaction weight) come from the caller (:func:`fields_scratch`): a loop that
-    # allocates needs numba's runtime, which a shared library of it lacks.
+    # reaction weight or an end at a held dof) come from the caller
+    # (:func:`fields_scratch`): a loop that allocates needs numba's runtime, which a
+    # shared library of it lacks.  The reactions at the held dofs add each link's
+    # force in link order from zero, at ``b`` and reversed at ``a``: the order and the
+    # operations of the held dofs' scatter (Assembly.held_scatter) applied to the forces.
+    ends = [f"held_row[{end}[k] * {dim} + {i}] >= 0" for end in ("b", "a") for i in range(dim)]
     lines = ["import math",
              f"N_CONSTANTS = {len(constants)}",
-             "def loop(U, S_all, a, b, D, reaction_weights, strain, stress, reaction, C, react):",
+             "def loop(U, S_all, a, b, D, reaction_weights, held_row, strain, stress, reaction,",
+             "         reactions, C, react):",
              "    n = a.shape[0]",
              "    for k in range(n):"]
     lines += [f"        D{i} = D[{i}, k]" for i in range(dim)]
     lines += [f"        {name} = {expr}" for name, expr in constants]
     lines += [f"        C[{m}, k] = {name}" for m, (name, _) in enumerate(constants)]
-    lines += ["        react[k] = " + " or ".join(f"reaction_weights[{i}, k] != 0.0"
-                                                  for i in range(dim))]
+    lines += ["        react[k] = " + " or ".join([f"reaction_weights[{i}, k] != 0.0"
+                                                   for i in range(dim)] + ends)]
     lines += ["    for t in range(U.shape[0]):",
               "        acc = 0.0",
               "        for k in range(n):"]
@@ -205,6 +210,13 @@ def _fields_source(ex: LinkExpressions, dim: int) -> str:
               f"{ind}if react[k]:"]
     lines += [ind + "    " + line for line in rest]
     lines += [f"{ind}    acc += v{2 + i} * reaction_weights[{i}, k]" for i in range(dim)]
+    for i in range(dim):
+        lines += [f"{ind}    j = held_row[b[k] * {dim} + {i}]",
+                  f"{ind}    if j >= 0:",
+                  f"{ind}        reactions[t, j] += v{2 + i}",
+                  f"{ind}    j = held_row[a[k] * {dim} + {i}]",
+                  f"{ind}    if j >= 0:",
+                  f"{ind}        reactions[t, j] -= v{2 + i}"]
     lines += ["        reaction[t] = acc"]
     return "\n".join(lines) + "\n"
 
@@ -243,10 +255,12 @@ def _jit(source: str, kind: str):
 @lru_cache(maxsize=64)
 def fields_loop(ex: LinkExpressions, dim: int):
     """The compiled output fields for one link law:
-    ``loop(U, S, a, b, D, reaction_weights, strain, stress, reaction, C, react)`` fills
-    ``strain`` and ``stress = sigma_e - S`` (``n_t x n_links``) and
+    ``loop(U, S, a, b, D, reaction_weights, held_row, strain, stress, reaction, reactions,
+    C, react)`` fills ``strain`` and ``stress = sigma_e - S`` (``n_t x n_links``) and
     ``reaction[t] = sum_k r_k . reaction_weights[:, k]`` from the full nodal
-    displacements ``U`` (``n_t x n_dofs``) and arm sums ``S`` (``n_t x n_links``);
+    displacements ``U`` (``n_t x n_dofs``) and arm sums ``S`` (``n_t x n_links``), and
+    adds to ``reactions[t, held_row[dof]]`` the link forces at each dof of ``U`` whose
+    ``held_row`` is not ``-1`` (``r`` at ``b``, ``-r`` at ``a``; the caller zeroes it);
     ``C`` and ``react`` are scratch (:func:`fields_scratch`).  Printed from the same
     sympy expressions as the residual."""
     return _jit(_fields_source(ex, dim), "fields_loop")
@@ -266,7 +280,8 @@ def _fields_constants(ex: LinkExpressions, dim: int) -> int:
 #: The argument types of the residual loop (:func:`residual_loop`) as a kernel takes them.
 RESIDUAL_SPEC = "f8[:] f8[:] f8[:] i8[:] i8[:] f8[:,:] f8[:] f8[:] i8[:] i8 f8[:]"
 #: The argument types of the fields loop (:func:`fields_loop`) as a kernel takes them.
-FIELDS_SPEC = "f8[:,:] f8[:,:] i8[:] i8[:] f8[:,:] f8[:,:] f8[:,:] f8[:,:] f8[:] f8[:,:] b1[:]"
+FIELDS_SPEC = ("f8[:,:] f8[:,:] i8[:] i8[:] f8[:,:] f8[:,:] i8[:] f8[:,:] f8[:,:] f8[:] "
+               "f8[:,:] f8[:,:] b1[:]")
 
 
 @lru_cache(maxsize=64)
