@@ -88,12 +88,15 @@ def test_fields_kernel_is_the_njit_loop_bit_for_bit(dim, strain):
     weights[:, rng.random(nl) < 0.5] = 0.0  # links with no reaction weight too
     C, react = fields_scratch(ex, dim, nl)
     nan = np.full((n_t, nl), np.nan)  # every entry written: none left NaN
-    outs = [(6, nan), (7, nan), (8, np.full(n_t, np.nan)), (9, C), (10, react)]
+    reactions = np.zeros((n_t, asm.held_dofs.size))
+    outs = [(7, nan), (8, nan), (9, np.full(n_t, np.nan)), (10, reactions), (11, C),
+            (12, react)]
     got, want = _both(fields_kernel(ex, dim), fields_loop(ex, dim), outs,
-                      U, S, asm.a, asm.b, asm._D, weights)
+                      U, S, asm.a, asm.b, asm._D, weights, asm._held_row)
     _equal(got, want)
-    assert all(np.all(np.isfinite(got[1][i])) for i in (6, 7, 8))
-    assert np.all(got[1][8] != 0.0)
+    assert all(np.all(np.isfinite(got[1][i])) for i in (7, 8, 9))
+    assert np.all(got[1][9] != 0.0)
+    assert np.all(np.any(got[1][10] != 0.0, axis=0))  # a force at every held dof
 
 
 def _spd_band(n, kd, rng):
@@ -170,12 +173,13 @@ def test_native_off_gives_numbas_code_and_the_same_numbers(monkeypatch):
     u, y, yp = _state(asm, np.random.default_rng(9))
     args = (u, y, yp, asm.a, asm.b, asm._D, asm.taus, asm.gammas, asm.y_of_dof, asm.n_free)
     U, S = np.stack([u, 2.0 * u]), 0.1 * np.ones((2, asm.n_links))
-    fargs = (U, S, asm.a, asm.b, asm._D, asm._reaction_weights)
+    fargs = (U, S, asm.a, asm.b, asm._D, asm._reaction_weights, asm._held_row)
 
     def run(residual, fields):
         out = np.empty(asm.n_y)
         residual(*args, out)
-        outs = [np.empty((2, asm.n_links)), np.empty((2, asm.n_links)), np.empty(2)]
+        outs = [np.empty((2, asm.n_links)), np.empty((2, asm.n_links)), np.empty(2),
+                np.zeros((2, asm.held_dofs.size))]
         fields(*fargs, *outs, *fields_scratch(ex, 2, asm.n_links))
         return [out, *outs]
 
