@@ -145,7 +145,7 @@ class OutputPlan:
                 self.response_nodes = _ends(asm, self.rlinks).astype(np.int64)
                 self.rcols = _free_columns(asm, self.response_nodes)
             if self.with_reactions:
-                held_links, _ = asm._held_links
+                held_links = asm._held_links
                 self.held_nodes = _ends(asm, held_links).astype(np.int64)
                 nodes = self.held_nodes
                 if asm.groups is not None:
@@ -351,7 +351,7 @@ class OutputPlan:
         """Reactions and every group's response at every output from the response
         part, by the same operations as :meth:`Assembly.fields_of` on the full state."""
         asm, n_t = self.asm, self.n_t
-        links, _ = asm._held_links
+        links = asm._held_links
         nodes = self.held_nodes
         c = _Compact(asm, nodes, self.rcols)
         U = c.displacements(self.Xr, values)

@@ -726,27 +726,14 @@ class Assembly:
         return np.column_stack([self.held_dofs // self.dim, self.held_dofs % self.dim])
 
     @cached_property
-    def _held_links(self) -> tuple[np.ndarray, CSR]:
-        """The links at a held dof and the scatter of their forces (``n_held_links *
-        dim``, link-major) onto the held dofs: :attr:`held_scatter` on those links'
-        columns."""
-        dim = self.dim
-        held_row = np.full(self.n_nodes * dim, -1, dtype=np.int64)
-        held_row[self.held_dofs] = np.arange(self.held_dofs.size)
-        ends = ((self.b, 1.0), (self.a, -1.0))
+    def _held_links(self) -> np.ndarray:
+        """The links with an end at a held dof, ascending (what the reactions come
+        from)."""
+        held, dim = self._held_row >= 0, self.dim
         at_held = np.zeros(self.n_links, dtype=bool)
-        for node, _ in ends:
-            at_held |= np.any(held_row[node[:, None] * dim + np.arange(dim)] >= 0, axis=1)
-        links = np.flatnonzero(at_held)
-        rows, cols, values = [], [], []
-        for node, sign in ends:
-            row = held_row[node[links][:, None] * dim + np.arange(dim)]
-            col = np.arange(links.size)[:, None] * dim + np.arange(dim)
-            ok = row >= 0
-            rows.append(row[ok]); cols.append(col[ok]); values.append(np.full(ok.sum(), sign))
-        scatter = CSR.from_triplets(np.concatenate(rows), np.concatenate(cols),
-                                    np.concatenate(values), (self.held_dofs.size, links.size * dim))
-        return links, scatter
+        for node in (self.b, self.a):
+            at_held |= np.any(held[node[:, None] * dim + np.arange(dim)], axis=1)
+        return np.flatnonzero(at_held)
 
     @cached_property
     def held_scatter(self) -> sps.csr_matrix:
