@@ -24,9 +24,9 @@ but hands the heap's free top back to the kernel as soon as that exceeds twice t
 largest such size: a scene solved over and over with the last result alive (``sol =
 kn.solve(...)`` in a loop) frees all of a result's arrays at once, and every other
 solve then faulted its outputs in afresh (M3: 2.7k faults, 51 ms against 44 ms).  So
-when it is first imported this module sets glibc's two thresholds to the largest values its own
-rule reaches (:data:`MMAP_THRESHOLD`, :data:`TRIM_THRESHOLD`), for the process; with
-``KELVINNET_MALLOPT=0`` in the environment it leaves them alone.
+when it is first imported this module sets glibc's two thresholds to the largest
+values its own rule reaches (:data:`MMAP_THRESHOLD`, :data:`TRIM_THRESHOLD`), for the
+process; with ``KELVINNET_MALLOPT=0`` in the environment it leaves them alone.
 """
 
 from __future__ import annotations

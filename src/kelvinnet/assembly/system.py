@@ -117,9 +117,9 @@ class Assembly:
         scene has at most :data:`TANGENT_MEMO_MAX_FREE` free displacements, and the
         consistent states from rest that :func:`kelvinnet.solvers.ida._restart`
         remembers in ``restart_memo``, up to :data:`RESTART_MEMO_SIZE` of them, and the
-        tolerance scales, ``scales_memo``: :func:`kelvinnet.solvers.common.tolerance_scales`).  Counts
-        stay per solve: the copy holds the constant factorization apart, so the first
-        use of it in a solve counts it (:func:`kelvinnet.solvers.newton.tangent_lu`)
+        tolerance scales in ``scales_memo``: :func:`kelvinnet.solvers.common.tolerance_scales`).
+        Counts stay per solve: the copy holds the constant factorization apart, so the
+        first use of it in a solve counts it (:func:`kelvinnet.solvers.newton.tangent_lu`)
         without factorizing again.
         """
         key = id(scene)
