@@ -277,15 +277,21 @@ def test_jump_guess_is_superposition_and_is_refused_when_it_does_not_help():
     assert np.array_equal(ida._jump_guess(asm, x1, None, -0.5, jumps, guess=False), x1)
 
 
-def test_jump_guess_keeps_a_3d_solves_steps_with_one_factorization_less(monkeypatch):
-    """A 3-D green creep-recovery on the sparse Cholesky: the unloading restart started
-    from the loading restart's jump takes the same IDA steps and gives the response to
-    round-off of the restart started from the state before the jump, with fewer
-    factorizations (the tangent factorized at the guess is kept to convergence)."""
-    monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
-    t_eval = np.linspace(0.0, 80.0, 41)
-    guessed = kn.solve(_scene(n=5, amp=0.05), rtol=1e-6, t_eval=t_eval, linsolver="embedded")
-    assert guessed.stats.extra["schur_factorization"] == "compiled-cholesky"
+@pytest.mark.parametrize("where", ["sparse", "band"])
+def test_jump_guess_keeps_the_steps_with_one_factorization_less(monkeypatch, where):
+    """A green creep-recovery, 3-D on the sparse Cholesky or M3 on the band: the
+    unloading restart started from the loading restart's jump takes the same IDA steps
+    and gives the response to round-off of the restart started from the state before
+    the jump, with one factorization fewer (the tangent factorized at the guess is kept
+    to convergence)."""
+    if where == "sparse":
+        monkeypatch.setattr(factor, "BAND_FILL_LIMIT", 0.0)
+        make, t_eval, kind = (lambda: _scene(n=5, amp=0.05)), np.linspace(0.0, 80.0, 41), \
+            "compiled-cholesky"
+    else:
+        make, t_eval, kind = _m3, np.linspace(0.0, 80.0, 81), "banded-cholesky"
+    guessed = kn.solve(make(), rtol=1e-6, t_eval=t_eval, linsolver="embedded")
+    assert guessed.stats.extra["schur_factorization"] == kind
     seen = []
 
     def no_guess(asm, x, Q, value, jumps, guess=True, counts=None):
@@ -293,31 +299,7 @@ def test_jump_guess_keeps_a_3d_solves_steps_with_one_factorization_less(monkeypa
         return x
 
     monkeypatch.setattr(ida, "_jump_guess", no_guess)
-    plain = kn.solve(_scene(n=5, amp=0.05), rtol=1e-6, t_eval=t_eval, linsolver="embedded")
-    assert seen == [False, True]  # from rest: recorded only; at 40 s: guessed
-    print(guessed.stats.factorizations, plain.stats.factorizations)
-    assert guessed.stats.steps == plain.stats.steps
-    assert guessed.stats.factorizations < plain.stats.factorizations
-    scale = np.max(np.abs(plain.response))
-    assert np.max(np.abs(guessed.response - plain.response)) <= 1e-12 * scale
-
-
-def test_jump_guess_on_the_band_keeps_m3s_steps_with_one_factorization_less(monkeypatch):
-    """M3 (the band): the unloading restart started from the loading restart's jump takes
-    the same IDA steps and gives the response to round-off of the restart started from
-    the state before the jump, with one factorization fewer (the tangent factorized at
-    the guess is kept to convergence)."""
-    t_eval = np.linspace(0.0, 80.0, 81)
-    guessed = kn.solve(_m3(), rtol=1e-6, t_eval=t_eval)
-    assert guessed.stats.extra["schur_factorization"] == "banded-cholesky"
-    seen = []
-
-    def no_guess(asm, x, Q, value, jumps, guess=True, counts=None):
-        seen.append(guess)
-        return x
-
-    monkeypatch.setattr(ida, "_jump_guess", no_guess)
-    plain = kn.solve(_m3(), rtol=1e-6, t_eval=t_eval)
+    plain = kn.solve(make(), rtol=1e-6, t_eval=t_eval, linsolver="embedded")
     assert seen == [False, True]  # from rest: recorded only; at 40 s: guessed
     print(guessed.stats.factorizations, plain.stats.factorizations)
     assert guessed.stats.steps == plain.stats.steps

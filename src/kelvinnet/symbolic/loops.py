@@ -84,6 +84,18 @@ def _kept(kind: str):
     return wrap
 
 
+def _scatter(dim: int, ind: str, row: str, target: str, first: int) -> list[str]:
+    """Loop-body lines adding link ``k``'s force (``v{first}``, ``v{first + 1}``, ..) to
+    ``target`` at its end ``b`` and subtracting it at ``a``, component by component,
+    where the map ``row`` takes the end's dof (``-1``: nowhere)."""
+    lines = []
+    for i in range(dim):
+        for end, op in (("b", "+="), ("a", "-=")):
+            lines += [f"{ind}j = {row}[{end}[k] * {dim} + {i}]", f"{ind}if j >= 0:",
+                      f"{ind}    {target} {op} v{first + i}"]
+    return lines
+
+
 def _link_state(dim: int, ind: str) -> list[str]:
     """Loop-body lines naming link ``k``'s state as the printed expressions expect:
     ``d_i = u_b - u_a`` from full nodal displacements ``u``, ``D_i``, and the arm sum
@@ -106,13 +118,7 @@ def residual_source(ex: LinkExpressions, dim: int, zero: bool = True) -> str:
     lines += ["    for k in range(a.shape[0]):"]
     lines += _link_state(dim, ind)
     lines += [ind + line for line in _printed(ex, (ex.sigma, *ex.force))]  # v0 = sigma
-    for i in range(dim):
-        lines += [f"{ind}j = y_of_dof[b[k] * {dim} + {i}]",
-                  f"{ind}if j >= 0:",
-                  f"{ind}    out[j] += v{i + 1}",
-                  f"{ind}j = y_of_dof[a[k] * {dim} + {i}]",
-                  f"{ind}if j >= 0:",
-                  f"{ind}    out[j] -= v{i + 1}"]
+    lines += _scatter(dim, ind, "y_of_dof", "out[j]", 1)
     lines += [f"{ind}for n in range(N):",
               f"{ind}    j = nf + k * N + n",
               f"{ind}    out[j] = taus[n] * yp[j] + y[j] - gammas[n] * v0"]
@@ -210,13 +216,7 @@ def _fields_source(ex: LinkExpressions, dim: int) -> str:
               f"{ind}if react[k]:"]
     lines += [ind + "    " + line for line in rest]
     lines += [f"{ind}    acc += v{2 + i} * reaction_weights[{i}, k]" for i in range(dim)]
-    for i in range(dim):
-        lines += [f"{ind}    j = held_row[b[k] * {dim} + {i}]",
-                  f"{ind}    if j >= 0:",
-                  f"{ind}        reactions[t, j] += v{2 + i}",
-                  f"{ind}    j = held_row[a[k] * {dim} + {i}]",
-                  f"{ind}    if j >= 0:",
-                  f"{ind}        reactions[t, j] -= v{2 + i}"]
+    lines += _scatter(dim, ind + "    ", "held_row", "reactions[t, j]", 2)
     lines += ["        reaction[t] = acc"]
     return "\n".join(lines) + "\n"
 
