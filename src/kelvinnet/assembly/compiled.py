@@ -84,8 +84,8 @@ def schur_expand(z_x, nf, N, gamma_inv_dq, sig_dd, a, b, dim, y_of_dof, w, out):
 
 # Indices of the band loops as unsigned integers: numba checks a signed index for a
 # negative value and wraps it at every access, which kept the loops from running at the
-# speed of their loads (1.7 times slower at kd = 41, docs/developer.md).  Each index is
-# computed as a signed number and is never negative where it is read.
+# speed of their loads (docs/developer.md has the timings).  Each index is computed as
+# a signed number and is never negative where it is read.
 _u = numba.uint64
 
 

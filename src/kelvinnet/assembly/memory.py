@@ -23,7 +23,7 @@ adaptive rule takes an allocation from the heap once one of its size has been fr
 but hands the heap's free top back to the kernel as soon as that exceeds twice the
 largest such size: a scene solved over and over with the last result alive (``sol =
 kn.solve(...)`` in a loop) frees all of a result's arrays at once, and every other
-solve then faulted its outputs in afresh (M3: 2.7k faults, 51 ms against 44 ms).  So
+solve then faulted its outputs in afresh (docs/developer.md has the numbers).  So
 when it is first imported this module sets glibc's two thresholds to the largest
 values its own rule reaches (:data:`MMAP_THRESHOLD`, :data:`TRIM_THRESHOLD`), for the
 process; with ``KELVINNET_MALLOPT=0`` in the environment it leaves them alone.

@@ -159,7 +159,7 @@ def _consistent_rates(asm: Assembly, x: np.ndarray, Q: np.ndarray, piece: Piece,
 
 
 #: Refinement steps (a solve and a product each) that cost about as much as one band
-#: factorization with its tangent (M3: 0.6 ms against 0.12 ms).
+#: factorization with its tangent (measured on M3: docs/developer.md).
 RATES_BAND_STEPS = 5
 
 
@@ -451,8 +451,7 @@ def _atol_vector(asm: Assembly, rtol: float, atol: float | None) -> np.ndarray:
 #: the previous one (:func:`~.newton.damped_newton`'s ``keep``), to the same round-off
 #: tolerance, and ``y'`` by iterative refinement with that tangent off the band.  A
 #: factorization costs tens of solves and residuals on the supernodal sparse Cholesky
-#: (0.33 s against 13 ms and 11 ms at 20^3) and several on the band (M3: 0.3 ms and
-#: 0.3 ms more to assemble the tangent, against 40 us and 50 us), while a chord
+#: (at 20^3) and several on the band (M3; docs/developer.md has both), while a chord
 #: iteration that contracts a hundredfold costs one residual and one solve: on M3's
 #: restart from the loaded state 2 factorizations and 9 iterations against Newton's 5
 #: and 5 (1 and 7 from :func:`_jump_guess`'s start).  There the refinement of ``y'``
