@@ -20,7 +20,7 @@ from functools import cached_property
 import numpy as np
 
 from .csr import CSR
-from .system import Assembly
+from .system import Assembly, no_reactions
 from ..model.material import Material
 from ..model.scene import Scene
 from ..symbolic.expressions import LinkKernels, link_kernels
@@ -259,8 +259,7 @@ class BlockAssembly(Assembly):
         the blocks' order, as :meth:`_link_fields` adds them)."""
         n_t = U.shape[0]
         if held_row is None:
-            held_row = np.full(U.shape[1], -1, dtype=np.int64)
-            reactions = np.zeros((n_t, 0))
+            held_row, reactions = no_reactions(U)
         reaction[:] = 0.0
         part = np.empty(n_t)
         for blk, loop in zip(self.blocks, self._block_fields):

@@ -62,6 +62,12 @@ RESTART_MEMO_SIZE = 4
 FREE_RUNS_MAX = 64
 
 
+def no_reactions(U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(held_row, reactions)`` for a fields loop over the columns of ``U`` that adds
+    no reactions (no column held)."""
+    return np.full(U.shape[1], -1, dtype=np.int64), np.zeros((U.shape[0], 0))
+
+
 class _Memo:
     """The last ``size`` values put, by key (thread-safe)."""
 
@@ -777,8 +783,7 @@ class Assembly:
         ``reactions``, or -1) adds those links' forces to ``reactions`` (a kept subset:
         :mod:`kelvinnet.assembly.outputs`)."""
         if held_row is None:
-            held_row = np.full(U.shape[1], -1, dtype=np.int64)
-            reactions = np.zeros((U.shape[0], 0))
+            held_row, reactions = no_reactions(U)
         self._fields_loop(U, S, a, b, np.ascontiguousarray(self._D[:, links]), weights,
                           held_row, strain, stress, reaction, reactions,
                           *self._fields_scratch(links.size))
